@@ -1,0 +1,29 @@
+# cpsmc primary config. Every group option extends a dataclass schema in
+# cpsmc/config.py, so a typo in an override fails before anything runs.
+defaults:
+  - config_schema
+  - plant: ode
+  - controller: asta
+  - scenario: nominal
+  - hal: sim
+  # The paper's gains and surface for this controller on this plant
+  # (ode: section 3.1, Table 1; pymunk: section 3.2, Table 2).
+  - gains@controller: ${controller}_${plant}
+  - optional experiment: null
+  - _self_
+
+duration: 10.0   # run length, s
+seed: 0          # the one seed of the run's random generator
+x0: [0.1, 0.0, 0.0, 0.0]   # [theta rad, dtheta rad/s, y m, dy m/s]; the paper's theta(0) = 0.1 rad
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra.job.override_dirname}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  callbacks:
+    sweep_report:
+      _target_: cpsmc.report.SweepReportCallback

@@ -1,0 +1,3 @@
+defaults:
+  - asta_schema
+  - _self_

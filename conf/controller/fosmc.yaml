@@ -1,0 +1,3 @@
+defaults:
+  - fosmc_schema
+  - _self_

@@ -1,0 +1,3 @@
+defaults:
+  - lqr_schema
+  - _self_

@@ -1,0 +1,3 @@
+defaults:
+  - sta_schema
+  - _self_

@@ -1,0 +1,4 @@
+defaults:
+  - sim_schema
+  - _self_
+sensors: ideal

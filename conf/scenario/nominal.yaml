@@ -1,0 +1,3 @@
+defaults:
+  - nominal_schema
+  - _self_

@@ -1,0 +1,216 @@
+"""Config → experiment objects. Every physical check happens here, before a run.
+
+:func:`build` turns a composed config (see :mod:`cpsmc.config`) into an
+:class:`Experiment`: the plant (true system, with the scenario), the
+controller (on its own *copy* of the nominal parameters: the design model)
+and the run settings. Any problem raises :class:`ConfigError` with a
+one-line message that starts with the full config key.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+from typing import Any, Callable, Optional
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from cpsmc.controllers import make_controller
+from cpsmc.controllers.base import Controller
+from cpsmc.model import CONVENTIONS, CartPoleModel, CartPoleParams
+from cpsmc.plants.base import Plant
+from cpsmc.plants.ode import AnalyticPlant
+from cpsmc.scenarios import Scenario, make_scenario
+from cpsmc.simulate import RunResult, RunSettings, run_closed_loop
+from cpsmc.surface import SlidingSurface, design_surface, map_surface, sliding_surface
+
+
+class ConfigError(ValueError):
+    """A bad config value; the message is one line starting with the key."""
+
+
+@contextlib.contextmanager
+def section(prefix: str):
+    """Prefix the key of ValueErrors raised inside with ``prefix.``."""
+    try:
+        yield
+    except ConfigError:
+        raise
+    except ValueError as exc:
+        raise ConfigError(f"{prefix}.{exc}") from None
+
+
+def _require(key: str, ok: bool, what: str, value: Any) -> None:
+    if not ok:
+        raise ConfigError(f"{key}: must be {what}, got {value!r}")
+
+
+def _positive(key: str, value: Any) -> float:
+    _require(key, isinstance(value, (int, float)) and math.isfinite(value) and value > 0,
+             "a finite number > 0", value)
+    return float(value)
+
+
+@dataclasses.dataclass
+class Experiment:
+    """A built experiment, ready to run once."""
+
+    cfg: dict
+    design_model: CartPoleModel
+    plant: Plant
+    controller: Controller
+    scenario: Scenario
+    settings: RunSettings
+    u_ref: float
+    rng: np.random.Generator
+
+    def run(self, sink=None, stop: Optional[Callable[[], bool]] = None) -> RunResult:
+        result = run_closed_loop(self.plant, self.controller, self.settings, self.u_ref,
+                                 sink=sink, engine=self.cfg["engine"], stop=stop)
+        result.metrics = {**self.labels(), **result.metrics}
+        return result
+
+    def labels(self) -> dict:
+        """What identifies the run in tables: controller, scenario, plant, model."""
+        return {
+            "controller": self.cfg["controller"]["name"],
+            "scenario": self.cfg["scenario"]["name"],
+            "plant": self.cfg["plant"]["backend"],
+            "model": self.design_model.convention,
+            "c": list(self.controller.surface.c),
+            "sliding_poles": [str(complex(p)) for p in self.controller.surface.poles],
+        }
+
+
+def to_dict(cfg) -> dict:
+    """A composed config (DictConfig or dict) as a plain, resolved dict."""
+    if isinstance(cfg, DictConfig):
+        return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
+    return dict(cfg)
+
+
+def build_design_model(plant_cfg: dict) -> CartPoleModel:
+    """The controller's design model: a copy of the plant's nominal parameters."""
+    _require("plant.model", plant_cfg["model"] in CONVENTIONS, f"one of {list(CONVENTIONS)}",
+             plant_cfg["model"])
+    with section("plant"):
+        params = CartPoleParams(m=plant_cfg["m"], M=plant_cfg["M"], l=plant_cfg["l"],
+                                g=plant_cfg["g"], b_cart=plant_cfg["b_cart"],
+                                b_pivot=plant_cfg["b_pivot"])
+    return CartPoleModel(params, plant_cfg["model"])
+
+
+def resolve_surface_c(ccfg: dict, design: CartPoleModel) -> np.ndarray:
+    """The surface c this config asks for (see ControllerConfig)."""
+    if ccfg.get("c") is not None:
+        return np.asarray(ccfg["c"], dtype=float)
+    if ccfg.get("poles") is not None:
+        try:
+            poles = [complex(str(p).replace(" ", "")) for p in ccfg["poles"]]
+        except ValueError:
+            raise ConfigError(f"controller.poles: not numbers: {ccfg['poles']}") from None
+        with section("controller"):
+            try:
+                return design_surface(design, poles)
+            except np.linalg.LinAlgError:
+                raise ValueError("poles: no surface places these poles on this model") from None
+    _require("controller.surface", ccfg["surface"] in ("preset", "as_printed"),
+             "preset or as_printed", ccfg["surface"])
+    paper_c = np.asarray(ccfg["paper_c"], dtype=float)
+    if ccfg["surface"] == "as_printed" or design.convention == "paper":
+        return paper_c
+    # The paper's surfaces were tuned on the printed (hanging) model; carry
+    # them to this model with the same sliding poles (PAPER-NOTES §3).
+    printed = CartPoleModel(design.params, "paper")
+    return map_surface(paper_c, printed, design)
+
+
+def build_surface(ccfg: dict, design: CartPoleModel) -> SlidingSurface:
+    c = resolve_surface_c(ccfg, design)
+    with section("controller"):
+        return sliding_surface(design, c, allow_unstable=bool(ccfg["allow_unstable_surface"]))
+
+
+def build_controller(ccfg: dict, design: CartPoleModel, Ts: float) -> Controller:
+    surface = build_surface(ccfg, design)
+    name = ccfg["name"]
+    common = dict(surface=surface, Ts=Ts, u_limit=ccfg["u_limit"])
+    with section("controller"):
+        if name == "fosmc":
+            return make_controller(name, h=ccfg["h"], **common)
+        if name == "sta":
+            return make_controller(name, lam=ccfg["lam"], W=ccfg["W"], u_m=ccfg["u_m"], **common)
+        if name == "asta":
+            adaptation = ccfg["adaptation"]
+            if adaptation not in ("printed", "shtessel"):
+                raise ValueError(f"adaptation: must be printed or shtessel, got {adaptation!r}")
+            eta = ccfg["eta"] if adaptation == "shtessel" else 0.0
+            if adaptation == "shtessel" and not eta > 0:
+                raise ValueError(f"eta: must be > 0 with adaptation=shtessel, got {eta!r}")
+            keys = ("omega1", "gamma1", "epsilon", "mu0", "alpha_m", "u_m", "alpha0")
+            return make_controller(name, eta=eta, **{k: ccfg[k] for k in keys}, **common)
+        if name == "lqr":
+            return make_controller(name, model=design, Q=ccfg["Q"], R=ccfg["R"], **common)
+    raise ConfigError(f"controller.name: unknown controller {name!r}")
+
+
+def build_scenario(scfg: dict) -> Scenario:
+    fields = {k: v for k, v in scfg.items() if k != "name"}
+    with section("scenario"):
+        if scfg["name"] == "uncertainty":
+            return make_scenario("uncertainty", mass_change=fields)
+        if scfg["name"] == "disturbance":
+            return make_scenario("disturbance", force_pulse=fields)
+        return make_scenario(scfg["name"])
+
+
+def build_settings(cfg: dict) -> RunSettings:
+    dt = _positive("plant.dt", cfg["plant"]["dt"])
+    Ts = _positive("controller.Ts", cfg["controller"]["Ts"])
+    duration = _positive("duration", cfg["duration"])
+    ratio = Ts / dt
+    _require("controller.Ts", ratio >= 1 - 1e-9 and abs(ratio - round(ratio)) <= 1e-9 * ratio,
+             f"a whole multiple of plant.dt = {dt:g} s", Ts)
+    mcfg, lcfg = cfg["metrics"], cfg["log"]
+    for key in ("settle_band", "theta_limit"):
+        _positive(f"metrics.{key}", mcfg[key])
+    _require("metrics.y_limit", mcfg["y_limit"] > 0, "> 0", mcfg["y_limit"])
+    max_rate = _positive("log.max_rate_hz", lcfg["max_rate_hz"])
+    rate = 1.0 / Ts if lcfg["rate_hz"] is None else _positive("log.rate_hz", lcfg["rate_hz"])
+    segment = _positive("log.segment_s", lcfg["segment_s"])
+    return RunSettings(duration_s=duration, dt=dt, Ts=Ts, log_dt=1.0 / min(rate, max_rate),
+                       theta_limit=mcfg["theta_limit"], y_limit=mcfg["y_limit"],
+                       settle_band=mcfg["settle_band"], segment_s=segment)
+
+
+def build_x0(cfg: dict) -> np.ndarray:
+    x0 = cfg["x0"]
+    _require("x0", len(x0) == 4 and all(math.isfinite(v) for v in x0),
+             "four finite numbers [theta, dtheta, y, dy]", x0)
+    return np.asarray(x0, dtype=float)
+
+
+def build_plant(cfg: dict, design: CartPoleModel, scenario: Scenario, x0: np.ndarray) -> Plant:
+    backend = cfg["plant"]["backend"]
+    if backend == "ode":
+        return AnalyticPlant(design, cfg["plant"]["dt"], x0=x0, scenario=scenario)
+    raise ConfigError(f"plant.backend: unknown backend {backend!r}")
+
+
+def build(cfg) -> Experiment:
+    """Build (and so validate) everything a run needs from a composed config."""
+    cfg = to_dict(cfg)
+    _require("engine", cfg["engine"] in ("auto", "fused", "loop"), "auto, fused or loop",
+             cfg["engine"])
+    _require("hal.sensors", cfg["hal"]["sensors"] == "ideal", "ideal", cfg["hal"]["sensors"])
+    settings = build_settings(cfg)
+    design = build_design_model(cfg["plant"])
+    scenario = build_scenario(cfg["scenario"])
+    controller = build_controller(cfg["controller"], design, settings.Ts)
+    x0 = build_x0(cfg)
+    plant = build_plant(cfg, design, scenario, x0)
+    rng = np.random.default_rng(cfg["seed"])
+    return Experiment(cfg, design, plant, controller, scenario, settings,
+                      u_ref=design.params.M * design.params.g, rng=rng)

@@ -1,0 +1,207 @@
+"""Structured config schemas (Hydra ConfigStore) and a compose helper.
+
+Every config group option in ``conf/`` starts from one of these dataclasses,
+so an unknown key or a value of the wrong type fails at composition, before
+anything runs. Physical checks (masses > 0, Ts a multiple of dt, a Hurwitz
+surface...) happen in :func:`cpsmc.build.build`, also before anything runs.
+
+Top-level keys: ``duration`` (s), ``seed``, ``x0`` ([θ0 rad, θ̇0 rad/s,
+y0 m, ẏ0 m/s]), ``engine`` (auto|fused|loop), and the groups ``plant``,
+``controller``, ``scenario``, ``hal``; ``metrics`` and ``log`` settings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any, List, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+
+
+# --- plant -------------------------------------------------------------------
+@dataclasses.dataclass
+class PlantConfig:
+    """Analytic plant. m, M (kg), l (m), g (m/s²), b_cart (N·s/m),
+    b_pivot (N·m·s/rad), dt: RK4 step (s); model: paper | upright."""
+
+    backend: str = "ode"
+    model: str = "paper"
+    m: float = 0.25
+    M: float = 1.0
+    l: float = 0.45
+    g: float = 9.8
+    b_cart: float = 0.0
+    b_pivot: float = 0.0
+    dt: float = 1e-4
+
+
+# --- controllers ---------------------------------------------------------------
+@dataclasses.dataclass
+class ControllerConfig:
+    """Shared by every controller.
+
+    Ts: control period (s), a whole multiple of plant.dt (= dt: continuous).
+    Surface, first match wins: ``c`` [c1, c2, c3] given explicitly; ``poles``
+    (three sliding poles, complex ones as strings "-3+12j", conjugates both
+    given) designed on the design model; ``surface: preset`` takes the paper's
+    surface for this plant (``paper_c``, set by the gains files) and, on an
+    upright model, carries it over with the same sliding poles;
+    ``surface: as_printed`` takes ``paper_c`` unchanged.
+    allow_unstable_surface: run a non-Hurwitz surface anyway (to show it fail).
+    u_limit: actuator force limit (N).
+    """
+
+    name: str = MISSING
+    Ts: float = "${plant.dt}"  # type: ignore[assignment]
+    c: Optional[List[float]] = None
+    poles: Optional[List[str]] = None
+    surface: str = "preset"
+    paper_c: List[float] = dataclasses.field(default_factory=lambda: [1.0, 3.2, 8.2])
+    allow_unstable_surface: bool = False
+    u_limit: float = math.inf
+
+
+@dataclasses.dataclass
+class FOSMCConfig(ControllerConfig):
+    """(32): h, switching gain (m/s²)."""
+
+    name: str = "fosmc"
+    h: float = 1.36
+
+
+@dataclasses.dataclass
+class STAConfig(ControllerConfig):
+    """(33): lam (λ), W, u_m."""
+
+    name: str = "sta"
+    lam: float = 0.022
+    W: float = 0.15
+    u_m: float = 1.0
+
+
+@dataclasses.dataclass
+class ASTAConfig(ControllerConfig):
+    """(15)-(17). adaptation: printed (α frozen once α ≤ α_m) | shtessel
+    (α̇ = eta > 0 while α ≤ α_m). alpha0 is not given for section 3.1; the
+    default is the only α0 the paper states (section 3.2)."""
+
+    name: str = "asta"
+    omega1: float = 1.5
+    gamma1: float = 2.25
+    epsilon: float = 1.3
+    mu0: float = 0.15
+    alpha_m: float = 0.25
+    u_m: float = 1.0
+    alpha0: float = 0.522
+    adaptation: str = "printed"
+    eta: float = 0.05
+
+
+@dataclasses.dataclass
+class LQRConfig(ControllerConfig):
+    """Discrete LQR at Ts on the design model: Q weights (θ, θ̇, y, ẏ), R (1/N²)."""
+
+    name: str = "lqr"
+    Q: List[float] = dataclasses.field(default_factory=lambda: [100.0, 1.0, 10.0, 1.0])
+    R: float = 1.0
+
+
+# --- scenarios -----------------------------------------------------------------
+@dataclasses.dataclass
+class NominalScenarioConfig:
+    name: str = "nominal"
+
+
+@dataclasses.dataclass
+class UncertaintyScenarioConfig:
+    """masses (both | pendulum | cart) × factor from start_s (s)."""
+
+    name: str = "uncertainty"
+    start_s: float = 3.0
+    masses: str = "both"
+    factor: float = 1.6
+
+
+@dataclasses.dataclass
+class DisturbanceScenarioConfig:
+    """A force pulse on the cart: amplitude_N (N) for duration_s (s) from start_s (s)."""
+
+    name: str = "disturbance"
+    start_s: float = 3.0
+    duration_s: float = 0.01
+    amplitude_N: float = 5.0
+
+
+# --- HAL -----------------------------------------------------------------------------
+@dataclasses.dataclass
+class SimHalConfig:
+    """Simulated hardware. sensors: ideal (the true state passes through)."""
+
+    name: str = "sim"
+    sensors: str = "ideal"
+
+
+# --- run-wide settings ------------------------------------------------------------------
+@dataclasses.dataclass
+class MetricsConfig:
+    """settle_band: |θ| band of the settling time (rad); theta_limit: |θ| that
+    counts as fallen (rad); y_limit: track half-length (m)."""
+
+    settle_band: float = 0.005
+    theta_limit: float = math.pi / 2
+    y_limit: float = math.inf
+
+
+@dataclasses.dataclass
+class LogConfig:
+    """rate_hz: logging rate (null: every control period), capped at
+    max_rate_hz; segment_s: simulated time between flushes of run.mcap (s)."""
+
+    rate_hz: Optional[float] = None
+    max_rate_hz: float = 1000.0
+    segment_s: float = 1.0
+
+
+@dataclasses.dataclass
+class Config:
+    plant: Any = MISSING
+    controller: Any = MISSING
+    scenario: Any = MISSING
+    hal: Any = MISSING
+    duration: float = 10.0
+    seed: int = 0
+    x0: List[float] = dataclasses.field(default_factory=lambda: [0.1, 0.0, 0.0, 0.0])
+    engine: str = "auto"
+    experiment_name: Optional[str] = None
+    metrics: MetricsConfig = dataclasses.field(default_factory=MetricsConfig)
+    log: LogConfig = dataclasses.field(default_factory=LogConfig)
+
+
+def register() -> None:
+    """Store the schemas; conf/ files extend them through their defaults lists."""
+    cs = ConfigStore.instance()
+    cs.store(name="config_schema", node=Config)
+    cs.store(group="plant", name="ode_schema", node=PlantConfig)
+    for name, node in (("fosmc", FOSMCConfig), ("sta", STAConfig), ("asta", ASTAConfig),
+                       ("lqr", LQRConfig)):
+        cs.store(group="controller", name=f"{name}_schema", node=node)
+    for name, node in (("nominal", NominalScenarioConfig), ("uncertainty", UncertaintyScenarioConfig),
+                       ("disturbance", DisturbanceScenarioConfig)):
+        cs.store(group="scenario", name=f"{name}_schema", node=node)
+    cs.store(group="hal", name="sim_schema", node=SimHalConfig)
+
+
+def compose(overrides: list[str] | tuple[str, ...] = ()):
+    """The composed config for these overrides, as ``experiments/run.py`` sees
+    it (without the ``hydra`` node). For tests, notebooks and scripts."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    register()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return hydra_compose(config_name="config", overrides=list(overrides))

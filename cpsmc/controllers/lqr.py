@@ -1,0 +1,49 @@
+"""LQR baseline: discrete-time LQR on the design model's linearisation.
+
+The gain is computed for the zero-order-hold discretisation at the
+controller's own period Ts, so it is right for 100 Hz sampling and tends to
+the continuous LQR as Ts → 0. Q weighs (θ, θ̇, y, ẏ), R the force (1/N²).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.linalg
+
+from cpsmc import kernels
+from cpsmc.controllers.base import Controller
+from cpsmc.model import CartPoleModel
+from cpsmc.surface import SlidingSurface
+
+
+def lqr_gain(model: CartPoleModel, Ts: float, Q=(100.0, 1.0, 10.0, 1.0), R: float = 1.0) -> np.ndarray:
+    """K (1×4) such that u = -K x minimises Σ xᵀQx + R u² for the ZOH model at Ts."""
+    A, B = model.linearise()
+    Q = np.diag(np.asarray(Q, dtype=float))
+    if Q.shape != (4, 4) or np.any(np.diag(Q) < 0):
+        raise ValueError("Q: need four weights >= 0 for (theta, dtheta, y, dy)")
+    if not R > 0:
+        raise ValueError(f"R: must be > 0, got {R!r}")
+    # Exact ZOH discretisation through the augmented matrix exponential.
+    aug = np.zeros((5, 5))
+    aug[:4, :4] = A
+    aug[:4, 4] = B
+    phi = scipy.linalg.expm(aug * Ts)
+    Ad, Bd = phi[:4, :4], phi[:4, 4:5]
+    Rm = np.array([[R]])
+    P = scipy.linalg.solve_discrete_are(Ad, Bd, Q, Rm)
+    K = np.linalg.solve(Rm + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+    return K.ravel()
+
+
+class LQR(Controller):
+    """u = -K x. The surface is carried only to log σ and u_eq for comparison."""
+
+    name = "lqr"
+    law = kernels.LAW_LQR
+
+    def __init__(self, surface: SlidingSurface, Ts: float, model: CartPoleModel,
+                 Q=(100.0, 1.0, 10.0, 1.0), R: float = 1.0, u_limit: float = math.inf):
+        super().__init__(surface, Ts, lqr_gain(model, Ts, Q, R), u_limit=u_limit)

@@ -1,0 +1,40 @@
+"""The plant interface the control loop relies on."""
+
+from __future__ import annotations
+
+import abc
+
+import numpy as np
+
+from cpsmc.metrics import MetricsAccumulator
+
+
+class Plant(abc.ABC):
+    """A true system stepped with a fixed integration step ``dt`` (s).
+
+    It exposes its true state (θ, θ̇, y, ẏ) for logging and metrics and takes
+    parameter changes and external forces from the scenario at step indices.
+    """
+
+    dt: float
+    k: int  # integration steps taken since reset
+
+    @property
+    def t(self) -> float:
+        """Simulated time (s)."""
+        return self.k * self.dt
+
+    @property
+    @abc.abstractmethod
+    def state(self) -> np.ndarray:
+        """True state [θ, θ̇, y, ẏ] (a copy)."""
+
+    @abc.abstractmethod
+    def disturbance_at(self, k: int) -> float:
+        """External force on the cart at step k (N)."""
+
+    @abc.abstractmethod
+    def advance(self, u: float, n: int, metrics: MetricsAccumulator) -> tuple[int, int]:
+        """Hold the cart force command ``u`` (N) for ``n`` steps, integrating
+        the metrics at every step. Returns (steps taken, status code); stops
+        early on a terminal status (``kernels.ST_*``)."""

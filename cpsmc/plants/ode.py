@@ -1,0 +1,67 @@
+"""The analytic plant: :mod:`cpsmc.model` integrated with fixed-step RK4.
+
+========  ===================================================  ======
+item      meaning                                              unit
+========  ===================================================  ======
+state     [θ, θ̇, y, ẏ], convention ``paper`` or ``upright``     rad, rad/s, m, m/s
+input     u, horizontal force on the cart (held per step)      N
+dt        integration step (1e-4 s or finer for Table 1)       s
+events    mass change and force pulse from the scenario,       —
+          on the plant only (the controller keeps its copy)
+========  ===================================================  ======
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cpsmc import kernels
+from cpsmc.metrics import MetricsAccumulator
+from cpsmc.model import CartPoleModel
+from cpsmc.plants.base import Plant
+from cpsmc.scenarios import Scenario, step_events
+
+
+class AnalyticPlant(Plant):
+    """RK4 integration of the model, with the scenario's events."""
+
+    def __init__(self, model: CartPoleModel, dt: float, x0=(0.1, 0.0, 0.0, 0.0),
+                 scenario: Scenario | None = None):
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"dt: must be a finite number > 0, got {dt!r}")
+        self.model = model
+        self.dt = float(dt)
+        self.scenario = scenario or Scenario()
+        self.events = step_events(self.scenario, model.params, self.dt)
+        after = CartPoleModel(self.events.params_after, model.convention)
+        self.P0 = model.packed()
+        self.P1 = after.packed()
+        self.x0 = np.asarray(x0, dtype=np.float64).copy()
+        if self.x0.shape != (4,) or not np.all(np.isfinite(self.x0)):
+            raise ValueError(f"x0: need four finite numbers [theta, dtheta, y, dy], got {x0!r}")
+        self.reset()
+
+    def reset(self) -> None:
+        self.x = self.x0.copy()
+        self.k = 0
+
+    @property
+    def state(self) -> np.ndarray:
+        return self.x.copy()
+
+    def disturbance_at(self, k: int) -> float:
+        return self.events.force_at(k)
+
+    def event_args(self) -> tuple:
+        """(P0, P1, k_change, k_pulse0, k_pulse1, f_pulse) for the kernels."""
+        e = self.events
+        return self.P0, self.P1, e.k_change, e.k_pulse0, e.k_pulse1, e.f_pulse
+
+    def advance(self, u: float, n: int, metrics: MetricsAccumulator) -> tuple[int, int]:
+        taken, status, _ = kernels.plant_advance(
+            self.x, self.k, n, self.dt, *self.event_args(), float(u), metrics.acc,
+            metrics.settle_band, metrics.theta_limit, metrics.y_limit)
+        self.k += taken
+        return taken, status

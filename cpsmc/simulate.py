@@ -1,0 +1,186 @@
+"""The closed loop in simulated time: sense → control → actuate → advance.
+
+Two engines run the same calls in the same order:
+
+``loop``
+    a Python loop over control periods; works with any plant and controller
+    (the HAL-based loop builds on it).
+``fused``
+    :func:`cpsmc.kernels.closed_loop_segment`, the whole loop compiled, for
+    the analytic plant with full state feedback. Bit-identical to ``loop``
+    (tested), about two orders of magnitude faster.
+
+``auto`` picks ``fused`` when it applies. The run is cut into segments of
+``segment_s`` simulated seconds; after each, the log rows go to ``sink`` (the
+recorder writes and flushes them), so a crash loses at most one segment.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable, Optional
+
+import numpy as np
+
+from cpsmc import kernels
+from cpsmc.controllers.base import Controller
+from cpsmc.metrics import MetricsAccumulator
+from cpsmc.plants.base import Plant
+from cpsmc.plants.ode import AnalyticPlant
+
+LogSink = Callable[[np.ndarray], None]
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSettings:
+    """Timing and limits of one run.
+
+    duration_s: run length (s); dt: integration step (s); Ts: control period
+    (s, a whole multiple of dt; Ts = dt is a continuous, Simulink-like
+    controller); log_dt: logging period (s, rounded up to a whole number of
+    control periods; None logs every control period); theta_limit: |θ| that
+    counts as fallen (rad); y_limit: track half-length (m); settle_band: |θ|
+    band of the settling time (rad); segment_s: simulated time between log
+    flushes (s).
+    """
+
+    duration_s: float = 10.0
+    dt: float = 1e-4
+    Ts: float = 1e-4
+    log_dt: Optional[float] = 1e-3
+    theta_limit: float = math.pi / 2
+    y_limit: float = math.inf
+    settle_band: float = 0.005
+    segment_s: float = 1.0
+
+    def __post_init__(self):
+        for key in ("duration_s", "dt", "Ts", "theta_limit", "settle_band", "segment_s", "y_limit"):
+            value = getattr(self, key)
+            if not value > 0 or math.isnan(value):
+                raise ValueError(f"{key}: must be > 0, got {value!r}")
+        if self.log_dt is not None and not self.log_dt > 0:
+            raise ValueError(f"log_dt: must be > 0 or null, got {self.log_dt!r}")
+        ratio = self.Ts / self.dt
+        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+            raise ValueError(f"Ts: must be a whole multiple of the integration step dt={self.dt:g} s, "
+                             f"got {self.Ts:g} s")
+
+    @property
+    def n_sub(self) -> int:
+        """Integration steps per control period."""
+        return int(round(self.Ts / self.dt))
+
+    @property
+    def n_steps(self) -> int:
+        """Integration steps in the run (rounded to whole control periods)."""
+        return int(round(self.duration_s / self.Ts)) * self.n_sub
+
+    @property
+    def log_every(self) -> int:
+        """Integration steps between log rows (a multiple of n_sub)."""
+        if self.log_dt is None:
+            return self.n_sub
+        periods = max(1, math.ceil(self.log_dt / self.Ts - 1e-9))
+        return periods * self.n_sub
+
+    @property
+    def segment_steps(self) -> int:
+        periods = max(1, int(round(self.segment_s / (self.log_every * self.dt))))
+        return periods * self.log_every
+
+
+@dataclasses.dataclass
+class RunResult:
+    """What a run produced: status code, metrics, the log rows (``kernels.L_*``)."""
+
+    status_code: int
+    metrics: dict
+    log: np.ndarray
+    steps: int
+
+
+def _fused_applies(plant: Plant, controller: Controller) -> bool:
+    return isinstance(plant, AnalyticPlant) and controller.law >= 0
+
+
+def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
+                    u_ref: float, sink: Optional[LogSink] = None, engine: str = "auto",
+                    stop: Optional[Callable[[], bool]] = None) -> RunResult:
+    """Run one closed loop from the plant's current state for settings.duration_s.
+
+    u_ref: the force that normalises u in ``energy_normalized`` (N).
+    sink: called with each segment's log rows. stop: polled between segments;
+    True ends the run with status aborted. Never raises for a fall or a
+    divergence: those end the run with their status.
+    """
+    if engine not in ("auto", "fused", "loop"):
+        raise ValueError(f"engine: must be auto, fused or loop, got {engine!r}")
+    fused = _fused_applies(plant, controller) if engine == "auto" else engine == "fused"
+    if fused and not _fused_applies(plant, controller):
+        raise ValueError("engine: fused needs the analytic plant and a kernel control law")
+    if abs(controller.Ts - settings.Ts) > 1e-12 * settings.Ts:
+        raise ValueError(f"Ts: controller has {controller.Ts:g} s, settings {settings.Ts:g} s")
+    if abs(plant.dt - settings.dt) > 1e-15:
+        raise ValueError(f"dt: plant has {plant.dt:g} s, settings {settings.dt:g} s")
+
+    metrics = MetricsAccumulator(settings.dt, settings.settle_band, settings.theta_limit, settings.y_limit)
+    k_end = plant.k + settings.n_steps
+    seg = settings.segment_steps
+    buffer = np.empty((seg // settings.log_every + 1, kernels.N_LOG))
+    logs = []
+    status = kernels.ST_RUNNING
+    reason = None
+    while plant.k < k_end and status == kernels.ST_RUNNING:
+        if stop is not None and stop():
+            reason = "stopped"
+            break
+        seg_end = min(k_end, plant.k + seg)
+        if fused:
+            rows, status = _fused_segment(plant, controller, settings, metrics, seg_end, buffer)
+        else:
+            rows, status = _loop_segment(plant, controller, settings, metrics, seg_end, buffer)
+        if rows:
+            chunk = buffer[:rows].copy()
+            logs.append(chunk)
+            if sink is not None:
+                sink(chunk)
+    final = np.empty((1, kernels.N_LOG))
+    kernels.write_log_row(final[0], plant.t, plant.state, controller.diag,
+                          plant.disturbance_at(plant.k))
+    logs.append(final)
+    if sink is not None:
+        sink(final)
+    summary = metrics.summary(status, u_ref, reason)
+    return RunResult(status, summary, np.concatenate(logs), plant.k)
+
+
+def _fused_segment(plant: AnalyticPlant, controller: Controller, settings: RunSettings,
+                   metrics: MetricsAccumulator, seg_end: int, buffer: np.ndarray):
+    s = controller.surface
+    k, rows, status = kernels.closed_loop_segment(
+        plant.x, plant.k, seg_end, settings.n_sub, settings.dt, *plant.event_args(),
+        controller.law, controller.gains, controller.state, s.S, s.Keq, s.inv_b,
+        controller.u_limit, controller.diag, metrics.acc, metrics.settle_band,
+        metrics.theta_limit, metrics.y_limit, settings.log_every, buffer)
+    plant.k = k
+    return rows, status
+
+
+def _loop_segment(plant: Plant, controller: Controller, settings: RunSettings,
+                  metrics: MetricsAccumulator, seg_end: int, buffer: np.ndarray):
+    rows = 0
+    status = kernels.ST_RUNNING
+    acc = metrics.acc
+    while plant.k < seg_end:
+        x = plant.state
+        u = controller.update(x)
+        u = kernels.saturate_and_record(u, controller.u_limit, controller.diag, acc)
+        if plant.k % settings.log_every == 0 and rows < buffer.shape[0]:
+            kernels.write_log_row(buffer[rows], plant.t, x, controller.diag,
+                                  plant.disturbance_at(plant.k))
+            rows += 1
+        _, status = plant.advance(u, min(settings.n_sub, seg_end - plant.k), metrics)
+        if status != kernels.ST_RUNNING:
+            break
+    return rows, status
