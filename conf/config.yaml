@@ -9,7 +9,7 @@ defaults:
   # The paper's gains and surface for this controller on this plant
   # (ode: section 3.1, Table 1; pymunk: section 3.2, Table 2).
   - gains@controller: ${controller}_${plant}
-  - optional experiment: null
+  - experiment: null
   - _self_
 
 duration: 10.0   # run length, s

@@ -199,9 +199,45 @@ def build_plant(cfg: dict, design: CartPoleModel, scenario: Scenario, x0: np.nda
     raise ConfigError(f"plant.backend: unknown backend {backend!r}")
 
 
+def check_keys(cfg: dict) -> None:
+    """Refuse keys that no schema declares (``+plant.typo=1`` gets past Hydra)."""
+    from cpsmc import config as schemas
+
+    groups = {
+        "plant": {"ode": schemas.PlantConfig},
+        "controller": {"fosmc": schemas.FOSMCConfig, "sta": schemas.STAConfig,
+                       "asta": schemas.ASTAConfig, "lqr": schemas.LQRConfig},
+        "scenario": {"nominal": schemas.NominalScenarioConfig,
+                     "uncertainty": schemas.UncertaintyScenarioConfig,
+                     "disturbance": schemas.DisturbanceScenarioConfig},
+        "hal": {"sim": schemas.SimHalConfig},
+    }
+    top = {f.name for f in dataclasses.fields(schemas.Config)}
+    for key in cfg:
+        if key not in top and key != "hydra":
+            raise ConfigError(f"{key}: unknown key")
+    for group, options in groups.items():
+        node = cfg[group]
+        selector = "backend" if group == "plant" else "name"
+        schema = options.get(node.get(selector))
+        if schema is None:
+            raise ConfigError(f"{group}.{selector}: must be one of {sorted(options)}, "
+                              f"got {node.get(selector)!r}")
+        known = {f.name for f in dataclasses.fields(schema)}
+        for key in node:
+            if key not in known:
+                raise ConfigError(f"{group}.{key}: unknown key")
+    for sub, schema in (("metrics", schemas.MetricsConfig), ("log", schemas.LogConfig)):
+        known = {f.name for f in dataclasses.fields(schema)}
+        for key in cfg[sub]:
+            if key not in known:
+                raise ConfigError(f"{sub}.{key}: unknown key")
+
+
 def build(cfg) -> Experiment:
     """Build (and so validate) everything a run needs from a composed config."""
     cfg = to_dict(cfg)
+    check_keys(cfg)
     _require("engine", cfg["engine"] in ("auto", "fused", "loop"), "auto, fused or loop",
              cfg["engine"])
     _require("hal.sensors", cfg["hal"]["sensors"] == "ideal", "ideal", cfg["hal"]["sensors"])

@@ -76,6 +76,7 @@ class MetricsAccumulator:
             "energy": energy,
             "energy_normalized": None if energy is None else energy / (u_ref * u_ref),
             "energy_normalization": f"u / u_ref with u_ref = M_design * g = {u_ref:.6g} N",
+            "u_ref_N": u_ref,
             "settling_time_s": float(a[kernels.A_K_UNSETTLED]) * self.dt if settled else None,
             "chattering": (float(a[kernels.A_TV_U]) / t_end) if (finite and t_end > 0) else None,
             "u_peak": value(kernels.A_U_PEAK),

@@ -1,0 +1,150 @@
+"""Command-line front door: validate the overrides, then hand over to Hydra.
+
+Before Hydra creates any output directory, :func:`preflight` composes the
+config for the given overrides (each value of each sweep, for ``-m``) and
+builds the experiment, so a bad input ends with one line naming the key,
+exit code 2, and nothing written. ``CPSMC_DEBUG=1`` shows the traceback.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+from typing import Callable, Iterable
+
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.errors import MissingConfigException, OverrideParseException
+from omegaconf.errors import OmegaConfBaseException
+
+from cpsmc.build import ConfigError, build
+
+# Hydra flags after which no run happens (help, printing the config, ...).
+_INFO_FLAGS = {"--help", "-h", "--hydra-help", "--version", "--cfg", "-c", "--info", "-i",
+               "--shell-completion", "-sc", "--resolve", "--package", "-p"}
+_FLAGS_WITH_VALUE = {"--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd",
+                     "--experimental-rerun"}
+
+
+def one_line(exc: BaseException) -> str:
+    """A one-line, key-first description of a config error."""
+    if isinstance(exc, ConfigError):
+        return str(exc)
+    if isinstance(exc, MissingConfigException):
+        text = str(exc)
+        found = re.search(r"Could not find '([^']+)'", text)
+        options = [o for o in (getattr(exc, "options", None) or []) if not o.endswith("_schema")]
+        if found and "/" in found.group(1):
+            group, name = found.group(1).rsplit("/", 1)
+            return f"{group}: no option {name!r} (available: {', '.join(options) or 'none'})"
+        return text.splitlines()[0]
+    if isinstance(exc, OverrideParseException):
+        return f"override syntax: {str(exc).splitlines()[0]}"
+    chain = []
+    cur: BaseException | None = exc
+    while cur is not None and len(chain) < 10:
+        chain.append(cur)
+        cur = cur.__cause__ or cur.__context__
+    for err in chain:
+        key = getattr(err, "full_key", None)
+        msg = getattr(err, "msg", None)
+        if isinstance(err, OmegaConfBaseException) and key and msg:
+            first = msg.splitlines()[0]
+            if "not in" in first or "Missing key" in first:
+                return f"{key}: unknown key"
+            return f"{key}: {first}"
+    text = str(exc)
+    found = re.search(r"Could not override '([^']+)'", text)
+    if found:
+        return f"{found.group(1)}: unknown key (see the schema in cpsmc/config.py)"
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    return lines[0] if lines else type(exc).__name__
+
+
+def split_argv(argv: Iterable[str]) -> tuple[list[str], bool, bool]:
+    """(overrides, multirun, info_only) from the command line."""
+    overrides, multirun, info = [], False, False
+    skip = False
+    for arg in argv:
+        if skip:
+            skip = False
+            continue
+        if arg in ("-m", "--multirun"):
+            multirun = True
+        elif arg in _INFO_FLAGS or arg.split("=", 1)[0] in _INFO_FLAGS:
+            info = True
+        elif arg in _FLAGS_WITH_VALUE:
+            skip = True
+        elif arg.startswith("-"):
+            continue
+        else:
+            overrides.append(arg)
+    return overrides, multirun, info
+
+
+def _candidates(overrides: list[str], sweep_params: dict) -> list[list[str]]:
+    """Override lists to validate: each value of each sweep, the rest at their first value."""
+    parser = OverridesParser.create()
+    parsed = parser.parse_overrides(overrides)
+    axes: list[tuple[str, list[str]]] = []
+    for text, ov in zip(overrides, parsed):
+        if ov.is_sweep_override():
+            axes.append((ov.get_key_element(), list(ov.sweep_string_iterator())))
+        else:
+            axes.append((None, [text]))  # type: ignore[arg-type]
+    given = {key for key, _ in axes if key}
+    for key, spec in (sweep_params or {}).items():
+        if key in given:
+            continue
+        ov = parser.parse_override(f"{key}={spec}")
+        values = list(ov.sweep_string_iterator()) if ov.is_sweep_override() else [str(spec)]
+        axes.append((key, values))
+
+    def combo(pick: dict[int, str]) -> list[str]:
+        out = []
+        for i, (key, values) in enumerate(axes):
+            value = pick.get(i, values[0])
+            out.append(value if key is None else f"{key}={value}")
+        return out
+
+    combos = [combo({})]
+    for i, (key, values) in enumerate(axes):
+        if key is not None:
+            combos.extend(combo({i: v}) for v in values[1:])
+    return combos
+
+
+def preflight(overrides: list[str], multirun: bool) -> None:
+    """Compose and build every candidate config; raises on the first bad one."""
+    from hydra import compose, initialize_config_dir
+
+    from cpsmc.config import CONF_DIR, register
+
+    register()
+    user = [o for o in overrides if not o.lstrip("+~").startswith("hydra")]
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        if multirun:
+            parsed = OverridesParser.create().parse_overrides(user)
+            fixed = [text for text, ov in zip(user, parsed) if not ov.is_sweep_override()]
+            base = compose(config_name="config", overrides=fixed, return_hydra_config=True)
+            sweep_params = dict(base.hydra.sweeper.get("params") or {})
+            candidates = _candidates(user, sweep_params)
+        else:
+            candidates = [user]
+        for cand in candidates:
+            build(compose(config_name="config", overrides=cand))
+
+
+def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> None:
+    """Run ``hydra_entry`` (a ``@hydra.main`` function) after validating argv."""
+    argv = sys.argv[1:] if argv is None else argv
+    overrides, multirun, info = split_argv(argv)
+    if not info:
+        try:
+            preflight(overrides, multirun)
+        except Exception as exc:  # one line, no traceback: every config error lands here
+            if os.environ.get("CPSMC_DEBUG"):
+                raise
+            print(f"error: {one_line(exc)}", file=sys.stderr)
+            sys.exit(2)
+    hydra_entry()

@@ -1,0 +1,207 @@
+"""MCAP run logs that Foxglove opens and plots as they are.
+
+Every channel carries JSON messages described by a JSON Schema; the log time
+of a message is the *simulated* time of what it records (ns). Chunks are
+zstd-compressed and the file is flushed after every segment of the run (at
+most ``log.segment_s`` = 1 s of simulated time), so a crash loses at most the
+last segment.
+
+=====================  ==================================================
+topic                  fields (units)
+=====================  ==================================================
+/cartpole/state        t (s), theta (rad), dtheta (rad/s), y (m),
+                       dy (m/s), f_ext (external force on the cart, N)
+/controller/control    t, u (N), u_eq (m/s²), u_sw (m/s²), sigma (m/s),
+                       alpha, beta (adaptive gains)
+/scenario/events       t, kind, detail: scenario events and the run's end
+/run/metrics           the metrics of ``metrics.json``, once, at the end
+=====================  ==================================================
+
+Metadata ``cpsmc``: the resolved config (YAML), the overrides, the cpsmc
+version and git commit, the seed. Attachment: ``config.yaml``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import time
+from pathlib import Path
+from typing import Iterable, Optional
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from cpsmc import __version__, kernels
+
+NS = 1_000_000_000
+
+
+def _number(description: str) -> dict:
+    return {"type": ["number", "null"], "description": description}
+
+
+STATE_FIELDS = [("t", "simulated time, s"), ("theta", "pendulum angle, rad"),
+                ("dtheta", "pendulum rate, rad/s"), ("y", "cart position, m"),
+                ("dy", "cart velocity, m/s"), ("f_ext", "external force on the cart, N")]
+CONTROL_FIELDS = [("t", "simulated time, s"), ("u", "force command, N"),
+                  ("u_eq", "equivalent control, m/s^2"), ("u_sw", "switching control, m/s^2"),
+                  ("sigma", "sliding variable, m/s"), ("alpha", "gain alpha"),
+                  ("beta", "gain beta")]
+STATE_COLUMNS = [kernels.L_T, kernels.L_THETA, kernels.L_DTHETA, kernels.L_Y, kernels.L_DY,
+                 kernels.L_FDIST]
+CONTROL_COLUMNS = [kernels.L_T, kernels.L_U, kernels.L_UEQ, kernels.L_USW, kernels.L_SIGMA,
+                   kernels.L_ALPHA, kernels.L_BETA]
+
+
+def object_schema(title: str, fields: list[tuple[str, str]]) -> dict:
+    return {
+        "title": title,
+        "type": "object",
+        "properties": {name: _number(desc) for name, desc in fields},
+        "required": [name for name, _ in fields],
+        "additionalProperties": False,
+    }
+
+
+EVENT_SCHEMA = {
+    "title": "cpsmc.Event",
+    "type": "object",
+    "properties": {
+        "t": {"type": "number", "description": "simulated time, s"},
+        "kind": {"type": "string"},
+        "detail": {"type": "string"},
+    },
+    "required": ["t", "kind", "detail"],
+    "additionalProperties": False,
+}
+METRICS_SCHEMA = {"title": "cpsmc.Metrics", "type": "object", "required": ["status"],
+                  "properties": {"status": {"type": "string"}}}
+
+
+def git_commit() -> str:
+    """The commit of the checkout cpsmc runs from (+ "-dirty"), or "unknown"."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                              text=True, timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+        return head + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _template(fields: list[tuple[str, str]]) -> str:
+    # 10 significant digits: finer than any sensor and 2.5x faster to format
+    # than repr; the metrics are integrated in the kernels at full precision.
+    return "{" + ",".join(f'"{name}":%.10g' for name, _ in fields) + "}"
+
+
+class _TableChannel:
+    """One channel whose messages are columns of the run log."""
+
+    def __init__(self, writer: Writer, topic: str, title: str, fields, columns):
+        schema = object_schema(title, fields)
+        schema_id = writer.register_schema(title, "jsonschema", json.dumps(schema).encode())
+        self.id = writer.register_channel(topic, "json", schema_id)
+        self.fields = [name for name, _ in fields]
+        self.columns = columns
+        self.template = _template(fields)
+        self.schema = schema
+
+    def write(self, writer: Writer, rows: np.ndarray, seq0: int) -> int:
+        block = rows[:, self.columns]
+        times = np.rint(rows[:, kernels.L_T] * NS).astype(np.int64).tolist()
+        if np.all(np.isfinite(block)):
+            payloads = [(self.template % tuple(r)).encode() for r in block.tolist()]
+        else:  # JSON has no NaN or inf: write null for non-finite values
+            payloads = [json.dumps({k: (v if math.isfinite(v) else None)
+                                    for k, v in zip(self.fields, r)}).encode()
+                        for r in block.tolist()]
+        add = writer.add_message
+        for i, (t_ns, data) in enumerate(zip(times, payloads)):
+            add(self.id, t_ns, data, t_ns, seq0 + i)
+        return len(payloads)
+
+
+class RunRecorder:
+    """Writes one run's ``run.mcap``. Use as a context manager, or call
+    :meth:`close` (finalises the file) when the run ends, however it ends."""
+
+    def __init__(self, path: str | Path, config_yaml: str, overrides: Iterable[str], seed: int,
+                 events: Optional[list[tuple[float, str, str]]] = None,
+                 extra_metadata: Optional[dict] = None):
+        self.path = Path(path)
+        self._stream = open(self.path, "wb")
+        self.writer = Writer(self._stream, compression=CompressionType.ZSTD, chunk_size=4 * 1024 * 1024)
+        self.writer.start(profile="", library=f"cpsmc {__version__}")
+        meta = {
+            "config": config_yaml,
+            "overrides": json.dumps(list(overrides)),
+            "cpsmc_version": __version__,
+            "git_commit": git_commit(),
+            "seed": str(seed),
+            "created_unix_s": f"{time.time():.3f}",
+        }
+        meta.update({k: str(v) for k, v in (extra_metadata or {}).items()})
+        self.writer.add_metadata("cpsmc", meta)
+        now = time.time_ns()
+        self.writer.add_attachment(now, 0, "config.yaml", "application/yaml", config_yaml.encode())
+        self.state = _TableChannel(self.writer, "/cartpole/state", "cpsmc.CartPoleState",
+                                   STATE_FIELDS, STATE_COLUMNS)
+        self.control = _TableChannel(self.writer, "/controller/control", "cpsmc.Control",
+                                     CONTROL_FIELDS, CONTROL_COLUMNS)
+        ev_schema = self.writer.register_schema("cpsmc.Event", "jsonschema",
+                                                json.dumps(EVENT_SCHEMA).encode())
+        self.events_id = self.writer.register_channel("/scenario/events", "json", ev_schema)
+        m_schema = self.writer.register_schema("cpsmc.Metrics", "jsonschema",
+                                               json.dumps(METRICS_SCHEMA).encode())
+        self.metrics_id = self.writer.register_channel("/run/metrics", "json", m_schema)
+        self._pending = sorted(events or [])
+        self._seq = 0
+        self._last_t = 0.0
+        self._closed = False
+        self.writer.flush()
+
+    def event(self, t: float, kind: str, detail: str) -> None:
+        t_ns = int(round(t * NS))
+        data = json.dumps({"t": t, "kind": kind, "detail": detail}).encode()
+        self.writer.add_message(self.events_id, t_ns, data, t_ns, self._seq)
+        self._seq += 1
+
+    def write_rows(self, rows: np.ndarray) -> None:
+        """Write a segment of log rows (``kernels.L_*``) and flush to disk."""
+        if len(rows) == 0:
+            return
+        t_last = float(rows[-1, kernels.L_T])
+        while self._pending and self._pending[0][0] <= t_last:
+            self.event(*self._pending.pop(0))
+        n = self.state.write(self.writer, rows, self._seq)
+        self.control.write(self.writer, rows, self._seq + n)
+        self._seq += 2 * n
+        self._last_t = t_last
+        self.writer.flush()
+
+    def close(self, metrics: Optional[dict] = None) -> None:
+        """Write the final event and metrics, and finalise the file (summary, index)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if metrics is not None:
+                t = float(metrics.get("duration_s") or self._last_t)
+                self.event(t, "end", f"status {metrics.get('status')}")
+                t_ns = int(round(t * NS))
+                data = json.dumps(metrics, allow_nan=False, default=str).encode()
+                self.writer.add_message(self.metrics_id, t_ns, data, t_ns, self._seq)
+            self.writer.finish()
+        finally:
+            self._stream.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

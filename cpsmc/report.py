@@ -1,0 +1,461 @@
+"""Sweep reports: tables mirroring the paper's, a check of its claims, figures.
+
+Everything is rebuilt from the files of a sweep directory (each job's
+``metrics.json`` and ``run.mcap``), so a report can be remade without
+re-running:
+
+    python -m cpsmc.report multirun/2026-12-13/10-00-00
+
+Hydra calls :class:`SweepReportCallback` at the end of every multirun.
+Outputs in the sweep directory: ``table.md``, ``table.csv``, ``claims.md``
+and ``fig_<scenario>.png`` (θ, θ̇, y, ẏ, normalised u, σ, α per controller:
+the counterparts of the paper's Figs. 3-9).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import sys
+from importlib import resources
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+from hydra.experimental.callback import Callback
+
+log = logging.getLogger(__name__)
+
+CONTROLLER_ORDER = ["fosmc", "sta", "asta", "lqr"]
+SCENARIO_ORDER = ["nominal", "uncertainty", "disturbance"]
+METRIC_KEYS = ("ise", "iae", "energy")
+
+
+def paper_tables() -> dict:
+    """The paper's Tables 1 and 2 (``cpsmc/data/paper.json``, the one copy)."""
+    return json.loads(resources.files("cpsmc").joinpath("data/paper.json").read_text())
+
+
+# --- collecting jobs ---------------------------------------------------------------
+def _read_yaml(path: Path) -> Any:
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+
+
+def collect(sweep_dir: Path) -> list[dict]:
+    """One record per job directory: its metrics (or a 'crashed' status when
+    the job left none) and where its files are."""
+    jobs = []
+    for job_dir in sorted(p for p in Path(sweep_dir).iterdir() if p.is_dir()):
+        metrics_path = job_dir / "metrics.json"
+        hydra_cfg = job_dir / ".hydra" / "config.yaml"
+        if not metrics_path.exists() and not hydra_cfg.exists():
+            continue
+        if metrics_path.exists():
+            metrics = json.loads(metrics_path.read_text())
+        else:
+            cfg = _read_yaml(hydra_cfg)
+            metrics = {"status": "crashed", "controller": cfg["controller"]["name"],
+                       "scenario": cfg["scenario"]["name"], "plant": cfg["plant"].get("backend"),
+                       "model": cfg["plant"].get("model")}
+        metrics["job_dir"] = str(job_dir)
+        metrics.setdefault("surface", "preset")
+        if hydra_cfg.exists():
+            cfg = _read_yaml(hydra_cfg)
+            metrics["surface"] = cfg["controller"].get("surface", "preset")
+            metrics["experiment_name"] = cfg.get("experiment_name")
+        jobs.append(metrics)
+
+    def order(job):
+        c, s = job.get("controller"), job.get("scenario")
+        return (job.get("surface") != "preset",
+                CONTROLLER_ORDER.index(c) if c in CONTROLLER_ORDER else 99,
+                SCENARIO_ORDER.index(s) if s in SCENARIO_ORDER else 99, job["job_dir"])
+
+    return sorted(jobs, key=order)
+
+
+def which_table(jobs: list[dict]) -> Optional[str]:
+    """Which paper table the sweep mirrors: table1 (analytic, printed model),
+    table2 (rigid-body plant), or None."""
+    names = {j.get("experiment_name") for j in jobs}
+    for name in ("table1", "table2"):
+        if name in names:
+            return name
+    plants = {(j.get("plant"), j.get("model")) for j in jobs}
+    if plants == {("ode", "paper")}:
+        return "table1"
+    if plants and all(p == "pymunk" for p, _ in plants):
+        return "table2"
+    return None
+
+
+def _paper_row(table: Optional[dict], job: dict) -> Optional[dict]:
+    if table is None:
+        return None
+    for row in table["rows"]:
+        if row["controller"] == job.get("controller") and row["scenario"] == job.get("scenario"):
+            return row
+    return None
+
+
+def _ratio(ours, paper) -> Optional[float]:
+    if ours is None or paper in (None, 0):
+        return None
+    return ours / paper
+
+
+def table_rows(jobs: list[dict], table_name: Optional[str]) -> list[dict]:
+    """Rows of the comparison table: ours, the paper's, and ours/paper."""
+    table = paper_tables().get(table_name) if table_name else None
+    rows = []
+    for job in jobs:
+        paper = _paper_row(table, job)
+        row = {
+            "controller": job.get("controller"),
+            "scenario": job.get("scenario"),
+            "surface": job.get("surface", "preset"),
+            "status": job["status"],
+        }
+        for key in METRIC_KEYS:
+            ours = job.get(key)
+            ref = None
+            if paper is not None:
+                ref = paper[key] * (table["energy_multiplier"] if key == "energy" else 1.0)
+            row[key] = ours
+            row[f"{key}_paper"] = ref
+            row[f"{key}_ratio"] = _ratio(ours, ref)
+        row["energy_normalized"] = job.get("energy_normalized")
+        row["settling_time_s"] = job.get("settling_time_s")
+        row["chattering"] = job.get("chattering")
+        row["fell_at_s"] = job.get("fell_at_s")
+        row["error"] = job.get("error")
+        row["job_dir"] = Path(job["job_dir"]).name
+        rows.append(row)
+    return rows
+
+
+def _fmt(value, spec=".4g") -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return format(value, spec)
+    return str(value)
+
+
+def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
+                 normalization: Optional[str]) -> None:
+    sweep_dir = Path(sweep_dir)
+    fields = list(rows[0].keys()) if rows else ["controller", "scenario", "status"]
+    with open(sweep_dir / "table.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: ("" if v is None else v) for k, v in row.items()})
+    table = paper_tables().get(table_name) if table_name else None
+    lines = []
+    title = table["caption"] if table else "Sweep results"
+    lines.append(f"# {title}: ours beside the paper's\n")
+    head = ["controller", "scenario", "status", "ISE", "ISE paper", "ratio", "IAE", "IAE paper",
+            "ratio", "energy (N²s)", "energy paper", "ratio", "energy norm.", "settling (s)",
+            "chattering (N/s)"]
+    lines.append("| " + " | ".join(head) + " |")
+    lines.append("|" + "---|" * len(head))
+    for r in rows:
+        label = r["controller"] if r["surface"] == "preset" else f"{r['controller']} ({r['surface']})"
+        status = r["status"] if r["fell_at_s"] is None else f"{r['status']} at {r['fell_at_s']:.3g} s"
+        if r.get("error"):
+            status = f"error: {r['error']}"
+        cells = [label, r["scenario"], status,
+                 _fmt(r["ise"]), _fmt(r["ise_paper"]), _fmt(r["ise_ratio"], ".3f"),
+                 _fmt(r["iae"]), _fmt(r["iae_paper"]), _fmt(r["iae_ratio"], ".3f"),
+                 _fmt(r["energy"]), _fmt(r["energy_paper"]), _fmt(r["energy_ratio"], ".3f"),
+                 _fmt(r["energy_normalized"]), _fmt(r["settling_time_s"], ".3f"),
+                 _fmt(r["chattering"], ".3g")]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("ISE and IAE are on θ (rad²·s, rad·s). Energy is ∫u² dt of the force (N²·s). ")
+    if table:
+        lines.append(f"The paper prints its energy in '{table['energy_unit_as_printed']}' without saying "
+                     f"how u was normalised; 'energy paper' is the printed value times "
+                     f"{table['energy_multiplier']:g}, taken as N²·s, so that ratio is indicative only. ")
+    if normalization:
+        lines.append(f"'energy norm.' is ∫(u/u_ref)² dt (s) with {normalization.split('with ', 1)[-1]}.")
+    lines.append("")
+    (sweep_dir / "table.md").write_text("\n".join(lines))
+
+
+# --- the paper's claims ---------------------------------------------------------------
+def _index(rows: list[dict], source: str) -> dict:
+    """(controller, scenario) → {ise, iae, energy, ...} for ours or the paper's."""
+    out = {}
+    for r in rows:
+        if r["surface"] != "preset":
+            continue
+        key = (r["controller"], r["scenario"])
+        if source == "ours":
+            if r["status"] == "ok":
+                out[key] = {k: r[k] for k in ("ise", "iae", "energy", "chattering", "settling_time_s")}
+        elif r["ise_paper"] is not None:
+            out[key] = {k: r[f"{k}_paper"] for k in METRIC_KEYS}
+    return out
+
+
+def _pct(a, b):
+    return 100.0 * (a / b - 1.0)
+
+
+def claims_table1(rows: list[dict]) -> list[dict]:
+    """The quantitative statements of section 3.1 (and the abstract) checked
+    against the paper's own Table 1 and against our runs."""
+    data = {"paper": _index(rows, "paper"), "ours": _index(rows, "ours")}
+    ctrls = ("fosmc", "sta", "asta")
+
+    def have(d, keys):
+        return all(k in d for k in keys)
+
+    def least(metric):
+        def check(d):
+            out = []
+            for s in SCENARIO_ORDER:
+                keys = [(c, s) for c in ctrls]
+                if have(d, keys):
+                    out.append(d[("fosmc", s)][metric] < min(d[("sta", s)][metric], d[("asta", s)][metric]))
+            return None if not out else all(out)
+        return check
+
+    def mean_increase(metric, target_ctrls, base_ctrl="fosmc"):
+        def value(d):
+            vals = []
+            for s in SCENARIO_ORDER:
+                for c in target_ctrls:
+                    if have(d, [(c, s), (base_ctrl, s)]):
+                        vals.append(_pct(d[(c, s)][metric], d[(base_ctrl, s)][metric]))
+            return float(np.mean(vals)) if vals else None
+        return value
+
+    def scenario_change(metric, ctrl, scenario):
+        def value(d):
+            if have(d, [(ctrl, scenario), (ctrl, "nominal")]):
+                return _pct(d[(ctrl, scenario)][metric], d[(ctrl, "nominal")][metric])
+            return None
+        return value
+
+    def similar_energy(d):
+        vals = [abs(_pct(d[("sta", s)]["energy"], d[("asta", s)]["energy"])) < 5.0
+                for s in SCENARIO_ORDER if have(d, [("sta", s), ("asta", s)])]
+        return None if not vals else all(vals)
+
+    def converge_3s(d):
+        vals = [d[(c, "nominal")].get("settling_time_s") for c in ctrls if (c, "nominal") in d]
+        if len(vals) < 3 or "settling_time_s" not in d[("fosmc", "nominal")]:
+            return None
+        return all(v is not None and v < 3.0 for v in vals)
+
+    def less_chattering(d):
+        if not have(d, [(c, "nominal") for c in ctrls]) or "chattering" not in d[("fosmc", "nominal")]:
+            return None
+        return all(d[(c, s)]["chattering"] < d[("fosmc", s)]["chattering"]
+                   for s in SCENARIO_ORDER for c in ("sta", "asta") if have(d, [(c, s), ("fosmc", s)]))
+
+    checks: list[dict] = [
+        {"claim": "All three controllers bring θ to zero in less than 3 s (|θ| < 0.005 rad)",
+         "kind": "bool", "fn": converge_3s},
+        {"claim": "STA and ASTA have less chattering than FOSMC (total variation of u)",
+         "kind": "bool", "fn": less_chattering},
+        {"claim": "FOSMC delivers the least energy", "kind": "bool", "fn": least("energy")},
+        {"claim": "FOSMC has the smallest ISE", "kind": "bool", "fn": least("ise")},
+        {"claim": "FOSMC has the smallest IAE", "kind": "bool", "fn": least("iae")},
+        {"claim": "STA and ASTA deliver similar energy (within 5 %)", "kind": "bool", "fn": similar_energy},
+        {"claim": "ISE of STA and ASTA is on average twice FOSMC's (+100 %)", "kind": "pct",
+         "claimed": 100.0, "fn": mean_increase("ise", ("sta", "asta"))},
+        {"claim": "IAE of STA and ASTA is on average 12 % higher than FOSMC's", "kind": "pct",
+         "claimed": 12.0, "fn": mean_increase("iae", ("sta", "asta"))},
+        {"claim": "Energy of STA and ASTA is 58 % higher than FOSMC's", "kind": "pct", "claimed": 58.0,
+         "fn": mean_increase("energy", ("sta", "asta"))},
+    ]
+    for ctrl, ise, iae in (("fosmc", 10.5, 17.4), ("sta", 1.62, 5.3), ("asta", 2.0, 16.3)):
+        checks.append({"claim": f"Disturbance raises {ctrl.upper()}'s ISE by {ise} % over nominal",
+                       "kind": "pct", "claimed": ise, "fn": scenario_change("ise", ctrl, "disturbance")})
+        checks.append({"claim": f"Disturbance raises {ctrl.upper()}'s IAE by {iae} % over nominal",
+                       "kind": "pct", "claimed": iae, "fn": scenario_change("iae", ctrl, "disturbance")})
+    for ctrl, pct in (("fosmc", -1.5), ("sta", -10.34)):
+        checks.append({"claim": f"Uncertainty lowers {ctrl.upper()}'s ISE by {-pct} % from nominal",
+                       "kind": "pct", "claimed": pct, "fn": scenario_change("ise", ctrl, "uncertainty")})
+    checks.append({"claim": "Disturbance raises FOSMC's energy by 20 % over nominal", "kind": "pct",
+                   "claimed": 20.0, "fn": scenario_change("energy", "fosmc", "disturbance")})
+    results = []
+    for chk in checks:
+        entry = {"claim": chk["claim"], "kind": chk["kind"], "claimed": chk.get("claimed")}
+        for source in ("paper", "ours"):
+            entry[source] = chk["fn"](data[source])
+        results.append(entry)
+    return results
+
+
+def _verdict(entry: dict, source: str) -> str:
+    value = entry[source]
+    if value is None:
+        return "n/a"
+    if entry["kind"] == "bool":
+        return "holds" if value else "does not hold"
+    claimed = entry["claimed"]
+    close = abs(value - claimed) <= max(0.25 * abs(claimed), 1.0)
+    return f"{value:+.1f} % ({'matches' if close else 'differs'})"
+
+
+def write_claims(sweep_dir: Path, claims: list[dict], settings_note: str) -> None:
+    lines = ["# The paper's claims (section 3.1) against its own Table 1 and against our runs\n",
+             settings_note, "",
+             "A percentage 'matches' when it is within 25 % (or 1 percentage point) of the claim.\n",
+             "| claim | in the paper's Table 1 | in our runs |", "|---|---|---|"]
+    for c in claims:
+        lines.append(f"| {c['claim']} | {_verdict(c, 'paper')} | {_verdict(c, 'ours')} |")
+    lines.append("")
+    (Path(sweep_dir) / "claims.md").write_text("\n".join(lines))
+
+
+# --- figures --------------------------------------------------------------------------
+def load_trajectory(job_dir: Path) -> Optional[dict]:
+    """State and control series of a job, read back from its ``run.mcap``."""
+    from mcap.reader import make_reader
+
+    path = Path(job_dir) / "run.mcap"
+    if not path.exists():
+        return None
+    series: dict[str, list] = {}
+    try:
+        with open(path, "rb") as f:
+            for _, channel, message in make_reader(f).iter_messages(
+                    topics=["/cartpole/state", "/controller/control"]):
+                prefix = "state" if channel.topic == "/cartpole/state" else "control"
+                for key, value in json.loads(message.data).items():
+                    series.setdefault(f"{prefix}.{key}", []).append(
+                        math.nan if value is None else value)
+    except Exception as exc:  # a truncated log still gives what it holds
+        log.warning("%s: read stopped early (%s)", path, exc)
+    return {k: np.asarray(v, dtype=float) for k, v in series.items()} if series else None
+
+
+PANELS = [("state.theta", "θ (rad)"), ("state.dtheta", "θ̇ (rad/s)"), ("state.y", "y (m)"),
+          ("state.dy", "ẏ (m/s)"), ("control.u", "u / u_ref"), ("control.sigma", "σ"),
+          ("control.alpha", "α")]
+
+
+def write_figures(sweep_dir: Path, jobs: list[dict]) -> list[Path]:
+    """One PNG per scenario (and surface), all controllers overlaid."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups: dict[tuple, list[dict]] = {}
+    for job in jobs:
+        groups.setdefault((job.get("scenario"), job.get("surface", "preset")), []).append(job)
+    written = []
+    for (scenario, surface), members in groups.items():
+        fig, axes = plt.subplots(len(PANELS), 1, figsize=(8, 13), sharex=True)
+        for job in members:
+            traj = load_trajectory(Path(job["job_dir"]))
+            if traj is None:
+                continue
+            u_ref = job.get("u_ref_N") or 1.0
+            label = f"{job.get('controller')} ({job['status']})"
+            for ax, (key, _) in zip(axes, PANELS):
+                time_key = key.split(".")[0] + ".t"
+                if key in traj and time_key in traj:
+                    y = traj[key] / u_ref if key == "control.u" else traj[key]
+                    ax.plot(traj[time_key], y, lw=0.8, label=label)
+        for ax, (_, ylabel) in zip(axes, PANELS):
+            ax.set_ylabel(ylabel)
+            ax.grid(True, alpha=0.3)
+        axes[0].legend(loc="upper right", fontsize=8)
+        axes[-1].set_xlabel("t (s)")
+        suffix = "" if surface == "preset" else f"_{surface}"
+        fig.suptitle(f"Scenario {scenario}{' (' + surface + ' surface)' if suffix else ''}: "
+                     f"counterparts of the paper's Figs. 3-9")
+        fig.tight_layout()
+        path = Path(sweep_dir) / f"fig_{scenario}{suffix}.png"
+        fig.savefig(path, dpi=90)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+# --- entry points -----------------------------------------------------------------------
+def report(sweep_dir: str | Path) -> dict:
+    """Rebuild the tables, claims and figures of a sweep directory from its files."""
+    sweep_dir = Path(sweep_dir)
+    if not sweep_dir.is_dir():
+        raise FileNotFoundError(f"sweep directory not found: {sweep_dir}")
+    jobs = collect(sweep_dir)
+    if not jobs:
+        raise FileNotFoundError(f"no job directories with results in {sweep_dir}")
+    table_name = which_table(jobs)
+    rows = table_rows(jobs, table_name)
+    normalization = next((j.get("energy_normalization") for j in jobs if j.get("energy_normalization")),
+                         None)
+    write_tables(sweep_dir, rows, table_name, normalization)
+    claims = []
+    if table_name == "table1":
+        claims = claims_table1(rows)
+        write_claims(sweep_dir, claims, _settings_note(jobs))
+    figures = write_figures(sweep_dir, jobs)
+    return {"jobs": len(jobs), "table": table_name, "claims": claims, "figures": [str(p) for p in figures]}
+
+
+def _settings_note(jobs: list[dict]) -> str:
+    job_dir = Path(jobs[0]["job_dir"])
+    cfg_path = job_dir / ".hydra" / "config.yaml"
+    if not cfg_path.exists():
+        return ""
+    cfg = _read_yaml(cfg_path)
+    unc = next((_read_yaml(Path(j["job_dir"]) / ".hydra" / "config.yaml")["scenario"]
+                for j in jobs if j.get("scenario") == "uncertainty"
+                and (Path(j["job_dir"]) / ".hydra" / "config.yaml").exists()), None)
+    dist = next((_read_yaml(Path(j["job_dir"]) / ".hydra" / "config.yaml")["scenario"]
+                 for j in jobs if j.get("scenario") == "disturbance"
+                 and (Path(j["job_dir"]) / ".hydra" / "config.yaml").exists()), None)
+    parts = [f"Settings: model {cfg['plant'].get('model')}, RK4 step {cfg['plant'].get('dt')} s, "
+             f"control period {cfg['controller'].get('Ts')} s, {cfg.get('duration')} s runs."]
+    if unc:
+        parts.append(f"Uncertainty (not specified by the paper): {unc['masses']} mass(es) "
+                     f"x{unc['factor']} from {unc['start_s']} s.")
+    if dist:
+        parts.append(f"Disturbance (not specified by the paper): {dist['amplitude_N']} N on the cart "
+                     f"for {dist['duration_s']} s from {dist['start_s']} s.")
+    return " ".join(parts)
+
+
+class SweepReportCallback(Callback):
+    """Writes the sweep report when a multirun ends; never breaks the sweep."""
+
+    def on_multirun_end(self, config, **kwargs) -> None:
+        sweep_dir = Path(config.hydra.sweep.dir)
+        try:
+            out = report(sweep_dir)
+            print(f"report: {out['jobs']} jobs -> {sweep_dir / 'table.md'}", flush=True)
+        except Exception as exc:  # the sweep's results stay on disk either way
+            print(f"report: could not be written ({exc}); rerun: python -m cpsmc.report {sweep_dir}",
+                  file=sys.stderr)
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 1 or argv[0] in ("-h", "--help"):
+        print("usage: python -m cpsmc.report SWEEP_DIR", file=sys.stderr)
+        return 2
+    try:
+        out = report(argv[0])
+    except FileNotFoundError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"report: {out['jobs']} jobs, table {out['table'] or 'none'} -> {Path(argv[0]) / 'table.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

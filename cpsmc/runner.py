@@ -1,0 +1,131 @@
+"""One Hydra job: build → run → record → write ``metrics.json``.
+
+Called by ``experiments/run.py`` inside Hydra's run (or sweep job)
+directory. SIGINT and SIGTERM end the run between segments with status
+``aborted``: the log is finalised and ``metrics.json`` written.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
+from omegaconf import DictConfig, OmegaConf
+
+from cpsmc.build import ConfigError, Experiment, build
+from cpsmc.cli import one_line
+from cpsmc.recorder import RunRecorder
+from cpsmc.scenarios import NEVER
+
+METRICS_FILE = "metrics.json"
+LOG_FILE = "run.mcap"
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    """Write JSON to ``path`` through a temporary file and a rename: never half a file."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=2, allow_nan=False)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def scenario_events(exp: Experiment) -> list[tuple[float, str, str]]:
+    """The scenario's plant events with their times, for the log."""
+    events = []
+    ev = exp.plant.events
+    dt = exp.settings.dt
+    sc = exp.scenario
+    if ev.k_change != NEVER and sc.mass_change is not None:
+        events.append((ev.k_change * dt, "mass_change", sc.mass_change.describe()))
+    if ev.k_pulse0 != NEVER and sc.force_pulse is not None:
+        events.append((ev.k_pulse0 * dt, "force_pulse_start", sc.force_pulse.describe()))
+        events.append((ev.k_pulse1 * dt, "force_pulse_end", f"{sc.force_pulse.amplitude_N:g} N off"))
+    return events
+
+
+@contextmanager
+def stop_on_signals():
+    """Turn SIGINT/SIGTERM into a polled flag for the duration of a run."""
+    flag = {"stop": None}
+
+    def handler(signum, frame):
+        flag["stop"] = signal.Signals(signum).name
+
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            previous[sig] = signal.signal(sig, handler)
+        except ValueError:  # not the main thread (some launchers): no handler
+            pass
+    try:
+        yield flag
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def summary_line(metrics: dict, out_dir: Path) -> str:
+    def fmt(key, spec):
+        v = metrics.get(key)
+        return "n/a" if v is None else format(v, spec)
+
+    return (f"{metrics.get('controller')}/{metrics.get('scenario')} "
+            f"[{metrics.get('plant')} {metrics.get('model')}]: {metrics['status']}  "
+            f"ISE {fmt('ise', '.4e')}  IAE {fmt('iae', '.4e')}  energy {fmt('energy', '.4g')} N²s  "
+            f"settled {fmt('settling_time_s', '.3f')} s  -> {out_dir}")
+
+
+def run_job(cfg: DictConfig) -> float:
+    """Run one experiment in Hydra's output directory; returns ISE for sweepers
+    (inf when the run did not finish upright)."""
+    hc = HydraConfig.get()
+    out_dir = Path(hc.runtime.output_dir)
+    overrides = list(hc.overrides.task)
+    multirun = hc.mode == RunMode.MULTIRUN
+    try:
+        exp = build(cfg)
+    except ConfigError as exc:
+        message = one_line(exc)
+        if not multirun:
+            print(f"error: {message}", file=sys.stderr)
+            sys.exit(2)
+        # In a sweep one bad combination is a row of the table, not a crash.
+        labels = {k: cfg[k].get("name") for k in ("controller", "scenario")}
+        write_json_atomic(out_dir / METRICS_FILE, {"status": "error", "error": message, **labels,
+                                                   "overrides": overrides})
+        print(f"error: {message}", file=sys.stderr)
+        return math.inf
+
+    config_yaml = OmegaConf.to_yaml(cfg, resolve=True)
+    t_wall = time.perf_counter()
+    metrics = None
+    with stop_on_signals() as flag:
+        recorder = RunRecorder(out_dir / LOG_FILE, config_yaml, overrides, cfg.seed,
+                                events=scenario_events(exp),
+                                extra_metadata={"experiment": cfg.get("experiment_name")})
+        try:
+            result = exp.run(sink=recorder.write_rows, stop=lambda: flag["stop"] is not None)
+            metrics = result.metrics
+            if flag["stop"]:
+                metrics["abort_reason"] = f"signal {flag['stop']}"
+        finally:
+            recorder.close(metrics)
+    metrics["wall_time_s"] = time.perf_counter() - t_wall
+    metrics["overrides"] = overrides
+    metrics["seed"] = cfg.seed
+    write_json_atomic(out_dir / METRICS_FILE, metrics)
+    print(summary_line(metrics, out_dir), flush=True)
+    ise = metrics.get("ise")
+    return float(ise) if (ise is not None and metrics["status"] == "ok") else math.inf
+
