@@ -45,17 +45,19 @@ N_DIAG = 6
 # --- metric accumulators -----------------------------------------------------
 A_ISE_THETA, A_IAE_THETA, A_ISE_Y, A_IAE_Y, A_ENERGY, A_TV_U = 0, 1, 2, 3, 4, 5
 A_K_UNSETTLED, A_U_PREV, A_N_CONTROL, A_U_PEAK, A_K = 6, 7, 8, 9, 10
-N_ACC = 11
+A_U_SUM, A_U_COUNT = 11, 12  # commands since the last log row (for its mean)
+N_ACC = 13
 
 # --- run status codes ----------------------------------------------------------
 ST_RUNNING, ST_FELL, ST_DIVERGED, ST_OFF_TRACK = 0, 1, 2, 3
 
 # --- log row layout --------------------------------------------------------------
 L_T, L_THETA, L_DTHETA, L_Y, L_DY = 0, 1, 2, 3, 4
-L_U, L_UEQ, L_USW, L_SIGMA, L_ALPHA, L_BETA, L_FDIST = 5, 6, 7, 8, 9, 10, 11
-N_LOG = 12
+L_U, L_UEQ, L_USW, L_SIGMA, L_ALPHA, L_BETA, L_FDIST, L_UAVG = 5, 6, 7, 8, 9, 10, 11, 12
+N_LOG = 13
 LOG_COLUMNS = (
     "t", "theta", "dtheta", "y", "dy", "u", "u_eq", "u_sw", "sigma", "alpha", "beta", "f_dist",
+    "u_avg",
 )
 
 jit = njit(cache=True, fastmath=False, nogil=True)
@@ -198,6 +200,8 @@ def accumulate_control(acc, u):
         acc[A_TV_U] += abs(u - acc[A_U_PREV])
     acc[A_U_PREV] = u
     acc[A_N_CONTROL] += 1.0
+    acc[A_U_SUM] += u
+    acc[A_U_COUNT] += 1.0
     if abs(u) > acc[A_U_PEAK]:
         acc[A_U_PEAK] = abs(u)
 
@@ -275,14 +279,19 @@ def saturate_and_record(u, u_limit, diag, acc):
 
 
 @jit
-def write_log_row(row, t, x, diag, f):
-    """One log row (layout ``L_*``): time, state, diagnostics, disturbance."""
+def write_log_row(row, t, x, diag, f, acc):
+    """One log row (layout ``L_*``): time, state, diagnostics, disturbance, and
+    the mean command since the previous row (a decimated log of a chattering
+    u would otherwise alias)."""
     row[L_T] = t
     for i in range(4):
         row[L_THETA + i] = x[i]
     for i in range(N_DIAG):
         row[L_U + i] = diag[i]
     row[L_FDIST] = f
+    row[L_UAVG] = acc[A_U_SUM] / acc[A_U_COUNT] if acc[A_U_COUNT] > 0 else diag[D_U]
+    acc[A_U_SUM] = 0.0
+    acc[A_U_COUNT] = 0.0
 
 
 @jit
@@ -304,7 +313,7 @@ def closed_loop_segment(x, k, k_end, n_sub, dt, P0, P1, k_change, k_pulse0, k_pu
         u = saturate_and_record(u, u_limit, diag, acc)
         if k % log_every == 0 and rows < log.shape[0]:
             f = plant_inputs(k, P0, P1, k_change, k_pulse0, k_pulse1, f_pulse)[1]
-            write_log_row(log[rows], k * dt, x, diag, f)
+            write_log_row(log[rows], k * dt, x, diag, f, acc)
             rows += 1
         n = min(n_sub, k_end - k)
         taken, status, f = plant_advance(x, k, n, dt, P0, P1, k_change, k_pulse0, k_pulse1,

@@ -12,7 +12,8 @@ topic                  fields (units)
 /cartpole/state        t (s), theta (rad), dtheta (rad/s), y (m),
                        dy (m/s), f_ext (external force on the cart, N)
 /controller/control    t, u (N), u_eq (m/s²), u_sw (m/s²), sigma (m/s),
-                       alpha, beta (adaptive gains)
+                       alpha, beta (gains), u_avg (mean u since the
+                       previous message, N: no aliasing of chattering)
 /scenario/events       t, kind, detail: scenario events and the run's end
 /run/metrics           the metrics of ``metrics.json``, once, at the end
 =====================  ==================================================
@@ -48,11 +49,12 @@ STATE_FIELDS = [("t", "simulated time, s"), ("theta", "pendulum angle, rad"),
 CONTROL_FIELDS = [("t", "simulated time, s"), ("u", "force command, N"),
                   ("u_eq", "equivalent control, m/s^2"), ("u_sw", "switching control, m/s^2"),
                   ("sigma", "sliding variable, m/s"), ("alpha", "gain alpha"),
-                  ("beta", "gain beta")]
+                  ("beta", "gain beta"),
+                  ("u_avg", "mean force command since the previous message, N")]
 STATE_COLUMNS = [kernels.L_T, kernels.L_THETA, kernels.L_DTHETA, kernels.L_Y, kernels.L_DY,
                  kernels.L_FDIST]
 CONTROL_COLUMNS = [kernels.L_T, kernels.L_U, kernels.L_UEQ, kernels.L_USW, kernels.L_SIGMA,
-                   kernels.L_ALPHA, kernels.L_BETA]
+                   kernels.L_ALPHA, kernels.L_BETA, kernels.L_UAVG]
 
 
 def object_schema(title: str, fields: list[tuple[str, str]]) -> dict:

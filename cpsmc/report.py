@@ -341,7 +341,7 @@ def load_trajectory(job_dir: Path) -> Optional[dict]:
 
 
 PANELS = [("state.theta", "θ (rad)"), ("state.dtheta", "θ̇ (rad/s)"), ("state.y", "y (m)"),
-          ("state.dy", "ẏ (m/s)"), ("control.u", "u / u_ref"), ("control.sigma", "σ"),
+          ("state.dy", "ẏ (m/s)"), ("control.u_avg", "mean u / u_ref"), ("control.sigma", "σ"),
           ("control.alpha", "α")]
 
 
@@ -367,7 +367,7 @@ def write_figures(sweep_dir: Path, jobs: list[dict]) -> list[Path]:
             for ax, (key, _) in zip(axes, PANELS):
                 time_key = key.split(".")[0] + ".t"
                 if key in traj and time_key in traj:
-                    y = traj[key] / u_ref if key == "control.u" else traj[key]
+                    y = traj[key] / u_ref if key == "control.u_avg" else traj[key]
                     ax.plot(traj[time_key], y, lw=0.8, label=label)
         for ax, (_, ylabel) in zip(axes, PANELS):
             ax.set_ylabel(ylabel)

@@ -147,7 +147,7 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
                 sink(chunk)
     final = np.empty((1, kernels.N_LOG))
     kernels.write_log_row(final[0], plant.t, plant.state, controller.diag,
-                          plant.disturbance_at(plant.k))
+                          plant.disturbance_at(plant.k), metrics.acc)
     logs.append(final)
     if sink is not None:
         sink(final)
@@ -178,7 +178,7 @@ def _loop_segment(plant: Plant, controller: Controller, settings: RunSettings,
         u = kernels.saturate_and_record(u, controller.u_limit, controller.diag, acc)
         if plant.k % settings.log_every == 0 and rows < buffer.shape[0]:
             kernels.write_log_row(buffer[rows], plant.t, x, controller.diag,
-                                  plant.disturbance_at(plant.k))
+                                  plant.disturbance_at(plant.k), acc)
             rows += 1
         _, status = plant.advance(u, min(settings.n_sub, seg_end - plant.k), metrics)
         if status != kernels.ST_RUNNING:

@@ -1,0 +1,161 @@
+"""The command line as a user runs it: experiments/run.py in a subprocess."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jsonschema
+import pytest
+from mcap.reader import make_reader
+
+ROOT = Path(__file__).resolve().parent.parent
+RUN = [sys.executable, str(ROOT / "experiments" / "run.py")]
+
+
+def run_cli(*args, cwd, timeout=300):
+    return subprocess.run([*RUN, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def single_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("single") / "run"
+    proc = run_cli("controller=asta", "scenario=disturbance", "duration=4", f"hydra.run.dir={out}",
+                   cwd=out.parent)
+    assert proc.returncode == 0, proc.stderr
+    return out, proc
+
+
+def test_single_run_writes_log_and_metrics(single_run):
+    out, proc = single_run
+    assert (out / "run.mcap").is_file() and (out / "metrics.json").is_file()
+    assert (out / ".hydra" / "config.yaml").is_file()
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in ("status", "controller", "scenario", "plant", "model", "ise", "iae", "energy",
+                "energy_normalized", "settling_time_s", "fell_at_s"):
+        assert key in metrics
+    assert metrics["status"] == "ok" and metrics["controller"] == "asta"
+    assert "asta/disturbance" in proc.stdout and "ISE" in proc.stdout
+
+
+def test_mcap_reads_back_with_schemas_and_ordered_times(single_run):
+    out, _ = single_run
+    with open(out / "run.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        schemas = {}
+        for channel in summary.channels.values():
+            schema = summary.schemas[channel.schema_id]
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            schemas[channel.id] = json.loads(schema.data)
+        last = {}
+        counts = {}
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            jsonschema.validate(json.loads(message.data), schemas[channel.id])
+            assert message.log_time >= last.get(channel.topic, 0), channel.topic
+            last[channel.topic] = message.log_time
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        assert counts["/cartpole/state"] >= 4000  # 1 kHz for 4 s
+        assert counts["/controller/control"] == counts["/cartpole/state"]
+        assert counts["/run/metrics"] == 1
+        assert counts["/scenario/events"] >= 3  # pulse start, end, run end
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert "disturbance" in metadata["cpsmc"]["config"]
+        assert "amplitude_N: 5.0" in metadata["cpsmc"]["config"]
+        assert json.loads(metadata["cpsmc"]["overrides"])[:2] == ["controller=asta", "scenario=disturbance"]
+        assert metadata["cpsmc"]["seed"] == "0"
+        attachments = [a.name for a in reader.iter_attachments()]
+        assert attachments == ["config.yaml"]
+    # log time = simulated time: the last state message is at the run's end
+    assert last["/cartpole/state"] == pytest.approx(4e9, abs=1e6)
+
+
+BAD_INPUTS = [
+    (["controller=nope"], "controller: no option 'nope'"),
+    (["plant.nope=1"], "plant.nope: unknown key"),
+    (["+plant.nope=1"], "plant.nope: unknown key"),
+    (["plant.m=heavy"], "plant.m:"),
+    (["plant.m=-0.25"], "plant.m: must be"),
+    (["plant.M=0"], "plant.M: must be"),
+    (["plant.l=0"], "plant.l: must be"),
+    (["controller.Ts=0"], "controller.Ts: must be"),
+    (["plant.dt=-1e-4"], "plant.dt: must be"),
+    (["controller.Ts=1.5e-4"], "controller.Ts: must be a whole multiple of plant.dt"),
+    (["duration=0"], "duration: must be"),
+    (["plant.model=upright", "controller.surface=as_printed"], "controller.c: surface"),
+    (["controller.c=[1,2]"], "controller.c: need three"),
+]
+
+
+@pytest.mark.parametrize("overrides,expected", BAD_INPUTS, ids=[" ".join(o) for o, _ in BAD_INPUTS])
+def test_bad_input_is_one_line_nonzero_and_writes_nothing(tmp_path, overrides, expected):
+    out = tmp_path / "run"
+    proc = run_cli(*overrides, f"hydra.run.dir={out}", cwd=tmp_path)
+    assert proc.returncode != 0
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("error: ") and expected in lines[0], lines[0]
+    assert "Traceback" not in proc.stderr + proc.stdout
+    assert not (out / "run.mcap").exists() and not (out / "metrics.json").exists()
+
+
+def test_bad_sweep_value_is_refused_before_any_job(tmp_path):
+    sweep = tmp_path / "sweep"
+    proc = run_cli("-m", "controller=fosmc,nope", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    assert proc.returncode != 0
+    assert "controller: no option 'nope'" in proc.stderr
+    assert not sweep.exists()
+
+
+@pytest.fixture(scope="module")
+def nine_job_sweep(tmp_path_factory):
+    sweep = tmp_path_factory.mktemp("sweep") / "s"
+    proc = run_cli("-m", "controller=fosmc,sta,asta", "scenario=nominal,uncertainty,disturbance",
+                   "duration=4", f"hydra.sweep.dir={sweep}", cwd=sweep.parent, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    return sweep
+
+
+def test_nine_job_multirun_writes_table_and_figures(nine_job_sweep):
+    sweep = nine_job_sweep
+    rows = list(csv.DictReader(open(sweep / "table.csv")))
+    assert len(rows) == 9
+    assert {(r["controller"], r["scenario"]) for r in rows} == {
+        (c, s) for c in ("fosmc", "sta", "asta") for s in ("nominal", "uncertainty", "disturbance")}
+    assert all(r["status"] == "ok" for r in rows)
+    assert all(float(r["ise_paper"]) > 0 and float(r["ise_ratio"]) > 0 for r in rows)
+    md = (sweep / "table.md").read_text()
+    assert md.count("\n| ") == 10  # header + 9 rows
+    assert "normalised" in md
+    for scenario in ("nominal", "uncertainty", "disturbance"):
+        png = sweep / f"fig_{scenario}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    claims = (sweep / "claims.md").read_text()
+    assert "FOSMC delivers the least energy" in claims
+
+
+def test_report_rebuilds_from_files(nine_job_sweep, tmp_path):
+    before = (nine_job_sweep / "table.csv").read_text()
+    (nine_job_sweep / "table.csv").unlink()
+    (nine_job_sweep / "fig_nominal.png").unlink()
+    proc = subprocess.run([sys.executable, "-m", "cpsmc.report", str(nine_job_sweep)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert (nine_job_sweep / "table.csv").read_text() == before
+    assert (nine_job_sweep / "fig_nominal.png").exists()
+    missing = subprocess.run([sys.executable, "-m", "cpsmc.report", str(tmp_path / "nothing")],
+                             capture_output=True, text=True, timeout=60)
+    assert missing.returncode == 2 and "not found" in missing.stderr
+
+
+def test_a_fallen_job_is_a_row_not_a_crashed_sweep(tmp_path):
+    sweep = tmp_path / "s"
+    proc = run_cli("-m", "plant.model=upright", "controller=fosmc", "controller.surface=preset,as_printed",
+                   "controller.allow_unstable_surface=true", "duration=2", f"hydra.sweep.dir={sweep}",
+                   cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    rows = {r["surface"]: r for r in csv.DictReader(open(sweep / "table.csv"))}
+    assert rows["preset"]["status"] == "ok"
+    assert rows["as_printed"]["status"] == "fell"
+    assert float(rows["as_printed"]["fell_at_s"]) < 1.0
