@@ -25,8 +25,6 @@ version and git commit, the seed. Attachment: ``config.yaml``.
 from __future__ import annotations
 
 import json
-import math
-import struct
 import subprocess
 import time
 from pathlib import Path
@@ -36,7 +34,7 @@ import numpy as np
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
-from cpsmc import __version__, kernels
+from cpsmc import __version__, jsonfast, kernels
 
 NS = 1_000_000_000
 
@@ -97,62 +95,42 @@ def git_commit() -> str:
         return "unknown"
 
 
-_MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
-_MESSAGE_OPCODE = 0x05
-
-
 class BatchWriter(Writer):
-    """mcap's Writer plus :meth:`add_messages`, which appends a whole block of
-    messages of one channel to the open chunk at once (5x faster than one
-    ``add_message`` call each). It fills the same chunk builder, message index
-    and statistics that ``add_message`` fills; if a future mcap renames those
-    internals it falls back to ``add_message``. Tests read every file back."""
+    """mcap's Writer plus :meth:`add_records`, which appends a whole block of
+    pre-encoded messages of one channel to the open chunk at once (an order of
+    magnitude faster than one ``add_message`` call each). It fills the same
+    chunk builder, message index and statistics that ``add_message`` fills
+    (mcap 1.x internals, hence the version pin); tests read every file back."""
 
-    def add_messages(self, channel_id: int, log_times: list[int], payloads: list[bytes],
-                     seq0: int) -> None:
-        try:
-            stats = self._Writer__statistics
-            builder = self._Writer__chunk_builder
-            records = builder.record_writer
-        except AttributeError:
-            builder = None
-        if builder is None or not log_times:
-            for i, (t, data) in enumerate(zip(log_times, payloads)):
-                self.add_message(channel_id, t, data, t, seq0 + i)
+    def add_records(self, channel_id: int, blob: bytes, log_times: np.ndarray,
+                    offsets: np.ndarray) -> None:
+        """Append pre-encoded Message records (``blob``, record i at byte
+        ``offsets[i]``, log times ``log_times``) of one channel to the open chunk."""
+        stats = self._Writer__statistics
+        builder = self._Writer__chunk_builder
+        records = builder.record_writer
+        n = len(log_times)
+        if n == 0:
             return
-        pack = _MESSAGE_HEADER.pack
-        parts = []
-        offsets = []
-        offset = records.count
-        for i, (t, data) in enumerate(zip(log_times, payloads)):
-            parts.append(pack(_MESSAGE_OPCODE, 22 + len(data), channel_id, seq0 + i, t, t))
-            parts.append(data)
-            offsets.append(offset)
-            offset += _MESSAGE_HEADER.size + len(data)
-        records.write(b"".join(parts))
+        base = records.count
+        records.write(blob)
         index = builder.message_indices.get(channel_id)
         if index is None:
             index = builder.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
-        index.records.extend(zip(log_times, offsets))
-        t_min, t_max = min(log_times), max(log_times)
+        index.records.extend(zip(log_times.tolist(), (offsets + base).tolist()))
+        t_min, t_max = int(log_times.min()), int(log_times.max())
         if builder.num_messages == 0:
             builder.message_start_time = t_min
         builder.message_start_time = min(builder.message_start_time, t_min)
         builder.message_end_time = max(builder.message_end_time, t_max)
-        builder.num_messages += len(log_times)
+        builder.num_messages += n
         if stats.message_count == 0:
             stats.message_start_time = t_min
         stats.message_start_time = min(stats.message_start_time, t_min)
         stats.message_end_time = max(stats.message_end_time, t_max)
-        stats.channel_message_counts[channel_id] += len(log_times)
-        stats.message_count += len(log_times)
+        stats.channel_message_counts[channel_id] += n
+        stats.message_count += n
         self._Writer__maybe_finalize_chunk()
-
-
-def _template(fields: list[tuple[str, str]]) -> str:
-    # 10 significant digits: finer than any sensor and 2.5x faster to format
-    # than repr; the metrics are integrated in the kernels at full precision.
-    return "{" + ",".join(f'"{name}":%.10g' for name, _ in fields) + "}"
 
 
 class _TableChannel:
@@ -164,20 +142,19 @@ class _TableChannel:
         self.id = writer.register_channel(topic, "json", schema_id)
         self.fields = [name for name, _ in fields]
         self.columns = columns
-        self.template = _template(fields)
+        self.keys, self.key_offsets = jsonfast.key_table(self.fields)
+        self.record_bound = jsonfast.max_record_bytes(self.fields)
         self.schema = schema
 
     def write(self, writer: BatchWriter, rows: np.ndarray, seq0: int) -> int:
-        block = rows[:, self.columns]
-        times = np.rint(rows[:, kernels.L_T] * NS).astype(np.int64).tolist()
-        if np.all(np.isfinite(block)):
-            payloads = [(self.template % tuple(r)).encode() for r in block.tolist()]
-        else:  # JSON has no NaN or inf: write null for non-finite values
-            payloads = [json.dumps({k: (v if math.isfinite(v) else None)
-                                    for k, v in zip(self.fields, r)}).encode()
-                        for r in block.tolist()]
-        writer.add_messages(self.id, times, payloads, seq0)
-        return len(payloads)
+        block = np.ascontiguousarray(rows[:, self.columns])
+        times = np.rint(rows[:, kernels.L_T] * NS).astype(np.int64)
+        buf = np.empty(len(block) * self.record_bound, dtype=np.uint8)
+        offsets = np.empty(len(block), dtype=np.int64)
+        size = jsonfast.encode_records(block, self.keys, self.key_offsets, times, self.id, seq0,
+                                       buf, offsets)
+        writer.add_records(self.id, buf[:size].tobytes(), times, offsets)
+        return len(block)
 
 
 class RunRecorder:
