@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Iterable, Optional
 
 import numpy as np
+from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
@@ -95,6 +96,18 @@ def git_commit() -> str:
         return "unknown"
 
 
+class PackedMessageIndex(MessageIndex):
+    """A MessageIndex that writes its (log time, offset) pairs in one packed
+    block instead of two small writes per message (same bytes on disk)."""
+
+    def write(self, stream) -> None:
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(self.records) * 16)
+        stream.write(np.asarray(self.records, dtype="<u8").reshape(-1).tobytes())
+        stream.finish_record()
+
+
 class BatchWriter(Writer):
     """mcap's Writer plus :meth:`add_records`, which appends a whole block of
     pre-encoded messages of one channel to the open chunk at once (an order of
@@ -116,7 +129,8 @@ class BatchWriter(Writer):
         records.write(blob)
         index = builder.message_indices.get(channel_id)
         if index is None:
-            index = builder.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            index = builder.message_indices[channel_id] = PackedMessageIndex(channel_id=channel_id,
+                                                                             records=[])
         index.records.extend(zip(log_times.tolist(), (offsets + base).tolist()))
         t_min, t_max = int(log_times.min()), int(log_times.max())
         if builder.num_messages == 0:
