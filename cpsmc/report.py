@@ -407,18 +407,23 @@ def report(sweep_dir: str | Path) -> dict:
     return {"jobs": len(jobs), "table": table_name, "claims": claims, "figures": [str(p) for p in figures]}
 
 
+def _scenario_config(jobs: list[dict], name: str) -> Optional[dict]:
+    """The scenario config of the first job that ran scenario ``name``."""
+    for job in jobs:
+        path = Path(job["job_dir"]) / ".hydra" / "config.yaml"
+        if job.get("scenario") == name and path.exists():
+            return _read_yaml(path)["scenario"]
+    return None
+
+
 def _settings_note(jobs: list[dict]) -> str:
     job_dir = Path(jobs[0]["job_dir"])
     cfg_path = job_dir / ".hydra" / "config.yaml"
     if not cfg_path.exists():
         return ""
     cfg = _read_yaml(cfg_path)
-    unc = next((_read_yaml(Path(j["job_dir"]) / ".hydra" / "config.yaml")["scenario"]
-                for j in jobs if j.get("scenario") == "uncertainty"
-                and (Path(j["job_dir"]) / ".hydra" / "config.yaml").exists()), None)
-    dist = next((_read_yaml(Path(j["job_dir"]) / ".hydra" / "config.yaml")["scenario"]
-                 for j in jobs if j.get("scenario") == "disturbance"
-                 and (Path(j["job_dir"]) / ".hydra" / "config.yaml").exists()), None)
+    unc = _scenario_config(jobs, "uncertainty")
+    dist = _scenario_config(jobs, "disturbance")
     parts = [f"Settings: model {cfg['plant'].get('model')}, RK4 step {cfg['plant'].get('dt')} s, "
              f"control period {cfg['controller'].get('Ts')} s, {cfg.get('duration')} s runs."]
     if unc:
