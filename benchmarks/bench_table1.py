@@ -1,8 +1,9 @@
 """Benchmark: ``python experiments/run.py -m experiment=table1`` end to end (issue 3).
 
 Prints the wall time of the whole sweep (9 runs, logs, tables, figures) as a user
-runs it, then a breakdown measured in this process on the same 9 configs:
-simulation alone, simulation + MCAP logging, and the report; Hydra start-up and
+runs it, then a breakdown measured in this process on the same 9 configs
+(best of 3): simulation alone, simulation + MCAP logging (with and without
+the background writer thread), and the report; Hydra start-up and
 per-job overhead are the rest. The logging/simulation ratio is printed per run.
 
     python benchmarks/bench_table1.py
@@ -10,6 +11,7 @@ per-job overhead are the rest. The logging/simulation ratio is printed per run.
 
 from __future__ import annotations
 
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -24,6 +26,20 @@ from cpsmc.report import report
 ROOT = Path(__file__).resolve().parent.parent
 
 
+REPEATS = 3
+
+
+def _timed_run(overrides: list[str], log_path: Path | None = None, background: bool = True) -> float:
+    """Wall time (s) of one run's simulation, with MCAP logging if log_path is given."""
+    exp = build(compose(overrides))
+    rec = RunRecorder(log_path, "bench: true\n", overrides, 0, background=background) if log_path else None
+    t = time.perf_counter()
+    result = exp.run(sink=rec.write_rows if rec else None)
+    if rec:
+        rec.close(result.metrics)
+    return time.perf_counter() - t
+
+
 def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         sweep = Path(tmp) / "sweep"
@@ -36,24 +52,22 @@ def main() -> None:
         print(f"table1 sweep end to end: {total:.2f} s wall (target <= 15 s)")
 
         sim_total = log_total = 0.0
+        ratios = []
         for ctrl in ("fosmc", "sta", "asta"):
             for scen in ("nominal", "uncertainty", "disturbance"):
                 overrides = ["experiment=table1", f"controller={ctrl}", f"scenario={scen}"]
-                exp = build(compose(overrides))
-                t = time.perf_counter()
-                exp.run()
-                sim = time.perf_counter() - t
-                exp = build(compose(overrides))
-                rec = RunRecorder(Path(tmp) / "bench.mcap", "bench: true\n", overrides, 0)
-                t = time.perf_counter()
-                result = exp.run(sink=rec.write_rows)
-                rec.close(result.metrics)
-                both = time.perf_counter() - t
+                sim = min(_timed_run(overrides) for _ in range(REPEATS))
+                both = min(_timed_run(overrides, Path(tmp) / "bench.mcap") for _ in range(REPEATS))
+                sync = min(_timed_run(overrides, Path(tmp) / "bench.mcap", background=False)
+                           for _ in range(REPEATS))
                 sim_total += sim
                 log_total += both - sim
+                ratios.append((both - sim) / sim)
                 print(f"  {ctrl:5s} {scen:11s}: simulation {sim * 1e3:6.1f} ms, logging "
-                      f"{(both - sim) * 1e3:6.1f} ms ({(both - sim) / sim:.1f}x simulation), "
-                      f"{len(result.log)} rows x 2 topics")
+                      f"{(both - sim) * 1e3:6.1f} ms ({(both - sim) / sim:.2f}x simulation; "
+                      f"{(sync - sim) / sim:.2f}x without the writer thread)")
+        print(f"logging / simulation: median {statistics.median(ratios):.2f}x, worst {max(ratios):.2f}x "
+              f"(target <= 1x: logging at most doubles a run's simulation time), best of {REPEATS}")
         t = time.perf_counter()
         report(sweep)
         rep = time.perf_counter() - t

@@ -4,7 +4,11 @@ Every channel carries JSON messages described by a JSON Schema; the log time
 of a message is the *simulated* time of what it records (ns). Chunks are
 zstd-compressed and the file is flushed after every segment of the run (at
 most ``log.segment_s`` = 1 s of simulated time), so a crash loses at most the
-last segment.
+segments not yet flushed. Encoding, compression and writing run on a
+background thread (``background=True``, the default) while the compiled
+simulation, which releases the GIL, computes the next segment; at most
+``QUEUE_SEGMENTS`` segments wait for it, so a slow disk slows the run rather
+than growing memory or the data a crash would lose.
 
 =====================  ==================================================
 topic                  fields (units)
@@ -25,7 +29,9 @@ version and git commit, the seed. Attachment: ``config.yaml``.
 from __future__ import annotations
 
 import json
+import queue
 import subprocess
+import threading
 import time
 from pathlib import Path
 from typing import Iterable, Optional
@@ -38,6 +44,7 @@ from mcap.writer import CompressionType, Writer
 from cpsmc import __version__, jsonfast, kernels
 
 NS = 1_000_000_000
+QUEUE_SEGMENTS = 2
 
 
 def _number(description: str) -> dict:
@@ -177,7 +184,7 @@ class RunRecorder:
 
     def __init__(self, path: str | Path, config_yaml: str, overrides: Iterable[str], seed: int,
                  events: Optional[list[tuple[float, str, str]]] = None,
-                 extra_metadata: Optional[dict] = None):
+                 extra_metadata: Optional[dict] = None, background: bool = True):
         self.path = Path(path)
         self._stream = open(self.path, "wb")
         self.writer = BatchWriter(self._stream, compression=CompressionType.ZSTD, chunk_size=4 * 1024 * 1024)
@@ -209,6 +216,31 @@ class RunRecorder:
         self._last_t = 0.0
         self._closed = False
         self.writer.flush()
+        self._error: Optional[BaseException] = None
+        self._failed = False  # after a failure the worker drops what is still queued
+        self._queue: Optional[queue.Queue] = None
+        if background:
+            self._queue = queue.Queue(maxsize=QUEUE_SEGMENTS)
+            self._worker = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
+            self._worker.start()
+
+    def _drain(self) -> None:
+        """Background thread: write queued segments until the ``None`` sentinel."""
+        while True:
+            rows = self._queue.get()
+            if rows is None:
+                return
+            if not self._failed:
+                try:
+                    self._write_segment(rows)
+                except BaseException as exc:  # re-raised once in the caller's thread
+                    self._failed = True
+                    self._error = exc
+
+    def _raise_worker_error(self) -> None:
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise RuntimeError(f"log: writing {self.path} failed: {error}") from error
 
     def event(self, t: float, kind: str, detail: str) -> None:
         t_ns = int(round(t * NS))
@@ -217,9 +249,18 @@ class RunRecorder:
         self._seq += 1
 
     def write_rows(self, rows: np.ndarray) -> None:
-        """Write a segment of log rows (``kernels.L_*``) and flush to disk."""
+        """Write a segment of log rows (``kernels.L_*``) and flush it to disk
+        (on the background thread if there is one; ``rows`` must not be
+        modified afterwards)."""
         if len(rows) == 0:
             return
+        if self._queue is None:
+            self._write_segment(rows)
+            return
+        self._raise_worker_error()
+        self._queue.put(rows)
+
+    def _write_segment(self, rows: np.ndarray) -> None:
         t_last = float(rows[-1, kernels.L_T])
         while self._pending and self._pending[0][0] <= t_last:
             self.event(*self._pending.pop(0))
@@ -235,6 +276,10 @@ class RunRecorder:
             return
         self._closed = True
         try:
+            if self._queue is not None:
+                self._queue.put(None)
+                self._worker.join()
+                self._raise_worker_error()
             if metrics is not None:
                 t = float(metrics.get("duration_s") or self._last_t)
                 self.event(t, "end", f"status {metrics.get('status')}")
