@@ -19,9 +19,11 @@ from omegaconf import DictConfig, OmegaConf
 
 from cpsmc.controllers import make_controller
 from cpsmc.controllers.base import Controller
+from cpsmc.drivetrain import DCMotor
 from cpsmc.model import CONVENTIONS, CartPoleModel, CartPoleParams
 from cpsmc.plants.base import Plant
 from cpsmc.plants.ode import AnalyticPlant
+from cpsmc.plants.rigid import RigidBodyCart, RigidCartParams
 from cpsmc.scenarios import Scenario, make_scenario
 from cpsmc.simulate import RunResult, RunSettings, run_closed_loop
 from cpsmc.surface import SlidingSurface, design_surface, map_surface, sliding_surface
@@ -91,14 +93,28 @@ def to_dict(cfg) -> dict:
     return dict(cfg)
 
 
+def build_params(plant_cfg: dict) -> CartPoleParams:
+    """The plant's nominal physical parameters (m, M, l, g, frictions)."""
+    with section("plant"):
+        return CartPoleParams(m=plant_cfg["m"], M=plant_cfg["M"], l=plant_cfg["l"],
+                              g=plant_cfg["g"], b_cart=plant_cfg["b_cart"],
+                              b_pivot=plant_cfg["b_pivot"])
+
+
 def build_design_model(plant_cfg: dict) -> CartPoleModel:
-    """The controller's design model: a copy of the plant's nominal parameters."""
+    """The controller's design model: a copy of the plant's nominal parameters.
+
+    On the rigid-body cart with rolling wheels (ground_friction > 0) the
+    cart's apparent mass includes the wheels' rotational inertia, M + 2 I_w/r²,
+    as a designer who knows the wheels would write it down."""
     _require("plant.model", plant_cfg["model"] in CONVENTIONS, f"one of {list(CONVENTIONS)}",
              plant_cfg["model"])
-    with section("plant"):
-        params = CartPoleParams(m=plant_cfg["m"], M=plant_cfg["M"], l=plant_cfg["l"],
-                                g=plant_cfg["g"], b_cart=plant_cfg["b_cart"],
-                                b_pivot=plant_cfg["b_pivot"])
+    params = build_params(plant_cfg)
+    if plant_cfg["backend"] == "pymunk" and plant_cfg["ground_friction"] > 0:
+        _positive("plant.wheel_radius", plant_cfg["wheel_radius"])
+        _positive("plant.wheel_inertia", plant_cfg["wheel_inertia"])
+        apparent = params.M + 2 * plant_cfg["wheel_inertia"] / plant_cfg["wheel_radius"] ** 2
+        params = dataclasses.replace(params, M=apparent)
     return CartPoleModel(params, plant_cfg["model"])
 
 
@@ -192,11 +208,36 @@ def build_x0(cfg: dict) -> np.ndarray:
     return np.asarray(x0, dtype=float)
 
 
+RIGID_CART_KEYS = tuple(f.name for f in dataclasses.fields(RigidCartParams))
+
+
 def build_plant(cfg: dict, design: CartPoleModel, scenario: Scenario, x0: np.ndarray) -> Plant:
-    backend = cfg["plant"]["backend"]
+    pcfg = cfg["plant"]
+    backend = pcfg["backend"]
     if backend == "ode":
-        return AnalyticPlant(design, cfg["plant"]["dt"], x0=x0, scenario=scenario)
+        return AnalyticPlant(design, pcfg["dt"], x0=x0, scenario=scenario)
+    if backend == "pymunk":
+        _require("plant.model", pcfg["model"] == "upright",
+                 "upright (the rigid-body pendulum stands up; the printed model hangs)", pcfg["model"])
+        with section("plant"):
+            motor = DCMotor(**pcfg["motor"])
+            cart = RigidCartParams(**{k: pcfg[k] for k in RIGID_CART_KEYS})
+            return RigidBodyCart(build_params(pcfg), cart, pcfg["dt"], drivetrain=pcfg["drivetrain"],
+                                 motor=motor, x0=x0, scenario=scenario)
     raise ConfigError(f"plant.backend: unknown backend {backend!r}")
+
+
+def _unknown_keys(prefix: str, node: dict, schema) -> None:
+    """Refuse keys of ``node`` that the dataclass ``schema`` does not declare,
+    descending into nested dataclass fields."""
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    for key, value in node.items():
+        field = fields.get(key)
+        if field is None:
+            raise ConfigError(f"{prefix}.{key}: unknown key")
+        nested = field.default_factory if field.default_factory is not dataclasses.MISSING else None
+        if isinstance(value, dict) and dataclasses.is_dataclass(nested):
+            _unknown_keys(f"{prefix}.{key}", value, nested)
 
 
 def check_keys(cfg: dict) -> None:
@@ -204,7 +245,7 @@ def check_keys(cfg: dict) -> None:
     from cpsmc import config as schemas
 
     groups = {
-        "plant": {"ode": schemas.PlantConfig},
+        "plant": {"ode": schemas.PlantConfig, "pymunk": schemas.PymunkPlantConfig},
         "controller": {"fosmc": schemas.FOSMCConfig, "sta": schemas.STAConfig,
                        "asta": schemas.ASTAConfig, "lqr": schemas.LQRConfig},
         "scenario": {"nominal": schemas.NominalScenarioConfig,
@@ -223,15 +264,9 @@ def check_keys(cfg: dict) -> None:
         if schema is None:
             raise ConfigError(f"{group}.{selector}: must be one of {sorted(options)}, "
                               f"got {node.get(selector)!r}")
-        known = {f.name for f in dataclasses.fields(schema)}
-        for key in node:
-            if key not in known:
-                raise ConfigError(f"{group}.{key}: unknown key")
+        _unknown_keys(group, node, schema)
     for sub, schema in (("metrics", schemas.MetricsConfig), ("log", schemas.LogConfig)):
-        known = {f.name for f in dataclasses.fields(schema)}
-        for key in cfg[sub]:
-            if key not in known:
-                raise ConfigError(f"{sub}.{key}: unknown key")
+        _unknown_keys(sub, cfg[sub], schema)
 
 
 def build(cfg) -> Experiment:

@@ -14,11 +14,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import typing
 from pathlib import Path
 from typing import Any, List, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
+
+from cpsmc.drivetrain import DCMotor
+from cpsmc.plants.rigid import RigidCartParams
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 
@@ -38,6 +42,38 @@ class PlantConfig:
     b_cart: float = 0.0
     b_pivot: float = 0.0
     dt: float = 1e-4
+
+
+def _schema_from(physics_cls, name: str, doc: str, bases=(), extra=()):
+    """A Hydra schema whose fields and defaults are those of a frozen physics
+    dataclass (one source of truth for the defaults), plus ``extra`` fields."""
+    hints = typing.get_type_hints(physics_cls)
+    fields = [(f.name, hints[f.name], dataclasses.field(default=f.default))
+              for f in dataclasses.fields(physics_cls)]
+    cls = dataclasses.make_dataclass(name, [*fields, *extra], bases=bases)
+    cls.__doc__ = doc
+    cls.__module__ = __name__
+    return cls
+
+
+MotorConfig = _schema_from(
+    DCMotor, "MotorConfig",
+    """One geared DC motor per axle (cpsmc.drivetrain.DCMotor): R (Ω), K_t (N·m/A),
+    K_e (V·s/rad), gear (motor turns per wheel turn), V_max (V), b_m (N·m·s/rad)
+    and tau_c (N·m): viscous and Coulomb friction at the shaft.""")
+
+PymunkPlantConfig = _schema_from(
+    RigidCartParams, "PymunkPlantConfig",
+    """Rigid-body cart (cpsmc.plants.rigid); the model is upright. Beyond the
+    analytic keys, the fields of RigidCartParams (J, rod_length, wheels,
+    ground_friction, solver iterations, lift_tolerance), drivetrain (motors |
+    ideal: the force acts on the chassis directly) and motor.""",
+    bases=(PlantConfig,),
+    extra=[("backend", str, dataclasses.field(default="pymunk")),
+           ("model", str, dataclasses.field(default="upright")),
+           ("dt", float, dataclasses.field(default=1e-3)),
+           ("drivetrain", str, dataclasses.field(default="motors")),
+           ("motor", MotorConfig, dataclasses.field(default_factory=MotorConfig))])
 
 
 # --- controllers ---------------------------------------------------------------
@@ -187,6 +223,7 @@ def register() -> None:
     cs = ConfigStore.instance()
     cs.store(name="config_schema", node=Config)
     cs.store(group="plant", name="ode_schema", node=PlantConfig)
+    cs.store(group="plant", name="pymunk_schema", node=PymunkPlantConfig)
     for name, node in (("fosmc", FOSMCConfig), ("sta", STAConfig), ("asta", ASTAConfig),
                        ("lqr", LQRConfig)):
         cs.store(group="controller", name=f"{name}_schema", node=node)

@@ -50,6 +50,7 @@ N_ACC = 13
 
 # --- run status codes ----------------------------------------------------------
 ST_RUNNING, ST_FELL, ST_DIVERGED, ST_OFF_TRACK = 0, 1, 2, 3
+ST_HIT_GROUND, ST_WHEEL_LIFTED = 4, 5  # rigid-body plant only
 
 # --- log row layout --------------------------------------------------------------
 L_T, L_THETA, L_DTHETA, L_Y, L_DY = 0, 1, 2, 3, 4

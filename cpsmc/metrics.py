@@ -12,8 +12,10 @@ energy_normalized      ∫(u/u_ref)² dt, u_ref = M_design·g (the force that   
 settling_time_s        first t after which |θ| < settle band (0.005 rad)      s
 chattering             total variation of u per second, Σ|Δu| / T            N/s
 u_peak                 max |u|                                               N
-status                 ok | fell (|θ| > limit) | diverged (non-finite) |
-                       aborted (track limit, or stopped from outside)
+status                 ok | fell (|θ| > limit, or the pendulum hit the ground) |
+                       diverged (non-finite) | aborted (track limit, a wheel
+                       left the ground, or stopped from outside; the reason
+                       is in ``abort_reason``)
 fell_at_s              time of the fall or divergence, else null             s
 =====================  ====================================================  ========
 
@@ -29,11 +31,18 @@ import numpy as np
 
 from cpsmc import kernels
 
+END_REASONS = {
+    kernels.ST_OFF_TRACK: "track limit",
+    kernels.ST_HIT_GROUND: "pendulum hit the ground",
+    kernels.ST_WHEEL_LIFTED: "a wheel left the ground",
+}
 STATUS_NAMES = {
     kernels.ST_RUNNING: "ok",
     kernels.ST_FELL: "fell",
     kernels.ST_DIVERGED: "diverged",
     kernels.ST_OFF_TRACK: "aborted",
+    kernels.ST_HIT_GROUND: "fell",
+    kernels.ST_WHEEL_LIFTED: "aborted",
 }
 
 
@@ -57,7 +66,7 @@ class MetricsAccumulator:
         a = self.acc
         t_end = float(a[kernels.A_K]) * self.dt
         status = STATUS_NAMES[status_code] if reason is None else "aborted"
-        ended_early = status_code in (kernels.ST_FELL, kernels.ST_DIVERGED)
+        ended_early = status_code in (kernels.ST_FELL, kernels.ST_DIVERGED, kernels.ST_HIT_GROUND)
         finite = status_code != kernels.ST_DIVERGED
         settled = status == "ok" and a[kernels.A_K_UNSETTLED] < a[kernels.A_K]
 
@@ -82,6 +91,6 @@ class MetricsAccumulator:
             "u_peak": value(kernels.A_U_PEAK),
             "fell_at_s": t_end if ended_early else None,
         }
-        if reason is not None or status_code == kernels.ST_OFF_TRACK:
-            out["abort_reason"] = reason or "track limit"
+        if reason is not None or status_code in END_REASONS:
+            out["abort_reason"] = reason or END_REASONS[status_code]
         return out

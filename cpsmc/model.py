@@ -46,6 +46,7 @@ from typing import Literal
 import numpy as np
 
 from cpsmc import kernels
+from cpsmc.checks import require_non_negative, require_positive
 
 Convention = Literal["paper", "upright"]
 CONVENTIONS: tuple[str, ...] = ("paper", "upright")
@@ -73,14 +74,8 @@ class CartPoleParams:
     b_pivot: float = 0.0
 
     def __post_init__(self) -> None:
-        for key in ("m", "M", "l", "g"):
-            value = getattr(self, key)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{key}: must be a finite number > 0, got {value!r}")
-        for key in ("b_cart", "b_pivot"):
-            value = getattr(self, key)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{key}: must be a finite number >= 0, got {value!r}")
+        require_positive(self, ("m", "M", "l", "g"))
+        require_non_negative(self, ("b_cart", "b_pivot"))
 
     def scaled(self, m_factor: float = 1.0, M_factor: float = 1.0) -> "CartPoleParams":
         """A copy with the masses multiplied by the given factors."""

@@ -18,6 +18,9 @@ topic                  fields (units)
 /controller/control    t, u (N), u_eq (m/s²), u_sw (m/s²), sigma (m/s),
                        alpha, beta (gains), u_avg (mean u since the
                        previous message, N: no aliasing of chattering)
+/drivetrain/motors     (plant=pymunk) t, V_front, V_rear (V), i_front,
+                       i_rear (A), saturated (axles clamped), slip_front,
+                       slip_rear (wheel rim minus ground speed, m/s)
 /scenario/events       t, kind, detail: scenario events and the run's end
 /run/metrics           the metrics of ``metrics.json``, once, at the end
 =====================  ==================================================
@@ -184,7 +187,8 @@ class RunRecorder:
 
     def __init__(self, path: str | Path, config_yaml: str, overrides: Iterable[str], seed: int,
                  events: Optional[list[tuple[float, str, str]]] = None,
-                 extra_metadata: Optional[dict] = None, background: bool = True):
+                 extra_metadata: Optional[dict] = None, background: bool = True,
+                 plant_channel: Optional[tuple[str, str, tuple]] = None):
         self.path = Path(path)
         self._stream = open(self.path, "wb")
         self.writer = BatchWriter(self._stream, compression=CompressionType.ZSTD, chunk_size=4 * 1024 * 1024)
@@ -205,6 +209,13 @@ class RunRecorder:
                                    STATE_FIELDS, STATE_COLUMNS)
         self.control = _TableChannel(self.writer, "/controller/control", "cpsmc.Control",
                                      CONTROL_FIELDS, CONTROL_COLUMNS)
+        self.tables = [self.state, self.control]
+        if plant_channel is not None and plant_channel[2]:
+            # The plant's own log columns (Plant.log_fields) follow the L_* ones.
+            topic, title, fields = plant_channel
+            columns = [kernels.L_T] + [kernels.N_LOG + i for i in range(len(fields))]
+            self.tables.append(_TableChannel(self.writer, topic, title,
+                                             [("t", "simulated time, s"), *fields], columns))
         ev_schema = self.writer.register_schema("cpsmc.Event", "jsonschema",
                                                 json.dumps(EVENT_SCHEMA).encode())
         self.events_id = self.writer.register_channel("/scenario/events", "json", ev_schema)
@@ -264,9 +275,8 @@ class RunRecorder:
         t_last = float(rows[-1, kernels.L_T])
         while self._pending and self._pending[0][0] <= t_last:
             self.event(*self._pending.pop(0))
-        n = self.state.write(self.writer, rows, self._seq)
-        self.control.write(self.writer, rows, self._seq + n)
-        self._seq += 2 * n
+        for table in self.tables:
+            self._seq += table.write(self.writer, rows, self._seq)
         self._last_t = t_last
         self.writer.flush()
 

@@ -26,6 +26,8 @@ from typing import Any, Optional
 import numpy as np
 from hydra.experimental.callback import Callback
 
+from cpsmc.surface import format_poles
+
 log = logging.getLogger(__name__)
 
 CONTROLLER_ORDER = ["fosmc", "sta", "asta", "lqr"]
@@ -133,6 +135,8 @@ def table_rows(jobs: list[dict], table_name: Optional[str]) -> list[dict]:
         row["chattering"] = job.get("chattering")
         row["fell_at_s"] = job.get("fell_at_s")
         row["error"] = job.get("error")
+        row["c"] = job.get("c")
+        row["sliding_poles"] = job.get("sliding_poles")
         row["job_dir"] = Path(job["job_dir"]).name
         rows.append(row)
     return rows
@@ -144,6 +148,14 @@ def _fmt(value, spec=".4g") -> str:
     if isinstance(value, float):
         return format(value, spec)
     return str(value)
+
+
+SURFACE_NOTES = {
+    "preset": "On the paper model this is the paper's c; on an upright model it is the paper's c "
+              "carried over with the same sliding poles (PAPER-NOTES §3)",
+    "as_printed": "The paper's c unchanged: not Hurwitz on an upright pendulum, run anyway to show "
+                  "what happens",
+}
 
 
 def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
@@ -184,6 +196,18 @@ def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
                      f"{table['energy_multiplier']:g}, taken as N²·s, so that ratio is indicative only. ")
     if normalization:
         lines.append(f"'energy norm.' is ∫(u/u_ref)² dt (s) with {normalization.split('with ', 1)[-1]}.")
+    surfaces = {}
+    for r in rows:
+        if r.get("c") is not None:
+            surfaces.setdefault(r["surface"], (r["c"], r.get("sliding_poles") or []))
+    if surfaces:
+        lines.append("")
+        lines.append("Sliding surfaces (c1, c2, c3; sliding poles on the design model):")
+        for name, (c, poles) in surfaces.items():
+            what = SURFACE_NOTES.get(name, "")
+            pretty = format_poles([complex(str(p).replace(" ", "")) for p in poles])
+            lines.append(f"- `{name}`: c = ({', '.join(f'{v:.4g}' for v in c)}); poles "
+                         f"{pretty}{'. ' + what if what else ''}")
     lines.append("")
     (sweep_dir / "table.md").write_text("\n".join(lines))
 
@@ -287,6 +311,11 @@ def claims_table1(rows: list[dict]) -> list[dict]:
                        "kind": "pct", "claimed": pct, "fn": scenario_change("ise", ctrl, "uncertainty")})
     checks.append({"claim": "Disturbance raises FOSMC's energy by 20 % over nominal", "kind": "pct",
                    "claimed": 20.0, "fn": scenario_change("energy", "fosmc", "disturbance")})
+    return _evaluate(checks, data)
+
+
+def _evaluate(checks: list[dict], data: dict) -> list[dict]:
+    """Each check's value on the paper's table and on ours."""
     results = []
     for chk in checks:
         entry = {"claim": chk["claim"], "kind": chk["kind"], "claimed": chk.get("claimed")}
@@ -294,6 +323,49 @@ def claims_table1(rows: list[dict]) -> list[dict]:
             entry[source] = chk["fn"](data[source])
         results.append(entry)
     return results
+
+
+def _change_vs(metric: str, ctrl: str, base: str, scenario: str = "nominal"):
+    """% change of ``metric`` of ``ctrl`` against ``base`` in one scenario."""
+    def value(d):
+        if (ctrl, scenario) in d and (base, scenario) in d:
+            return _pct(d[(ctrl, scenario)][metric], d[(base, scenario)][metric])
+        return None
+    return value
+
+
+def claims_table2(rows: list[dict]) -> list[dict]:
+    """The quantitative statements of section 3.2 and the conclusion, checked
+    against the paper's own Table 2 and against our rigid-body runs."""
+    data = {"paper": _index(rows, "paper"), "ours": _index(rows, "ours")}
+    ctrls = ("fosmc", "sta", "asta")
+
+    def converge_3s(d):
+        if not all((c, "nominal") in d for c in ctrls) or "settling_time_s" not in d[("fosmc", "nominal")]:
+            return None
+        return all(d[(c, "nominal")]["settling_time_s"] is not None
+                   and d[(c, "nominal")]["settling_time_s"] < 3.0 for c in ctrls)
+
+    def fosmc_chatters_most(d):
+        if not all((c, "nominal") in d for c in ctrls) or "chattering" not in d[("fosmc", "nominal")]:
+            return None
+        return all(d[(c, "nominal")]["chattering"] < d[("fosmc", "nominal")]["chattering"]
+                   for c in ("sta", "asta"))
+
+    checks: list[dict] = [
+        {"claim": "The system converges in 3 s with all three controllers (|θ| < 0.005 rad)",
+         "kind": "bool", "fn": converge_3s},
+        {"claim": "FOSMC chatters more than STA and ASTA (total variation of u)", "kind": "bool",
+         "fn": fosmc_chatters_most},
+    ]
+    for ctrl, ise, iae, energy in (("sta", -23.0, -21.7, -16.2), ("asta", -15.4, -16.2, -13.1)):
+        for metric, claimed in (("ise", ise), ("iae", iae), ("energy", energy)):
+            checks.append({"claim": f"{ctrl.upper()}'s {metric.upper() if metric != 'energy' else 'energy'} "
+                                    f"is {-claimed} % smaller than FOSMC's",
+                           "kind": "pct", "claimed": claimed, "fn": _change_vs(metric, ctrl, "fosmc")})
+    checks.append({"claim": "STA is 3.7 % more energy-efficient than ASTA (conclusion)", "kind": "pct",
+                   "claimed": -3.7, "fn": _change_vs("energy", "sta", "asta")})
+    return _evaluate(checks, data)
 
 
 def _verdict(entry: dict, source: str) -> str:
@@ -307,11 +379,14 @@ def _verdict(entry: dict, source: str) -> str:
     return f"{value:+.1f} % ({'matches' if close else 'differs'})"
 
 
-def write_claims(sweep_dir: Path, claims: list[dict], settings_note: str) -> None:
-    lines = ["# The paper's claims (section 3.1) against its own Table 1 and against our runs\n",
+def write_claims(sweep_dir: Path, claims: list[dict], settings_note: str,
+                 table_name: str = "table1") -> None:
+    section_no, table_no = ("3.1", "1") if table_name == "table1" else ("3.2", "2")
+    lines = [f"# The paper's claims (section {section_no}) against its own Table {table_no} "
+             f"and against our runs\n",
              settings_note, "",
              "A percentage 'matches' when it is within 25 % (or 1 percentage point) of the claim.\n",
-             "| claim | in the paper's Table 1 | in our runs |", "|---|---|---|"]
+             f"| claim | in the paper's Table {table_no} | in our runs |", "|---|---|---|"]
     for c in claims:
         lines.append(f"| {c['claim']} | {_verdict(c, 'paper')} | {_verdict(c, 'ours')} |")
     lines.append("")
@@ -320,10 +395,12 @@ def write_claims(sweep_dir: Path, claims: list[dict], settings_note: str) -> Non
 
 # --- figures --------------------------------------------------------------------------
 def load_trajectory(job_dir: Path) -> Optional[dict]:
-    """State and control series of a job, read back from its ``run.mcap``."""
+    """State and control series of a job, read back from its ``run.mcap``
+    (``job_dir`` may also be the .mcap file itself)."""
     from mcap.reader import make_reader
 
-    path = Path(job_dir) / "run.mcap"
+    path = Path(job_dir)
+    path = path / "run.mcap" if path.is_dir() else path
     if not path.exists():
         return None
     series: dict[str, list] = {}
@@ -345,7 +422,11 @@ PANELS = [("state.theta", "θ (rad)"), ("state.dtheta", "θ̇ (rad/s)"), ("state
           ("control.alpha", "α")]
 
 
-def write_figures(sweep_dir: Path, jobs: list[dict]) -> list[Path]:
+FIG10_PANELS = [("state.theta", "θ (rad)"), ("control.u_avg", "mean u / u_ref")]
+
+
+def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
+                  counterpart: str = "Figs. 3-9") -> list[Path]:
     """One PNG per scenario (and surface), all controllers overlaid."""
     import matplotlib
 
@@ -357,26 +438,28 @@ def write_figures(sweep_dir: Path, jobs: list[dict]) -> list[Path]:
         groups.setdefault((job.get("scenario"), job.get("surface", "preset")), []).append(job)
     written = []
     for (scenario, surface), members in groups.items():
-        fig, axes = plt.subplots(len(PANELS), 1, figsize=(8, 13), sharex=True)
+        fig, axes = plt.subplots(len(panels), 1, figsize=(8, 1.0 + 1.7 * len(panels)), sharex=True,
+                                 squeeze=False)
+        axes = axes[:, 0]
         for job in members:
             traj = load_trajectory(Path(job["job_dir"]))
             if traj is None:
                 continue
             u_ref = job.get("u_ref_N") or 1.0
             label = f"{job.get('controller')} ({job['status']})"
-            for ax, (key, _) in zip(axes, PANELS):
+            for ax, (key, _) in zip(axes, panels):
                 time_key = key.split(".")[0] + ".t"
                 if key in traj and time_key in traj:
                     y = traj[key] / u_ref if key == "control.u_avg" else traj[key]
                     ax.plot(traj[time_key], y, lw=0.8, label=label)
-        for ax, (_, ylabel) in zip(axes, PANELS):
+        for ax, (_, ylabel) in zip(axes, panels):
             ax.set_ylabel(ylabel)
             ax.grid(True, alpha=0.3)
         axes[0].legend(loc="upper right", fontsize=8)
         axes[-1].set_xlabel("t (s)")
         suffix = "" if surface == "preset" else f"_{surface}"
         fig.suptitle(f"Scenario {scenario}{' (' + surface + ' surface)' if suffix else ''}: "
-                     f"counterparts of the paper's Figs. 3-9")
+                     f"counterpart of the paper's {counterpart}")
         fig.tight_layout()
         path = Path(sweep_dir) / f"fig_{scenario}{suffix}.png"
         fig.savefig(path, dpi=90)
@@ -400,10 +483,11 @@ def report(sweep_dir: str | Path) -> dict:
                          None)
     write_tables(sweep_dir, rows, table_name, normalization)
     claims = []
-    if table_name == "table1":
-        claims = claims_table1(rows)
-        write_claims(sweep_dir, claims, _settings_note(jobs))
-    figures = write_figures(sweep_dir, jobs)
+    if table_name in CLAIMS:
+        claims = CLAIMS[table_name](rows)
+        write_claims(sweep_dir, claims, _settings_note(jobs), table_name)
+    figures = write_figures(sweep_dir, jobs, FIG10_PANELS if table_name == "table2" else PANELS,
+                            "Fig. 10" if table_name == "table2" else "Figs. 3-9")
     return {"jobs": len(jobs), "table": table_name, "claims": claims, "figures": [str(p) for p in figures]}
 
 
@@ -424,7 +508,9 @@ def _settings_note(jobs: list[dict]) -> str:
     cfg = _read_yaml(cfg_path)
     unc = _scenario_config(jobs, "uncertainty")
     dist = _scenario_config(jobs, "disturbance")
-    parts = [f"Settings: model {cfg['plant'].get('model')}, RK4 step {cfg['plant'].get('dt')} s, "
+    integrator = "pymunk" if cfg["plant"].get("backend") == "pymunk" else "RK4"
+    parts = [f"Settings: {cfg['plant'].get('backend')} plant, model {cfg['plant'].get('model')}, "
+             f"{integrator} step {cfg['plant'].get('dt')} s, "
              f"control period {cfg['controller'].get('Ts')} s, {cfg.get('duration')} s runs."]
     if unc:
         parts.append(f"Uncertainty (not specified by the paper): {unc['masses']} mass(es) "
@@ -433,6 +519,9 @@ def _settings_note(jobs: list[dict]) -> str:
         parts.append(f"Disturbance (not specified by the paper): {dist['amplitude_N']} N on the cart "
                      f"for {dist['duration_s']} s from {dist['start_s']} s.")
     return " ".join(parts)
+
+
+CLAIMS = {"table1": claims_table1, "table2": claims_table2}
 
 
 class SweepReportCallback(Callback):

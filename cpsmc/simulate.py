@@ -127,7 +127,8 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
     metrics = MetricsAccumulator(settings.dt, settings.settle_band, settings.theta_limit, settings.y_limit)
     k_end = plant.k + settings.n_steps
     seg = settings.segment_steps
-    buffer = np.empty((seg // settings.log_every + 1, kernels.N_LOG))
+    n_extra = len(plant.log_fields)
+    buffer = np.empty((seg // settings.log_every + 1, kernels.N_LOG + n_extra))
     logs = []
     status = kernels.ST_RUNNING
     reason = None
@@ -145,9 +146,10 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
             logs.append(chunk)
             if sink is not None:
                 sink(chunk)
-    final = np.empty((1, kernels.N_LOG))
+    final = np.empty((1, kernels.N_LOG + n_extra))
     kernels.write_log_row(final[0], plant.t, plant.state, controller.diag,
                           plant.disturbance_at(plant.k), metrics.acc)
+    plant.write_log_extra(final[0, kernels.N_LOG:])
     logs.append(final)
     if sink is not None:
         sink(final)
@@ -176,9 +178,11 @@ def _loop_segment(plant: Plant, controller: Controller, settings: RunSettings,
         x = plant.state
         u = controller.update(x)
         u = kernels.saturate_and_record(u, controller.u_limit, controller.diag, acc)
+        plant.actuate(u)
         if plant.k % settings.log_every == 0 and rows < buffer.shape[0]:
             kernels.write_log_row(buffer[rows], plant.t, x, controller.diag,
                                   plant.disturbance_at(plant.k), acc)
+            plant.write_log_extra(buffer[rows, kernels.N_LOG:])
             rows += 1
         _, status = plant.advance(u, min(settings.n_sub, seg_end - plant.k), metrics)
         if status != kernels.ST_RUNNING:

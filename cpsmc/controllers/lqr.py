@@ -33,7 +33,11 @@ def lqr_gain(model: CartPoleModel, Ts: float, Q=(100.0, 1.0, 10.0, 1.0), R: floa
     phi = scipy.linalg.expm(aug * Ts)
     Ad, Bd = phi[:4, :4], phi[:4, 4:5]
     Rm = np.array([[R]])
-    P = scipy.linalg.solve_discrete_are(Ad, Bd, Q, Rm)
+    try:
+        P = scipy.linalg.solve_discrete_are(Ad, Bd, Q, Rm)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ValueError(f"Q: no stabilising LQR gain for these weights with R = {R:g} "
+                         f"({str(exc).rstrip('.')})") from None
     K = np.linalg.solve(Rm + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
     return K.ravel()
 

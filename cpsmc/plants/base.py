@@ -18,6 +18,19 @@ class Plant(abc.ABC):
 
     dt: float
     k: int  # integration steps taken since reset
+    #: Plant-specific log columns after the ``kernels.L_*`` ones, written by
+    #: :meth:`write_log_extra` and recorded on ``log_topic``: (name, description).
+    log_topic: str | None = None
+    log_title: str | None = None
+    log_fields: tuple[tuple[str, str], ...] = ()
+
+    def actuate(self, u: float) -> None:
+        """Latch the command ``u`` (N) at the start of a control period, before
+        it is logged (a drivetrain turns it into motor commands here). Nothing
+        by default; :meth:`advance` latches it too if this was not called."""
+
+    def write_log_extra(self, row: np.ndarray) -> None:
+        """Fill the ``log_fields`` columns of one log row (nothing by default)."""
 
     @property
     def t(self) -> float:
