@@ -246,8 +246,7 @@ def check_keys(cfg: dict) -> None:
 
     groups = {
         "plant": {"ode": schemas.PlantConfig, "pymunk": schemas.PymunkPlantConfig},
-        "controller": {"fosmc": schemas.FOSMCConfig, "sta": schemas.STAConfig,
-                       "asta": schemas.ASTAConfig, "lqr": schemas.LQRConfig},
+        "controller": schemas.CONTROLLER_SCHEMAS,
         "scenario": {"nominal": schemas.NominalScenarioConfig,
                      "uncertainty": schemas.UncertaintyScenarioConfig,
                      "disturbance": schemas.DisturbanceScenarioConfig},
@@ -265,8 +264,10 @@ def check_keys(cfg: dict) -> None:
             raise ConfigError(f"{group}.{selector}: must be one of {sorted(options)}, "
                               f"got {node.get(selector)!r}")
         _unknown_keys(group, node, schema)
-    for sub, schema in (("metrics", schemas.MetricsConfig), ("log", schemas.LogConfig)):
-        _unknown_keys(sub, cfg[sub], schema)
+    for sub, schema in (("metrics", schemas.MetricsConfig), ("log", schemas.LogConfig),
+                        ("montecarlo", schemas.MonteCarloConfig)):
+        if cfg.get(sub) is not None:
+            _unknown_keys(sub, cfg[sub], schema)
 
 
 def build(cfg) -> Experiment:
@@ -283,5 +284,9 @@ def build(cfg) -> Experiment:
     x0 = build_x0(cfg)
     plant = build_plant(cfg, design, scenario, x0)
     rng = np.random.default_rng(cfg["seed"])
+    if cfg.get("montecarlo") is not None:
+        from cpsmc.montecarlo import check  # lazy: montecarlo builds on this module
+
+        check(cfg, design, settings.Ts)
     return Experiment(cfg, design, plant, controller, scenario, settings,
                       u_ref=design.params.M * design.params.g, rng=rng)

@@ -204,6 +204,38 @@ class LogConfig:
 
 
 @dataclasses.dataclass
+class DistConfig:
+    """A distribution: uniform (a..b), normal (mean a, std b) or fixed (a)."""
+
+    dist: str = "fixed"
+    a: float = 0.0
+    b: float = 0.0
+
+
+def _dist(dist: str, a: float, b: float = 0.0):
+    return dataclasses.field(default_factory=lambda: DistConfig(dist, a, b))
+
+
+@dataclasses.dataclass
+class MonteCarloConfig:
+    """Monte Carlo robustness (cpsmc.montecarlo): n draws, every controller in
+    ``controllers`` on the same draws. m_factor, M_factor, l_factor scale the
+    true plant's masses and length; theta0 (rad) is the initial angle;
+    disturbance_N a force pulse on the cart of disturbance_duration_s (s)
+    from disturbance_start_s (s)."""
+
+    n: int = 1000
+    controllers: List[str] = dataclasses.field(default_factory=lambda: ["fosmc", "sta", "asta"])
+    m_factor: DistConfig = _dist("uniform", 0.5, 1.5)
+    M_factor: DistConfig = _dist("uniform", 0.5, 1.5)
+    l_factor: DistConfig = _dist("uniform", 0.8, 1.2)
+    theta0: DistConfig = _dist("uniform", -0.3, 0.3)
+    disturbance_N: DistConfig = _dist("normal", 0.0, 5.0)
+    disturbance_start_s: float = 3.0
+    disturbance_duration_s: float = 0.01
+
+
+@dataclasses.dataclass
 class Config:
     plant: Any = MISSING
     controller: Any = MISSING
@@ -216,6 +248,28 @@ class Config:
     experiment_name: Optional[str] = None
     metrics: MetricsConfig = dataclasses.field(default_factory=MetricsConfig)
     log: LogConfig = dataclasses.field(default_factory=LogConfig)
+    montecarlo: Optional[MonteCarloConfig] = None
+
+
+CONTROLLER_SCHEMAS = {"fosmc": FOSMCConfig, "sta": STAConfig, "asta": ASTAConfig, "lqr": LQRConfig}
+#: Keys every controller shares that a run sets for all of them (not gains).
+SHARED_CONTROLLER_KEYS = ("Ts", "c", "poles", "surface", "allow_unstable_surface", "u_limit")
+
+
+def controller_config(name: str, backend: str, shared: dict) -> dict:
+    """Controller ``name`` as ``controller=name`` composes it on plant ``backend``
+    (schema + ``conf/gains/<name>_<backend>.yaml``), with the ``shared`` keys
+    of the current run. Works inside a running Hydra app, unlike compose."""
+    from omegaconf import OmegaConf
+
+    if name not in CONTROLLER_SCHEMAS:
+        raise ValueError(f"must be one of {sorted(CONTROLLER_SCHEMAS)}, got {name!r}")
+    node = OmegaConf.structured(CONTROLLER_SCHEMAS[name])
+    gains = CONF_DIR / "gains" / f"{name}_{backend}.yaml"
+    if gains.exists():
+        node = OmegaConf.merge(node, OmegaConf.load(gains))
+    node = OmegaConf.merge(node, {k: shared[k] for k in SHARED_CONTROLLER_KEYS if k in shared})
+    return OmegaConf.to_container(node, resolve=True)
 
 
 def register() -> None:
@@ -224,8 +278,7 @@ def register() -> None:
     cs.store(name="config_schema", node=Config)
     cs.store(group="plant", name="ode_schema", node=PlantConfig)
     cs.store(group="plant", name="pymunk_schema", node=PymunkPlantConfig)
-    for name, node in (("fosmc", FOSMCConfig), ("sta", STAConfig), ("asta", ASTAConfig),
-                       ("lqr", LQRConfig)):
+    for name, node in CONTROLLER_SCHEMAS.items():
         cs.store(group="controller", name=f"{name}_schema", node=node)
     for name, node in (("nominal", NominalScenarioConfig), ("uncertainty", UncertaintyScenarioConfig),
                        ("disturbance", DisturbanceScenarioConfig)):

@@ -86,6 +86,27 @@ def summary_line(metrics: dict, out_dir: Path) -> str:
             f"settled {fmt('settling_time_s', '.3f')} s  -> {out_dir}")
 
 
+def _run_montecarlo_job(cfg: DictConfig, out_dir: Path, multirun: bool) -> float:
+    """experiment=montecarlo: batched lanes instead of one logged run."""
+    from cpsmc.build import to_dict
+    from cpsmc.montecarlo import run_montecarlo
+
+    t_wall = time.perf_counter()
+    try:
+        summary = run_montecarlo(to_dict(cfg), out_dir, progress=True)
+    except ConfigError as exc:
+        print(f"error: {one_line(exc)}", file=sys.stderr)
+        if not multirun:
+            sys.exit(2)
+        return math.inf
+    rows = summary["montecarlo"]
+    print(f"montecarlo: {rows[0]['n']} draws x {len(rows)} controllers in "
+          f"{time.perf_counter() - t_wall:.1f} s; stayed up: "
+          + ", ".join(f"{r['controller']} {100 * r['stayed_up']:.1f} %" for r in rows)
+          + f"  -> {out_dir / 'summary.md'}", flush=True)
+    return -min(r["stayed_up"] for r in rows)
+
+
 def run_job(cfg: DictConfig) -> float:
     """Run one experiment in Hydra's output directory; returns ISE for sweepers
     (inf when the run did not finish upright)."""
@@ -106,6 +127,9 @@ def run_job(cfg: DictConfig) -> float:
                                                    "overrides": overrides})
         print(f"error: {message}", file=sys.stderr)
         return math.inf
+
+    if cfg.get("montecarlo") is not None:
+        return _run_montecarlo_job(cfg, out_dir, multirun)
 
     config_yaml = OmegaConf.to_yaml(cfg, resolve=True)
     t_wall = time.perf_counter()

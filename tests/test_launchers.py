@@ -1,0 +1,28 @@
+"""The same sweep through every launcher gives the same table."""
+
+import pytest
+
+from tests.test_cli import run_cli
+
+SWEEP = ["-m", "controller=sta,asta", "scenario=nominal,disturbance", "duration=4"]
+
+
+@pytest.fixture(scope="module")
+def basic_table(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("basic")
+    proc = run_cli(*SWEEP, f"hydra.sweep.dir={tmp / 'sweep'}", cwd=tmp)
+    assert proc.returncode == 0, proc.stderr
+    return (tmp / "sweep" / "table.csv").read_text()
+
+
+@pytest.mark.parametrize("launcher,extra", [
+    ("local_parallel", ["hydra.launcher.n_jobs=2"]),
+    ("submitit_local", ["hydra.launcher.timeout_min=5"]),
+])
+def test_sweep_table_is_the_same_whatever_the_launcher(tmp_path, basic_table, launcher, extra):
+    proc = run_cli(*SWEEP, f"hydra/launcher={launcher}", *extra, f"hydra.sweep.dir={tmp_path / 'sweep'}",
+                   cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    table = (tmp_path / "sweep" / "table.csv").read_text()
+    assert table.count("\n") == 5  # header + 4 jobs
+    assert table == basic_table
