@@ -26,6 +26,7 @@ from typing import Any, Optional
 import numpy as np
 from hydra.experimental.callback import Callback
 
+from cpsmc.mcapread import read_json_topics
 from cpsmc.surface import format_poles
 
 log = logging.getLogger(__name__)
@@ -397,24 +398,34 @@ def write_claims(sweep_dir: Path, claims: list[dict], settings_note: str,
 def load_trajectory(job_dir: Path) -> Optional[dict]:
     """State and control series of a job, read back from its ``run.mcap``
     (``job_dir`` may also be the .mcap file itself)."""
-    from mcap.reader import make_reader
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
 
     path = Path(job_dir)
     path = path / "run.mcap" if path.is_dir() else path
     if not path.exists():
         return None
-    series: dict[str, list] = {}
-    try:
-        with open(path, "rb") as f:
-            for _, channel, message in make_reader(f).iter_messages(
-                    topics=["/cartpole/state", "/controller/control"]):
-                prefix = "state" if channel.topic == "/cartpole/state" else "control"
-                for key, value in json.loads(message.data).items():
-                    series.setdefault(f"{prefix}.{key}", []).append(
-                        math.nan if value is None else value)
-    except Exception as exc:  # a truncated log still gives what it holds
-        log.warning("%s: read stopped early (%s)", path, exc)
-    return {k: np.asarray(v, dtype=float) for k, v in series.items()} if series else None
+    topics = {"/cartpole/state": "state", "/controller/control": "control"}
+    decoded = read_json_topics(path, list(topics))
+    if decoded is None:  # no summary (a crashed run): mcap's reader takes what the file holds
+        decoded = {topic: [] for topic in topics}
+        try:
+            with open(path, "rb") as f:
+                # Record by record: a reader that seeks needs the summary a crash never wrote.
+                channels: dict[int, str] = {}
+                for record in StreamReader(f, skip_magic=False).records:
+                    if isinstance(record, Channel):
+                        channels[record.id] = record.topic
+                    elif isinstance(record, Message) and channels.get(record.channel_id) in topics:
+                        decoded[channels[record.channel_id]].append(json.loads(record.data))
+        except Exception as exc:
+            log.warning("%s: read stopped early (%s)", path, exc)
+    series: dict[str, np.ndarray] = {}
+    for topic, records in decoded.items():
+        for key in (records[0] if records else ()):
+            series[f"{topics[topic]}.{key}"] = np.array(
+                [math.nan if (v := r.get(key)) is None else v for r in records], dtype=float)
+    return series or None
 
 
 PANELS = [("state.theta", "θ (rad)"), ("state.dtheta", "θ̇ (rad/s)"), ("state.y", "y (m)"),

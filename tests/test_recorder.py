@@ -42,3 +42,28 @@ def test_a_failure_on_the_writer_thread_reaches_the_caller(tmp_path):
             rec.write_rows(rows)
         rec.close()
     rec.close()  # closing twice is harmless
+
+
+def test_fast_read_back_equals_mcaps_reader_and_falls_back_on_a_truncated_file(tmp_path):
+    import json
+
+    from cpsmc.mcapread import read_json_topics
+    from cpsmc.report import load_trajectory
+
+    _record(tmp_path / "run.mcap", True)
+    topics = ["/cartpole/state", "/controller/control", "/scenario/events"]
+    fast = read_json_topics(tmp_path / "run.mcap", topics)
+    slow = {t: [] for t in topics}
+    for topic, _, _, data in _messages(tmp_path / "run.mcap"):
+        if topic in slow:
+            slow[topic].append(json.loads(data))
+    assert fast == slow and len(fast["/cartpole/state"]) > 2000
+    full = load_trajectory(tmp_path / "run.mcap")
+    cut = tmp_path / "cut.mcap"
+    data = (tmp_path / "run.mcap").read_bytes()
+    cut.write_bytes(data[: len(data) // 2])  # as a SIGKILL would leave it: no summary
+    assert read_json_topics(cut, topics) is None
+    partial = load_trajectory(cut)
+    n = len(partial["state.t"])
+    assert 0 < n < len(full["state.t"])
+    assert np.array_equal(partial["state.theta"], full["state.theta"][:n])
