@@ -8,8 +8,11 @@ defaults:
   - hal: sim
   # The paper's gains and surface for this controller on this plant
   # (ode: section 3.1, Table 1; pymunk: section 3.2, Table 2).
-  - gains@controller: ${controller}_${plant}
+  # Optional: a tuned controller (controller=<name>_tuned) carries its own gains.
+  - optional gains@controller: ${controller}_${plant}
   - experiment: null
+  # experiment=tune: the search space of the chosen controller.
+  - optional tune_space@hydra.sweeper.params: ${controller}_${experiment}
   - _self_
 
 duration: 10.0   # run length, s

@@ -265,6 +265,7 @@ def check_keys(cfg: dict) -> None:
                               f"got {node.get(selector)!r}")
         _unknown_keys(group, node, schema)
     for sub, schema in (("metrics", schemas.MetricsConfig), ("log", schemas.LogConfig),
+                        ("objective", schemas.ObjectiveConfig),
                         ("montecarlo", schemas.MonteCarloConfig)):
         if cfg.get(sub) is not None:
             _unknown_keys(sub, cfg[sub], schema)

@@ -14,6 +14,7 @@ import sys
 from typing import Callable, Iterable
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.core.override_parser.types import IntervalSweep
 from hydra.errors import MissingConfigException, OverrideParseException
 from omegaconf.errors import OmegaConfBaseException
 
@@ -82,6 +83,15 @@ def split_argv(argv: Iterable[str]) -> tuple[list[str], bool, bool]:
     return overrides, multirun, info
 
 
+def _sweep_values(ov) -> list[str]:
+    """The values to validate of one sweep: each choice or range value, or an
+    interval's two ends (what an optimiser such as Optuna may reach)."""
+    value = ov.value()
+    if isinstance(value, IntervalSweep):
+        return [str(value.start), str(value.end)]
+    return list(ov.sweep_string_iterator())
+
+
 def _candidates(overrides: list[str], sweep_params: dict) -> list[list[str]]:
     """Override lists to validate: each value of each sweep, the rest at their first value."""
     parser = OverridesParser.create()
@@ -89,7 +99,7 @@ def _candidates(overrides: list[str], sweep_params: dict) -> list[list[str]]:
     axes: list[tuple[str, list[str]]] = []
     for text, ov in zip(overrides, parsed):
         if ov.is_sweep_override():
-            axes.append((ov.get_key_element(), list(ov.sweep_string_iterator())))
+            axes.append((ov.get_key_element(), _sweep_values(ov)))
         else:
             axes.append((None, [text]))  # type: ignore[arg-type]
     given = {key for key, _ in axes if key}
@@ -97,7 +107,7 @@ def _candidates(overrides: list[str], sweep_params: dict) -> list[list[str]]:
         if key in given:
             continue
         ov = parser.parse_override(f"{key}={spec}")
-        values = list(ov.sweep_string_iterator()) if ov.is_sweep_override() else [str(spec)]
+        values = _sweep_values(ov) if ov.is_sweep_override() else [str(spec)]
         axes.append((key, values))
 
     def combo(pick: dict[int, str]) -> list[str]:
@@ -121,7 +131,10 @@ def preflight(overrides: list[str], multirun: bool) -> None:
     from cpsmc.config import CONF_DIR, register
 
     register()
-    user = [o for o in overrides if not o.lstrip("+~").startswith("hydra")]
+    # hydra.* overrides do not change the task config, except the search path
+    # (a tuned controller lives in its sweep directory).
+    user = [o for o in overrides
+            if not o.lstrip("+~").startswith("hydra") or o.startswith("hydra.searchpath=")]
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         if multirun:
             parsed = OverridesParser.create().parse_overrides(user)

@@ -236,6 +236,16 @@ class MonteCarloConfig:
 
 
 @dataclasses.dataclass
+class ObjectiveConfig:
+    """What a run returns to a sweeper (experiments/run.py's return value):
+    ISE + energy_weight · energy_normalized when it stays up; otherwise
+    fall_penalty · (2 − t_fall / duration), so an earlier fall scores worse."""
+
+    energy_weight: float = 0.0
+    fall_penalty: float = 1000.0
+
+
+@dataclasses.dataclass
 class Config:
     plant: Any = MISSING
     controller: Any = MISSING
@@ -249,6 +259,7 @@ class Config:
     metrics: MetricsConfig = dataclasses.field(default_factory=MetricsConfig)
     log: LogConfig = dataclasses.field(default_factory=LogConfig)
     montecarlo: Optional[MonteCarloConfig] = None
+    objective: ObjectiveConfig = dataclasses.field(default_factory=ObjectiveConfig)
 
 
 CONTROLLER_SCHEMAS = {"fosmc": FOSMCConfig, "sta": STAConfig, "asta": ASTAConfig, "lqr": LQRConfig}

@@ -546,6 +546,44 @@ class SweepReportCallback(Callback):
         except Exception as exc:  # the sweep's results stay on disk either way
             print(f"report: could not be written ({exc}); rerun: python -m cpsmc.report {sweep_dir}",
                   file=sys.stderr)
+        if config.get("experiment_name") == "tune":
+            try:
+                path = write_tuned_controller(sweep_dir)
+                load = path.read_text().splitlines()[3].lstrip("# ")
+                print(f"tune: best gains -> {path}\n  load them with: {load}", flush=True)
+            except Exception as exc:
+                print(f"tune: could not write the best gains ({exc})", file=sys.stderr)
+
+
+def write_tuned_controller(sweep_dir: Path) -> Path:
+    """``<sweep>/controller/<name>_tuned.yaml`` from the Optuna sweeper's
+    ``optimization_results.yaml``: the sweep's controller config with the best
+    parameters, loadable as ``controller=<name>_tuned`` with the sweep dir on
+    Hydra's search path."""
+    import yaml
+
+    sweep_dir = Path(sweep_dir)
+    results = _read_yaml(sweep_dir / "optimization_results.yaml")
+    job_cfg = next(p / ".hydra" / "config.yaml" for p in sorted(sweep_dir.iterdir())
+                   if (p / ".hydra" / "config.yaml").exists())
+    job = _read_yaml(job_cfg)
+    controller = dict(job["controller"])
+    plant = f"plant={job['plant']['backend']} plant.model={job['plant']['model']} plant.dt={job['plant']['dt']}"
+    for key, value in results["best_params"].items():
+        if not key.startswith("controller."):
+            raise ValueError(f"only controller.* parameters can be written as gains, got {key}")
+        controller[key.split(".", 1)[1]] = value
+    name = controller["name"]
+    out = sweep_dir / "controller" / f"{name}_tuned.yaml"
+    out.parent.mkdir(exist_ok=True)
+    header = (f"# Tuned by experiment=tune in {sweep_dir.resolve()}: best objective "
+              f"{results['best_value']:.6g} (ISE + objective.energy_weight * energy_normalized).\n"
+              f"# Tuned on {plant}. Load with:\n"
+              f"#   python experiments/run.py hydra.searchpath=[file://{sweep_dir.resolve()}] "
+              f"controller={name}_tuned {plant}\n")
+    body = yaml.safe_dump({"defaults": [f"{name}_schema", "_self_"], **controller}, sort_keys=False)
+    out.write_text(header + body)
+    return out
 
 
 def main(argv: Optional[list[str]] = None) -> int:

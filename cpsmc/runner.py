@@ -152,6 +152,16 @@ def run_job(cfg: DictConfig) -> float:
     metrics["seed"] = cfg.seed
     write_json_atomic(out_dir / METRICS_FILE, metrics)
     print(summary_line(metrics, out_dir), flush=True)
-    ise = metrics.get("ise")
-    return float(ise) if (ise is not None and metrics["status"] == "ok") else math.inf
+    return objective_value(metrics, cfg.objective.energy_weight, cfg.objective.fall_penalty)
+
+
+def objective_value(metrics: dict, energy_weight: float, fall_penalty: float) -> float:
+    """What a sweeper minimises (``objective.*``): ISE + w · normalised energy
+    for a run that stayed up, else fall_penalty · (2 − t_end / duration)."""
+    ise, energy = metrics.get("ise"), metrics.get("energy_normalized")
+    if metrics["status"] == "ok" and ise is not None and energy is not None:
+        return float(ise) + energy_weight * float(energy)
+    t_end = metrics.get("fell_at_s") or metrics.get("duration_s") or 0.0
+    duration = max(float(metrics.get("duration_s") or 0.0), float(t_end), 1e-9)
+    return fall_penalty * (2.0 - float(t_end) / duration) if metrics.get("fell_at_s") else 2.0 * fall_penalty
 
