@@ -1,7 +1,8 @@
 """Benchmark: a 16-run sweep on the joblib launcher (hydra/launcher=local_parallel,
 every core) against Hydra's basic launcher, measured in the same run (issue 6;
 target >= 1.7x on 2 cores).
-The runs are rigid-body Table 2-style runs of 60 s each (about 1.5 s of work per job). It
+The runs are rigid-body Table 2-style runs of 10 s and of 150 s each (about 0.3 s and
+3.5 s of work per job). It
 also measures the machine's own ceiling: two CPU-bound processes at once against
 one after the other.
 
@@ -18,16 +19,19 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-def sweep(launcher_args: list[str], tmp: Path) -> float:
+def sweep(launcher_args: list[str], tmp: Path, duration: float) -> float:
     cmd = [sys.executable, str(ROOT / "experiments" / "run.py"), "-m", "plant=pymunk",
            "controller=fosmc,sta,asta,lqr", "scenario=nominal,uncertainty,disturbance,nominal",
-           "duration=60",
+           f"duration={duration}",
            *launcher_args, f"hydra.sweep.dir={tmp}"]
     t = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True, timeout=900)
     return time.perf_counter() - t
 
 
+# Short jobs show the fixed costs (Hydra start-up, loky workers importing
+# numba and pymunk, the serial report); long ones what the launcher gives.
+DURATIONS = (10.0, 150.0)
 BURN = "s = 0\nfor i in range(20_000_000):\n    s += i\n"
 
 
@@ -46,15 +50,16 @@ def parallel_ceiling() -> float:
 
 
 def main() -> None:
-    with tempfile.TemporaryDirectory() as tmp:
-        sweep([], Path(tmp) / "warm")
-        basic = sweep([], Path(tmp) / "basic")
-        joblib = sweep(["hydra/launcher=local_parallel"], Path(tmp) / "joblib")
     ceiling = parallel_ceiling()
-    print(f"16-run sweep: basic launcher {basic:.1f} s, joblib on {os.cpu_count()} cores {joblib:.1f} s "
-          f"-> {basic / joblib:.2f}x (target >= 1.7x)")
     print(f"this machine's ceiling: two CPU-bound processes run {ceiling:.2f}x faster than one after "
-          f"the other (2.00x on two free cores); the launcher reaches {basic / joblib / ceiling:.0%} of it")
+          f"the other (2.00x on two free cores)")
+    with tempfile.TemporaryDirectory() as tmp:
+        sweep([], Path(tmp) / "warm", 1.0)
+        for duration in DURATIONS:
+            basic = sweep([], Path(tmp) / f"basic{duration}", duration)
+            joblib = sweep(["hydra/launcher=local_parallel"], Path(tmp) / f"joblib{duration}", duration)
+            print(f"16-run sweep of {duration:g} s rigid-body runs: basic launcher {basic:.1f} s, joblib on "
+                  f"{os.cpu_count()} cores {joblib:.1f} s -> {basic / joblib:.2f}x (target >= 1.7x)")
 
 
 if __name__ == "__main__":
