@@ -24,8 +24,7 @@ OVERRIDES = ["experiment=table2", "controller=asta"]
 
 def timed(log_path: Path | None = None) -> tuple[float, float]:
     exp = build(compose(OVERRIDES))
-    rec = RunRecorder(log_path, "bench: true\n", OVERRIDES, 0,
-                      plant_channel=(exp.plant.log_topic, exp.plant.log_title, exp.plant.log_fields)) \
+    rec = RunRecorder(log_path, "bench: true\n", OVERRIDES, 0, extra_channels=exp.log_channels()) \
         if log_path else None
     t = time.perf_counter()
     result = exp.run(sink=rec.write_rows if rec else None)

@@ -20,12 +20,14 @@ from omegaconf import DictConfig, OmegaConf
 from cpsmc.controllers import make_controller
 from cpsmc.controllers.base import Controller
 from cpsmc.drivetrain import DCMotor
+from cpsmc.hal.sensors import SensorSpec
+from cpsmc.hal.sim import SensorObserver
 from cpsmc.model import CONVENTIONS, CartPoleModel, CartPoleParams
 from cpsmc.plants.base import Plant
 from cpsmc.plants.ode import AnalyticPlant
 from cpsmc.plants.rigid import RigidBodyCart, RigidCartParams
 from cpsmc.scenarios import Scenario, make_scenario
-from cpsmc.simulate import RunResult, RunSettings, run_closed_loop
+from cpsmc.simulate import RunResult, RunSettings, log_channels, run_closed_loop
 from cpsmc.surface import SlidingSurface, design_surface, map_surface, sliding_surface
 
 
@@ -67,12 +69,18 @@ class Experiment:
     settings: RunSettings
     u_ref: float
     rng: np.random.Generator
+    observer: Optional[Any] = None  # cpsmc.hal.sim.SensorObserver with realistic sensors
 
     def run(self, sink=None, stop: Optional[Callable[[], bool]] = None) -> RunResult:
         result = run_closed_loop(self.plant, self.controller, self.settings, self.u_ref,
-                                 sink=sink, engine=self.cfg["engine"], stop=stop)
+                                 sink=sink, engine=self.cfg["engine"], stop=stop,
+                                 observer=self.observer)
         result.metrics = {**self.labels(), **result.metrics}
         return result
+
+    def log_channels(self) -> list:
+        """The extra MCAP channels of this run (plant and sensors)."""
+        return log_channels([self.plant, self.observer])
 
     def labels(self) -> dict:
         """What identifies the run in tables: controller, scenario, plant, model."""
@@ -240,6 +248,20 @@ def _unknown_keys(prefix: str, node: dict, schema) -> None:
             _unknown_keys(f"{prefix}.{key}", value, nested)
 
 
+def build_sensor_spec(hcfg: dict) -> SensorSpec:
+    with section("hal.sensor"):
+        return SensorSpec(**hcfg["sensor"])
+
+
+def build_observer(cfg: dict, plant: Plant, design: CartPoleModel, settings: RunSettings,
+                   rng: np.random.Generator):
+    """The sensing side of hal=sim: None for ideal sensors (the true state)."""
+    hcfg = cfg["hal"]
+    if hcfg["name"] != "sim" or hcfg["sensors"] == "ideal":
+        return None
+    return SensorObserver(plant, build_sensor_spec(hcfg), rng, design.params.g, settings.Ts)
+
+
 def check_keys(cfg: dict) -> None:
     """Refuse keys that no schema declares (``+plant.typo=1`` gets past Hydra)."""
     from cpsmc import config as schemas
@@ -277,7 +299,8 @@ def build(cfg) -> Experiment:
     check_keys(cfg)
     _require("engine", cfg["engine"] in ("auto", "fused", "loop"), "auto, fused or loop",
              cfg["engine"])
-    _require("hal.sensors", cfg["hal"]["sensors"] == "ideal", "ideal", cfg["hal"]["sensors"])
+    _require("hal.sensors", cfg["hal"]["sensors"] in ("ideal", "realistic"), "ideal or realistic",
+             cfg["hal"]["sensors"])
     settings = build_settings(cfg)
     design = build_design_model(cfg["plant"])
     scenario = build_scenario(cfg["scenario"])
@@ -285,9 +308,10 @@ def build(cfg) -> Experiment:
     x0 = build_x0(cfg)
     plant = build_plant(cfg, design, scenario, x0)
     rng = np.random.default_rng(cfg["seed"])
+    observer = build_observer(cfg, plant, design, settings, rng)
     if cfg.get("montecarlo") is not None:
         from cpsmc.montecarlo import check  # lazy: montecarlo builds on this module
 
         check(cfg, design, settings.Ts)
     return Experiment(cfg, design, plant, controller, scenario, settings,
-                      u_ref=design.params.M * design.params.g, rng=rng)
+                      u_ref=design.params.M * design.params.g, rng=rng, observer=observer)

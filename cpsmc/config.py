@@ -22,6 +22,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from cpsmc.drivetrain import DCMotor
+from cpsmc.hal.sensors import SensorSpec
 from cpsmc.plants.rigid import RigidCartParams
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
@@ -174,12 +175,21 @@ class DisturbanceScenarioConfig:
 
 
 # --- HAL -----------------------------------------------------------------------------
+SensorConfig = _schema_from(
+    SensorSpec, "SensorConfig",
+    """Realistic sensors (cpsmc.hal.sensors.SensorSpec): encoder cpr and wheel
+    radius (m); IMU mount (m from the pivot), gyro and accelerometer noise
+    (std per sample) and bias, sample rate (Hz), latency (s).""")
+
+
 @dataclasses.dataclass
 class SimHalConfig:
-    """Simulated hardware. sensors: ideal (the true state passes through)."""
+    """Simulated hardware. sensors: ideal (the true state passes through) |
+    realistic (the controller sees the estimate from encoder and IMU)."""
 
     name: str = "sim"
     sensors: str = "ideal"
+    sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
 
 
 # --- run-wide settings ------------------------------------------------------------------

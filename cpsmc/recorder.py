@@ -188,7 +188,7 @@ class RunRecorder:
     def __init__(self, path: str | Path, config_yaml: str, overrides: Iterable[str], seed: int,
                  events: Optional[list[tuple[float, str, str]]] = None,
                  extra_metadata: Optional[dict] = None, background: bool = True,
-                 plant_channel: Optional[tuple[str, str, tuple]] = None):
+                 extra_channels: Iterable[tuple[str, str, tuple, int]] = ()):
         self.path = Path(path)
         self._stream = open(self.path, "wb")
         self.writer = BatchWriter(self._stream, compression=CompressionType.ZSTD, chunk_size=4 * 1024 * 1024)
@@ -210,10 +210,9 @@ class RunRecorder:
         self.control = _TableChannel(self.writer, "/controller/control", "cpsmc.Control",
                                      CONTROL_FIELDS, CONTROL_COLUMNS)
         self.tables = [self.state, self.control]
-        if plant_channel is not None and plant_channel[2]:
-            # The plant's own log columns (Plant.log_fields) follow the L_* ones.
-            topic, title, fields = plant_channel
-            columns = [kernels.L_T] + [kernels.N_LOG + i for i in range(len(fields))]
+        for topic, title, fields, first in extra_channels:
+            # A plant's or an observer's own columns (simulate.log_channels).
+            columns = [kernels.L_T] + [first + i for i in range(len(fields))]
             self.tables.append(_TableChannel(self.writer, topic, title,
                                              [("t", "simulated time, s"), *fields], columns))
         ev_schema = self.writer.register_schema("cpsmc.Event", "jsonschema",

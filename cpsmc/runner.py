@@ -138,8 +138,7 @@ def run_job(cfg: DictConfig) -> float:
         recorder = RunRecorder(out_dir / LOG_FILE, config_yaml, overrides, cfg.seed,
                                 events=scenario_events(exp),
                                 extra_metadata={"experiment": cfg.get("experiment_name")},
-                                plant_channel=(exp.plant.log_topic, exp.plant.log_title,
-                                               exp.plant.log_fields))
+                                extra_channels=exp.log_channels())
         try:
             result = exp.run(sink=recorder.write_rows, stop=lambda: flag["stop"] is not None)
             metrics = result.metrics

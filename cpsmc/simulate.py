@@ -104,21 +104,36 @@ def _fused_applies(plant: Plant, controller: Controller) -> bool:
     return isinstance(plant, AnalyticPlant) and controller.law >= 0
 
 
+def log_channels(sources) -> list[tuple[str, str, tuple, int]]:
+    """(topic, title, fields, first column) of every source of extra log
+    columns (a plant, an observer), laid out after the ``kernels.L_*`` ones."""
+    out, col = [], kernels.N_LOG
+    for src in sources:
+        if src is not None and src.log_fields:
+            out.append((src.log_topic, src.log_title, src.log_fields, col))
+            col += len(src.log_fields)
+    return out
+
+
 def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
                     u_ref: float, sink: Optional[LogSink] = None, engine: str = "auto",
-                    stop: Optional[Callable[[], bool]] = None) -> RunResult:
+                    stop: Optional[Callable[[], bool]] = None, observer=None) -> RunResult:
     """Run one closed loop from the plant's current state for settings.duration_s.
 
     u_ref: the force that normalises u in ``energy_normalized`` (N).
     sink: called with each segment's log rows. stop: polled between segments;
-    True ends the run with status aborted. Never raises for a fall or a
+    True ends the run with status aborted. observer: the sensing side
+    (:class:`cpsmc.hal.sim.SensorObserver`): the controller then sees its
+    estimate instead of the true state, and the plant is stepped one physics
+    step at a time for the sensors' history. Never raises for a fall or a
     divergence: those end the run with their status.
     """
     if engine not in ("auto", "fused", "loop"):
         raise ValueError(f"engine: must be auto, fused or loop, got {engine!r}")
-    fused = _fused_applies(plant, controller) if engine == "auto" else engine == "fused"
-    if fused and not _fused_applies(plant, controller):
-        raise ValueError("engine: fused needs the analytic plant and a kernel control law")
+    applies = _fused_applies(plant, controller) and observer is None
+    fused = applies if engine == "auto" else engine == "fused"
+    if fused and not applies:
+        raise ValueError("engine: fused needs the analytic plant, a kernel control law and ideal sensors")
     if abs(controller.Ts - settings.Ts) > 1e-12 * settings.Ts:
         raise ValueError(f"Ts: controller has {controller.Ts:g} s, settings {settings.Ts:g} s")
     if abs(plant.dt - settings.dt) > 1e-15:
@@ -127,8 +142,9 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
     metrics = MetricsAccumulator(settings.dt, settings.settle_band, settings.theta_limit, settings.y_limit)
     k_end = plant.k + settings.n_steps
     seg = settings.segment_steps
-    n_extra = len(plant.log_fields)
-    buffer = np.empty((seg // settings.log_every + 1, kernels.N_LOG + n_extra))
+    sources = [src for src in (plant, observer) if src is not None and src.log_fields]
+    width = kernels.N_LOG + sum(len(src.log_fields) for src in sources)
+    buffer = np.empty((seg // settings.log_every + 1, width))
     logs = []
     status = kernels.ST_RUNNING
     reason = None
@@ -140,16 +156,17 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
         if fused:
             rows, status = _fused_segment(plant, controller, settings, metrics, seg_end, buffer)
         else:
-            rows, status = _loop_segment(plant, controller, settings, metrics, seg_end, buffer)
+            rows, status = _loop_segment(plant, controller, settings, metrics, seg_end, buffer,
+                                         sources, observer)
         if rows:
             chunk = buffer[:rows].copy()
             logs.append(chunk)
             if sink is not None:
                 sink(chunk)
-    final = np.empty((1, kernels.N_LOG + n_extra))
+    final = np.empty((1, width))
     kernels.write_log_row(final[0], plant.t, plant.state, controller.diag,
                           plant.disturbance_at(plant.k), metrics.acc)
-    plant.write_log_extra(final[0, kernels.N_LOG:])
+    _write_extras(final[0], sources)
     logs.append(final)
     if sink is not None:
         sink(final)
@@ -169,22 +186,39 @@ def _fused_segment(plant: AnalyticPlant, controller: Controller, settings: RunSe
     return rows, status
 
 
+def _write_extras(row: np.ndarray, sources) -> None:
+    col = kernels.N_LOG
+    for src in sources:
+        n = len(src.log_fields)
+        src.write_log_extra(row[col:col + n])
+        col += n
+
+
 def _loop_segment(plant: Plant, controller: Controller, settings: RunSettings,
-                  metrics: MetricsAccumulator, seg_end: int, buffer: np.ndarray):
+                  metrics: MetricsAccumulator, seg_end: int, buffer: np.ndarray,
+                  sources=(), observer=None):
     rows = 0
     status = kernels.ST_RUNNING
     acc = metrics.acc
     while plant.k < seg_end:
         x = plant.state
-        u = controller.update(x)
+        u = controller.update(x if observer is None else observer.measure())
         u = kernels.saturate_and_record(u, controller.u_limit, controller.diag, acc)
         plant.actuate(u)
         if plant.k % settings.log_every == 0 and rows < buffer.shape[0]:
             kernels.write_log_row(buffer[rows], plant.t, x, controller.diag,
                                   plant.disturbance_at(plant.k), acc)
-            plant.write_log_extra(buffer[rows, kernels.N_LOG:])
+            _write_extras(buffer[rows], sources)
             rows += 1
-        _, status = plant.advance(u, min(settings.n_sub, seg_end - plant.k), metrics)
+        n = min(settings.n_sub, seg_end - plant.k)
+        if observer is None:
+            _, status = plant.advance(u, n, metrics)
+        else:
+            for _ in range(n):
+                _, status = plant.advance(u, 1, metrics)
+                observer.after_step()
+                if status != kernels.ST_RUNNING:
+                    break
         if status != kernels.ST_RUNNING:
             break
     return rows, status

@@ -1,6 +1,7 @@
 # @package _global_
 # The paper's Table 2: the rigid-body cart (pymunk, four driven wheels on two
-# axles, DC motors), section 3.2 gains, control at 100 Hz, 10 s, nominal.
+# axles, DC motors), section 3.2 gains, control at 100 Hz from IMU and
+# encoder feedback through the estimator, 10 s, nominal.
 # The paper's surface c = (0.2526, 16.37, 6.45) is not Hurwitz on an upright
 # pendulum (PAPER-NOTES §3): the `preset` rows carry it over with the same
 # sliding poles; the `as_printed` rows run it unchanged to show the fall.
@@ -8,8 +9,11 @@
 defaults:
   - override /plant: pymunk
   - override /scenario: nominal
+  - override /hal: sim
 experiment_name: table2
 duration: 10.0
+hal:
+  sensors: realistic   # IMU and encoder feedback, as in the paper (hal.sensors=ideal: full state)
 plant:
   dt: 1.0e-3
 controller:

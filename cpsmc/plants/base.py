@@ -24,6 +24,15 @@ class Plant(abc.ABC):
     log_title: str | None = None
     log_fields: tuple[tuple[str, str], ...] = ()
 
+    @abc.abstractmethod
+    def accelerations(self) -> tuple[float, float]:
+        """(θ̈ rad/s², ÿ m/s²) over the last step, for the IMU model."""
+
+    @abc.abstractmethod
+    def wheel_angle(self, radius: float) -> float:
+        """Angle (rad) of the wheel the encoder sits on, positive rolling
+        towards +y; ``radius`` is that of a virtual wheel on a plant without one."""
+
     def actuate(self, u: float) -> None:
         """Latch the command ``u`` (N) at the start of a control period, before
         it is logged (a drivetrain turns it into motor commands here). Nothing

@@ -46,6 +46,7 @@ class AnalyticPlant(Plant):
     def reset(self) -> None:
         self.x = self.x0.copy()
         self.k = 0
+        self._u = 0.0  # the last force command (N), for accelerations()
 
     @property
     def state(self) -> np.ndarray:
@@ -59,7 +60,17 @@ class AnalyticPlant(Plant):
         e = self.events
         return self.P0, self.P1, e.k_change, e.k_pulse0, e.k_pulse1, e.f_pulse
 
+    def accelerations(self) -> tuple[float, float]:
+        P, f = kernels.plant_inputs(self.k, *self.event_args())
+        d = np.empty(4)
+        kernels.cartpole_derivs(self.x, self._u + f, P, d)
+        return float(d[1]), float(d[3])
+
+    def wheel_angle(self, radius: float) -> float:
+        return float(self.x[2]) / radius
+
     def advance(self, u: float, n: int, metrics: MetricsAccumulator) -> tuple[int, int]:
+        self._u = float(u)
         taken, status, _ = kernels.plant_advance(
             self.x, self.k, n, self.dt, *self.event_args(), float(u), metrics.acc,
             metrics.settle_band, metrics.theta_limit, metrics.y_limit)

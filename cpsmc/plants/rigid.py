@@ -173,6 +173,7 @@ class RigidBodyCart(Plant):
         self._V = np.zeros(2)
         self._current = np.zeros(2)
         self._actuated_at = -1
+        self._accel = (0.0, 0.0)
         self._x = self._read_state()
 
     def _read_state(self) -> np.ndarray:
@@ -184,6 +185,21 @@ class RigidBodyCart(Plant):
     @property
     def state(self) -> np.ndarray:
         return self._x.copy()
+
+    def accelerations(self) -> tuple[float, float]:
+        return self._accel
+
+    def wheel_angle(self, radius: float) -> float:
+        """The rear wheel's angle (rad): the encoder sits on the rear axle, so
+        wheel slip shows up as position error, as on a real cart."""
+        return -self.wheels[1].angle
+
+    def set_voltages(self, volts) -> None:
+        """Motor voltages (V) from outside (a motor driver node), held until the
+        next call; bypasses the drivetrain's force inversion."""
+        vmax = self.motor.V_max
+        self._V = np.clip(np.asarray(volts, dtype=float), -vmax, vmax)
+        self._actuated_at = self.k
 
     def wheel_speeds(self) -> np.ndarray:
         """Wheel speeds (rad/s), positive when rolling towards +y."""
@@ -235,9 +251,11 @@ class RigidBodyCart(Plant):
             ch.force = (fx, 0.0)
             ch.torque = torque_chassis
             theta0, y0 = x[0], x[2]
+            dtheta0, dy0 = x[1], x[3]
             space.step(dt)
             self.k = k + 1
             x = self._x = self._read_state()
+            self._accel = ((x[1] - dtheta0) / dt, (x[3] - dy0) / dt)
             kernels.accumulate_step(acc, theta0, y0, x, u, dt, band)
             status = self._status(x, metrics)
             if status != kernels.ST_RUNNING:

@@ -1,0 +1,77 @@
+"""State estimate [θ, θ̇, y, ẏ] from encoder and IMU readings.
+
+Angle and rate: a complementary filter with gyro-bias estimation (the
+"explicit complementary filter" of Mahony et al. in one axis). The gyro is
+integrated; the accelerometer's gravity direction, θ_acc = atan2(−f·t, f·u),
+pulls the angle with gain ``k_p`` and the bias with ``k_i``, only while the
+specific force is within ``gate`` of g (the cart is not accelerating hard).
+Position and velocity: an alpha-beta tracking filter on the encoder position
+(a differentiator with noise rejection). Gains are per second, so the filter
+behaves the same at any control period.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import numpy as np
+
+from cpsmc.hal.sensors import EncoderReading, ImuReading, SensorSpec
+
+
+class StateEstimator:
+    """Call :meth:`update` once per control period of ``Ts`` seconds."""
+
+    def __init__(self, spec: SensorSpec, Ts: float, g: float, k_p: float = 1.0, k_i: float = 0.1,
+                 gate: float = 0.2, alpha: float = 0.7, beta: float = 0.35,
+                 x0: Optional[np.ndarray] = None):
+        self.spec, self.Ts, self.g = spec, Ts, g
+        self.k_p, self.k_i, self.gate = k_p, k_i, gate
+        self.alpha, self.beta = alpha, beta
+        self.theta = 0.0
+        self.bias = 0.0
+        self.y = 0.0
+        self.v = 0.0
+        self._counts0: Optional[int] = None
+        self._started = False
+        self.accel = 0.0       # cart acceleration estimate, m/s²
+        self._rate_prev = 0.0
+        self.x = np.zeros(4) if x0 is None else np.asarray(x0, dtype=float).copy()
+
+    def position(self, enc: EncoderReading) -> float:
+        if self._counts0 is None:
+            self._counts0 = enc.counts
+        return (enc.counts - self._counts0) / self.spec.cpr * 2 * math.pi * self.spec.wheel_radius
+
+    def update(self, enc: EncoderReading, imu: ImuReading) -> np.ndarray:
+        Ts = self.Ts
+        # alpha-beta filter on the encoder position; its velocity's change is
+        # the cart acceleration the accelerometer also feels
+        y_meas = self.position(enc)
+        if not self._started:
+            self.y = y_meas
+        y_pred = self.y + Ts * self.v
+        residual = y_meas - y_pred
+        self.y = y_pred + self.alpha * residual
+        v_new = self.v + self.beta / Ts * residual
+        self.accel = (v_new - self.v) / Ts
+        self.v = v_new
+        rate = imu.gyro - self.bias
+        theta_dd = (rate - self._rate_prev) / Ts if self._started else 0.0
+        self._rate_prev = rate
+        # gravity direction, with the cart's and the mount's own acceleration removed
+        r = self.spec.imu_mount
+        s, c = math.sin(self.theta), math.cos(self.theta)
+        g_t = imu.accel_t - self.accel * c - r * theta_dd
+        g_u = imu.accel_u - self.accel * s + r * rate * rate
+        theta_acc = math.atan2(-g_t, g_u)
+        if not self._started:  # start from the first reading
+            self.theta, self._started = theta_acc, True
+        self.theta += Ts * rate
+        if abs(math.hypot(g_t, g_u) - self.g) < self.gate * self.g:
+            error = theta_acc - self.theta
+            self.theta += self.k_p * Ts * error
+            self.bias -= self.k_i * Ts * error
+        self.x[:] = (self.theta, rate, self.y, self.v)
+        return self.x
