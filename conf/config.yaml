@@ -10,6 +10,8 @@ defaults:
   # (ode: section 3.1, Table 1; pymunk: section 3.2, Table 2).
   # Optional: a tuned controller (controller=<name>_tuned) carries its own gains.
   - optional gains@controller: ${controller}_${plant}
+  # hal=can: upright model, 100 Hz wall-clock loop (conf/hal_defaults/can.yaml).
+  - optional hal_defaults: ${hal}
   - experiment: null
   # experiment=tune: the search space of the chosen controller.
   - optional tune_space@hydra.sweeper.params: ${controller}_${experiment}

@@ -14,6 +14,7 @@ import dataclasses
 import math
 from typing import Any, Callable, Optional
 
+import can
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
@@ -29,6 +30,9 @@ from cpsmc.plants.rigid import RigidBodyCart, RigidCartParams
 from cpsmc.scenarios import Scenario, make_scenario
 from cpsmc.simulate import RunResult, RunSettings, log_channels, run_closed_loop
 from cpsmc.surface import SlidingSurface, design_surface, map_surface, sliding_surface
+
+
+CAN_INTERFACES = frozenset(can.interfaces.VALID_INTERFACES) | {"remote"}
 
 
 class ConfigError(ValueError):
@@ -79,7 +83,10 @@ class Experiment:
         return result
 
     def log_channels(self) -> list:
-        """The extra MCAP channels of this run (plant and sensors)."""
+        """The extra MCAP channels of this run (plant and sensors). A CAN run
+        logs what the controller sees, and the frames, not the plant's columns."""
+        if self.cfg["hal"]["name"] == "can":
+            return []
         return log_channels([self.plant, self.observer])
 
     def labels(self) -> dict:
@@ -248,6 +255,28 @@ def _unknown_keys(prefix: str, node: dict, schema) -> None:
             _unknown_keys(f"{prefix}.{key}", value, nested)
 
 
+def check_can(cfg: dict, settings: RunSettings) -> None:
+    """hal=can runs in wall-clock time: the limits of a real loop."""
+    hcfg = cfg["hal"]
+    _require("controller.Ts", settings.Ts >= 1e-3, ">= 0.001 s for a wall-clock loop", settings.Ts)
+    _require("plant.model", cfg["plant"]["model"] == "upright", "upright (a cart's pendulum stands up)",
+             cfg["plant"]["model"])
+    for key in ("watchdog_s", "track_limit_m", "sensor_timeout_periods", "sync_wait"):
+        _positive(f"hal.{key}", hcfg[key])
+    _require("hal.sync_wait", hcfg["sync_wait"] < 1, "< 1 (a fraction of the period)", hcfg["sync_wait"])
+    interface = hcfg["can"]["interface"]
+    _require("hal.can.interface", isinstance(interface, str) and interface in CAN_INTERFACES,
+             f"one of {sorted(CAN_INTERFACES)}", interface)
+    _require("hal.virtual_cart", not hcfg["virtual_cart"] or interface == "virtual",
+             "false unless hal.can.interface=virtual (a separate cart serves other buses)",
+             hcfg["virtual_cart"])
+    if hcfg["dbc"] is not None:
+        from pathlib import Path
+        _require("hal.dbc", Path(hcfg["dbc"]).is_file(), "an existing .dbc file", hcfg["dbc"])
+    with section("hal.sensor"):
+        SensorSpec(**hcfg["sensor"])
+
+
 def build_sensor_spec(hcfg: dict) -> SensorSpec:
     with section("hal.sensor"):
         return SensorSpec(**hcfg["sensor"])
@@ -272,7 +301,7 @@ def check_keys(cfg: dict) -> None:
         "scenario": {"nominal": schemas.NominalScenarioConfig,
                      "uncertainty": schemas.UncertaintyScenarioConfig,
                      "disturbance": schemas.DisturbanceScenarioConfig},
-        "hal": {"sim": schemas.SimHalConfig},
+        "hal": {"sim": schemas.SimHalConfig, "can": schemas.CanHalConfig},
     }
     top = {f.name for f in dataclasses.fields(schemas.Config)}
     for key in cfg:
@@ -302,6 +331,8 @@ def build(cfg) -> Experiment:
     _require("hal.sensors", cfg["hal"]["sensors"] in ("ideal", "realistic"), "ideal or realistic",
              cfg["hal"]["sensors"])
     settings = build_settings(cfg)
+    if cfg["hal"]["name"] == "can":
+        check_can(cfg, settings)
     design = build_design_model(cfg["plant"])
     scenario = build_scenario(cfg["scenario"])
     controller = build_controller(cfg["controller"], design, settings.Ts)

@@ -192,6 +192,38 @@ class SimHalConfig:
     sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
 
 
+@dataclasses.dataclass
+class CanBusConfig:
+    """python-can bus: interface (virtual | remote | socketcan | serial | ...),
+    channel, bitrate (bit/s, for interfaces that take one)."""
+
+    interface: str = "virtual"
+    channel: str = "cpsmc"
+    bitrate: int = 500000
+
+
+@dataclasses.dataclass
+class CanHalConfig:
+    """The HAL over CAN (hil/cart.dbc). virtual_cart: start a virtual cart in
+    this process on the same bus (the default on the virtual interface);
+    sensors: the virtual cart's sensors (ideal | realistic); watchdog_s: the
+    cart's motor watchdog (s); track_limit_m: the cart's emergency-stop
+    position (m); sensor_timeout_periods: the controller's stale-sensor limit
+    (control periods); sync_wait: how long the controller waits for sensor
+    frames after Sync (fraction of a period); dbc: the CAN database file."""
+
+    name: str = "can"
+    can: CanBusConfig = dataclasses.field(default_factory=CanBusConfig)
+    virtual_cart: bool = True
+    sensors: str = "realistic"
+    sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
+    watchdog_s: float = 0.05
+    track_limit_m: float = 2.0
+    sensor_timeout_periods: float = 2.0
+    sync_wait: float = 0.5
+    dbc: Optional[str] = None
+
+
 # --- run-wide settings ------------------------------------------------------------------
 @dataclasses.dataclass
 class MetricsConfig:
@@ -305,6 +337,7 @@ def register() -> None:
                        ("disturbance", DisturbanceScenarioConfig)):
         cs.store(group="scenario", name=f"{name}_schema", node=node)
     cs.store(group="hal", name="sim_schema", node=SimHalConfig)
+    cs.store(group="hal", name="can_schema", node=CanHalConfig)
 
 
 def compose(overrides: list[str] | tuple[str, ...] = ()):

@@ -89,6 +89,21 @@ EVENT_SCHEMA = {
     "required": ["t", "kind", "detail"],
     "additionalProperties": False,
 }
+FRAME_SCHEMA = {
+    "title": "cpsmc.CanFrame",
+    "type": "object",
+    "properties": {
+        "t": {"type": "number", "description": "run time, s"},
+        "direction": {"type": "string", "enum": ["tx", "rx"]},
+        "id": {"type": "integer", "description": "arbitration id"},
+        "data": {"type": "string", "description": "payload, hex"},
+        "name": {"type": ["string", "null"], "description": "DBC message, null if rejected"},
+        "signals": {"type": "object", "description": "decoded signals (hil/cart.dbc)"},
+        "rejected": {"type": ["string", "null"], "description": "why the frame was rejected"},
+    },
+    "required": ["t", "direction", "id", "data", "name", "signals", "rejected"],
+    "additionalProperties": False,
+}
 METRICS_SCHEMA = {"title": "cpsmc.Metrics", "type": "object", "required": ["status"],
                   "properties": {"status": {"type": "string"}}}
 
@@ -222,6 +237,7 @@ class RunRecorder:
                                                json.dumps(METRICS_SCHEMA).encode())
         self.metrics_id = self.writer.register_channel("/run/metrics", "json", m_schema)
         self._pending = sorted(events or [])
+        self._frames_id: Optional[int] = None
         self._seq = 0
         self._last_t = 0.0
         self._closed = False
@@ -242,7 +258,10 @@ class RunRecorder:
                 return
             if not self._failed:
                 try:
-                    self._write_segment(rows)
+                    if isinstance(rows, tuple):
+                        self._write_frames(*rows[1:])
+                    else:
+                        self._write_segment(rows)
                 except BaseException as exc:  # re-raised once in the caller's thread
                     self._failed = True
                     self._error = exc
@@ -251,6 +270,38 @@ class RunRecorder:
         if self._error is not None:
             error, self._error = self._error, None
             raise RuntimeError(f"log: writing {self.path} failed: {error}") from error
+
+    def attach(self, name: str, media_type: str, data: bytes) -> None:
+        """An attachment (the DBC of a CAN run)."""
+        now = time.time_ns()
+        self.writer.add_attachment(now, 0, name, media_type, data)
+
+    def write_frames(self, frames, t0: float) -> None:
+        """CAN frames (``CanLink.frames``: times on the loop's clock, ``t0`` its
+        start) on /can/frames, raw and decoded; written on the background
+        thread like the rows, flushed with the next segment."""
+        if not frames:
+            return
+        if self._queue is None:
+            self._write_frames(frames, t0)
+            return
+        self._raise_worker_error()
+        self._queue.put(("frames", frames, t0))
+
+    def _write_frames(self, frames, t0: float) -> None:
+        if self._frames_id is None:
+            schema = self.writer.register_schema("cpsmc.CanFrame", "jsonschema",
+                                                 json.dumps(FRAME_SCHEMA).encode())
+            self._frames_id = self.writer.register_channel("/can/frames", "json", schema)
+        for t, direction, fid, data, name, info in frames:
+            rel = max(0.0, t - t0)
+            t_ns = int(round(rel * NS))
+            rejected = info if name is None else None
+            signals = {} if name is None else {k: float(v) for k, v in info.items()}
+            payload = {"t": rel, "direction": direction, "id": fid, "data": data.hex(), "name": name,
+                       "signals": signals, "rejected": rejected}
+            self.writer.add_message(self._frames_id, t_ns, json.dumps(payload).encode(), t_ns, self._seq)
+            self._seq += 1
 
     def event(self, t: float, kind: str, detail: str) -> None:
         t_ns = int(round(t * NS))

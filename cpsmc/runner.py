@@ -140,8 +140,11 @@ def run_job(cfg: DictConfig) -> float:
                                 extra_metadata={"experiment": cfg.get("experiment_name")},
                                 extra_channels=exp.log_channels())
         try:
-            result = exp.run(sink=recorder.write_rows, stop=lambda: flag["stop"] is not None)
-            metrics = result.metrics
+            stop = lambda: flag["stop"] is not None  # noqa: E731
+            if exp.cfg["hal"]["name"] == "can":
+                metrics = _run_hil(exp, recorder, stop)
+            else:
+                metrics = exp.run(sink=recorder.write_rows, stop=stop).metrics
             if flag["stop"]:
                 metrics["abort_reason"] = f"signal {flag['stop']}"
         finally:
@@ -152,6 +155,15 @@ def run_job(cfg: DictConfig) -> float:
     write_json_atomic(out_dir / METRICS_FILE, metrics)
     print(summary_line(metrics, out_dir), flush=True)
     return objective_value(metrics, cfg.objective.energy_weight, cfg.objective.fall_penalty)
+
+
+def _run_hil(exp, recorder: RunRecorder, stop) -> dict:
+    """hal=can: the wall-clock loop over CAN; every frame and the DBC go to the log."""
+    from cpsmc.hil import dbc_path, run_hil
+
+    recorder.attach("cart.dbc", "text/plain", dbc_path(exp.cfg).read_bytes())
+    metrics, _, _ = run_hil(exp, sink=recorder.write_rows, frames_sink=recorder.write_frames, stop=stop)
+    return {**exp.labels(), **metrics}
 
 
 def objective_value(metrics: dict, energy_weight: float, fall_penalty: float) -> float:

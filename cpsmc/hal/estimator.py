@@ -24,7 +24,7 @@ class StateEstimator:
     """Call :meth:`update` once per control period of ``Ts`` seconds."""
 
     def __init__(self, spec: SensorSpec, Ts: float, g: float, k_p: float = 1.0, k_i: float = 0.1,
-                 gate: float = 0.2, alpha: float = 0.7, beta: float = 0.35,
+                 gate: float = 0.5, alpha: float = 0.7, beta: float = 0.35,
                  x0: Optional[np.ndarray] = None):
         self.spec, self.Ts, self.g = spec, Ts, g
         self.k_p, self.k_i, self.gate = k_p, k_i, gate

@@ -1,0 +1,19 @@
+# The HAL over CAN with the frames of hil/cart.dbc (cantools + python-can).
+# Default: a virtual cart in this process on python-can's virtual bus, in
+# real time. A separate cart (hil/virtual_cart.py or a real one) on vcan0:
+#   hal.can.interface=socketcan hal.can.channel=vcan0 hal.virtual_cart=false
+defaults:
+  - can_schema
+  - /hal/sensor@sensor: default
+  - _self_
+can:
+  interface: virtual
+  channel: cpsmc
+  bitrate: 500000
+virtual_cart: true          # start a virtual cart here (virtual interface only)
+sensors: realistic          # the virtual cart's encoder and IMU
+watchdog_s: 0.05            # cart: motors off after 50 ms without a valid command
+track_limit_m: 2.0          # cart: emergency stop beyond |y| = 2 m
+sensor_timeout_periods: 2   # controller: abort when sensor data is older than 2 periods
+sync_wait: 0.5              # controller: wait at most half a period for the sensor frames
+dbc: null                   # null: hil/cart.dbc

@@ -1,0 +1,128 @@
+"""The hardware abstraction layer the control loop talks to.
+
+One base class per device kind does the shared work (limits, timestamps,
+statistics) in its public method; a backend overrides one small hook, as
+python-can's ``BusABC`` does:
+
+===========  ======================  =========================================
+device       public method           backend hook
+===========  ======================  =========================================
+Motor        ``command(volts)``      ``_write(volts)``: clamped to ±V_max,
+                                     one voltage per driven axle (V)
+Encoder      ``read()``              ``_read()`` → EncoderReading or None
+Imu          ``read()``              ``_read()`` → ImuReading or None
+Clock        ``now()``, ``sleep_until(t)``: monotonic seconds
+===========  ======================  =========================================
+
+Backends: :mod:`cpsmc.hal.sim` (sim time, readings from a plant) and
+:mod:`cpsmc.hal.can` (frames of ``hil/cart.dbc`` over any python-can bus).
+"""
+
+from __future__ import annotations
+
+import abc
+import collections
+import math
+import time
+from typing import Optional
+
+import numpy as np
+
+from cpsmc.hal.sensors import EncoderReading, ImuReading
+
+
+class Device(abc.ABC):
+    """Shared statistics of a device: ``stats`` counts events by name."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self.stats: collections.Counter = collections.Counter()
+
+
+class Motor(Device):
+    """Voltage command per driven axle, clamped to ±V_max."""
+
+    def __init__(self, name: str, n_axles: int, V_max: float):
+        super().__init__(name)
+        if not (V_max > 0 and math.isfinite(V_max)):
+            raise ValueError(f"V_max: must be a finite number > 0, got {V_max!r}")
+        self.n_axles, self.V_max = n_axles, float(V_max)
+        self.last = np.zeros(n_axles)
+        self.last_t: Optional[float] = None
+
+    def command(self, volts, t: Optional[float] = None) -> np.ndarray:
+        """Send clamped voltages (V); returns what was sent."""
+        v = np.asarray(volts, dtype=float).reshape(self.n_axles)
+        if not np.all(np.isfinite(v)):
+            self.stats["non_finite"] += 1
+            v = np.zeros(self.n_axles)  # never send NaN to a motor
+        clamped = np.clip(v, -self.V_max, self.V_max)
+        self.stats["clamped"] += int(np.count_nonzero(clamped != v))
+        self.stats["commands"] += 1
+        self._write(clamped)
+        self.last, self.last_t = clamped, t
+        return clamped
+
+    def stop(self, t: Optional[float] = None) -> None:
+        """Motors to zero."""
+        self.command(np.zeros(self.n_axles), t)
+
+    @abc.abstractmethod
+    def _write(self, volts: np.ndarray) -> None:
+        """Deliver the (already clamped) voltages."""
+
+
+class _Sensor(Device):
+    """Latest reading and its age."""
+
+    def __init__(self, name: str):
+        super().__init__(name)
+        self.latest = None
+        self.latest_rx: Optional[float] = None  # receive time on the loop's clock (s)
+
+    def read(self, now: Optional[float] = None):
+        reading = self._read()
+        if reading is not None:
+            self.latest = reading
+            self.latest_rx = now if now is not None else reading.t
+            self.stats["readings"] += 1
+        return self.latest
+
+    def age(self, now: float) -> float:
+        """Seconds since the latest reading arrived (inf if none yet)."""
+        return math.inf if self.latest_rx is None else now - self.latest_rx
+
+    @abc.abstractmethod
+    def _read(self):
+        """The newest reading not yet returned, or None."""
+
+
+class Encoder(_Sensor):
+    def read(self, now: Optional[float] = None) -> Optional[EncoderReading]:
+        return super().read(now)
+
+
+class Imu(_Sensor):
+    def read(self, now: Optional[float] = None) -> Optional[ImuReading]:
+        return super().read(now)
+
+
+class Clock:
+    """Monotonic wall clock with a precise ``sleep_until`` (sleep, then spin
+    the last ``spin_s`` seconds: time.sleep alone overshoots by ~0.1 ms)."""
+
+    def __init__(self, spin_s: float = 0.0003):
+        self.spin_s = spin_s
+
+    @staticmethod
+    def now() -> float:
+        return time.perf_counter()
+
+    def sleep_until(self, t: float) -> float:
+        """Block until ``t``; returns the wake-up time."""
+        remaining = t - time.perf_counter()
+        if remaining > self.spin_s:
+            time.sleep(remaining - self.spin_s)
+        while (now := time.perf_counter()) < t:
+            pass
+        return now

@@ -1,0 +1,113 @@
+"""``hal=can``: one HIL run, against a virtual cart in this process (python-can
+``virtual`` bus, the default) or a separate cart on any other bus.
+
+Builds the controller-side HAL (:mod:`cpsmc.hal.can`), the estimator and the
+drivetrain, starts the in-process :class:`cpsmc.virtual_cart.VirtualCart` if
+asked, runs :class:`cpsmc.loop.RealTimeLoop`, and hands rows and frames to the
+recorder. The metrics are those of the estimate (the controller's view; the
+true state is the cart's).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from cpsmc import kernels
+from cpsmc.drivetrain import DCMotor, Drivetrain
+from cpsmc.hal.can import CanEncoder, CanImu, CanLink, CanMotor, open_bus
+from cpsmc.hal.estimator import StateEstimator
+from cpsmc.hal.protocol import DBC_PATH, CartProtocol
+from cpsmc.hal.sensors import SensorSpec, SimSensors
+from cpsmc.loop import RealTimeLoop
+from cpsmc.virtual_cart import VirtualCart
+
+
+def motor_model(cfg: dict) -> tuple[DCMotor, float]:
+    """The cart's motors and wheel radius (m): the rigid-body plant's own, or
+    the defaults on the analytic plant's virtual wheels."""
+    pcfg = cfg["plant"]
+    if pcfg["backend"] == "pymunk":
+        return DCMotor(**pcfg["motor"]), float(pcfg["wheel_radius"])
+    return DCMotor(), float(cfg["hal"]["sensor"]["wheel_radius"])
+
+
+def dbc_path(cfg: dict) -> Path:
+    return Path(cfg["hal"]["dbc"]) if cfg["hal"].get("dbc") else DBC_PATH
+
+
+def make_virtual_cart(plant, bus, cfg: dict, rng: np.random.Generator, g: float) -> VirtualCart:
+    hcfg = cfg["hal"]
+    motor, radius = motor_model(cfg)
+    spec = SensorSpec(**hcfg["sensor"])
+    sensors = SimSensors(plant, spec, rng, g, realistic=hcfg["sensors"] == "realistic")
+    link = CanLink(bus, CartProtocol(dbc_path(cfg)), record_frames=False)
+    return VirtualCart(plant, link, sensors, motor, radius, track_limit_m=hcfg["track_limit_m"],
+                       watchdog_s=hcfg["watchdog_s"])
+
+
+def run_hil(exp, sink: Optional[Callable] = None, frames_sink: Optional[Callable] = None,
+            stop: Optional[Callable[[], bool]] = None) -> tuple[dict, dict, Optional[VirtualCart]]:
+    """Run ``exp`` (built with hal=can) in wall-clock time.
+    Returns (metrics, loop statistics, the in-process virtual cart or None)."""
+    cfg = exp.cfg
+    hcfg = cfg["hal"]
+    bus_cfg = hcfg["can"]
+    protocol = CartProtocol(dbc_path(cfg))
+    bus = open_bus(bus_cfg["interface"], bus_cfg["channel"], bus_cfg["bitrate"])
+    cart = cart_thread = cart_stop = None
+    cart_bus = None
+    try:
+        if hcfg["virtual_cart"]:
+            cart_bus = open_bus(bus_cfg["interface"], bus_cfg["channel"])
+            # The cart's noise has its own stream of the run's seed.
+            cart_rng = np.random.default_rng([cfg["seed"], 1])
+            cart = make_virtual_cart(exp.plant, cart_bus, cfg, cart_rng, exp.design_model.params.g)
+            cart_thread, cart_stop = cart.start_thread()
+        link = CanLink(bus, protocol, record_frames=frames_sink is not None)
+        motor_params, radius = motor_model(cfg)
+        spec = SensorSpec(**hcfg["sensor"])
+        estimator = StateEstimator(spec, exp.settings.Ts, exp.design_model.params.g)
+        drivetrain = Drivetrain(motor_params, radius)
+        t0_box = {}
+
+        def segment(rows: np.ndarray) -> None:
+            if sink is not None:
+                sink(rows)
+            if frames_sink is not None:
+                frames_sink(link.drain_frames(), t0_box.setdefault("t0", loop.t0))
+
+        previous = sys.getswitchinterval()
+        sys.setswitchinterval(0.0005)  # hand the GIL over within 0.5 ms, not 5 ms
+        try:
+            loop = RealTimeLoop(link, CanMotor(link, motor_params.V_max), CanEncoder(link), CanImu(link),
+                                estimator, exp.controller, drivetrain, exp.settings.Ts,
+                                exp.settings.duration_s, theta_limit=exp.settings.theta_limit,
+                                settle_band=exp.settings.settle_band,
+                                sensor_timeout_periods=hcfg["sensor_timeout_periods"],
+                                sync_wait=hcfg["sync_wait"], stop=stop, sink=segment)
+            result = loop.run()
+            true_end = cart.plant.state if cart is not None else None  # before it falls, unpowered
+        finally:
+            sys.setswitchinterval(previous)
+        if frames_sink is not None:
+            frames_sink(link.drain_frames(), loop.t0)
+    finally:
+        if cart_stop is not None:
+            cart_stop.set()
+            cart_thread.join(timeout=2.0)
+        bus.shutdown()
+        if cart_bus is not None:
+            cart_bus.shutdown()
+    metrics = result.metrics.summary(result.status_code, exp.u_ref, result.reason)
+    metrics["metrics_source"] = "estimate (the controller's view over CAN)"
+    metrics["loop"] = result.loop
+    if cart is not None:
+        metrics["cart"] = {"rejected_frames": dict(cart.link.protocol.rejected),
+                           "state": int(cart.state), "events": [e[1] for e in cart.events],
+                           "physics_overruns": cart.overruns,
+                           "true_state_end": [float(v) for v in true_end]}
+    return metrics, result.loop, cart

@@ -1,0 +1,203 @@
+"""The control loop in wall-clock time (HIL and hardware): sense → estimate →
+control → actuate at a fixed period, with deadline, jitter and latency
+statistics and a safe stop.
+
+Each period k starts at t0 + k·Ts: the loop sends Sync, waits (at most
+``sync_wait`` of a period) for the cart's encoder and IMU frames, estimates,
+runs the controller, turns its force into axle voltages (the drivetrain) and
+sends them. Statistics (the ``loop`` object of metrics.json):
+
+====================  =========================================================
+period_s              Ts
+missed_deadlines      periods whose command left after the period had ended
+jitter_p99_s          99th percentile of |wake-up − scheduled start|
+latency_p99_s         99th percentile of command sent − sensor frame received
+====================  =========================================================
+
+Safety on the controller side: sensor data older than ``sensor_timeout_periods``
+periods → motors to zero, EmergencyStop, status aborted; |θ̂| past the limit →
+motors to zero, status fell; ``stop()`` true (Ctrl-C, SIGTERM) → motors to zero,
+status aborted. The motors are zeroed on every way out.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import gc
+import math
+from typing import Callable, Optional
+
+import numpy as np
+
+from cpsmc import kernels
+from cpsmc.drivetrain import Drivetrain
+from cpsmc.hal.base import Clock, Encoder, Imu, Motor
+from cpsmc.hal.can import CanLink
+from cpsmc.hal.estimator import StateEstimator
+from cpsmc.metrics import MetricsAccumulator
+
+SENSOR_FRAMES = {"EncoderFeedback", "ImuFeedback"}
+REASON_CONTROLLER_ABORT, REASON_STALE, REASON_ANGLE = 4, 5, 6
+SOURCE_CONTROLLER = 2
+
+
+@dataclasses.dataclass
+class LoopResult:
+    status_code: int
+    reason: Optional[str]
+    metrics: MetricsAccumulator
+    log: np.ndarray
+    loop: dict
+    cycles: int
+
+
+class RealTimeLoop:
+    def __init__(self, link: CanLink, motor: Motor, encoder: Encoder, imu: Imu,
+                 estimator: StateEstimator, controller, drivetrain: Drivetrain, Ts: float,
+                 duration_s: float, theta_limit: float = math.pi / 2, settle_band: float = 0.005,
+                 sensor_timeout_periods: float = 2.0, sync_wait: float = 0.5,
+                 clock: Optional[Clock] = None, stop: Optional[Callable[[], bool]] = None,
+                 sink: Optional[Callable[[np.ndarray], None]] = None, segment_periods: int = 100,
+                 connect_timeout_s: float = 3.0):
+        self.link, self.motor, self.encoder, self.imu = link, motor, encoder, imu
+        self.estimator, self.controller, self.drivetrain = estimator, controller, drivetrain
+        self.Ts, self.duration_s, self.theta_limit = Ts, duration_s, theta_limit
+        self.sensor_timeout = sensor_timeout_periods * Ts
+        self.sync_wait = sync_wait * Ts
+        self.clock = clock or Clock()
+        self.stop = stop or (lambda: False)
+        self.sink = sink
+        self.segment_periods = segment_periods
+        self.connect_timeout_s = connect_timeout_s
+        self.metrics = MetricsAccumulator(Ts, settle_band=settle_band, theta_limit=theta_limit)
+        self.t0 = clock.now() if clock else 0.0
+
+    def _warm_up(self) -> None:
+        """Run every code path of a cycle once before the clock starts (numba
+        loads its compiled kernels on first call: milliseconds a 1 kHz loop
+        does not have), then restore the controller and estimator."""
+        import copy
+
+        ctrl_state, diag = self.controller.state.copy(), self.controller.diag.copy()
+        estimator = copy.deepcopy(self.estimator)
+        x = np.zeros(4)
+        u = self.controller.update(x)
+        kernels.saturate_and_record(u, self.controller.u_limit, self.controller.diag,
+                                    np.zeros(kernels.N_ACC))
+        self.drivetrain.voltages(u, np.zeros(2))
+        kernels.accumulate_step(np.zeros(kernels.N_ACC), 0.0, 0.0, x, 0.0, self.Ts, 0.005)
+        kernels.write_log_row(np.empty(kernels.N_LOG), 0.0, x, diag, 0.0, np.zeros(kernels.N_ACC))
+        self.controller.state[:] = ctrl_state
+        self.controller.diag[:] = diag
+        self.estimator = estimator
+
+    def _wait_for_cart(self) -> bool:
+        """Block until the cart's heartbeat is seen (or connect_timeout_s passes)."""
+        deadline = self.clock.now() + self.connect_timeout_s
+        while self.clock.now() < deadline:
+            self.link.poll(0.01)
+            if self.link.take("HeartbeatCart") is not None:
+                return True
+        return False
+
+    def _abort(self, reason_code: int) -> None:
+        self.motor.stop(self.clock.now())
+        self.link.send("EmergencyStop", Reason=reason_code, Source=SOURCE_CONTROLLER)
+
+    def run(self) -> LoopResult:
+        Ts, link, clock = self.Ts, self.link, self.clock
+        n_cycles = int(round(self.duration_s / Ts))
+        rows, log = [], []
+        jitter, latency = [], []
+        missed = 0
+        status, reason = kernels.ST_RUNNING, None
+        acc = self.metrics.acc
+        x_prev = None
+        period_us = int(round(Ts * 1e6))
+        k = 0
+        self._warm_up()
+        if not self._wait_for_cart():
+            self.motor.stop(clock.now())
+            loop = {"period_s": Ts, "cycles": 0, "missed_deadlines": 0, "jitter_p99_s": None,
+                    "latency_p99_s": None}
+            return LoopResult(kernels.ST_RUNNING, "no cart on the bus (no HeartbeatCart within "
+                              f"{self.connect_timeout_s:g} s)", self.metrics,
+                              np.empty((0, kernels.N_LOG)), loop, 0)
+        t0 = self.t0 = clock.now() + 0.01
+        # No cyclic garbage collection inside the loop: a full collection can
+        # stall for tens of ms. Reference counting still frees almost everything;
+        # collections run again when the loop ends.
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
+        try:
+            for k in range(n_cycles):
+                t_sched = t0 + k * Ts
+                wake = clock.sleep_until(t_sched)
+                jitter.append(abs(wake - t_sched))
+                if self.stop():
+                    status, reason = kernels.ST_RUNNING, "stopped"
+                    self._abort(REASON_CONTROLLER_ABORT)
+                    break
+                link.send("Sync", PeriodUs=period_us)
+                link.wait_for(SENSOR_FRAMES, t_sched + self.sync_wait)
+                link.poll(0.0)
+                if link.take("EmergencyStop") is not None:
+                    status, reason = kernels.ST_RUNNING, "emergency stop from the cart"
+                    self.motor.stop(clock.now())
+                    break
+                enc, imu = self.encoder.read(), self.imu.read()
+                now = clock.now()
+                if enc is None or imu is None or max(self.encoder.age(now), self.imu.age(now)) > self.sensor_timeout:
+                    status, reason = kernels.ST_RUNNING, "stale sensor data"
+                    self._abort(REASON_STALE)
+                    break
+                x = self.estimator.update(enc, imu)
+                u = self.controller.update(x)
+                u = kernels.saturate_and_record(u, self.controller.u_limit, self.controller.diag, acc)
+                volts = self.drivetrain.voltages(u, np.full(2, x[3] / self.drivetrain.wheel_radius))
+                self.motor.command(volts, now)
+                t_cmd = clock.now()
+                latency.append(t_cmd - self.imu.latest_rx)
+                if t_cmd > t_sched + Ts:
+                    missed += 1
+                row = np.empty(kernels.N_LOG)
+                kernels.write_log_row(row, k * Ts, x, self.controller.diag, 0.0, acc)
+                rows.append(row)
+                if x_prev is not None:
+                    kernels.accumulate_step(acc, x_prev[0], x_prev[2], x, u, Ts, self.metrics.settle_band)
+                x_prev = x.copy()
+                if abs(x[0]) > self.theta_limit or not np.all(np.isfinite(x)):
+                    status = kernels.ST_FELL if np.all(np.isfinite(x)) else kernels.ST_DIVERGED
+                    self._abort(REASON_ANGLE)
+                    break
+                if self.sink is not None and len(rows) >= self.segment_periods:
+                    block = np.array(rows)
+                    log.append(block)
+                    self.sink(block)
+                    rows = []
+                if (k + 1) % max(1, int(round(0.1 / Ts))) == 0:
+                    link.send("HeartbeatController", State=1, UptimeMs=int((now - t0) * 1000) % 2**32)
+        finally:
+            self.motor.stop(clock.now())  # every way out: motors to zero
+            if gc_was_enabled:
+                gc.enable()
+        if rows:
+            block = np.array(rows)
+            log.append(block)
+            if self.sink is not None:
+                self.sink(block)
+        cycles = k + 1 if n_cycles else 0
+        loop = {
+            "period_s": Ts,
+            "cycles": cycles,
+            "missed_deadlines": missed,
+            "jitter_p99_s": float(np.percentile(jitter, 99)) if jitter else None,
+            "jitter_max_s": float(np.max(jitter)) if jitter else None,
+            "latency_p99_s": float(np.percentile(latency, 99)) if latency else None,
+            "latency_max_s": float(np.max(latency)) if latency else None,
+            "frames_sent": int(sum(link.sent.values())),
+            "frames_received": int(sum(link.received.values())),
+            "frames_rejected": dict(link.protocol.rejected),
+        }
+        full = np.concatenate(log) if log else np.empty((0, kernels.N_LOG))
+        return LoopResult(status, reason, self.metrics, full, loop, cycles)

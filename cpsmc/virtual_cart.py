@@ -1,0 +1,183 @@
+"""The virtual cart: the motor driver, encoder and IMU nodes of a real cart,
+played on a CAN bus around a simulated plant (ode or pymunk) in real time.
+
+Firmware-like behaviour:
+
+==================  ==========================================================
+Sync (0x010)        the controller's period start: catch the physics up to
+                    now, sample encoder and IMU, send both at once (the
+                    physics starts at the first Sync: until then the
+                    pendulum is held at x0)
+MotorCommand*       CRC and alive counter checked (bad → rejected, counted
+                    and reported in MotorStatus.Rejected); the voltage is
+                    clamped to V_max and held
+watchdog            no valid command for ``watchdog_s`` (50 ms) → motors off,
+                    state Watchdog, until a valid command arrives
+track limit         |y| > ``track_limit_m`` → motors off, EmergencyStop
+                    frame (reason TrackLimit), state EmergencyStop (latched)
+EmergencyStop       from the controller: motors off, latched
+MotorStatus*        every 10 ms; HeartbeatCart every 100 ms
+==================  ==========================================================
+
+The core (:meth:`VirtualCart.handle`, :meth:`VirtualCart.tick`) takes the time
+as an argument, so tests drive it deterministically; :meth:`VirtualCart.run`
+is the real-time loop. The analytic plant takes a force: the cart turns the
+axle voltages into it with the same DC-motor model the rigid-body plant has.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Optional
+
+import numpy as np
+
+from cpsmc import kernels
+from cpsmc.drivetrain import DCMotor
+from cpsmc.hal.can import CanLink
+from cpsmc.hal.sensors import SimSensors
+from cpsmc.metrics import MetricsAccumulator
+
+OFF, RUNNING, WATCHDOG, ESTOP = 0, 1, 2, 3
+REASON_TRACK_LIMIT, REASON_WATCHDOG = 1, 2
+SOURCE_CART = 1
+
+
+class VirtualCart:
+    """A simulated cart behind a :class:`CanLink` (node CART)."""
+
+    def __init__(self, plant, link: CanLink, sensors: SimSensors, motor: DCMotor,
+                 wheel_radius: float, track_limit_m: float = 2.0, watchdog_s: float = 0.05,
+                 status_period_s: float = 0.01, heartbeat_period_s: float = 0.1):
+        self.plant, self.link, self.sensors = plant, link, sensors
+        self.motor, self.wheel_radius = motor, wheel_radius
+        self.track_limit_m, self.watchdog_s = track_limit_m, watchdog_s
+        self.status_period_s, self.heartbeat_period_s = status_period_s, heartbeat_period_s
+        self.state = OFF
+        self.volts = np.zeros(2)
+        self.current = np.zeros(2)
+        self.last_command: Optional[float] = None
+        self.t0: Optional[float] = None
+        self.t_physics0: Optional[float] = None  # set by the first Sync
+        self.metrics = MetricsAccumulator(plant.dt, theta_limit=math.inf)
+        self.plant_status = kernels.ST_RUNNING
+        self.events: list[tuple[float, str]] = []
+        self._next_status = self._next_heartbeat = 0.0
+        self._pending = [None, None]  # per axle: (voltage, enable) received since the last tick
+        self.overruns = 0
+
+    # --- the cart's core, time given --------------------------------------------------
+    def start(self, now: float) -> None:
+        self.t0 = now
+        self._next_status = now
+        self._next_heartbeat = now
+
+    def handle(self, name: str, signals: dict, now: float) -> None:
+        """React to one valid frame received at ``now``."""
+        if name in ("MotorCommandFront", "MotorCommandRear"):
+            axle = 0 if name.endswith("Front") else 1
+            self.last_command = now
+            if self.state == ESTOP:
+                return
+            v = float(signals["Voltage"]) if signals["Enable"] else 0.0
+            self.volts[axle] = min(self.motor.V_max, max(-self.motor.V_max, v))
+            if self.state in (OFF, WATCHDOG):
+                self.state = RUNNING
+                self.events.append((now, "running"))
+        elif name == "Sync":
+            if self.t_physics0 is None:  # the controller is there: let go of the pendulum
+                self.t_physics0 = now
+                self.events.append((now, "physics started"))
+            self.advance_to(now)
+            self.send_sensors()
+        elif name == "EmergencyStop":
+            self._stop(ESTOP, now, "emergency stop from the controller")
+
+    def tick(self, now: float) -> None:
+        """Physics up to ``now``, then the watchdog, the track limit and the
+        periodic frames."""
+        self.advance_to(now)
+        if self.state == RUNNING and (self.last_command is None or now - self.last_command > self.watchdog_s):
+            self._stop(WATCHDOG, now, f"watchdog: no valid motor command for {self.watchdog_s * 1e3:.0f} ms")
+        if self.state != ESTOP and abs(self.plant.state[2]) > self.track_limit_m:
+            self._stop(ESTOP, now, "track limit")
+            self.link.send("EmergencyStop", Reason=REASON_TRACK_LIMIT, Source=SOURCE_CART)
+        if now >= self._next_status:
+            self._next_status += self.status_period_s
+            rejected = sum(self.link.protocol.rejected.values()) % 256
+            for i, name in enumerate(("MotorStatusFront", "MotorStatusRear")):
+                self.link.send(name, Voltage=float(self.volts[i]), Current=float(self.current[i]),
+                               State=self.state, Rejected=rejected)
+        if now >= self._next_heartbeat:
+            self._next_heartbeat += self.heartbeat_period_s
+            self.link.send("HeartbeatCart", State=self.state,
+                           UptimeMs=int((now - self.t0) * 1000) % 2**32)
+
+    def _stop(self, state: int, now: float, why: str) -> None:
+        if self.state != state:
+            self.events.append((now, why))
+        self.state = state
+        self.volts[:] = 0.0
+
+    def advance_to(self, now: float) -> None:
+        """Step the physics (fixed step) until its time reaches ``now``. The
+        physics waits for the controller's first Sync (someone holds the
+        pendulum at x0 until the controller is there)."""
+        if self.t0 is None:
+            self.start(now)
+        if self.t_physics0 is None:
+            return
+        target = int((now - self.t_physics0) / self.plant.dt)
+        behind = target - self.plant.k
+        if behind > int(0.05 / self.plant.dt):  # more than 50 ms behind: skip, count
+            self.overruns += 1
+            self.t_physics0 += (behind - 1) * self.plant.dt
+            target = self.plant.k + 1
+        while self.plant.k < target and self.plant_status == kernels.ST_RUNNING:
+            self._step()
+
+    def _step(self) -> None:
+        p = self.plant
+        volts = self.volts if self.state == RUNNING else np.zeros(2)
+        if hasattr(p, "set_voltages"):
+            p.set_voltages(volts)
+            _, status = p.advance(0.0, 1, self.metrics)
+            self.current[:] = p._current
+        else:
+            omega = p.state[3] / self.wheel_radius
+            force = 0.0
+            for i in range(2):
+                tau, self.current[i] = self.motor.wheel_torque(volts[i], omega)
+                force += tau / self.wheel_radius
+            _, status = p.advance(force, 1, self.metrics)
+        self.sensors.record()
+        self.plant_status = status
+
+    def send_sensors(self) -> None:
+        enc, imu = self.sensors.read()
+        self.link.send("EncoderFeedback", Counts=int(enc.counts),
+                       TimestampMs=int(enc.t * 1000) % 65536)
+        self.link.send("ImuFeedback", GyroRate=imu.gyro, AccelTangential=imu.accel_t,
+                       AccelAxial=imu.accel_u)
+
+    # --- real time ---------------------------------------------------------------------
+    def run(self, stop: threading.Event, duration: Optional[float] = None) -> None:
+        """Serve the bus in real time until ``stop`` is set (or ``duration`` s)."""
+        clock = self.link.clock
+        self.start(clock())
+        end = math.inf if duration is None else self.t0 + duration
+        while not stop.is_set() and clock() < end:
+            base = self.t_physics0 if self.t_physics0 is not None else clock()
+            next_step = base + (self.plant.k + 1) * self.plant.dt
+            for name in self.link.poll(max(0.0, min(next_step - clock(), 0.002))):
+                self.handle(name, self.link.latest[name][0], self.link.latest[name][1])
+            self.tick(clock())
+
+    def start_thread(self) -> tuple[threading.Thread, threading.Event]:
+        """Run in a daemon thread (the in-process HIL default); returns (thread, stop)."""
+        stop = threading.Event()
+        thread = threading.Thread(target=self.run, args=(stop,), name="virtual-cart", daemon=True)
+        thread.start()
+        return thread, stop
+

@@ -1,0 +1,233 @@
+"""The CAN HAL: protocol checks, the virtual cart's firmware safety, the
+controller's stale-sensor abort, and one back-to-back suite over each transport."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import can
+import numpy as np
+import pytest
+
+from cpsmc.build import build
+from cpsmc.config import compose
+from cpsmc.hal.can import CanLink
+from cpsmc.hal.protocol import CartProtocol, FrameRejected
+from cpsmc.hil import make_virtual_cart, run_hil
+from cpsmc import virtual_cart as vc
+from tests.test_cli import ROOT, run_cli
+
+
+# --- protocol -------------------------------------------------------------------------
+def test_protocol_rejects_corrupt_repeated_foreign_and_short_frames():
+    tx, rx = CartProtocol(), CartProtocol()
+    good = tx.encode("MotorCommandFront", Voltage=1.5, Enable=1)
+    assert rx.decode(good)[1]["Voltage"] == pytest.approx(1.5)
+    with pytest.raises(FrameRejected, match="stale_counter"):
+        rx.decode(good)  # the same frame again: a repeat or a replay
+    corrupt = tx.encode("MotorCommandFront", Voltage=2.0, Enable=1)
+    data = bytearray(corrupt.data)
+    data[0] ^= 0x01
+    with pytest.raises(FrameRejected, match="bad_crc"):
+        rx.decode(can.Message(arbitration_id=corrupt.arbitration_id, data=bytes(data), is_extended_id=False))
+    moved = tx.encode("MotorCommandFront", Voltage=2.0, Enable=1)  # valid payload, other id
+    with pytest.raises(FrameRejected, match="bad_crc"):
+        rx.decode(can.Message(arbitration_id=0x101, data=moved.data, is_extended_id=False))
+    with pytest.raises(FrameRejected, match="unknown_id"):
+        rx.decode(can.Message(arbitration_id=0x555, data=bytes(8), is_extended_id=False))
+    with pytest.raises(FrameRejected, match="bad_length"):
+        rx.decode(can.Message(arbitration_id=0x100, data=bytes(4), is_extended_id=False))
+    assert dict(rx.rejected) == {"stale_counter": 1, "bad_crc": 2, "unknown_id": 1, "bad_length": 1}
+    # A few lost frames in between are fine: counters may jump.
+    for _ in range(3):
+        tx.encode("MotorCommandFront", Voltage=0.0, Enable=1)
+    assert rx.decode(tx.encode("MotorCommandFront", Voltage=0.5, Enable=1))[0] == "MotorCommandFront"
+
+
+def test_dbc_states_every_frames_cycle_time():
+    p = CartProtocol()
+    assert p.cycle_time_s("MotorCommandFront") == 0.01 and p.cycle_time_s("HeartbeatCart") == 0.1
+    assert p.cycle_time_s("EmergencyStop") is None  # event-driven
+
+
+# --- the virtual cart, driven with explicit times -----------------------------------------
+def _pair(channel):
+    exp = build(compose(["hal=can", "plant=ode"]))
+    cart_bus = can.Bus(interface="virtual", channel=channel)
+    ctrl_bus = can.Bus(interface="virtual", channel=channel)
+    cart = make_virtual_cart(exp.plant, cart_bus, exp.cfg, np.random.default_rng(0), 9.8)
+    ctrl = CanLink(ctrl_bus, CartProtocol())
+    return cart, ctrl, (cart_bus, ctrl_bus)
+
+
+def _deliver(cart, now):
+    for name in cart.link.poll(0.05):
+        cart.handle(name, cart.link.latest[name][0], now)
+
+
+def test_cart_watchdog_clamp_and_rejection(request):
+    cart, ctrl, buses = _pair(request.node.name)
+    try:
+        cart.start(0.0)
+        ctrl.send("MotorCommandFront", Voltage=30.0, Enable=1)    # above V_max = 12
+        ctrl.send("MotorCommandRear", Voltage=-3.0, Enable=1)
+        _deliver(cart, 0.0)
+        assert cart.state == vc.RUNNING and cart.volts[0] == 12.0 and cart.volts[1] == -3.0
+        # A corrupted command is rejected and counted; the held voltage stays.
+        msg = ctrl.protocol.encode("MotorCommandRear", Voltage=5.0, Enable=1)
+        bad = bytearray(msg.data)
+        bad[7] ^= 0xFF
+        ctrl.bus.send(can.Message(arbitration_id=msg.arbitration_id, data=bytes(bad), is_extended_id=False))
+        ctrl.bus.send(ctrl.protocol.encode("MotorCommandFront", Voltage=1.0, Enable=1))
+        replay = ctrl.protocol.encode("MotorCommandFront", Voltage=2.0, Enable=1)
+        ctrl.bus.send(replay)
+        ctrl.bus.send(replay)  # the same counter twice
+        _deliver(cart, 0.01)
+        assert cart.link.protocol.rejected == {"bad_crc": 1, "stale_counter": 1}
+        assert cart.volts[1] == -3.0 and cart.volts[0] == 2.0
+        cart.tick(0.04)
+        assert cart.state == vc.RUNNING
+        cart.tick(0.0601)  # 50.1 ms since the last valid command
+        assert cart.state == vc.WATCHDOG and np.all(cart.volts == 0.0)
+        # The status frames say so, with the rejection count.
+        ctrl.poll(0.05)
+        status = ctrl.latest["MotorStatusFront"][0]
+        assert status["State"] == vc.WATCHDOG and status["Rejected"] == 2
+    finally:
+        for b in buses:
+            b.shutdown()
+
+
+def test_cart_track_limit_is_a_latched_emergency_stop(request):
+    cart, ctrl, buses = _pair(request.node.name)
+    try:
+        cart.start(0.0)
+        cart.plant.x[2] = 2.5  # beyond the 2 m track limit
+        ctrl.send("MotorCommandFront", Voltage=3.0, Enable=1)
+        _deliver(cart, 0.0)
+        cart.tick(0.001)
+        assert cart.state == vc.ESTOP and np.all(cart.volts == 0.0)
+        ctrl.poll(0.05)
+        assert ctrl.latest["EmergencyStop"][0]["Reason"] == vc.REASON_TRACK_LIMIT
+        ctrl.send("MotorCommandFront", Voltage=3.0, Enable=1)  # ignored until reset
+        _deliver(cart, 0.002)
+        assert cart.state == vc.ESTOP and cart.volts[0] == 0.0
+    finally:
+        for b in buses:
+            b.shutdown()
+
+
+def test_controller_aborts_on_stale_sensors_with_motors_zero(request):
+    """A cart that stops answering: the loop zeroes the motors within 2 periods."""
+    exp = build(compose(["hal=can", "duration=2", f"hal.can.channel={request.node.name}"]))
+    stop_answering_at = {}
+
+    original = vc.VirtualCart.send_sensors
+
+    def flaky(self):
+        stop_answering_at.setdefault("t", self.link.clock() + 0.3)
+        if self.link.clock() < stop_answering_at["t"]:
+            original(self)
+
+    vc.VirtualCart.send_sensors = flaky
+    try:
+        metrics, loop, cart = run_hil(exp)
+    finally:
+        vc.VirtualCart.send_sensors = original
+    assert metrics["status"] == "aborted" and metrics["abort_reason"] == "stale sensor data"
+    assert 0.25 < metrics["duration_s"] < 0.5
+    assert cart.volts.tolist() == [0.0, 0.0]  # the last commands received were zero
+
+
+# --- one suite over each transport ---------------------------------------------------------
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _socketcan_vcan0():
+    try:
+        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    except (AttributeError, OSError):
+        return "this kernel has no SocketCAN (AF_CAN sockets are not available)"
+    with s:
+        try:
+            s.bind(("vcan0",))
+        except OSError:
+            return "no vcan0 interface (run hil/vcan.sh as root)"
+    return None
+
+
+@pytest.fixture(params=["virtual", "remote", "socketcan"])
+def transport(request, tmp_path):
+    """(overrides for experiments/run.py, cart process or None)."""
+    kind = request.param
+    if kind == "virtual":
+        yield ["hal.can.interface=virtual", f"hal.can.channel=suite{os.getpid()}"], None
+        return
+    if kind == "socketcan":
+        reason = _socketcan_vcan0()
+        if reason:
+            pytest.skip(reason)
+        interface, channel, hub = "socketcan", "vcan0", None
+    else:
+        port = _free_port()
+        hub = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", f"hub{port}",
+                                "-H", "127.0.0.1", "-p", str(port)],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        interface, channel = "remote", f"ws://127.0.0.1:{port}/"
+        deadline = time.time() + 10
+        while time.time() < deadline:  # wait for the hub to listen
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                time.sleep(0.1)
+    cart = subprocess.Popen([sys.executable, str(ROOT / "hil" / "virtual_cart.py"), "--plant", "ode",
+                             "--interface", interface, "--channel", channel, "--duration", "30"],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert "ready" in cart.stdout.readline()
+        yield [f"hal.can.interface={interface}", f"hal.can.channel={channel}", "hal.virtual_cart=false"], cart
+    finally:
+        cart.terminate()
+        cart.wait(timeout=10)
+        if hub is not None:
+            hub.terminate()
+            hub.wait(timeout=10)
+
+
+def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
+    overrides, cart = transport
+    out = tmp_path / "run"
+    proc = run_cli("hal=can", "controller=asta", "duration=3", *overrides, f"hydra.run.dir={out}",
+                   cwd=tmp_path, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "ok", m
+    loop = m["loop"]
+    assert loop["cycles"] == 300 and loop["frames_rejected"] == {}
+    # Timing is reported, not asserted here (benchmarks/bench_hil.py holds the targets).
+    assert loop["missed_deadlines"] >= 0 and loop["latency_p99_s"] > 0
+    from mcap.reader import make_reader
+    with open(out / "run.mcap", "rb") as f:
+        reader = make_reader(f)
+        topics = {c.topic for c in reader.get_summary().channels.values()}
+        attachments = [a.name for a in reader.iter_attachments()]
+    assert "/can/frames" in topics and "cart.dbc" in attachments
+    if cart is not None:
+        cart.terminate()
+        report = json.loads(cart.communicate(timeout=10)[0].strip().splitlines()[-1])
+        assert report["rejected_frames"] == {} and "physics started" in report["events"]
+
+
+def test_ten_second_hil_run_with_asta_at_100hz_stays_up(tmp_path):
+    exp = build(compose(["hal=can", "controller=asta", "duration=10", "hal.can.channel=ten_s"]))
+    metrics, loop, cart = run_hil(exp)
+    assert metrics["status"] == "ok" and loop["cycles"] == 1000
+    assert abs(metrics["cart"]["true_state_end"][0]) < 0.05  # the true pendulum, in the cart
+    assert cart.link.protocol.rejected == {}
