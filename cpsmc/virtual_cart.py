@@ -68,6 +68,16 @@ class VirtualCart:
         self.overruns = 0
 
     # --- the cart's core, time given --------------------------------------------------
+    def warm_up(self) -> None:
+        """Load every compiled kernel a physics step uses, touching no state
+        (numba loads them on first call: milliseconds a 1 kHz link cannot wait)."""
+        acc = np.zeros(kernels.N_ACC)
+        x = self.plant.state
+        kernels.accumulate_step(acc, 0.0, 0.0, x, 0.0, self.plant.dt, 0.005)
+        kernels.check_status(x, math.pi, math.inf)
+        self.plant.advance(0.0, 0, MetricsAccumulator(self.plant.dt))
+        self.plant.accelerations()
+
     def start(self, now: float) -> None:
         self.t0 = now
         self._next_status = now
@@ -165,6 +175,7 @@ class VirtualCart:
     def run(self, stop: threading.Event, duration: Optional[float] = None) -> None:
         """Serve the bus in real time until ``stop`` is set (or ``duration`` s)."""
         clock = self.link.clock
+        self.warm_up()
         self.start(clock())
         end = math.inf if duration is None else self.t0 + duration
         while not stop.is_set() and clock() < end:

@@ -38,6 +38,7 @@ class CanLink:
 
         self.bus = bus
         self.protocol = protocol or CartProtocol()
+        self.protocol.warm_up()
         self.clock = clock or time.perf_counter
         self.latest: dict[str, tuple[dict, float]] = {}
         self.fresh: set[str] = set()

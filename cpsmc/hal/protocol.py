@@ -87,6 +87,13 @@ class CartProtocol:
         self.rejected: collections.Counter = collections.Counter()
         self.accepted = 0
 
+    def warm_up(self) -> None:
+        """Encode and decode every message once, touching no counter: cantools
+        builds its codecs on first use, which a 1 kHz loop cannot wait for."""
+        for message in self.db.messages:
+            zeros = {sig.name: 0 for sig in message.signals}
+            message.decode(message.encode(zeros, strict=False), decode_choices=False)
+
     def frame_id(self, name: str) -> int:
         return self._by_name[name].frame_id
 
