@@ -12,10 +12,12 @@ defaults:
   - optional gains@controller: ${controller}_${plant}
   # hal=can: upright model, 100 Hz wall-clock loop (conf/hal_defaults/can.yaml).
   - optional hal_defaults: ${hal}
+  # This file's own values (duration, seed, x0) come before the experiment
+  # presets, so that a preset can change them.
+  - _self_
   - experiment: null
   # experiment=tune: the search space of the chosen controller.
   - optional tune_space@hydra.sweeper.params: ${controller}_${experiment}
-  - _self_
 
 duration: 10.0   # run length, s
 seed: 0          # the one seed of the run's random generator

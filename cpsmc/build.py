@@ -21,6 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 from cpsmc.controllers import make_controller
 from cpsmc.controllers.base import Controller
 from cpsmc.drivetrain import DCMotor
+from cpsmc.faults import FaultSpec
 from cpsmc.hal.sensors import SensorSpec
 from cpsmc.hal.sim import SensorObserver
 from cpsmc.model import CONVENTIONS, CartPoleModel, CartPoleParams
@@ -32,6 +33,7 @@ from cpsmc.simulate import RunResult, RunSettings, log_channels, run_closed_loop
 from cpsmc.surface import SlidingSurface, design_surface, map_surface, sliding_surface
 
 
+MAX_STEPS = 1e10  # integration steps in one run: hours of compute, not a typo's 1e300
 CAN_INTERFACES = frozenset(can.interfaces.VALID_INTERFACES) | {"remote"}
 
 
@@ -201,6 +203,8 @@ def build_settings(cfg: dict) -> RunSettings:
     dt = _positive("plant.dt", cfg["plant"]["dt"])
     Ts = _positive("controller.Ts", cfg["controller"]["Ts"])
     duration = _positive("duration", cfg["duration"])
+    _require("plant.dt", duration / dt <= MAX_STEPS,
+             f"a step that gives at most {MAX_STEPS:.0e} steps in duration = {duration:g} s", dt)
     ratio = Ts / dt
     _require("controller.Ts", ratio >= 1 - 1e-9 and abs(ratio - round(ratio)) <= 1e-9 * ratio,
              f"a whole multiple of plant.dt = {dt:g} s", Ts)
@@ -275,6 +279,8 @@ def check_can(cfg: dict, settings: RunSettings) -> None:
         _require("hal.dbc", Path(hcfg["dbc"]).is_file(), "an existing .dbc file", hcfg["dbc"])
     with section("hal.sensor"):
         SensorSpec(**hcfg["sensor"])
+    with section("hal.fault"):
+        FaultSpec(**hcfg["fault"])
 
 
 def build_sensor_spec(hcfg: dict) -> SensorSpec:
@@ -286,9 +292,10 @@ def build_observer(cfg: dict, plant: Plant, design: CartPoleModel, settings: Run
                    rng: np.random.Generator):
     """The sensing side of hal=sim: None for ideal sensors (the true state)."""
     hcfg = cfg["hal"]
+    spec = build_sensor_spec(hcfg)  # checked even when unused: a bad value is a bad config
     if hcfg["name"] != "sim" or hcfg["sensors"] == "ideal":
         return None
-    return SensorObserver(plant, build_sensor_spec(hcfg), rng, design.params.g, settings.Ts)
+    return SensorObserver(plant, spec, rng, design.params.g, settings.Ts)
 
 
 def check_keys(cfg: dict) -> None:

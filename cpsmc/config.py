@@ -203,6 +203,16 @@ class CanBusConfig:
 
 
 @dataclasses.dataclass
+class FaultConfig:
+    """An injected fault (cpsmc.faults): kind, severity (a probability or a
+    latency in s, by kind), start_s (s after the loop starts)."""
+
+    kind: str = "none"
+    severity: float = 0.0
+    start_s: float = 1.0
+
+
+@dataclasses.dataclass
 class CanHalConfig:
     """The HAL over CAN (hil/cart.dbc). virtual_cart: start a virtual cart in
     this process on the same bus (the default on the virtual interface);
@@ -222,6 +232,7 @@ class CanHalConfig:
     sensor_timeout_periods: float = 2.0
     sync_wait: float = 0.5
     dbc: Optional[str] = None
+    fault: FaultConfig = dataclasses.field(default_factory=FaultConfig)
 
 
 # --- run-wide settings ------------------------------------------------------------------

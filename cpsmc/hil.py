@@ -22,6 +22,7 @@ from cpsmc.hal.can import CanEncoder, CanImu, CanLink, CanMotor, open_bus
 from cpsmc.hal.estimator import StateEstimator
 from cpsmc.hal.protocol import DBC_PATH, CartProtocol
 from cpsmc.hal.sensors import SensorSpec, SimSensors
+from cpsmc.faults import FaultSpec, FaultyBus
 from cpsmc.loop import RealTimeLoop
 from cpsmc.virtual_cart import VirtualCart
 
@@ -39,14 +40,44 @@ def dbc_path(cfg: dict) -> Path:
     return Path(cfg["hal"]["dbc"]) if cfg["hal"].get("dbc") else DBC_PATH
 
 
-def make_virtual_cart(plant, bus, cfg: dict, rng: np.random.Generator, g: float) -> VirtualCart:
+def make_virtual_cart(plant, bus, cfg: dict, rng: np.random.Generator, g: float,
+                      fault: Optional[FaultSpec] = None) -> VirtualCart:
     hcfg = cfg["hal"]
     motor, radius = motor_model(cfg)
     spec = SensorSpec(**hcfg["sensor"])
     sensors = SimSensors(plant, spec, rng, g, realistic=hcfg["sensors"] == "realistic")
     link = CanLink(bus, CartProtocol(dbc_path(cfg)), record_frames=False)
     return VirtualCart(plant, link, sensors, motor, radius, track_limit_m=hcfg["track_limit_m"],
-                       watchdog_s=hcfg["watchdog_s"])
+                       watchdog_s=hcfg["watchdog_s"], fault=fault)
+
+
+def fault_outcome(fault: FaultSpec, result, loop, cart, faulty) -> dict:
+    """What an injected fault led to: detected by whom, when, and how long
+    from the fault to motors off (s, from the loop's start t0)."""
+    t0 = loop.t0
+    detected_by, detected_at = None, None
+    if result.reason is not None and result.reason != "controller died (injected)":
+        detected_by, detected_at = "controller", loop.t_end - t0
+    elif result.status_code != kernels.ST_RUNNING:
+        detected_by, detected_at = "controller", loop.t_end - t0
+    if cart is not None:
+        for t, what in cart.events:
+            if what.startswith(("watchdog", "emergency stop", "track limit")) and t - t0 >= fault.start_s:
+                if detected_by is None:
+                    detected_by, detected_at = "cart", t - t0
+                break
+    stats = {}
+    for bus in faulty:
+        for key, value in bus.stats.items():
+            stats[key] = stats.get(key, 0) + value
+    return {
+        "kind": fault.kind, "severity": fault.severity, "injected_at_s": fault.start_s,
+        "detected": detected_by is not None, "detected_by": detected_by,
+        "time_to_safe_stop_s": None if detected_at is None else max(0.0, detected_at - fault.start_s),
+        "link": stats,
+        "rejected_by_controller": dict(loop.link.protocol.rejected),
+        "rejected_by_cart": dict(cart.link.protocol.rejected) if cart is not None else None,
+    }
 
 
 def run_hil(exp, sink: Optional[Callable] = None, frames_sink: Optional[Callable] = None,
@@ -57,15 +88,26 @@ def run_hil(exp, sink: Optional[Callable] = None, frames_sink: Optional[Callable
     hcfg = cfg["hal"]
     bus_cfg = hcfg["can"]
     protocol = CartProtocol(dbc_path(cfg))
+    fault = FaultSpec(**hcfg["fault"])
+    fault_rng = np.random.default_rng([cfg["seed"], 2])
     bus = open_bus(bus_cfg["interface"], bus_cfg["channel"], bus_cfg["bitrate"])
+    faulty = []
+    if fault.active_on_link:
+        bus = FaultyBus(bus, fault, fault_rng)
+        faulty.append(bus)
     cart = cart_thread = cart_stop = None
     cart_bus = None
     try:
         if hcfg["virtual_cart"]:
             cart_bus = open_bus(bus_cfg["interface"], bus_cfg["channel"])
+            if fault.active_on_link:
+                cart_bus = FaultyBus(cart_bus, fault, fault_rng)
+                faulty.append(cart_bus)
             # The cart's noise has its own stream of the run's seed.
             cart_rng = np.random.default_rng([cfg["seed"], 1])
-            cart = make_virtual_cart(exp.plant, cart_bus, cfg, cart_rng, exp.design_model.params.g)
+            node_fault = fault if fault.kind in ("sensor_silent", "sensor_stuck", "motor_dead") else None
+            cart = make_virtual_cart(exp.plant, cart_bus, cfg, cart_rng, exp.design_model.params.g,
+                                     fault=node_fault)
             cart_thread, cart_stop = cart.start_thread()
         link = CanLink(bus, protocol, record_frames=frames_sink is not None)
         motor_params, radius = motor_model(cfg)
@@ -88,8 +130,15 @@ def run_hil(exp, sink: Optional[Callable] = None, frames_sink: Optional[Callable
                                 exp.settings.duration_s, theta_limit=exp.settings.theta_limit,
                                 settle_band=exp.settings.settle_band,
                                 sensor_timeout_periods=hcfg["sensor_timeout_periods"],
-                                sync_wait=hcfg["sync_wait"], stop=stop, sink=segment)
+                                sync_wait=hcfg["sync_wait"], stop=stop, sink=segment,
+                                on_start=lambda t0: [b.arm(t0) for b in faulty],
+                                die_at_s=fault.start_s if fault.kind == "controller_dead" else None)
             result = loop.run()
+            if fault.kind == "controller_dead" and cart is not None:
+                # Give the cart's watchdog the time it needs to act, then look.
+                deadline = loop.t_end + 4 * hcfg["watchdog_s"]
+                while loop.clock.now() < deadline and cart.state == 1:
+                    loop.clock.sleep_until(min(deadline, loop.clock.now() + 0.005))
             true_end = cart.plant.state if cart is not None else None  # before it falls, unpowered
         finally:
             sys.setswitchinterval(previous)
@@ -103,6 +152,8 @@ def run_hil(exp, sink: Optional[Callable] = None, frames_sink: Optional[Callable
         if cart_bus is not None:
             cart_bus.shutdown()
     metrics = result.metrics.summary(result.status_code, exp.u_ref, result.reason)
+    if fault.kind != "none":
+        metrics["fault"] = fault_outcome(fault, result, loop, cart, faulty)
     metrics["metrics_source"] = "estimate (the controller's view over CAN)"
     metrics["loop"] = result.loop
     if cart is not None:

@@ -14,8 +14,11 @@ jitter_p99_s          99th percentile of |wake-up − scheduled start|
 latency_p99_s         99th percentile of command sent − sensor frame received
 ====================  =========================================================
 
-Safety on the controller side: sensor data older than ``sensor_timeout_periods``
-periods → motors to zero, EmergencyStop, status aborted; |θ̂| past the limit →
+A Sync or sensor frame lost on the way costs one retry (a second Sync at
+``sync_wait``, waiting up to 0.8 of the period). Safety on the controller side:
+sensor data older than ``sensor_timeout_periods`` periods at a period's start →
+motors to zero, EmergencyStop, status aborted; no MotorStatus for 5 periods
+(at least 30 ms) → the same; |θ̂| past the limit →
 motors to zero, status fell; ``stop()`` true (Ctrl-C, SIGTERM) → motors to zero,
 status aborted. The motors are zeroed on every way out.
 """
@@ -58,17 +61,23 @@ class RealTimeLoop:
                  sensor_timeout_periods: float = 2.0, sync_wait: float = 0.5,
                  clock: Optional[Clock] = None, stop: Optional[Callable[[], bool]] = None,
                  sink: Optional[Callable[[np.ndarray], None]] = None, segment_periods: int = 100,
-                 connect_timeout_s: float = 3.0):
+                 connect_timeout_s: float = 3.0, on_start: Optional[Callable[[float], None]] = None,
+                 die_at_s: Optional[float] = None):
         self.link, self.motor, self.encoder, self.imu = link, motor, encoder, imu
         self.estimator, self.controller, self.drivetrain = estimator, controller, drivetrain
         self.Ts, self.duration_s, self.theta_limit = Ts, duration_s, theta_limit
         self.sensor_timeout = sensor_timeout_periods * Ts
         self.sync_wait = sync_wait * Ts
+        self.retry_wait = max(self.sync_wait, 0.8 * Ts)
+        self.sync_retries = 0
         self.clock = clock or Clock()
         self.stop = stop or (lambda: False)
         self.sink = sink
         self.segment_periods = segment_periods
         self.connect_timeout_s = connect_timeout_s
+        self.on_start = on_start      # called with t0 when the clock starts (fault injection)
+        self.die_at_s = die_at_s      # injected fault: the controller dies (stops sending) then
+        self.motor_timeout = max(5 * Ts, 0.03)
         self.metrics = MetricsAccumulator(Ts, settle_band=settle_band, theta_limit=theta_limit)
         self.t0 = clock.now() if clock else 0.0
 
@@ -129,6 +138,10 @@ class RealTimeLoop:
         # collections run again when the loop ends.
         gc_was_enabled = gc.isenabled()
         gc.disable()
+        if self.on_start is not None:
+            self.on_start(t0)
+        died = False
+        last_status = t0
         try:
             for k in range(n_cycles):
                 t_sched = t0 + k * Ts
@@ -138,8 +151,16 @@ class RealTimeLoop:
                     status, reason = kernels.ST_RUNNING, "stopped"
                     self._abort(REASON_CONTROLLER_ABORT)
                     break
+                if self.die_at_s is not None and k * Ts >= self.die_at_s:
+                    died = True  # a dead controller sends nothing more, not even a stop
+                    status, reason = kernels.ST_RUNNING, "controller died (injected)"
+                    break
                 link.send("Sync", PeriodUs=period_us)
-                link.wait_for(SENSOR_FRAMES, t_sched + self.sync_wait)
+                if not link.wait_for(SENSOR_FRAMES, t_sched + self.sync_wait):
+                    # A lost Sync or sensor frame: ask once more, while the period allows.
+                    self.sync_retries += 1
+                    link.send("Sync", PeriodUs=period_us)
+                    link.wait_for(SENSOR_FRAMES, t_sched + self.retry_wait)
                 link.poll(0.0)
                 if link.take("EmergencyStop") is not None:
                     status, reason = kernels.ST_RUNNING, "emergency stop from the cart"
@@ -147,7 +168,15 @@ class RealTimeLoop:
                     break
                 enc, imu = self.encoder.read(), self.imu.read()
                 now = clock.now()
-                if enc is None or imu is None or max(self.encoder.age(now), self.imu.age(now)) > self.sensor_timeout:
+                # Age at the period's start: what the loop had when the period began.
+                age = max(self.encoder.age(t_sched), self.imu.age(t_sched))
+                if link.take("MotorStatusFront") is not None:
+                    last_status = now
+                if now - last_status > self.motor_timeout:
+                    status, reason = kernels.ST_RUNNING, "motor driver silent"
+                    self._abort(REASON_CONTROLLER_ABORT)
+                    break
+                if enc is None or imu is None or age > self.sensor_timeout:
                     status, reason = kernels.ST_RUNNING, "stale sensor data"
                     self._abort(REASON_STALE)
                     break
@@ -178,7 +207,9 @@ class RealTimeLoop:
                 if (k + 1) % max(1, int(round(0.1 / Ts))) == 0:
                     link.send("HeartbeatController", State=1, UptimeMs=int((now - t0) * 1000) % 2**32)
         finally:
-            self.motor.stop(clock.now())  # every way out: motors to zero
+            self.t_end = clock.now()
+            if not died:
+                self.motor.stop(clock.now())  # every way out: motors to zero
             if gc_was_enabled:
                 gc.enable()
         if rows:
@@ -186,7 +217,8 @@ class RealTimeLoop:
             log.append(block)
             if self.sink is not None:
                 self.sink(block)
-        cycles = k + 1 if n_cycles else 0
+        full = np.concatenate(log) if log else np.empty((0, kernels.N_LOG))
+        cycles = len(full)  # completed periods: each logged one row
         loop = {
             "period_s": Ts,
             "cycles": cycles,
@@ -195,9 +227,9 @@ class RealTimeLoop:
             "jitter_max_s": float(np.max(jitter)) if jitter else None,
             "latency_p99_s": float(np.percentile(latency, 99)) if latency else None,
             "latency_max_s": float(np.max(latency)) if latency else None,
+            "sync_retries": self.sync_retries,
             "frames_sent": int(sum(link.sent.values())),
             "frames_received": int(sum(link.received.values())),
             "frames_rejected": dict(link.protocol.rejected),
         }
-        full = np.concatenate(log) if log else np.empty((0, kernels.N_LOG))
         return LoopResult(status, reason, self.metrics, full, loop, cycles)

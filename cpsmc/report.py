@@ -52,7 +52,13 @@ def collect(sweep_dir: Path) -> list[dict]:
     """One record per job directory: its metrics (or a 'crashed' status when
     the job left none) and where its files are."""
     jobs = []
-    for job_dir in sorted(p for p in Path(sweep_dir).iterdir() if p.is_dir()):
+    # A group override such as hal/fault=x puts a "/" into Hydra's job dir name:
+    # job dirs may sit one level deeper.
+    candidates = {p.parent for p in Path(sweep_dir).glob("*/metrics.json")}
+    candidates |= {p.parent for p in Path(sweep_dir).glob("*/*/metrics.json")}
+    candidates |= {p.parent.parent for p in Path(sweep_dir).glob("*/.hydra/config.yaml")}
+    candidates |= {p.parent.parent for p in Path(sweep_dir).glob("*/*/.hydra/config.yaml")}
+    for job_dir in sorted(candidates):
         metrics_path = job_dir / "metrics.json"
         hydra_cfg = job_dir / ".hydra" / "config.yaml"
         if not metrics_path.exists() and not hydra_cfg.exists():
@@ -497,6 +503,8 @@ def report(sweep_dir: str | Path) -> dict:
     if table_name in CLAIMS:
         claims = CLAIMS[table_name](rows)
         write_claims(sweep_dir, claims, _settings_note(jobs), table_name)
+    if any(j.get("experiment_name") == "faults" for j in jobs):
+        write_faults_table(sweep_dir, jobs)
     figures = write_figures(sweep_dir, jobs, FIG10_PANELS if table_name == "table2" else PANELS,
                             "Fig. 10" if table_name == "table2" else "Figs. 3-9")
     return {"jobs": len(jobs), "table": table_name, "claims": claims, "figures": [str(p) for p in figures]}
@@ -533,6 +541,68 @@ def _settings_note(jobs: list[dict]) -> str:
 
 
 CLAIMS = {"table1": claims_table1, "table2": claims_table2}
+
+
+def log_complete(job_dir: Path, cycles: Optional[int]) -> bool:
+    """The job's run.mcap is finalised (has its summary) and holds one state
+    message per control period the loop ran."""
+    from mcap.reader import make_reader
+
+    path = Path(job_dir) / "run.mcap"
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception:
+        return False
+    if summary is None or summary.statistics is None:
+        return False
+    counts = {c.topic: summary.statistics.channel_message_counts.get(c.id, 0)
+              for c in summary.channels.values()}
+    return cycles is None or counts.get("/cartpole/state") == cycles
+
+
+def write_faults_table(sweep_dir: Path, jobs: list[dict]) -> list[dict]:
+    """faults.md / faults.csv of an ``experiment=faults`` sweep."""
+    rows = []
+    for job in jobs:
+        fault = job.get("fault") or {"kind": "none", "severity": 0.0}
+        loop = job.get("loop") or {}
+        link = fault.get("link") or {}
+        rejected = sum((fault.get("rejected_by_controller") or {}).values()) + \
+            sum((fault.get("rejected_by_cart") or {}).values())
+        rows.append({
+            "fault": fault["kind"], "severity": fault.get("severity"), "status": job["status"],
+            "reason": job.get("abort_reason"),
+            "stayed_up": job["status"] == "ok",
+            "detected": fault.get("detected", False), "detected_by": fault.get("detected_by"),
+            "time_to_safe_stop_s": fault.get("time_to_safe_stop_s"),
+            "frames_lost": link.get("dropped", 0), "frames_corrupted": link.get("corrupted", 0),
+            "frames_rejected": rejected, "sync_retries": loop.get("sync_retries"),
+            "missed_deadlines": loop.get("missed_deadlines"),
+            "log_complete": log_complete(Path(job["job_dir"]), loop.get("cycles")),
+        })
+    order = {kind: i for i, kind in enumerate(("none", "drop", "latency", "duplicate", "reorder", "corrupt",
+                                               "sensor_silent", "sensor_stuck", "motor_dead",
+                                               "controller_dead"))}
+    rows.sort(key=lambda r: (order.get(r["fault"], 99), r["severity"] or 0))
+    with open(Path(sweep_dir) / "faults.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+        writer.writeheader()
+        writer.writerows([{k: ("" if v is None else v) for k, v in r.items()} for r in rows])
+    lines = ["# Faults on the CAN link: ASTA at 100 Hz, fault from 1 s\n",
+             "| fault | severity | stayed up | detected (by) | fault → motors off | frames lost / corrupted / "
+             "rejected | Sync retries | missed deadlines | log complete |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        sev = "" if not r["severity"] else (f"{r['severity'] * 1e3:g} ms" if r["fault"] == "latency"
+                                            else f"{100 * r['severity']:g} %")
+        detected = f"yes ({r['detected_by']})" if r["detected"] else "no"
+        stop = "–" if r["time_to_safe_stop_s"] is None else f"{r['time_to_safe_stop_s'] * 1e3:.0f} ms"
+        up = "yes" if r["stayed_up"] else f"no: {r['reason'] or r['status']}"
+        lines.append(f"| {r['fault']} | {sev} | {up} | {detected} | {stop} | {r['frames_lost']} / "
+                     f"{r['frames_corrupted']} / {r['frames_rejected']} | {r['sync_retries']} | "
+                     f"{r['missed_deadlines']} | {'yes' if r['log_complete'] else 'no'} |")
+    (Path(sweep_dir) / "faults.md").write_text("\n".join(lines) + "\n")
+    return rows
 
 
 class SweepReportCallback(Callback):

@@ -141,10 +141,16 @@ def run_job(cfg: DictConfig) -> float:
                                 extra_channels=exp.log_channels())
         try:
             stop = lambda: flag["stop"] is not None  # noqa: E731
-            if exp.cfg["hal"]["name"] == "can":
-                metrics = _run_hil(exp, recorder, stop)
-            else:
-                metrics = exp.run(sink=recorder.write_rows, stop=stop).metrics
+            try:
+                if exp.cfg["hal"]["name"] == "can":
+                    metrics = _run_hil(exp, recorder, stop)
+                else:
+                    metrics = exp.run(sink=recorder.write_rows, stop=stop).metrics
+            except Exception as exc:  # never a traceback: the run ends with its status
+                if os.environ.get("CPSMC_DEBUG"):
+                    raise
+                metrics = {**exp.labels(), "status": "error", "error": one_line(exc)}
+                print(f"error: {metrics['error']}", file=sys.stderr)
             if flag["stop"]:
                 metrics["abort_reason"] = f"signal {flag['stop']}"
         finally:
@@ -153,6 +159,10 @@ def run_job(cfg: DictConfig) -> float:
     metrics["overrides"] = overrides
     metrics["seed"] = cfg.seed
     write_json_atomic(out_dir / METRICS_FILE, metrics)
+    if metrics["status"] == "error":
+        if not multirun:
+            sys.exit(1)
+        return math.inf
     print(summary_line(metrics, out_dir), flush=True)
     return objective_value(metrics, cfg.objective.energy_weight, cfg.objective.fall_penalty)
 

@@ -49,7 +49,7 @@ class VirtualCart:
 
     def __init__(self, plant, link: CanLink, sensors: SimSensors, motor: DCMotor,
                  wheel_radius: float, track_limit_m: float = 2.0, watchdog_s: float = 0.05,
-                 status_period_s: float = 0.01, heartbeat_period_s: float = 0.1):
+                 status_period_s: float = 0.01, heartbeat_period_s: float = 0.1, fault=None):
         self.plant, self.link, self.sensors = plant, link, sensors
         self.motor, self.wheel_radius = motor, wheel_radius
         self.track_limit_m, self.watchdog_s = track_limit_m, watchdog_s
@@ -66,6 +66,8 @@ class VirtualCart:
         self._next_status = self._next_heartbeat = 0.0
         self._pending = [None, None]  # per axle: (voltage, enable) received since the last tick
         self.overruns = 0
+        self.fault = fault  # cpsmc.faults.FaultSpec of a node fault on this cart, or None
+        self._last_sensor_frames: list = []
 
     # --- the cart's core, time given --------------------------------------------------
     def warm_up(self) -> None:
@@ -88,7 +90,7 @@ class VirtualCart:
         if name in ("MotorCommandFront", "MotorCommandRear"):
             axle = 0 if name.endswith("Front") else 1
             self.last_command = now
-            if self.state == ESTOP:
+            if self.state == ESTOP or self.fault_active("motor_dead", now):
                 return
             v = float(signals["Voltage"]) if signals["Enable"] else 0.0
             self.volts[axle] = min(self.motor.V_max, max(-self.motor.V_max, v))
@@ -113,7 +115,10 @@ class VirtualCart:
         if self.state != ESTOP and abs(self.plant.state[2]) > self.track_limit_m:
             self._stop(ESTOP, now, "track limit")
             self.link.send("EmergencyStop", Reason=REASON_TRACK_LIMIT, Source=SOURCE_CART)
-        if now >= self._next_status:
+        motor_dead = self.fault_active("motor_dead", now)
+        if motor_dead and self.state != OFF:
+            self._stop(OFF, now, "motor driver died (injected)")
+        if now >= self._next_status and not motor_dead:
             self._next_status += self.status_period_s
             rejected = sum(self.link.protocol.rejected.values()) % 256
             for i, name in enumerate(("MotorStatusFront", "MotorStatusRear")):
@@ -164,12 +169,26 @@ class VirtualCart:
         self.sensors.record()
         self.plant_status = status
 
+    def fault_active(self, kind: str, now: float) -> bool:
+        """Whether the injected node fault ``kind`` is active at ``now``."""
+        f = self.fault
+        return (f is not None and f.kind == kind and self.t_physics0 is not None
+                and now >= self.t_physics0 + f.start_s)
+
     def send_sensors(self) -> None:
+        now = self.link.clock()
+        if self.fault_active("sensor_silent", now):
+            return
+        if self.fault_active("sensor_stuck", now) and self._last_sensor_frames:
+            for msg in self._last_sensor_frames:  # the same bytes, counter included
+                self.link.bus.send(msg)
+            return
         enc, imu = self.sensors.read()
-        self.link.send("EncoderFeedback", Counts=int(enc.counts),
-                       TimestampMs=int(enc.t * 1000) % 65536)
-        self.link.send("ImuFeedback", GyroRate=imu.gyro, AccelTangential=imu.accel_t,
-                       AccelAxial=imu.accel_u)
+        self._last_sensor_frames = [
+            self.link.send("EncoderFeedback", Counts=int(enc.counts),
+                           TimestampMs=int(enc.t * 1000) % 65536),
+            self.link.send("ImuFeedback", GyroRate=imu.gyro, AccelTangential=imu.accel_t,
+                           AccelAxial=imu.accel_u)]
 
     # --- real time ---------------------------------------------------------------------
     def run(self, stop: threading.Event, duration: Optional[float] = None) -> None:

@@ -5,6 +5,7 @@
 defaults:
   - can_schema
   - /hal/sensor@sensor: default
+  - /hal/fault@fault: none     # hal/fault=drop_5pct ... (conf/hal/fault/)
   - _self_
 can:
   interface: virtual

@@ -1,0 +1,213 @@
+"""Reliability: SIGKILL leaves a readable log that recovers; SIGINT/SIGTERM
+finalise; hostile configs only ever give one-line errors; the CAN HAL and the
+virtual cart survive malformed frames and a 90 % bus-load flood."""
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import can
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+
+from cpsmc.build import build
+from cpsmc.cli import one_line, preflight
+from cpsmc.config import compose
+from cpsmc.hil import run_hil
+from cpsmc.recover import recover
+from cpsmc.report import load_trajectory
+from tests.test_cli import RUN
+
+
+def _start(tmp_path, *overrides):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([*RUN, *overrides, f"hydra.run.dir={out}"], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return out, proc
+
+
+def _last_log_time(path):
+    _, counts = recover(path, path.with_name("probe.mcap"))
+    return counts["last_log_time_s"] or 0.0
+
+
+def test_sigkill_leaves_a_log_readable_up_to_the_last_second_and_recoverable(tmp_path):
+    out, proc = _start(tmp_path, "hal=can", "controller=asta", "duration=30")
+    try:
+        deadline = time.time() + 60
+        log = out / "run.mcap"
+        while time.time() < deadline and (not log.exists() or _last_log_time(log) < 1.0):
+            time.sleep(0.2)
+        w1, l1 = time.time(), _last_log_time(log)
+        time.sleep(random.Random(os.getpid()).uniform(0.5, 2.5))  # a random moment
+        w2 = time.time()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not (out / "metrics.json").exists()
+    with pytest.raises(Exception):
+        make_reader(open(log, "rb")).get_summary()  # really unfinalised
+    fixed, counts = recover(log)
+    assert counts["truncated"] and counts["attachments"] >= 2  # config.yaml and cart.dbc
+    # Everything up to the last flush: at most one second (a segment) before the kill.
+    assert counts["last_log_time_s"] >= l1 + (w2 - w1) - 1.0 - 0.3
+    with open(fixed, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count == counts["messages"]
+        times = [m.log_time for _, c, m in reader.iter_messages(topics=["/cartpole/state"])]
+    assert times == sorted(times) and len(times) > 100
+    assert np.allclose(np.diff(times), 1e7, atol=1)  # every 10 ms period, no hole
+    traj = load_trajectory(log)  # the report reads the torn file too
+    assert len(traj["state.t"]) >= len(times) - 100
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_sigint_and_sigterm_finalise_the_log_and_write_aborted_metrics(tmp_path, sig):
+    out, proc = _start(tmp_path, "hal=can", "controller=lqr", "duration=30")
+    deadline = time.time() + 60
+    while time.time() < deadline and not (out / "run.mcap").exists():
+        time.sleep(0.1)
+    time.sleep(1.5)
+    proc.send_signal(sig)
+    proc.wait(timeout=20)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "aborted" and metrics["abort_reason"].startswith("signal")
+    with open(out / "run.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics.message_count > 50
+
+
+# --- hostile configs -----------------------------------------------------------------------
+KEYS = ["plant.m", "plant.M", "plant.l", "plant.g", "plant.dt", "plant.model", "plant.b_cart",
+        "controller.Ts", "controller.c", "controller.poles", "controller.h", "controller.lam",
+        "controller.surface", "controller.u_limit", "controller.adaptation", "scenario.factor",
+        "scenario.start_s", "duration", "seed", "x0", "engine", "log.rate_hz", "metrics.theta_limit",
+        "hal.sensors", "hal.sensor.cpr", "plant.wheel_radius", "plant.ground_friction",
+        "plant.motor.V_max", "+plant.typo", "montecarlo.n"]
+GROUPS = ["plant=ode", "plant=pymunk", "controller=fosmc", "controller=sta", "controller=lqr",
+          "scenario=uncertainty", "scenario=disturbance", "hal=sim", "controller=nope", "plant=",
+          "experiment=table1", "hal/fault=drop_5pct"]
+VALUES = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.integers(-10**6, 10**6).map(str),
+    st.sampled_from(["paper", "upright", "null", "[]", "[1,2]", "[1,2,3]", "[a,b,c]", "'x'", "-0",
+                     "1e-300", "1e300", "inf", "-inf", "nan", "true", "{a: 1}", "auto", "loop", "'-3+12j'"]),
+    st.text(alphabet="abc019.-+[]{},=:' ", max_size=12),
+)
+OVERRIDE = st.one_of(st.tuples(st.sampled_from(KEYS), VALUES).map(lambda kv: f"{kv[0]}={kv[1]}"),
+                     st.sampled_from(GROUPS))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(OVERRIDE, min_size=1, max_size=4))
+def test_random_overrides_give_a_run_or_a_one_line_error(overrides):
+    try:
+        preflight(overrides, multirun=False)
+    except Exception as exc:  # what the CLI prints instead of a traceback
+        message = one_line(exc)
+        assert message and "\n" not in message and "Traceback" not in message
+        return
+    # Accepted: it must also run (briefly) without an exception.
+    exp = build(compose([*overrides, "duration=0.05"]) if not any(o.startswith("duration=") for o in overrides)
+                else compose(overrides))
+    if exp.cfg["hal"]["name"] == "sim" and exp.cfg.get("montecarlo") is None and exp.settings.duration_s <= 1:
+        exp.run()
+
+
+def test_a_few_hostile_command_lines_end_in_one_line_and_exit_2(tmp_path):
+    for overrides in (["plant.m=nan"], ["controller.c=[a,b,c]"], ["x0=[1,2]"], ["plant.dt=1e-300"],
+                      ["hal.sensor.cpr=-3"], ["+plant.motor.typo=1", "plant=pymunk"]):
+        proc = subprocess.run([*RUN, *overrides, f"hydra.run.dir={tmp_path / 'x'}"], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2, (overrides, proc.stderr)
+        assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+
+
+# --- malformed frames and a flood ----------------------------------------------------------
+def test_hil_survives_malformed_frames_and_a_90_percent_bus_load_flood():
+    channel = f"flood{os.getpid()}"
+    exp = build(compose(["hal=can", "controller=asta", "duration=3", f"hal.can.channel={channel}"]))
+    flooder = can.Bus(interface="virtual", channel=channel)
+    stop = threading.Event()
+    sent = {"n": 0}
+    rng = random.Random(1)
+
+    def one_frame():
+        kind = rng.random()
+        if kind < 0.8:    # foreign traffic
+            return can.Message(arbitration_id=rng.choice([0x200, 0x321, 0x7FF, 0x050]),
+                               data=bytes(rng.randrange(256) for _ in range(8)), is_extended_id=False)
+        if kind < 0.9:    # our ids, wrong length
+            return can.Message(arbitration_id=rng.choice([0x100, 0x120, 0x130]), data=bytes(3),
+                               is_extended_id=False)
+        # our ids, garbage payload (bad CRC)
+        msg = can.Message(arbitration_id=rng.choice([0x100, 0x101, 0x120, 0x130]),
+                          data=bytes(rng.randrange(256) for _ in range(8)), is_extended_id=False)
+        return msg
+
+    def flood():
+        # 90 % of 500 kbit/s with 8-byte frames (~125 bits each): ~3600 frames/s,
+        # sent as a burst of 18 every 5 ms as a busy bus delivers them.
+        burst = [one_frame() for _ in range(360)]
+        t = time.perf_counter()
+        i = 0
+        while not stop.is_set():
+            for _ in range(18):
+                flooder.send(burst[i % len(burst)])
+                i += 1
+            sent["n"] = i
+            t += 0.005
+            delay = t - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+
+    thread = threading.Thread(target=flood, daemon=True)
+    thread.start()
+    try:
+        metrics, loop, cart = run_hil(exp)
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        flooder.shutdown()
+    assert sent["n"] > 2500 * 3 * 0.8  # the flood really ran (>= ~2000 frames/s)
+    assert metrics["status"] == "ok", (metrics.get("abort_reason"), loop)
+    rejected_ctrl = loop["frames_rejected"]
+    rejected_cart = cart.link.protocol.rejected
+    for counts in (rejected_ctrl, rejected_cart):
+        assert counts["unknown_id"] > 1000 and counts["bad_length"] > 50 and counts["bad_crc"] > 50
+    assert loop["missed_deadlines"] <= 3  # the loop kept its deadlines
+
+
+def test_faults_sweep_rides_out_loss_and_latency_and_stops_safely_otherwise(tmp_path):
+    sweep = tmp_path / "sweep"
+    proc = subprocess.run([*RUN, "-m", "experiment=faults", "duration=3",
+                           "hal/fault=none,drop_5pct,latency_5ms,corrupt_5pct,sensor_silent,motor_dead,controller_dead",
+                           f"hydra.sweep.dir={sweep}"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    import csv
+    rows = {r["fault"]: r for r in csv.DictReader(open(sweep / "faults.csv"))}
+    for kind in ("none", "drop", "latency", "corrupt"):   # ASTA rides these out
+        assert rows[kind]["stayed_up"] == "True", rows[kind]
+    assert int(rows["corrupt"]["frames_rejected"]) > 0   # every corrupted frame caught by the CRC
+    # From the fault to motors off: the staleness limit (2 periods = 20 ms) plus at most
+    # one period until the next period start plus the Sync retry wait (8 ms) for the
+    # sensors (measured 38 ms); 5 periods of MotorStatus silence, at least 50 ms, plus a
+    # period (measured 60 ms); the cart's 50 ms watchdog plus its 1 ms tick (measured 42 ms).
+    for kind, by, limit in (("sensor_silent", "controller", 0.05), ("motor_dead", "controller", 0.08),
+                            ("controller_dead", "cart", 0.07)):
+        r = rows[kind]
+        assert r["detected"] == "True" and r["detected_by"] == by, r
+        assert float(r["time_to_safe_stop_s"]) <= limit, r
+    assert all(r["log_complete"] == "True" for r in rows.values())
+    assert "| drop | 5 % | yes |" in (sweep / "faults.md").read_text()
