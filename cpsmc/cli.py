@@ -83,6 +83,13 @@ def split_argv(argv: Iterable[str]) -> tuple[list[str], bool, bool]:
     return overrides, multirun, info
 
 
+def _is_sweep(text: str) -> bool:
+    try:
+        return OverridesParser.create().parse_override(text).is_sweep_override()
+    except Exception:
+        return False
+
+
 def _sweep_values(ov) -> list[str]:
     """The values to validate of one sweep: each choice or range value, or an
     interval's two ends (what an optimiser such as Optuna may reach)."""
@@ -124,6 +131,28 @@ def _candidates(overrides: list[str], sweep_params: dict) -> list[list[str]]:
     return combos
 
 
+#: What a config may instantiate (Hydra builds every ``_target_`` it finds under
+#: ``hydra``: callbacks, launchers, sweepers, samplers). Configs are trusted like
+#: code, and still limited to the project's own classes and the plugins it uses.
+ALLOWED_TARGETS = ("cpsmc.", "hydra._internal.", "hydra.core.", "hydra_plugins.hydra_joblib_launcher.",
+                   "hydra_plugins.hydra_submitit_launcher.", "hydra_plugins.hydra_optuna_sweeper.",
+                   "optuna.samplers.", "optuna.pruners.")
+
+
+def check_targets(node, path: str = "") -> None:
+    """Refuse any ``_target_`` outside :data:`ALLOWED_TARGETS`, anywhere in the config."""
+    if isinstance(node, dict):
+        for key, value in node.items():
+            where = f"{path}.{key}" if path else str(key)
+            if key == "_target_" and not (isinstance(value, str) and value.startswith(ALLOWED_TARGETS)):
+                raise ValueError(f"{where}: {value!r} is not a target cpsmc instantiates "
+                                 f"(allowed: {', '.join(p.rstrip('.') for p in ALLOWED_TARGETS)})")
+            check_targets(value, where)
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            check_targets(value, f"{path}[{i}]")
+
+
 def preflight(overrides: list[str], multirun: bool) -> None:
     """Compose and build every candidate config; raises on the first bad one."""
     from hydra import compose, initialize_config_dir
@@ -131,6 +160,12 @@ def preflight(overrides: list[str], multirun: bool) -> None:
     from cpsmc.config import CONF_DIR, register
 
     register()
+    from omegaconf import OmegaConf
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        everything = compose(config_name="config", return_hydra_config=True,
+                             overrides=[o for o in overrides if not _is_sweep(o)])
+        check_targets(OmegaConf.to_container(everything, resolve=False))
     # hydra.* overrides do not change the task config, except the search path
     # (a tuned controller lives in its sweep directory).
     user = [o for o in overrides

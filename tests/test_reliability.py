@@ -211,3 +211,11 @@ def test_faults_sweep_rides_out_loss_and_latency_and_stops_safely_otherwise(tmp_
         assert float(r["time_to_safe_stop_s"]) <= limit, r
     assert all(r["log_complete"] == "True" for r in rows.values())
     assert "| drop | 5 % | yes |" in (sweep / "faults.md").read_text()
+
+
+def test_a_config_cannot_instantiate_outside_the_projects_targets(tmp_path):
+    for target in ("builtins.print", "subprocess.run", "os.system"):
+        proc = subprocess.run([*RUN, f"+hydra.callbacks.x._target_={target}", f"hydra.run.dir={tmp_path / 'x'}"],
+                              cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2 and "is not a target cpsmc instantiates" in proc.stderr, proc.stderr
+        assert not (tmp_path / "x").exists()
