@@ -61,7 +61,7 @@ class RealTimeLoop:
                  sensor_timeout_periods: float = 2.0, sync_wait: float = 0.5,
                  clock: Optional[Clock] = None, stop: Optional[Callable[[], bool]] = None,
                  sink: Optional[Callable[[np.ndarray], None]] = None, segment_periods: int = 100,
-                 connect_timeout_s: float = 3.0, on_start: Optional[Callable[[float], None]] = None,
+                 connect_timeout_s: float = 10.0, on_start: Optional[Callable[[float], None]] = None,
                  die_at_s: Optional[float] = None):
         self.link, self.motor, self.encoder, self.imu = link, motor, encoder, imu
         self.estimator, self.controller, self.drivetrain = estimator, controller, drivetrain

@@ -192,7 +192,18 @@ class VirtualCart:
 
     # --- real time ---------------------------------------------------------------------
     def run(self, stop: threading.Event, duration: Optional[float] = None) -> None:
-        """Serve the bus in real time until ``stop`` is set (or ``duration`` s)."""
+        """Serve the bus in real time until ``stop`` is set (or ``duration`` s).
+        An exception stops the cart with its motors off (as a crashed motor
+        driver would: silent), and is kept in :attr:`crash` and the events."""
+        self.crash: Optional[str] = None
+        try:
+            self._serve(stop, duration)
+        except Exception as exc:
+            self.volts[:] = 0.0
+            self.crash = f"{type(exc).__name__}: {exc}"
+            self.events.append((self.link.clock(), f"crashed: {self.crash}"))
+
+    def _serve(self, stop: threading.Event, duration: Optional[float]) -> None:
         clock = self.link.clock
         self.warm_up()
         self.start(clock())

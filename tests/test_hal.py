@@ -228,6 +228,7 @@ def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
 def test_ten_second_hil_run_with_asta_at_100hz_stays_up(tmp_path):
     exp = build(compose(["hal=can", "controller=asta", "duration=10", "hal.can.channel=ten_s"]))
     metrics, loop, cart = run_hil(exp)
-    assert metrics["status"] == "ok" and loop["cycles"] == 1000
+    assert metrics["status"] == "ok" and loop["cycles"] == 1000, (metrics.get("abort_reason"), loop,
+                                                                  metrics.get("cart"))
     assert abs(metrics["cart"]["true_state_end"][0]) < 0.05  # the true pendulum, in the cart
     assert cart.link.protocol.rejected == {}
