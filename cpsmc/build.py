@@ -271,6 +271,10 @@ def check_can(cfg: dict, settings: RunSettings) -> None:
     interface = hcfg["can"]["interface"]
     _require("hal.can.interface", isinstance(interface, str) and interface in CAN_INTERFACES,
              f"one of {sorted(CAN_INTERFACES)}", interface)
+    from cpsmc.hal.can import only_loopback
+    _require("hal.can.interface", interface != "udp_multicast" or only_loopback(),
+             "an interface that stays on this machine (udp_multicast sends off the machine; "
+             "use it only inside a private network namespace, unshare -rn)", interface)
     _require("hal.virtual_cart", not hcfg["virtual_cart"] or interface == "virtual",
              "false unless hal.can.interface=virtual (a separate cart serves other buses)",
              hcfg["virtual_cart"])

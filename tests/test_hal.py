@@ -232,3 +232,15 @@ def test_ten_second_hil_run_with_asta_at_100hz_stays_up(tmp_path):
                                                                   metrics.get("cart"))
     assert abs(metrics["cart"]["true_state_end"][0]) < 0.05  # the true pendulum, in the cart
     assert cart.link.protocol.rejected == {}
+
+
+def test_udp_multicast_is_refused_outside_a_private_network_namespace(tmp_path):
+    from cpsmc.hal.can import only_loopback, open_bus
+    if only_loopback():
+        pytest.skip("running inside a loopback-only namespace: udp_multicast is allowed here")
+    with pytest.raises(ValueError, match="udp_multicast sends off the machine"):
+        open_bus("udp_multicast", "239.74.163.2")
+    proc = run_cli("hal=can", "hal.virtual_cart=false", "hal.can.interface=udp_multicast",
+                   "hal.can.channel=239.74.163.2", "duration=1", f"hydra.run.dir={tmp_path / 'r'}", cwd=tmp_path)
+    assert proc.returncode == 2 and "udp_multicast sends off the machine" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "r").exists()

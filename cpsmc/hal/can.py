@@ -22,8 +22,24 @@ from cpsmc.hal.sensors import EncoderReading, ImuReading
 AXLE_COMMANDS = ("MotorCommandFront", "MotorCommandRear")
 
 
+def only_loopback() -> bool:
+    """True inside a network namespace whose only interface is loopback
+    (``unshare -rn``): nothing sent can leave the machine."""
+    import socket
+
+    try:  # this namespace's interfaces (sysfs may still show the host's)
+        return [name for _, name in socket.if_nameindex()] == ["lo"]
+    except OSError:
+        return False
+
+
 def open_bus(interface: str, channel: str, bitrate: Optional[int] = None, **kwargs) -> can.BusABC:
-    """A python-can bus; the bitrate goes only to interfaces that take one."""
+    """A python-can bus; the bitrate goes only to interfaces that take one.
+    ``udp_multicast`` is refused outside a loopback-only network namespace:
+    it sends to the network, not just to this machine."""
+    if interface == "udp_multicast" and not only_loopback():
+        raise ValueError("hal.can.interface: udp_multicast sends off the machine; use it only "
+                         "inside a private network namespace (unshare -rn), or use virtual or remote")
     if interface in ("virtual", "remote", "udp_multicast"):
         return can.Bus(interface=interface, channel=channel, **kwargs)
     return can.Bus(interface=interface, channel=channel, bitrate=bitrate, **kwargs)
