@@ -618,14 +618,13 @@ class SweepReportCallback(Callback):
                   file=sys.stderr)
         if config.get("experiment_name") == "tune":
             try:
-                path = write_tuned_controller(sweep_dir)
-                load = path.read_text().splitlines()[3].lstrip("# ")
+                path, load = write_tuned_controller(sweep_dir)
                 print(f"tune: best gains -> {path}\n  load them with: {load}", flush=True)
             except Exception as exc:
                 print(f"tune: could not write the best gains ({exc})", file=sys.stderr)
 
 
-def write_tuned_controller(sweep_dir: Path) -> Path:
+def write_tuned_controller(sweep_dir: Path) -> tuple[Path, str]:
     """``<sweep>/controller/<name>_tuned.yaml`` from the Optuna sweeper's
     ``optimization_results.yaml``: the sweep's controller config with the best
     parameters, loadable as ``controller=<name>_tuned`` with the sweep dir on
@@ -646,14 +645,14 @@ def write_tuned_controller(sweep_dir: Path) -> Path:
     name = controller["name"]
     out = sweep_dir / "controller" / f"{name}_tuned.yaml"
     out.parent.mkdir(exist_ok=True)
+    load = (f"python experiments/run.py hydra.searchpath=[file://{sweep_dir.resolve()}] "
+            f"controller={name}_tuned {plant}")
     header = (f"# Tuned by experiment=tune in {sweep_dir.resolve()}: best objective "
               f"{results['best_value']:.6g} (ISE + objective.energy_weight * energy_normalized).\n"
-              f"# Tuned on {plant}. Load with:\n"
-              f"#   python experiments/run.py hydra.searchpath=[file://{sweep_dir.resolve()}] "
-              f"controller={name}_tuned {plant}\n")
+              f"# Tuned on {plant}. Load with:\n#   {load}\n")
     body = yaml.safe_dump({"defaults": [f"{name}_schema", "_self_"], **controller}, sort_keys=False)
     out.write_text(header + body)
-    return out
+    return out, load
 
 
 def main(argv: Optional[list[str]] = None) -> int:

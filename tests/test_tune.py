@@ -18,7 +18,7 @@ def _tune(tmp_path, name):
 def test_short_tuning_writes_loadable_reproducible_best_gains(tmp_path):
     sweep, proc = _tune(tmp_path, "tune")
     tuned = sweep / "controller" / "sta_tuned.yaml"
-    assert tuned.is_file() and "load them with" in proc.stdout
+    assert tuned.is_file() and "load them with: python experiments/run.py hydra.searchpath=" in proc.stdout
     best = yaml.safe_load((sweep / "optimization_results.yaml").read_text())["best_params"]
     gains = yaml.safe_load(tuned.read_text())
     assert gains["lam"] == best["controller.lam"] and gains["W"] == best["controller.W"]
