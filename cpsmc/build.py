@@ -20,6 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from cpsmc.controllers import make_controller
 from cpsmc.controllers.base import Controller
+from cpsmc.checks import positive
 from cpsmc.drivetrain import DCMotor
 from cpsmc.faults import FaultSpec
 from cpsmc.hal.sensors import SensorSpec
@@ -58,9 +59,10 @@ def _require(key: str, ok: bool, what: str, value: Any) -> None:
 
 
 def _positive(key: str, value: Any) -> float:
-    _require(key, isinstance(value, (int, float)) and math.isfinite(value) and value > 0,
-             "a finite number > 0", value)
-    return float(value)
+    try:
+        return positive(key, value)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 @dataclasses.dataclass

@@ -14,12 +14,17 @@ def _finite_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
+def positive(name: str, value: Any) -> float:
+    """``value`` as a float if it is a finite number > 0, else ValueError naming ``name``."""
+    if not (_finite_number(value) and value > 0):
+        raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
 def require_positive(obj: Any, names: Iterable[str], prefix: str = "") -> None:
     """Raise ValueError unless every attribute ``names`` of ``obj`` is a finite number > 0."""
     for name in names:
-        value = getattr(obj, name)
-        if not (_finite_number(value) and value > 0):
-            raise ValueError(f"{prefix}{name}: must be a finite number > 0, got {value!r}")
+        positive(f"{prefix}{name}", getattr(obj, name))
 
 
 def require_non_negative(obj: Any, names: Iterable[str], prefix: str = "") -> None:

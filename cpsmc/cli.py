@@ -83,13 +83,6 @@ def split_argv(argv: Iterable[str]) -> tuple[list[str], bool, bool]:
     return overrides, multirun, info
 
 
-def _is_sweep(text: str) -> bool:
-    try:
-        return OverridesParser.create().parse_override(text).is_sweep_override()
-    except Exception:
-        return False
-
-
 def _sweep_values(ov) -> list[str]:
     """The values to validate of one sweep: each choice or range value, or an
     interval's two ends (what an optimiser such as Optuna may reach)."""
@@ -156,30 +149,29 @@ def check_targets(node, path: str = "") -> None:
 def preflight(overrides: list[str], multirun: bool) -> None:
     """Compose and build every candidate config; raises on the first bad one."""
     from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
 
     from cpsmc.config import CONF_DIR, register
 
     register()
-    from omegaconf import OmegaConf
-
+    fixed = overrides
+    if multirun:
+        parsed = OverridesParser.create().parse_overrides(overrides)
+        fixed = [text for text, ov in zip(overrides, parsed) if not ov.is_sweep_override()]
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        everything = compose(config_name="config", return_hydra_config=True,
-                             overrides=[o for o in overrides if not _is_sweep(o)])
-        check_targets(OmegaConf.to_container(everything, resolve=False))
-    # hydra.* overrides do not change the task config, except the search path
-    # (a tuned controller lives in its sweep directory).
-    user = [o for o in overrides
-            if not o.lstrip("+~").startswith("hydra") or o.startswith("hydra.searchpath=")]
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        if multirun:
-            parsed = OverridesParser.create().parse_overrides(user)
-            fixed = [text for text, ov in zip(user, parsed) if not ov.is_sweep_override()]
-            base = compose(config_name="config", overrides=fixed, return_hydra_config=True)
-            sweep_params = dict(base.hydra.sweeper.get("params") or {})
-            candidates = _candidates(user, sweep_params)
-        else:
-            candidates = [user]
-        for cand in candidates:
+        # One composition with every fixed override, hydra.* included: it is
+        # what Hydra will instantiate from, and what a single run builds.
+        base = compose(config_name="config", overrides=fixed, return_hydra_config=True)
+        check_targets(OmegaConf.to_container(base, resolve=False))
+        if not multirun:
+            build(OmegaConf.masked_copy(base, [key for key in base if key != "hydra"]))
+            return
+        # hydra.* overrides do not change the task config, except the search
+        # path (a tuned controller lives in its sweep directory).
+        user = [o for o in overrides
+                if not o.lstrip("+~").startswith("hydra") or o.startswith("hydra.searchpath=")]
+        sweep_params = dict(base.hydra.sweeper.get("params") or {})
+        for cand in _candidates(user, sweep_params):
             build(compose(config_name="config", overrides=cand))
 
 

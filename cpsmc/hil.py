@@ -114,13 +114,11 @@ def run_hil(exp, sink: Optional[Callable] = None, frames_sink: Optional[Callable
         spec = SensorSpec(**hcfg["sensor"])
         estimator = StateEstimator(spec, exp.settings.Ts, exp.design_model.params.g)
         drivetrain = Drivetrain(motor_params, radius)
-        t0_box = {}
-
         def segment(rows: np.ndarray) -> None:
             if sink is not None:
                 sink(rows)
             if frames_sink is not None:
-                frames_sink(link.drain_frames(), t0_box.setdefault("t0", loop.t0))
+                frames_sink(link.drain_frames(), loop.t0)
 
         previous = sys.getswitchinterval()
         sys.setswitchinterval(0.0005)  # hand the GIL over within 0.5 ms, not 5 ms

@@ -79,7 +79,7 @@ class RealTimeLoop:
         self.die_at_s = die_at_s      # injected fault: the controller dies (stops sending) then
         self.motor_timeout = max(5 * Ts, 0.03)
         self.metrics = MetricsAccumulator(Ts, settle_band=settle_band, theta_limit=theta_limit)
-        self.t0 = clock.now() if clock else 0.0
+        self.t0 = self.clock.now()  # the run's start, set again when the clock starts
 
     def _warm_up(self) -> None:
         """Run every code path of a cycle once before the clock starts (numba
@@ -123,6 +123,7 @@ class RealTimeLoop:
         acc = self.metrics.acc
         x_prev = None
         period_us = int(round(Ts * 1e6))
+        heartbeat_every = max(1, int(round(0.1 / Ts)))  # HeartbeatController: 100 ms
         k = 0
         self._warm_up()
         if not self._wait_for_cart():
@@ -204,7 +205,7 @@ class RealTimeLoop:
                     log.append(block)
                     self.sink(block)
                     rows = []
-                if (k + 1) % max(1, int(round(0.1 / Ts))) == 0:
+                if (k + 1) % heartbeat_every == 0:
                     link.send("HeartbeatController", State=1, UptimeMs=int((now - t0) * 1000) % 2**32)
         finally:
             self.t_end = clock.now()

@@ -40,7 +40,6 @@ Optional viscous friction: ``b_cart`` (N·s/m) on the cart, ``b_pivot``
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Literal
 
 import numpy as np

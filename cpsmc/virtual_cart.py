@@ -64,7 +64,6 @@ class VirtualCart:
         self.plant_status = kernels.ST_RUNNING
         self.events: list[tuple[float, str]] = []
         self._next_status = self._next_heartbeat = 0.0
-        self._pending = [None, None]  # per axle: (voltage, enable) received since the last tick
         self.overruns = 0
         self.fault = fault  # cpsmc.faults.FaultSpec of a node fault on this cart, or None
         self._last_sensor_frames: list = []

@@ -28,6 +28,7 @@ from typing import Optional
 
 import numpy as np
 
+from cpsmc.checks import positive
 from cpsmc.hal.sensors import EncoderReading, ImuReading
 
 
@@ -44,9 +45,7 @@ class Motor(Device):
 
     def __init__(self, name: str, n_axles: int, V_max: float):
         super().__init__(name)
-        if not (V_max > 0 and math.isfinite(V_max)):
-            raise ValueError(f"V_max: must be a finite number > 0, got {V_max!r}")
-        self.n_axles, self.V_max = n_axles, float(V_max)
+        self.n_axles, self.V_max = n_axles, positive("V_max", V_max)
         self.last = np.zeros(n_axles)
         self.last_t: Optional[float] = None
 

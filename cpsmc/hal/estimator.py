@@ -24,8 +24,7 @@ class StateEstimator:
     """Call :meth:`update` once per control period of ``Ts`` seconds."""
 
     def __init__(self, spec: SensorSpec, Ts: float, g: float, k_p: float = 1.0, k_i: float = 0.1,
-                 gate: float = 0.5, alpha: float = 0.7, beta: float = 0.35,
-                 x0: Optional[np.ndarray] = None):
+                 gate: float = 0.5, alpha: float = 0.7, beta: float = 0.35):
         self.spec, self.Ts, self.g = spec, Ts, g
         self.k_p, self.k_i, self.gate = k_p, k_i, gate
         self.alpha, self.beta = alpha, beta
@@ -37,7 +36,7 @@ class StateEstimator:
         self._started = False
         self.accel = 0.0       # cart acceleration estimate, m/s²
         self._rate_prev = 0.0
-        self.x = np.zeros(4) if x0 is None else np.asarray(x0, dtype=float).copy()
+        self.x = np.zeros(4)  # the latest estimate [θ, θ̇, y, ẏ]
 
     def position(self, enc: EncoderReading) -> float:
         if self._counts0 is None:

@@ -13,11 +13,11 @@ events    mass change and force pulse from the scenario,       —
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
 from cpsmc import kernels
+from cpsmc.checks import positive
 from cpsmc.metrics import MetricsAccumulator
 from cpsmc.model import CartPoleModel
 from cpsmc.plants.base import Plant
@@ -29,8 +29,7 @@ class AnalyticPlant(Plant):
 
     def __init__(self, model: CartPoleModel, dt: float, x0=(0.1, 0.0, 0.0, 0.0),
                  scenario: Scenario | None = None):
-        if not (dt > 0 and math.isfinite(dt)):
-            raise ValueError(f"dt: must be a finite number > 0, got {dt!r}")
+        positive("dt", dt)
         self.model = model
         self.dt = float(dt)
         self.scenario = scenario or Scenario()

@@ -36,7 +36,7 @@ import numpy as np
 import pymunk
 
 from cpsmc import kernels
-from cpsmc.checks import require_non_negative, require_positive
+from cpsmc.checks import positive, require_non_negative, require_positive
 from cpsmc.drivetrain import DCMotor, Drivetrain
 from cpsmc.metrics import MetricsAccumulator
 from cpsmc.model import CartPoleParams
@@ -93,8 +93,7 @@ class RigidBodyCart(Plant):
     def __init__(self, params: CartPoleParams, cart: RigidCartParams, dt: float,
                  drivetrain: str = "motors", motor: DCMotor | None = None,
                  x0=(0.1, 0.0, 0.0, 0.0), scenario: Scenario | None = None):
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt: must be a finite number > 0, got {dt!r}")
+        positive("dt", dt)
         if drivetrain not in DRIVETRAINS:
             raise ValueError(f"drivetrain: must be one of {list(DRIVETRAINS)}, got {drivetrain!r}")
         chassis_mass = params.M - 2 * cart.wheel_mass
