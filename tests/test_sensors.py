@@ -64,3 +64,23 @@ def test_realistic_runs_are_reproducible_from_the_seed():
 
 def test_crc8_check_value():
     assert crc8(b"123456789") == 0x4B
+
+
+def test_alpha_beta_gains_keep_their_continuous_time_poles_at_any_period():
+    from cpsmc.hal.estimator import alpha_beta_at
+    assert alpha_beta_at(0.01, 0.7, 0.35, 0.01) == (0.7, 0.35)  # the tuned period: as tuned
+    there = alpha_beta_at(0.001, 0.7, 0.35, 0.01)
+    assert there[0] < 0.2 and there[1] < 0.01  # ten times the rate: much smaller steps
+    np.testing.assert_allclose(alpha_beta_at(0.01, *there, 0.001), (0.7, 0.35), rtol=1e-12)
+
+
+def test_the_estimate_is_as_good_at_1khz_as_at_100hz():
+    # Per-step alpha-beta gains used as they are at 1 kHz made the velocity
+    # filter ten times faster: LQR's ISE was 13x that at 100 Hz.
+    ise = {}
+    for Ts in ("0.01", "0.001"):
+        exp, result = run_config("plant=ode", "plant.model=upright", "plant.dt=1e-3", f"controller.Ts={Ts}",
+                                 "controller=lqr", "hal.sensors=realistic", "duration=5")
+        assert result.metrics["status"] == "ok"
+        ise[Ts] = result.metrics["ise"]
+    assert ise["0.001"] == pytest.approx(ise["0.01"], rel=0.2)

@@ -6,8 +6,12 @@ integrated; the accelerometer's gravity direction, θ_acc = atan2(−f·t, f·u)
 pulls the angle with gain ``k_p`` and the bias with ``k_i``, only while the
 specific force is within ``gate`` of g (the cart is not accelerating hard).
 Position and velocity: an alpha-beta tracking filter on the encoder position
-(a differentiator with noise rejection). Gains are per second, so the filter
-behaves the same at any control period.
+(a differentiator with noise rejection). The filter behaves the same at any
+control period: k_p and k_i are per second, and the alpha-beta gains, tuned
+at ``gains_Ts`` (100 Hz), are turned into the gains that give the same
+continuous-time poles at the period in use (:func:`alpha_beta_at`; per-step
+gains kept as they are would give a 1 kHz loop a tenfold faster, noisier
+velocity).
 """
 
 from __future__ import annotations
@@ -20,14 +24,27 @@ import numpy as np
 from cpsmc.hal.sensors import EncoderReading, ImuReading, SensorSpec
 
 
+def alpha_beta_at(Ts: float, alpha: float, beta: float, gains_Ts: float) -> tuple[float, float]:
+    """Alpha-beta gains at period ``Ts`` (s) whose error dynamics have the same
+    continuous-time poles as ``(alpha, beta)`` at ``gains_Ts``. The error
+    dynamics' characteristic polynomial is z² − (2 − α − β)·z + (1 − α)."""
+    if Ts == gains_Ts:
+        return alpha, beta
+    poles = np.roots([1.0, -(2.0 - alpha - beta), 1.0 - alpha]).astype(complex)
+    z = np.exp(np.log(poles) * (Ts / gains_Ts))
+    a1, a0 = -(z[0] + z[1]).real, (z[0] * z[1]).real
+    alpha_new = 1.0 - a0
+    return float(alpha_new), float(2.0 - alpha_new + a1)
+
+
 class StateEstimator:
     """Call :meth:`update` once per control period of ``Ts`` seconds."""
 
     def __init__(self, spec: SensorSpec, Ts: float, g: float, k_p: float = 1.0, k_i: float = 0.1,
-                 gate: float = 0.5, alpha: float = 0.7, beta: float = 0.35):
+                 gate: float = 0.5, alpha: float = 0.7, beta: float = 0.35, gains_Ts: float = 0.01):
         self.spec, self.Ts, self.g = spec, Ts, g
         self.k_p, self.k_i, self.gate = k_p, k_i, gate
-        self.alpha, self.beta = alpha, beta
+        self.alpha, self.beta = alpha_beta_at(Ts, alpha, beta, gains_Ts)
         self.theta = 0.0
         self.bias = 0.0
         self.y = 0.0
