@@ -40,6 +40,10 @@ def open_bus(interface: str, channel: str, bitrate: Optional[int] = None, **kwar
     if interface == "udp_multicast" and not only_loopback():
         raise ValueError("hal.can.interface: udp_multicast sends off the machine; use it only "
                          "inside a private network namespace (unshare -rn), or use virtual or remote")
+    if interface == "unix_datagram":  # ours: works without the package's entry point too
+        from cpsmc.hal.unixbus import UnixDatagramBus
+
+        return UnixDatagramBus(channel=channel, **kwargs)
     if interface in ("virtual", "remote", "udp_multicast"):
         return can.Bus(interface=interface, channel=channel, **kwargs)
     return can.Bus(interface=interface, channel=channel, bitrate=bitrate, **kwargs)
@@ -49,7 +53,7 @@ class CanLink:
     """One node's end of the cart link (``node``: CONTROLLER or CART)."""
 
     def __init__(self, bus: can.BusABC, protocol: Optional[CartProtocol] = None,
-                 record_frames: bool = True, clock=None):
+                 record_frames: bool = True, clock=None, spin: bool = False):
         import time
 
         self.bus = bus
@@ -61,6 +65,7 @@ class CanLink:
         self.received: collections.Counter = collections.Counter()
         self.sent: collections.Counter = collections.Counter()
         self.record_frames = record_frames
+        self.spin = spin  # wait_for polls without blocking (a busy-waiting loop)
         self.frames: list[tuple] = []  # (t, direction, id, data, name, signals or reason)
 
     def send(self, name: str, **signals) -> can.Message:
@@ -106,7 +111,7 @@ class CanLink:
             if remaining <= 0:
                 self.poll(0.0)
                 return names <= self.fresh
-            self.poll(remaining)
+            self.poll(0.0 if self.spin else remaining)
         return True
 
     def take(self, name: str) -> Optional[tuple[dict, float]]:
@@ -115,10 +120,6 @@ class CanLink:
             return None
         self.fresh.discard(name)
         return self.latest[name]
-
-    def drain_frames(self) -> list[tuple]:
-        frames, self.frames = self.frames, []
-        return frames
 
 
 class CanMotor(Motor):
