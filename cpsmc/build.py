@@ -35,7 +35,7 @@ from cpsmc.surface import SlidingSurface, design_surface, map_surface, sliding_s
 
 
 MAX_STEPS = 1e10  # integration steps in one run: hours of compute, not a typo's 1e300
-CAN_INTERFACES = frozenset(can.interfaces.VALID_INTERFACES) | {"remote"}
+CAN_INTERFACES = frozenset(can.interfaces.VALID_INTERFACES) | {"remote", "unix_datagram"}
 
 
 class ConfigError(ValueError):
@@ -267,7 +267,7 @@ def check_can(cfg: dict, settings: RunSettings) -> None:
     _require("controller.Ts", settings.Ts >= 1e-3, ">= 0.001 s for a wall-clock loop", settings.Ts)
     _require("plant.model", cfg["plant"]["model"] == "upright", "upright (a cart's pendulum stands up)",
              cfg["plant"]["model"])
-    for key in ("watchdog_s", "track_limit_m", "sensor_timeout_periods", "sync_wait"):
+    for key in ("watchdog_s", "track_limit_m", "sensor_timeout_periods", "sync_wait", "connect_timeout_s"):
         _positive(f"hal.{key}", hcfg[key])
     _require("hal.sync_wait", hcfg["sync_wait"] < 1, "< 1 (a fraction of the period)", hcfg["sync_wait"])
     interface = hcfg["can"]["interface"]
@@ -280,6 +280,9 @@ def check_can(cfg: dict, settings: RunSettings) -> None:
     _require("hal.virtual_cart", not hcfg["virtual_cart"] or interface == "virtual",
              "false unless hal.can.interface=virtual (a separate cart serves other buses)",
              hcfg["virtual_cart"])
+    _require("hal.busy_wait", not hcfg["busy_wait"] or not hcfg["virtual_cart"],
+             "false with an in-process cart (a spinning loop holds Python's GIL and starves the "
+             "cart's thread; run the cart in its own process)", hcfg["busy_wait"])
     if hcfg["dbc"] is not None:
         from pathlib import Path
         _require("hal.dbc", Path(hcfg["dbc"]).is_file(), "an existing .dbc file", hcfg["dbc"])

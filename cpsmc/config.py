@@ -220,7 +220,11 @@ class CanHalConfig:
     cart's motor watchdog (s); track_limit_m: the cart's emergency-stop
     position (m); sensor_timeout_periods: the controller's stale-sensor limit
     (control periods); sync_wait: how long the controller waits for sensor
-    frames after Sync (fraction of a period); dbc: the CAN database file."""
+    frames after Sync (fraction of a period); busy_wait: the controller spins
+    through each period instead of sleeping (one core at 100 %; needs the cart
+    in another process); connect_timeout_s: how long bring-up waits for the
+    cart's heartbeat and for its answer to the first Sync (s); dbc: the CAN
+    database file."""
 
     name: str = "can"
     can: CanBusConfig = dataclasses.field(default_factory=CanBusConfig)
@@ -231,6 +235,8 @@ class CanHalConfig:
     track_limit_m: float = 2.0
     sensor_timeout_periods: float = 2.0
     sync_wait: float = 0.5
+    busy_wait: bool = False
+    connect_timeout_s: float = 10.0
     dbc: Optional[str] = None
     fault: FaultConfig = dataclasses.field(default_factory=FaultConfig)
 

@@ -80,9 +80,11 @@ def fault_outcome(fault: FaultSpec, result, loop, cart, faulty) -> dict:
     }
 
 
-def run_hil(exp, sink: Optional[Callable] = None, frames_sink: Optional[Callable] = None,
+def run_hil(exp, sink: Optional[Callable] = None, frame_log=None,
             stop: Optional[Callable[[], bool]] = None) -> tuple[dict, dict, Optional[VirtualCart]]:
-    """Run ``exp`` (built with hal=can) in wall-clock time.
+    """Run ``exp`` (built with hal=can) in wall-clock time; log rows go to
+    ``sink``, every CAN frame to ``frame_log`` (a
+    :class:`cpsmc.recorder.CanFrameLog`), encoded in each period's idle end.
     Returns (metrics, loop statistics, the in-process virtual cart or None)."""
     cfg = exp.cfg
     hcfg = cfg["hal"]
@@ -109,7 +111,7 @@ def run_hil(exp, sink: Optional[Callable] = None, frames_sink: Optional[Callable
             cart = make_virtual_cart(exp.plant, cart_bus, cfg, cart_rng, exp.design_model.params.g,
                                      fault=node_fault)
             cart_thread, cart_stop = cart.start_thread()
-        link = CanLink(bus, protocol, record_frames=frames_sink is not None)
+        link = CanLink(bus, protocol, record_frames=frame_log is not None)
         motor_params, radius = motor_model(cfg)
         spec = SensorSpec(**hcfg["sensor"])
         estimator = StateEstimator(spec, exp.settings.Ts, exp.design_model.params.g)
@@ -117,11 +119,23 @@ def run_hil(exp, sink: Optional[Callable] = None, frames_sink: Optional[Callable
         def segment(rows: np.ndarray) -> None:
             if sink is not None:
                 sink(rows)
-            if frames_sink is not None:
-                frames_sink(link.drain_frames(), loop.t0)
+            if frame_log is not None:
+                frame_log.flush()
+
+        def started(t0: float) -> None:
+            for b in faulty:
+                b.arm(t0)
+            if frame_log is not None:
+                frame_log.t0 = t0
+
+        def idle(deadline: float) -> None:
+            frame_log.encode(link.frames, deadline, link.clock)
 
         previous = sys.getswitchinterval()
-        sys.setswitchinterval(0.0005)  # hand the GIL over within 0.5 ms, not 5 ms
+        # Hand the GIL over within 0.5 ms, not 5 ms. A busy-waiting loop never
+        # blocks: the log writer's thread gets the GIL only when forced, so
+        # each such handover is kept to 50 us.
+        sys.setswitchinterval(5e-5 if hcfg["busy_wait"] else 5e-4)
         try:
             loop = RealTimeLoop(link, CanMotor(link, motor_params.V_max), CanEncoder(link), CanImu(link),
                                 estimator, exp.controller, drivetrain, exp.settings.Ts,
@@ -129,8 +143,9 @@ def run_hil(exp, sink: Optional[Callable] = None, frames_sink: Optional[Callable
                                 settle_band=exp.settings.settle_band,
                                 sensor_timeout_periods=hcfg["sensor_timeout_periods"],
                                 sync_wait=hcfg["sync_wait"], stop=stop, sink=segment,
-                                on_start=lambda t0: [b.arm(t0) for b in faulty],
-                                die_at_s=fault.start_s if fault.kind == "controller_dead" else None)
+                                on_start=started, idle=idle if frame_log is not None else None,
+                                die_at_s=fault.start_s if fault.kind == "controller_dead" else None,
+                                busy_wait=hcfg["busy_wait"], connect_timeout_s=hcfg["connect_timeout_s"])
             result = loop.run()
             if fault.kind == "controller_dead" and cart is not None:
                 # Give the cart's watchdog the time it needs to act, then look.
@@ -140,8 +155,9 @@ def run_hil(exp, sink: Optional[Callable] = None, frames_sink: Optional[Callable
             true_end = cart.plant.state if cart is not None else None  # before it falls, unpowered
         finally:
             sys.setswitchinterval(previous)
-        if frames_sink is not None:
-            frames_sink(link.drain_frames(), loop.t0)
+        if frame_log is not None:  # the rest, with no deadline now
+            frame_log.encode(link.frames)
+            frame_log.flush()
     finally:
         if cart_stop is not None:
             cart_stop.set()

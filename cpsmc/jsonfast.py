@@ -16,7 +16,7 @@ from numba import njit
 DIGITS = 10  # significant digits of every logged value
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _put_uint(buf, pos, value, width):
     for i in range(width - 1, -1, -1):
         buf[pos + i] = 48 + value % 10
@@ -24,7 +24,7 @@ def _put_uint(buf, pos, value, width):
     return pos + width
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _put_float(buf, pos, v):
     if not math.isfinite(v):
         for ch in (110, 117, 108, 108):  # null
@@ -62,14 +62,14 @@ def _put_float(buf, pos, v):
     return _put_uint(buf, pos, e, 3 if e >= 100 else (2 if e >= 10 else 1))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _put_le(buf, pos, value, nbytes):
     for i in range(nbytes):
         buf[pos + i] = (value >> (8 * i)) & 0xFF
     return pos + nbytes
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def encode_records(values, keys, key_offsets, log_times, channel_id, seq0, buf, offsets):
     """MCAP Message records (opcode 0x05) for each row of ``values``.
 

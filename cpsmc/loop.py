@@ -12,10 +12,19 @@ period_s              Ts
 missed_deadlines      periods whose command left after the period had ended
 jitter_p99_s          99th percentile of |wake-up − scheduled start|
 latency_p99_s         99th percentile of command sent − sensor frame received
+stale_periods         periods that ran on the previous sensor frames (none
+                      arrived in time, even after the retry)
 ====================  =========================================================
 
+``busy_wait``: spin through the period instead of sleeping and polling the
+bus without blocking. A sleeping thread on a virtual machine can wake
+milliseconds late; a spinning one does not, at the price of one core. The
+cart must then be in another process (a spinning thread holds the GIL).
+
 A Sync or sensor frame lost on the way costs one retry (a second Sync at
-``sync_wait``, waiting up to 0.8 of the period). Safety on the controller side:
+``sync_wait``, waiting until :func:`compute_reserve` before the period's end: the
+rest is kept for estimating, controlling and sending, so a late frame costs
+a period on the previous reading, not a deadline). Safety on the controller side:
 sensor data older than ``sensor_timeout_periods`` periods at a period's start →
 motors to zero, EmergencyStop, status aborted; no MotorStatus for 5 periods
 (at least 30 ms) → the same; |θ̂| past the limit →
@@ -44,6 +53,12 @@ REASON_CONTROLLER_ABORT, REASON_STALE, REASON_ANGLE = 4, 5, 6
 SOURCE_CONTROLLER = 2
 
 
+def compute_reserve(Ts: float) -> float:
+    """The end of a period kept for estimate, control and commands (s): a
+    fifth of it, and at least 0.3 ms (what a cycle takes at worst here)."""
+    return max(0.2 * Ts, 3e-4)
+
+
 @dataclasses.dataclass
 class LoopResult:
     status_code: int
@@ -62,21 +77,25 @@ class RealTimeLoop:
                  clock: Optional[Clock] = None, stop: Optional[Callable[[], bool]] = None,
                  sink: Optional[Callable[[np.ndarray], None]] = None, segment_periods: int = 100,
                  connect_timeout_s: float = 10.0, on_start: Optional[Callable[[float], None]] = None,
-                 die_at_s: Optional[float] = None):
+                 die_at_s: Optional[float] = None, busy_wait: bool = False,
+                 idle: Optional[Callable[[float], None]] = None):
         self.link, self.motor, self.encoder, self.imu = link, motor, encoder, imu
         self.estimator, self.controller, self.drivetrain = estimator, controller, drivetrain
         self.Ts, self.duration_s, self.theta_limit = Ts, duration_s, theta_limit
         self.sensor_timeout = sensor_timeout_periods * Ts
         self.sync_wait = sync_wait * Ts
-        self.retry_wait = max(self.sync_wait, 0.8 * Ts)
+        self.retry_wait = max(self.sync_wait, Ts - compute_reserve(Ts))
         self.sync_retries = 0
-        self.clock = clock or Clock()
+        self.clock = clock or (Clock(spin_s=math.inf) if busy_wait else Clock())
+        link.spin = busy_wait
+        self.stale_periods = 0
         self.stop = stop or (lambda: False)
         self.sink = sink
         self.segment_periods = segment_periods
         self.connect_timeout_s = connect_timeout_s
         self.on_start = on_start      # called with t0 when the clock starts (fault injection)
         self.die_at_s = die_at_s      # injected fault: the controller dies (stops sending) then
+        self.idle = idle              # background work in a period's idle end, given its deadline
         self.motor_timeout = max(5 * Ts, 0.03)
         self.metrics = MetricsAccumulator(Ts, settle_band=settle_band, theta_limit=theta_limit)
         self.t0 = self.clock.now()  # the run's start, set again when the clock starts
@@ -100,14 +119,24 @@ class RealTimeLoop:
         self.controller.diag[:] = diag
         self.estimator = estimator
 
-    def _wait_for_cart(self) -> bool:
-        """Block until the cart's heartbeat is seen (or connect_timeout_s passes)."""
+    def _wait_for_cart(self) -> Optional[str]:
+        """Bring-up before the clock starts: wait for the cart's heartbeat, then
+        for its answer to a first Sync (which starts the cart's physics), each
+        within connect_timeout_s. Returns None, or why the cart is not there.
+        The first answer of a cold node is the slowest; it is not one of the
+        loop's periods."""
+        link = self.link
         deadline = self.clock.now() + self.connect_timeout_s
-        while self.clock.now() < deadline:
-            self.link.poll(0.01)
-            if self.link.take("HeartbeatCart") is not None:
-                return True
-        return False
+        while link.take("HeartbeatCart") is None:
+            if self.clock.now() >= deadline:
+                return f"no cart on the bus (no HeartbeatCart within {self.connect_timeout_s:g} s)"
+            link.poll(0.01)
+        link.send("Sync", PeriodUs=int(round(self.Ts * 1e6)))
+        if not link.wait_for(SENSOR_FRAMES, self.clock.now() + self.connect_timeout_s):
+            return f"the cart sent no sensor frames within {self.connect_timeout_s:g} s of a Sync"
+        self.encoder.read()  # the cart's state at bring-up: the loop's readings start here
+        self.imu.read()
+        return None
 
     def _abort(self, reason_code: int) -> None:
         self.motor.stop(self.clock.now())
@@ -124,14 +153,16 @@ class RealTimeLoop:
         x_prev = None
         period_us = int(round(Ts * 1e6))
         heartbeat_every = max(1, int(round(0.1 / Ts)))  # HeartbeatController: 100 ms
+        idle_margin = max(0.1 * Ts, 1e-4)  # idle work stops this long before the next period
         k = 0
         self._warm_up()
-        if not self._wait_for_cart():
+        absent = self._wait_for_cart()
+        if absent is not None:
             self.motor.stop(clock.now())
+            self.t_end = clock.now()
             loop = {"period_s": Ts, "cycles": 0, "missed_deadlines": 0, "jitter_p99_s": None,
                     "latency_p99_s": None}
-            return LoopResult(kernels.ST_RUNNING, "no cart on the bus (no HeartbeatCart within "
-                              f"{self.connect_timeout_s:g} s)", self.metrics,
+            return LoopResult(kernels.ST_RUNNING, absent, self.metrics,
                               np.empty((0, kernels.N_LOG)), loop, 0)
         t0 = self.t0 = clock.now() + 0.01
         # No cyclic garbage collection inside the loop: a full collection can
@@ -161,7 +192,8 @@ class RealTimeLoop:
                     # A lost Sync or sensor frame: ask once more, while the period allows.
                     self.sync_retries += 1
                     link.send("Sync", PeriodUs=period_us)
-                    link.wait_for(SENSOR_FRAMES, t_sched + self.retry_wait)
+                    if not link.wait_for(SENSOR_FRAMES, t_sched + self.retry_wait):
+                        self.stale_periods += 1
                 link.poll(0.0)
                 if link.take("EmergencyStop") is not None:
                     status, reason = kernels.ST_RUNNING, "emergency stop from the cart"
@@ -207,6 +239,8 @@ class RealTimeLoop:
                     rows = []
                 if (k + 1) % heartbeat_every == 0:
                     link.send("HeartbeatController", State=1, UptimeMs=int((now - t0) * 1000) % 2**32)
+                if self.idle is not None:  # e.g. encoding the log's frames, done before the next wake
+                    self.idle(t_sched + Ts - idle_margin)
         finally:
             self.t_end = clock.now()
             if not died:
@@ -229,6 +263,7 @@ class RealTimeLoop:
             "latency_p99_s": float(np.percentile(latency, 99)) if latency else None,
             "latency_max_s": float(np.max(latency)) if latency else None,
             "sync_retries": self.sync_retries,
+            "stale_periods": self.stale_periods,
             "frames_sent": int(sum(link.sent.values())),
             "frames_received": int(sum(link.received.values())),
             "frames_rejected": dict(link.protocol.rejected),

@@ -23,7 +23,14 @@ topic                  fields (units)
                        slip_rear (wheel rim minus ground speed, m/s)
 /scenario/events       t, kind, detail: scenario events and the run's end
 /run/metrics           the metrics of ``metrics.json``, once, at the end
+/can/frames            (hal=can) every frame sent and received: t (s),
+                       direction, id, data (hex), name, signals, rejected
 =====================  ==================================================
+
+CAN frames are turned into MCAP records by :class:`CanFrameLog` in the
+thread that calls it: the wall-clock loop does it in the idle end of each
+period, so the writer thread never holds the GIL for per-frame Python work
+while a 1 kHz loop waits for it.
 
 Metadata ``cpsmc``: the resolved config (YAML), the overrides, the cpsmc
 version and git commit, the seed. Attachment: ``config.yaml``.
@@ -32,7 +39,9 @@ version and git commit, the seed. Attachment: ``config.yaml``.
 from __future__ import annotations
 
 import json
+import math
 import queue
+import struct
 import subprocess
 import threading
 import time
@@ -196,6 +205,56 @@ class _TableChannel:
         return len(block)
 
 
+_MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # MCAP Message: opcode, length, channel, sequence, 2 times
+
+
+class CanFrameLog:
+    """CAN frames (:attr:`cpsmc.hal.can.CanLink.frames` tuples) → /can/frames.
+
+    :meth:`encode` turns frames into finished MCAP Message records, in the
+    caller's thread and within a deadline; :meth:`flush` hands what is
+    encoded to the recorder (its writer thread appends it as one block)."""
+
+    def __init__(self, recorder: "RunRecorder", channel_id: int):
+        self.recorder, self.channel_id = recorder, channel_id
+        self.t0 = 0.0  # loop clock time of the run's start
+        self.sequence = 0
+        self._blob = bytearray()
+        self._times: list[int] = []
+        self._offsets: list[int] = []
+
+    def encode(self, frames: list, deadline: float = math.inf, clock=time.perf_counter) -> None:
+        """Encode and remove frames from the front of ``frames`` until the
+        list is empty or ``clock()`` passes ``deadline``."""
+        done = 0
+        for t, direction, fid, data, name, info in frames:
+            if done and clock() >= deadline:
+                break
+            rel = max(0.0, t - self.t0)
+            t_ns = int(round(rel * NS))
+            payload = json.dumps({
+                "t": rel, "direction": direction, "id": fid, "data": data.hex(), "name": name,
+                "signals": {} if name is None else {k: float(v) for k, v in info.items()},
+                "rejected": info if name is None else None}).encode()
+            self._offsets.append(len(self._blob))
+            self._times.append(t_ns)
+            self._blob += _MESSAGE_HEADER.pack(Opcode.MESSAGE, 22 + len(payload), self.channel_id,
+                                               self.sequence, t_ns, t_ns)
+            self._blob += payload
+            self.sequence += 1
+            done += 1
+        del frames[:done]
+
+    def flush(self) -> None:
+        """Give the encoded records to the recorder."""
+        if not self._times:
+            return
+        block = (self.channel_id, bytes(self._blob), np.array(self._times, dtype=np.int64),
+                 np.array(self._offsets, dtype=np.int64))
+        self._blob, self._times, self._offsets = bytearray(), [], []
+        self.recorder.write_records(*block)
+
+
 class RunRecorder:
     """Writes one run's ``run.mcap``. Use as a context manager, or call
     :meth:`close` (finalises the file) when the run ends, however it ends."""
@@ -237,7 +296,6 @@ class RunRecorder:
                                                json.dumps(METRICS_SCHEMA).encode())
         self.metrics_id = self.writer.register_channel("/run/metrics", "json", m_schema)
         self._pending = sorted(events or [])
-        self._frames_id: Optional[int] = None
         self._seq = 0
         self._last_t = 0.0
         self._closed = False
@@ -259,7 +317,7 @@ class RunRecorder:
             if not self._failed:
                 try:
                     if isinstance(rows, tuple):
-                        self._write_frames(*rows[1:])
+                        self.writer.add_records(*rows)
                     else:
                         self._write_segment(rows)
                 except BaseException as exc:  # re-raised once in the caller's thread
@@ -276,32 +334,19 @@ class RunRecorder:
         now = time.time_ns()
         self.writer.add_attachment(now, 0, name, media_type, data)
 
-    def write_frames(self, frames, t0: float) -> None:
-        """CAN frames (``CanLink.frames``: times on the loop's clock, ``t0`` its
-        start) on /can/frames, raw and decoded; written on the background
-        thread like the rows, flushed with the next segment."""
-        if not frames:
-            return
+    def can_frames(self) -> CanFrameLog:
+        """The /can/frames channel of a CAN run (call before the run starts)."""
+        schema = self.writer.register_schema("cpsmc.CanFrame", "jsonschema", json.dumps(FRAME_SCHEMA).encode())
+        return CanFrameLog(self, self.writer.register_channel("/can/frames", "json", schema))
+
+    def write_records(self, channel_id: int, blob: bytes, log_times: np.ndarray, offsets: np.ndarray) -> None:
+        """Pre-encoded Message records of one channel (:class:`CanFrameLog`),
+        written on the background thread like the rows."""
         if self._queue is None:
-            self._write_frames(frames, t0)
+            self.writer.add_records(channel_id, blob, log_times, offsets)
             return
         self._raise_worker_error()
-        self._queue.put(("frames", frames, t0))
-
-    def _write_frames(self, frames, t0: float) -> None:
-        if self._frames_id is None:
-            schema = self.writer.register_schema("cpsmc.CanFrame", "jsonschema",
-                                                 json.dumps(FRAME_SCHEMA).encode())
-            self._frames_id = self.writer.register_channel("/can/frames", "json", schema)
-        for t, direction, fid, data, name, info in frames:
-            rel = max(0.0, t - t0)
-            t_ns = int(round(rel * NS))
-            rejected = info if name is None else None
-            signals = {} if name is None else {k: float(v) for k, v in info.items()}
-            payload = {"t": rel, "direction": direction, "id": fid, "data": data.hex(), "name": name,
-                       "signals": signals, "rejected": rejected}
-            self.writer.add_message(self._frames_id, t_ns, json.dumps(payload).encode(), t_ns, self._seq)
-            self._seq += 1
+        self._queue.put((channel_id, blob, log_times, offsets))
 
     def event(self, t: float, kind: str, detail: str) -> None:
         t_ns = int(round(t * NS))

@@ -172,7 +172,7 @@ def _run_hil(exp, recorder: RunRecorder, stop) -> dict:
     from cpsmc.hil import dbc_path, run_hil
 
     recorder.attach("cart.dbc", "text/plain", dbc_path(exp.cfg).read_bytes())
-    metrics, _, _ = run_hil(exp, sink=recorder.write_rows, frames_sink=recorder.write_frames, stop=stop)
+    metrics, _, _ = run_hil(exp, sink=recorder.write_rows, frame_log=recorder.can_frames(), stop=stop)
     return {**exp.labels(), **metrics}
 
 

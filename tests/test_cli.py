@@ -85,6 +85,8 @@ BAD_INPUTS = [
     (["duration=0"], "duration: must be"),
     (["plant.model=upright", "controller.surface=as_printed"], "controller.c: surface"),
     (["controller.c=[1,2]"], "controller.c: need three"),
+    (["hal=can", "hal.busy_wait=true"], "hal.busy_wait: must be false with an in-process cart"),
+    (["hal=can", "hal.busy_wait=maybe"], "hal.busy_wait:"),
 ]
 
 

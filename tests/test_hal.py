@@ -162,10 +162,11 @@ def _socketcan_vcan0():
     return None
 
 
-@pytest.fixture(params=["virtual", "remote", "socketcan"])
+@pytest.fixture(params=["virtual", "remote", "unix_datagram", "socketcan"])
 def transport(request, tmp_path):
     """(overrides for experiments/run.py, cart process or None)."""
     kind = request.param
+    extra = []
     if kind == "virtual":
         yield ["hal.can.interface=virtual", f"hal.can.channel=suite{os.getpid()}"], None
         return
@@ -174,6 +175,10 @@ def transport(request, tmp_path):
         if reason:
             pytest.skip(reason)
         interface, channel, hub = "socketcan", "vcan0", None
+    elif kind == "unix_datagram":
+        # The 1 kHz set-up (benchmarks/bench_hil.py): its busy-waiting loop is tested here.
+        interface, channel, hub = "unix_datagram", f"/tmp/cpsmc-suite-{os.getpid()}", None
+        extra = ["hal.busy_wait=true"]
     else:
         port = _free_port()
         hub = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", f"hub{port}",
@@ -192,7 +197,8 @@ def transport(request, tmp_path):
                             stdout=subprocess.PIPE, text=True)
     try:
         assert "ready" in cart.stdout.readline()
-        yield [f"hal.can.interface={interface}", f"hal.can.channel={channel}", "hal.virtual_cart=false"], cart
+        yield [f"hal.can.interface={interface}", f"hal.can.channel={channel}", "hal.virtual_cart=false",
+               *extra], cart
     finally:
         cart.terminate()
         cart.wait(timeout=10)
@@ -216,9 +222,16 @@ def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
     from mcap.reader import make_reader
     with open(out / "run.mcap", "rb") as f:
         reader = make_reader(f)
-        topics = {c.topic for c in reader.get_summary().channels.values()}
+        summary = reader.get_summary()
+        topics = {c.id: c.topic for c in summary.channels.values()}
         attachments = [a.name for a in reader.iter_attachments()]
-    assert "/can/frames" in topics and "cart.dbc" in attachments
+        frames = [json.loads(m.data) for _, c, m in reader.iter_messages(topics=["/can/frames"])]
+    assert "/can/frames" in topics.values() and "cart.dbc" in attachments
+    # Every frame sent and received is in the log, once, in order, decoded.
+    assert len(frames) == loop["frames_sent"] + loop["frames_received"] + sum(loop["frames_rejected"].values())
+    assert [f["t"] for f in frames] == sorted(f["t"] for f in frames)
+    commands = [f for f in frames if f["name"] == "MotorCommandFront"]
+    assert commands and all(f["direction"] == "tx" and "Voltage" in f["signals"] for f in commands)
     if cart is not None:
         cart.terminate()
         report = json.loads(cart.communicate(timeout=10)[0].strip().splitlines()[-1])
@@ -244,3 +257,16 @@ def test_udp_multicast_is_refused_outside_a_private_network_namespace(tmp_path):
                    "hal.can.channel=239.74.163.2", "duration=1", f"hydra.run.dir={tmp_path / 'r'}", cwd=tmp_path)
     assert proc.returncode == 2 and "udp_multicast sends off the machine" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "r").exists()
+
+
+def test_bring_up_needs_the_carts_answer_to_a_first_sync(request):
+    """A cart that sends heartbeats but never sensor frames: the loop does not
+    start, the motors stay at zero, and the reason says what was missing."""
+    exp = build(compose(["hal=can", "duration=2", f"hal.can.channel={request.node.name}",
+                         "hal/fault=sensor_silent", "hal.fault.start_s=0", "hal.connect_timeout_s=0.3"]))
+    t = time.perf_counter()
+    metrics, loop, cart = run_hil(exp)
+    assert time.perf_counter() - t < 5
+    assert metrics["status"] == "aborted"
+    assert metrics["abort_reason"] == "the cart sent no sensor frames within 0.3 s of a Sync"
+    assert loop["cycles"] == 0 and cart.volts.tolist() == [0.0, 0.0]

@@ -67,3 +67,28 @@ def test_fast_read_back_equals_mcaps_reader_and_falls_back_on_a_truncated_file(t
     n = len(partial["state.t"])
     assert 0 < n < len(full["state.t"])
     assert np.array_equal(partial["state.theta"], full["state.theta"][:n])
+
+
+def test_can_frames_are_encoded_within_the_callers_deadline_and_read_back_whole(tmp_path):
+    import json
+    frames = [(10.0 + 0.001 * i, "tx" if i % 2 else "rx", 0x100 + i % 3, bytes([i % 256] * 8),
+               "MotorCommandFront", {"Voltage": 0.5 * i, "Enable": 1}) for i in range(50)]
+    frames.append((10.06, "rx", 0x555, bytes(8), None, "unknown_id"))
+    pending = list(frames)
+    with RunRecorder(tmp_path / "f.mcap", "x: 1", [], 0) as rec:
+        log = rec.can_frames()
+        log.t0 = 10.0
+        log.encode(pending, deadline=0.0)  # past its deadline: one frame, so it always advances
+        assert len(pending) == len(frames) - 1
+        log.flush()
+        log.encode(pending)  # no deadline: all of them
+        assert pending == []
+        log.flush()
+    with open(tmp_path / "f.mcap", "rb") as f:
+        got = [(m.log_time, json.loads(m.data)) for _, _, m in make_reader(f).iter_messages(topics=["/can/frames"])]
+    assert len(got) == len(frames)
+    for (log_time, msg), (t, direction, fid, data, name, info) in zip(got, frames):
+        assert msg["t"] == pytest.approx(t - 10.0) and log_time == round((t - 10.0) * 1e9)
+        assert (msg["direction"], msg["id"], msg["data"], msg["name"]) == (direction, fid, data.hex(), name)
+    assert got[0][1]["signals"] == {"Voltage": 0.0, "Enable": 1.0}
+    assert got[-1][1]["rejected"] == "unknown_id" and got[-1][1]["signals"] == {}

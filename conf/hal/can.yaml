@@ -17,4 +17,6 @@ watchdog_s: 0.05            # cart: motors off after 50 ms without a valid comma
 track_limit_m: 2.0          # cart: emergency stop beyond |y| = 2 m
 sensor_timeout_periods: 2   # controller: abort when sensor data is older than 2 periods
 sync_wait: 0.5              # controller: wait at most half a period for the sensor frames
+connect_timeout_s: 10       # controller: bring-up waits this long for the cart's heartbeat and first answer
+busy_wait: false            # controller: spin through each period (1 kHz on a VM; cart in its own process)
 dbc: null                   # null: hil/cart.dbc
