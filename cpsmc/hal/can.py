@@ -53,7 +53,7 @@ class CanLink:
     """One node's end of the cart link (``node``: CONTROLLER or CART)."""
 
     def __init__(self, bus: can.BusABC, protocol: Optional[CartProtocol] = None,
-                 record_frames: bool = True, clock=None, spin: bool = False):
+                 record_frames: bool = True, clock=None):
         import time
 
         self.bus = bus
@@ -65,7 +65,7 @@ class CanLink:
         self.received: collections.Counter = collections.Counter()
         self.sent: collections.Counter = collections.Counter()
         self.record_frames = record_frames
-        self.spin = spin  # wait_for polls without blocking (a busy-waiting loop)
+        self.spin = False  # wait_for polls without blocking (set by a busy-waiting loop)
         self.frames: list[tuple] = []  # (t, direction, id, data, name, signals or reason)
 
     def send(self, name: str, **signals) -> can.Message:
