@@ -194,15 +194,19 @@ class _TableChannel:
         self.record_bound = jsonfast.max_record_bytes(self.fields)
         self.schema = schema
 
-    def write(self, writer: BatchWriter, rows: np.ndarray, seq0: int) -> int:
+    def encode(self, rows: np.ndarray, seq0: int) -> tuple[bytes, np.ndarray, np.ndarray]:
+        """The Message records of ``rows``: (blob, log times, offsets)."""
         block = np.ascontiguousarray(rows[:, self.columns])
         times = np.rint(rows[:, kernels.L_T] * NS).astype(np.int64)
         buf = np.empty(len(block) * self.record_bound, dtype=np.uint8)
         offsets = np.empty(len(block), dtype=np.int64)
         size = jsonfast.encode_records(block, self.keys, self.key_offsets, times, self.id, seq0,
                                        buf, offsets)
-        writer.add_records(self.id, buf[:size].tobytes(), times, offsets)
-        return len(block)
+        return buf[:size].tobytes(), times, offsets
+
+    def write(self, writer: BatchWriter, rows: np.ndarray, seq0: int) -> int:
+        writer.add_records(self.id, *self.encode(rows, seq0))
+        return len(rows)
 
 
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # MCAP Message: opcode, length, channel, sequence, 2 times
@@ -295,6 +299,10 @@ class RunRecorder:
         m_schema = self.writer.register_schema("cpsmc.Metrics", "jsonschema",
                                                json.dumps(METRICS_SCHEMA).encode())
         self.metrics_id = self.writer.register_channel("/run/metrics", "json", m_schema)
+        for table in self.tables:
+            # numba loads the compiled encoder on first use (about 0.3 s): now,
+            # not at the first segment of a wall-clock run, where it would stall the loop
+            table.encode(np.zeros((1, max(table.columns) + 1)), 0)
         self._pending = sorted(events or [])
         self._seq = 0
         self._last_t = 0.0
