@@ -11,6 +11,7 @@ true state is the cart's).
 from __future__ import annotations
 
 import sys
+import threading
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -81,10 +82,13 @@ def fault_outcome(fault: FaultSpec, result, loop, cart, faulty) -> dict:
 
 
 def run_hil(exp, sink: Optional[Callable] = None, frame_log=None,
-            stop: Optional[Callable[[], bool]] = None) -> tuple[dict, dict, Optional[VirtualCart]]:
+            stop: Optional[Callable[[], bool]] = None,
+            writer_gate: Optional[threading.Event] = None) -> tuple[dict, dict, Optional[VirtualCart]]:
     """Run ``exp`` (built with hal=can) in wall-clock time; log rows go to
     ``sink``, every CAN frame to ``frame_log`` (a
-    :class:`cpsmc.recorder.CanFrameLog`), encoded in each period's idle end.
+    :class:`cpsmc.recorder.CanFrameLog`), encoded in each period's idle end;
+    ``writer_gate`` (the recorder's) is closed while a period is sensing,
+    computing and commanding.
     Returns (metrics, loop statistics, the in-process virtual cart or None)."""
     cfg = exp.cfg
     hcfg = cfg["hal"]
@@ -145,7 +149,8 @@ def run_hil(exp, sink: Optional[Callable] = None, frame_log=None,
                                 sync_wait=hcfg["sync_wait"], stop=stop, sink=segment,
                                 on_start=started, idle=idle if frame_log is not None else None,
                                 die_at_s=fault.start_s if fault.kind == "controller_dead" else None,
-                                busy_wait=hcfg["busy_wait"], connect_timeout_s=hcfg["connect_timeout_s"])
+                                busy_wait=hcfg["busy_wait"], connect_timeout_s=hcfg["connect_timeout_s"],
+                                gate=writer_gate)
             result = loop.run()
             if fault.kind == "controller_dead" and cart is not None:
                 # Give the cart's watchdog the time it needs to act, then look.

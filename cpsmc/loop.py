@@ -37,6 +37,7 @@ from __future__ import annotations
 import dataclasses
 import gc
 import math
+import threading
 from typing import Callable, Optional
 
 import numpy as np
@@ -78,7 +79,8 @@ class RealTimeLoop:
                  sink: Optional[Callable[[np.ndarray], None]] = None, segment_periods: int = 100,
                  connect_timeout_s: float = 10.0, on_start: Optional[Callable[[float], None]] = None,
                  die_at_s: Optional[float] = None, busy_wait: bool = False,
-                 idle: Optional[Callable[[float], None]] = None):
+                 idle: Optional[Callable[[float], None]] = None,
+                 gate: Optional[threading.Event] = None):
         self.link, self.motor, self.encoder, self.imu = link, motor, encoder, imu
         self.estimator, self.controller, self.drivetrain = estimator, controller, drivetrain
         self.Ts, self.duration_s, self.theta_limit = Ts, duration_s, theta_limit
@@ -96,6 +98,7 @@ class RealTimeLoop:
         self.on_start = on_start      # called with t0 when the clock starts (fault injection)
         self.die_at_s = die_at_s      # injected fault: the controller dies (stops sending) then
         self.idle = idle              # background work in a period's idle end, given its deadline
+        self.gate = gate              # cleared from a period's start until its command is out
         self.motor_timeout = max(5 * Ts, 0.03)
         self.metrics = MetricsAccumulator(Ts, settle_band=settle_band, theta_limit=theta_limit)
         self.t0 = self.clock.now()  # the run's start, set again when the clock starts
@@ -178,6 +181,8 @@ class RealTimeLoop:
             for k in range(n_cycles):
                 t_sched = t0 + k * Ts
                 wake = clock.sleep_until(t_sched)
+                if self.gate is not None:
+                    self.gate.clear()  # no log writing while sensing, computing, commanding
                 jitter.append(abs(wake - t_sched))
                 if self.stop():
                     status, reason = kernels.ST_RUNNING, "stopped"
@@ -219,6 +224,8 @@ class RealTimeLoop:
                 volts = self.drivetrain.voltages(u, np.full(2, x[3] / self.drivetrain.wheel_radius))
                 self.motor.command(volts, now)
                 t_cmd = clock.now()
+                if self.gate is not None:
+                    self.gate.set()
                 latency.append(t_cmd - self.imu.latest_rx)
                 if t_cmd > t_sched + Ts:
                     missed += 1
@@ -242,6 +249,8 @@ class RealTimeLoop:
                 if self.idle is not None:  # e.g. encoding the log's frames, done before the next wake
                     self.idle(t_sched + Ts - idle_margin)
         finally:
+            if self.gate is not None:
+                self.gate.set()
             self.t_end = clock.now()
             if not died:
                 self.motor.stop(clock.now())  # every way out: motors to zero

@@ -30,7 +30,9 @@ topic                  fields (units)
 CAN frames are turned into MCAP records by :class:`CanFrameLog` in the
 thread that calls it: the wall-clock loop does it in the idle end of each
 period, so the writer thread never holds the GIL for per-frame Python work
-while a 1 kHz loop waits for it.
+while a 1 kHz loop waits for it. For the same reason the writer thread
+works only while :attr:`RunRecorder.gate` is open: a wall-clock loop closes
+it from each period's start until its command is out (open otherwise).
 
 Metadata ``cpsmc``: the resolved config (YAML), the overrides, the cpsmc
 version and git commit, the seed. Attachment: ``config.yaml``.
@@ -310,6 +312,8 @@ class RunRecorder:
         self.writer.flush()
         self._error: Optional[BaseException] = None
         self._failed = False  # after a failure the worker drops what is still queued
+        self.gate = threading.Event()  # the writer thread works while it is set
+        self.gate.set()
         self._queue: Optional[queue.Queue] = None
         if background:
             self._queue = queue.Queue(maxsize=QUEUE_SEGMENTS)
@@ -324,6 +328,7 @@ class RunRecorder:
                 return
             if not self._failed:
                 try:
+                    self.gate.wait()
                     if isinstance(rows, tuple):
                         self.writer.add_records(*rows)
                     else:
@@ -379,8 +384,10 @@ class RunRecorder:
         while self._pending and self._pending[0][0] <= t_last:
             self.event(*self._pending.pop(0))
         for table in self.tables:
+            self.gate.wait()
             self._seq += table.write(self.writer, rows, self._seq)
         self._last_t = t_last
+        self.gate.wait()
         self.writer.flush()
 
     def close(self, metrics: Optional[dict] = None) -> None:
@@ -389,6 +396,7 @@ class RunRecorder:
             return
         self._closed = True
         try:
+            self.gate.set()
             if self._queue is not None:
                 self._queue.put(None)
                 self._worker.join()

@@ -172,7 +172,8 @@ def _run_hil(exp, recorder: RunRecorder, stop) -> dict:
     from cpsmc.hil import dbc_path, run_hil
 
     recorder.attach("cart.dbc", "text/plain", dbc_path(exp.cfg).read_bytes())
-    metrics, _, _ = run_hil(exp, sink=recorder.write_rows, frame_log=recorder.can_frames(), stop=stop)
+    metrics, _, _ = run_hil(exp, sink=recorder.write_rows, frame_log=recorder.can_frames(), stop=stop,
+                            writer_gate=recorder.gate)
     return {**exp.labels(), **metrics}
 
 

@@ -92,3 +92,24 @@ def test_can_frames_are_encoded_within_the_callers_deadline_and_read_back_whole(
         assert (msg["direction"], msg["id"], msg["data"], msg["name"]) == (direction, fid, data.hex(), name)
     assert got[0][1]["signals"] == {"Voltage": 0.0, "Enable": 1.0}
     assert got[-1][1]["rejected"] == "unknown_id" and got[-1][1]["signals"] == {}
+
+
+def test_the_writer_thread_waits_while_the_gate_is_closed(tmp_path):
+    import time
+    from cpsmc import kernels
+    path = tmp_path / "g.mcap"
+    rec = RunRecorder(path, "x: 1\n", [], 0)
+    size_open = path.stat().st_size
+    rows = np.zeros((50, kernels.N_LOG))
+    rows[:, kernels.L_T] = np.arange(50) * 1e-3
+    rec.gate.clear()  # a wall-clock loop is inside a period
+    rec.write_rows(rows)
+    time.sleep(0.3)
+    assert path.stat().st_size == size_open  # nothing written meanwhile
+    rec.gate.set()
+    deadline = time.monotonic() + 10
+    while path.stat().st_size == size_open and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert path.stat().st_size > size_open
+    rec.close()
+    assert sum(1 for t, *_ in _messages(path) if t == "/cartpole/state") == 50
