@@ -28,6 +28,9 @@ from cpsmc.loop import RealTimeLoop
 from cpsmc.virtual_cart import VirtualCart
 
 
+NODE_FAULTS = ("sensor_silent", "sensor_stuck", "motor_dead")  # faults of the cart's nodes
+
+
 def motor_model(cfg: dict) -> tuple[DCMotor, float]:
     """The cart's motors and wheel radius (m): the rigid-body plant's own, or
     the defaults on the analytic plant's virtual wheels."""
@@ -54,8 +57,13 @@ def make_virtual_cart(plant, bus, cfg: dict, rng: np.random.Generator, g: float,
 
 def fault_outcome(fault: FaultSpec, result, loop, cart, faulty) -> dict:
     """What an injected fault led to: detected by whom, when, and how long
-    from the fault to motors off (s, from the loop's start t0)."""
+    from the fault to motors off (s, from the loop's start t0). A node fault
+    starts ``start_s`` after the cart's physics (its first Sync, at bring-up,
+    a little before t0); a link fault ``start_s`` after t0."""
     t0 = loop.t0
+    injected_at = fault.start_s
+    if fault.kind in NODE_FAULTS and cart is not None and cart.t_physics0 is not None:
+        injected_at += cart.t_physics0 - t0
     detected_by, detected_at = None, None
     if result.reason is not None and result.reason != "controller died (injected)":
         detected_by, detected_at = "controller", loop.t_end - t0
@@ -63,7 +71,7 @@ def fault_outcome(fault: FaultSpec, result, loop, cart, faulty) -> dict:
         detected_by, detected_at = "controller", loop.t_end - t0
     if cart is not None:
         for t, what in cart.events:
-            if what.startswith(("watchdog", "emergency stop", "track limit")) and t - t0 >= fault.start_s:
+            if what.startswith(("watchdog", "emergency stop", "track limit")) and t - t0 >= injected_at:
                 if detected_by is None:
                     detected_by, detected_at = "cart", t - t0
                 break
@@ -72,9 +80,9 @@ def fault_outcome(fault: FaultSpec, result, loop, cart, faulty) -> dict:
         for key, value in bus.stats.items():
             stats[key] = stats.get(key, 0) + value
     return {
-        "kind": fault.kind, "severity": fault.severity, "injected_at_s": fault.start_s,
+        "kind": fault.kind, "severity": fault.severity, "injected_at_s": injected_at,
         "detected": detected_by is not None, "detected_by": detected_by,
-        "time_to_safe_stop_s": None if detected_at is None else max(0.0, detected_at - fault.start_s),
+        "time_to_safe_stop_s": None if detected_at is None else max(0.0, detected_at - injected_at),
         "link": stats,
         "rejected_by_controller": dict(loop.link.protocol.rejected),
         "rejected_by_cart": dict(cart.link.protocol.rejected) if cart is not None else None,
@@ -111,7 +119,7 @@ def run_hil(exp, sink: Optional[Callable] = None, frame_log=None,
                 faulty.append(cart_bus)
             # The cart's noise has its own stream of the run's seed.
             cart_rng = np.random.default_rng([cfg["seed"], 1])
-            node_fault = fault if fault.kind in ("sensor_silent", "sensor_stuck", "motor_dead") else None
+            node_fault = fault if fault.kind in NODE_FAULTS else None
             cart = make_virtual_cart(exp.plant, cart_bus, cfg, cart_rng, exp.design_model.params.g,
                                      fault=node_fault)
             cart_thread, cart_stop = cart.start_thread()
