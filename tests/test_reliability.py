@@ -201,13 +201,18 @@ def test_faults_sweep_rides_out_loss_and_latency_and_stops_safely_otherwise(tmp_
     assert int(rows["corrupt"]["frames_rejected"]) > 0   # every corrupted frame caught by the CRC
     # From the fault to motors off: the staleness limit (2 periods = 20 ms) plus at most
     # one period until the next period start plus the Sync retry wait (8 ms) for the
-    # sensors (measured 38 ms); 5 periods of MotorStatus silence, at least 50 ms, plus a
-    # period (measured 60 ms); the cart's 50 ms watchdog plus its 1 ms tick (measured 42 ms).
-    for kind, by, limit in (("sensor_silent", "controller", 0.05), ("motor_dead", "controller", 0.08),
-                            ("controller_dead", "cart", 0.07)):
+    # sensors (measured 29-38 ms); 5 periods of MotorStatus silence, at least 50 ms, plus
+    # a period (measured 51-60 ms); the cart's 50 ms watchdog plus its 1 ms tick (measured
+    # 42 ms). None can be detected sooner than its limit allows, counting the up to one
+    # period by which the last good frame may precede the fault (the lower bounds: 20 ms
+    # for stale sensors, 40 ms for the other two; a fault timed from the wrong start,
+    # as node faults once were, measured 18 ms).
+    for kind, by, low, limit in (("sensor_silent", "controller", 0.02, 0.05),
+                                 ("motor_dead", "controller", 0.04, 0.08),
+                                 ("controller_dead", "cart", 0.04, 0.07)):
         r = rows[kind]
         assert r["detected"] == "True" and r["detected_by"] == by, r
-        assert float(r["time_to_safe_stop_s"]) <= limit, r
+        assert low <= float(r["time_to_safe_stop_s"]) <= limit, r
     assert all(r["log_complete"] == "True" for r in rows.values())
     assert "| drop | 5 % | yes |" in (sweep / "faults.md").read_text()
 
