@@ -167,11 +167,17 @@ def run_job(cfg: DictConfig) -> float:
     return objective_value(metrics, cfg.objective.energy_weight, cfg.objective.fall_penalty)
 
 
+IN_PROCESS_CART_MIN_TS = 0.005  # s: below it the in-process cart cannot keep up (bench_hil.py)
+
+
 def _run_hil(exp, recorder: RunRecorder, stop) -> dict:
     """hal=can: the wall-clock loop over CAN; every frame and the DBC go to the log."""
     from cpsmc.hil import dbc_path, run_hil
 
     recorder.attach("cart.dbc", "text/plain", dbc_path(exp.cfg).read_bytes())
+    if exp.cfg["hal"]["virtual_cart"] and exp.settings.Ts < IN_PROCESS_CART_MIN_TS:
+        print(f"note: at controller.Ts={exp.settings.Ts:g} s the in-process cart shares Python's GIL with "
+              "the controller and answers late; run it in its own process (README: 1 kHz)", file=sys.stderr)
     metrics, _, _ = run_hil(exp, sink=recorder.write_rows, frame_log=recorder.can_frames(), stop=stop,
                             writer_gate=recorder.gate)
     return {**exp.labels(), **metrics}
