@@ -301,15 +301,16 @@ class RunRecorder:
         m_schema = self.writer.register_schema("cpsmc.Metrics", "jsonschema",
                                                json.dumps(METRICS_SCHEMA).encode())
         self.metrics_id = self.writer.register_channel("/run/metrics", "json", m_schema)
-        for table in self.tables:
-            # numba loads the compiled encoder on first use (about 0.3 s): now,
-            # not at the first segment of a wall-clock run, where it would stall the loop
-            table.encode(np.zeros((1, max(table.columns) + 1)), 0)
         self._pending = sorted(events or [])
         self._seq = 0
         self._last_t = 0.0
         self._closed = False
-        self.writer.flush()
+        self.writer.flush()  # the header is on disk from here on
+        for table in self.tables:
+            # numba loads the compiled encoder on first use (about 0.3 s; seconds
+            # to compile on a fresh checkout): now, not at the first segment of a
+            # wall-clock run, where it would hold the GIL and stall the loop
+            table.encode(np.zeros((1, max(table.columns) + 1)), 0)
         self._error: Optional[BaseException] = None
         self._failed = False  # after a failure the worker drops what is still queued
         self.gate = threading.Event()  # the writer thread works while it is set

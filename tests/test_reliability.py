@@ -34,6 +34,10 @@ def _start(tmp_path, *overrides):
 
 
 def _last_log_time(path):
+    """The last log time in ``path`` (s); 0 while the file has no header yet (a run
+    creates it, then writes and flushes the header)."""
+    if path.stat().st_size == 0:
+        return 0.0
     _, counts = recover(path, path.with_name("probe.mcap"))
     return counts["last_log_time_s"] or 0.0
 
@@ -188,15 +192,34 @@ def test_hil_survives_malformed_frames_and_a_90_percent_bus_load_flood():
     assert loop["missed_deadlines"] <= 3  # the loop kept its deadlines
 
 
-def test_faults_sweep_rides_out_loss_and_latency_and_stops_safely_otherwise(tmp_path):
-    sweep = tmp_path / "sweep"
+def _faults_sweep(tmp_path, sweep):
+    import csv
     proc = subprocess.run([*RUN, "-m", "experiment=faults", "duration=3",
                            "hal/fault=none,drop_5pct,latency_5ms,corrupt_5pct,sensor_silent,motor_dead,controller_dead",
                            f"hydra.sweep.dir={sweep}"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    import csv
-    rows = {r["fault"]: r for r in csv.DictReader(open(sweep / "faults.csv"))}
-    for kind in ("none", "drop", "latency", "corrupt"):   # ASTA rides these out
+    return {r["fault"]: r for r in csv.DictReader(open(sweep / "faults.csv"))}
+
+
+def _machine_stalled(sweep, kind) -> bool:
+    """The run of ``kind`` woke more than a period (10 ms) late at least once."""
+    import json
+    loop = json.loads(next(sweep.glob(f"*_{kind}_*/metrics.json")).read_text())["loop"]
+    return (loop.get("jitter_max_s") or 0.0) > 0.01
+
+
+def test_faults_sweep_rides_out_loss_and_latency_and_stops_safely_otherwise(tmp_path):
+    sweep = tmp_path / "sweep"
+    rows = _faults_sweep(tmp_path, sweep)
+    ridden = ("none", "drop", "latency", "corrupt")   # ASTA rides these out
+    if any(rows[k]["stayed_up"] != "True" and _machine_stalled(sweep, k) for k in ridden):
+        # This 2-core virtual machine sometimes does not run the loop for more than a
+        # period (seen once in a fresh CI run: woken 13 ms late, p99 4.7 ms, over 2 s);
+        # data then goes stale whatever the fault, and that run says nothing about the
+        # fault handling. Such a sweep is run once more; a second one fails the test.
+        sweep = tmp_path / "sweep_again"
+        rows = _faults_sweep(tmp_path, sweep)
+    for kind in ridden:
         assert rows[kind]["stayed_up"] == "True", rows[kind]
     assert int(rows["corrupt"]["frames_rejected"]) > 0   # every corrupted frame caught by the CRC
     # From the fault to motors off: the staleness limit (2 periods = 20 ms) plus at most
