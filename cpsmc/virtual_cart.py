@@ -67,7 +67,6 @@ class VirtualCart:
         self.overruns = 0
         self.fault = fault  # cpsmc.faults.FaultSpec of a node fault on this cart, or None
         self._last_sensor_frames: list = []
-        self.busy_wait = False  # poll the bus without blocking (a cart process of its own)
 
     # --- the cart's core, time given --------------------------------------------------
     def warm_up(self) -> None:
@@ -211,8 +210,7 @@ class VirtualCart:
         while not stop.is_set() and clock() < end:
             base = self.t_physics0 if self.t_physics0 is not None else clock()
             next_step = base + (self.plant.k + 1) * self.plant.dt
-            wait = 0.0 if self.busy_wait else max(0.0, min(next_step - clock(), 0.002))
-            for name in self.link.poll(wait):
+            for name in self.link.poll(max(0.0, min(next_step - clock(), 0.002))):
                 self.handle(name, self.link.latest[name][0], self.link.latest[name][1])
             self.tick(clock())
 

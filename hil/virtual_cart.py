@@ -40,8 +40,6 @@ def main(argv=None) -> int:
     parser.add_argument("--bitrate", type=int, default=500000)
     parser.add_argument("--duration", type=float, default=None, help="seconds (default: until stopped)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--busy-wait", action="store_true",
-                        help="poll the bus without blocking: one core at 100 %%, no wake-up delays")
     parser.add_argument("overrides", nargs="*", help="config overrides, key=value")
     args = parser.parse_args(argv)
     try:
@@ -56,7 +54,6 @@ def main(argv=None) -> int:
         signal.signal(sig, lambda *_: stop.set())
     cart = make_virtual_cart(exp.plant, bus, exp.cfg, np.random.default_rng([args.seed, 1]),
                              exp.design_model.params.g)
-    cart.busy_wait = args.busy_wait
     print(f"virtual cart ({args.plant}) on {args.interface}:{args.channel}, ready", flush=True)
     try:
         cart.run(stop, duration=args.duration)
