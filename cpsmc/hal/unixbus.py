@@ -94,8 +94,11 @@ class UnixDatagramBus(can.BusABC):
 
     def _rescan(self) -> None:
         own = self.path.name
-        self._peers = [str(self.directory / name) for name in os.listdir(self.directory)
-                       if name.endswith(".sock") and name != own]
+        try:
+            names = os.listdir(self.directory)
+        except FileNotFoundError:  # the channel's directory was removed: nobody else is there
+            names = []
+        self._peers = [str(self.directory / name) for name in names if name.endswith(".sock") and name != own]
         self._scanned_at = time.monotonic()
 
     def send(self, msg: can.Message, timeout: Optional[float] = None) -> None:
