@@ -23,28 +23,13 @@ from omegaconf import MISSING
 
 from cpsmc.drivetrain import DCMotor
 from cpsmc.hal.sensors import SensorSpec
+from cpsmc.model import CartPoleParams
 from cpsmc.plants.rigid import RigidCartParams
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 
 
 # --- plant -------------------------------------------------------------------
-@dataclasses.dataclass
-class PlantConfig:
-    """Analytic plant. m, M (kg), l (m), g (m/s²), b_cart (N·s/m),
-    b_pivot (N·m·s/rad), dt: RK4 step (s); model: paper | upright."""
-
-    backend: str = "ode"
-    model: str = "paper"
-    m: float = 0.25
-    M: float = 1.0
-    l: float = 0.45
-    g: float = 9.8
-    b_cart: float = 0.0
-    b_pivot: float = 0.0
-    dt: float = 1e-4
-
-
 def _schema_from(physics_cls, name: str, doc: str, bases=(), extra=()):
     """A Hydra schema whose fields and defaults are those of a frozen physics
     dataclass (one source of truth for the defaults), plus ``extra`` fields."""
@@ -56,6 +41,14 @@ def _schema_from(physics_cls, name: str, doc: str, bases=(), extra=()):
     cls.__module__ = __name__
     return cls
 
+
+PlantConfig = _schema_from(
+    CartPoleParams, "PlantConfig",
+    """Analytic plant: the fields of cpsmc.model.CartPoleParams (m, M kg, l m,
+    g m/s², b_cart N·s/m, b_pivot N·m·s/rad), dt: RK4 step (s); model: paper | upright.""",
+    extra=[("backend", str, dataclasses.field(default="ode")),
+           ("model", str, dataclasses.field(default="paper")),
+           ("dt", float, dataclasses.field(default=1e-4))])
 
 MotorConfig = _schema_from(
     DCMotor, "MotorConfig",

@@ -57,13 +57,9 @@ def make_virtual_cart(plant, bus, cfg: dict, rng: np.random.Generator, g: float,
 
 def fault_outcome(fault: FaultSpec, result, loop, cart, faulty) -> dict:
     """What an injected fault led to: detected by whom, when, and how long
-    from the fault to motors off (s, from the loop's start t0). A node fault
-    starts ``start_s`` after the cart's physics (its first Sync, at bring-up,
-    a little before t0); a link fault ``start_s`` after t0."""
+    from the fault to motors off (s, from the loop's start t0; every fault
+    starts ``start_s`` after it)."""
     t0 = loop.t0
-    injected_at = fault.start_s
-    if fault.kind in NODE_FAULTS and cart is not None and cart.t_physics0 is not None:
-        injected_at += cart.t_physics0 - t0
     detected_by, detected_at = None, None
     if result.reason is not None and result.reason != "controller died (injected)":
         detected_by, detected_at = "controller", loop.t_end - t0
@@ -71,7 +67,7 @@ def fault_outcome(fault: FaultSpec, result, loop, cart, faulty) -> dict:
         detected_by, detected_at = "controller", loop.t_end - t0
     if cart is not None:
         for t, what in cart.events:
-            if what.startswith(("watchdog", "emergency stop", "track limit")) and t - t0 >= injected_at:
+            if what.startswith(("watchdog", "emergency stop", "track limit")) and t - t0 >= fault.start_s:
                 if detected_by is None:
                     detected_by, detected_at = "cart", t - t0
                 break
@@ -80,9 +76,9 @@ def fault_outcome(fault: FaultSpec, result, loop, cart, faulty) -> dict:
         for key, value in bus.stats.items():
             stats[key] = stats.get(key, 0) + value
     return {
-        "kind": fault.kind, "severity": fault.severity, "injected_at_s": injected_at,
+        "kind": fault.kind, "severity": fault.severity, "injected_at_s": fault.start_s,
         "detected": detected_by is not None, "detected_by": detected_by,
-        "time_to_safe_stop_s": None if detected_at is None else max(0.0, detected_at - injected_at),
+        "time_to_safe_stop_s": None if detected_at is None else max(0.0, detected_at - fault.start_s),
         "link": stats,
         "rejected_by_controller": dict(loop.link.protocol.rejected),
         "rejected_by_cart": dict(cart.link.protocol.rejected) if cart is not None else None,
@@ -137,6 +133,8 @@ def run_hil(exp, sink: Optional[Callable] = None, frame_log=None,
         def started(t0: float) -> None:
             for b in faulty:
                 b.arm(t0)
+            if cart is not None:
+                cart.arm_fault(t0)
             if frame_log is not None:
                 frame_log.t0 = t0
 

@@ -66,6 +66,7 @@ class VirtualCart:
         self._next_status = self._next_heartbeat = 0.0
         self.overruns = 0
         self.fault = fault  # cpsmc.faults.FaultSpec of a node fault on this cart, or None
+        self.fault_from: Optional[float] = None  # clock time the fault starts (arm_fault)
         self._last_sensor_frames: list = []
 
     # --- the cart's core, time given --------------------------------------------------
@@ -168,11 +169,16 @@ class VirtualCart:
         self.sensors.record()
         self.plant_status = status
 
+    def arm_fault(self, t0: float) -> None:
+        """Start the node fault ``start_s`` after ``t0`` (the loop's start, as
+        :meth:`cpsmc.faults.FaultyBus.arm` does for link faults)."""
+        if self.fault is not None:
+            self.fault_from = t0 + self.fault.start_s
+
     def fault_active(self, kind: str, now: float) -> bool:
         """Whether the injected node fault ``kind`` is active at ``now``."""
         f = self.fault
-        return (f is not None and f.kind == kind and self.t_physics0 is not None
-                and now >= self.t_physics0 + f.start_s)
+        return f is not None and f.kind == kind and self.fault_from is not None and now >= self.fault_from
 
     def send_sensors(self) -> None:
         now = self.link.clock()

@@ -269,9 +269,14 @@ def test_bring_up_needs_the_carts_answer_to_a_first_sync(request):
     """A cart that sends heartbeats but never sensor frames: the loop does not
     start, the motors stay at zero, and the reason says what was missing."""
     exp = build(compose(["hal=can", "duration=2", f"hal.can.channel={request.node.name}",
-                         "hal/fault=sensor_silent", "hal.fault.start_s=0", "hal.connect_timeout_s=0.3"]))
+                         "hal.connect_timeout_s=0.3"]))
+    original = vc.VirtualCart.send_sensors
+    vc.VirtualCart.send_sensors = lambda self: None  # heartbeats, status, but no sensor frames
     t = time.perf_counter()
-    metrics, loop, cart = run_hil(exp)
+    try:
+        metrics, loop, cart = run_hil(exp)
+    finally:
+        vc.VirtualCart.send_sensors = original
     assert time.perf_counter() - t < 5
     assert metrics["status"] == "aborted"
     assert metrics["abort_reason"] == "the cart sent no sensor frames within 0.3 s of a Sync"
