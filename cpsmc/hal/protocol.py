@@ -94,9 +94,6 @@ class CartProtocol:
             zeros = {sig.name: 0 for sig in message.signals}
             message.decode(message.encode(zeros, strict=False), decode_choices=False)
 
-    def frame_id(self, name: str) -> int:
-        return self._by_name[name].frame_id
-
     def cycle_time_s(self, name: str) -> Optional[float]:
         cycle = self._by_name[name].cycle_time
         return cycle / 1000.0 if cycle else None
@@ -136,7 +133,3 @@ class CartProtocol:
     def decode(self, msg: can.Message) -> tuple[str, dict]:
         message = self.check(msg)
         return message.name, message.decode(msg.data, decode_choices=False)
-
-    def reset_counter(self, name: str) -> None:
-        """Forget the last counter of a frame (after a node restarts)."""
-        self._rx_counter.pop(self.frame_id(name), None)
