@@ -1,11 +1,66 @@
 """cpsmc: reproducible sliding-mode control experiments on a cart-pole.
 
-Data flows one way: config -> build -> loop -> record -> report.
-The scientific core lives in :mod:`cpsmc.model` (equations of motion),
+Data flows one way: config -> build -> loop -> record -> report. The API in
+five lines:
+
+>>> import cpsmc
+>>> result = cpsmc.run(controller="sta", scenario="disturbance", duration=1.0)
+>>> result.metrics["status"], round(result.metrics["ise"], 6)
+('ok', 0.000991)
+>>> result.trajectory["theta"][:2].tolist()
+[0.1, 0.0999999950000002]
+
+======================================  ==========================================
+name                                    what it is
+======================================  ==========================================
+:func:`run`                             compose a config as the CLI does, run it
+:func:`simulate`                        run objects built by hand
+:class:`Result`                         ``.metrics``, ``.trajectory``, ``.config``,
+                                        ``.save(dir)``
+:class:`Controller`                     base of a state-feedback law (supplies u)
+:class:`SlidingModeController`          base of a sliding-mode law (supplies u_sw)
+:func:`register_controller`             add a controller class from Python
+:data:`CONTROLLERS`                     the controller registry (entry points
+                                        ``cpsmc.controllers`` included)
+:func:`compose`                         the composed config for CLI overrides
+======================================  ==========================================
+
+The science lives in :mod:`cpsmc.model` (equations of motion),
 :mod:`cpsmc.surface` (normal form, sliding surface, u_eq),
-:mod:`cpsmc.controllers` (FOSMC, STA, ASTA, LQR), :mod:`cpsmc.plants`
-(the true systems), :mod:`cpsmc.scenarios`, :mod:`cpsmc.metrics` and
-:mod:`cpsmc.simulate` (the closed loop in simulated time).
+:mod:`cpsmc.controllers`, :mod:`cpsmc.plants`, :mod:`cpsmc.scenarios`,
+:mod:`cpsmc.metrics` and :mod:`cpsmc.simulate`. docs/paper.md says what the
+paper gets wrong and how cpsmc handles it.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
+
+__all__ = ["CONTROLLERS", "Controller", "Result", "SlidingModeController", "compose",
+           "register_controller", "run", "simulate", "__version__"]
+
+_LAZY = {
+    "CONTROLLERS": "cpsmc.controllers",
+    "Controller": "cpsmc.controllers.base",
+    "SlidingModeController": "cpsmc.controllers.base",
+    "register_controller": "cpsmc.controllers",
+    "compose": "cpsmc.config",
+    "Result": "cpsmc.api",
+    "run": "cpsmc.api",
+    "simulate": "cpsmc.api",
+}
+
+
+def __getattr__(name):
+    # Imported on first use: `import cpsmc` stays light, and the modules that
+    # import cpsmc for its version form no import cycle with this one.
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'cpsmc' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -18,7 +18,9 @@ import can
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from cpsmc.controllers import make_controller
+from cpsmc import kernels
+from cpsmc.errors import ConfigError
+from cpsmc.controllers import controller_class
 from cpsmc.controllers.base import Controller
 from cpsmc.checks import positive
 from cpsmc.drivetrain import DCMotor
@@ -35,11 +37,8 @@ from cpsmc.surface import SlidingSurface, design_surface, map_surface, sliding_s
 
 
 MAX_STEPS = 1e10  # integration steps in one run: hours of compute, not a typo's 1e300
-CAN_INTERFACES = frozenset(can.interfaces.VALID_INTERFACES) | {"remote", "unix_datagram"}
-
-
-class ConfigError(ValueError):
-    """A bad config value; the message is one line starting with the key."""
+#: python-can's interfaces, its own and those of its ``can.interface`` entry points.
+CAN_INTERFACES = frozenset(can.interfaces.VALID_INTERFACES)
 
 
 @contextlib.contextmanager
@@ -91,7 +90,12 @@ class Experiment:
         logs what the controller sees, and the frames, not the plant's columns."""
         if self.cfg["hal"]["name"] == "can":
             return []
-        return log_channels([self.plant, self.observer])
+        return log_channels([self.plant, self.observer],
+                            first=kernels.N_LOG + self.controller.state_size())
+
+    def state_fields(self) -> list[tuple[str, str]]:
+        """The controller's own state, logged on /controller/control (name, description)."""
+        return [(name, f"controller state {name}") for name in self.controller.state_labels()]
 
     def labels(self) -> dict:
         """What identifies the run in tables: controller, scenario, plant, model."""
@@ -169,36 +173,35 @@ def build_surface(ccfg: dict, design: CartPoleModel) -> SlidingSurface:
 
 
 def build_controller(ccfg: dict, design: CartPoleModel, Ts: float) -> Controller:
+    """The registered controller ``ccfg['name']`` with the configured gains."""
     surface = build_surface(ccfg, design)
-    name = ccfg["name"]
-    common = dict(surface=surface, Ts=Ts, u_limit=ccfg["u_limit"])
+    try:
+        cls = controller_class(ccfg["name"])
+    except ValueError as exc:
+        raise ConfigError(f"controller.{exc}") from None
+    gains = {name: ccfg[name] for name, _, _ in cls.fields() if name in ccfg}
     with section("controller"):
-        if name == "fosmc":
-            return make_controller(name, h=ccfg["h"], **common)
-        if name == "sta":
-            return make_controller(name, lam=ccfg["lam"], W=ccfg["W"], u_m=ccfg["u_m"], **common)
-        if name == "asta":
-            adaptation = ccfg["adaptation"]
-            if adaptation not in ("printed", "shtessel"):
-                raise ValueError(f"adaptation: must be printed or shtessel, got {adaptation!r}")
-            eta = ccfg["eta"] if adaptation == "shtessel" else 0.0
-            if adaptation == "shtessel" and not eta > 0:
-                raise ValueError(f"eta: must be > 0 with adaptation=shtessel, got {eta!r}")
-            keys = ("omega1", "gamma1", "epsilon", "mu0", "alpha_m", "u_m", "alpha0")
-            return make_controller(name, eta=eta, **{k: ccfg[k] for k in keys}, **common)
-        if name == "lqr":
-            return make_controller(name, model=design, Q=ccfg["Q"], R=ccfg["R"], **common)
-    raise ConfigError(f"controller.name: unknown controller {name!r}")
+        return cls(surface, Ts, u_limit=ccfg["u_limit"], model=design, **gains)
 
 
 def build_scenario(scfg: dict) -> Scenario:
-    fields = {k: v for k, v in scfg.items() if k != "name"}
+    fields = {k: v for k, v in scfg.items() if k not in ("name", "events")}
     with section("scenario"):
-        if scfg["name"] == "uncertainty":
-            return make_scenario("uncertainty", mass_change=fields)
-        if scfg["name"] == "disturbance":
-            return make_scenario("disturbance", force_pulse=fields)
-        return make_scenario(scfg["name"])
+        return make_scenario(scfg["name"], events=_events(list(scfg.get("events") or [])), **fields)
+
+
+def _events(specs: list) -> tuple:
+    from cpsmc.scenarios import make_event
+
+    out = []
+    for i, spec in enumerate(specs):
+        if not isinstance(spec, dict):
+            raise ValueError(f"events[{i}]: must be a mapping with a kind, got {spec!r}")
+        try:
+            out.append(make_event(spec))
+        except ValueError as exc:
+            raise ValueError(f"events[{i}].{exc}") from None
+    return tuple(out)
 
 
 def build_settings(cfg: dict) -> RunSettings:
@@ -311,13 +314,13 @@ def check_keys(cfg: dict) -> None:
     """Refuse keys that no schema declares (``+plant.typo=1`` gets past Hydra)."""
     from cpsmc import config as schemas
 
+    from cpsmc.controllers import CONTROLLERS
+
     groups = {
-        "plant": {"ode": schemas.PlantConfig, "pymunk": schemas.PymunkPlantConfig},
-        "controller": schemas.CONTROLLER_SCHEMAS,
-        "scenario": {"nominal": schemas.NominalScenarioConfig,
-                     "uncertainty": schemas.UncertaintyScenarioConfig,
-                     "disturbance": schemas.DisturbanceScenarioConfig},
-        "hal": {"sim": schemas.SimHalConfig, "can": schemas.CanHalConfig},
+        "plant": schemas.PLANT_SCHEMAS,
+        "controller": {name: None for name in CONTROLLERS.names()},
+        "scenario": schemas.SCENARIO_SCHEMAS,
+        "hal": schemas.HAL_SCHEMAS,
     }
     top = {f.name for f in dataclasses.fields(schemas.Config)}
     for key in cfg:
@@ -327,6 +330,8 @@ def check_keys(cfg: dict) -> None:
         node = cfg[group]
         selector = "backend" if group == "plant" else "name"
         schema = options.get(node.get(selector))
+        if group == "controller" and node.get(selector) in options:
+            schema = schemas.controller_schema(node[selector])
         if schema is None:
             raise ConfigError(f"{group}.{selector}: must be one of {sorted(options)}, "
                               f"got {node.get(selector)!r}")
@@ -356,9 +361,5 @@ def build(cfg) -> Experiment:
     plant = build_plant(cfg, design, scenario, x0)
     rng = np.random.default_rng(cfg["seed"])
     observer = build_observer(cfg, plant, design, settings, rng)
-    if cfg.get("montecarlo") is not None:
-        from cpsmc.montecarlo import check  # lazy: montecarlo builds on this module
-
-        check(cfg, design, settings.Ts)
     return Experiment(cfg, design, plant, controller, scenario, settings,
                       u_ref=design.params.M * design.params.g, rng=rng, observer=observer)

@@ -9,57 +9,20 @@ exit code 2, and nothing written. ``CPSMC_DEBUG=1`` shows the traceback.
 from __future__ import annotations
 
 import os
-import re
 import sys
 from typing import Callable, Iterable
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import IntervalSweep
-from hydra.errors import MissingConfigException, OverrideParseException
-from omegaconf.errors import OmegaConfBaseException
 
-from cpsmc.build import ConfigError, build
+from cpsmc.prepare import prepare as build
+from cpsmc.errors import one_line
 
 # Hydra flags after which no run happens (help, printing the config, ...).
 _INFO_FLAGS = {"--help", "-h", "--hydra-help", "--version", "--cfg", "-c", "--info", "-i",
                "--shell-completion", "-sc", "--resolve", "--package", "-p"}
 _FLAGS_WITH_VALUE = {"--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd",
                      "--experimental-rerun"}
-
-
-def one_line(exc: BaseException) -> str:
-    """A one-line, key-first description of a config error."""
-    if isinstance(exc, ConfigError):
-        return str(exc)
-    if isinstance(exc, MissingConfigException):
-        text = str(exc)
-        found = re.search(r"Could not find '([^']+)'", text)
-        options = [o for o in (getattr(exc, "options", None) or []) if not o.endswith("_schema")]
-        if found and "/" in found.group(1):
-            group, name = found.group(1).rsplit("/", 1)
-            return f"{group}: no option {name!r} (available: {', '.join(options) or 'none'})"
-        return text.splitlines()[0]
-    if isinstance(exc, OverrideParseException):
-        return f"override syntax: {str(exc).splitlines()[0]}"
-    chain = []
-    cur: BaseException | None = exc
-    while cur is not None and len(chain) < 10:
-        chain.append(cur)
-        cur = cur.__cause__ or cur.__context__
-    for err in chain:
-        key = getattr(err, "full_key", None)
-        msg = getattr(err, "msg", None)
-        if isinstance(err, OmegaConfBaseException) and key and msg:
-            first = msg.splitlines()[0]
-            if "not in" in first or "Missing key" in first:
-                return f"{key}: unknown key"
-            return f"{key}: {first}"
-    text = str(exc)
-    found = re.search(r"Could not override '([^']+)'", text)
-    if found:
-        return f"{found.group(1)}: unknown key (see the schema in cpsmc/config.py)"
-    lines = [line.strip() for line in text.splitlines() if line.strip()]
-    return lines[0] if lines else type(exc).__name__
 
 
 def split_argv(argv: Iterable[str]) -> tuple[list[str], bool, bool]:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import typing
 from pathlib import Path
 from typing import Any, List, Optional
 
@@ -25,49 +24,42 @@ from cpsmc.drivetrain import DCMotor
 from cpsmc.hal.sensors import SensorSpec
 from cpsmc.model import CartPoleParams
 from cpsmc.plants.rigid import RigidCartParams
-
-CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+from cpsmc.scenarios import ForcePulse, MassChange
+from cpsmc.schema import schema_from
 
 
 # --- plant -------------------------------------------------------------------
-def _schema_from(physics_cls, name: str, doc: str, bases=(), extra=()):
-    """A Hydra schema whose fields and defaults are those of a frozen physics
-    dataclass (one source of truth for the defaults), plus ``extra`` fields."""
-    hints = typing.get_type_hints(physics_cls)
-    fields = [(f.name, hints[f.name], dataclasses.field(default=f.default))
-              for f in dataclasses.fields(physics_cls)]
-    cls = dataclasses.make_dataclass(name, [*fields, *extra], bases=bases)
-    cls.__doc__ = doc
-    cls.__module__ = __name__
-    return cls
-
-
-PlantConfig = _schema_from(
+PlantConfig = schema_from(
     CartPoleParams, "PlantConfig",
     """Analytic plant: the fields of cpsmc.model.CartPoleParams (m, M kg, l m,
     g m/s², b_cart N·s/m, b_pivot N·m·s/rad), dt: RK4 step (s); model: paper | upright.""",
+    __name__,
     extra=[("backend", str, dataclasses.field(default="ode")),
            ("model", str, dataclasses.field(default="paper")),
            ("dt", float, dataclasses.field(default=1e-4))])
 
-MotorConfig = _schema_from(
+MotorConfig = schema_from(
     DCMotor, "MotorConfig",
     """One geared DC motor per axle (cpsmc.drivetrain.DCMotor): R (Ω), K_t (N·m/A),
     K_e (V·s/rad), gear (motor turns per wheel turn), V_max (V), b_m (N·m·s/rad)
-    and tau_c (N·m): viscous and Coulomb friction at the shaft.""")
+    and tau_c (N·m): viscous and Coulomb friction at the shaft.""", __name__)
 
-PymunkPlantConfig = _schema_from(
+PymunkPlantConfig = schema_from(
     RigidCartParams, "PymunkPlantConfig",
     """Rigid-body cart (cpsmc.plants.rigid); the model is upright. Beyond the
     analytic keys, the fields of RigidCartParams (J, rod_length, wheels,
     ground_friction, solver iterations, lift_tolerance), drivetrain (motors |
     ideal: the force acts on the chassis directly) and motor.""",
+    __name__,
     bases=(PlantConfig,),
     extra=[("backend", str, dataclasses.field(default="pymunk")),
            ("model", str, dataclasses.field(default="upright")),
            ("dt", float, dataclasses.field(default=1e-3)),
            ("drivetrain", str, dataclasses.field(default="motors")),
            ("motor", MotorConfig, dataclasses.field(default_factory=MotorConfig))])
+
+#: plant backend → its schema (the plant registry, cpsmc.plants.PLANTS, names the backends).
+PLANT_SCHEMAS = {"ode": PlantConfig, "pymunk": PymunkPlantConfig}
 
 
 # --- controllers ---------------------------------------------------------------
@@ -96,83 +88,38 @@ class ControllerConfig:
     u_limit: float = math.inf
 
 
-@dataclasses.dataclass
-class FOSMCConfig(ControllerConfig):
-    """(32): h, switching gain (m/s²)."""
-
-    name: str = "fosmc"
-    h: float = 1.36
-
-
-@dataclasses.dataclass
-class STAConfig(ControllerConfig):
-    """(33): lam (λ), W, u_m."""
-
-    name: str = "sta"
-    lam: float = 0.022
-    W: float = 0.15
-    u_m: float = 1.0
-
-
-@dataclasses.dataclass
-class ASTAConfig(ControllerConfig):
-    """(15)-(17). adaptation: printed (α frozen once α ≤ α_m) | shtessel
-    (α̇ = eta > 0 while α ≤ α_m). alpha0 is not given for section 3.1; the
-    default is the only α0 the paper states (section 3.2)."""
-
-    name: str = "asta"
-    omega1: float = 1.5
-    gamma1: float = 2.25
-    epsilon: float = 1.3
-    mu0: float = 0.15
-    alpha_m: float = 0.25
-    u_m: float = 1.0
-    alpha0: float = 0.522
-    adaptation: str = "printed"
-    eta: float = 0.05
-
-
-@dataclasses.dataclass
-class LQRConfig(ControllerConfig):
-    """Discrete LQR at Ts on the design model: Q weights (θ, θ̇, y, ẏ), R (1/N²)."""
-
-    name: str = "lqr"
-    Q: List[float] = dataclasses.field(default_factory=lambda: [100.0, 1.0, 10.0, 1.0])
-    R: float = 1.0
-
-
 # --- scenarios -----------------------------------------------------------------
 @dataclasses.dataclass
 class NominalScenarioConfig:
+    """No event of its own. events: extra plant events, each a dict with a
+    registered ``kind`` (cpsmc.scenarios.EVENTS: mass_change, force_pulse, ...)
+    and that event's fields; every scenario takes them."""
+
     name: str = "nominal"
+    events: List[Any] = dataclasses.field(default_factory=list)
 
 
-@dataclasses.dataclass
-class UncertaintyScenarioConfig:
-    """masses (both | pendulum | cart) × factor from start_s (s)."""
+_EVENTS_FIELD = ("events", List[Any], dataclasses.field(default_factory=list))
 
-    name: str = "uncertainty"
-    start_s: float = 3.0
-    masses: str = "both"
-    factor: float = 1.6
+UncertaintyScenarioConfig = schema_from(
+    MassChange, "UncertaintyScenarioConfig",
+    """The mass_change event (cpsmc.scenarios.MassChange): masses (both |
+    pendulum | cart) x factor from start_s (s); plus extra events.""", __name__,
+    extra=[("name", str, dataclasses.field(default="uncertainty")), _EVENTS_FIELD])
 
-
-@dataclasses.dataclass
-class DisturbanceScenarioConfig:
-    """A force pulse on the cart: amplitude_N (N) for duration_s (s) from start_s (s)."""
-
-    name: str = "disturbance"
-    start_s: float = 3.0
-    duration_s: float = 0.01
-    amplitude_N: float = 5.0
+DisturbanceScenarioConfig = schema_from(
+    ForcePulse, "DisturbanceScenarioConfig",
+    """The force_pulse event (cpsmc.scenarios.ForcePulse): amplitude_N (N) on
+    the cart for duration_s (s) from start_s (s); plus extra events.""", __name__,
+    extra=[("name", str, dataclasses.field(default="disturbance")), _EVENTS_FIELD])
 
 
 # --- HAL -----------------------------------------------------------------------------
-SensorConfig = _schema_from(
+SensorConfig = schema_from(
     SensorSpec, "SensorConfig",
     """Realistic sensors (cpsmc.hal.sensors.SensorSpec): encoder cpr and wheel
     radius (m); IMU mount (m from the pivot), gyro and accelerometer noise
-    (std per sample) and bias, sample rate (Hz), latency (s).""")
+    (std per sample) and bias, sample rate (Hz), latency (s).""", __name__)
 
 
 @dataclasses.dataclass
@@ -314,40 +261,101 @@ class Config:
     objective: ObjectiveConfig = dataclasses.field(default_factory=ObjectiveConfig)
 
 
-CONTROLLER_SCHEMAS = {"fosmc": FOSMCConfig, "sta": STAConfig, "asta": ASTAConfig, "lqr": LQRConfig}
+SCENARIO_SCHEMAS = {"nominal": NominalScenarioConfig, "uncertainty": UncertaintyScenarioConfig,
+                    "disturbance": DisturbanceScenarioConfig}
+HAL_SCHEMAS = {"sim": SimHalConfig, "can": CanHalConfig}
+
 #: Keys every controller shares that a run sets for all of them (not gains).
-SHARED_CONTROLLER_KEYS = ("Ts", "c", "poles", "surface", "allow_unstable_surface", "u_limit")
+SHARED_CONTROLLER_KEYS = tuple(f.name for f in dataclasses.fields(ControllerConfig) if f.name != "name")
+_controller_schemas: dict[str, type] = {}
+
+
+def controller_schema(name: str) -> type:
+    """The Hydra schema of registered controller ``name``: the shared keys of
+    ControllerConfig plus the fields of its ``Gains``, with their defaults."""
+    from cpsmc.controllers import CONTROLLERS
+
+    cls = CONTROLLERS.get(name)
+    found = _controller_schemas.get(name)
+    if found is not None and found.controller_class is cls:
+        return found
+    shared = {f.name for f in dataclasses.fields(ControllerConfig)}
+    fields = [("name", str, dataclasses.field(default=name))]
+    for field_name, tp, default in cls.fields():
+        if field_name in shared:
+            raise TypeError(f"{cls.__qualname__}.Gains.{field_name}: the name is taken by a key every "
+                            f"controller shares ({', '.join(sorted(shared))})")
+        if isinstance(default, (list, dict)):
+            fields.append((field_name, tp, dataclasses.field(default_factory=lambda d=default: list(d)
+                                                             if isinstance(d, list) else dict(d))))
+        else:
+            fields.append((field_name, tp, dataclasses.field(default=default)))
+    schema = dataclasses.make_dataclass(f"{cls.__name__}Config", fields, bases=(ControllerConfig,))
+    schema.__doc__ = f"controller={name}: {(cls.__doc__ or '').strip().splitlines()[0] if cls.__doc__ else ''}"
+    schema.__module__ = __name__
+    schema.controller_class = cls
+    _controller_schemas[name] = schema
+    return schema
 
 
 def controller_config(name: str, backend: str, shared: dict) -> dict:
     """Controller ``name`` as ``controller=name`` composes it on plant ``backend``
-    (schema + ``conf/gains/<name>_<backend>.yaml``), with the ``shared`` keys
-    of the current run. Works inside a running Hydra app, unlike compose."""
+    (schema + its default gains for that plant: ``conf/gains/<name>_<backend>.yaml``
+    or the class's ``plant_gains``), with the ``shared`` keys of the current
+    run. Works inside a running Hydra app, unlike compose."""
     from omegaconf import OmegaConf
 
-    if name not in CONTROLLER_SCHEMAS:
-        raise ValueError(f"must be one of {sorted(CONTROLLER_SCHEMAS)}, got {name!r}")
-    node = OmegaConf.structured(CONTROLLER_SCHEMAS[name])
-    gains = CONF_DIR / "gains" / f"{name}_{backend}.yaml"
+    from cpsmc.controllers import CONTROLLERS
+
+    if name not in CONTROLLERS:
+        raise ValueError(f"must be one of {CONTROLLERS.names()}, got {name!r}")
+    node = OmegaConf.structured(controller_schema(name))
+    gains = conf_dir() / "gains" / f"{name}_{backend}.yaml"
     if gains.exists():
         node = OmegaConf.merge(node, OmegaConf.load(gains))
+    elif backend in CONTROLLERS.get(name).plant_gains:
+        node = OmegaConf.merge(node, CONTROLLERS.get(name).plant_gains[backend])
     node = OmegaConf.merge(node, {k: shared[k] for k in SHARED_CONTROLLER_KEYS if k in shared})
     return OmegaConf.to_container(node, resolve=True)
 
 
+def store_controller(name: str, cls) -> None:
+    """Put controller ``name`` into Hydra's ConfigStore: ``controller=<name>``
+    (and ``<name>_schema``, which a tuned gains file extends) with no YAML
+    file, and the class's ``plant_gains`` as ``gains/<name>_<backend>``."""
+    schema = controller_schema(name)
+    cs = ConfigStore.instance()
+    cs.store(group="controller", name=name, node=schema)
+    cs.store(group="controller", name=f"{name}_schema", node=schema)
+    for backend, values in (cls.plant_gains or {}).items():
+        cs.store(group="gains", name=f"{name}_{backend}", node=dict(values))
+
+
 def register() -> None:
     """Store the schemas; conf/ files extend them through their defaults lists."""
+    from cpsmc.controllers import CONTROLLERS
+
     cs = ConfigStore.instance()
     cs.store(name="config_schema", node=Config)
-    cs.store(group="plant", name="ode_schema", node=PlantConfig)
-    cs.store(group="plant", name="pymunk_schema", node=PymunkPlantConfig)
-    for name, node in CONTROLLER_SCHEMAS.items():
-        cs.store(group="controller", name=f"{name}_schema", node=node)
-    for name, node in (("nominal", NominalScenarioConfig), ("uncertainty", UncertaintyScenarioConfig),
-                       ("disturbance", DisturbanceScenarioConfig)):
+    for name, node in PLANT_SCHEMAS.items():
+        cs.store(group="plant", name=f"{name}_schema", node=node)
+    for name, cls in CONTROLLERS.items():
+        store_controller(name, cls)
+    for name, node in SCENARIO_SCHEMAS.items():
         cs.store(group="scenario", name=f"{name}_schema", node=node)
-    cs.store(group="hal", name="sim_schema", node=SimHalConfig)
-    cs.store(group="hal", name="can_schema", node=CanHalConfig)
+    for name, node in HAL_SCHEMAS.items():
+        cs.store(group="hal", name=f"{name}_schema", node=node)
+
+
+def conf_dir() -> Path:
+    """cpsmc's config directory: inside the installed package (a wheel ships
+    it as ``cpsmc/conf``), or the checkout's top-level ``conf/``."""
+    here = Path(__file__).resolve().parent
+    packaged = here / "conf"
+    return packaged if (packaged / "config.yaml").is_file() else here.parent / "conf"
+
+
+CONF_DIR = conf_dir()
 
 
 def compose(overrides: list[str] | tuple[str, ...] = ()):

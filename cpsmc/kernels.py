@@ -1,7 +1,8 @@
 """Compiled scalar kernels: the cart-pole right-hand side, RK4, the control
 laws and the metric integrals, written once in the numba subset of Python.
 
-Every function here is plain Python that numba compiles (``njit``, cached on
+The control laws and the fused closed loop are compiled per law in
+:mod:`cpsmc.lawkernels` on top of these. Every function here is plain Python that numba compiles (``njit``, cached on
 disk). With ``NUMBA_DISABLE_JIT=1`` in the environment the very same source
 runs interpreted: that is the pure-Python path, and a test proves both give
 the same trajectory. Higher-level modules (:mod:`cpsmc.model`,
@@ -13,7 +14,8 @@ Array layouts (all float64):
 * plant parameters ``P``: ``[m, M, l, g_s, b_cart, b_pivot]`` where
   ``g_s = +g`` (paper, hanging) or ``-g`` (upright), see :mod:`cpsmc.model`;
 * state ``x``: ``[θ, θ̇, y, ẏ]`` (rad, rad/s, m, m/s);
-* controller diagnostics ``diag``: ``[u, u_eq, u_sw, σ, α, β]``;
+* controller diagnostics ``diag``: ``[u, u_eq, u_sw, σ]`` (the controller's
+  own state, e.g. ASTA's α, is logged from its state array);
 * metric accumulators ``acc``: see the ``A_*`` indices (integrals in SI
   units; ``A_K`` counts integration steps, ``A_K_UNSETTLED`` is the step
   count at the last |θ| outside the settling band, so times are exact
@@ -31,16 +33,9 @@ from numba import njit
 P_m, P_M, P_l, P_gs, P_bc, P_bp = 0, 1, 2, 3, 4, 5
 N_PARAMS = 6
 
-# --- control laws -------------------------------------------------------------
-LAW_FOSMC, LAW_STA, LAW_ASTA, LAW_LQR = 0, 1, 2, 3
-# gains layouts per law
-#   FOSMC: [h]
-#   STA:   [lambda, W, u_m]
-#   ASTA:  [omega1, gamma1, epsilon, mu0, alpha_m, u_m, eta]   (eta = 0: law (17) as printed)
-#   LQR:   [k_theta, k_dtheta, k_y, k_dy]                      (u = -K x)
-# controller state: [u2, alpha]
-D_U, D_UEQ, D_USW, D_SIGMA, D_ALPHA, D_BETA = 0, 1, 2, 3, 4, 5
-N_DIAG = 6
+# --- controller diagnostics --------------------------------------------------
+D_U, D_UEQ, D_USW, D_SIGMA = 0, 1, 2, 3
+N_DIAG = 4
 
 # --- metric accumulators -----------------------------------------------------
 A_ISE_THETA, A_IAE_THETA, A_ISE_Y, A_IAE_Y, A_ENERGY, A_TV_U = 0, 1, 2, 3, 4, 5
@@ -52,14 +47,13 @@ N_ACC = 13
 ST_RUNNING, ST_FELL, ST_DIVERGED, ST_OFF_TRACK = 0, 1, 2, 3
 ST_HIT_GROUND, ST_WHEEL_LIFTED = 4, 5  # rigid-body plant only
 
+NEVER = 2**62  # a step index no run reaches
+
 # --- log row layout --------------------------------------------------------------
 L_T, L_THETA, L_DTHETA, L_Y, L_DY = 0, 1, 2, 3, 4
-L_U, L_UEQ, L_USW, L_SIGMA, L_ALPHA, L_BETA, L_FDIST, L_UAVG = 5, 6, 7, 8, 9, 10, 11, 12
-N_LOG = 13
-LOG_COLUMNS = (
-    "t", "theta", "dtheta", "y", "dy", "u", "u_eq", "u_sw", "sigma", "alpha", "beta", "f_dist",
-    "u_avg",
-)
+L_U, L_UEQ, L_USW, L_SIGMA, L_FDIST, L_UAVG = 5, 6, 7, 8, 9, 10
+N_LOG = 11  # the controller's own state follows (its ``state_names``), then plant/sensor columns
+LOG_COLUMNS = ("t", "theta", "dtheta", "y", "dy", "u", "u_eq", "u_sw", "sigma", "f_dist", "u_avg")
 
 jit = njit(cache=True, fastmath=False, nogil=True)
 
@@ -137,64 +131,6 @@ def sign(v):
 
 
 @jit
-def control_step(law, gains, cstate, S, Keq, inv_b, x, Ts, diag):
-    """One control period: compute the force u (N) from state ``x`` and advance
-    the controller's own state ``cstate`` = [u2, α] by forward Euler over Ts.
-
-    Sliding modes, eq. (13)/(31): u = (u_eq + u_sw) / b_σ with σ = S·x (10),
-    u_eq = Keq·x (14), and 1/b_σ = ``inv_b`` (= M for the paper's design).
-    The switching term u_sw is (32) for FOSMC, (33) for STA, (15)-(17) for
-    ASTA. Outputs use the states at the start of the period; the integrals
-    (u2, α) are then advanced, as a sampled controller does.
-    Writes [u, u_eq, u_sw, σ, α, β] into ``diag`` and returns u.
-    """
-    sigma = S[0] * x[0] + S[1] * x[1] + S[2] * x[2] + S[3] * x[3]
-    u_eq = Keq[0] * x[0] + Keq[1] * x[1] + Keq[2] * x[2] + Keq[3] * x[3]
-    alpha = 0.0
-    beta = 0.0
-    if law == LAW_LQR:
-        u = -(gains[0] * x[0] + gains[1] * x[1] + gains[2] * x[2] + gains[3] * x[3])
-        u_sw = u / inv_b - u_eq
-    elif law == LAW_FOSMC:
-        u_sw = -gains[0] * sign(sigma)
-        u = inv_b * (u_eq + u_sw)
-    else:
-        sgn = sign(sigma)
-        root = math.sqrt(abs(sigma))
-        u2 = cstate[0]
-        if law == LAW_STA:
-            alpha = gains[0]
-            beta = gains[1]
-            u_m = gains[2]
-            dalpha = 0.0
-        else:  # ASTA, eq. (17); eta > 0 is Shtessel et al.'s variant below alpha_m
-            alpha = cstate[1]
-            omega1, gamma1, eps, mu0, alpha_m = gains[0], gains[1], gains[2], gains[3], gains[4]
-            u_m = gains[5]
-            beta = 2.0 * eps * alpha
-            if alpha > alpha_m:
-                dalpha = omega1 * math.sqrt(0.5 * gamma1) * sign(abs(sigma) - mu0)
-            else:
-                dalpha = gains[6]
-        u1 = -alpha * root * sgn
-        u_sw = u1 + u2
-        if abs(u_sw) > u_m:
-            du2 = -u_sw
-        else:
-            du2 = -beta * sgn
-        cstate[0] = u2 + Ts * du2
-        cstate[1] = alpha + Ts * dalpha
-        u = inv_b * (u_eq + u_sw)
-    diag[D_U] = u
-    diag[D_UEQ] = u_eq
-    diag[D_USW] = u_sw
-    diag[D_SIGMA] = sigma
-    diag[D_ALPHA] = alpha
-    diag[D_BETA] = beta
-    return u
-
-
-@jit
 def accumulate_control(acc, u):
     """Record one control update: total variation and peak of u."""
     if acc[A_N_CONTROL] > 0.0:
@@ -238,27 +174,33 @@ def check_status(x, theta_limit, y_limit):
 
 
 @jit
-def plant_inputs(k, P0, P1, k_change, k_pulse0, k_pulse1, f_pulse):
-    """Parameters and external force at integration step ``k``: the scenario
-    switches from ``P0`` to ``P1`` at step ``k_change`` and adds ``f_pulse`` (N)
-    on the cart for steps ``k_pulse0 <= k < k_pulse1``."""
-    P = P0 if k < k_change else P1
-    f = f_pulse if (k >= k_pulse0 and k < k_pulse1) else 0.0
-    return P, f
+def schedule_segment(sched_k, k):
+    """Index j of the scenario segment in force at integration step ``k``:
+    ``sched_k[j] <= k < sched_k[j + 1]`` (``sched_k[0] == 0``, increasing)."""
+    j = sched_k.shape[0] - 1
+    while j > 0 and k < sched_k[j]:
+        j -= 1
+    return j
 
 
 @jit
-def plant_advance(x, k, n, dt, P0, P1, k_change, k_pulse0, k_pulse1, f_pulse, u,
-                  acc, settle_band, theta_limit, y_limit):
+def plant_advance(x, k, n, dt, sched_k, sched_P, sched_f, u, acc, settle_band, theta_limit, y_limit):
     """Advance the analytic plant ``n`` steps from step ``k`` under command ``u``
-    (N), integrating the metrics. Stops early on a terminal status.
-    Returns (steps taken, status, last disturbance force)."""
-    f = 0.0
+    (N), integrating the metrics. The scenario's schedule (see
+    :mod:`cpsmc.scenarios`) gives the parameters ``sched_P[j]`` and the
+    external force ``sched_f[j]`` (N) of each segment. Stops early on a
+    terminal status. Returns (steps taken, status, last external force)."""
+    j = schedule_segment(sched_k, k)
+    k_next = sched_k[j + 1] if j + 1 < sched_k.shape[0] else NEVER
+    f = sched_f[j]
     for i in range(n):
-        P, f = plant_inputs(k + i, P0, P1, k_change, k_pulse0, k_pulse1, f_pulse)
+        if k + i >= k_next:
+            j += 1
+            k_next = sched_k[j + 1] if j + 1 < sched_k.shape[0] else NEVER
+        f = sched_f[j]
         theta0 = x[0]
         y0 = x[2]
-        rk4_step(x, u + f, P, dt)
+        rk4_step(x, u + f, sched_P[j], dt)
         accumulate_step(acc, theta0, y0, x, u, dt, settle_band)
         status = check_status(x, theta_limit, y_limit)
         if status != ST_RUNNING:
@@ -293,33 +235,3 @@ def write_log_row(row, t, x, diag, f, acc):
     row[L_UAVG] = acc[A_U_SUM] / acc[A_U_COUNT] if acc[A_U_COUNT] > 0 else diag[D_U]
     acc[A_U_SUM] = 0.0
     acc[A_U_COUNT] = 0.0
-
-
-@jit
-def closed_loop_segment(x, k, k_end, n_sub, dt, P0, P1, k_change, k_pulse0, k_pulse1, f_pulse,
-                        law, gains, cstate, S, Keq, inv_b, u_limit, diag, acc,
-                        settle_band, theta_limit, y_limit, log_every, log):
-    """The whole closed loop from step ``k`` (a multiple of ``n_sub``) to
-    ``k_end``, fused for speed: the controller every ``n_sub`` integration
-    steps with zero-order hold, the RK4 plant in between. The same calls, in
-    the same order, as the step-by-step loop of :mod:`cpsmc.simulate`.
-
-    Logs a row every ``log_every`` steps (a multiple of ``n_sub``) into
-    ``log``. Returns (step reached, rows logged, status).
-    """
-    rows = 0
-    Ts = n_sub * dt
-    while k < k_end:
-        u = control_step(law, gains, cstate, S, Keq, inv_b, x, Ts, diag)
-        u = saturate_and_record(u, u_limit, diag, acc)
-        if k % log_every == 0 and rows < log.shape[0]:
-            f = plant_inputs(k, P0, P1, k_change, k_pulse0, k_pulse1, f_pulse)[1]
-            write_log_row(log[rows], k * dt, x, diag, f, acc)
-            rows += 1
-        n = min(n_sub, k_end - k)
-        taken, status, f = plant_advance(x, k, n, dt, P0, P1, k_change, k_pulse0, k_pulse1,
-                                         f_pulse, u, acc, settle_band, theta_limit, y_limit)
-        k += taken
-        if status != ST_RUNNING:
-            return k, rows, status
-    return k, rows, ST_RUNNING

@@ -101,6 +101,7 @@ class RealTimeLoop:
         self.gate = gate              # cleared from a period's start until its command is out
         self.motor_timeout = max(5 * Ts, 0.03)
         self.metrics = MetricsAccumulator(Ts, settle_band=settle_band, theta_limit=theta_limit)
+        self.row_width = kernels.N_LOG + len(controller.state)  # log rows: base, then the controller's state
         self.t0 = self.clock.now()  # the run's start, set again when the clock starts
 
     def _warm_up(self) -> None:
@@ -117,7 +118,7 @@ class RealTimeLoop:
                                     np.zeros(kernels.N_ACC))
         self.drivetrain.voltages(u, np.zeros(2))
         kernels.accumulate_step(np.zeros(kernels.N_ACC), 0.0, 0.0, x, 0.0, self.Ts, 0.005)
-        kernels.write_log_row(np.empty(kernels.N_LOG), 0.0, x, diag, 0.0, np.zeros(kernels.N_ACC))
+        kernels.write_log_row(np.empty(self.row_width), 0.0, x, diag, 0.0, np.zeros(kernels.N_ACC))
         self.controller.state[:] = ctrl_state
         self.controller.diag[:] = diag
         self.estimator = estimator
@@ -166,7 +167,7 @@ class RealTimeLoop:
             loop = {"period_s": Ts, "cycles": 0, "missed_deadlines": 0, "jitter_p99_s": None,
                     "latency_p99_s": None}
             return LoopResult(kernels.ST_RUNNING, absent, self.metrics,
-                              np.empty((0, kernels.N_LOG)), loop, 0)
+                              np.empty((0, self.row_width)), loop, 0)
         t0 = self.t0 = clock.now() + 0.01
         # No cyclic garbage collection inside the loop: a full collection can
         # stall for tens of ms. Reference counting still frees almost everything;
@@ -219,6 +220,8 @@ class RealTimeLoop:
                     self._abort(REASON_STALE)
                     break
                 x = self.estimator.update(enc, imu)
+                row = np.empty(self.row_width)
+                row[kernels.N_LOG:] = self.controller.state  # the state this period starts from
                 u = self.controller.update(x)
                 u = kernels.saturate_and_record(u, self.controller.u_limit, self.controller.diag, acc)
                 volts = self.drivetrain.voltages(u, np.full(2, x[3] / self.drivetrain.wheel_radius))
@@ -229,7 +232,6 @@ class RealTimeLoop:
                 latency.append(t_cmd - self.imu.latest_rx)
                 if t_cmd > t_sched + Ts:
                     missed += 1
-                row = np.empty(kernels.N_LOG)
                 kernels.write_log_row(row, k * Ts, x, self.controller.diag, 0.0, acc)
                 rows.append(row)
                 if x_prev is not None:
@@ -261,7 +263,7 @@ class RealTimeLoop:
             log.append(block)
             if self.sink is not None:
                 self.sink(block)
-        full = np.concatenate(log) if log else np.empty((0, kernels.N_LOG))
+        full = np.concatenate(log) if log else np.empty((0, self.row_width))
         cycles = len(full)  # completed periods: each logged one row
         loop = {
             "period_s": Ts,

@@ -34,9 +34,10 @@ import numpy as np
 from cpsmc import kernels
 from cpsmc.batch import run_batch
 from cpsmc.config import controller_config
-from cpsmc.build import ConfigError, build_controller, build_design_model, build_settings
+from cpsmc.build import ConfigError, build_controller, build_design_model, build_settings, section
 from cpsmc.metrics import STATUS_NAMES
 from cpsmc.model import CartPoleModel
+from cpsmc.scenarios import ForcePulse, Scenario, schedule
 
 DRAWN = ("m_factor", "M_factor", "l_factor", "theta0", "disturbance_N")
 DISTRIBUTIONS = ("uniform", "normal", "fixed")
@@ -94,17 +95,18 @@ def run_montecarlo(cfg: dict, out_dir: Path, progress: bool = True) -> dict:
                   for a, b, c in zip(draws["m_factor"], draws["M_factor"], draws["l_factor"])])
     X0 = np.zeros((n, 4))
     X0[:, 0] = draws["theta0"]
-    start = float(mc["disturbance_start_s"])
-    k0 = int(round(start / settings.dt))
-    k1 = k0 + max(1, int(round(float(mc["disturbance_duration_s"]) / settings.dt)))
+    # One unit pulse for every lane, scaled by each lane's drawn amplitude.
+    pulse = pulse_schedule(mc, base, settings.dt)
+    sched_P = np.repeat(P[:, None, :], len(pulse.k), axis=1)
+    sched_f = draws["disturbance_N"][:, None] * pulse.force[None, :]
     results = {}
     for name, controller in build_controllers(cfg, design, settings.Ts).items():
         parts = []
         t0 = time.perf_counter()
         for lo in range(0, n, CHUNK):
             hi = min(n, lo + CHUNK)
-            parts.append(run_batch(controller, X0[lo:hi], P[lo:hi], draws["disturbance_N"][lo:hi],
-                                   settings.dt, settings.n_steps, pulse_steps=(k0, k1),
+            parts.append(run_batch(controller, X0[lo:hi], pulse.k, sched_P[lo:hi], sched_f[lo:hi],
+                                   settings.dt, settings.n_steps,
                                    settle_band=settings.settle_band, theta_limit=settings.theta_limit,
                                    y_limit=settings.y_limit))
             if progress:
@@ -116,12 +118,28 @@ def run_montecarlo(cfg: dict, out_dir: Path, progress: bool = True) -> dict:
     return summary
 
 
+def pulse_schedule(mc: dict, params, dt: float):
+    """The schedule of a 1 N pulse at the configured time and duration (the
+    same validation as a single run's force_pulse)."""
+    with section("montecarlo"):
+        try:
+            pulse = ForcePulse(start_s=mc["disturbance_start_s"], duration_s=mc["disturbance_duration_s"],
+                               amplitude_N=1.0)
+        except ValueError as exc:
+            raise ValueError(f"disturbance_{exc}") from None
+    return schedule(Scenario("montecarlo", (pulse,)), params, dt)
+
+
 def check(cfg: dict, design, Ts: float) -> None:
     """Validate the montecarlo section before anything runs (called by build)."""
     if cfg["plant"]["backend"] != "ode":
         raise ConfigError("plant: the Monte Carlo runs the analytic plant (plant=ode)")
     draw_all(cfg["montecarlo"], np.random.default_rng(0))
-    build_controllers(cfg, design, Ts)
+    pulse_schedule(cfg["montecarlo"], design.params, cfg["plant"]["dt"])
+    for name, controller in build_controllers(cfg, design, Ts).items():
+        if not controller.compiled():
+            raise ConfigError(f"montecarlo.controllers: {name}'s law is plain Python; the batched "
+                              "engine needs a numba-compiled law (@numba.njit)")
 
 
 def build_controllers(cfg: dict, design, Ts: float) -> dict:

@@ -16,8 +16,9 @@ topic                  fields (units)
 /cartpole/state        t (s), theta (rad), dtheta (rad/s), y (m),
                        dy (m/s), f_ext (external force on the cart, N)
 /controller/control    t, u (N), u_eq (m/s²), u_sw (m/s²), sigma (m/s),
-                       alpha, beta (gains), u_avg (mean u since the
-                       previous message, N: no aliasing of chattering)
+                       u_avg (mean u since the previous message, N: no
+                       aliasing of chattering), then the controller's own
+                       state by its ``state_names`` (ASTA: u2, alpha, beta)
 /drivetrain/motors     (plant=pymunk) t, V_front, V_rear (V), i_front,
                        i_rear (A), saturated (axles clamped), slip_front,
                        slip_rear (wheel rim minus ground speed, m/s)
@@ -70,13 +71,12 @@ STATE_FIELDS = [("t", "simulated time, s"), ("theta", "pendulum angle, rad"),
                 ("dy", "cart velocity, m/s"), ("f_ext", "external force on the cart, N")]
 CONTROL_FIELDS = [("t", "simulated time, s"), ("u", "force command, N"),
                   ("u_eq", "equivalent control, m/s^2"), ("u_sw", "switching control, m/s^2"),
-                  ("sigma", "sliding variable, m/s"), ("alpha", "gain alpha"),
-                  ("beta", "gain beta"),
+                  ("sigma", "sliding variable, m/s"),
                   ("u_avg", "mean force command since the previous message, N")]
 STATE_COLUMNS = [kernels.L_T, kernels.L_THETA, kernels.L_DTHETA, kernels.L_Y, kernels.L_DY,
                  kernels.L_FDIST]
 CONTROL_COLUMNS = [kernels.L_T, kernels.L_U, kernels.L_UEQ, kernels.L_USW, kernels.L_SIGMA,
-                   kernels.L_ALPHA, kernels.L_BETA, kernels.L_UAVG]
+                   kernels.L_UAVG]
 
 
 def object_schema(title: str, fields: list[tuple[str, str]]) -> dict:
@@ -268,7 +268,8 @@ class RunRecorder:
     def __init__(self, path: str | Path, config_yaml: str, overrides: Iterable[str], seed: int,
                  events: Optional[list[tuple[float, str, str]]] = None,
                  extra_metadata: Optional[dict] = None, background: bool = True,
-                 extra_channels: Iterable[tuple[str, str, tuple, int]] = ()):
+                 extra_channels: Iterable[tuple[str, str, tuple, int]] = (),
+                 control_state: Iterable[tuple[str, str]] = ()):
         self.path = Path(path)
         self._stream = open(self.path, "wb")
         self.writer = BatchWriter(self._stream, compression=CompressionType.ZSTD, chunk_size=4 * 1024 * 1024)
@@ -287,8 +288,10 @@ class RunRecorder:
         self.writer.add_attachment(now, 0, "config.yaml", "application/yaml", config_yaml.encode())
         self.state = _TableChannel(self.writer, "/cartpole/state", "cpsmc.CartPoleState",
                                    STATE_FIELDS, STATE_COLUMNS)
+        control_state = list(control_state)  # log columns from kernels.N_LOG on
         self.control = _TableChannel(self.writer, "/controller/control", "cpsmc.Control",
-                                     CONTROL_FIELDS, CONTROL_COLUMNS)
+                                     CONTROL_FIELDS + control_state,
+                                     CONTROL_COLUMNS + [kernels.N_LOG + i for i in range(len(control_state))])
         self.tables = [self.state, self.control]
         for topic, title, fields, first in extra_channels:
             # A plant's or an observer's own columns (simulate.log_channels).

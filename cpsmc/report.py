@@ -31,7 +31,6 @@ from cpsmc.surface import format_poles
 
 log = logging.getLogger(__name__)
 
-CONTROLLER_ORDER = ["fosmc", "sta", "asta", "lqr"]
 SCENARIO_ORDER = ["nominal", "uncertainty", "disturbance"]
 METRIC_KEYS = ("ise", "iae", "energy")
 
@@ -78,10 +77,14 @@ def collect(sweep_dir: Path) -> list[dict]:
             metrics["experiment_name"] = cfg.get("experiment_name")
         jobs.append(metrics)
 
+    from cpsmc.controllers import CONTROLLERS
+
+    controller_order = CONTROLLERS.names()  # cpsmc's own first, then plug-ins
+
     def order(job):
         c, s = job.get("controller"), job.get("scenario")
         return (job.get("surface") != "preset",
-                CONTROLLER_ORDER.index(c) if c in CONTROLLER_ORDER else 99,
+                controller_order.index(c) if c in controller_order else len(controller_order),
                 SCENARIO_ORDER.index(s) if s in SCENARIO_ORDER else 99, job["job_dir"])
 
     return sorted(jobs, key=order)

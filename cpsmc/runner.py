@@ -20,10 +20,11 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from cpsmc.build import ConfigError, Experiment, build
-from cpsmc.cli import one_line
+from cpsmc.build import Experiment
+from cpsmc.prepare import prepare as build
+from cpsmc.errors import ConfigError, one_line
+from cpsmc.kernels import NEVER
 from cpsmc.recorder import RunRecorder
-from cpsmc.scenarios import NEVER
 
 METRICS_FILE = "metrics.json"
 LOG_FILE = "run.mcap"
@@ -41,17 +42,16 @@ def write_json_atomic(path: Path, data: dict) -> None:
 
 
 def scenario_events(exp: Experiment) -> list[tuple[float, str, str]]:
-    """The scenario's plant events with their times, for the log."""
-    events = []
-    ev = exp.plant.events
+    """The scenario's plant events with their times (s), for the log."""
     dt = exp.settings.dt
-    sc = exp.scenario
-    if ev.k_change != NEVER and sc.mass_change is not None:
-        events.append((ev.k_change * dt, "mass_change", sc.mass_change.describe()))
-    if ev.k_pulse0 != NEVER and sc.force_pulse is not None:
-        events.append((ev.k_pulse0 * dt, "force_pulse_start", sc.force_pulse.describe()))
-        events.append((ev.k_pulse1 * dt, "force_pulse_end", f"{sc.force_pulse.amplitude_N:g} N off"))
-    return events
+    return [(k * dt, kind, detail) for k, kind, detail in exp.plant.events.times if k != NEVER]
+
+
+def open_recorder(exp: Experiment, path: Path, overrides: list, config_yaml: str) -> RunRecorder:
+    """The run's MCAP log, with every channel this experiment writes."""
+    return RunRecorder(path, config_yaml, overrides, exp.cfg["seed"], events=scenario_events(exp),
+                       extra_metadata={"experiment": exp.cfg.get("experiment_name")},
+                       extra_channels=exp.log_channels(), control_state=exp.state_fields())
 
 
 @contextmanager
@@ -135,10 +135,7 @@ def run_job(cfg: DictConfig) -> float:
     t_wall = time.perf_counter()
     metrics = None
     with stop_on_signals() as flag:
-        recorder = RunRecorder(out_dir / LOG_FILE, config_yaml, overrides, cfg.seed,
-                                events=scenario_events(exp),
-                                extra_metadata={"experiment": cfg.get("experiment_name")},
-                                extra_channels=exp.log_channels())
+        recorder = open_recorder(exp, out_dir / LOG_FILE, overrides, config_yaml)
         try:
             stop = lambda: flag["stop"] is not None  # noqa: E731
             try:

@@ -6,9 +6,10 @@ Two engines run the same calls in the same order:
     a Python loop over control periods; works with any plant and controller
     (the HAL-based loop builds on it).
 ``fused``
-    :func:`cpsmc.kernels.closed_loop_segment`, the whole loop compiled, for
-    the analytic plant with full state feedback. Bit-identical to ``loop``
-    (tested), about two orders of magnitude faster.
+    the law's ``closed_loop_segment`` (:mod:`cpsmc.lawkernels`), the whole
+    loop compiled, for the analytic plant with full state feedback and a
+    numba-compiled law. Bit-identical to ``loop`` (tested), about two orders
+    of magnitude faster.
 
 ``auto`` picks ``fused`` when it applies. The run is cut into segments of
 ``segment_s`` simulated seconds; after each, the log rows go to ``sink`` (the
@@ -81,7 +82,9 @@ class RunSettings:
         """Integration steps between log rows (a multiple of n_sub)."""
         if self.log_dt is None:
             return self.n_sub
-        periods = max(1, math.ceil(self.log_dt / self.Ts - 1e-9))
+        periods = max(1, math.ceil(min(self.log_dt / self.Ts, 2.0 ** 52) - 1e-9))
+        # Rarer than once per run is once per run (and keeps step counts in int64).
+        periods = min(periods, self.n_steps // self.n_sub + 1)
         return periods * self.n_sub
 
     @property
@@ -100,14 +103,29 @@ class RunResult:
     steps: int
 
 
-def _fused_applies(plant: Plant, controller: Controller) -> bool:
-    return isinstance(plant, AnalyticPlant) and controller.law >= 0
+def fused_refusal(plant: Plant, controller: Controller, observer=None) -> Optional[str]:
+    """Why the fused engine cannot run this loop, or None when it can."""
+    if not isinstance(plant, AnalyticPlant):
+        return f"the fused engine runs the analytic plant (plant=ode), not {type(plant).__name__}"
+    if observer is not None:
+        return "the fused engine runs with ideal sensors (hal.sensors=ideal)"
+    if not controller.compiled():
+        return (f"controller {controller.name}'s law is plain Python, not numba-compiled: it runs "
+                "in engine=loop (decorate the law with @numba.njit to run it fused)")
+    return None
 
 
-def log_channels(sources) -> list[tuple[str, str, tuple, int]]:
+def log_width(controller: Controller, sources=()) -> int:
+    """Columns of a log row: the ``kernels.L_*`` ones, the controller's state,
+    then each source's own (plant, observer)."""
+    return kernels.N_LOG + controller.state_size() + sum(len(s.log_fields) for s in sources if s is not None)
+
+
+def log_channels(sources, first: int = kernels.N_LOG) -> list[tuple[str, str, tuple, int]]:
     """(topic, title, fields, first column) of every source of extra log
-    columns (a plant, an observer), laid out after the ``kernels.L_*`` ones."""
-    out, col = [], kernels.N_LOG
+    columns (a plant, an observer), laid out from column ``first`` on (after
+    the ``kernels.L_*`` ones and the controller's state)."""
+    out, col = [], first
     for src in sources:
         if src is not None and src.log_fields:
             out.append((src.log_topic, src.log_title, src.log_fields, col))
@@ -130,10 +148,10 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
     """
     if engine not in ("auto", "fused", "loop"):
         raise ValueError(f"engine: must be auto, fused or loop, got {engine!r}")
-    applies = _fused_applies(plant, controller) and observer is None
-    fused = applies if engine == "auto" else engine == "fused"
-    if fused and not applies:
-        raise ValueError("engine: fused needs the analytic plant, a kernel control law and ideal sensors")
+    refusal = fused_refusal(plant, controller, observer)
+    fused = refusal is None if engine == "auto" else engine == "fused"
+    if fused and refusal is not None:
+        raise ValueError(f"engine: fused is not possible here: {refusal}")
     if abs(controller.Ts - settings.Ts) > 1e-12 * settings.Ts:
         raise ValueError(f"Ts: controller has {controller.Ts:g} s, settings {settings.Ts:g} s")
     if abs(plant.dt - settings.dt) > 1e-15:
@@ -143,7 +161,8 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
     k_end = plant.k + settings.n_steps
     seg = settings.segment_steps
     sources = [src for src in (plant, observer) if src is not None and src.log_fields]
-    width = kernels.N_LOG + sum(len(src.log_fields) for src in sources)
+    width = log_width(controller, sources)
+    first_extra = kernels.N_LOG + controller.state_size()
     buffer = np.empty((seg // settings.log_every + 1, width))
     logs = []
     status = kernels.ST_RUNNING
@@ -157,16 +176,17 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
             rows, status = _fused_segment(plant, controller, settings, metrics, seg_end, buffer)
         else:
             rows, status = _loop_segment(plant, controller, settings, metrics, seg_end, buffer,
-                                         sources, observer)
+                                         sources, observer, first_extra)
         if rows:
             chunk = buffer[:rows].copy()
             logs.append(chunk)
             if sink is not None:
                 sink(chunk)
     final = np.empty((1, width))
+    _write_state(final[0], controller)
     kernels.write_log_row(final[0], plant.t, plant.state, controller.diag,
                           plant.disturbance_at(plant.k), metrics.acc)
-    _write_extras(final[0], sources)
+    _write_extras(final[0], sources, first_extra)
     logs.append(final)
     if sink is not None:
         sink(final)
@@ -177,17 +197,21 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
 def _fused_segment(plant: AnalyticPlant, controller: Controller, settings: RunSettings,
                    metrics: MetricsAccumulator, seg_end: int, buffer: np.ndarray):
     s = controller.surface
-    k, rows, status = kernels.closed_loop_segment(
+    k, rows, status = controller.kernels().closed_loop_segment(
         plant.x, plant.k, seg_end, settings.n_sub, settings.dt, *plant.event_args(),
-        controller.law, controller.gains, controller.state, s.S, s.Keq, s.inv_b,
+        controller.gains, controller.state, s.S, s.Keq, s.inv_b,
         controller.u_limit, controller.diag, metrics.acc, metrics.settle_band,
         metrics.theta_limit, metrics.y_limit, settings.log_every, buffer)
     plant.k = k
     return rows, status
 
 
-def _write_extras(row: np.ndarray, sources) -> None:
-    col = kernels.N_LOG
+def _write_state(row: np.ndarray, controller: Controller) -> None:
+    """The controller's state into its log columns (as the fused kernel does)."""
+    row[kernels.N_LOG:kernels.N_LOG + len(controller.state)] = controller.state
+
+
+def _write_extras(row: np.ndarray, sources, col: int) -> None:
     for src in sources:
         n = len(src.log_fields)
         src.write_log_extra(row[col:col + n])
@@ -196,19 +220,22 @@ def _write_extras(row: np.ndarray, sources) -> None:
 
 def _loop_segment(plant: Plant, controller: Controller, settings: RunSettings,
                   metrics: MetricsAccumulator, seg_end: int, buffer: np.ndarray,
-                  sources=(), observer=None):
+                  sources=(), observer=None, first_extra: int = kernels.N_LOG):
     rows = 0
     status = kernels.ST_RUNNING
     acc = metrics.acc
     while plant.k < seg_end:
         x = plant.state
+        logged = plant.k % settings.log_every == 0 and rows < buffer.shape[0]
+        if logged:
+            _write_state(buffer[rows], controller)
         u = controller.update(x if observer is None else observer.measure())
         u = kernels.saturate_and_record(u, controller.u_limit, controller.diag, acc)
         plant.actuate(u)
-        if plant.k % settings.log_every == 0 and rows < buffer.shape[0]:
+        if logged:
             kernels.write_log_row(buffer[rows], plant.t, x, controller.diag,
                                   plant.disturbance_at(plant.k), acc)
-            _write_extras(buffer[rows], sources)
+            _write_extras(buffer[rows], sources, first_extra)
             rows += 1
         n = min(settings.n_sub, seg_end - plant.k)
         if observer is None:

@@ -1,14 +1,53 @@
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from cpsmc.build import build
-from cpsmc.config import compose
+ROOT = Path(__file__).resolve().parent.parent
+PLUGIN = ROOT / "examples" / "cpsmc-powerrate"
+
+
+def install_plugin() -> Path:
+    """Install the example plug-in (a real package with a ``cpsmc.controllers``
+    entry point) into a private directory and put it on sys.path, before any
+    test looks at the controller registry. Also exported in PYTHONPATH for
+    the tests' subprocesses."""
+    work = Path(tempfile.mkdtemp(prefix="cpsmc-plugin-"))
+    source, target = work / "src", work / "site"
+    # A private copy: parallel test workers must not build in the same tree.
+    shutil.copytree(PLUGIN, source, ignore=shutil.ignore_patterns("build", "*.egg-info"))
+    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+                    "--target", str(target), str(source)], check=True, timeout=300,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sys.path.insert(0, str(target))
+    os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(target), os.environ.get("PYTHONPATH")]))
+    return target
+
+
+def pytest_configure(config):
+    install_plugin()
+
+
+from cpsmc.build import build  # noqa: E402  (after the plug-in is on the path)
+from cpsmc.config import compose  # noqa: E402
 
 
 def run_config(*overrides):
     """Build and run the experiment for these overrides; returns (experiment, result)."""
     exp = build(compose(list(overrides)))
     return exp, exp.run()
+
+
+def columns(exp, result):
+    """The run's log as named columns (cpsmc.api.Trajectory)."""
+    from cpsmc.api import Trajectory, column_names
+
+    return Trajectory(result.log, column_names(exp))
 
 
 @pytest.fixture

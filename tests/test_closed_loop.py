@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 
+import cpsmc
 from cpsmc import kernels
 from cpsmc.build import ConfigError, build
 from cpsmc.config import compose
@@ -106,17 +107,20 @@ def test_pure_python_path_equals_compiled_path(tmp_path):
 
 
 def test_asta_printed_law_freezes_alpha_and_shtessel_variant_does_not():
-    _, printed = run_config("controller=asta", "duration=3", "controller.alpha0=0.6")
-    alpha = printed.log[:, kernels.L_ALPHA]
+    printed = cpsmc.run("asta", duration=3, overrides=["controller.alpha0=0.6"])
+    alpha = printed.trajectory["alpha"]
+    # beta = 2 epsilon alpha is logged beside alpha, from the same period.
+    np.testing.assert_allclose(printed.trajectory["beta"], 2 * 1.3 * alpha, rtol=1e-15)
     # |σ(0)| < μ0 so α falls at ω1 √(γ1/2) until it first drops to α_m, then stays.
     assert alpha[0] == pytest.approx(0.6)
     assert alpha.min() <= 0.25 and alpha.min() > 0.25 - 0.01
     frozen_from = np.argmax(alpha <= 0.25)
     assert np.all(alpha[frozen_from:] == alpha[frozen_from])
-    _, variant = run_config("controller=asta", "duration=3", "controller.alpha0=0.6",
-                            "controller.adaptation=shtessel", "controller.eta=0.5")
+    variant = cpsmc.run("asta", duration=3, overrides={"controller.alpha0": 0.6,
+                                                       "controller.adaptation": "shtessel",
+                                                       "controller.eta": 0.5})
     # With η > 0, α rises again above α_m instead of staying frozen below it.
-    alpha_v = variant.log[:, kernels.L_ALPHA]
+    alpha_v = variant.trajectory["alpha"]
     first_low = np.argmax(alpha_v <= 0.25)
     assert alpha_v[first_low] <= 0.25
     assert np.any(alpha_v[first_low:] > 0.25)
@@ -139,5 +143,6 @@ def test_controller_sees_design_model_not_changed_plant():
     exp.run()
     assert np.array_equal(exp.controller.surface.Keq, before)
     assert exp.design_model.params.m == 0.25
-    assert exp.plant.events.params_after.m == pytest.approx(0.4)
-    assert exp.plant.events.params_after.M == pytest.approx(1.6)
+    after = exp.plant.events.params_at(exp.plant.k)
+    assert after.m == pytest.approx(0.4)
+    assert after.M == pytest.approx(1.6)

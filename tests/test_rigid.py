@@ -16,7 +16,7 @@ from cpsmc.metrics import MetricsAccumulator
 from cpsmc.model import CartPoleModel, CartPoleParams
 from cpsmc.plants.ode import AnalyticPlant
 from cpsmc.plants.rigid import RigidBodyCart, RigidCartParams
-from tests.conftest import run_config
+from tests.conftest import columns, run_config
 from tests.test_cli import run_cli
 
 PAPER = CartPoleParams(m=0.25, M=1.0, l=0.45, g=9.8)
@@ -74,7 +74,8 @@ def test_closed_loop_with_motors_stays_up(controller):
     assert exp.plant.drivetrain_kind == "motors"
     assert result.metrics["status"] == "ok"
     assert abs(result.log[-1, 1]) < 0.01
-    volts = result.log[:, 13:15]
+    log = columns(exp, result)
+    volts = np.column_stack([log["V_front"], log["V_rear"]])
     assert np.abs(volts).max() <= 12.0 + 1e-12 and np.abs(volts).max() > 1.0
 
 

@@ -8,7 +8,7 @@ import pytest
 
 from cpsmc.hal.protocol import crc8
 from cpsmc.hal.sensors import specific_force
-from tests.conftest import run_config
+from tests.conftest import columns, run_config
 
 UPRIGHT_100HZ = ["plant=ode", "plant.model=upright", "plant.dt=1e-3", "controller.Ts=0.01"]
 
@@ -28,8 +28,9 @@ def test_specific_force_at_rest_points_along_gravity():
 
 
 def _estimate_error(result, exp):
-    first = 13 + len(exp.plant.log_fields)
-    return result.log[:, first:first + 4] - result.log[:, 1:5]
+    log = columns(exp, result)
+    names = ("theta", "dtheta", "y", "dy")
+    return np.column_stack([log[f"estimate.{n}"] - log[n] for n in names])
 
 
 def test_estimate_tracks_the_true_state_with_noiseless_sensors():

@@ -1,8 +1,5 @@
+# The scenario's event and its defaults: cpsmc.scenarios.MassChange (the paper does not
+# state which masses change, or in which direction; docs/paper.md §5).
 defaults:
   - uncertainty_schema
   - _self_
-# "changing its masses with 60% starting from 3 seconds": which masses and
-# which direction are not stated; default both masses x1.6 from 3 s.
-start_s: 3.0
-masses: both    # both | pendulum | cart
-factor: 1.6

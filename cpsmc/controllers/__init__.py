@@ -1,25 +1,96 @@
-"""Controllers: FOSMC (32), STA (33), ASTA (13)-(17) and an LQR baseline.
+"""Controllers: the registry, and cpsmc's own laws.
 
-Each controller holds its own state (u2, α) and is advanced once per control
-period Ts by :meth:`Controller.update`. The arithmetic is in
-:func:`cpsmc.kernels.control_step`; the classes hold the gains and state.
-Use :func:`make_controller` to build one by name.
+================  =============================================  ==================
+name              law                                            module
+================  =============================================  ==================
+``fosmc``         first-order sliding mode (32)                  :mod:`.fosmc`
+``sta``           super-twisting (33)                            :mod:`.sta`
+``asta``          adaptive super-twisting (15)-(17)              :mod:`.asta`
+``lqr``           discrete LQR baseline (state feedback)         :mod:`.lqr`
+``fosmc_bl``      FOSMC with a boundary layer                    :mod:`.boundary_layer`
+``twisting``      Levant's twisting algorithm (2-sliding)        :mod:`.twisting`
+================  =============================================  ==================
+
+The last two come in exactly as a plug-in's do: through entry points in
+cpsmc's own ``pyproject.toml``. Every one, cpsmc's own and a plug-in's, is a class that follows the contract
+of :mod:`cpsmc.controllers.base`, registered under the entry-point group
+``cpsmc.controllers`` or with :func:`register_controller`. Nothing else in
+cpsmc lists controller names: configs, checks, reports and Monte Carlo read
+:data:`CONTROLLERS`.
 """
 
-from cpsmc.controllers.base import Controller
-from cpsmc.controllers.lqr import LQR, lqr_gain
-from cpsmc.controllers.sliding import ASTA, FOSMC, STA
+from __future__ import annotations
 
-CONTROLLERS = {"fosmc": FOSMC, "sta": STA, "asta": ASTA, "lqr": LQR}
+import inspect
 
+from cpsmc.controllers.base import Controller, SlidingModeController, gain_fields
+from cpsmc.registry import Registry
 
-def make_controller(name: str, **kwargs) -> Controller:
-    """Build a controller by name (``fosmc``, ``sta``, ``asta``, ``lqr``)."""
+def validate_contract(cls) -> None:
+    """Refuse a class that does not follow the controller contract, in one line."""
+    what = getattr(cls, "__qualname__", repr(cls))
+    if not (isinstance(cls, type) and issubclass(cls, Controller)):
+        raise TypeError(f"{what}: a controller subclasses cpsmc.Controller or cpsmc.SlidingModeController")
+    cls.fields()  # Gains: a dataclass or NamedTuple whose fields have defaults
+    law = inspect.getattr_static(cls, "law")
+    if law is inspect.getattr_static(Controller, "law") or law is inspect.getattr_static(SlidingModeController, "law"):
+        raise TypeError(f"{what}: defines no law")
+    fn = law.__func__ if isinstance(law, staticmethod) else law
+    fn = getattr(fn, "py_func", fn)
     try:
-        cls = CONTROLLERS[name]
-    except KeyError:
-        raise ValueError(f"controller: must be one of {sorted(CONTROLLERS)}, got {name!r}") from None
-    return cls(**kwargs)
+        n_args = len(inspect.signature(fn).parameters)
+    except (TypeError, ValueError):
+        n_args = 4
+    if n_args != 4:
+        arg = "sigma" if cls.sliding else "x"
+        raise TypeError(f"{what}.law: must be law(gains, state, {arg}, Ts), a static function of 4 arguments")
+    state = cls.first_state(cls.Gains())
+    names = tuple(cls.state_names)
+    if names and len(names) != len(state):
+        raise TypeError(f"{what}.state_names: {len(names)} names for {len(state)} state entries")
 
 
-__all__ = ["ASTA", "CONTROLLERS", "Controller", "FOSMC", "LQR", "STA", "lqr_gain", "make_controller"]
+#: name → controller class (cpsmc's own, then entry points, then register_controller).
+CONTROLLERS = Registry("controller", "cpsmc.controllers", key=lambda cls: cls.name or cls.__name__.lower(),
+                       validate=validate_contract)
+
+
+def register_controller(cls, name: str | None = None):
+    """Register a controller class (also usable as a decorator); returns it.
+
+    >>> import dataclasses, cpsmc
+    >>> @dataclasses.dataclass
+    ... class Gains:
+    ...     h: float = 1.0
+    >>> class Relay(cpsmc.SlidingModeController):
+    ...     Gains = Gains
+    ...     @staticmethod
+    ...     def law(gains, state, sigma, Ts):
+    ...         return -gains.h if sigma > 0 else gains.h
+    >>> cpsmc.register_controller(Relay).name
+    'relay'
+    """
+    CONTROLLERS.register(cls, name)
+    name = cls.name
+    from cpsmc import config  # the Hydra schema: controller=<name> works at once
+
+    config.store_controller(name, cls)
+    return cls
+
+
+def controller_class(name: str):
+    """The registered class called ``name`` (ValueError naming the options)."""
+    return CONTROLLERS.get(name)
+
+
+from cpsmc.controllers.fosmc import FOSMC  # noqa: E402
+from cpsmc.controllers.sta import STA  # noqa: E402
+from cpsmc.controllers.asta import ASTA  # noqa: E402
+from cpsmc.controllers.lqr import LQR, lqr_gain  # noqa: E402
+
+for _cls in (FOSMC, STA, ASTA, LQR):
+    CONTROLLERS.register(_cls, builtin=True)
+
+
+__all__ = ["ASTA", "CONTROLLERS", "Controller", "FOSMC", "LQR", "STA", "SlidingModeController",
+           "controller_class", "gain_fields", "lqr_gain", "register_controller", "validate_contract"]

@@ -7,15 +7,17 @@ the continuous LQR as Ts → 0. Q weighs (θ, θ̇, y, ẏ), R the force (1/N²)
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from typing import List
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 
-from cpsmc import kernels
+from cpsmc.checks import positive
 from cpsmc.controllers.base import Controller
 from cpsmc.model import CartPoleModel
-from cpsmc.surface import SlidingSurface
 
 
 def lqr_gain(model: CartPoleModel, Ts: float, Q=(100.0, 1.0, 10.0, 1.0), R: float = 1.0) -> np.ndarray:
@@ -42,12 +44,33 @@ def lqr_gain(model: CartPoleModel, Ts: float, Q=(100.0, 1.0, 10.0, 1.0), R: floa
     return K.ravel()
 
 
+@dataclasses.dataclass
+class LQRGains:
+    Q: List[float] = dataclasses.field(default_factory=lambda: [100.0, 1.0, 10.0, 1.0])
+    R: float = 1.0
+
+
 class LQR(Controller):
-    """u = -K x. The surface is carried only to log σ and u_eq for comparison."""
+    """u = -K x, K from the discrete Riccati equation at Ts on the design
+    model. The surface is carried only to log σ and u_eq for comparison."""
 
     name = "lqr"
-    law = kernels.LAW_LQR
+    Gains = LQRGains
+    law_fields = ("k_theta", "k_dtheta", "k_y", "k_dy")
 
-    def __init__(self, surface: SlidingSurface, Ts: float, model: CartPoleModel,
-                 Q=(100.0, 1.0, 10.0, 1.0), R: float = 1.0, u_limit: float = math.inf):
-        super().__init__(surface, Ts, lqr_gain(model, Ts, Q, R), u_limit=u_limit)
+    @classmethod
+    def check(cls, gains) -> None:
+        if len(gains.Q) != 4 or not all(math.isfinite(q) and q >= 0 for q in gains.Q):
+            raise ValueError(f"Q: need four finite weights >= 0 for (theta, dtheta, y, dy), got {list(gains.Q)}")
+        positive("R", gains.R)
+
+    @classmethod
+    def law_gains(cls, gains, model, Ts) -> dict:
+        if model is None:
+            raise ValueError("model: LQR designs its gain on the design model; pass model=")
+        return dict(zip(cls.law_fields, (float(k) for k in lqr_gain(model, Ts, gains.Q, gains.R))))
+
+    @staticmethod
+    @njit(nogil=True)
+    def law(gains, state, x, Ts):
+        return -(gains.k_theta * x[0] + gains.k_dtheta * x[1] + gains.k_y * x[2] + gains.k_dy * x[3])

@@ -21,7 +21,7 @@ from cpsmc.checks import positive
 from cpsmc.metrics import MetricsAccumulator
 from cpsmc.model import CartPoleModel
 from cpsmc.plants.base import Plant
-from cpsmc.scenarios import Scenario, step_events
+from cpsmc.scenarios import Scenario, schedule
 
 
 class AnalyticPlant(Plant):
@@ -33,10 +33,10 @@ class AnalyticPlant(Plant):
         self.model = model
         self.dt = float(dt)
         self.scenario = scenario or Scenario()
-        self.events = step_events(self.scenario, model.params, self.dt)
-        after = CartPoleModel(self.events.params_after, model.convention)
-        self.P0 = model.packed()
-        self.P1 = after.packed()
+        self.events = schedule(self.scenario, model.params, self.dt)
+        self.sched_k = self.events.k
+        self.sched_P = self.events.packed(model.convention)
+        self.sched_f = self.events.force
         self.x0 = np.asarray(x0, dtype=np.float64).copy()
         if self.x0.shape != (4,) or not np.all(np.isfinite(self.x0)):
             raise ValueError(f"x0: need four finite numbers [theta, dtheta, y, dy], got {x0!r}")
@@ -55,14 +55,13 @@ class AnalyticPlant(Plant):
         return self.events.force_at(k)
 
     def event_args(self) -> tuple:
-        """(P0, P1, k_change, k_pulse0, k_pulse1, f_pulse) for the kernels."""
-        e = self.events
-        return self.P0, self.P1, e.k_change, e.k_pulse0, e.k_pulse1, e.f_pulse
+        """(sched_k, sched_P, sched_f): the scenario's schedule for the kernels."""
+        return self.sched_k, self.sched_P, self.sched_f
 
     def accelerations(self) -> tuple[float, float]:
-        P, f = kernels.plant_inputs(self.k, *self.event_args())
+        j = self.events.segment(self.k)
         d = np.empty(4)
-        kernels.cartpole_derivs(self.x, self._u + f, P, d)
+        kernels.cartpole_derivs(self.x, self._u + self.sched_f[j], self.sched_P[j], d)
         return float(d[1]), float(d[3])
 
     def wheel_angle(self, radius: float) -> float:

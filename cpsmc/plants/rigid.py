@@ -41,7 +41,7 @@ from cpsmc.drivetrain import DCMotor, Drivetrain
 from cpsmc.metrics import MetricsAccumulator
 from cpsmc.model import CartPoleParams
 from cpsmc.plants.base import Plant
-from cpsmc.scenarios import Scenario, step_events
+from cpsmc.scenarios import Scenario, schedule
 
 DRIVETRAINS = ("motors", "ideal")
 GROUND_HALF_LENGTH = 1000.0  # m: the track is this long either side of 0
@@ -105,7 +105,8 @@ class RigidBodyCart(Plant):
         self.motor = motor or DCMotor()
         self.drivetrain = Drivetrain(self.motor, cart.wheel_radius)
         self.scenario = scenario or Scenario()
-        self.events = step_events(self.scenario, params, self.dt)
+        self.events = schedule(self.scenario, params, self.dt)
+        self._boundaries = {int(k): j for j, k in enumerate(self.events.k) if k > 0}
         self.x0 = np.asarray(x0, dtype=np.float64).copy()
         if self.x0.shape != (4,) or not np.all(np.isfinite(self.x0)):
             raise ValueError(f"x0: need four finite numbers [theta, dtheta, y, dy], got {x0!r}")
@@ -207,8 +208,9 @@ class RigidBodyCart(Plant):
     def disturbance_at(self, k: int) -> float:
         return self.events.force_at(k)
 
-    def _apply_mass_change(self) -> None:
-        before, after = self.params, self.events.params_after
+    def _apply_mass_change(self, j: int) -> None:
+        """The scenario's segment j begins: scale the bodies to its masses."""
+        before, after = self.events.params[j - 1], self.events.params[j]
         f_cart, f_pend = after.M / before.M, after.m / before.m
         for body in (self.chassis, *self.wheels):
             body.mass, body.moment = body.mass * f_cart, body.moment * f_cart
@@ -232,8 +234,9 @@ class RigidBodyCart(Plant):
         x = self._x
         for i in range(n):
             k = self.k
-            if k == self.events.k_change:
-                self._apply_mass_change()
+            j = self._boundaries.get(k)
+            if j is not None:
+                self._apply_mass_change(j)
             fx = self.events.force_at(k) - b_cart * ch.velocity.x
             torque_chassis = 0.0
             if motors:

@@ -1,3 +1,0 @@
-defaults:
-  - asta_schema
-  - _self_

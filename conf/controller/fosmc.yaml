@@ -1,3 +1,0 @@
-defaults:
-  - fosmc_schema
-  - _self_

@@ -1,3 +1,0 @@
-defaults:
-  - lqr_schema
-  - _self_

@@ -1,3 +1,0 @@
-defaults:
-  - sta_schema
-  - _self_

@@ -1,0 +1,1 @@
+"""A cpsmc controller plug-in: the power-rate reaching law (laws.py)."""
