@@ -26,6 +26,7 @@ x0: [0.1, 0.0, 0.0, 0.0]   # [theta rad, dtheta rad/s, y m, dy m/s]; the paper's
 hydra:
   job:
     chdir: false
+    name: run   # the job log is run.log, from experiments/run.py or the cpsmc command
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra.job.override_dirname}
   sweep:

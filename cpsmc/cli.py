@@ -151,3 +151,20 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> No
             print(f"error: {one_line(exc)}", file=sys.stderr)
             sys.exit(2)
     hydra_entry()
+
+
+def console_main() -> None:
+    """The ``cpsmc`` command: exactly ``python experiments/run.py``'s arguments,
+    with the configs that ship inside the package."""
+    import hydra
+
+    from cpsmc.config import CONF_DIR, register
+    from cpsmc.runner import run_job
+
+    register()
+
+    @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
+    def cpsmc_job(cfg):
+        return run_job(cfg)
+
+    main(cpsmc_job)

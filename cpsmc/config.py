@@ -25,6 +25,7 @@ from cpsmc.hal.sensors import SensorSpec
 from cpsmc.model import CartPoleParams
 from cpsmc.plants.rigid import RigidCartParams
 from cpsmc.scenarios import ForcePulse, MassChange
+from cpsmc.resources import conf_dir
 from cpsmc.schema import schema_from
 
 
@@ -345,14 +346,6 @@ def register() -> None:
         cs.store(group="scenario", name=f"{name}_schema", node=node)
     for name, node in HAL_SCHEMAS.items():
         cs.store(group="hal", name=f"{name}_schema", node=node)
-
-
-def conf_dir() -> Path:
-    """cpsmc's config directory: inside the installed package (a wheel ships
-    it as ``cpsmc/conf``), or the checkout's top-level ``conf/``."""
-    here = Path(__file__).resolve().parent
-    packaged = here / "conf"
-    return packaged if (packaged / "config.yaml").is_file() else here.parent / "conf"
 
 
 CONF_DIR = conf_dir()

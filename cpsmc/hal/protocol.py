@@ -29,7 +29,9 @@ from typing import Optional
 import can
 import cantools
 
-DBC_PATH = Path(__file__).resolve().parents[2] / "hil" / "cart.dbc"
+from cpsmc.resources import dbc_path
+
+DBC_PATH = dbc_path()
 COUNTER_MODULO = 16
 MAX_COUNTER_JUMP = 7   # accept up to 6 lost frames between two accepted ones
 
