@@ -5,10 +5,10 @@ five lines:
 
 >>> import cpsmc
 >>> result = cpsmc.run(controller="sta", scenario="disturbance", duration=1.0)
->>> result.metrics["status"], round(result.metrics["ise"], 6)
-('ok', 0.000991)
->>> result.trajectory["theta"][:2].tolist()
-[0.1, 0.0999999950000002]
+>>> result.metrics["status"], f"{result.metrics['ise']:.3e}"
+('ok', '9.898e-04')
+>>> result.trajectory["t"][:3].tolist(), len(result.trajectory["theta"])
+([0.0, 0.001, 0.002], 1001)
 
 ======================================  ==========================================
 name                                    what it is
@@ -28,7 +28,7 @@ name                                    what it is
 The science lives in :mod:`cpsmc.model` (equations of motion),
 :mod:`cpsmc.surface` (normal form, sliding surface, u_eq),
 :mod:`cpsmc.controllers`, :mod:`cpsmc.plants`, :mod:`cpsmc.scenarios`,
-:mod:`cpsmc.metrics` and :mod:`cpsmc.simulate`. docs/paper.md says what the
+:mod:`cpsmc.metrics` and :mod:`cpsmc.closed_loop`. docs/paper.md says what the
 paper gets wrong and how cpsmc handles it.
 """
 

@@ -90,7 +90,7 @@ def animate(path: str | Path, out: Optional[str | Path] = None, fps: float = 25.
     body_h = float(plant.get("chassis_height", 0.06))
     width = wheelbase + 2 * r
     pivot_h = r + body_h
-    # The printed model hangs its pendulum (PAPER-NOTES §1): draw it hanging.
+    # The printed model hangs its pendulum (docs/paper.md §1): draw it hanging.
     up = -1.0 if plant.get("model") == "paper" else 1.0
 
     u_t = traj.get("control.t", t)

@@ -186,7 +186,7 @@ def simulate(model, controller, scenario=None, duration: float = 10.0, dt: float
     ('ok', 3001)
     """
     from cpsmc.plants.ode import AnalyticPlant
-    from cpsmc.simulate import RunSettings, run_closed_loop
+    from cpsmc.closed_loop import RunSettings, run_closed_loop
 
     plant = AnalyticPlant(model, dt, x0=x0, scenario=scenario)
     settings = RunSettings(duration_s=duration, dt=dt, Ts=controller.Ts, log_dt=None)

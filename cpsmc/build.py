@@ -32,7 +32,7 @@ from cpsmc.plants.base import Plant
 from cpsmc.plants.ode import AnalyticPlant
 from cpsmc.plants.rigid import RigidBodyCart, RigidCartParams
 from cpsmc.scenarios import Scenario, make_scenario
-from cpsmc.simulate import RunResult, RunSettings, log_channels, run_closed_loop
+from cpsmc.closed_loop import RunResult, RunSettings, log_channels, run_closed_loop
 from cpsmc.surface import SlidingSurface, design_surface, map_surface, sliding_surface
 
 
@@ -161,7 +161,7 @@ def resolve_surface_c(ccfg: dict, design: CartPoleModel) -> np.ndarray:
     if ccfg["surface"] == "as_printed" or design.convention == "paper":
         return paper_c
     # The paper's surfaces were tuned on the printed (hanging) model; carry
-    # them to this model with the same sliding poles (PAPER-NOTES §3).
+    # them to this model with the same sliding poles (docs/paper.md §3).
     printed = CartPoleModel(design.params, "paper")
     return map_surface(paper_c, printed, design)
 

@@ -6,7 +6,7 @@ The control laws and the fused closed loop are compiled per law in
 disk). With ``NUMBA_DISABLE_JIT=1`` in the environment the very same source
 runs interpreted: that is the pure-Python path, and a test proves both give
 the same trajectory. Higher-level modules (:mod:`cpsmc.model`,
-:mod:`cpsmc.controllers`, :mod:`cpsmc.simulate`) wrap these kernels; nothing
+:mod:`cpsmc.controllers`, :mod:`cpsmc.closed_loop`) wrap these kernels; nothing
 else re-types the equations.
 
 Array layouts (all float64):

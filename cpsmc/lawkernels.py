@@ -96,7 +96,7 @@ def closed_loop_segment(x, k, k_end, n_sub, dt, sched_k, sched_P, sched_f, gains
                         inv_b, u_limit, diag, acc, settle_band, theta_limit, y_limit, log_every, log):
     """The closed loop from step k (a multiple of n_sub) to k_end: the
     controller every n_sub integration steps with zero-order hold, RK4 in
-    between; the same calls in the same order as cpsmc.simulate's loop.
+    between; the same calls in the same order as cpsmc.closed_loop's loop.
     A log row every log_every steps: the base columns, then the controller
     state the period started from. Returns (step reached, rows, status)."""
     rows = 0

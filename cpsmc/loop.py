@@ -47,11 +47,14 @@ from cpsmc.drivetrain import Drivetrain
 from cpsmc.hal.base import Clock, Encoder, Imu, Motor
 from cpsmc.hal.can import CanLink
 from cpsmc.hal.estimator import StateEstimator
+from cpsmc.hal.protocol import CONTROLLER_STATE, STOP_REASON, STOP_SOURCE
 from cpsmc.metrics import MetricsAccumulator
 
 SENSOR_FRAMES = {"EncoderFeedback", "ImuFeedback"}
-REASON_CONTROLLER_ABORT, REASON_STALE, REASON_ANGLE = 4, 5, 6
-SOURCE_CONTROLLER = 2
+REASON_CONTROLLER_ABORT = STOP_REASON["ControllerAbort"]
+REASON_STALE, REASON_ANGLE = STOP_REASON["StaleSensors"], STOP_REASON["AngleLimit"]
+SOURCE_CONTROLLER = STOP_SOURCE["Controller"]
+RUNNING = CONTROLLER_STATE["Running"]
 
 
 def compute_reserve(Ts: float) -> float:
@@ -247,7 +250,7 @@ class RealTimeLoop:
                     self.sink(block)
                     rows = []
                 if (k + 1) % heartbeat_every == 0:
-                    link.send("HeartbeatController", State=1, UptimeMs=int((now - t0) * 1000) % 2**32)
+                    link.send("HeartbeatController", State=RUNNING, UptimeMs=int((now - t0) * 1000) % 2**32)
                 if self.idle is not None:  # e.g. encoding the log's frames, done before the next wake
                     self.idle(t_sched + Ts - idle_margin)
         finally:

@@ -19,7 +19,7 @@ status                 ok | fell (|θ| > limit, or the pendulum hit the ground) 
 fell_at_s              time of the fall or divergence, else null             s
 =====================  ====================================================  ========
 
-The paper does not say how its control input was normalised (PAPER-NOTES §5);
+The paper does not say how its control input was normalised (docs/paper.md §5);
 we report the raw energy and our normalised one side by side.
 """
 

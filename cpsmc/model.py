@@ -15,7 +15,7 @@ index  symbol  meaning                                     unit
 input  τ (u)   horizontal force on the cart, along +y      N
 =====  ======  ==========================================  ======
 
-Conventions (see ``shared/PAPER-NOTES.md`` §1):
+Conventions (docs/paper.md §1):
 
 ``paper``
     Equation (2) exactly as printed. It is the Lagrange equation of a point

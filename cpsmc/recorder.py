@@ -294,7 +294,7 @@ class RunRecorder:
                                      CONTROL_COLUMNS + [kernels.N_LOG + i for i in range(len(control_state))])
         self.tables = [self.state, self.control]
         for topic, title, fields, first in extra_channels:
-            # A plant's or an observer's own columns (simulate.log_channels).
+            # A plant's or an observer's own columns (closed_loop.log_channels).
             columns = [kernels.L_T] + [first + i for i in range(len(fields))]
             self.tables.append(_TableChannel(self.writer, topic, title,
                                              [("t", "simulated time, s"), *fields], columns))

@@ -162,7 +162,7 @@ def _fmt(value, spec=".4g") -> str:
 
 SURFACE_NOTES = {
     "preset": "On the paper model this is the paper's c; on an upright model it is the paper's c "
-              "carried over with the same sliding poles (PAPER-NOTES §3)",
+              "carried over with the same sliding poles (docs/paper.md §3)",
     "as_printed": "The paper's c unchanged: not Hurwitz on an upright pendulum, run anyway to show "
                   "what happens",
 }
@@ -244,8 +244,11 @@ def _pct(a, b):
 
 def claims_table1(rows: list[dict]) -> list[dict]:
     """The quantitative statements of section 3.1 (and the abstract) checked
-    against the paper's own Table 1 and against our runs."""
+    against the paper's own Table 1 and against our runs (the claimed numbers
+    are in cpsmc/data/paper.json)."""
     data = {"paper": _index(rows, "paper"), "ours": _index(rows, "ours")}
+    said = paper_tables()["table1"]["claims"]
+    mean = said["mean_increase_over_fosmc"]
     ctrls = ("fosmc", "sta", "asta")
 
     def have(d, keys):
@@ -304,23 +307,26 @@ def claims_table1(rows: list[dict]) -> list[dict]:
         {"claim": "FOSMC has the smallest ISE", "kind": "bool", "fn": least("ise")},
         {"claim": "FOSMC has the smallest IAE", "kind": "bool", "fn": least("iae")},
         {"claim": "STA and ASTA deliver similar energy (within 5 %)", "kind": "bool", "fn": similar_energy},
-        {"claim": "ISE of STA and ASTA is on average twice FOSMC's (+100 %)", "kind": "pct",
-         "claimed": 100.0, "fn": mean_increase("ise", ("sta", "asta"))},
-        {"claim": "IAE of STA and ASTA is on average 12 % higher than FOSMC's", "kind": "pct",
-         "claimed": 12.0, "fn": mean_increase("iae", ("sta", "asta"))},
-        {"claim": "Energy of STA and ASTA is 58 % higher than FOSMC's", "kind": "pct", "claimed": 58.0,
-         "fn": mean_increase("energy", ("sta", "asta"))},
+        {"claim": f"ISE of STA and ASTA is on average {mean['ise'] / 100 + 1:g} times FOSMC's "
+                  f"(+{mean['ise']:g} %)", "kind": "pct",
+         "claimed": mean["ise"], "fn": mean_increase("ise", ("sta", "asta"))},
+        {"claim": f"IAE of STA and ASTA is on average {mean['iae']:g} % higher than FOSMC's", "kind": "pct",
+         "claimed": mean["iae"], "fn": mean_increase("iae", ("sta", "asta"))},
+        {"claim": f"Energy of STA and ASTA is {mean['energy']:g} % higher than FOSMC's", "kind": "pct",
+         "claimed": mean["energy"], "fn": mean_increase("energy", ("sta", "asta"))},
     ]
-    for ctrl, ise, iae in (("fosmc", 10.5, 17.4), ("sta", 1.62, 5.3), ("asta", 2.0, 16.3)):
+    for ctrl, pct in said["disturbance_over_nominal"].items():
+        ise, iae = pct["ise"], pct["iae"]
         checks.append({"claim": f"Disturbance raises {ctrl.upper()}'s ISE by {ise} % over nominal",
                        "kind": "pct", "claimed": ise, "fn": scenario_change("ise", ctrl, "disturbance")})
         checks.append({"claim": f"Disturbance raises {ctrl.upper()}'s IAE by {iae} % over nominal",
                        "kind": "pct", "claimed": iae, "fn": scenario_change("iae", ctrl, "disturbance")})
-    for ctrl, pct in (("fosmc", -1.5), ("sta", -10.34)):
+    for ctrl, pct in said["uncertainty_over_nominal_ise"].items():
         checks.append({"claim": f"Uncertainty lowers {ctrl.upper()}'s ISE by {-pct} % from nominal",
                        "kind": "pct", "claimed": pct, "fn": scenario_change("ise", ctrl, "uncertainty")})
-    checks.append({"claim": "Disturbance raises FOSMC's energy by 20 % over nominal", "kind": "pct",
-                   "claimed": 20.0, "fn": scenario_change("energy", "fosmc", "disturbance")})
+    for ctrl, pct in said["disturbance_over_nominal_energy"].items():
+        checks.append({"claim": f"Disturbance raises {ctrl.upper()}'s energy by {pct:g} % over nominal",
+                       "kind": "pct", "claimed": pct, "fn": scenario_change("energy", ctrl, "disturbance")})
     return _evaluate(checks, data)
 
 
@@ -368,13 +374,15 @@ def claims_table2(rows: list[dict]) -> list[dict]:
         {"claim": "FOSMC chatters more than STA and ASTA (total variation of u)", "kind": "bool",
          "fn": fosmc_chatters_most},
     ]
-    for ctrl, ise, iae, energy in (("sta", -23.0, -21.7, -16.2), ("asta", -15.4, -16.2, -13.1)):
-        for metric, claimed in (("ise", ise), ("iae", iae), ("energy", energy)):
+    said = paper_tables()["table2"]["claims"]
+    for ctrl, pct in said["change_vs_fosmc"].items():
+        for metric, claimed in pct.items():
             checks.append({"claim": f"{ctrl.upper()}'s {metric.upper() if metric != 'energy' else 'energy'} "
                                     f"is {-claimed} % smaller than FOSMC's",
                            "kind": "pct", "claimed": claimed, "fn": _change_vs(metric, ctrl, "fosmc")})
-    checks.append({"claim": "STA is 3.7 % more energy-efficient than ASTA (conclusion)", "kind": "pct",
-                   "claimed": -3.7, "fn": _change_vs("energy", "sta", "asta")})
+    checks.append({"claim": f"STA is {-said['sta_vs_asta_energy']:g} % more energy-efficient than ASTA "
+                            "(conclusion)", "kind": "pct",
+                   "claimed": said["sta_vs_asta_energy"], "fn": _change_vs("energy", "sta", "asta")})
     return _evaluate(checks, data)
 
 

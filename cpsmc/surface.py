@@ -7,7 +7,7 @@ linearisation (A, B) (:meth:`cpsmc.model.CartPoleModel.linearise`).
   linearised g1/g2 of (6)), ``z = T x`` with
   z1 = θ - k y, z2 = θ̇ - k ẏ, z3 = y, z4 = ẏ. In z the input enters only ż4
   (8). The transform is exact for the linearised model only; the rest is the
-  Δ of (9) (PAPER-NOTES §2).
+  Δ of (9) (docs/paper.md §2).
 * Surface (10): σ = c1 z1 + c2 z2 + c3 z3 + z4 = C z = S x with S = C T.
 * Equivalent control (corrected (12) and (14)): σ̇ = C A_z z + (C B_z) u on
   the linear model, so with u = (u_eq + u_sw) / (C B_z) (13)/(31),
@@ -15,7 +15,7 @@ linearisation (A, B) (:meth:`cpsmc.model.CartPoleModel.linearise`).
   factor is M exactly as in (13).
 * Reduced sliding dynamics: on σ = 0, z4 = -(c1 z1 + c2 z2 + c3 z3) and
   (z1, z2, z3) obey ``A_r = A_z[:3,:3] - A_z[:3,3] cᵀ``. A surface is usable
-  only if A_r is Hurwitz on the model it is used with (PAPER-NOTES §3).
+  only if A_r is Hurwitz on the model it is used with (docs/paper.md §3).
 
 Units: c1 in 1/s² ... c is dimensionally mixed because z mixes rad and m;
 σ has the unit of z4 (m/s), u_eq of an acceleration (m/s²), u of a force (N).

@@ -36,12 +36,13 @@ import numpy as np
 from cpsmc import kernels
 from cpsmc.drivetrain import DCMotor
 from cpsmc.hal.can import CanLink
+from cpsmc.hal.protocol import CART_STATE, STOP_REASON, STOP_SOURCE
 from cpsmc.hal.sensors import SimSensors
 from cpsmc.metrics import MetricsAccumulator
 
-OFF, RUNNING, WATCHDOG, ESTOP = 0, 1, 2, 3
-REASON_TRACK_LIMIT, REASON_WATCHDOG = 1, 2
-SOURCE_CART = 1
+OFF, RUNNING, WATCHDOG, ESTOP = (CART_STATE[n] for n in ("Off", "Running", "Watchdog", "EmergencyStop"))
+REASON_TRACK_LIMIT, REASON_WATCHDOG = STOP_REASON["TrackLimit"], STOP_REASON["Watchdog"]
+SOURCE_CART = STOP_SOURCE["Cart"]
 
 
 class VirtualCart:

@@ -66,7 +66,7 @@ def test_paper_convention_is_equation_2_as_printed(rng):
 
 
 def test_open_loop_poles():
-    # PAPER-NOTES §1: hanging 0, 0, ±5.217j; upright 0, 0, ±5.217.
+    # docs/paper.md §1: hanging 0, 0, ±5.217j; upright 0, 0, ±5.217.
     paper = CartPoleModel(convention="paper").open_loop_poles()
     upright = CartPoleModel(convention="upright").open_loop_poles()
     assert_allclose(sorted(paper.imag), [-5.2175, 0, 0, 5.2175], atol=1e-4)

@@ -149,7 +149,7 @@ def test_table2_sweep_writes_the_table_claims_and_fig10(tmp_path):
         ("fosmc", "preset"), ("sta", "preset"), ("asta", "preset"),
         ("fosmc", "as_printed"), ("sta", "as_printed"), ("asta", "as_printed")]
     assert all(r["status"] == "ok" for r in rows[:3])
-    assert all(r["status"] == "fell" for r in rows[3:])  # PAPER-NOTES §3: falls in ~0.3 s
+    assert all(r["status"] == "fell" for r in rows[3:])  # docs/paper.md §3: falls in ~0.3 s
     assert all(float(r["ise_paper"]) > 0 for r in rows)
     table = (sweep / "table.md").read_text()
     assert "Table 2" in table and "as_printed" in table and "same sliding poles" in table

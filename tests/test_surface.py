@@ -1,4 +1,4 @@
-"""Normal form, equivalent control and the sliding surfaces (PAPER-NOTES §2-3)."""
+"""Normal form, equivalent control and the sliding surfaces (docs/paper.md §2-3)."""
 
 import numpy as np
 import pytest
@@ -91,7 +91,7 @@ def test_u_eq_keeps_sigma_constant_on_linear_model(convention):
 def test_paper_surfaces_on_both_models():
     paper = CartPoleModel(convention="paper")
     upright = CartPoleModel(convention="upright")
-    # PAPER-NOTES §3: -1.356, -3.42 ± 12.48j and -0.188, -3.13 ± 28.34j on the
+    # docs/paper.md §3: -1.356, -3.42 ± 12.48j and -0.188, -3.13 ± 28.34j on the
     # printed model; the notes round to 4 significant digits, hence atol 5e-3.
     assert_allclose(sliding_poles(paper, PAPER_C_SIMULINK), [-3.422 - 12.48j, -3.422 + 12.48j, -1.356],
                     atol=5e-3)
@@ -127,7 +127,7 @@ def test_designed_surface_has_requested_poles(convention):
 
 
 def test_mapped_surface_matches_closed_form():
-    # PAPER-NOTES §3: c' = (-(c1 + 2 c3 l), -(c2 + 2 l), c3) gives the upright
+    # docs/paper.md §3: c' = (-(c1 + 2 c3 l), -(c2 + 2 l), c3) gives the upright
     # model the poles c gives the printed one.
     l = 0.45
     for c1, c2, c3 in (PAPER_C_SIMULINK, PAPER_C_ODE):

@@ -3,7 +3,7 @@
 # axles, DC motors), section 3.2 gains, control at 100 Hz from IMU and
 # encoder feedback through the estimator, 10 s, nominal.
 # The paper's surface c = (0.2526, 16.37, 6.45) is not Hurwitz on an upright
-# pendulum (PAPER-NOTES §3): the `preset` rows carry it over with the same
+# pendulum (docs/paper.md §3): the `preset` rows carry it over with the same
 # sliding poles; the `as_printed` rows run it unchanged to show the fall.
 # Run with: python experiments/run.py -m experiment=table2
 defaults:

@@ -23,6 +23,7 @@ not authenticate anyone (CAN has no authentication).
 from __future__ import annotations
 
 import collections
+import functools
 from pathlib import Path
 from typing import Optional
 
@@ -33,6 +34,26 @@ from cpsmc.resources import dbc_path
 
 DBC_PATH = dbc_path()
 COUNTER_MODULO = 16
+
+
+def enum(message: str, signal: str, dbc_path: str | Path = DBC_PATH) -> dict[str, int]:
+    """A signal's value table (the DBC's ``VAL_``): name → value. Both nodes
+    read their state, reason and source codes from here, never from a copy."""
+    db = _database(str(dbc_path))
+    choices = db.get_message_by_name(message).get_signal_by_name(signal).choices or {}
+    return {str(name): int(value) for value, name in choices.items()}
+
+
+@functools.lru_cache(maxsize=None)
+def _database(path: str):
+    return cantools.database.load_file(path)
+
+
+#: The cart's state (HeartbeatCart, MotorStatus*), why and by whom an EmergencyStop was sent.
+CART_STATE = enum("HeartbeatCart", "State")
+CONTROLLER_STATE = enum("HeartbeatController", "State")
+STOP_REASON = enum("EmergencyStop", "Reason")
+STOP_SOURCE = enum("EmergencyStop", "Source")
 MAX_COUNTER_JUMP = 7   # accept up to 6 lost frames between two accepted ones
 
 

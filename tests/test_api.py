@@ -1,0 +1,155 @@
+"""The Python API (docstring examples included), plain-Python laws, and the
+package's import graph."""
+
+import ast
+import dataclasses
+import doctest
+import importlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import cpsmc
+from cpsmc.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.parametrize("module", ["cpsmc", "cpsmc.api", "cpsmc.controllers"])
+def test_docstring_examples_run(module):
+    result = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0
+
+
+def test_all_lists_the_api_and_every_name_resolves():
+    for name in cpsmc.__all__:
+        assert getattr(cpsmc, name) is not None
+
+
+def test_run_composes_like_the_cli_and_saves_the_same_files(tmp_path):
+    r = cpsmc.run("asta", "uncertainty", duration=1.0, overrides={"plant.model": "upright"})
+    assert r.config["plant"]["model"] == "upright" and r.config["scenario"]["name"] == "uncertainty"
+    t = r.trajectory["t"]
+    assert t[0] == 0.0 and t[-1] == pytest.approx(1.0) and np.all(np.diff(t) > 0)
+    frame = r.trajectory.to_pandas()
+    assert list(frame.columns[:4]) == ["theta", "dtheta", "y", "dy"] and frame.index.name == "t"
+    out = r.save(tmp_path / "run")
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["ise"] == r.metrics["ise"] and saved["status"] == "ok"
+    from cpsmc.report import load_trajectory
+
+    series = load_trajectory(out)
+    np.testing.assert_allclose(series["state.theta"], r.trajectory["theta"], rtol=1e-9)
+    np.testing.assert_allclose(series["control.alpha"], r.trajectory["alpha"], rtol=1e-9)
+
+
+def test_run_refuses_a_bad_value_in_one_line():
+    with pytest.raises(ConfigError, match=r"^plant\.m: must be a finite number > 0"):
+        cpsmc.run(overrides=["plant.m=-1"])
+    with pytest.raises(ConfigError, match=r"^controller: no option 'nosuch'"):
+        cpsmc.run("nosuch")
+
+
+def test_simulate_runs_objects_built_by_hand():
+    from cpsmc.controllers import FOSMC
+    from cpsmc.model import CartPoleModel
+    from cpsmc.scenarios import ForcePulse, Scenario
+    from cpsmc.surface import sliding_surface
+
+    model = CartPoleModel(convention="paper")
+    ctrl = FOSMC(sliding_surface(model, [1.0, 3.2, 8.2]), Ts=1e-4)
+    scenario = Scenario("two pulses", (ForcePulse(start_s=0.5, amplitude_N=5), ForcePulse(start_s=0.7, amplitude_N=-5)))
+    r = cpsmc.simulate(model, ctrl, scenario, duration=1.0)
+    f = r.trajectory["f_dist"]
+    assert r.metrics["status"] == "ok" and f.max() == 5.0 and f.min() == -5.0
+
+
+@dataclasses.dataclass
+class _PGains:
+    k: float = 20.0
+    d: float = 4.0
+
+
+class PlainPD(cpsmc.Controller):
+    """A plain-Python state-feedback law (no numba): u = k θ + d θ̇."""
+
+    Gains = _PGains
+
+    @staticmethod
+    def law(gains, state, x, Ts):
+        return gains.k * x[0] + gains.d * x[1]
+
+
+def test_a_plain_python_law_runs_in_the_loop_engine_and_fused_says_why_not():
+    cpsmc.register_controller(PlainPD, "plain_pd")
+    r = cpsmc.run("plain_pd", duration=1.0, overrides=["plant.dt=1e-3"])
+    assert r.metrics["status"] in ("ok", "fell")  # it ran, through the Python loop engine
+    with pytest.raises(ValueError, match="plain_pd's law is plain Python, not numba-compiled"):
+        cpsmc.run("plain_pd", duration=1.0, overrides=["plant.dt=1e-3", "engine=fused"])
+
+
+def test_a_class_that_breaks_the_contract_is_refused_in_one_line():
+    class NoGains(cpsmc.SlidingModeController):
+        @staticmethod
+        def law(gains, state, sigma, Ts):
+            return 0.0
+
+    with pytest.raises(TypeError, match="declares its Gains"):
+        cpsmc.register_controller(NoGains)
+
+    @dataclasses.dataclass
+    class G:
+        k: float = 1.0
+
+    class ThreeArgs(cpsmc.SlidingModeController):
+        Gains = G
+
+        @staticmethod
+        def law(gains, sigma, Ts):
+            return 0.0
+
+    with pytest.raises(TypeError, match=r"law\(gains, state, sigma, Ts\)"):
+        cpsmc.register_controller(ThreeArgs)
+
+
+def _imports(path: Path) -> set[str]:
+    """cpsmc modules imported at module level (not inside functions)."""
+    tree = ast.parse(path.read_text())
+    out = set()
+    for node in tree.body:
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("cpsmc") and node.level == 0:
+            out.add(node.module)
+            out.update(f"{node.module}.{a.name}" for a in node.names)
+        elif isinstance(node, ast.Import):
+            out.update(a.name for a in node.names if a.name.startswith("cpsmc"))
+    return out
+
+
+def test_no_import_cycles_in_the_package():
+    modules = {}
+    for path in (ROOT / "cpsmc").rglob("*.py"):
+        rel = path.relative_to(ROOT).with_suffix("")
+        parts = list(rel.parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        modules[".".join(parts)] = path
+    graph = {m: {i for i in _imports(p) if i in modules and i != m} for m, p in modules.items()}
+    # The package __init__ files import their submodules: a submodule importing
+    # its own package is not a cycle of the code's logic. Drop those edges.
+    graph = {m: {i for i in deps if not m.startswith(i + ".")} for m, deps in graph.items()}
+    state: dict[str, int] = {}
+
+    def visit(m, stack):
+        state[m] = 1
+        for dep in graph[m]:
+            if state.get(dep) == 1:
+                raise AssertionError("import cycle: " + " -> ".join(stack[stack.index(dep):] + [dep]))
+            if dep not in state:
+                visit(dep, stack + [dep])
+        state[m] = 2
+
+    for m in graph:
+        if m not in state:
+            visit(m, [m])
