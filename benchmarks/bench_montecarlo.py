@@ -40,9 +40,10 @@ def main() -> None:
     s = exp.settings
     rng = np.random.default_rng(0)
     X0, P = lanes(N, rng)
-    run_batch(exp.controller, X0[:8], P[:8], 0.0, s.dt, 100)  # compile / load the cache
+    k0 = np.zeros(1, dtype=np.int64)  # one scenario segment: no events
+    run_batch(exp.controller, X0[:8], k0, P[:8, None], 0.0, s.dt, 100)  # compile / load the cache
     t = time.perf_counter()
-    result = run_batch(exp.controller, X0, P, 0.0, s.dt, s.n_steps)
+    result = run_batch(exp.controller, X0, k0, P[:, None], 0.0, s.dt, s.n_steps)
     wall = time.perf_counter() - t
     lane_steps = float(result.steps.sum())
     print(f"Monte Carlo {N} draws x {s.duration_s:g} s at dt = {s.dt:g} s (ASTA): {wall:.2f} s wall "
