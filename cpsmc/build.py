@@ -23,14 +23,11 @@ from cpsmc.errors import ConfigError
 from cpsmc.controllers import controller_class
 from cpsmc.controllers.base import Controller
 from cpsmc.checks import positive
-from cpsmc.drivetrain import DCMotor
 from cpsmc.faults import FaultSpec
 from cpsmc.hal.sensors import SensorSpec
 from cpsmc.hal.sim import SensorObserver
 from cpsmc.model import CONVENTIONS, CartPoleModel, CartPoleParams
 from cpsmc.plants.base import Plant
-from cpsmc.plants.ode import AnalyticPlant
-from cpsmc.plants.rigid import RigidBodyCart, RigidCartParams
 from cpsmc.scenarios import Scenario, make_scenario
 from cpsmc.closed_loop import RunResult, RunSettings, log_channels, run_closed_loop
 from cpsmc.surface import SlidingSurface, design_surface, map_surface, sliding_surface
@@ -124,20 +121,26 @@ def build_params(plant_cfg: dict) -> CartPoleParams:
                               b_pivot=plant_cfg["b_pivot"])
 
 
-def build_design_model(plant_cfg: dict) -> CartPoleModel:
-    """The controller's design model: a copy of the plant's nominal parameters.
+def plant_class(pcfg: dict):
+    """The registered plant class of ``plant.backend``."""
+    from cpsmc.plants import PLANTS
 
-    On the rigid-body cart with rolling wheels (ground_friction > 0) the
-    cart's apparent mass includes the wheels' rotational inertia, M + 2 I_w/r²,
-    as a designer who knows the wheels would write it down."""
+    try:
+        return PLANTS.get(pcfg["backend"])
+    except ValueError:
+        raise ConfigError(f"plant.backend: must be one of {PLANTS.names()}, got {pcfg['backend']!r}") from None
+
+
+def build_design_model(plant_cfg: dict) -> CartPoleModel:
+    """The controller's design model: a copy of the plant's nominal parameters,
+    as the plant's designer would write them down (``design_params``)."""
     _require("plant.model", plant_cfg["model"] in CONVENTIONS, f"one of {list(CONVENTIONS)}",
              plant_cfg["model"])
     params = build_params(plant_cfg)
-    if plant_cfg["backend"] == "pymunk" and plant_cfg["ground_friction"] > 0:
-        _positive("plant.wheel_radius", plant_cfg["wheel_radius"])
-        _positive("plant.wheel_inertia", plant_cfg["wheel_inertia"])
-        apparent = params.M + 2 * plant_cfg["wheel_inertia"] / plant_cfg["wheel_radius"] ** 2
-        params = dataclasses.replace(params, M=apparent)
+    cls = plant_class(plant_cfg)
+    if hasattr(cls, "design_params"):
+        with section("plant"):
+            params = cls.design_params(plant_cfg, params)
     return CartPoleModel(params, plant_cfg["model"])
 
 
@@ -232,23 +235,10 @@ def build_x0(cfg: dict) -> np.ndarray:
     return np.asarray(x0, dtype=float)
 
 
-RIGID_CART_KEYS = tuple(f.name for f in dataclasses.fields(RigidCartParams))
-
-
 def build_plant(cfg: dict, design: CartPoleModel, scenario: Scenario, x0: np.ndarray) -> Plant:
     pcfg = cfg["plant"]
-    backend = pcfg["backend"]
-    if backend == "ode":
-        return AnalyticPlant(design, pcfg["dt"], x0=x0, scenario=scenario)
-    if backend == "pymunk":
-        _require("plant.model", pcfg["model"] == "upright",
-                 "upright (the rigid-body pendulum stands up; the printed model hangs)", pcfg["model"])
-        with section("plant"):
-            motor = DCMotor(**pcfg["motor"])
-            cart = RigidCartParams(**{k: pcfg[k] for k in RIGID_CART_KEYS})
-            return RigidBodyCart(build_params(pcfg), cart, pcfg["dt"], drivetrain=pcfg["drivetrain"],
-                                 motor=motor, x0=x0, scenario=scenario)
-    raise ConfigError(f"plant.backend: unknown backend {backend!r}")
+    with section("plant"):
+        return plant_class(pcfg).from_config(pcfg, design, scenario, x0)
 
 
 def _unknown_keys(prefix: str, node: dict, schema) -> None:
@@ -317,7 +307,7 @@ def check_keys(cfg: dict) -> None:
     from cpsmc.controllers import CONTROLLERS
 
     groups = {
-        "plant": schemas.PLANT_SCHEMAS,
+        "plant": schemas.plant_schemas(),
         "controller": {name: None for name in CONTROLLERS.names()},
         "scenario": schemas.SCENARIO_SCHEMAS,
         "hal": schemas.HAL_SCHEMAS,

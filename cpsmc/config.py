@@ -20,47 +20,23 @@ from typing import Any, List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
-from cpsmc.drivetrain import DCMotor
 from cpsmc.hal.sensors import SensorSpec
-from cpsmc.model import CartPoleParams
-from cpsmc.plants.rigid import RigidCartParams
 from cpsmc.scenarios import ForcePulse, MassChange
 from cpsmc.resources import conf_dir
 from cpsmc.schema import schema_from
 
 
 # --- plant -------------------------------------------------------------------
-PlantConfig = schema_from(
-    CartPoleParams, "PlantConfig",
-    """Analytic plant: the fields of cpsmc.model.CartPoleParams (m, M kg, l m,
-    g m/s², b_cart N·s/m, b_pivot N·m·s/rad), dt: RK4 step (s); model: paper | upright.""",
-    __name__,
-    extra=[("backend", str, dataclasses.field(default="ode")),
-           ("model", str, dataclasses.field(default="paper")),
-           ("dt", float, dataclasses.field(default=1e-4))])
+# Each registered plant (cpsmc.plants.PLANTS) carries its own schema.
+from cpsmc.plants.ode import PlantConfig  # noqa: E402  (re-exported: the analytic plant's schema)
+from cpsmc.plants.rigid import MotorConfig, PymunkPlantConfig  # noqa: E402,F401
 
-MotorConfig = schema_from(
-    DCMotor, "MotorConfig",
-    """One geared DC motor per axle (cpsmc.drivetrain.DCMotor): R (Ω), K_t (N·m/A),
-    K_e (V·s/rad), gear (motor turns per wheel turn), V_max (V), b_m (N·m·s/rad)
-    and tau_c (N·m): viscous and Coulomb friction at the shaft.""", __name__)
 
-PymunkPlantConfig = schema_from(
-    RigidCartParams, "PymunkPlantConfig",
-    """Rigid-body cart (cpsmc.plants.rigid); the model is upright. Beyond the
-    analytic keys, the fields of RigidCartParams (J, rod_length, wheels,
-    ground_friction, solver iterations, lift_tolerance), drivetrain (motors |
-    ideal: the force acts on the chassis directly) and motor.""",
-    __name__,
-    bases=(PlantConfig,),
-    extra=[("backend", str, dataclasses.field(default="pymunk")),
-           ("model", str, dataclasses.field(default="upright")),
-           ("dt", float, dataclasses.field(default=1e-3)),
-           ("drivetrain", str, dataclasses.field(default="motors")),
-           ("motor", MotorConfig, dataclasses.field(default_factory=MotorConfig))])
+def plant_schemas() -> dict:
+    """plant backend → its schema, from the plant registry."""
+    from cpsmc.plants import PLANTS
 
-#: plant backend → its schema (the plant registry, cpsmc.plants.PLANTS, names the backends).
-PLANT_SCHEMAS = {"ode": PlantConfig, "pymunk": PymunkPlantConfig}
+    return {name: cls.Config for name, cls in PLANTS.items()}
 
 
 # --- controllers ---------------------------------------------------------------
@@ -338,7 +314,7 @@ def register() -> None:
 
     cs = ConfigStore.instance()
     cs.store(name="config_schema", node=Config)
-    for name, node in PLANT_SCHEMAS.items():
+    for name, node in plant_schemas().items():
         cs.store(group="plant", name=f"{name}_schema", node=node)
     for name, cls in CONTROLLERS.items():
         store_controller(name, cls)

@@ -52,12 +52,33 @@ class Registry:
         if hasattr(cls, "name") and not getattr(cls, "name"):
             cls.name = name  # a class registered by entry point is known by that name
         old = self._items.get(name)
+        if isinstance(old, str):
+            old = None  # a lazy entry is replaced by the class itself
         if old is not None and old is not cls and _qualname(old) != _qualname(cls):
             raise ValueError(f"{self.what} {name!r} is already registered ({_qualname(old)})")
         self._items[name] = cls
         if builtin and name not in self._builtin:
             self._builtin.append(name)
         return cls
+
+    def register_lazy(self, name: str, target: str, builtin: bool = False) -> None:
+        """Register ``"module:attr"`` under ``name``, imported on first :meth:`get`
+        (a plant whose module pulls in a heavy library, say)."""
+        self._items.setdefault(name, target)
+        if builtin and name not in self._builtin:
+            self._builtin.append(name)
+
+    def _resolve(self, name: str) -> type:
+        item = self._items[name]
+        if isinstance(item, str):
+            import importlib
+
+            module, attr = item.split(":")
+            item = getattr(importlib.import_module(module), attr)
+            self._items[name] = item
+            if self.validate is not None:
+                self.validate(item)
+        return item
 
     def _load_entry_points(self) -> None:
         if self._loaded:
@@ -77,7 +98,7 @@ class Registry:
         """The class registered as ``name``; a ValueError naming the options if none."""
         self._load_entry_points()
         try:
-            return self._items[name]
+            return self._resolve(name)
         except (KeyError, TypeError):
             raise ValueError(f"name: no {self.what} {name!r} (registered: {', '.join(self.names())})") from None
 
@@ -95,7 +116,7 @@ class Registry:
         return iter(self.names())
 
     def items(self):
-        return [(n, self._items[n]) for n in self.names()]
+        return [(n, self._resolve(n)) for n in self.names()]
 
 
 def _qualname(cls) -> str:

@@ -48,11 +48,11 @@ def test_mcap_reads_back_with_schemas_and_ordered_times(single_run):
         for channel in summary.channels.values():
             schema = summary.schemas[channel.schema_id]
             assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
-            schemas[channel.id] = json.loads(schema.data)
+            schemas[channel.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
         last = {}
         counts = {}
         for _, channel, message in reader.iter_messages(log_time_order=False):
-            jsonschema.validate(json.loads(message.data), schemas[channel.id])
+            schemas[channel.id].validate(json.loads(message.data))
             assert message.log_time >= last.get(channel.topic, 0), channel.topic
             last[channel.topic] = message.log_time
             counts[channel.topic] = counts.get(channel.topic, 0) + 1

@@ -1,10 +1,26 @@
-"""Plants: the true systems a run controls.
+"""Plants: the true systems a run controls, by backend name.
 
-``ode``: :class:`cpsmc.plants.ode.AnalyticPlant`, the analytic model of
-:mod:`cpsmc.model` integrated with fixed-step RK4.
+==========  ==============================================  ===================
+backend     plant                                           module
+==========  ==============================================  ===================
+``ode``     the analytic model of :mod:`cpsmc.model`, RK4   :mod:`.ode`
+``pymunk``  the rigid-body cart: chassis, axles, DC motors  :mod:`.rigid`
+==========  ==============================================  ===================
+
+A plant class has ``name``, ``Config`` (its Hydra schema, ``plant=<name>``),
+``from_config(plant_cfg, design_model, scenario, x0)`` and optionally
+``design_params(plant_cfg, params)`` (what the controller's design model
+sees). Third-party plants register under the entry-point group ``cpsmc.plants``.
 """
 
 from cpsmc.plants.base import Plant
 from cpsmc.plants.ode import AnalyticPlant
+from cpsmc.registry import Registry
 
-__all__ = ["AnalyticPlant", "Plant"]
+#: backend name → plant class.
+PLANTS = Registry("plant", "cpsmc.plants", key=lambda cls: cls.name)
+PLANTS.register(AnalyticPlant, builtin=True)
+# pymunk is imported when a run asks for the rigid-body cart, not by every user of ode.
+PLANTS.register_lazy("pymunk", "cpsmc.plants.rigid:RigidBodyCart", builtin=True)
+
+__all__ = ["AnalyticPlant", "PLANTS", "Plant"]

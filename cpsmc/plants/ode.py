@@ -13,19 +13,39 @@ events    mass change and force pulse from the scenario,       —
 
 from __future__ import annotations
 
+import dataclasses
+
 
 import numpy as np
 
 from cpsmc import kernels
 from cpsmc.checks import positive
 from cpsmc.metrics import MetricsAccumulator
-from cpsmc.model import CartPoleModel
+from cpsmc.model import CartPoleModel, CartPoleParams
 from cpsmc.plants.base import Plant
 from cpsmc.scenarios import Scenario, schedule
+from cpsmc.schema import schema_from
+
+PlantConfig = schema_from(
+    CartPoleParams, "PlantConfig",
+    """Analytic plant: the fields of cpsmc.model.CartPoleParams (m, M kg, l m,
+    g m/s², b_cart N·s/m, b_pivot N·m·s/rad), dt: RK4 step (s); model: paper | upright.""",
+    __name__,
+    extra=[("backend", str, dataclasses.field(default="ode")),
+           ("model", str, dataclasses.field(default="paper")),
+           ("dt", float, dataclasses.field(default=1e-4))])
 
 
 class AnalyticPlant(Plant):
     """RK4 integration of the model, with the scenario's events."""
+
+    name = "ode"
+    Config = PlantConfig
+
+    @classmethod
+    def from_config(cls, pcfg: dict, design: CartPoleModel, scenario: Scenario, x0) -> "AnalyticPlant":
+        """The true plant: the design model's parameters (the scenario changes the plant's)."""
+        return cls(design, pcfg["dt"], x0=x0, scenario=scenario)
 
     def __init__(self, model: CartPoleModel, dt: float, x0=(0.1, 0.0, 0.0, 0.0),
                  scenario: Scenario | None = None):

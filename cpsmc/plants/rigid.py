@@ -41,7 +41,9 @@ from cpsmc.drivetrain import DCMotor, Drivetrain
 from cpsmc.metrics import MetricsAccumulator
 from cpsmc.model import CartPoleParams
 from cpsmc.plants.base import Plant
+from cpsmc.plants.ode import PlantConfig
 from cpsmc.scenarios import Scenario, schedule
+from cpsmc.schema import schema_from
 
 DRIVETRAINS = ("motors", "ideal")
 GROUND_HALF_LENGTH = 1000.0  # m: the track is this long either side of 0
@@ -79,8 +81,53 @@ class RigidCartParams:
             raise ValueError(f"iterations: must be an integer >= 1, got {self.iterations!r}")
 
 
+MotorConfig = schema_from(
+    DCMotor, "MotorConfig",
+    """One geared DC motor per axle (cpsmc.drivetrain.DCMotor): R (Ω), K_t (N·m/A),
+    K_e (V·s/rad), gear (motor turns per wheel turn), V_max (V), b_m (N·m·s/rad)
+    and tau_c (N·m): viscous and Coulomb friction at the shaft.""", __name__)
+
+PymunkPlantConfig = schema_from(
+    RigidCartParams, "PymunkPlantConfig",
+    """Rigid-body cart; the model is upright. Beyond the analytic keys, the
+    fields of RigidCartParams (J, rod_length, wheels, ground_friction, solver
+    iterations, lift_tolerance), drivetrain (motors | ideal: the force acts on
+    the chassis directly) and motor.""",
+    __name__,
+    bases=(PlantConfig,),
+    extra=[("backend", str, dataclasses.field(default="pymunk")),
+           ("model", str, dataclasses.field(default="upright")),
+           ("dt", float, dataclasses.field(default=1e-3)),
+           ("drivetrain", str, dataclasses.field(default="motors")),
+           ("motor", MotorConfig, dataclasses.field(default_factory=MotorConfig))])
+
+RIGID_CART_KEYS = tuple(f.name for f in dataclasses.fields(RigidCartParams))
+
+
 class RigidBodyCart(Plant):
     """The pymunk cart. ``advance`` holds the force command for n physics steps."""
+
+    name = "pymunk"
+    Config = PymunkPlantConfig
+
+    @classmethod
+    def design_params(cls, pcfg: dict, params: CartPoleParams) -> CartPoleParams:
+        """What a designer who knows the wheels writes down: with rolling wheels
+        (ground_friction > 0) the cart's apparent mass is M + 2 I_w / r²."""
+        if pcfg["ground_friction"] > 0:
+            positive("wheel_radius", pcfg["wheel_radius"])
+            positive("wheel_inertia", pcfg["wheel_inertia"])
+            return dataclasses.replace(params, M=params.M + 2 * pcfg["wheel_inertia"] / pcfg["wheel_radius"] ** 2)
+        return params
+
+    @classmethod
+    def from_config(cls, pcfg: dict, design, scenario: Scenario, x0) -> "RigidBodyCart":
+        if pcfg["model"] != "upright":
+            raise ValueError(f"model: must be upright (the rigid-body pendulum stands up; the printed "
+                             f"model hangs), got {pcfg['model']!r}")
+        params = CartPoleParams(**{k: pcfg[k] for k in ("m", "M", "l", "g", "b_cart", "b_pivot")})
+        return cls(params, RigidCartParams(**{k: pcfg[k] for k in RIGID_CART_KEYS}), pcfg["dt"],
+                   drivetrain=pcfg["drivetrain"], motor=DCMotor(**pcfg["motor"]), x0=x0, scenario=scenario)
 
     log_topic = "/drivetrain/motors"
     log_title = "cpsmc.Drivetrain"
