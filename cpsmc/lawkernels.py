@@ -18,8 +18,8 @@ kernel                  what it does
 
 The generated module lives in the cache directory (``$CPSMC_CACHE_DIR``, else
 ``$XDG_CACHE_HOME/cpsmc`` or ``~/.cache/cpsmc``), under a name that hashes the
-template, :mod:`cpsmc.kernels`, the law's source and the versions involved: a
-changed law gets new kernels, never stale ones. A law that cannot be imported
+template, :mod:`cpsmc.kernels`, the source of the law's module and the
+versions involved: a changed law gets new kernels, never stale ones. A law that cannot be imported
 by name (defined in ``__main__`` or a notebook) gets the same kernels compiled
 in memory, without the disk cache. A law that is plain Python (not
 ``numba.njit``) gets the same source run by the interpreter: ``compiled`` is
@@ -178,12 +178,18 @@ def _importable(cls) -> bool:
 
 
 def _law_source(cls) -> str:
+    """The source the kernels depend on: the law's whole module (its helpers
+    included; a helper in yet another module is not seen, as numba's own
+    cache does not see it either)."""
     law = _raw_law(cls)
     fn = getattr(law, "py_func", law)
     try:
-        return inspect.getsource(fn)
-    except (OSError, TypeError):
-        return repr(fn)
+        return inspect.getsource(sys.modules[fn.__module__])
+    except (OSError, TypeError, KeyError):
+        try:
+            return inspect.getsource(fn)
+        except (OSError, TypeError):
+            return repr(fn)
 
 
 def source_for(cls, fields: tuple, n_state: int, cache: bool) -> str:

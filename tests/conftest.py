@@ -43,6 +43,35 @@ def run_config(*overrides):
     return exp, exp.run()
 
 
+def cli_refusal(*args, cwd):
+    """The command line's answer to input it must refuse, in this process:
+    cpsmc.cli.main exactly as the ``cpsmc`` command and experiments/run.py call
+    it, with a Hydra entry that fails the test if it is ever reached (a
+    refusal happens before Hydra creates anything). Returns an object with
+    ``returncode``, ``stdout`` and ``stderr`` like subprocess.run's."""
+    import contextlib
+    import io
+    import types
+
+    from cpsmc.cli import main
+
+    def hydra_entry():
+        raise AssertionError(f"the CLI accepted {args} and would have started Hydra")
+
+    out, err = io.StringIO(), io.StringIO()
+    code = 0
+    previous = os.getcwd()
+    os.chdir(cwd)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            main(hydra_entry, list(args))
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        os.chdir(previous)
+    return types.SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue())
+
+
 def columns(exp, result):
     """The run's log as named columns (cpsmc.api.Trajectory)."""
     from cpsmc.api import Trajectory, column_names

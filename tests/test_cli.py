@@ -10,6 +10,8 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
+from tests.conftest import cli_refusal
+
 ROOT = Path(__file__).resolve().parent.parent
 RUN = [sys.executable, str(ROOT / "experiments" / "run.py")]
 
@@ -93,8 +95,8 @@ BAD_INPUTS = [
 @pytest.mark.parametrize("overrides,expected", BAD_INPUTS, ids=[" ".join(o) for o, _ in BAD_INPUTS])
 def test_bad_input_is_one_line_nonzero_and_writes_nothing(tmp_path, overrides, expected):
     out = tmp_path / "run"
-    proc = run_cli(*overrides, f"hydra.run.dir={out}", cwd=tmp_path)
-    assert proc.returncode != 0
+    proc = cli_refusal(*overrides, f"hydra.run.dir={out}", cwd=tmp_path)
+    assert proc.returncode == 2
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1, proc.stderr
     assert lines[0].startswith("error: ") and expected in lines[0], lines[0]
@@ -104,8 +106,8 @@ def test_bad_input_is_one_line_nonzero_and_writes_nothing(tmp_path, overrides, e
 
 def test_bad_sweep_value_is_refused_before_any_job(tmp_path):
     sweep = tmp_path / "sweep"
-    proc = run_cli("-m", "controller=fosmc,nope", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
-    assert proc.returncode != 0
+    proc = cli_refusal("-m", "controller=fosmc,nope", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    assert proc.returncode == 2
     assert "controller: no option 'nope'" in proc.stderr
     assert not sweep.exists()
 

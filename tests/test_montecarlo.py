@@ -3,6 +3,7 @@
 import csv
 import json
 
+from tests.conftest import cli_refusal
 from tests.test_cli import run_cli
 
 
@@ -42,7 +43,9 @@ def test_montecarlo_bad_input_is_one_line(tmp_path):
                            (["montecarlo.theta0.dist=cauchy"], "montecarlo.theta0.dist"),
                            (["montecarlo.M_factor={dist:uniform,a:-1,b:0.5}"], "montecarlo.M_factor"),
                            (["montecarlo.controllers=[asta,pid]"], "montecarlo.controllers")):
-        out, proc = _run(tmp_path, *overrides, name="bad")
+        out = tmp_path / "bad"
+        proc = cli_refusal("experiment=montecarlo", "montecarlo.n=50", "duration=4", *overrides,
+                           f"hydra.run.dir={out}", cwd=tmp_path)
         assert proc.returncode == 2, (overrides, proc.stderr)
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and key in lines[0] and "Traceback" not in proc.stderr, proc.stderr

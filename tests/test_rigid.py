@@ -16,7 +16,7 @@ from cpsmc.metrics import MetricsAccumulator
 from cpsmc.model import CartPoleModel, CartPoleParams
 from cpsmc.plants.ode import AnalyticPlant
 from cpsmc.plants.rigid import RigidBodyCart, RigidCartParams
-from tests.conftest import columns, run_config
+from tests.conftest import cli_refusal, columns, run_config
 from tests.test_cli import run_cli
 
 PAPER = CartPoleParams(m=0.25, M=1.0, l=0.45, g=9.8)
@@ -133,8 +133,8 @@ BAD_RIGID = [
 @pytest.mark.parametrize("overrides,key", BAD_RIGID)
 def test_bad_rigid_body_input_is_one_line(tmp_path, overrides, key):
     out = tmp_path / "run"
-    proc = run_cli("plant=pymunk", *overrides, f"hydra.run.dir={out}", cwd=tmp_path, timeout=120)
-    assert proc.returncode != 0
+    proc = cli_refusal("plant=pymunk", *overrides, f"hydra.run.dir={out}", cwd=tmp_path)
+    assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and key in lines[0] and "Traceback" not in proc.stderr, proc.stderr
     assert not (out / "run.mcap").exists() and not (out / "metrics.json").exists()

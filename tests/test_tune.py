@@ -4,6 +4,7 @@ import json
 
 import yaml
 
+from tests.conftest import cli_refusal
 from tests.test_cli import run_cli
 
 
@@ -39,6 +40,6 @@ def test_short_tuning_writes_loadable_reproducible_best_gains(tmp_path):
 
 def test_bad_search_space_end_is_refused_before_any_trial(tmp_path):
     sweep = tmp_path / "bad"
-    proc = run_cli("-m", "experiment=tune", "controller=sta", "controller.lam=interval(-1,1)",
-                   f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    proc = cli_refusal("-m", "experiment=tune", "controller=sta", "controller.lam=interval(-1,1)",
+                       f"hydra.sweep.dir={sweep}", cwd=tmp_path)
     assert proc.returncode == 2 and "controller.lam" in proc.stderr and not sweep.exists(), proc.stderr
