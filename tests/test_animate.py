@@ -1,25 +1,20 @@
 """python -m cpsmc.animate: a playable GIF from a run's log, for any plant."""
 
-import subprocess
-import sys
-
 import pytest
 from PIL import Image
 
-from tests.test_cli import ROOT, run_cli
+import cpsmc
+from cpsmc import animate
 
 
 @pytest.mark.parametrize("plant", ["ode", "pymunk"])
-def test_animation_of_a_run_is_a_playable_gif(tmp_path, plant):
-    run = tmp_path / "run"
-    proc = run_cli(f"plant={plant}", "controller=lqr", "duration=1.2", f"hydra.run.dir={run}",
-                   cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
+def test_animation_of_a_run_is_a_playable_gif(tmp_path, plant, capsys):
+    # The run's log as the CLI writes it (cpsmc.api.Result.save writes the same
+    # run.mcap), then the animate command's main, in this process.
+    run = cpsmc.run("lqr", duration=1.2, overrides=[f"plant={plant}"]).save(tmp_path / "run")
     out = tmp_path / "anim.gif"
-    proc = subprocess.run([sys.executable, "-m", "cpsmc.animate", str(run), "-o", str(out),
-                           "--fps", "10"], cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert "13 frames" in proc.stdout  # 0 to 1.2 s at 10 frames per simulated second
+    assert animate.main([str(run), "-o", str(out), "--fps", "10"]) == 0
+    assert "13 frames" in capsys.readouterr().out  # 0 to 1.2 s at 10 frames per simulated second
     with Image.open(out) as gif:
         assert gif.n_frames == 13 and gif.size[0] >= 320 and gif.size[1] >= 160
         gif.seek(12)
@@ -28,8 +23,8 @@ def test_animation_of_a_run_is_a_playable_gif(tmp_path, plant):
     assert not list(tmp_path.glob("*.partial*"))
 
 
-def test_animation_bad_input_is_one_line(tmp_path):
-    for args, key in ((["nowhere"], "no run.mcap"), ([str(tmp_path)], "no run.mcap")):
-        proc = subprocess.run([sys.executable, "-m", "cpsmc.animate", *args], cwd=tmp_path,
-                              capture_output=True, text=True, timeout=60)
-        assert proc.returncode == 2 and key in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+def test_animation_bad_input_is_one_line(tmp_path, capsys):
+    for args, key in (([str(tmp_path / "nowhere")], "no run.mcap"), ([str(tmp_path)], "no run.mcap")):
+        assert animate.main(args) == 2
+        err = capsys.readouterr().err
+        assert key in err and len(err.strip().splitlines()) == 1

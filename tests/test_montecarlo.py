@@ -3,6 +3,9 @@
 import csv
 import json
 
+from cpsmc.build import to_dict
+from cpsmc.config import compose
+from cpsmc.montecarlo import run_montecarlo
 from tests.conftest import cli_refusal
 from tests.test_cli import run_cli
 
@@ -12,6 +15,10 @@ def _run(tmp_path, *overrides, name="mc"):
     proc = run_cli("experiment=montecarlo", "montecarlo.n=50", "duration=4", *overrides,
                    f"hydra.run.dir={out}", cwd=tmp_path)
     return out, proc
+
+
+def _config(*overrides):
+    return to_dict(compose(["experiment=montecarlo", "montecarlo.n=50", "duration=4", *overrides]))
 
 
 def test_small_montecarlo_writes_all_outputs_reproducibly(tmp_path):
@@ -31,10 +38,11 @@ def test_small_montecarlo_writes_all_outputs_reproducibly(tmp_path):
     for png in ("hist.png", "stability_map.png"):
         assert (out / png).stat().st_size > 10_000
     assert json.loads((out / "metrics.json").read_text())["status"] == "ok"
-    again, proc = _run(tmp_path, name="again")
-    assert proc.returncode == 0
+    # The same config again, and another seed, in this process.
+    again, other = tmp_path / "again", tmp_path / "other"
+    run_montecarlo(_config(), again, progress=False)
     assert (again / "draws.csv").read_text() == (out / "draws.csv").read_text()
-    other, proc = _run(tmp_path, "seed=1", name="other")
+    run_montecarlo(_config("seed=1"), other, progress=False)
     assert (other / "draws.csv").read_text() != (out / "draws.csv").read_text()
 
 
