@@ -308,20 +308,33 @@ def store_controller(name: str, cls) -> None:
         cs.store(group="gains", name=f"{name}_{backend}", node=dict(values))
 
 
+_stored: set = set()  # what register() has put into the ConfigStore in this process
+
+
 def register() -> None:
-    """Store the schemas; conf/ files extend them through their defaults lists."""
+    """Store the schemas; conf/ files extend them through their defaults lists.
+    Cheap to call again: only what is new since the last call is stored (a
+    store costs milliseconds per node, and every compose calls this)."""
     from cpsmc.controllers import CONTROLLERS
 
     cs = ConfigStore.instance()
-    cs.store(name="config_schema", node=Config)
+    if "config_schema.yaml" not in cs.repo:  # a cleared store (tests) starts afresh
+        _stored.clear()
+
+    def once(key, fn):
+        if key not in _stored:
+            fn()
+            _stored.add(key)
+
+    once("config", lambda: cs.store(name="config_schema", node=Config))
     for name, node in plant_schemas().items():
-        cs.store(group="plant", name=f"{name}_schema", node=node)
+        once(("plant", name), lambda n=name, c=node: cs.store(group="plant", name=f"{n}_schema", node=c))
     for name, cls in CONTROLLERS.items():
-        store_controller(name, cls)
+        once(("controller", name, cls), lambda n=name, c=cls: store_controller(n, c))
     for name, node in SCENARIO_SCHEMAS.items():
-        cs.store(group="scenario", name=f"{name}_schema", node=node)
+        once(("scenario", name), lambda n=name, c=node: cs.store(group="scenario", name=f"{n}_schema", node=c))
     for name, node in HAL_SCHEMAS.items():
-        cs.store(group="hal", name=f"{name}_schema", node=node)
+        once(("hal", name), lambda n=name, c=node: cs.store(group="hal", name=f"{n}_schema", node=c))
 
 
 CONF_DIR = conf_dir()
