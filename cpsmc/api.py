@@ -29,7 +29,7 @@ BASE_COLUMNS = kernels.LOG_COLUMNS
 
 class Trajectory(Mapping):
     """A run's log as named columns (numpy arrays): ``t`` (s), the state
-    ``theta, dtheta, y, dy``, the control ``u, u_eq, u_sw, sigma, f_dist,
+    ``theta, dtheta, y, dy``, the control ``u, u_eq, u_sw, sigma, f_ext,
     u_avg``, the controller's state by name, and any plant or sensor columns
     (``V_front``, ...; ``estimate.theta`` where a name is taken). ``to_pandas()`` gives a DataFrame indexed by t."""
 

@@ -51,9 +51,19 @@ NEVER = 2**62  # a step index no run reaches
 
 # --- log row layout --------------------------------------------------------------
 L_T, L_THETA, L_DTHETA, L_Y, L_DY = 0, 1, 2, 3, 4
-L_U, L_UEQ, L_USW, L_SIGMA, L_FDIST, L_UAVG = 5, 6, 7, 8, 9, 10
+L_U, L_UEQ, L_USW, L_SIGMA, L_FEXT, L_UAVG = 5, 6, 7, 8, 9, 10
 N_LOG = 11  # the controller's own state follows (its ``state_names``), then plant/sensor columns
-LOG_COLUMNS = ("t", "theta", "dtheta", "y", "dy", "u", "u_eq", "u_sw", "sigma", "f_dist", "u_avg")
+#: The log row's columns: name and meaning (unit), in column order. The one
+#: definition of the record layout: the MCAP channels, the API's named
+#: trajectory and the report all take their names from here.
+LOG_LAYOUT = (
+    ("t", "simulated time, s"), ("theta", "pendulum angle, rad"), ("dtheta", "pendulum rate, rad/s"),
+    ("y", "cart position, m"), ("dy", "cart velocity, m/s"), ("u", "force command, N"),
+    ("u_eq", "equivalent control, m/s^2"), ("u_sw", "switching control, m/s^2"),
+    ("sigma", "sliding variable, m/s"), ("f_ext", "external force on the cart, N"),
+    ("u_avg", "mean force command since the previous log row, N"),
+)
+LOG_COLUMNS = tuple(name for name, _ in LOG_LAYOUT)
 
 jit = njit(cache=True, fastmath=False, nogil=True)
 
@@ -231,7 +241,7 @@ def write_log_row(row, t, x, diag, f, acc):
         row[L_THETA + i] = x[i]
     for i in range(N_DIAG):
         row[L_U + i] = diag[i]
-    row[L_FDIST] = f
+    row[L_FEXT] = f
     row[L_UAVG] = acc[A_U_SUM] / acc[A_U_COUNT] if acc[A_U_COUNT] > 0 else diag[D_U]
     acc[A_U_SUM] = 0.0
     acc[A_U_COUNT] = 0.0

@@ -66,17 +66,14 @@ def _number(description: str) -> dict:
     return {"type": ["number", "null"], "description": description}
 
 
-STATE_FIELDS = [("t", "simulated time, s"), ("theta", "pendulum angle, rad"),
-                ("dtheta", "pendulum rate, rad/s"), ("y", "cart position, m"),
-                ("dy", "cart velocity, m/s"), ("f_ext", "external force on the cart, N")]
-CONTROL_FIELDS = [("t", "simulated time, s"), ("u", "force command, N"),
-                  ("u_eq", "equivalent control, m/s^2"), ("u_sw", "switching control, m/s^2"),
-                  ("sigma", "sliding variable, m/s"),
-                  ("u_avg", "mean force command since the previous message, N")]
-STATE_COLUMNS = [kernels.L_T, kernels.L_THETA, kernels.L_DTHETA, kernels.L_Y, kernels.L_DY,
-                 kernels.L_FDIST]
-CONTROL_COLUMNS = [kernels.L_T, kernels.L_U, kernels.L_UEQ, kernels.L_USW, kernels.L_SIGMA,
-                   kernels.L_UAVG]
+def _fields(*names: str) -> tuple[list, list]:
+    """(name, description) pairs and log columns of the named kernels.LOG_LAYOUT entries."""
+    layout = dict(kernels.LOG_LAYOUT)
+    return [(n, layout[n]) for n in names], [kernels.LOG_COLUMNS.index(n) for n in names]
+
+
+STATE_FIELDS, STATE_COLUMNS = _fields("t", "theta", "dtheta", "y", "dy", "f_ext")
+CONTROL_FIELDS, CONTROL_COLUMNS = _fields("t", "u", "u_eq", "u_sw", "sigma", "u_avg")
 
 
 def object_schema(title: str, fields: list[tuple[str, str]]) -> dict:

@@ -62,7 +62,7 @@ def test_simulate_runs_objects_built_by_hand():
     ctrl = FOSMC(sliding_surface(model, [1.0, 3.2, 8.2]), Ts=1e-4)
     scenario = Scenario("two pulses", (ForcePulse(start_s=0.5, amplitude_N=5), ForcePulse(start_s=0.7, amplitude_N=-5)))
     r = cpsmc.simulate(model, ctrl, scenario, duration=1.0)
-    f = r.trajectory["f_dist"]
+    f = r.trajectory["f_ext"]
     assert r.metrics["status"] == "ok" and f.max() == 5.0 and f.min() == -5.0
 
 
