@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 from typing import Any, List, Optional
 
 from hydra.core.config_store import ConfigStore
@@ -27,11 +26,6 @@ from cpsmc.schema import schema_from
 
 
 # --- plant -------------------------------------------------------------------
-# Each registered plant (cpsmc.plants.PLANTS) carries its own schema.
-from cpsmc.plants.ode import PlantConfig  # noqa: E402  (re-exported: the analytic plant's schema)
-from cpsmc.plants.rigid import MotorConfig, PymunkPlantConfig  # noqa: E402,F401
-
-
 def plant_schemas() -> dict:
     """plant backend → its schema, from the plant registry."""
     from cpsmc.plants import PLANTS

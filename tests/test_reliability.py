@@ -23,6 +23,7 @@ from cpsmc.config import compose
 from cpsmc.hil import run_hil
 from cpsmc.recover import recover
 from cpsmc.report import load_trajectory
+from tests.conftest import cli_refusal
 from tests.test_cli import RUN
 
 
@@ -129,12 +130,17 @@ def test_random_overrides_give_a_run_or_a_one_line_error(overrides):
 
 
 def test_a_few_hostile_command_lines_end_in_one_line_and_exit_2(tmp_path):
-    for overrides in (["plant.m=nan"], ["controller.c=[a,b,c]"], ["x0=[1,2]"], ["plant.dt=1e-300"],
-                      ["hal.sensor.cpr=-3"], ["+plant.motor.typo=1", "plant=pymunk"]):
-        proc = subprocess.run([*RUN, *overrides, f"hydra.run.dir={tmp_path / 'x'}"], cwd=tmp_path,
-                              capture_output=True, text=True, timeout=60)
+    cases = (["plant.m=nan"], ["controller.c=[a,b,c]"], ["x0=[1,2]"], ["plant.dt=1e-300"],
+             ["hal.sensor.cpr=-3"], ["+plant.motor.typo=1", "plant=pymunk"])
+    for i, overrides in enumerate(cases):
+        args = [*overrides, f"hydra.run.dir={tmp_path / 'x'}"]
+        if i < 2:  # the real command, as a user types it
+            proc = subprocess.run([*RUN, *args], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        else:  # the same entry point in this process (tests/conftest.py: cli_refusal)
+            proc = cli_refusal(*args, cwd=tmp_path)
         assert proc.returncode == 2, (overrides, proc.stderr)
         assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+    assert not (tmp_path / "x").exists()
 
 
 # --- malformed frames and a flood ----------------------------------------------------------

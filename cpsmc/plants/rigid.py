@@ -56,8 +56,11 @@ class RigidCartParams:
     J: pendulum inertia about its centre of mass (kg·m²); rod_length: pivot
     to tip (m, for ground contact and drawing); wheel_mass, wheel_inertia:
     per axle (a pair of wheels, kg and kg·m²), part of M; wheel_radius (m);
-    wheelbase: distance between the axles (m); chassis_height (m);
-    ground_friction: Coulomb coefficient wheel/ground (0: wheels slide);
+    wheelbase: distance between the axles (m; long and low, 0.5 m x 0.04 m,
+    because the section 3.2 gains ask for about 3 g at t = 0); chassis_height (m);
+    ground_friction: Coulomb coefficient wheel/ground (0: wheels slide; the
+    default 3 is grippy, like the paper's ODE contacts; 1.0 is rubber on
+    concrete, where the section 3.2 gains slip and limit-cycle);
     iterations: pymunk solver iterations; lift_tolerance: height of a wheel
     above the ground that counts as leaving it (m).
     """
