@@ -34,6 +34,7 @@ import inspect
 import os
 import sys
 import threading
+import warnings
 from pathlib import Path
 from types import ModuleType, SimpleNamespace
 
@@ -213,11 +214,15 @@ def kernels_for(cls, fields: tuple, n_state: int) -> SimpleNamespace:
         found = _modules.get(cls)
         if found is not None and found.key == (fields, n_state):
             return found
-        cache = _importable(cls)
-        text = source_for(cls, fields, n_state, cache)
-        if cache:
-            module = _load_cached(cls, text)
-        else:
+        module = None
+        if _importable(cls):
+            try:
+                module = _load_cached(cls, source_for(cls, fields, n_state, cache=True))
+            except OSError as exc:  # an unwritable cache directory: compile in memory instead
+                warnings.warn(f"cpsmc: kernels of {cls.__qualname__} not cached on disk ({exc}); "
+                              "set CPSMC_CACHE_DIR to a writable directory", stacklevel=2)
+        if module is None:
+            text = source_for(cls, fields, n_state, cache=False)
             module = ModuleType(f"cpsmc_law_{cls.__name__}")
             module.__dict__["law"] = _raw_law(cls)
             exec(compile(text, f"<cpsmc kernels for {cls.__qualname__}>", "exec"), module.__dict__)

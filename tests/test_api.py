@@ -153,3 +153,28 @@ def test_no_import_cycles_in_the_package():
     for m in graph:
         if m not in state:
             visit(m, [m])
+
+
+@dataclasses.dataclass
+class _RelayGains:
+    h: float = 1.0
+
+
+class CachedRelay(cpsmc.SlidingModeController):
+    """A compiled relay law for the cache tests."""
+
+    Gains = _RelayGains
+
+    @staticmethod
+    @__import__("numba").njit
+    def law(gains, state, sigma, Ts):
+        return -gains.h if sigma > 0 else gains.h
+
+
+def test_kernels_are_compiled_in_memory_when_the_cache_directory_is_unusable(monkeypatch):
+    from cpsmc import lawkernels
+
+    monkeypatch.setenv("CPSMC_CACHE_DIR", "/dev/null/cpsmc")  # below a file: mkdir fails
+    with pytest.warns(UserWarning, match="not cached on disk"):
+        k = lawkernels.kernels_for(CachedRelay, ("h",), 0)
+    assert k.compiled and k.module.__name__ == "cpsmc_law_CachedRelay"
