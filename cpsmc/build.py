@@ -270,6 +270,13 @@ def check_can(cfg: dict, settings: RunSettings) -> None:
     _require("hal.can.interface", interface != "udp_multicast" or only_loopback(),
              "an interface that stays on this machine (udp_multicast sends off the machine; "
              "use it only inside a private network namespace, unshare -rn)", interface)
+    if interface == "unix_datagram":
+        from cpsmc.hal.unixbus import channel_dir
+
+        try:
+            channel_dir(str(hcfg["can"]["channel"]), create=False)
+        except can.CanInitializationError as exc:
+            raise ConfigError(f"hal.can.channel: {str(exc).removeprefix('unix_datagram: ')}") from None
     _require("hal.virtual_cart", not hcfg["virtual_cart"] or interface == "virtual",
              "false unless hal.can.interface=virtual (a separate cart serves other buses)",
              hcfg["virtual_cart"])

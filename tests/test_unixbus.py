@@ -4,6 +4,8 @@ they join and forgotten when they go; a full receive queue loses frames
 (counted) instead of blocking the sender."""
 
 import os
+import socket
+import stat
 import subprocess
 import sys
 import time
@@ -12,7 +14,7 @@ import can
 import pytest
 
 from cpsmc.hal.can import open_bus
-from cpsmc.hal.unixbus import UnixDatagramBus, channel_dir
+from cpsmc.hal.unixbus import UnixDatagramBus, bus_root, channel_dir
 
 
 @pytest.fixture
@@ -118,9 +120,53 @@ def test_bad_channels_fail_with_one_line():
         UnixDatagramBus("")
 
 
-def test_a_name_is_a_directory_under_the_temp_dir():
+def test_a_name_is_a_private_directory_of_this_user():
     path = channel_dir(f"name-{os.getpid()}")
     try:
-        assert path.is_dir() and path.parent.name == "cpsmc-can"
+        assert path.is_dir() and path.parent == bus_root()
+        for d in (path, path.parent):
+            st = os.stat(d)
+            assert st.st_uid == os.geteuid() and stat.S_IMODE(st.st_mode) == 0o700
     finally:
         path.rmdir()
+
+
+def test_names_cannot_leave_the_bus_directory():
+    for bad in ("../../../etc/x", "a/b", ".hidden", "..", "x" * 80):
+        with pytest.raises(can.CanInitializationError, match="must be an absolute directory or a name"):
+            UnixDatagramBus(bad)
+
+
+def test_a_directory_others_may_write_or_own_is_refused(tmp_path):
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    os.chmod(shared, 0o777)  # pre-created by someone, writable by all
+    with pytest.raises(can.CanInitializationError, match="writable by group or others"):
+        UnixDatagramBus(str(shared))
+    if os.geteuid() != 0:
+        pytest.skip("chown to another user needs root")
+    foreign = tmp_path / "foreign"
+    foreign.mkdir(mode=0o700)
+    os.chown(foreign, 65534, 65534)  # nobody
+    with pytest.raises(can.CanInitializationError, match="belongs to uid 65534"):
+        UnixDatagramBus(str(foreign))
+
+
+def test_sockets_are_owner_only_and_foreign_sockets_get_no_frames(tmp_path):
+    channel = str(tmp_path / "bus")
+    with UnixDatagramBus(channel) as a:
+        assert stat.S_IMODE(os.stat(a.path).st_mode) == 0o600
+        if os.geteuid() != 0:
+            return
+        spy = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        spy_path = os.path.join(channel, "spy.sock")
+        spy.bind(spy_path)
+        os.chown(spy_path, 65534, 65534)  # another user's socket, placed in the channel
+        spy.setblocking(False)
+        try:
+            a._rescan()
+            a.send(_frame(1))
+            with pytest.raises(BlockingIOError):
+                spy.recv(128)
+        finally:
+            spy.close()

@@ -10,8 +10,16 @@ python-can-remote's hub, a third process relaying every frame, a 1 kHz loop
 here missed 4.6-5.3 % of its deadlines, against 0.06-0.25 % on this bus.)
 
 ==================  ========================================================
-channel             a directory: absolute, or a name under the temp dir
-                    (``cpsmc`` → ``/tmp/cpsmc-can/cpsmc``)
+channel             a directory: absolute, or a name (letters, digits,
+                    ``_ . -``) under the user's own bus directory:
+                    ``$XDG_RUNTIME_DIR/cpsmc-can/NAME``, else
+                    ``/tmp/cpsmc-can-UID/NAME``
+who may talk        only this user: the bus directory and each channel's
+                    are created mode 0700, refused if owned by someone else
+                    or writable by group or others (another user could
+                    otherwise read every motor command, delete sockets or
+                    plant their own); sockets are mode 0600, and sockets of
+                    other owners in a channel are ignored
 send                to every other node, never blocking: a node whose
                     receive queue is full misses the frame (counted in
                     :attr:`UnixDatagramBus.dropped`), as a node that is
@@ -29,7 +37,9 @@ from __future__ import annotations
 import errno
 import os
 import select
+import re
 import socket
+import stat
 import struct
 import tempfile
 import time
@@ -43,11 +53,57 @@ _EXTENDED, _REMOTE, _ERROR, _FD = 1, 2, 4, 8
 _instances = 0
 
 
-def channel_dir(channel: str, create: bool = True) -> Path:
-    """The directory of a channel (created if missing)."""
-    path = Path(channel) if os.path.isabs(channel) else Path(tempfile.gettempdir()) / "cpsmc-can" / channel
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}")
+
+
+def bus_root() -> Path:
+    """This user's directory of named channels."""
+    runtime = os.environ.get("XDG_RUNTIME_DIR")
+    if runtime and os.path.isdir(runtime) and os.stat(runtime).st_uid == os.geteuid():
+        return Path(runtime) / "cpsmc-can"
+    return Path(tempfile.gettempdir()) / f"cpsmc-can-{os.geteuid()}"
+
+
+def _private_dir(path: Path, create: bool) -> None:
+    """Make sure ``path`` is a directory of this user's that nobody else may
+    write (created with mode 0700); CanInitializationError otherwise."""
     if create:
-        path.mkdir(parents=True, exist_ok=True)
+        try:
+            path.mkdir(mode=0o700)
+        except FileExistsError:
+            pass
+        except OSError as exc:
+            raise can.CanInitializationError(f"unix_datagram: cannot create {path}: {exc}") from exc
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    if not stat.S_ISDIR(st.st_mode):
+        raise can.CanInitializationError(f"unix_datagram: {path} is not a directory (a symlink or a file)")
+    if st.st_uid != os.geteuid():
+        raise can.CanInitializationError(f"unix_datagram: {path} belongs to uid {st.st_uid}, not to this "
+                                         f"user ({os.geteuid()}): refusing a bus another user controls")
+    if st.st_mode & 0o022:
+        raise can.CanInitializationError(f"unix_datagram: {path} is writable by group or others "
+                                         f"(mode {stat.S_IMODE(st.st_mode):o}): refusing it; chmod 700 it")
+
+
+def channel_dir(channel: str, create: bool = True) -> Path:
+    """The directory of a channel (created if missing), checked to be this
+    user's alone (see the module table)."""
+    if os.path.isabs(channel):
+        path = Path(channel)
+        if create:
+            path.parent.mkdir(parents=True, exist_ok=True)
+    else:
+        if not _NAME.fullmatch(channel):
+            raise can.CanInitializationError(
+                f"unix_datagram: channel {channel!r} must be an absolute directory or a name of letters, "
+                "digits, '_', '.', '-' (no '/', not starting with '.')")
+        root = bus_root()
+        _private_dir(root, create)
+        path = root / channel
+    _private_dir(path, create)
     return path
 
 
@@ -81,6 +137,7 @@ class UnixDatagramBus(can.BusABC):
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         try:
             self._sock.bind(str(self.path))
+            os.chmod(self.path, 0o600)  # owner only (the directory is 0700 as well)
         except OSError as exc:
             self._sock.close()
             raise can.CanInitializationError(f"unix_datagram: cannot bind {self.path}: {exc}") from exc
@@ -99,7 +156,18 @@ class UnixDatagramBus(can.BusABC):
             names = os.listdir(self.directory)
         except FileNotFoundError:  # the channel's directory was removed: nobody else is there
             names = []
-        self._peers = [str(self.directory / name) for name in names if name.endswith(".sock") and name != own]
+        uid = os.geteuid()
+        peers = []
+        for name in names:
+            if not name.endswith(".sock") or name == own:
+                continue
+            try:
+                st = os.lstat(self.directory / name)
+            except OSError:
+                continue
+            if stat.S_ISSOCK(st.st_mode) and st.st_uid == uid:  # never send to another user's socket
+                peers.append(str(self.directory / name))
+        self._peers = peers
         self._scanned_at = time.monotonic()
 
     def send(self, msg: can.Message, timeout: Optional[float] = None) -> None:
