@@ -216,6 +216,14 @@ def build_settings(cfg: dict) -> RunSettings:
     ratio = Ts / dt
     _require("controller.Ts", ratio >= 1 - 1e-9 and abs(ratio - round(ratio)) <= 1e-9 * ratio,
              f"a whole multiple of plant.dt = {dt:g} s", Ts)
+    # A run is a whole number of control periods, at least one: nothing is
+    # rounded silently (Ts = 15 s would otherwise run 15 s for duration = 10).
+    periods = duration / Ts
+    _require("duration", periods >= 1 - 1e-9, f"at least one control period (controller.Ts = {Ts:g} s)",
+             duration)
+    _require("duration", abs(periods - round(periods)) <= 1e-6 * periods,
+             f"a whole number of control periods of controller.Ts = {Ts:g} s ({periods:.6g} periods)",
+             duration)
     mcfg, lcfg = cfg["metrics"], cfg["log"]
     for key in ("settle_band", "theta_limit"):
         _positive(f"metrics.{key}", mcfg[key])
@@ -284,12 +292,35 @@ def check_can(cfg: dict, settings: RunSettings) -> None:
              "false with an in-process cart (a spinning loop holds Python's GIL and starves the "
              "cart's thread; run the cart in its own process)", hcfg["busy_wait"])
     if hcfg["dbc"] is not None:
-        from pathlib import Path
-        _require("hal.dbc", Path(hcfg["dbc"]).is_file(), "an existing .dbc file", hcfg["dbc"])
+        check_dbc(hcfg["dbc"])
     with section("hal.sensor"):
         SensorSpec(**hcfg["sensor"])
     with section("hal.fault"):
         FaultSpec(**hcfg["fault"])
+
+
+def check_dbc(path) -> None:
+    """hal.dbc: a CAN database that cantools reads and that has every message
+    of cart.dbc with the same signals (the protocol both nodes speak)."""
+    from pathlib import Path
+
+    from cpsmc.hal.protocol import DBC_PATH, CartProtocol
+
+    _require("hal.dbc", Path(path).is_file(), "an existing .dbc file", path)
+    try:
+        theirs = CartProtocol(path).db
+    except Exception as exc:  # cantools raises many kinds for a file that is no DBC
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise ConfigError(f"hal.dbc: {path} is not a CAN database cantools can read ({first[:120]})") from None
+    ours = CartProtocol(DBC_PATH).db
+    for message in ours.messages:
+        try:
+            found = theirs.get_message_by_name(message.name)
+        except KeyError:
+            raise ConfigError(f"hal.dbc: {path} has no message {message.name} (the cart protocol needs it)") from None
+        missing = {sig.name for sig in message.signals} - {sig.name for sig in found.signals}
+        if missing:
+            raise ConfigError(f"hal.dbc: {path}: message {message.name} lacks signals {sorted(missing)}")
 
 
 def build_sensor_spec(hcfg: dict) -> SensorSpec:
@@ -356,7 +387,16 @@ def build(cfg) -> Experiment:
     controller = build_controller(cfg["controller"], design, settings.Ts)
     x0 = build_x0(cfg)
     plant = build_plant(cfg, design, scenario, x0)
-    rng = np.random.default_rng(cfg["seed"])
+    seed = cfg["seed"]
+    _require("seed", isinstance(seed, int) and not isinstance(seed, bool) and 0 <= seed < 2**63,
+             "an integer from 0 to 2**63 - 1", seed)
+    rng = np.random.default_rng(seed)
     observer = build_observer(cfg, plant, design, settings, rng)
+    if cfg["engine"] == "fused" and cfg["hal"]["name"] == "sim":
+        from cpsmc.closed_loop import fused_refusal
+
+        refusal = fused_refusal(plant, controller, observer)
+        if refusal is not None:
+            raise ConfigError(f"engine: fused is not possible here: {refusal}")
     return Experiment(cfg, design, plant, controller, scenario, settings,
                       u_ref=design.params.M * design.params.g, rng=rng, observer=observer)

@@ -89,8 +89,10 @@ class RunSettings:
 
     @property
     def segment_steps(self) -> int:
-        periods = max(1, int(round(self.segment_s / (self.log_every * self.dt))))
-        return periods * self.log_every
+        """Integration steps between log flushes: segment_s, at least one log
+        row, at most the whole run (a longer segment is the run itself)."""
+        periods = max(1, int(round(min(self.segment_s, self.duration_s) / (self.log_every * self.dt))))
+        return min(periods, self.n_steps // self.log_every + 1) * self.log_every
 
 
 @dataclasses.dataclass

@@ -135,12 +135,18 @@ class RealTimeLoop:
         link = self.link
         deadline = self.clock.now() + self.connect_timeout_s
         while link.take("HeartbeatCart") is None:
+            if self.stop():  # Ctrl-C or SIGTERM during bring-up: no need to wait it out
+                return "stopped"
             if self.clock.now() >= deadline:
                 return f"no cart on the bus (no HeartbeatCart within {self.connect_timeout_s:g} s)"
             link.poll(0.01)
         link.send("Sync", PeriodUs=int(round(self.Ts * 1e6)))
-        if not link.wait_for(SENSOR_FRAMES, self.clock.now() + self.connect_timeout_s):
-            return f"the cart sent no sensor frames within {self.connect_timeout_s:g} s of a Sync"
+        deadline = self.clock.now() + self.connect_timeout_s
+        while not link.wait_for(SENSOR_FRAMES, min(deadline, self.clock.now() + 0.05)):
+            if self.stop():
+                return "stopped"
+            if self.clock.now() >= deadline:
+                return f"the cart sent no sensor frames within {self.connect_timeout_s:g} s of a Sync"
         self.encoder.read()  # the cart's state at bring-up: the loop's readings start here
         self.imu.read()
         return None

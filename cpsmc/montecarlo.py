@@ -47,6 +47,9 @@ CHUNK = 2000  # lanes per batch call: the progress display's granularity
 def draw(rng: np.random.Generator, spec: dict, n: int, key: str) -> np.ndarray:
     """n samples of one configured distribution {dist, a, b}."""
     dist, a, b = spec["dist"], float(spec["a"]), float(spec["b"])
+    for name, value in (("a", a), ("b", b)):
+        if not math.isfinite(value):
+            raise ConfigError(f"montecarlo.{key}.{name}: must be a finite number, got {value!r}")
     if dist == "uniform":
         if not a <= b:
             raise ConfigError(f"montecarlo.{key}: uniform needs a <= b, got a={a:g}, b={b:g}")

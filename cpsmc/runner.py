@@ -75,6 +75,33 @@ def stop_on_signals():
             signal.signal(sig, old)
 
 
+def note_signal(metrics: dict, name: str) -> None:
+    """Record that signal ``name`` arrived: as the abort reason of a run it
+    stopped, or as ``signal_after_run`` when the run had already ended (its
+    status stands: status and reason never disagree)."""
+    if metrics.get("status") == "aborted" and metrics.get("abort_reason") == "stopped":
+        metrics["abort_reason"] = f"signal {name}"
+    else:
+        metrics["signal_after_run"] = name
+
+
+def say(line: str, stream=None) -> None:
+    """Print a line for the user; a terminal that cannot show it (an ASCII
+    encoding, a full or closed stdout) never turns a finished run into a
+    traceback: the run's files are what count."""
+    stream = stream or sys.stdout
+    try:
+        print(line, file=stream, flush=True)
+    except UnicodeEncodeError:
+        encoding = getattr(stream, "encoding", None) or "ascii"
+        try:
+            print(line.encode(encoding, "backslashreplace").decode(encoding), file=stream, flush=True)
+        except OSError:
+            pass
+    except OSError:
+        pass
+
+
 def summary_line(metrics: dict, out_dir: Path) -> str:
     def fmt(key, spec):
         v = metrics.get(key)
@@ -100,10 +127,10 @@ def _run_montecarlo_job(cfg: DictConfig, out_dir: Path, multirun: bool) -> float
             sys.exit(2)
         return math.inf
     rows = summary["montecarlo"]
-    print(f"montecarlo: {rows[0]['n']} draws x {len(rows)} controllers in "
-          f"{time.perf_counter() - t_wall:.1f} s; stayed up: "
-          + ", ".join(f"{r['controller']} {100 * r['stayed_up']:.1f} %" for r in rows)
-          + f"  -> {out_dir / 'summary.md'}", flush=True)
+    say(f"montecarlo: {rows[0]['n']} draws x {len(rows)} controllers in "
+        f"{time.perf_counter() - t_wall:.1f} s; stayed up: "
+        + ", ".join(f"{r['controller']} {100 * r['stayed_up']:.1f} %" for r in rows)
+        + f"  -> {out_dir / 'summary.md'}")
     return -min(r["stayed_up"] for r in rows)
 
 
@@ -149,7 +176,7 @@ def run_job(cfg: DictConfig) -> float:
                 metrics = {**exp.labels(), "status": "error", "error": one_line(exc)}
                 print(f"error: {metrics['error']}", file=sys.stderr)
             if flag["stop"]:
-                metrics["abort_reason"] = f"signal {flag['stop']}"
+                note_signal(metrics, flag["stop"])
         finally:
             recorder.close(metrics)
     metrics["wall_time_s"] = time.perf_counter() - t_wall
@@ -160,7 +187,7 @@ def run_job(cfg: DictConfig) -> float:
         if not multirun:
             sys.exit(1)
         return math.inf
-    print(summary_line(metrics, out_dir), flush=True)
+    say(summary_line(metrics, out_dir))
     return objective_value(metrics, cfg.objective.energy_weight, cfg.objective.fall_penalty)
 
 

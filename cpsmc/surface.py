@@ -30,6 +30,11 @@ import numpy as np
 from cpsmc.model import CartPoleModel
 
 
+#: 1/s: a sliding pole must have Re(p) < -HURWITZ_MARGIN to count as stable
+#: (a time constant under about 12 days); a zero pole computes as ±1e-14.
+HURWITZ_MARGIN = 1e-6
+
+
 class SurfaceNotHurwitz(ValueError):
     """A sliding surface whose reduced dynamics are unstable on the model."""
 
@@ -111,7 +116,9 @@ class SlidingSurface:
 
     @property
     def hurwitz(self) -> bool:
-        return bool(np.all(self.poles.real < 0))
+        """Every sliding pole left of -HURWITZ_MARGIN (a pole on the imaginary
+        axis, computed as -2e-14 say, is not stable)."""
+        return bool(np.all(self.poles.real < -HURWITZ_MARGIN))
 
 
 def sliding_surface(model: CartPoleModel, c, allow_unstable: bool = False,

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 import threading
@@ -32,13 +33,25 @@ from cpsmc.hal.can import open_bus
 from cpsmc.hil import make_virtual_cart
 
 
+def positive_seconds(text: str) -> float:
+    """--duration: a finite number of seconds > 0 (argparse reports the rest in one line)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
+    return value
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--plant", choices=("ode", "pymunk"), default="ode")
     parser.add_argument("--interface", default="virtual", help="python-can interface")
     parser.add_argument("--channel", default="cpsmc", help="python-can channel")
     parser.add_argument("--bitrate", type=int, default=500000)
-    parser.add_argument("--duration", type=float, default=None, help="seconds (default: until stopped)")
+    parser.add_argument("--duration", type=positive_seconds, default=None,
+                        help="seconds (default: until stopped)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("overrides", nargs="*", help="config overrides, key=value")
     args = parser.parse_args(argv)

@@ -7,6 +7,7 @@ import os
 import random
 import signal
 import subprocess
+import sys
 import threading
 import time
 
@@ -24,7 +25,7 @@ from cpsmc.hil import run_hil
 from cpsmc.recover import recover
 from cpsmc.report import load_trajectory
 from tests.conftest import cli_refusal
-from tests.test_cli import RUN
+from tests.test_cli import ROOT, RUN
 
 
 def _start(tmp_path, *overrides):
@@ -252,3 +253,86 @@ def test_a_config_cannot_instantiate_outside_the_projects_targets(tmp_path):
                               cwd=tmp_path, capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2 and "is not a target cpsmc instantiates" in proc.stderr, proc.stderr
         assert not (tmp_path / "x").exists()
+
+
+# --- round two (issue 17): classes of fault, each with a test that the old code fails ----------
+@pytest.mark.parametrize("overrides,expected", [
+    # A run that cannot simulate one control period, or not a whole number of them.
+    (["controller.Ts=100"], "duration: must be at least one control period"),
+    (["duration=0.00004"], "duration: must be at least one control period"),
+    (["controller.Ts=3e-3"], "duration: must be a whole number of control periods"),
+    # Bad inputs that passed the preflight.
+    (["engine=fused", "plant=pymunk"], "engine: fused is not possible here"),
+    (["engine=fused", "hal.sensors=realistic"], "engine: fused is not possible here"),
+    (["seed=-1"], "seed: must be an integer"),
+    (["controller.poles=[0,-1,-2]"], "controller.c: surface"),  # a zero pole computes as -2e-14
+    (["experiment=montecarlo", "montecarlo.theta0.a=nan"], "montecarlo.theta0.a: must be a finite number"),
+    (["experiment=montecarlo", "montecarlo.disturbance_N.a=inf"], "montecarlo.disturbance_N.a: must be"),
+    (["experiment=montecarlo", "montecarlo.disturbance_start_s=-5"], "montecarlo.disturbance_start_s: must be"),
+    (["experiment=montecarlo", "montecarlo.disturbance_duration_s=nan"],
+     "montecarlo.disturbance_duration_s: must be"),
+    (["hal=can", "hal.can.interface=unix_datagram", "hal.virtual_cart=false", "hal.can.channel=../../etc/x"],
+     "hal.can.channel: channel '../../etc/x' must be an absolute directory or a name"),
+])
+def test_inputs_the_first_preflight_let_through_are_refused_in_one_line(tmp_path, overrides, expected):
+    proc = cli_refusal(*overrides, f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.startswith(f"error: {expected}"), proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "run").exists()
+
+
+def test_a_file_that_is_not_the_cart_dbc_is_refused(tmp_path):
+    garbage = tmp_path / "x.dbc"
+    garbage.write_text("not a database\n")
+    other = tmp_path / "other.dbc"  # a real DBC, but not the cart's protocol
+    other.write_text('VERSION ""\n\nBU_: A\n\nBO_ 16 Sync: 8 A\n SG_ PeriodUs : 0|32@1+ (1,0) [0|0] "" A\n')
+    for path, expected in ((garbage, "is not a CAN database"), (other, "message Sync lacks signals")):
+        proc = cli_refusal("hal=can", f"hal.dbc={path}", f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path)
+        assert proc.returncode == 2 and expected in proc.stderr, proc.stderr
+
+
+def test_a_segment_longer_than_the_run_allocates_one_run_not_terabytes():
+    exp = build(compose(["log.segment_s=1e9", "duration=0.5"]))
+    assert exp.settings.segment_steps <= exp.settings.n_steps + exp.settings.log_every
+    assert exp.run().metrics["status"] == "ok"
+
+
+def test_a_signal_after_the_run_ended_leaves_its_status_and_says_so():
+    from cpsmc.runner import note_signal
+
+    stopped = {"status": "aborted", "abort_reason": "stopped"}
+    note_signal(stopped, "SIGTERM")
+    assert stopped == {"status": "aborted", "abort_reason": "signal SIGTERM"}
+    finished = {"status": "ok"}  # the signal came during teardown (the old code: ok + abort_reason)
+    note_signal(finished, "SIGTERM")
+    assert finished == {"status": "ok", "signal_after_run": "SIGTERM"}
+    fell = {"status": "fell", "abort_reason": None}
+    note_signal(fell, "SIGINT")
+    assert fell["status"] == "fell" and fell["abort_reason"] is None
+
+
+def test_an_ascii_or_full_stdout_does_not_turn_a_finished_run_into_a_traceback(tmp_path):
+    env = {**os.environ, "PYTHONIOENCODING": "ascii"}
+    proc = subprocess.run([*RUN, "duration=0.2", f"hydra.run.dir={tmp_path / 'a'}"], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and "N\\xb2s" in proc.stdout and "Traceback" not in proc.stderr, proc.stderr
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run([*RUN, "duration=0.2", f"hydra.run.dir={tmp_path / 'b'}"], cwd=tmp_path,
+                              stdout=full, stderr=subprocess.PIPE, text=True, timeout=120)
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    assert json.loads((tmp_path / "b" / "metrics.json").read_text())["status"] == "ok"
+
+
+def test_ctrl_c_during_bring_up_does_not_wait_out_the_connect_timeout():
+    exp = build(compose(["hal=can", "hal.virtual_cart=false", "hal.can.channel=nobody_here",
+                         "hal.connect_timeout_s=30", "duration=1"]))
+    stop_at = time.monotonic() + 0.3
+    t = time.monotonic()
+    metrics, loop, _ = run_hil(exp, stop=lambda: time.monotonic() > stop_at)
+    assert time.monotonic() - t < 5 and metrics["abort_reason"] == "stopped"
+
+
+def test_virtual_cart_refuses_a_duration_that_is_not_a_positive_number():
+    for bad in ("-1", "nan", "inf", "soon"):
+        proc = subprocess.run([sys.executable, str(ROOT / "hil" / "virtual_cart.py"), "--duration", bad],
+                              capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2 and "--duration" in proc.stderr, proc.stderr
