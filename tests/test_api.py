@@ -178,3 +178,37 @@ def test_kernels_are_compiled_in_memory_when_the_cache_directory_is_unusable(mon
     with pytest.warns(UserWarning, match="not cached on disk"):
         k = lawkernels.kernels_for(CachedRelay, ("h",), 0)
     assert k.compiled and k.module.__name__ == "cpsmc_law_CachedRelay"
+
+
+@dataclasses.dataclass
+class _ShippedGains:
+    h: float = 1.0
+
+
+class ShipsPlantGains(cpsmc.SlidingModeController):
+    """A plug-in that ships its own default gains for the rigid-body cart."""
+
+    Gains = _ShippedGains
+    plant_gains = {"pymunk": {"h": 2.5, "Ts": 0.01}}
+
+    @staticmethod
+    @__import__("numba").njit
+    def law(gains, state, sigma, Ts):
+        return -gains.h * (1.0 if sigma > 0 else -1.0)
+
+
+def test_a_plugin_ships_default_gains_per_plant_and_monte_carlo_runs_it(tmp_path):
+    cpsmc.register_controller(ShipsPlantGains, "ships_gains")
+    assert cpsmc.compose(["controller=ships_gains"]).controller.h == 1.0
+    on_cart = cpsmc.compose(["controller=ships_gains", "plant=pymunk"]).controller
+    assert on_cart.h == 2.5 and on_cart.Ts == 0.01
+    from cpsmc.config import controller_config
+
+    assert controller_config("ships_gains", "pymunk", {})["h"] == 2.5
+    from cpsmc.build import to_dict
+    from cpsmc.montecarlo import run_montecarlo
+
+    cfg = to_dict(cpsmc.compose(["experiment=montecarlo", "montecarlo.n=8", "duration=1",
+                                 "montecarlo.controllers=[ships_gains,asta]"]))
+    summary = run_montecarlo(cfg, tmp_path, progress=False)
+    assert [row["controller"] for row in summary["montecarlo"]] == ["ships_gains", "asta"]
