@@ -31,7 +31,7 @@ hydra:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra.job.override_dirname}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+    subdir: ${cpsmc.fit:${hydra.job.num}_${hydra.job.override_dirname}}   # long names shortened with a hash
   callbacks:
     sweep_report:
       _target_: cpsmc.report.SweepReportCallback

@@ -109,8 +109,9 @@ def check_targets(node, path: str = "") -> None:
             check_targets(value, f"{path}[{i}]")
 
 
-def preflight(overrides: list[str], multirun: bool) -> None:
-    """Compose and build every candidate config; raises on the first bad one."""
+def preflight(overrides: list[str], multirun: bool):
+    """Compose and build every candidate config; raises on the first bad one.
+    Returns the composition of the fixed overrides (hydra.* included)."""
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
@@ -128,7 +129,7 @@ def preflight(overrides: list[str], multirun: bool) -> None:
         check_targets(OmegaConf.to_container(base, resolve=False))
         if not multirun:
             build(OmegaConf.masked_copy(base, [key for key in base if key != "hydra"]))
-            return
+            return base
         # hydra.* overrides do not change the task config, except the search
         # path (a tuned controller lives in its sweep directory).
         user = [o for o in overrides
@@ -136,21 +137,40 @@ def preflight(overrides: list[str], multirun: bool) -> None:
         sweep_params = dict(base.hydra.sweeper.get("params") or {})
         for cand in _candidates(user, sweep_params):
             build(compose(config_name="config", overrides=cand))
+        return base
 
 
 def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> None:
     """Run ``hydra_entry`` (a ``@hydra.main`` function) after validating argv."""
-    argv = sys.argv[1:] if argv is None else argv
+    argv = sys.argv[1:] if argv is None else list(argv)
     overrides, multirun, info = split_argv(argv)
     if not info:
         try:
-            preflight(overrides, multirun)
+            base = preflight(overrides, multirun)
+            argv = argv + [claim_output_dir(base, multirun)]
         except Exception as exc:  # one line, no traceback: every config error lands here
             if os.environ.get("CPSMC_DEBUG"):
                 raise
             print(f"error: {one_line(exc)}", file=sys.stderr)
             sys.exit(2)
+    sys.argv = [sys.argv[0], *argv]  # what the @hydra.main entry parses
     hydra_entry()
+
+
+def claim_output_dir(base, multirun: bool) -> str:
+    """Decide, check and lock the run's (or sweep's) directory before Hydra
+    writes into it (:mod:`cpsmc.rundir`); returns the override that hands
+    Hydra that very directory."""
+    from omegaconf import OmegaConf
+
+    from cpsmc.rundir import claim, fit_name, hydra_value
+
+    key = "hydra.sweep.dir" if multirun else "hydra.run.dir"
+    path = fit_name(str(OmegaConf.select(base, key)))
+    # A sweep directory may hold an earlier sweep's jobs (a re-run into it); a
+    # single run's may not hold a finished run.
+    claim(path, key, refuse_finished=not multirun)
+    return f"{key}={hydra_value(path)}"
 
 
 def console_main() -> None:

@@ -17,11 +17,17 @@ import math
 from typing import Any, List, Optional
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING
+from omegaconf import MISSING, OmegaConf
 
 from cpsmc.hal.sensors import SensorSpec
 from cpsmc.scenarios import ForcePulse, MassChange
 from cpsmc.resources import conf_dir
+from cpsmc.rundir import fit_name
+
+# ${cpsmc.fit:...} keeps a directory name within the file system's limit
+# (conf/config.yaml: sweep job directories); resolved in every process that
+# imports the schemas, launchers' workers included.
+OmegaConf.register_new_resolver("cpsmc.fit", fit_name, replace=True)
 from cpsmc.schema import schema_from
 
 

@@ -336,3 +336,47 @@ def test_virtual_cart_refuses_a_duration_that_is_not_a_positive_number():
         proc = subprocess.run([sys.executable, str(ROOT / "hil" / "virtual_cart.py"), "--duration", bad],
                               capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2 and "--duration" in proc.stderr, proc.stderr
+
+
+def test_an_output_directory_that_cannot_be_created_is_refused_before_anything_runs(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    for where, expected in (("/proc/cpsmc-x", "cannot create or write /proc/cpsmc-x"),
+                            (str(afile), "exists and is not a directory")):
+        proc = cli_refusal("duration=0.5", f"hydra.run.dir={where}", cwd=tmp_path)
+        assert proc.returncode == 2 and proc.stderr.startswith("error: hydra.run.dir: "), proc.stderr
+        assert expected in proc.stderr, proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_long_overrides_get_a_directory_name_within_the_file_system_limit(tmp_path):
+    from cpsmc.rundir import NAME_MAX, fit_name
+
+    long = "19-00-00_" + ",".join(f"plant.m=0.25{'0' * 40}{i}" for i in range(8))
+    fitted = fit_name(f"outputs/2026-12-15/{long}")
+    last = fitted.rsplit("/", 1)[1]
+    assert len(last.encode()) <= NAME_MAX and last != long
+    assert fit_name(f"outputs/x/{long}") != fit_name(f"outputs/x/{long[:-1]}9")  # the hash tells them apart
+    # As a user runs it: eight long numeric overrides, the default directory.
+    args = [f"{k}={v}{'0' * 30}1" for k, v in (("plant.m", "0.25"), ("plant.M", "1.0"), ("plant.l", "0.45"),
+                                             ("plant.g", "9.8"), ("plant.b_cart", "0.0"), ("plant.b_pivot", "0.0"),
+                                             ("controller.alpha0", "0.522"), ("controller.mu0", "0.15"))]
+    proc = subprocess.run([*RUN, "duration=0.2", *args], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    runs = list((tmp_path / "outputs").glob("*/*/metrics.json"))
+    assert len(runs) == 1 and len(runs[0].parent.name.encode()) <= NAME_MAX
+
+
+def test_two_runs_into_one_directory_the_second_is_refused_and_a_finished_run_is_kept(tmp_path):
+    out, proc = _start(tmp_path, "hal=can", "controller=lqr", "duration=3")
+    deadline = time.time() + 60
+    while time.time() < deadline and not (out / "run.mcap").exists():
+        time.sleep(0.05)
+    second = cli_refusal("duration=0.5", f"hydra.run.dir={out}", cwd=tmp_path)
+    assert second.returncode == 2 and "another run is writing into" in second.stderr, second.stderr
+    assert proc.wait(timeout=60) == 0
+    first = json.loads((out / "metrics.json").read_text())
+    assert first["controller"] == "lqr" and first["status"] == "ok"
+    again = cli_refusal("duration=0.5", f"hydra.run.dir={out}", cwd=tmp_path)
+    assert again.returncode == 2 and "already holds a finished run" in again.stderr, again.stderr
+    assert json.loads((out / "metrics.json").read_text()) == first
