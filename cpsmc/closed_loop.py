@@ -53,7 +53,7 @@ class RunSettings:
     theta_limit: float = math.pi / 2
     y_limit: float = math.inf
     settle_band: float = 0.005
-    segment_s: float = 1.0
+    segment_s: float = 1.0  # the most a crash may lose of the log, s (see segment_steps)
 
     def __post_init__(self):
         for key in ("duration_s", "dt", "Ts", "theta_limit", "settle_band", "segment_s", "y_limit"):
@@ -89,9 +89,12 @@ class RunSettings:
 
     @property
     def segment_steps(self) -> int:
-        """Integration steps between log flushes: segment_s, at least one log
-        row, at most the whole run (a longer segment is the run itself)."""
-        periods = max(1, int(round(min(self.segment_s, self.duration_s) / (self.log_every * self.dt))))
+        """Integration steps between hand-overs to the log: segment_s / 2 (one
+        segment computed while the previous one is written: a crash loses at
+        most segment_s, :mod:`cpsmc.recorder`), at least one log row, at most
+        the whole run."""
+        half = 0.5 * min(self.segment_s, self.duration_s)
+        periods = max(1, int(round(half / (self.log_every * self.dt))))
         return min(periods, self.n_steps // self.log_every + 1) * self.log_every
 
 

@@ -156,6 +156,8 @@ def run_hil(exp, sink: Optional[Callable] = None, frame_log=None,
                                 on_start=started, idle=idle if frame_log is not None else None,
                                 die_at_s=fault.start_s if fault.kind == "controller_dead" else None,
                                 busy_wait=hcfg["busy_wait"], connect_timeout_s=hcfg["connect_timeout_s"],
+                                # hand-overs every segment_s / 2: a crash loses at most segment_s
+                                segment_periods=max(1, int(round(exp.settings.segment_s / (2 * exp.settings.Ts)))),
                                 gate=writer_gate)
             result = loop.run()
             if fault.kind == "controller_dead" and cart is not None:

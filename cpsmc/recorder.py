@@ -2,13 +2,15 @@
 
 Every channel carries JSON messages described by a JSON Schema; the log time
 of a message is the *simulated* time of what it records (ns). Chunks are
-zstd-compressed and the file is flushed after every segment of the run (at
-most ``log.segment_s`` = 1 s of simulated time), so a crash loses at most the
-segments not yet flushed. Encoding, compression and writing run on a
-background thread (``background=True``, the default) while the compiled
-simulation, which releases the GIL, computes the next segment; at most
-``QUEUE_SEGMENTS`` segments wait for it, so a slow disk slows the run rather
-than growing memory or the data a crash would lose.
+zstd-compressed and the file is flushed after every segment of the run.
+Encoding, compression and writing run on a background thread
+(``background=True``, the default) while the compiled simulation, which
+releases the GIL, computes the next segment; a new segment is handed over
+only once the previous one is on disk (``OUTSTANDING_SEGMENTS`` = 1), so a
+slow disk slows the run rather than growing memory or what a crash loses.
+The loops hand over a segment every ``log.segment_s / 2``: a crash (SIGKILL)
+loses the segment being computed and the one being written, at most
+``log.segment_s`` (1 s) of the run, at any log rate.
 
 =====================  ==================================================
 topic                  fields (units)
@@ -59,7 +61,7 @@ from mcap.writer import CompressionType, Writer
 from cpsmc import __version__, jsonfast, kernels
 
 NS = 1_000_000_000
-QUEUE_SEGMENTS = 2
+OUTSTANDING_SEGMENTS = 1  # row segments handed over but not yet on disk
 
 
 def _number(description: str) -> dict:
@@ -316,8 +318,9 @@ class RunRecorder:
         self.gate = threading.Event()  # the writer thread works while it is set
         self.gate.set()
         self._queue: Optional[queue.Queue] = None
+        self._slots = threading.Semaphore(OUTSTANDING_SEGMENTS)
         if background:
-            self._queue = queue.Queue(maxsize=QUEUE_SEGMENTS)
+            self._queue = queue.Queue()
             self._worker = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
             self._worker.start()
 
@@ -327,16 +330,19 @@ class RunRecorder:
             rows = self._queue.get()
             if rows is None:
                 return
-            if not self._failed:
-                try:
+            try:
+                if not self._failed:
                     self.gate.wait()
                     if isinstance(rows, tuple):
                         self.writer.add_records(*rows)
                     else:
                         self._write_segment(rows)
-                except BaseException as exc:  # re-raised once in the caller's thread
-                    self._failed = True
-                    self._error = exc
+            except BaseException as exc:  # re-raised once in the caller's thread
+                self._failed = True
+                self._error = exc
+            finally:
+                if not isinstance(rows, tuple):
+                    self._slots.release()  # this row segment is on disk (or dropped after a failure)
 
     def _raise_worker_error(self) -> None:
         if self._error is not None:
@@ -377,6 +383,8 @@ class RunRecorder:
         if self._queue is None:
             self._write_segment(rows)
             return
+        self._raise_worker_error()
+        self._slots.acquire()  # the previous segment is on disk first (module docstring)
         self._raise_worker_error()
         self._queue.put(rows)
 

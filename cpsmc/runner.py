@@ -162,11 +162,18 @@ def run_job(cfg: DictConfig) -> float:
     t_wall = time.perf_counter()
     metrics = None
     with stop_on_signals() as flag:
-        recorder = open_recorder(exp, out_dir / LOG_FILE, overrides, config_yaml)
+        try:
+            recorder = open_recorder(exp, out_dir / LOG_FILE, overrides, config_yaml)
+        except OSError as exc:  # no room for even the log's header
+            recorder = None
+            metrics = {**exp.labels(), "status": "error", "error": f"log: cannot write {LOG_FILE} ({exc})"}
+            print(f"error: {metrics['error']}", file=sys.stderr)
         try:
             stop = lambda: flag["stop"] is not None  # noqa: E731
             try:
-                if exp.cfg["hal"]["name"] == "can":
+                if recorder is None:
+                    pass
+                elif exp.cfg["hal"]["name"] == "can":
                     metrics = _run_hil(exp, recorder, stop)
                 else:
                     metrics = exp.run(sink=recorder.write_rows, stop=stop).metrics
@@ -178,11 +185,23 @@ def run_job(cfg: DictConfig) -> float:
             if flag["stop"]:
                 note_signal(metrics, flag["stop"])
         finally:
-            recorder.close(metrics)
+            if recorder is not None:
+                try:
+                    recorder.close(metrics)
+                except Exception as exc:  # a full disk, say: the run is an error, said once
+                    if metrics.get("status") != "error":
+                        metrics = {**metrics, "status": "error", "error": f"log: {one_line(exc)}"}
+                        print(f"error: {metrics['error']}", file=sys.stderr)
     metrics["wall_time_s"] = time.perf_counter() - t_wall
     metrics["overrides"] = overrides
     metrics["seed"] = cfg.seed
-    write_json_atomic(out_dir / METRICS_FILE, metrics)
+    try:
+        write_json_atomic(out_dir / METRICS_FILE, metrics)
+    except OSError as exc:
+        print(f"error: {METRICS_FILE}: could not be written ({exc.strerror or exc})", file=sys.stderr)
+        if not multirun:
+            sys.exit(1)
+        return math.inf
     if metrics["status"] == "error":
         if not multirun:
             sys.exit(1)

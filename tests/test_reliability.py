@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
+from cpsmc import kernels
 from cpsmc.build import build
 from cpsmc.cli import one_line, preflight
 from cpsmc.config import compose
@@ -380,3 +381,49 @@ def test_two_runs_into_one_directory_the_second_is_refused_and_a_finished_run_is
     again = cli_refusal("duration=0.5", f"hydra.run.dir={out}", cwd=tmp_path)
     assert again.returncode == 2 and "already holds a finished run" in again.stderr, again.stderr
     assert json.loads((out / "metrics.json").read_text()) == first
+
+
+def test_a_full_disk_ends_the_run_with_status_error_one_line_and_metrics(tmp_path):
+    import resource
+
+    def small_files():  # ulimit -f 200: no file may grow past 200 KiB
+        resource.setrlimit(resource.RLIMIT_FSIZE, (200 * 1024, 200 * 1024))
+
+    out = tmp_path / "run"
+    proc = subprocess.run([*RUN, "duration=60", "log.max_rate_hz=10000", f"hydra.run.dir={out}"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=300, preexec_fn=small_files)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: log: ") and "File too large" in lines[0], lines
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "error" and "File too large" in metrics["error"]
+
+
+def test_at_most_one_segment_waits_for_the_disk_at_any_log_rate(tmp_path, monkeypatch):
+    """A crash loses the segment being computed and the one being written: the
+    recorder must never accept a segment while another is still unwritten."""
+    from cpsmc import recorder as rec
+
+    written = []
+    real = rec.RunRecorder._write_segment
+
+    def slow_disk(self, rows):
+        time.sleep(0.05)
+        real(self, rows)
+        written.append(len(rows))
+
+    monkeypatch.setattr(rec.RunRecorder, "_write_segment", slow_disk)
+    r = rec.RunRecorder(tmp_path / "run.mcap", "x: 1\n", [], 0)
+    outstanding = []
+    for i in range(6):
+        rows = np.zeros((100, kernels.N_LOG))
+        rows[:, kernels.L_T] = i + np.arange(100) * 0.01
+        r.write_rows(rows)  # returns once it is queued
+        outstanding.append(i + 1 - len(written))
+    r.close({"status": "ok"})
+    assert max(outstanding) <= rec.OUTSTANDING_SEGMENTS, outstanding
+    assert len(written) == 6
+    # ... and the loops hand a segment over every segment_s / 2, so the two lost are one segment_s.
+    exp = build(compose(["log.segment_s=1.0", "log.max_rate_hz=10000"]))
+    s = exp.settings
+    assert s.segment_steps * s.dt == pytest.approx(0.5)
