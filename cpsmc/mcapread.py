@@ -14,6 +14,8 @@ u16, sequence u32, log time u64, publish time u64, and the payload.
 
 from __future__ import annotations
 
+import zlib
+
 import json
 from pathlib import Path
 from typing import Optional
@@ -78,6 +80,8 @@ def read_json_topics(path: str | Path, topics: list[str]) -> Optional[dict[str, 
                 data = chunk.data
             else:
                 return None  # lz4 and others: mcap's reader handles them
+            if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+                return None  # a damaged chunk: the record-by-record reader skips it
             chunks.append(np.frombuffer(data, dtype=np.uint8))
     out: dict[str, list[dict]] = {}
     for topic in topics:

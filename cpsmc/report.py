@@ -47,6 +47,16 @@ def _read_yaml(path: Path) -> Any:
     return OmegaConf.to_container(OmegaConf.load(path), resolve=True)
 
 
+def _labels(hydra_cfg: Path) -> dict:
+    """controller, scenario, plant, model of a job, from its .hydra/config.yaml ({} if unreadable)."""
+    try:
+        cfg = _read_yaml(hydra_cfg)
+        return {"controller": cfg["controller"]["name"], "scenario": cfg["scenario"]["name"],
+                "plant": cfg["plant"].get("backend"), "model": cfg["plant"].get("model")}
+    except Exception:
+        return {}
+
+
 def collect(sweep_dir: Path) -> list[dict]:
     """One record per job directory: its metrics (or a 'crashed' status when
     the job left none) and where its files are."""
@@ -62,13 +72,17 @@ def collect(sweep_dir: Path) -> list[dict]:
         hydra_cfg = job_dir / ".hydra" / "config.yaml"
         if not metrics_path.exists() and not hydra_cfg.exists():
             continue
+        metrics = None
         if metrics_path.exists():
-            metrics = json.loads(metrics_path.read_text())
-        else:
-            cfg = _read_yaml(hydra_cfg)
-            metrics = {"status": "crashed", "controller": cfg["controller"]["name"],
-                       "scenario": cfg["scenario"]["name"], "plant": cfg["plant"].get("backend"),
-                       "model": cfg["plant"].get("model")}
+            try:
+                metrics = json.loads(metrics_path.read_text())
+                if not isinstance(metrics, dict) or "status" not in metrics:
+                    raise ValueError("not a metrics object")
+            except (ValueError, UnicodeDecodeError) as exc:
+                metrics = {"status": "unreadable", "error": f"metrics.json: {str(exc)[:80]}"}
+                metrics.update(_labels(hydra_cfg))
+        if metrics is None:
+            metrics = {"status": "crashed", **_labels(hydra_cfg)}
         metrics["job_dir"] = str(job_dir)
         metrics.setdefault("surface", "preset")
         if hydra_cfg.exists():
@@ -423,20 +437,33 @@ def load_trajectory(job_dir: Path) -> Optional[dict]:
     if not path.exists():
         return None
     topics = {"/cartpole/state": "state", "/controller/control": "control"}
-    decoded = read_json_topics(path, list(topics))
-    if decoded is None:  # no summary (a crashed run): mcap's reader takes what the file holds
+    try:
+        decoded = read_json_topics(path, list(topics))
+    except Exception:  # a damaged file: the record-by-record reader below copes
+        decoded = None
+    if decoded is None:  # no summary (a crashed run) or a damaged chunk: take what is whole
+        from cpsmc.recover import summary_records, records
+
         decoded = {topic: [] for topic in topics}
-        try:
-            with open(path, "rb") as f:
-                # Record by record: a reader that seeks needs the summary a crash never wrote.
-                channels: dict[int, str] = {}
-                for record in StreamReader(f, skip_magic=False).records:
-                    if isinstance(record, Channel):
-                        channels[record.id] = record.topic
-                    elif isinstance(record, Message) and channels.get(record.channel_id) in topics:
+        counts: dict = {}
+        skipped = 0
+        with open(path, "rb") as f:
+            # Record by record: a reader that seeks needs the summary a crash never wrote.
+            # A finalised file's summary still names the channels of a damaged first chunk.
+            channels = {r.id: r.topic for r in summary_records(f) if isinstance(r, Channel)}
+            f.seek(0)
+            for record in records(f, counts):
+                if isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                elif isinstance(record, Message) and channels.get(record.channel_id) in topics:
+                    try:
                         decoded[channels[record.channel_id]].append(json.loads(record.data))
-        except Exception as exc:
-            log.warning("%s: read stopped early (%s)", path, exc)
+                    except ValueError:
+                        skipped += 1
+        if counts.get("damaged_chunks") or counts.get("truncated") or skipped:
+            log.warning("%s: %d damaged chunk(s) skipped (%d messages), %d undecodable messages%s", path,
+                        counts.get("damaged_chunks", 0), counts.get("messages_lost", 0), skipped,
+                        ", cut short" if counts.get("truncated") else "")
     series: dict[str, np.ndarray] = {}
     for topic, records in decoded.items():
         for key in (records[0] if records else ()):
