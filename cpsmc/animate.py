@@ -8,7 +8,8 @@ The geometry (pendulum length, wheel radius...) comes from the resolved config
 stored in the log's metadata, so the file alone is enough. GIF needs only
 Pillow (a matplotlib dependency); MP4 needs an ``ffmpeg`` on PATH and says so
 in one line if there is none. Frames are taken from the log at ``fps`` × the
-playback ``speed``; the traces show the whole run with a cursor.
+playback ``speed`` (``fps`` at most 100, at most 30,000 frames) and streamed
+to the file as they are drawn; the traces show the whole run with a cursor.
 """
 
 from __future__ import annotations
@@ -20,14 +21,93 @@ import sys
 from pathlib import Path
 from typing import Optional
 
+import matplotlib
 import numpy as np
 import yaml
+
+matplotlib.use("Agg")
+from matplotlib import animation  # noqa: E402  (after choosing the non-interactive backend)
 
 from cpsmc.report import load_trajectory
 
 
+MAX_FPS = 100.0       # a GIF's frame delay is counted in hundredths of a second
+MAX_FRAMES = 30_000   # 20 minutes at 25 fps; more is a mistake, not an animation
+
+
 class AnimationError(ValueError):
     """A bad argument or an unreadable log; one line for the user."""
+
+
+class StreamingGifWriter(animation.AbstractMovieWriter):
+    """Writes an animated GIF frame by frame as matplotlib draws them: each
+    frame is quantised, encoded and appended to the file at once, so memory
+    stays one frame whatever the length (matplotlib's PillowWriter keeps every
+    frame until the end: 2.1 GB for a 60 s run). Every frame carries its own
+    colour table when it differs from the first one's."""
+
+    def __init__(self, fps: float):
+        super().__init__(fps=fps)
+        self.frames = 0
+        self.file = None
+
+    def setup(self, fig, outfile, dpi=None):
+        super().setup(fig, outfile, dpi)
+        self.file = open(outfile, "wb")
+        self._global_table = None
+
+    def grab_frame(self, **savefig_kwargs):
+        from PIL import Image
+
+        self.fig.canvas.draw()
+        rgba = np.asarray(self.fig.canvas.buffer_rgba())
+        frame = Image.fromarray(rgba[:, :, :3]).quantize(colors=255, method=Image.Quantize.MEDIANCUT)
+        self.write_frame(frame)
+
+    def write_frame(self, frame) -> None:
+        """Append one palette image ("P" mode) to the file."""
+        import io
+
+        buf = io.BytesIO()
+        frame.save(buf, format="GIF", optimize=False)
+        data = buf.getvalue()
+        table, blocks = _split_gif(data)
+        if self._global_table is None:  # header, screen descriptor, colour table, loop forever
+            self._global_table = table
+            self.file.write(b"GIF89a" + data[6:13] + table)  # 89a: delays and looping need it
+            self.file.write(b"\x21\xff\x0bNETSCAPE2.0\x03\x01\x00\x00\x00")
+        delay = max(1, int(round(100.0 / self.fps)))
+        self.file.write(b"\x21\xf9\x04\x00" + delay.to_bytes(2, "little") + b"\x00\x00")
+        descriptor, image = blocks[:10], blocks[10:]
+        if table != self._global_table:  # this frame's own colours, as a local table
+            size_bits = data[10] & 0x07  # keep the interlace flag (0x40) of Pillow's frame
+            descriptor = descriptor[:9] + bytes([(descriptor[9] & 0x78) | 0x80 | size_bits])
+            image = table + image
+        self.file.write(descriptor + image)
+        self.file.flush()
+        self.frames += 1
+
+    def finish(self):
+        if self.file is not None and not self.file.closed:
+            self.file.write(b"\x3b")
+            self.file.close()
+
+
+def _split_gif(data: bytes) -> tuple[bytes, bytes]:
+    """(global colour table, image descriptor + image data) of a one-frame GIF."""
+    packed = data[10]
+    table_len = 3 * 2 ** ((packed & 0x07) + 1) if packed & 0x80 else 0
+    table = data[13:13 + table_len]
+    pos = 13 + table_len
+    while data[pos] == 0x21:  # skip extensions: label, then sub-blocks
+        pos += 2
+        while data[pos]:
+            pos += data[pos] + 1
+        pos += 1
+    if data[pos] != 0x2C:
+        raise AnimationError("internal: unexpected GIF block from Pillow")
+    end = data.rindex(b"\x3b")
+    return table, data[pos:end]
 
 
 def read_run(path: Path) -> tuple[dict, dict, Path]:
@@ -62,8 +142,9 @@ def animate(path: str | Path, out: Optional[str | Path] = None, fps: float = 25.
     from matplotlib import animation
     from matplotlib.patches import Circle, Rectangle
 
-    if not (fps > 0 and math.isfinite(fps)):
-        raise AnimationError(f"--fps: must be > 0, got {fps}")
+    if not (0 < fps <= MAX_FPS):
+        raise AnimationError(f"--fps: must be > 0 and at most {MAX_FPS:g} (a GIF counts frame delays in "
+                             f"hundredths of a second), got {fps}")
     if not (speed > 0 and math.isfinite(speed)):
         raise AnimationError(f"--speed: must be > 0, got {speed}")
     path = Path(path)
@@ -80,6 +161,10 @@ def animate(path: str | Path, out: Optional[str | Path] = None, fps: float = 25.
     end = float(t[-1]) if end is None else min(float(end), float(t[-1]))
     if not start < end:
         raise AnimationError(f"--start/--end: empty interval [{start}, {end}] s (run is {t[-1]:.3g} s)")
+    n_frames = int((end - start) * fps / speed + 1e-9) + 1
+    if n_frames > MAX_FRAMES:
+        raise AnimationError(f"--fps/--speed: {n_frames} frames is more than {MAX_FRAMES}; lower --fps, raise "
+                             "--speed or animate a part with --start/--end")
     frame_times = np.arange(start, end + 1e-12, speed / fps)
     idx = np.clip(np.searchsorted(t, frame_times), 0, len(t) - 1)
 
@@ -144,12 +229,16 @@ def animate(path: str | Path, out: Optional[str | Path] = None, fps: float = 25.
         return [body, *wheels, rod, bob, clock, *cursors]
 
     anim = animation.FuncAnimation(fig, draw, frames=len(frame_times), blit=False)
-    writer = animation.PillowWriter(fps=fps) if suffix == ".gif" else animation.FFMpegWriter(fps=fps)
+    # Both stream: frames go to the file (GIF) or to ffmpeg's pipe (MP4) as they are drawn.
+    writer = StreamingGifWriter(fps) if suffix == ".gif" else animation.FFMpegWriter(fps=fps)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.stem + ".partial" + out.suffix)
-    anim.save(str(tmp), writer=writer, progress_callback=_progress(len(frame_times)))
-    tmp.replace(out)  # never leave a half-written animation under the final name
-    plt.close(fig)
+    try:
+        anim.save(str(tmp), writer=writer, progress_callback=_progress(len(frame_times)))
+        tmp.replace(out)  # never leave a half-written animation under the final name
+    finally:
+        tmp.unlink(missing_ok=True)
+        plt.close(fig)
     return out, len(frame_times)
 
 

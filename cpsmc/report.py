@@ -205,7 +205,7 @@ def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
         status = r["status"] if r["fell_at_s"] is None else f"{r['status']} at {r['fell_at_s']:.3g} s"
         if r.get("error"):
             status = f"error: {r['error']}"
-        cells = [label, r["scenario"], status,
+        cells = [_fmt(label), _fmt(r["scenario"]), status,
                  _fmt(r["ise"]), _fmt(r["ise_paper"]), _fmt(r["ise_ratio"], ".3f"),
                  _fmt(r["iae"]), _fmt(r["iae_paper"]), _fmt(r["iae_ratio"], ".3f"),
                  _fmt(r["energy"]), _fmt(r["energy_paper"]), _fmt(r["energy_ratio"], ".3f"),
