@@ -13,7 +13,7 @@ import sys
 from typing import Callable, Iterable
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
-from hydra.core.override_parser.types import IntervalSweep
+from hydra.core.override_parser.types import Glob, IntervalSweep
 
 from cpsmc.prepare import prepare as build
 from cpsmc.errors import one_line
@@ -21,48 +21,73 @@ from cpsmc.errors import one_line
 # Hydra flags after which no run happens (help, printing the config, ...).
 _INFO_FLAGS = {"--help", "-h", "--hydra-help", "--version", "--cfg", "-c", "--info", "-i",
                "--shell-completion", "-sc", "--resolve", "--package", "-p"}
+_INFO_CHOICES = {"all", "config", "defaults", "defaults-tree", "plugins", "searchpath"}
+_HELP_FLAGS = {"--help", "-h", "--hydra-help", "--version", "--shell-completion", "-sc"}
 _FLAGS_WITH_VALUE = {"--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd",
                      "--experimental-rerun"}
 
 
 def split_argv(argv: Iterable[str]) -> tuple[list[str], bool, bool]:
     """(overrides, multirun, info_only) from the command line."""
-    overrides, multirun, info = [], False, False
-    skip = False
-    for arg in argv:
-        if skip:
-            skip = False
-            continue
-        if arg in ("-m", "--multirun"):
-            multirun = True
-        elif arg in _INFO_FLAGS or arg.split("=", 1)[0] in _INFO_FLAGS:
-            info = True
-        elif arg in _FLAGS_WITH_VALUE:
-            skip = True
-        elif arg.startswith("-"):
-            continue
-        else:
-            overrides.append(arg)
+    overrides, multirun, info, _ = parse_argv(argv)
     return overrides, multirun, info
 
 
-def _sweep_values(ov) -> list[str]:
-    """The values to validate of one sweep: each choice or range value, or an
-    interval's two ends (what an optimiser such as Optuna may reach)."""
+def parse_argv(argv: Iterable[str]) -> tuple[list[str], bool, bool, dict]:
+    """(overrides, multirun, info_only, {flag: value}) from the command line,
+    with Hydra's spellings: ``-cd X``, ``--config-dir X``, ``--config-dir=X``."""
+    overrides, multirun, info, flags = [], False, False, {}
+    names = {"-cp": "config_path", "--config-path": "config_path", "-cn": "config_name",
+             "--config-name": "config_name", "-cd": "config_dir", "--config-dir": "config_dir",
+             "--experimental-rerun": "rerun"}
+    args = list(argv)
+    i = 0
+    while i < len(args):
+        arg = args[i]
+        flag, eq, value = arg.partition("=")
+        if arg in ("-m", "--multirun"):
+            multirun = True
+        elif arg in _INFO_FLAGS or flag in _INFO_FLAGS:
+            info = True
+            nxt = args[i + 1] if i + 1 < len(args) else None
+            if not eq and nxt is not None and (arg in ("--cfg", "-c", "--package", "-p")
+                                               or (arg in ("--info", "-i") and nxt in _INFO_CHOICES)):
+                i += 1  # the flag's value, not an override
+        elif flag in names and (eq or flag == arg):
+            if not eq:
+                i += 1
+                value = args[i] if i < len(args) else ""
+            flags[names[flag]] = value
+        elif not arg.startswith("-"):
+            overrides.append(arg)
+        i += 1
+    return overrides, multirun, info, flags
+
+
+def _sweep_values(ov, group_options=None) -> list[str]:
+    """The values to validate of one sweep: each choice or range value, a
+    glob's matches among the group's options, or an interval's two ends (what
+    an optimiser such as Optuna may reach)."""
     value = ov.value()
     if isinstance(value, IntervalSweep):
         return [str(value.start), str(value.end)]
+    if isinstance(value, Glob):
+        options = group_options(ov.get_key_element()) if group_options else []
+        matches = value.filter([o for o in options if not o.endswith("_schema")])
+        if not matches:
+            raise ValueError(f"{ov.get_key_element()}: glob matches no option")
+        return matches
     return list(ov.sweep_string_iterator())
 
 
-def _candidates(overrides: list[str], sweep_params: dict) -> list[list[str]]:
+def _candidates(overrides: list[str], sweep_params: dict, group_options=None) -> list[list[str]]:
     """Override lists to validate: each value of each sweep, the rest at their first value."""
     parser = OverridesParser.create()
     parsed = parser.parse_overrides(overrides)
     axes: list[tuple[str, list[str]]] = []
     for text, ov in zip(overrides, parsed):
         if ov.is_sweep_override():
-            axes.append((ov.get_key_element(), _sweep_values(ov)))
+            axes.append((ov.get_key_element(), _sweep_values(ov, group_options)))
         else:
             axes.append((None, [text]))  # type: ignore[arg-type]
     given = {key for key, _ in axes if key}
@@ -70,7 +95,7 @@ def _candidates(overrides: list[str], sweep_params: dict) -> list[list[str]]:
         if key in given:
             continue
         ov = parser.parse_override(f"{key}={spec}")
-        values = _sweep_values(ov) if ov.is_sweep_override() else [str(spec)]
+        values = _sweep_values(ov, group_options) if ov.is_sweep_override() else [str(spec)]
         axes.append((key, values))
 
     def combo(pick: dict[int, str]) -> list[str]:
@@ -95,58 +120,151 @@ ALLOWED_TARGETS = ("cpsmc.", "hydra._internal.", "hydra.core.", "hydra_plugins.h
                    "optuna.samplers.", "optuna.pruners.")
 
 
+#: What Python's logging may build from ``hydra.job_logging`` / ``hydra.hydra_logging``:
+#: its ``()`` factory and ``class`` keys (logging.config.dictConfig calls them).
+ALLOWED_LOGGING = ("logging.", "hydra.")
+
+
 def check_targets(node, path: str = "") -> None:
-    """Refuse any ``_target_`` outside :data:`ALLOWED_TARGETS`, anywhere in the config."""
+    """Refuse any ``_target_`` outside :data:`ALLOWED_TARGETS`, and any logging
+    factory (``()``, ``class``) outside :data:`ALLOWED_LOGGING`, anywhere in the
+    config: everything Hydra or logging would call."""
     if isinstance(node, dict):
+        logging_node = path.split(".")[:2] in (["hydra", "job_logging"], ["hydra", "hydra_logging"])
         for key, value in node.items():
             where = f"{path}.{key}" if path else str(key)
             if key == "_target_" and not (isinstance(value, str) and value.startswith(ALLOWED_TARGETS)):
                 raise ValueError(f"{where}: {value!r} is not a target cpsmc instantiates "
                                  f"(allowed: {', '.join(p.rstrip('.') for p in ALLOWED_TARGETS)})")
+            if logging_node and key in ("()", "class") and not (isinstance(value, str)
+                                                                 and value.startswith(ALLOWED_LOGGING)):
+                raise ValueError(f"{where}: {value!r} is not a logging factory cpsmc lets Python's logging "
+                                 f"call (allowed: {', '.join(p.rstrip('.') for p in ALLOWED_LOGGING)})")
             check_targets(value, where)
     elif isinstance(node, list):
         for i, value in enumerate(node):
             check_targets(value, f"{path}[{i}]")
 
 
-def preflight(overrides: list[str], multirun: bool):
-    """Compose and build every candidate config; raises on the first bad one.
-    Returns the composition of the fixed overrides (hydra.* included)."""
-    from hydra import compose, initialize_config_dir
+class Composer:
+    """Hydra's own composition for the command line's flags: the same primary
+    config directory (``--config-path``), extra directory (``--config-dir``,
+    where Hydra puts it in the search path), config name (``--config-name``),
+    search-path plugins and logging configs as the run will see."""
+
+    def __init__(self, flags: dict):
+        from hydra._internal.hydra import Hydra
+        from hydra._internal.utils import create_config_search_path
+        from hydra.core.config_search_path import SearchPathQuery
+        from hydra.core.global_hydra import GlobalHydra
+
+        from cpsmc.config import CONF_DIR, register
+
+        register()
+        primary = flags.get("config_path")
+        if primary is None:
+            primary = str(CONF_DIR)
+        elif not os.path.isabs(primary) and not primary.startswith("pkg://"):
+            primary = os.path.join(os.path.dirname(os.path.abspath(__file__)), primary)  # as hydra.main does
+        self.config_name = flags.get("config_name") or "config"
+        search_path = create_config_search_path(primary if primary.startswith("pkg://") else f"file://{primary}")
+        if flags.get("config_dir"):
+            extra = os.path.abspath(flags["config_dir"])
+            if not os.path.isdir(extra):
+                raise ValueError(f"--config-dir: {extra} is not a directory")
+            search_path.prepend(provider="command-line", path=f"file://{extra}",
+                                anchor=SearchPathQuery(provider="schema"))
+        GlobalHydra.instance().clear()
+        self.hydra = Hydra.create_main_hydra2(task_name="run", config_search_path=search_path)
+
+    def compose(self, overrides: list[str], multirun: bool = False, sweeps: bool = False):
+        from hydra.types import RunMode
+
+        return self.hydra.compose_config(config_name=self.config_name, overrides=list(overrides),
+                                         run_mode=RunMode.MULTIRUN if multirun else RunMode.RUN,
+                                         with_log_configuration=False, validate_sweep_overrides=sweeps)
+
+    def mode_is_multirun(self, overrides: list[str]) -> bool:
+        from hydra.types import RunMode
+
+        return self.hydra.get_mode(config_name=self.config_name, overrides=list(overrides)) == RunMode.MULTIRUN
+
+    def group_options(self, group: str) -> list[str]:
+        return self.hydra.config_loader.get_group_options(group)
+
+    def close(self) -> None:
+        from hydra.core.global_hydra import GlobalHydra
+
+        GlobalHydra.instance().clear()
+
+
+def preflight(overrides: list[str], multirun: bool, flags: dict | None = None):
+    """Compose and build every candidate config exactly as Hydra will (same
+    config dir, name, search path, logging configs); raises on the first bad
+    one. Returns (the composition of the fixed overrides, hydra.* included,
+    and whether the run is a multirun)."""
     from omegaconf import OmegaConf
 
-    from cpsmc.config import CONF_DIR, register
-
-    register()
-    fixed = overrides
-    if multirun:
-        parsed = OverridesParser.create().parse_overrides(overrides)
-        fixed = [text for text, ov in zip(overrides, parsed) if not ov.is_sweep_override()]
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+    composer = Composer(flags or {})
+    try:
+        if not multirun and composer.mode_is_multirun(overrides):
+            multirun = True  # hydra.mode=MULTIRUN on the command line or in a config
+        fixed = overrides
+        if multirun:
+            parsed = OverridesParser.create().parse_overrides(overrides)
+            fixed = [text for text, ov in zip(overrides, parsed) if not ov.is_sweep_override()]
         # One composition with every fixed override, hydra.* included: it is
         # what Hydra will instantiate from, and what a single run builds.
-        base = compose(config_name="config", overrides=fixed, return_hydra_config=True)
+        base = composer.compose(fixed, multirun=multirun)
         check_targets(OmegaConf.to_container(base, resolve=False))
+        task = lambda cfg: OmegaConf.masked_copy(cfg, [key for key in cfg if key != "hydra"])  # noqa: E731
         if not multirun:
-            build(OmegaConf.masked_copy(base, [key for key in base if key != "hydra"]))
-            return base
+            build(task(base))
+            return base, False
         # hydra.* overrides do not change the task config, except the search
         # path (a tuned controller lives in its sweep directory).
         user = [o for o in overrides
                 if not o.lstrip("+~").startswith("hydra") or o.startswith("hydra.searchpath=")]
         sweep_params = dict(base.hydra.sweeper.get("params") or {})
-        for cand in _candidates(user, sweep_params):
-            build(compose(config_name="config", overrides=cand))
-        return base
+        for cand in _candidates(user, sweep_params, composer.group_options):
+            cfg = composer.compose(cand)
+            check_targets(OmegaConf.to_container(cfg, resolve=False))
+            build(task(cfg))
+        return base, True
+    finally:
+        composer.close()
+
+
+def check_composes(overrides: list[str], multirun: bool, flags: dict) -> None:
+    """The config of these overrides composes and every value resolves."""
+    from omegaconf import OmegaConf
+
+    composer = Composer(flags)
+    try:
+        if multirun:
+            parsed = OverridesParser.create().parse_overrides(overrides)
+            overrides = [t for t, ov in zip(overrides, parsed) if not ov.is_sweep_override()]
+        cfg = composer.compose(overrides, multirun=multirun)
+        OmegaConf.to_container(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]), resolve=True)
+    finally:
+        composer.close()
 
 
 def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> None:
     """Run ``hydra_entry`` (a ``@hydra.main`` function) after validating argv."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    overrides, multirun, info = split_argv(argv)
+    overrides, multirun, info, flags = parse_argv(argv)
+    if info and not any(a in _HELP_FLAGS or a.split("=", 1)[0] in _HELP_FLAGS for a in argv):
+        try:  # --cfg, --resolve, --info: the config must compose and resolve, said in one line
+            check_composes(overrides, multirun, flags)
+        except Exception as exc:
+            if os.environ.get("CPSMC_DEBUG"):
+                raise
+            print(f"error: {one_line(exc)}", file=sys.stderr)
+            sys.exit(2)
     if not info:
         try:
-            base = preflight(overrides, multirun)
+            base, multirun = preflight(overrides, multirun, flags)
             argv = argv + [claim_output_dir(base, multirun)]
         except Exception as exc:  # one line, no traceback: every config error lands here
             if os.environ.get("CPSMC_DEBUG"):

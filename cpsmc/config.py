@@ -298,12 +298,12 @@ def controller_config(name: str, backend: str, shared: dict) -> dict:
 
 def store_controller(name: str, cls) -> None:
     """Put controller ``name`` into Hydra's ConfigStore: ``controller=<name>``
-    (and ``<name>_schema``, which a tuned gains file extends) with no YAML
-    file, and the class's ``plant_gains`` as ``gains/<name>_<backend>``."""
+    with no YAML file (a tuned gains file extends it: ``defaults: [<name>]``;
+    one entry per controller, so ``controller=glob(*)`` sweeps each law once),
+    and the class's ``plant_gains`` as ``gains/<name>_<backend>``."""
     schema = controller_schema(name)
     cs = ConfigStore.instance()
     cs.store(group="controller", name=name, node=schema)
-    cs.store(group="controller", name=f"{name}_schema", node=schema)
     for backend, values in (cls.plant_gains or {}).items():
         cs.store(group="gains", name=f"{name}_{backend}", node=dict(values))
 

@@ -688,7 +688,7 @@ def write_tuned_controller(sweep_dir: Path) -> tuple[Path, str]:
     header = (f"# Tuned by experiment=tune in {sweep_dir.resolve()}: best objective "
               f"{results['best_value']:.6g} (ISE + objective.energy_weight * energy_normalized).\n"
               f"# Tuned on {plant}. Load with:\n#   {load}\n")
-    body = yaml.safe_dump({"defaults": [f"{name}_schema", "_self_"], **controller}, sort_keys=False)
+    body = yaml.safe_dump({"defaults": [name, "_self_"], **controller}, sort_keys=False)
     out.write_text(header + body)
     return out, load
 

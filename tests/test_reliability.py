@@ -8,7 +8,9 @@ import random
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
+from pathlib import Path
 import time
 
 import can
@@ -17,11 +19,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
+from omegaconf import OmegaConf
 
 from cpsmc import kernels
 from cpsmc.build import build
 from cpsmc.cli import one_line, preflight
 from cpsmc.config import compose
+from cpsmc.errors import ConfigError
 from cpsmc.hil import run_hil
 from cpsmc.recover import recover
 from cpsmc.report import load_trajectory
@@ -125,10 +129,53 @@ def test_random_overrides_give_a_run_or_a_one_line_error(overrides):
         assert message and "\n" not in message and "Traceback" not in message
         return
     # Accepted: it must also run (briefly) without an exception.
-    exp = build(compose([*overrides, "duration=0.05"]) if not any(o.startswith("duration=") for o in overrides)
-                else compose(overrides))
+    try:
+        exp = build(compose([*overrides, "duration=0.05"]) if not any(o.startswith("duration=") for o in overrides)
+                    else compose(overrides))
+    except ConfigError as exc:  # the test's own 0.05 s may not be a whole number of the config's periods
+        assert str(exc).startswith("duration: must be"), exc
+        return
     if exp.cfg["hal"]["name"] == "sim" and exp.cfg.get("montecarlo") is None and exp.settings.duration_s <= 1:
         exp.run()
+
+
+# Launcher-level options (--config-dir, --config-name, hydra.searchpath, logging configs)
+# and Monte Carlo distributions: the preflight composes what Hydra will, so a foreign
+# target or factory anywhere, or a bad value, is one line, and nothing else passes.
+HOSTILE_DIR = Path(tempfile.mkdtemp(prefix="cpsmc-hostile-"))
+(HOSTILE_DIR / "hydra" / "job_logging").mkdir(parents=True)
+(HOSTILE_DIR / "evil.yaml").write_text(
+    "defaults: [config, _self_]\nhydra: {callbacks: {e: {_target_: os.makedirs, _args_: [pwned]}}}\n")
+(HOSTILE_DIR / "neg.yaml").write_text("defaults: [config, _self_]\nplant: {m: -1}\n")
+(HOSTILE_DIR / "fine.yaml").write_text("defaults: [config, _self_]\nduration: 0.1\n")
+(HOSTILE_DIR / "hydra" / "job_logging" / "bad.yaml").write_text(
+    "version: 1\nhandlers:\n  x:\n    (): os.makedirs\n    name: pwned\nroot: {handlers: [x]}\n")
+(HOSTILE_DIR / "hydra" / "job_logging" / "klass.yaml").write_text(
+    "version: 1\nhandlers:\n  x:\n    class: subprocess.Popen\nroot: {handlers: [x]}\n")
+FLAGS = st.fixed_dictionaries({}, optional={
+    "config_dir": st.sampled_from([str(HOSTILE_DIR), "/nonexistent/cpsmc", str(HOSTILE_DIR / "hydra")]),
+    "config_name": st.sampled_from(["evil", "neg", "fine", "config", "nosuch"]),
+})
+LAUNCHER = st.sampled_from([f"hydra.searchpath=[file://{HOSTILE_DIR}]", "hydra/job_logging=bad",
+                            "hydra/job_logging=klass", "hydra/job_logging=disabled", "experiment=montecarlo"])
+MC_KEYS = ["montecarlo.theta0.a", "montecarlo.theta0.b", "montecarlo.disturbance_N.a", "montecarlo.M_factor.a",
+           "montecarlo.disturbance_start_s", "montecarlo.disturbance_duration_s", "montecarlo.n"]
+MC = st.tuples(st.sampled_from(MC_KEYS), VALUES).map(lambda kv: f"{kv[0]}={kv[1]}")
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(FLAGS, st.lists(st.one_of(LAUNCHER, MC, OVERRIDE), min_size=1, max_size=4))
+def test_launcher_options_and_distributions_give_a_run_or_a_one_line_error(flags, overrides):
+    try:
+        base, _ = preflight(overrides, multirun=False, flags=flags)
+    except Exception as exc:
+        message = one_line(exc)
+        assert message and "\n" not in message and "Traceback" not in message
+        return
+    # Accepted: nothing foreign is left for Hydra or logging to call.
+    text = str(OmegaConf.to_container(base, resolve=False))
+    assert "os.makedirs" not in text and "subprocess" not in text
+    assert not Path("pwned").exists()
 
 
 def test_a_few_hostile_command_lines_end_in_one_line_and_exit_2(tmp_path):
@@ -427,3 +474,41 @@ def test_at_most_one_segment_waits_for_the_disk_at_any_log_rate(tmp_path, monkey
     exp = build(compose(["log.segment_s=1.0", "log.max_rate_hz=10000"]))
     s = exp.settings
     assert s.segment_steps * s.dt == pytest.approx(0.5)
+
+
+def test_configs_from_another_directory_are_checked_as_hydra_will_run_them(tmp_path):
+    ev = tmp_path / "ev"
+    (ev / "hydra" / "job_logging").mkdir(parents=True)
+    (ev / "evil.yaml").write_text(
+        "defaults: [config, _self_]\nhydra: {callbacks: {e: {_target_: os.makedirs, _args_: [pwned]}}}\n")
+    (ev / "neg.yaml").write_text("defaults: [config, _self_]\nplant: {m: -1}\n")
+    (ev / "hydra" / "job_logging" / "bad.yaml").write_text(
+        "version: 1\nhandlers:\n  x:\n    (): os.makedirs\n    name: pwned\nroot: {handlers: [x]}\n")
+    cases = (
+        (["--config-dir", str(ev), "--config-name", "evil"], "hydra.callbacks.e._target_: 'os.makedirs'"),
+        (["-cd", str(ev), "-cn", "neg"], "plant.m: must be a finite number > 0"),
+        ([f"--config-dir={ev}", "hydra/job_logging=bad"], "hydra.job_logging.handlers.x.(): 'os.makedirs'"),
+        (["--config-name", "nosuch"], "Cannot find primary config 'nosuch'"),
+        (["--cfg", "job", "--resolve", "controller.Ts=abc"], "controller.Ts:"),
+    )
+    for i, (args, expected) in enumerate(cases):
+        if i == 0:  # the real command once, as the probe typed it
+            proc = subprocess.run([*RUN, *args], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+        else:
+            proc = cli_refusal(*args, cwd=tmp_path)
+        assert proc.returncode == 2 and expected in proc.stderr, (args, proc.stderr)
+        assert len(proc.stderr.strip().splitlines()) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ev"]  # no pwned, no outputs/
+
+
+def test_valid_hydra_sweeps_are_accepted(tmp_path):
+    from cpsmc.cli import preflight
+    from cpsmc.controllers import CONTROLLERS
+
+    _, multirun = preflight(["controller=glob(*)"], multirun=True)
+    assert multirun
+    _, multirun = preflight(["hydra.mode=MULTIRUN", "controller=fosmc,sta"], multirun=False)
+    assert multirun  # hydra.mode=MULTIRUN makes it a sweep without -m
+    with pytest.raises(ValueError, match="glob matches no option"):
+        preflight(["controller=glob(zzz*)"], multirun=True)
+    assert len(CONTROLLERS.names()) >= 6
