@@ -272,7 +272,14 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> No
             print(f"error: {one_line(exc)}", file=sys.stderr)
             sys.exit(2)
     sys.argv = [sys.argv[0], *argv]  # what the @hydra.main entry parses
-    hydra_entry()
+    from cpsmc import stopping
+
+    with stopping.handling():  # a signal stops the run or the sweep, never mid-write
+        hydra_entry()
+    status = stopping.exit_status()
+    if status is not None:
+        print(f"stopped by {stopping.received()}", file=sys.stderr)
+        sys.exit(status)
 
 
 def claim_output_dir(base, multirun: bool) -> str:

@@ -83,8 +83,11 @@ def _progress(label: str, done: int, total: int, t0: float) -> None:
           f"{time.perf_counter() - t0:5.1f} s", end=end, file=sys.stderr, flush=True)
 
 
-def run_montecarlo(cfg: dict, out_dir: Path, progress: bool = True) -> dict:
-    """Run the configured Monte Carlo and write its outputs; returns the summary."""
+def run_montecarlo(cfg: dict, out_dir: Path, progress: bool = True, stop=None) -> dict:
+    """Run the configured Monte Carlo and write its outputs; returns the summary.
+
+    stop: polled between chunks of CHUNK lanes; True ends the run there: the
+    outputs hold the draws that ran, marked incomplete, status aborted."""
     mc = cfg["montecarlo"]
     settings = build_settings(cfg)
     design = build_design_model(cfg["plant"])
@@ -103,10 +106,14 @@ def run_montecarlo(cfg: dict, out_dir: Path, progress: bool = True) -> dict:
     sched_P = np.repeat(P[:, None, :], len(pulse.k), axis=1)
     sched_f = draws["disturbance_N"][:, None] * pulse.force[None, :]
     results = {}
+    stopped = False
     for name, controller in build_controllers(cfg, design, settings.Ts).items():
         parts = []
         t0 = time.perf_counter()
         for lo in range(0, n, CHUNK):
+            if stop is not None and stop():
+                stopped = True
+                break
             hi = min(n, lo + CHUNK)
             parts.append(run_batch(controller, X0[lo:hi], pulse.k, sched_P[lo:hi], sched_f[lo:hi],
                                    settings.dt, settings.n_steps,
@@ -114,11 +121,15 @@ def run_montecarlo(cfg: dict, out_dir: Path, progress: bool = True) -> dict:
                                    y_limit=settings.y_limit))
             if progress:
                 _progress(name, hi, n, t0)
-        acc = np.concatenate([p.acc for p in parts])
-        status = np.concatenate([p.status for p in parts])
-        results[name] = _lane_metrics(acc, status, settings.dt)
-    summary = write_outputs(out_dir, draws, results)
-    return summary
+        if parts:
+            acc = np.concatenate([p.acc for p in parts])
+            status = np.concatenate([p.status for p in parts])
+            results[name] = _lane_metrics(acc, status, settings.dt)
+        if stopped:
+            if progress:
+                print(file=sys.stderr)
+            break
+    return write_outputs(out_dir, draws, results, incomplete=stopped)
 
 
 def pulse_schedule(mc: dict, params, dt: float):
@@ -197,7 +208,9 @@ def summarise(results: dict) -> list[dict]:
     return rows
 
 
-def write_outputs(out_dir: Path, draws: dict, results: dict) -> dict:
+def write_outputs(out_dir: Path, draws: dict, results: dict, incomplete: bool = False) -> dict:
+    """draws.csv, summary.md/.csv, the figures and metrics.json. incomplete:
+    the run was stopped; each controller's rows cover the draws it ran."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with open(out_dir / "draws.csv", "w", newline="") as f:
@@ -209,20 +222,29 @@ def write_outputs(out_dir: Path, draws: dict, results: dict) -> dict:
                 writer.writerow([i, name, *(f"{draws[k][i]:.10g}" for k in DRAWN),
                                  r["status"][i], *(_cell(r[k][i]) for k in metric_keys[1:])])
     rows = summarise(results)
+    planned = len(next(iter(draws.values())))
+    fields = list(rows[0].keys()) if rows else ["controller", "n", "stayed_up"]
     with open(out_dir / "summary.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+        writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
         writer.writerows([{k: ("" if v is None else v) for k, v in row.items()} for row in rows])
-    lines = ["# Monte Carlo robustness\n",
-             f"{rows[0]['n']} draws per controller, the same draws for each. Quantiles (5 / 50 / 95 %) "
-             "are over the draws that stayed up.\n",
+    lines = ["# Monte Carlo robustness\n"]
+    if incomplete:
+        lines.append(f"**Incomplete: stopped by a signal.** {planned} draws were planned per controller; "
+                     "each row covers the draws that ran (column n), controllers not reached are missing.\n")
+    lines += [f"{rows[0]['n'] if rows else 0} draws per controller, the same draws for each. Quantiles "
+              "(5 / 50 / 95 %) are over the draws that stayed up.\n",
              "| controller | stayed up | ISE | IAE | energy (N²s) | settling (s) |", "|---|---|---|---|---|---|"]
     for row in rows:
         cells = [" / ".join(_fmt(row[f"{k}_p{q}"]) for q in QUANTILES) for k in SUMMARY_METRICS]
         lines.append(f"| {row['controller']} | {100 * row['stayed_up']:.1f} % | " + " | ".join(cells) + " |")
     (out_dir / "summary.md").write_text("\n".join(lines) + "\n")
-    _figures(out_dir, draws, results)
-    summary = {"status": "ok", "montecarlo": rows}
+    if results:
+        _figures(out_dir, draws, results)
+    summary = {"status": "aborted" if incomplete else "ok", "montecarlo": rows, "draws_planned": planned}
+    if incomplete:
+        summary["abort_reason"] = "stopped by a signal"
+        summary["incomplete"] = True
     (out_dir / "metrics.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
     return summary
 
@@ -268,8 +290,9 @@ def _figures(out_dir: Path, draws: dict, results: dict) -> None:
     fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.8), squeeze=False)
     for ax, name in zip(axes[0], names):
         up = results[name]["stayed_up"]
-        ax.scatter(draws["M_factor"][up], draws["theta0"][up], s=4, c="tab:green", label="stayed up")
-        ax.scatter(draws["M_factor"][~up], draws["theta0"][~up], s=4, c="tab:red", label="fell")
+        M, th = draws["M_factor"][:len(up)], draws["theta0"][:len(up)]  # the draws this controller ran
+        ax.scatter(M[up], th[up], s=4, c="tab:green", label="stayed up")
+        ax.scatter(M[~up], th[~up], s=4, c="tab:red", label="fell")
         ax.set_title(f"{name}: {100 * up.mean():.1f} % stayed up")
         ax.set_xlabel("cart mass factor")
         ax.grid(True, alpha=0.3)

@@ -183,7 +183,7 @@ SURFACE_NOTES = {
 
 
 def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
-                 normalization: Optional[str]) -> None:
+                 normalization: Optional[str], banner: str = "") -> None:
     sweep_dir = Path(sweep_dir)
     fields = list(rows[0].keys()) if rows else ["controller", "scenario", "status"]
     with open(sweep_dir / "table.csv", "w", newline="") as f:
@@ -195,6 +195,8 @@ def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
     lines = []
     title = table["caption"] if table else "Sweep results"
     lines.append(f"# {title}: ours beside the paper's\n")
+    if banner:
+        lines.append(banner + "\n")
     head = ["controller", "scenario", "status", "ISE", "ISE paper", "ratio", "IAE", "IAE paper",
             "ratio", "energy (N²s)", "energy paper", "ratio", "energy norm.", "settling (s)",
             "chattering (N/s)"]
@@ -510,7 +512,8 @@ def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
         for ax, (_, ylabel) in zip(axes, panels):
             ax.set_ylabel(ylabel)
             ax.grid(True, alpha=0.3)
-        axes[0].legend(loc="upper right", fontsize=8)
+        if axes[0].get_legend_handles_labels()[0]:  # a group whose logs are all unreadable has none
+            axes[0].legend(loc="upper right", fontsize=8)
         axes[-1].set_xlabel("t (s)")
         suffix = "" if surface == "preset" else f"_{surface}"
         fig.suptitle(f"Scenario {scenario}{' (' + surface + ' surface)' if suffix else ''}: "
@@ -536,17 +539,34 @@ def report(sweep_dir: str | Path) -> dict:
     rows = table_rows(jobs, table_name)
     normalization = next((j.get("energy_normalization") for j in jobs if j.get("energy_normalization")),
                          None)
-    write_tables(sweep_dir, rows, table_name, normalization)
+    banner = incompleteness(jobs, sweep_dir)
+    write_tables(sweep_dir, rows, table_name, normalization, banner)
     claims = []
     if table_name in CLAIMS:
         claims = CLAIMS[table_name](rows)
-        write_claims(sweep_dir, claims, _settings_note(jobs), table_name)
+        write_claims(sweep_dir, claims, " ".join(filter(None, [banner, _settings_note(jobs)])), table_name)
     if any(j.get("experiment_name") == "faults" for j in jobs):
         write_faults_table(sweep_dir, jobs)
     figures = write_figures(sweep_dir, jobs, FIG10_PANELS if table_name == "table2" else PANELS,
                             "Fig. 10" if table_name == "table2" else "Figs. 3-9")
-    return {"jobs": len(jobs), "table": table_name, "claims": claims, "figures": [str(p) for p in figures]}
+    return {"jobs": len(jobs), "table": table_name, "claims": claims, "figures": [str(p) for p in figures],
+            "incomplete": bool(banner)}
 
+
+def incompleteness(jobs: list[dict], sweep_dir: Path) -> str:
+    """A banner for a sweep that did not run whole ('' if it did): jobs
+    aborted, never started, crashed or unreadable, and a stop by signal."""
+    from cpsmc import stopping
+
+    unfinished = [j for j in jobs if j["status"] in ("aborted", "crashed", "unreadable")]
+    reasons = []
+    if stopping.received():
+        reasons.append(f"the sweep was stopped by {stopping.received()}")
+    if unfinished:
+        not_started = sum(1 for j in unfinished if str(j.get("abort_reason", "")).startswith("not started"))
+        reasons.append(f"{len(unfinished)} of {len(jobs)} jobs did not finish"
+                       + (f" ({not_started} never started)" if not_started else ""))
+    return f"**Incomplete:** {'; '.join(reasons)}." if reasons else ""
 
 def _scenario_config(jobs: list[dict], name: str) -> Optional[dict]:
     """The scenario config of the first job that ran scenario ``name``."""
@@ -569,6 +589,10 @@ def _settings_note(jobs: list[dict]) -> str:
     parts = [f"Settings: {cfg['plant'].get('backend')} plant, model {cfg['plant'].get('model')}, "
              f"{integrator} step {cfg['plant'].get('dt')} s, "
              f"control period {cfg['controller'].get('Ts')} s, {cfg.get('duration')} s runs."]
+    short = [j for j in jobs if j["status"] in ("aborted", "crashed", "unreadable", "error")]
+    if short:  # their numbers are of shorter runs than the configured duration, or none at all
+        parts.append(f"{len(short)} job(s) ended before {cfg.get('duration')} s ("
+                     + ", ".join(sorted({j['status'] for j in short})) + "): their rows are not full runs.")
     if unc:
         parts.append(f"Uncertainty (not specified by the paper): {unc['masses']} mass(es) "
                      f"x{unc['factor']} from {unc['start_s']} s.")
@@ -650,7 +674,8 @@ class SweepReportCallback(Callback):
         sweep_dir = Path(config.hydra.sweep.dir)
         try:
             out = report(sweep_dir)
-            print(f"report: {out['jobs']} jobs -> {sweep_dir / 'table.md'}", flush=True)
+            print(f"report: {out['jobs']} jobs{' (incomplete)' if out['incomplete'] else ''} -> "
+                  f"{sweep_dir / 'table.md'}", flush=True)
         except Exception as exc:  # the sweep's results stay on disk either way
             print(f"report: could not be written ({exc}); rerun: python -m cpsmc.report {sweep_dir}",
                   file=sys.stderr)

@@ -24,6 +24,7 @@ from cpsmc.build import Experiment
 from cpsmc.prepare import prepare as build
 from cpsmc.errors import ConfigError, one_line
 from cpsmc.kernels import NEVER
+from cpsmc import stopping
 from cpsmc.recorder import RunRecorder
 
 METRICS_FILE = "metrics.json"
@@ -56,23 +57,21 @@ def open_recorder(exp: Experiment, path: Path, overrides: list, config_yaml: str
 
 @contextmanager
 def stop_on_signals():
-    """Turn SIGINT/SIGTERM into a polled flag for the duration of a run."""
-    flag = {"stop": None}
-
-    def handler(signum, frame):
-        flag["stop"] = signal.Signals(signum).name
-
-    previous = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            previous[sig] = signal.signal(sig, handler)
-        except ValueError:  # not the main thread (some launchers): no handler
-            pass
-    try:
+    """Turn SIGINT/SIGTERM into a polled flag for the duration of a run (the
+    process-wide request of :mod:`cpsmc.stopping`: a signal between a sweep's
+    jobs stops the jobs after it too)."""
+    flag = _StopFlag()
+    with stopping.handling():
         yield flag
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
+
+
+class _StopFlag(dict):
+    """``flag["stop"]``: the signal's name once one arrived, else None."""
+
+    def __getitem__(self, key):
+        if key != "stop":
+            raise KeyError(key)
+        return stopping.received()
 
 
 def note_signal(metrics: dict, name: str) -> None:
@@ -120,13 +119,18 @@ def _run_montecarlo_job(cfg: DictConfig, out_dir: Path, multirun: bool) -> float
 
     t_wall = time.perf_counter()
     try:
-        summary = run_montecarlo(to_dict(cfg), out_dir, progress=True)
+        summary = run_montecarlo(to_dict(cfg), out_dir, progress=True,
+                                 stop=lambda: stopping.received() is not None)
     except ConfigError as exc:
         print(f"error: {one_line(exc)}", file=sys.stderr)
         if not multirun:
             sys.exit(2)
         return math.inf
     rows = summary["montecarlo"]
+    if summary["status"] == "aborted":
+        say(f"montecarlo: stopped by {stopping.received()}; the draws that ran are in {out_dir / 'summary.md'}",
+            sys.stderr)
+        return math.inf
     say(f"montecarlo: {rows[0]['n']} draws x {len(rows)} controllers in "
         f"{time.perf_counter() - t_wall:.1f} s; stayed up: "
         + ", ".join(f"{r['controller']} {100 * r['stayed_up']:.1f} %" for r in rows)
@@ -155,8 +159,15 @@ def run_job(cfg: DictConfig) -> float:
         print(f"error: {message}", file=sys.stderr)
         return math.inf
 
+    if stopping.received():  # the sweep was stopped before this job: it does not start
+        labels = {k: cfg[k].get("name") for k in ("controller", "scenario")}
+        write_json_atomic(out_dir / METRICS_FILE, {"status": "aborted", **labels, "overrides": overrides,
+                                                   "abort_reason": f"not started: {stopping.received()}"})
+        return math.inf
+
     if cfg.get("montecarlo") is not None:
-        return _run_montecarlo_job(cfg, out_dir, multirun)
+        with stopping.handling():
+            return _run_montecarlo_job(cfg, out_dir, multirun)
 
     config_yaml = OmegaConf.to_yaml(cfg, resolve=True)
     t_wall = time.perf_counter()

@@ -512,3 +512,59 @@ def test_valid_hydra_sweeps_are_accepted(tmp_path):
     with pytest.raises(ValueError, match="glob matches no option"):
         preflight(["controller=glob(zzz*)"], multirun=True)
     assert len(CONTROLLERS.names()) >= 6
+
+
+def _wait_for(path: Path, timeout: float = 60.0) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline and not path.exists():
+        time.sleep(0.05)
+    assert path.exists(), f"{path} never appeared"
+
+
+def test_a_signal_stops_the_whole_sweep_and_the_report_says_so(tmp_path):
+    sweep = tmp_path / "sweep"
+    proc = subprocess.Popen([*RUN, "-m", "controller=fosmc,sta,asta", "duration=1500",
+                             f"hydra.sweep.dir={sweep}"], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for(sweep / "0_controller=fosmc,duration=1500" / "run.mcap")
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "Traceback" not in err and "stopped by SIGTERM" in err
+    jobs = [json.loads(p.read_text()) for p in sorted(sweep.glob("*/metrics.json"))]
+    assert len(jobs) == 3 and all(j["status"] == "aborted" for j in jobs)
+    assert jobs[0]["abort_reason"] == "signal SIGTERM"  # the running job, finalised
+    assert all(j["abort_reason"].startswith("not started") for j in jobs[1:])  # no new job started
+    assert not (sweep / "1_controller=sta,duration=1500" / "run.mcap").exists()
+    table = (sweep / "table.md").read_text()
+    assert "**Incomplete:** the sweep was stopped by SIGTERM" in table
+    with open(sweep / "0_controller=fosmc,duration=1500" / "run.mcap", "rb") as f:
+        assert make_reader(f).get_summary() is not None  # the log was finalised
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_monte_carlo_with_its_partial_results(tmp_path, sig):
+    out = tmp_path / "mc"
+    proc = subprocess.Popen([*RUN, "experiment=montecarlo", "montecarlo.n=20000", f"hydra.run.dir={out}"],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and not (out / "run.log").exists():
+            time.sleep(0.05)
+        time.sleep(3.0)  # into the draws
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 128 + sig, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "aborted" and metrics["incomplete"] is True
+    assert 0 < metrics["montecarlo"][0]["n"] < 20000
+    assert "Incomplete: stopped by a signal" in (out / "summary.md").read_text()
