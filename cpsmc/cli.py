@@ -207,8 +207,12 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None):
 
     composer = Composer(flags or {})
     try:
-        if not multirun and composer.mode_is_multirun(overrides):
-            multirun = True  # hydra.mode=MULTIRUN on the command line or in a config
+        # hydra.mode=MULTIRUN makes a sweep without -m (on the command line, or in
+        # another primary config); asking Hydra costs a composition, so only then.
+        maybe_mode = any(o.lstrip("+~").startswith("hydra.mode") for o in overrides) or \
+            bool((flags or {}).get("config_name") or (flags or {}).get("config_dir"))
+        if not multirun and maybe_mode and composer.mode_is_multirun(overrides):
+            multirun = True
         fixed = overrides
         if multirun:
             parsed = OverridesParser.create().parse_overrides(overrides)
