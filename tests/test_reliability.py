@@ -263,18 +263,35 @@ def _machine_stalled(sweep, kind) -> bool:
     return (loop.get("jitter_max_s") or 0.0) > 0.01
 
 
+RIDDEN = ("none", "drop", "latency", "corrupt")   # ASTA rides these out
+STOPS = (("sensor_silent", "controller", 0.02, 0.05), ("motor_dead", "controller", 0.04, 0.08),
+         ("controller_dead", "cart", 0.04, 0.07))
+
+
+def _unexpected(rows) -> list[str]:
+    """The faults whose row is not what the test expects."""
+    bad = [k for k in RIDDEN if rows[k]["stayed_up"] != "True"]
+    for kind, by, low, limit in STOPS:
+        r = rows[kind]
+        if not (r["detected"] == "True" and r["detected_by"] == by
+                and low <= float(r["time_to_safe_stop_s"] or 0) <= limit):
+            bad.append(kind)
+    return bad
+
+
 def test_faults_sweep_rides_out_loss_and_latency_and_stops_safely_otherwise(tmp_path):
     sweep = tmp_path / "sweep"
     rows = _faults_sweep(tmp_path, sweep)
-    ridden = ("none", "drop", "latency", "corrupt")   # ASTA rides these out
-    if any(rows[k]["stayed_up"] != "True" and _machine_stalled(sweep, k) for k in ridden):
+    bad = _unexpected(rows)
+    if bad and all(_machine_stalled(sweep, k) for k in bad):
         # This 2-core virtual machine sometimes does not run the loop for more than a
-        # period (seen once in a fresh CI run: woken 13 ms late, p99 4.7 ms, over 2 s);
-        # data then goes stale whatever the fault, and that run says nothing about the
-        # fault handling. Such a sweep is run once more; a second one fails the test.
+        # period (seen in fresh CI runs: woken 13 ms late, p99 4.7 ms, over 2 s; once a
+        # stall made a run's data stale before its fault was even injected); data then
+        # goes stale whatever the fault, and that run says nothing about the fault
+        # handling. Such a sweep is run once more; a second one fails the test.
         sweep = tmp_path / "sweep_again"
         rows = _faults_sweep(tmp_path, sweep)
-    for kind in ridden:
+    for kind in RIDDEN:
         assert rows[kind]["stayed_up"] == "True", rows[kind]
     assert int(rows["corrupt"]["frames_rejected"]) > 0   # every corrupted frame caught by the CRC
     # From the fault to motors off: the staleness limit (2 periods = 20 ms) plus at most
@@ -285,9 +302,7 @@ def test_faults_sweep_rides_out_loss_and_latency_and_stops_safely_otherwise(tmp_
     # period by which the last good frame may precede the fault (the lower bounds: 20 ms
     # for stale sensors, 40 ms for the other two; a fault timed from the wrong start,
     # as node faults once were, measured 18 ms).
-    for kind, by, low, limit in (("sensor_silent", "controller", 0.02, 0.05),
-                                 ("motor_dead", "controller", 0.04, 0.08),
-                                 ("controller_dead", "cart", 0.04, 0.07)):
+    for kind, by, low, limit in STOPS:
         r = rows[kind]
         assert r["detected"] == "True" and r["detected_by"] == by, r
         assert low <= float(r["time_to_safe_stop_s"]) <= limit, r
