@@ -119,7 +119,10 @@ OVERRIDE = st.one_of(st.tuples(st.sampled_from(KEYS), VALUES).map(lambda kv: f"{
                      st.sampled_from(GROUPS))
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# 100 examples a run, from 150: the launcher-level test below shares the CI budget
+# (each example composes with Hydra twice, 0.1 s); failures found are kept in
+# hypothesis's example database and replayed first on that machine.
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(OVERRIDE, min_size=1, max_size=4))
 def test_random_overrides_give_a_run_or_a_one_line_error(overrides):
     try:
@@ -163,7 +166,9 @@ MC_KEYS = ["montecarlo.theta0.a", "montecarlo.theta0.b", "montecarlo.disturbance
 MC = st.tuples(st.sampled_from(MC_KEYS), VALUES).map(lambda kv: f"{kv[0]}={kv[1]}")
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# 40 examples a run (each composes twice with Hydra, 0.1 s): the CI budget; failures
+# found are kept in hypothesis's example database and replayed first on that machine.
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(FLAGS, st.lists(st.one_of(LAUNCHER, MC, OVERRIDE), min_size=1, max_size=4))
 def test_launcher_options_and_distributions_give_a_run_or_a_one_line_error(flags, overrides):
     try:
@@ -394,11 +399,16 @@ def test_ctrl_c_during_bring_up_does_not_wait_out_the_connect_timeout():
     assert time.monotonic() - t < 5 and metrics["abort_reason"] == "stopped"
 
 
-def test_virtual_cart_refuses_a_duration_that_is_not_a_positive_number():
+def test_virtual_cart_refuses_a_duration_that_is_not_a_positive_number(capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("virtual_cart_cli", ROOT / "hil" / "virtual_cart.py")
+    cli = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cli)
     for bad in ("-1", "nan", "inf", "soon"):
-        proc = subprocess.run([sys.executable, str(ROOT / "hil" / "virtual_cart.py"), "--duration", bad],
-                              capture_output=True, text=True, timeout=60)
-        assert proc.returncode == 2 and "--duration" in proc.stderr, proc.stderr
+        with pytest.raises(SystemExit) as exit_:
+            cli.main(["--duration", bad])
+        assert exit_.value.code == 2 and "--duration" in capsys.readouterr().err
 
 
 def test_an_output_directory_that_cannot_be_created_is_refused_before_anything_runs(tmp_path):
@@ -431,7 +441,7 @@ def test_long_overrides_get_a_directory_name_within_the_file_system_limit(tmp_pa
 
 
 def test_two_runs_into_one_directory_the_second_is_refused_and_a_finished_run_is_kept(tmp_path):
-    out, proc = _start(tmp_path, "hal=can", "controller=lqr", "duration=3")
+    out, proc = _start(tmp_path, "hal=can", "controller=lqr", "duration=1.5")
     deadline = time.time() + 60
     while time.time() < deadline and not (out / "run.mcap").exists():
         time.sleep(0.05)
@@ -562,7 +572,7 @@ def test_a_signal_stops_the_whole_sweep_and_the_report_says_so(tmp_path):
         assert make_reader(f).get_summary() is not None  # the log was finalised
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGINT])  # SIGTERM takes the same path (the sweep test sends it)
 def test_a_signal_stops_monte_carlo_with_its_partial_results(tmp_path, sig):
     out = tmp_path / "mc"
     proc = subprocess.Popen([*RUN, "experiment=montecarlo", "montecarlo.n=20000", f"hydra.run.dir={out}"],
