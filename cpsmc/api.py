@@ -78,13 +78,18 @@ class Result:
     _experiment: object = dataclasses.field(default=None, repr=False)
     _overrides: list = dataclasses.field(default_factory=list, repr=False)
 
-    def save(self, directory) -> Path:
-        """Write ``run.mcap`` and ``metrics.json`` into ``directory`` (created); returns it."""
+    def save(self, directory, overwrite: bool = False) -> Path:
+        """Write ``run.mcap`` and ``metrics.json`` into ``directory`` (created);
+        returns it. A directory that holds a finished run is refused unless
+        ``overwrite`` (as the command line refuses it)."""
         from omegaconf import OmegaConf
 
         from cpsmc.runner import LOG_FILE, METRICS_FILE, open_recorder, write_json_atomic
 
         out = Path(directory)
+        if (out / METRICS_FILE).exists() and not overwrite:
+            raise FileExistsError(f"save: {out} already holds a finished run ({METRICS_FILE}); "
+                                  "pass overwrite=True or choose another directory")
         out.mkdir(parents=True, exist_ok=True)
         if self._experiment is None:
             raise ValueError("save: this result has no experiment to describe its log")

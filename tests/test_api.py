@@ -36,6 +36,9 @@ def test_run_composes_like_the_cli_and_saves_the_same_files(tmp_path):
     frame = r.trajectory.to_pandas()
     assert list(frame.columns[:4]) == ["theta", "dtheta", "y", "dy"] and frame.index.name == "t"
     out = r.save(tmp_path / "run")
+    with pytest.raises(FileExistsError, match="already holds a finished run"):
+        r.save(out)
+    assert r.save(out, overwrite=True) == out
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["ise"] == r.metrics["ise"] and saved["status"] == "ok"
     from cpsmc.report import load_trajectory
