@@ -23,6 +23,7 @@ name                                    what it is
 :data:`CONTROLLERS`                     the controller registry (entry points
                                         ``cpsmc.controllers`` included)
 :func:`compose`                         the composed config for CLI overrides
+:func:`load_sweep`                      a sweep's results as a pandas DataFrame
 ======================================  ==========================================
 
 The science lives in :mod:`cpsmc.model` (equations of motion),
@@ -34,7 +35,7 @@ paper gets wrong and how cpsmc handles it.
 
 __version__ = "0.2.0"
 
-__all__ = ["CONTROLLERS", "Controller", "Result", "SlidingModeController", "compose",
+__all__ = ["CONTROLLERS", "Controller", "Result", "SlidingModeController", "compose", "load_sweep",
            "register_controller", "run", "simulate", "__version__"]
 
 _LAZY = {
@@ -46,6 +47,7 @@ _LAZY = {
     "Result": "cpsmc.api",
     "run": "cpsmc.api",
     "simulate": "cpsmc.api",
+    "load_sweep": "cpsmc.api",
 }
 
 

@@ -207,4 +207,40 @@ def simulate(model, controller, scenario=None, duration: float = 10.0, dt: float
     return Result(metrics, Trajectory(out.log, names), config)
 
 
-__all__ = ["Result", "Trajectory", "run", "simulate"]
+def load_sweep(directory, all_config: bool = False):
+    """A sweep's results as a pandas DataFrame, one row per job: ``status``,
+    every scalar metric of its ``metrics.json`` (nested ones flattened:
+    ``loop.missed_deadlines``), the resolved config values that vary across
+    the sweep (or all of them with ``all_config``), dotted
+    (``controller.name``, ``scenario.amplitude_N``), prefixed ``config.``,
+    and ``log``, the path of its ``run.mcap`` (None if it has none). Needs pandas.
+
+    >>> frame = cpsmc.load_sweep(sweep_dir)                       # doctest: +SKIP
+    >>> frame.groupby("config.controller.name")["ise"].mean()     # doctest: +SKIP
+    """
+    try:
+        import pandas as pd
+    except ImportError:
+        raise ImportError("load_sweep needs pandas: pip install pandas") from None
+    from cpsmc.report import collect, flatten, job_config, varied_keys
+
+    jobs = collect(Path(directory))
+    if not jobs:
+        raise FileNotFoundError(f"no job directories with results in {directory}")
+    configs = [job_config(job) for job in jobs]
+    keys = list(dict.fromkeys(k for c in configs for k in c)) if all_config else varied_keys(configs)
+    rows = []
+    for job, cfg in zip(jobs, configs):
+        metrics = {k: v for k, v in flatten({k: v for k, v in job.items() if k != "job_dir"}).items()
+                   if not isinstance(v, (list, dict))}
+        log = Path(job["job_dir"]) / "run.mcap"
+        rows.append({"status": job["status"], **metrics, **{f"config.{k}": _cell(cfg.get(k)) for k in keys},
+                     "job_dir": job["job_dir"], "log": str(log) if log.exists() else None})
+    return pd.DataFrame(rows)
+
+
+def _cell(value):
+    return repr(value) if isinstance(value, (list, dict)) else value
+
+
+__all__ = ["Result", "Trajectory", "load_sweep", "run", "simulate"]

@@ -104,6 +104,34 @@ def collect(sweep_dir: Path) -> list[dict]:
     return sorted(jobs, key=order)
 
 
+def flatten(node: Any, prefix: str = "") -> dict:
+    """A nested config or metrics dict as {dotted.key: value}; lists stay values."""
+    out: dict = {}
+    if isinstance(node, dict):
+        for key, value in node.items():
+            out.update(flatten(value, f"{prefix}{key}."))
+        return out
+    return {prefix[:-1]: node}
+
+
+def job_config(job: dict) -> dict:
+    """The resolved config of a job, flattened ({} when it has none)."""
+    path = Path(job["job_dir"]) / ".hydra" / "config.yaml"
+    try:
+        return flatten(_read_yaml(path))
+    except Exception:
+        return {}
+
+
+def varied_keys(configs: list[dict]) -> list[str]:
+    """The config keys whose value differs between jobs, in config order."""
+    keys: dict = {}
+    for cfg in configs:
+        for key in cfg:
+            keys.setdefault(key, None)
+    return [k for k in keys if len({repr(c.get(k)) for c in configs}) > 1]
+
+
 def which_table(jobs: list[dict]) -> Optional[str]:
     """Which paper table the sweep mirrors: table1 (analytic, printed model),
     table2 (rigid-body plant), or None."""
@@ -163,6 +191,11 @@ def table_rows(jobs: list[dict], table_name: Optional[str]) -> list[dict]:
         row["sliding_poles"] = job.get("sliding_poles")
         row["job_dir"] = Path(job["job_dir"]).name
         rows.append(row)
+    # The config values that vary across the sweep, one column each (dotted keys).
+    configs = [job_config(job) for job in jobs]
+    for row, cfg in zip(rows, configs):
+        for key in varied_keys(configs):
+            row.setdefault(key, cfg.get(key))
     return rows
 
 
@@ -185,7 +218,7 @@ SURFACE_NOTES = {
 def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
                  normalization: Optional[str], banner: str = "") -> None:
     sweep_dir = Path(sweep_dir)
-    fields = list(rows[0].keys()) if rows else ["controller", "scenario", "status"]
+    fields = list(dict.fromkeys(k for r in rows for k in r)) if rows else ["controller", "scenario", "status"]
     with open(sweep_dir / "table.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()

@@ -215,3 +215,21 @@ def test_a_plugin_ships_default_gains_per_plant_and_monte_carlo_runs_it(tmp_path
                                  "montecarlo.controllers=[ships_gains,asta]"]))
     summary = run_montecarlo(cfg, tmp_path, progress=False)
     assert [row["controller"] for row in summary["montecarlo"]] == ["ships_gains", "asta"]
+
+
+def test_load_sweep_gives_one_row_per_job_with_metrics_and_the_varied_config(tmp_path):
+    from tests.test_cli import run_cli
+
+    sweep = tmp_path / "sweep"
+    proc = run_cli("-m", "controller=fosmc,sta", "scenario.amplitude_N=2,4", "scenario=disturbance",
+                   "duration=0.5", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    frame = cpsmc.load_sweep(sweep)
+    assert len(frame) == 4 and set(frame["status"]) == {"ok"}
+    assert sorted(frame["config.controller.name"]) == ["fosmc", "fosmc", "sta", "sta"]
+    assert sorted(frame["config.scenario.amplitude_N"]) == [2.0, 2.0, 4.0, 4.0]
+    assert "config.plant.m" not in frame.columns  # the same in every job
+    assert frame["ise"].notna().all() and all(Path(p).name == "run.mcap" for p in frame["log"])
+    assert "config.plant.m" in cpsmc.load_sweep(sweep, all_config=True).columns
+    header = (sweep / "table.csv").read_text().splitlines()[0].split(",")
+    assert "controller.name" in header and "scenario.amplitude_N" in header  # table.csv has them too
