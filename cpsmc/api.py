@@ -231,8 +231,8 @@ def load_sweep(directory, all_config: bool = False):
     keys = list(dict.fromkeys(k for c in configs for k in c)) if all_config else varied_keys(configs)
     rows = []
     for job, cfg in zip(jobs, configs):
-        metrics = {k: v for k, v in flatten({k: v for k, v in job.items() if k != "job_dir"}).items()
-                   if not isinstance(v, (list, dict))}
+        own = {k: v for k, v in job.items() if k != "job_dir" and not k.startswith("_")}
+        metrics = {k: v for k, v in flatten(own).items() if not isinstance(v, (list, dict))}
         log = Path(job["job_dir"]) / "run.mcap"
         rows.append({"status": job["status"], **metrics, **{f"config.{k}": _cell(cfg.get(k)) for k in keys},
                      "job_dir": job["job_dir"], "log": str(log) if log.exists() else None})

@@ -27,12 +27,6 @@ _FLAGS_WITH_VALUE = {"--config-path", "-cp", "--config-name", "-cn", "--config-d
                      "--experimental-rerun"}
 
 
-def split_argv(argv: Iterable[str]) -> tuple[list[str], bool, bool]:
-    """(overrides, multirun, info_only) from the command line."""
-    overrides, multirun, info, _ = parse_argv(argv)
-    return overrides, multirun, info
-
-
 def parse_argv(argv: Iterable[str]) -> tuple[list[str], bool, bool, dict]:
     """(overrides, multirun, info_only, {flag: value}) from the command line,
     with Hydra's spellings: ``-cd X``, ``--config-dir X``, ``--config-dir=X``."""

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from cpsmc.build import Experiment, build, to_dict
+from cpsmc.build import Experiment, build
 
 
 def prepare(cfg) -> Experiment:
@@ -16,4 +16,4 @@ def prepare(cfg) -> Experiment:
     return exp
 
 
-__all__ = ["prepare", "to_dict"]
+__all__ = ["prepare"]

@@ -115,12 +115,15 @@ def flatten(node: Any, prefix: str = "") -> dict:
 
 
 def job_config(job: dict) -> dict:
-    """The resolved config of a job, flattened ({} when it has none)."""
-    path = Path(job["job_dir"]) / ".hydra" / "config.yaml"
-    try:
-        return flatten(_read_yaml(path))
-    except Exception:
-        return {}
+    """The resolved config of a job, flattened ({} when it has none); read
+    once, kept on the job record (``_config``) for the next caller."""
+    if "_config" not in job:
+        path = Path(job["job_dir"]) / ".hydra" / "config.yaml"
+        try:
+            job["_config"] = flatten(_read_yaml(path))
+        except Exception:
+            job["_config"] = {}
+    return job["_config"]
 
 
 def varied_keys(configs: list[dict]) -> list[str]:
@@ -465,7 +468,6 @@ def load_trajectory(job_dir: Path) -> Optional[dict]:
     """State and control series of a job, read back from its ``run.mcap``
     (``job_dir`` may also be the .mcap file itself)."""
     from mcap.records import Channel, Message
-    from mcap.stream_reader import StreamReader
 
     path = Path(job_dir)
     path = path / "run.mcap" if path.is_dir() else path
@@ -477,7 +479,7 @@ def load_trajectory(job_dir: Path) -> Optional[dict]:
     except Exception:  # a damaged file: the record-by-record reader below copes
         decoded = None
     if decoded is None:  # no summary (a crashed run) or a damaged chunk: take what is whole
-        from cpsmc.recover import summary_records, records
+        from cpsmc.recover import records, summary_records
 
         decoded = {topic: [] for topic in topics}
         counts: dict = {}
@@ -500,10 +502,10 @@ def load_trajectory(job_dir: Path) -> Optional[dict]:
                         counts.get("damaged_chunks", 0), counts.get("messages_lost", 0), skipped,
                         ", cut short" if counts.get("truncated") else "")
     series: dict[str, np.ndarray] = {}
-    for topic, records in decoded.items():
-        for key in (records[0] if records else ()):
+    for topic, messages in decoded.items():
+        for key in (messages[0] if messages else ()):
             series[f"{topics[topic]}.{key}"] = np.array(
-                [math.nan if (v := r.get(key)) is None else v for r in records], dtype=float)
+                [math.nan if (v := r.get(key)) is None else v for r in messages], dtype=float)
     return series or None
 
 

@@ -10,10 +10,8 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import sys
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 from hydra.core.hydra_config import HydraConfig
@@ -53,25 +51,6 @@ def open_recorder(exp: Experiment, path: Path, overrides: list, config_yaml: str
     return RunRecorder(path, config_yaml, overrides, exp.cfg["seed"], events=scenario_events(exp),
                        extra_metadata={"experiment": exp.cfg.get("experiment_name")},
                        extra_channels=exp.log_channels(), control_state=exp.state_fields())
-
-
-@contextmanager
-def stop_on_signals():
-    """Turn SIGINT/SIGTERM into a polled flag for the duration of a run (the
-    process-wide request of :mod:`cpsmc.stopping`: a signal between a sweep's
-    jobs stops the jobs after it too)."""
-    flag = _StopFlag()
-    with stopping.handling():
-        yield flag
-
-
-class _StopFlag(dict):
-    """``flag["stop"]``: the signal's name once one arrived, else None."""
-
-    def __getitem__(self, key):
-        if key != "stop":
-            raise KeyError(key)
-        return stopping.received()
 
 
 def note_signal(metrics: dict, name: str) -> None:
@@ -172,7 +151,7 @@ def run_job(cfg: DictConfig) -> float:
     config_yaml = OmegaConf.to_yaml(cfg, resolve=True)
     t_wall = time.perf_counter()
     metrics = None
-    with stop_on_signals() as flag:
+    with stopping.handling():  # SIGINT/SIGTERM: polled between segments (cpsmc.stopping)
         try:
             recorder = open_recorder(exp, out_dir / LOG_FILE, overrides, config_yaml)
         except OSError as exc:  # no room for even the log's header
@@ -180,7 +159,7 @@ def run_job(cfg: DictConfig) -> float:
             metrics = {**exp.labels(), "status": "error", "error": f"log: cannot write {LOG_FILE} ({exc})"}
             print(f"error: {metrics['error']}", file=sys.stderr)
         try:
-            stop = lambda: flag["stop"] is not None  # noqa: E731
+            stop = lambda: stopping.received() is not None  # noqa: E731
             try:
                 if recorder is None:
                     pass
@@ -193,8 +172,8 @@ def run_job(cfg: DictConfig) -> float:
                     raise
                 metrics = {**exp.labels(), "status": "error", "error": one_line(exc)}
                 print(f"error: {metrics['error']}", file=sys.stderr)
-            if flag["stop"]:
-                note_signal(metrics, flag["stop"])
+            if stopping.received():
+                note_signal(metrics, stopping.received())
         finally:
             if recorder is not None:
                 try:

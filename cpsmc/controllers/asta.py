@@ -32,7 +32,7 @@ import math
 
 from numba import njit
 
-from cpsmc.checks import positive
+from cpsmc.checks import positive, require_positive
 from cpsmc.controllers.base import SlidingModeController
 from cpsmc.kernels import sign
 
@@ -66,8 +66,7 @@ class ASTA(SlidingModeController):
 
     @classmethod
     def check(cls, gains) -> None:
-        for key in ("omega1", "gamma1", "epsilon", "mu0", "alpha_m", "u_m", "alpha0"):
-            positive(key, getattr(gains, key))
+        require_positive(gains, ("omega1", "gamma1", "epsilon", "mu0", "alpha_m", "u_m", "alpha0"))
         if gains.adaptation not in ADAPTATIONS:
             raise ValueError(f"adaptation: must be printed or shtessel, got {gains.adaptation!r}")
         if gains.adaptation == "shtessel":

@@ -22,7 +22,7 @@ import dataclasses
 from numba import njit
 
 from cpsmc import SlidingModeController
-from cpsmc.checks import positive
+from cpsmc.checks import require_positive
 
 
 @dataclasses.dataclass
@@ -39,8 +39,7 @@ class BoundaryLayerFOSMC(SlidingModeController):
 
     @classmethod
     def check(cls, gains) -> None:
-        positive("h", gains.h)
-        positive("phi", gains.phi)
+        require_positive(gains, ("h", "phi"))
 
     @staticmethod
     @njit(nogil=True)

@@ -19,7 +19,7 @@ import math
 
 from numba import njit
 
-from cpsmc.checks import positive
+from cpsmc.checks import require_positive
 from cpsmc.controllers.base import SlidingModeController
 from cpsmc.kernels import sign
 
@@ -41,8 +41,7 @@ class STA(SlidingModeController):
 
     @classmethod
     def check(cls, gains) -> None:
-        for key in ("lam", "W", "u_m"):
-            positive(key, getattr(gains, key))
+        require_positive(gains, ("lam", "W", "u_m"))
 
     @staticmethod
     @njit(nogil=True)

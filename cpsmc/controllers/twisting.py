@@ -32,7 +32,7 @@ import dataclasses
 from numba import njit
 
 from cpsmc import SlidingModeController
-from cpsmc.checks import positive
+from cpsmc.checks import require_positive
 from cpsmc.kernels import sign
 
 
@@ -53,8 +53,7 @@ class Twisting(SlidingModeController):
 
     @classmethod
     def check(cls, gains) -> None:
-        for key in ("V_m", "V_M", "u_m"):
-            positive(key, getattr(gains, key))
+        require_positive(gains, ("V_m", "V_M", "u_m"))
         if not gains.V_M > gains.V_m:
             raise ValueError(f"V_M: must be > V_m = {gains.V_m:g} (the twisting condition), got {gains.V_M!r}")
 
