@@ -25,7 +25,6 @@ from cpsmc.controllers.base import Controller
 from cpsmc.checks import positive
 from cpsmc.faults import FaultSpec
 from cpsmc.hal.sensors import SensorSpec
-from cpsmc.hal.sim import SensorObserver
 from cpsmc.model import CONVENTIONS, CartPoleModel, CartPoleParams
 from cpsmc.plants.base import Plant
 from cpsmc.scenarios import Scenario, make_scenario
@@ -73,13 +72,24 @@ class Experiment:
     settings: RunSettings
     u_ref: float
     rng: np.random.Generator
-    observer: Optional[Any] = None  # cpsmc.hal.sim.SensorObserver with realistic sensors
+    cart: Optional[Any] = None       # hal=sim: the cpsmc.hal.sim.SimCart (maybe wrapped in a fault)
+    estimator: Optional[Any] = None  # realistic sensors: the cpsmc.hal.estimator.StateEstimator
 
     def run(self, sink=None, stop: Optional[Callable[[], bool]] = None) -> RunResult:
+        from cpsmc.hal.base import Clock, SimClock
+
+        clock = Clock() if self.cfg["hal"].get("clock") == "wall" else SimClock()
         result = run_closed_loop(self.plant, self.controller, self.settings, self.u_ref,
                                  sink=sink, engine=self.cfg["engine"], stop=stop,
-                                 observer=self.observer)
+                                 cart=self.cart, estimator=self.estimator, clock=clock)
         result.metrics = {**self.labels(), **result.metrics}
+        fault = self.cfg["hal"]["fault"]
+        if fault["kind"] != "none" and result.loop is not None:
+            from cpsmc.faults import FaultSpec, sim_fault_outcome
+
+            result.metrics["fault"] = sim_fault_outcome(FaultSpec(**fault), result.loop, self.cart)
+        if result.loop is not None and clock.kind == "wall":
+            result.metrics["loop"] = result.loop.loop
         return result
 
     def log_channels(self) -> list:
@@ -87,8 +97,10 @@ class Experiment:
         logs what the controller sees, and the frames, not the plant's columns."""
         if self.cfg["hal"]["name"] == "can":
             return []
-        return log_channels([self.plant, self.observer],
-                            first=kernels.N_LOG + self.controller.state_size())
+        from cpsmc.control_loop import EstimateLog
+
+        estimate = EstimateLog(self.estimator) if self.estimator is not None else None
+        return log_channels([self.plant, estimate], first=kernels.N_LOG + self.controller.state_size())
 
     def state_fields(self) -> list[tuple[str, str]]:
         """The controller's own state, logged on /controller/control (name, description)."""
@@ -328,14 +340,38 @@ def build_sensor_spec(hcfg: dict) -> SensorSpec:
         return SensorSpec(**hcfg["sensor"])
 
 
-def build_observer(cfg: dict, plant: Plant, design: CartPoleModel, settings: RunSettings,
+def build_sim_cart(cfg: dict, plant: Plant, design: CartPoleModel, settings: RunSettings,
                    rng: np.random.Generator):
-    """The sensing side of hal=sim: None for ideal sensors (the true state)."""
+    """hal=sim: (the simulated cart, wrapped in its fault if any; the estimator
+    for realistic sensors or None)."""
+    from cpsmc.faults import FaultSpec, FaultyCart
+    from cpsmc.hal.estimator import StateEstimator
+    from cpsmc.hal.sensors import SimSensors
+    from cpsmc.hal.sim import SimCart
+
     hcfg = cfg["hal"]
     spec = build_sensor_spec(hcfg)  # checked even when unused: a bad value is a bad config
-    if hcfg["name"] != "sim" or hcfg["sensors"] == "ideal":
-        return None
-    return SensorObserver(plant, spec, rng, design.params.g, settings.Ts)
+    if hcfg["name"] != "sim":
+        return None, None
+    _require("hal.clock", hcfg["clock"] in ("sim", "wall"), "sim or wall", hcfg["clock"])
+    latency = hcfg["latency_periods"]
+    _require("hal.latency_periods", isinstance(latency, int) and latency >= 0, "an integer >= 0", latency)
+    if hcfg["watchdog_s"] is not None:
+        _positive("hal.watchdog_s", hcfg["watchdog_s"])
+    _positive("hal.sensor_timeout_periods", hcfg["sensor_timeout_periods"])
+    with section("hal.fault"):
+        fault = FaultSpec(**hcfg["fault"])
+    _require("hal.fault.kind", fault.kind not in FaultSpec.CAN_ONLY,
+             f"a fault of the cart, not of a CAN link ({', '.join(FaultSpec.CAN_ONLY)} need hal=can)",
+             fault.kind)
+    estimator, sensors = None, None
+    if hcfg["sensors"] == "realistic":
+        sensors = SimSensors(plant, spec, rng, design.params.g, realistic=True)
+        estimator = StateEstimator(spec, settings.Ts, design.params.g)
+    cart = SimCart(plant, settings, sensors, watchdog_s=hcfg["watchdog_s"], latency_periods=latency)
+    if fault.kind != "none":
+        cart = FaultyCart(cart, fault)
+    return cart, estimator
 
 
 def check_keys(cfg: dict) -> None:
@@ -391,12 +427,14 @@ def build(cfg) -> Experiment:
     _require("seed", isinstance(seed, int) and not isinstance(seed, bool) and 0 <= seed < 2**63,
              "an integer from 0 to 2**63 - 1", seed)
     rng = np.random.default_rng(seed)
-    observer = build_observer(cfg, plant, design, settings, rng)
+    cart, estimator = build_sim_cart(cfg, plant, design, settings, rng)
     if cfg["engine"] == "fused" and cfg["hal"]["name"] == "sim":
         from cpsmc.closed_loop import fused_refusal
 
-        refusal = fused_refusal(plant, controller, observer)
+        refusal = fused_refusal(plant, controller, cart, estimator)
+        if refusal is None and cfg["hal"]["clock"] == "wall":
+            refusal = "the fused engine runs in simulated time (hal.clock=sim)"
         if refusal is not None:
             raise ConfigError(f"engine: fused is not possible here: {refusal}")
     return Experiment(cfg, design, plant, controller, scenario, settings,
-                      u_ref=design.params.M * design.params.g, rng=rng, observer=observer)
+                      u_ref=design.params.M * design.params.g, rng=rng, cart=cart, estimator=estimator)

@@ -3,8 +3,9 @@
 Two engines run the same calls in the same order:
 
 ``loop``
-    a Python loop over control periods; works with any plant and controller
-    (the HAL-based loop builds on it).
+    the one control loop (:class:`cpsmc.control_loop.ControlLoop`) on a
+    simulated cart (:class:`cpsmc.hal.sim.SimCart`): any plant, controller,
+    sensors, faults and clock; the same loop that drives a cart over CAN.
 ``fused``
     the law's ``closed_loop_segment`` (:mod:`cpsmc.lawkernels`), the whole
     loop compiled, for the analytic plant with full state feedback and a
@@ -106,18 +107,27 @@ class RunResult:
     metrics: dict
     log: np.ndarray
     steps: int
+    loop: Optional[object] = None  # the ControlLoop's LoopResult (engine=loop)
 
 
-def fused_refusal(plant: Plant, controller: Controller, observer=None) -> Optional[str]:
+def fused_refusal(plant: Plant, controller: Controller, cart=None, estimator=None) -> Optional[str]:
     """Why the fused engine cannot run this loop, or None when it can."""
     if not isinstance(plant, AnalyticPlant):
         return f"the fused engine runs the analytic plant (plant=ode), not {type(plant).__name__}"
-    if observer is not None:
+    if estimator is not None or (cart is not None and getattr(cart, "sensors", None) is not None):
         return "the fused engine runs with ideal sensors (hal.sensors=ideal)"
+    if cart is not None and not _plain_sim_cart(cart):
+        return "the fused engine runs a plain simulated cart (no hal.fault, no hal.latency_periods, hal.clock=sim)"
     if not controller.compiled():
         return (f"controller {controller.name}'s law is plain Python, not numba-compiled: it runs "
                 "in engine=loop (decorate the law with @numba.njit to run it fused)")
     return None
+
+
+def _plain_sim_cart(cart) -> bool:
+    from cpsmc.hal.sim import SimCart
+
+    return type(cart) is SimCart and cart.latency_periods == 0
 
 
 def log_width(controller: Controller, sources=()) -> int:
@@ -140,20 +150,26 @@ def log_channels(sources, first: int = kernels.N_LOG) -> list[tuple[str, str, tu
 
 def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
                     u_ref: float, sink: Optional[LogSink] = None, engine: str = "auto",
-                    stop: Optional[Callable[[], bool]] = None, observer=None) -> RunResult:
+                    stop: Optional[Callable[[], bool]] = None, cart=None, estimator=None,
+                    clock=None) -> RunResult:
     """Run one closed loop from the plant's current state for settings.duration_s.
 
     u_ref: the force that normalises u in ``energy_normalized`` (N).
-    sink: called with each segment's log rows. stop: polled between segments;
-    True ends the run with status aborted. observer: the sensing side
-    (:class:`cpsmc.hal.sim.SensorObserver`): the controller then sees its
-    estimate instead of the true state, and the plant is stepped one physics
-    step at a time for the sensors' history. Never raises for a fall or a
-    divergence: those end the run with their status.
+    sink: called with each segment's log rows. stop: polled every period
+    (fused: every segment); True ends the run with status aborted. cart: the
+    :class:`cpsmc.hal.sim.SimCart` around ``plant`` (default: ideal sensors,
+    no faults); estimator: makes the state from the cart's encoder and IMU
+    (realistic sensors); clock: SimClock (default) or the wall clock. Never
+    raises for a fall or a divergence: those end the run with their status.
     """
     if engine not in ("auto", "fused", "loop"):
         raise ValueError(f"engine: must be auto, fused or loop, got {engine!r}")
-    refusal = fused_refusal(plant, controller, observer)
+    from cpsmc.hal.base import SimClock
+
+    clock = clock or SimClock()
+    refusal = fused_refusal(plant, controller, cart, estimator)
+    if refusal is None and clock.kind != "sim":
+        refusal = "the fused engine runs in simulated time (hal.clock=sim)"
     fused = refusal is None if engine == "auto" else engine == "fused"
     if fused and refusal is not None:
         raise ValueError(f"engine: fused is not possible here: {refusal}")
@@ -161,11 +177,13 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
         raise ValueError(f"Ts: controller has {controller.Ts:g} s, settings {settings.Ts:g} s")
     if abs(plant.dt - settings.dt) > 1e-15:
         raise ValueError(f"dt: plant has {plant.dt:g} s, settings {settings.dt:g} s")
+    if not fused:
+        return _run_loop(plant, controller, settings, u_ref, sink, stop, cart, estimator, clock)
 
     metrics = MetricsAccumulator(settings.dt, settings.settle_band, settings.theta_limit, settings.y_limit)
     k_end = plant.k + settings.n_steps
     seg = settings.segment_steps
-    sources = [src for src in (plant, observer) if src is not None and src.log_fields]
+    sources = [plant] if plant.log_fields else []
     width = log_width(controller, sources)
     first_extra = kernels.N_LOG + controller.state_size()
     buffer = np.empty((seg // settings.log_every + 1, width))
@@ -177,11 +195,7 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
             reason = "stopped"
             break
         seg_end = min(k_end, plant.k + seg)
-        if fused:
-            rows, status = _fused_segment(plant, controller, settings, metrics, seg_end, buffer)
-        else:
-            rows, status = _loop_segment(plant, controller, settings, metrics, seg_end, buffer,
-                                         sources, observer, first_extra)
+        rows, status = _fused_segment(plant, controller, settings, metrics, seg_end, buffer)
         if rows:
             chunk = buffer[:rows].copy()
             logs.append(chunk)
@@ -197,6 +211,29 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
         sink(final)
     summary = metrics.summary(status, u_ref, reason)
     return RunResult(status, summary, np.concatenate(logs), plant.k)
+
+
+def loop_settings(settings: RunSettings, **kwargs):
+    """The :class:`cpsmc.control_loop.LoopSettings` of a run's settings."""
+    from cpsmc.control_loop import LoopSettings
+
+    return LoopSettings(Ts=settings.Ts, duration_s=settings.n_steps * settings.dt,
+                        theta_limit=settings.theta_limit, settle_band=settings.settle_band,
+                        y_limit=settings.y_limit, log_every=settings.log_every // settings.n_sub,
+                        segment_periods=max(1, settings.segment_steps // settings.n_sub), **kwargs)
+
+
+def _run_loop(plant, controller, settings, u_ref, sink, stop, cart, estimator, clock) -> RunResult:
+    """engine=loop: the one control loop (:mod:`cpsmc.control_loop`) on a simulated cart."""
+    from cpsmc.control_loop import ControlLoop, LoopHooks
+    from cpsmc.hal.sim import SimCart
+
+    cart = cart or SimCart(plant, settings)
+    loop = ControlLoop(cart, controller, loop_settings(settings), clock, estimator=estimator,
+                       hooks=LoopHooks(stop=stop, sink=sink))
+    result = loop.run()
+    summary = result.metrics.summary(result.status_code, u_ref, result.reason)
+    return RunResult(result.status_code, summary, result.log, plant.k, loop=result)
 
 
 def _fused_segment(plant: AnalyticPlant, controller: Controller, settings: RunSettings,
@@ -221,36 +258,3 @@ def _write_extras(row: np.ndarray, sources, col: int) -> None:
         n = len(src.log_fields)
         src.write_log_extra(row[col:col + n])
         col += n
-
-
-def _loop_segment(plant: Plant, controller: Controller, settings: RunSettings,
-                  metrics: MetricsAccumulator, seg_end: int, buffer: np.ndarray,
-                  sources=(), observer=None, first_extra: int = kernels.N_LOG):
-    rows = 0
-    status = kernels.ST_RUNNING
-    acc = metrics.acc
-    while plant.k < seg_end:
-        x = plant.state
-        logged = plant.k % settings.log_every == 0 and rows < buffer.shape[0]
-        if logged:
-            _write_state(buffer[rows], controller)
-        u = controller.update(x if observer is None else observer.measure())
-        u = kernels.saturate_and_record(u, controller.u_limit, controller.diag, acc)
-        plant.actuate(u)
-        if logged:
-            kernels.write_log_row(buffer[rows], plant.t, x, controller.diag,
-                                  plant.disturbance_at(plant.k), acc)
-            _write_extras(buffer[rows], sources, first_extra)
-            rows += 1
-        n = min(settings.n_sub, seg_end - plant.k)
-        if observer is None:
-            _, status = plant.advance(u, n, metrics)
-        else:
-            for _ in range(n):
-                _, status = plant.advance(u, 1, metrics)
-                observer.after_step()
-                if status != kernels.ST_RUNNING:
-                    break
-        if status != kernels.ST_RUNNING:
-            break
-    return rows, status

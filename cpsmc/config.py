@@ -100,23 +100,15 @@ SensorConfig = schema_from(
 
 
 @dataclasses.dataclass
-class SimHalConfig:
-    """Simulated hardware. sensors: ideal (the true state passes through) |
-    realistic (the controller sees the estimate from encoder and IMU)."""
+class RealtimeConfig:
+    """Real-time options of a wall-clock loop (cpsmc.realtime), each refused
+    in one line where the OS does not permit it: priority: SCHED_FIFO
+    priority 1..99 (null: the normal scheduler); cpu: pin the loop's process
+    to this CPU (null: any); lock_memory: mlockall (no page faults)."""
 
-    name: str = "sim"
-    sensors: str = "ideal"
-    sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
-
-
-@dataclasses.dataclass
-class CanBusConfig:
-    """python-can bus: interface (virtual | remote | socketcan | serial | ...),
-    channel, bitrate (bit/s, for interfaces that take one)."""
-
-    interface: str = "virtual"
-    channel: str = "cpsmc"
-    bitrate: int = 500000
+    priority: Optional[int] = None
+    cpu: Optional[int] = None
+    lock_memory: bool = False
 
 
 @dataclasses.dataclass
@@ -127,6 +119,38 @@ class FaultConfig:
     kind: str = "none"
     severity: float = 0.0
     start_s: float = 1.0
+
+
+@dataclasses.dataclass
+class SimHalConfig:
+    """Simulated hardware (cpsmc.hal.sim.SimCart). sensors: ideal (the true
+    state passes through) | realistic (the controller sees the estimate from
+    encoder and IMU); clock: sim (as fast as the machine goes) | wall (the
+    simulated cart in real time: a dry run of a hardware session);
+    latency_periods: transport latency of every command (control periods);
+    watchdog_s: the motor driver's watchdog (s; null: 5 periods, at least
+    50 ms); sensor_timeout_periods: the controller's stale-sensor limit
+    (unanswered periods); fault: an injected fault (cpsmc.faults)."""
+
+    name: str = "sim"
+    sensors: str = "ideal"
+    sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
+    clock: str = "sim"
+    latency_periods: int = 0
+    watchdog_s: Optional[float] = None
+    sensor_timeout_periods: float = 2.0
+    fault: FaultConfig = dataclasses.field(default_factory=FaultConfig)
+    realtime: RealtimeConfig = dataclasses.field(default_factory=RealtimeConfig)
+
+
+@dataclasses.dataclass
+class CanBusConfig:
+    """python-can bus: interface (virtual | remote | socketcan | serial | ...),
+    channel, bitrate (bit/s, for interfaces that take one)."""
+
+    interface: str = "virtual"
+    channel: str = "cpsmc"
+    bitrate: int = 500000
 
 
 @dataclasses.dataclass
@@ -156,6 +180,8 @@ class CanHalConfig:
     connect_timeout_s: float = 10.0
     dbc: Optional[str] = None
     fault: FaultConfig = dataclasses.field(default_factory=FaultConfig)
+    realtime: RealtimeConfig = dataclasses.field(default_factory=RealtimeConfig)
+    session_reset: bool = True
 
 
 # --- run-wide settings ------------------------------------------------------------------

@@ -3,5 +3,7 @@
 defaults:
   - sim_schema
   - /hal/sensor@sensor: default
+  - /hal/fault@fault: none     # hal/fault=sensor_silent ... (conf/hal/fault/)
   - _self_
 sensors: ideal
+clock: sim                  # sim: as fast as the machine goes | wall: the simulated cart in real time

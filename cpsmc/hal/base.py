@@ -11,10 +11,12 @@ Motor        ``command(volts)``      ``_write(volts)``: clamped to ±V_max,
                                      one voltage per driven axle (V)
 Encoder      ``read()``              ``_read()`` → EncoderReading or None
 Imu          ``read()``              ``_read()`` → ImuReading or None
-Clock        ``now()``, ``sleep_until(t)``: monotonic seconds
+Clock        ``now()``, ``sleep_until(t)``: monotonic seconds (SimClock:
+             simulated seconds, sleeping jumps)
 ===========  ======================  =========================================
 
-Backends: :mod:`cpsmc.hal.sim` (sim time, readings from a plant) and
+A cart backend (:mod:`cpsmc.hal.interface`) is made of a Motor, an Encoder
+and an Imu: :mod:`cpsmc.hal.sim` (a plant, its simulated sensors) and
 :mod:`cpsmc.hal.can` (frames of ``hil/cart.dbc`` over any python-can bus).
 """
 
@@ -41,11 +43,18 @@ class Device(abc.ABC):
 
 
 class Motor(Device):
-    """Voltage command per driven axle, clamped to ±V_max."""
+    """Command per driven axle (V; N for a simulated force actuator), clamped
+    to ±V_max (math.inf: no clamp)."""
+
+    #: A non-finite command is replaced by zero (never send NaN to a motor).
+    #: A simulated force actuator passes it on, so that the plant reports the
+    #: divergence exactly as the fused engine does.
+    zero_non_finite = True
 
     def __init__(self, name: str, n_axles: int, V_max: float):
         super().__init__(name)
-        self.n_axles, self.V_max = n_axles, positive("V_max", V_max)
+        self.n_axles = n_axles
+        self.V_max = V_max if V_max == math.inf else positive("V_max", V_max)
         self.last = np.zeros(n_axles)
         self.last_t: Optional[float] = None
 
@@ -54,10 +63,12 @@ class Motor(Device):
         v = np.asarray(volts, dtype=float).reshape(self.n_axles)
         if not np.all(np.isfinite(v)):
             self.stats["non_finite"] += 1
-            v = np.zeros(self.n_axles)  # never send NaN to a motor
+            if self.zero_non_finite:
+                v = np.zeros(self.n_axles)
         clamped = np.clip(v, -self.V_max, self.V_max)
         self.stats["clamped"] += int(np.count_nonzero(clamped != v))
         self.stats["commands"] += 1
+        self.t_command = t
         self._write(clamped)
         self.last, self.last_t = clamped, t
         return clamped
@@ -106,9 +117,29 @@ class Imu(_Sensor):
         return super().read(now)
 
 
+class SimClock:
+    """Simulated time: ``sleep_until`` jumps there at once. A loop driven by it
+    runs as fast as the machine goes and is deterministic."""
+
+    kind = "sim"
+
+    def __init__(self, t: float = 0.0):
+        self.t = t
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep_until(self, t: float) -> float:
+        if t > self.t:
+            self.t = t
+        return self.t
+
+
 class Clock:
     """Monotonic wall clock with a precise ``sleep_until`` (sleep, then spin
     the last ``spin_s`` seconds: time.sleep alone overshoots by ~0.1 ms)."""
+
+    kind = "wall"
 
     def __init__(self, spin_s: float = 0.0003):
         self.spin_s = spin_s

@@ -1,46 +1,198 @@
-"""``hal=sim``: the control loop senses a simulated plant through its sensors.
+"""``hal=sim``: a simulated cart behind the cart interface, in simulated time
+(or in real time with ``hal.clock=wall``).
 
-With ``hal.sensors=ideal`` the true state passes through (no observer: the
-earlier runs, bit for bit). With ``realistic`` the controller sees the
-estimate of :class:`cpsmc.hal.estimator.StateEstimator` fed by
-:class:`cpsmc.hal.sensors.SimSensors`; the log gets ``/estimate/state``.
+The cart is a plant (analytic or rigid body) and the HAL's devices around
+it: :class:`SimMotor` (the cart force, N: the rigid-body plant turns it into
+wheel voltages itself, at the wheel speeds of that instant), and with
+``hal.sensors=realistic`` :class:`SimEncoder` and :class:`SimImu` fed by
+:class:`cpsmc.hal.sensors.SimSensors`. With ``ideal`` sensors the frame
+carries the true state (a full-state sensor: the paper's setting).
+
+What a motor driver does, the simulated one does too: a command is held
+until the next one; no command for ``watchdog_s`` → force off (state
+Watchdog) until a command comes; an emergency stop latches (force off
+until the next session). ``latency_periods`` delays every command by that
+many control periods (transport latency). :meth:`SimCart.read` advances the
+physics to the period's start, one physics step at a time when the sensors
+need the history, and scores the true state at every step.
 """
 
 from __future__ import annotations
 
+import collections
+import math
+from typing import Optional
+
 import numpy as np
 
-from cpsmc.hal.estimator import StateEstimator
-from cpsmc.hal.sensors import SensorSpec, SimSensors
+from cpsmc import kernels
+from cpsmc.hal.base import Encoder, Imu, Motor
+from cpsmc.hal.interface import CartInterface, SensorFrame
+from cpsmc.hal.protocol import CART_STATE
+from cpsmc.hal.sensors import SimSensors
+from cpsmc.metrics import MetricsAccumulator
+
+OFF, RUNNING, WATCHDOG, ESTOP = (CART_STATE[n] for n in ("Off", "Running", "Watchdog", "EmergencyStop"))
 
 
-class SensorObserver:
-    """Sensors + estimator between a plant and the controller (sim time)."""
+class SimMotor(Motor):
+    """The simulated plant's actuator: the cart force (N), no clamp (the
+    controller saturates its own command)."""
 
-    log_topic = "/estimate/state"
-    log_title = "cpsmc.Estimate"
-    log_fields = (("theta", "estimated pendulum angle, rad"), ("dtheta", "estimated rate, rad/s"),
-                  ("y", "estimated cart position, m"), ("dy", "estimated cart velocity, m/s"),
-                  ("gyro", "gyro reading, rad/s"), ("accel_t", "accelerometer, tangential, m/s^2"),
-                  ("accel_u", "accelerometer, axial, m/s^2"), ("counts", "encoder counts"))
+    zero_non_finite = False
 
-    def __init__(self, plant, spec: SensorSpec, rng: np.random.Generator, g: float, Ts: float):
-        self.sensors = SimSensors(plant, spec, rng, g, realistic=True)
-        self.estimator = StateEstimator(spec, Ts, g)
-        self._last = None
+    def __init__(self, cart: "SimCart"):
+        super().__init__("sim_motor", 1, math.inf)
+        self.cart = cart
 
-    def measure(self) -> np.ndarray:
-        enc, imu = self.sensors.read()
-        self._last = (enc, imu)
-        return self.estimator.update(enc, imu).copy()
+    def _write(self, force: np.ndarray) -> None:
+        self.cart._command(float(force[0]), self.t_command)
 
-    def after_step(self) -> None:
-        self.sensors.record()
 
-    def write_log_extra(self, row: np.ndarray) -> None:
-        row[:4] = self.estimator.x
-        if self._last is None:
-            row[4:] = np.nan
-            return
-        enc, imu = self._last
-        row[4:] = (imu.gyro, imu.accel_t, imu.accel_u, enc.counts)
+class SimEncoder(Encoder):
+    def __init__(self, sensors: SimSensors):
+        super().__init__("sim_encoder")
+        self.sensors = sensors
+        self.pending = None
+
+    def _read(self):
+        reading, self.pending = self.pending, None
+        return reading
+
+
+class SimImu(SimEncoder, Imu):
+    def __init__(self, sensors: SimSensors):
+        super().__init__(sensors)
+        self.name = "sim_imu"
+
+
+class SimCart(CartInterface):
+    """A plant as a cart (see the module doc). ``sensors``: SimSensors for
+    realistic readings, None for ideal ones (the true state). ``watchdog_s``
+    None: five control periods, at least 50 ms (a driver's watchdog must
+    outlast a period, or a slow controller would trip it every period)."""
+
+    def __init__(self, plant, settings, sensors: Optional[SimSensors] = None,
+                 watchdog_s: Optional[float] = None, latency_periods: int = 0):
+        self.plant, self.settings, self.sensors = plant, settings, sensors
+        self.watchdog_s = max(0.05, 5 * settings.Ts) if watchdog_s is None else watchdog_s
+        self.latency_periods = int(latency_periods)
+        self.motor = SimMotor(self)
+        self.encoder = SimEncoder(sensors) if sensors is not None else None
+        self.imu = SimImu(sensors) if sensors is not None else None
+        self.log_sources = (plant,) if plant.log_fields else ()
+        self.frame = SensorFrame()
+        self.report = {}
+        self.events: list[tuple[float, str]] = []
+        self.true_metrics: Optional[MetricsAccumulator] = None
+
+    # --- lifecycle ------------------------------------------------------------------
+    def activate(self, t: float) -> Optional[str]:
+        s = self.settings
+        self.true_metrics = MetricsAccumulator(s.dt, s.settle_band, s.theta_limit, s.y_limit)
+        self.t_origin, self.k_origin = t, self.plant.k
+        self.state = RUNNING
+        self.force = 0.0                # the force the plant holds (N)
+        self.last_command: Optional[float] = None  # clock time the last command arrived
+        self.k_watchdog: Optional[int] = None      # step at which the watchdog trips
+        self.pending: collections.deque = collections.deque()  # (step it applies at, force)
+        self.status = kernels.ST_RUNNING
+        self.frame = SensorFrame()
+        return None
+
+    def step_at(self, t: float) -> int:
+        """The physics step of clock time ``t``."""
+        return self.k_origin + int(round((t - self.t_origin) / self.plant.dt))
+
+    def read(self, t: float) -> SensorFrame:
+        self._advance_to(self.step_at(t))
+        p, f = self.plant, self.frame
+        f.t, f.truth, f.truth_t, f.status = t, p.state, p.t, self.status
+        f.f_ext = p.disturbance_at(p.k)
+        if self.status != kernels.ST_RUNNING:
+            return f
+        if self.sensors is None:
+            f.state = f.truth
+        else:
+            self.encoder.pending, self.imu.pending = self.sensors.read()
+            f.encoder, f.imu = self.encoder.read(t), self.imu.read(t)
+        f.fresh, f.sensor_rx = True, t
+        f.motor_status_rx, f.motor_state = t, self.state
+        return f
+
+    def write(self, command: np.ndarray, t: float) -> None:
+        self.motor.command(command, t)
+
+    def _command(self, force: float, t: float) -> None:
+        """A command reaches the driver at ``t`` (after the transport latency)."""
+        k = self.step_at(t) + self.latency_periods * self.settings.n_sub
+        self.pending.append((k, force))
+        if k <= self.plant.k:
+            self._apply_due()
+
+    def estop(self, reason: int, t: float) -> None:
+        self._advance_to(self.step_at(t))
+        self.pending.clear()
+        self._set_state(ESTOP, "emergency stop from the controller")
+
+    def idle(self, t: float) -> None:
+        self._advance_to(self.step_at(t))
+
+    def deactivate(self, t: float) -> None:
+        self.pending.clear()
+        if self.state == RUNNING:
+            self._set_state(OFF, "session ended")
+        self.report = {"state": int(self.state), "events": [e[1] for e in self.events],
+                       "true_state_end": [float(v) for v in self.plant.state]}
+
+    # --- the motor driver -----------------------------------------------------------
+    def clock_time(self) -> float:
+        """The physics' present time on the loop's clock (s)."""
+        return self.t_origin + (self.plant.k - self.k_origin) * self.plant.dt
+
+    def _set_state(self, state: int, why: str) -> None:
+        if state != self.state:
+            self.events.append((self.clock_time(), why))
+        self.state = state
+        if state != RUNNING:
+            self.force = 0.0
+            self.k_watchdog = None
+
+    def _apply_due(self) -> None:
+        """Apply every command due at the present step."""
+        p = self.plant
+        while self.pending and self.pending[0][0] <= p.k:
+            _, force = self.pending.popleft()
+            if self.state == ESTOP:
+                continue
+            if self.state != RUNNING:
+                self._set_state(RUNNING, "running")
+            self.force = force
+            self.last_command = p.t
+            self.k_watchdog = p.k + int(round(self.watchdog_s / p.dt))
+            p.actuate(force)
+
+    def _advance_to(self, target: int) -> None:
+        """Physics up to step ``target``, holding the force between the steps
+        at which a command arrives or the watchdog trips."""
+        p = self.plant
+        metrics = self.true_metrics
+        while p.k < target and self.status == kernels.ST_RUNNING:
+            self._apply_due()
+            end = target
+            if self.pending:
+                end = min(end, self.pending[0][0])
+            if self.k_watchdog is not None:
+                end = min(end, self.k_watchdog)
+            if end <= p.k:  # the watchdog trips now
+                self._set_state(WATCHDOG, f"watchdog: no valid motor command for {self.watchdog_s * 1e3:.0f} ms")
+                continue
+            if self.sensors is None:
+                _, self.status = p.advance(self.force, end - p.k, metrics)
+            else:
+                while p.k < end:
+                    _, self.status = p.advance(self.force, 1, metrics)
+                    self.sensors.record()
+                    if self.status != kernels.ST_RUNNING:
+                        break
+        self._apply_due()

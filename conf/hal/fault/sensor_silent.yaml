@@ -1,4 +1,4 @@
-# A fault on the CAN link of a HIL run (cpsmc/faults.py), from start_s.
+# An injected fault (cpsmc/faults.py), from start_s; hal=sim or hal=can.
 kind: sensor_silent
 severity: 0
 start_s: 1.0

@@ -1,0 +1,168 @@
+"""The cart interface the control loop talks to, with a lifecycle (as
+ros2_control's hardware interface): a backend is a cart, simulated or real,
+seen through its motor driver, encoder and IMU.
+
+===============  ================================================================
+call             what it does
+===============  ================================================================
+``configure()``  open what the cart needs (a bus, a plant), touching no actuator
+``activate()``   take the cart for one session (the bring-up handshake on CAN);
+                 returns None, or why the cart is not there
+``read(t)``      once per period, at its start ``t`` (s, on the loop's clock):
+                 ask the cart for its sensors and return the period's
+                 :class:`SensorFrame`
+``write(c, t)``  once per period: the actuator command ``c`` (a NumPy array in
+                 the units of :attr:`CartInterface.drivetrain`)
+``estop(why)``   motors to zero at once and latch the cart's stop (a
+                 ``STOP_REASON`` code)
+``idle(t)``      nothing is sent until ``t``: the cart runs on its own (a
+                 simulated cart advances its physics; a real one just runs)
+``deactivate()`` motors to zero, release the cart (end of the session)
+===============  ================================================================
+
+A backend is made of the HAL's devices (:mod:`cpsmc.hal.base`): its
+``motor`` (a :class:`~cpsmc.hal.base.Motor`), ``encoder`` and ``imu``.
+
+The loop (:mod:`cpsmc.control_loop`) knows nothing of how a backend reaches
+its cart: it reads one frame and writes one command per period. A backend
+that knows the true state (a simulation) reports it in the frame and scores
+it in :attr:`CartInterface.true_metrics` at every physics step; the loop
+then scores only the commands there. Otherwise the loop scores its estimate.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import math
+from typing import Optional
+
+import numpy as np
+
+from cpsmc import kernels
+from cpsmc.hal.sensors import EncoderReading, ImuReading
+
+
+class ControllerDied(Exception):
+    """The controller is gone (an injected fault): the loop ends at once and
+    sends nothing more, not even a stop. Only the cart's watchdog acts."""
+
+
+@dataclasses.dataclass
+class SensorFrame:
+    """What one period's :meth:`CartInterface.read` returns.
+
+    ==================  =========================================================
+    field               meaning
+    ==================  =========================================================
+    t                   the period start the frame answers (s, loop clock)
+    fresh               True when the sensors answered *this* period's request;
+                        False: the readings are the previous ones (lost, late
+                        or silent sensors)
+    encoder, imu        the newest readings (None before the first one, and
+                        with ideal sensors)
+    state               an ideal full-state sensor's reading [θ, θ̇, y, ẏ]
+                        (rad, rad/s, m, m/s), else None: the loop's
+                        estimator makes the state from encoder and IMU
+    sensor_rx           when the newest readings arrived (s, loop clock)
+    motor_status_rx     when the motor driver last reported (s), None if never
+    motor_state         its state (``CART_STATE``), None if never
+    cart_stop           the cart stopped itself (emergency stop frame): why
+    truth, truth_t      the true state and its time (s): simulation only
+    f_ext               external force on the cart at truth_t (N)
+    status              the true plant's status (``kernels.ST_*``)
+    ==================  =========================================================
+    """
+
+    t: float = 0.0
+    fresh: bool = False
+    encoder: Optional[EncoderReading] = None
+    imu: Optional[ImuReading] = None
+    state: Optional[np.ndarray] = None
+    sensor_rx: float = -math.inf
+    motor_status_rx: Optional[float] = None
+    motor_state: Optional[int] = None
+    cart_stop: Optional[str] = None
+    truth: Optional[np.ndarray] = None
+    truth_t: float = 0.0
+    f_ext: float = 0.0
+    status: int = kernels.ST_RUNNING
+
+
+class ForceDrive:
+    """The drivetrain of a force-driven plant (the paper's input): the command
+    is the cart force itself, one value (N)."""
+
+    unit = "N"
+    n_axles = 1
+    saturated = np.zeros(1, dtype=bool)
+
+    def command(self, force: float, frame: SensorFrame, x_hat: np.ndarray) -> np.ndarray:
+        return np.array([force])
+
+
+class MotorDrive:
+    """The drivetrain of a motor-driven cart: the cart force → one voltage per
+    axle at the estimated wheel speed (:class:`cpsmc.drivetrain.Drivetrain`)."""
+
+    unit = "V"
+
+    def __init__(self, drivetrain):
+        self.drivetrain = drivetrain
+        self.n_axles = drivetrain.n_axles
+
+    @property
+    def saturated(self) -> np.ndarray:
+        return self.drivetrain.saturated
+
+    def command(self, force: float, frame: SensorFrame, x_hat: np.ndarray) -> np.ndarray:
+        omega = x_hat[3] / self.drivetrain.wheel_radius
+        return self.drivetrain.voltages(force, np.full(self.drivetrain.n_axles, omega))
+
+
+class CartInterface(abc.ABC):
+    """A cart with a lifecycle. Subclasses implement the five calls; the
+    public attributes say what the loop may rely on."""
+
+    #: How the loop turns its force into this cart's command (ForceDrive, MotorDrive).
+    drivetrain = ForceDrive()
+    #: A simulation scores the true state here at every physics step (else None).
+    true_metrics = None
+    #: Extra log sources (objects with log_topic, log_title, log_fields,
+    #: write_log_extra), e.g. a simulated plant's drivetrain columns.
+    log_sources: tuple = ()
+    #: Extra facts for ``metrics.json`` (the ``cart`` object), filled as it runs.
+    report: dict
+
+    def configure(self) -> None:
+        """Open what the cart needs; nothing moves."""
+
+    @abc.abstractmethod
+    def activate(self, t: float) -> Optional[str]:
+        """Take the cart for a session at clock time ``t``; None or why not."""
+
+    @abc.abstractmethod
+    def read(self, t: float) -> SensorFrame:
+        """The sensor frame of the period starting at ``t``."""
+
+    @abc.abstractmethod
+    def write(self, command: np.ndarray, t: float) -> None:
+        """The period's actuator command (units of :attr:`drivetrain`)."""
+
+    @abc.abstractmethod
+    def estop(self, reason: int, t: float) -> None:
+        """Motors to zero, and latch the cart's emergency stop."""
+
+    def stop_motors(self, t: float) -> None:
+        """Motors to zero (no latch): every way out of the loop does this."""
+        self.write(np.zeros(self.drivetrain.n_axles), t)
+
+    def idle(self, t: float) -> None:
+        """Let the cart run without commands until ``t`` (nothing by default)."""
+
+    def deactivate(self, t: float) -> None:
+        """Motors to zero and release the cart."""
+        self.stop_motors(t)
+
+    def arm(self, t0: float) -> None:
+        """The loop's clock started at ``t0`` (fault injection counts from it)."""
