@@ -78,18 +78,22 @@ class Experiment:
     def run(self, sink=None, stop: Optional[Callable[[], bool]] = None) -> RunResult:
         from cpsmc.hal.base import Clock, SimClock
 
-        clock = Clock() if self.cfg["hal"].get("clock") == "wall" else SimClock()
-        result = run_closed_loop(self.plant, self.controller, self.settings, self.u_ref,
-                                 sink=sink, engine=self.cfg["engine"], stop=stop,
-                                 cart=self.cart, estimator=self.estimator, clock=clock)
+        from cpsmc.realtime import realtime
+
+        wall = self.cfg["hal"].get("clock") == "wall"
+        clock = Clock() if wall else SimClock()
+        with realtime(self.cfg["hal"]["realtime"] if wall else {}) as applied:
+            result = run_closed_loop(self.plant, self.controller, self.settings, self.u_ref,
+                                     sink=sink, engine=self.cfg["engine"], stop=stop,
+                                     cart=self.cart, estimator=self.estimator, clock=clock)
         result.metrics = {**self.labels(), **result.metrics}
         fault = self.cfg["hal"]["fault"]
         if fault["kind"] != "none" and result.loop is not None:
             from cpsmc.faults import FaultSpec, sim_fault_outcome
 
             result.metrics["fault"] = sim_fault_outcome(FaultSpec(**fault), result.loop, self.cart)
-        if result.loop is not None and clock.kind == "wall":
-            result.metrics["loop"] = result.loop.loop
+        if result.loop is not None and wall:
+            result.metrics["loop"] = {**result.loop.loop, "realtime": applied}
         return result
 
     def log_channels(self) -> list:
@@ -309,6 +313,9 @@ def check_can(cfg: dict, settings: RunSettings) -> None:
         SensorSpec(**hcfg["sensor"])
     with section("hal.fault"):
         FaultSpec(**hcfg["fault"])
+    from cpsmc import realtime
+
+    realtime.check(hcfg["realtime"])
 
 
 def check_dbc(path) -> None:
@@ -359,6 +366,14 @@ def build_sim_cart(cfg: dict, plant: Plant, design: CartPoleModel, settings: Run
     if hcfg["watchdog_s"] is not None:
         _positive("hal.watchdog_s", hcfg["watchdog_s"])
     _positive("hal.sensor_timeout_periods", hcfg["sensor_timeout_periods"])
+    from cpsmc import realtime
+
+    rt = hcfg["realtime"]
+    if hcfg["clock"] == "sim":
+        asked = [k for k, v in rt.items() if v not in (None, False)]
+        _require(f"hal.realtime.{asked[0]}" if asked else "hal.realtime", not asked,
+                 "unset with hal.clock=sim (real-time options are for the wall clock)", rt.get(asked[0]) if asked else None)
+    realtime.check(rt)
     with section("hal.fault"):
         fault = FaultSpec(**hcfg["fault"])
     _require("hal.fault.kind", fault.kind not in FaultSpec.CAN_ONLY,

@@ -16,6 +16,14 @@ watchdog            no valid command for ``watchdog_s`` (50 ms) → motors off,
 track limit         |y| > ``track_limit_m`` → motors off, EmergencyStop
                     frame (reason TrackLimit), state EmergencyStop (latched)
 EmergencyStop       from the controller: motors off, latched
+Session Open        a controller takes the cart (refused, SessionAck Busy,
+                    while another holds it); the expected alive counters
+                    start afresh; a latched stop is released (not an
+                    Operator stop; the track limit once back within it);
+                    ResetPhysics: the plant returns to x0 and is held there
+                    until the session's first Sync
+Session Close       the holder releases the cart: motors off, state Off;
+                    also when the holder's heartbeat is silent for 1 s
 MotorStatus*        every 10 ms; HeartbeatCart every 100 ms
 ==================  ==========================================================
 
@@ -36,13 +44,16 @@ import numpy as np
 from cpsmc import kernels
 from cpsmc.drivetrain import DCMotor
 from cpsmc.hal.can import CanLink
-from cpsmc.hal.protocol import CART_STATE, STOP_REASON, STOP_SOURCE
+from cpsmc.hal.protocol import CART_STATE, SESSION_COMMAND, SESSION_RESULT, STOP_REASON, STOP_SOURCE
 from cpsmc.hal.sensors import SimSensors
 from cpsmc.metrics import MetricsAccumulator
 
 OFF, RUNNING, WATCHDOG, ESTOP = (CART_STATE[n] for n in ("Off", "Running", "Watchdog", "EmergencyStop"))
 REASON_TRACK_LIMIT, REASON_WATCHDOG = STOP_REASON["TrackLimit"], STOP_REASON["Watchdog"]
 SOURCE_CART = STOP_SOURCE["Cart"]
+REASON_OPERATOR = STOP_REASON["Operator"]
+OPEN, CLOSE = SESSION_COMMAND["Open"], SESSION_COMMAND["Close"]
+SESSION_TIMEOUT_S = 1.0  # the holder's heartbeat silent this long: the session ends
 
 
 class VirtualCart:
@@ -50,7 +61,7 @@ class VirtualCart:
 
     def __init__(self, plant, link: CanLink, sensors: SimSensors, motor: DCMotor,
                  wheel_radius: float, track_limit_m: float = 2.0, watchdog_s: float = 0.05,
-                 status_period_s: float = 0.01, heartbeat_period_s: float = 0.1, fault=None):
+                 status_period_s: float = 0.01, heartbeat_period_s: float = 0.1):
         self.plant, self.link, self.sensors = plant, link, sensors
         self.motor, self.wheel_radius = motor, wheel_radius
         self.track_limit_m, self.watchdog_s = track_limit_m, watchdog_s
@@ -66,9 +77,10 @@ class VirtualCart:
         self.events: list[tuple[float, str]] = []
         self._next_status = self._next_heartbeat = 0.0
         self.overruns = 0
-        self.fault = fault  # cpsmc.faults.FaultSpec of a node fault on this cart, or None
-        self.fault_from: Optional[float] = None  # clock time the fault starts (arm_fault)
-        self._last_sensor_frames: list = []
+        self.holder: Optional[int] = None        # the session holding the cart
+        self.holder_heard: Optional[float] = None  # when its heartbeat (or any frame) last came
+        self.sessions = 0
+        self.stop_reason: Optional[int] = None   # why a latched EmergencyStop is on
 
     # --- the cart's core, time given --------------------------------------------------
     def warm_up(self) -> None:
@@ -88,10 +100,15 @@ class VirtualCart:
 
     def handle(self, name: str, signals: dict, now: float) -> None:
         """React to one valid frame received at ``now``."""
+        if name == "Session":
+            self._session(signals, now)
+            return
+        if self.holder is not None:
+            self.holder_heard = now
         if name in ("MotorCommandFront", "MotorCommandRear"):
             axle = 0 if name.endswith("Front") else 1
             self.last_command = now
-            if self.state == ESTOP or self.fault_active("motor_dead", now):
+            if self.state == ESTOP:
                 return
             v = float(signals["Voltage"]) if signals["Enable"] else 0.0
             self.volts[axle] = min(self.motor.V_max, max(-self.motor.V_max, v))
@@ -105,7 +122,55 @@ class VirtualCart:
             self.advance_to(now)
             self.send_sensors()
         elif name == "EmergencyStop":
+            self.stop_reason = int(signals["Reason"])
             self._stop(ESTOP, now, "emergency stop from the controller")
+
+    def _session(self, signals: dict, now: float) -> None:
+        """A controller opens or closes its session (the DBC's Session)."""
+        sid = int(signals["SessionId"])
+        if int(signals["Command"]) == CLOSE:
+            if sid == self.holder:
+                self._release(now, f"session 0x{sid:04X} closed")
+            return
+        if int(signals["Command"]) != OPEN:
+            return
+        result = SESSION_RESULT["Accepted"]
+        if self.holder is not None and self.holder != sid:
+            result = SESSION_RESULT["Busy"]
+        elif self.state == ESTOP and self.stop_reason == REASON_OPERATOR:
+            result = SESSION_RESULT["OperatorStop"]
+        else:
+            if signals["ResetPhysics"]:
+                self.reset_physics()
+            if abs(self.plant.state[2]) > self.track_limit_m:
+                result = SESSION_RESULT["OffTrack"]
+        if result == SESSION_RESULT["Accepted"]:
+            if self.holder != sid:
+                self.sessions += 1
+                self.events.append((now, f"session 0x{sid:04X} opened"))
+            self.holder, self.holder_heard = sid, now
+            self.link.protocol.resync()  # the new controller's counters start anywhere
+            if self.state in (ESTOP, WATCHDOG):
+                self.state, self.stop_reason = OFF, None
+            self.last_command = None
+        self.link.send("SessionAck", SessionId=sid, Result=result, State=self.state,
+                       Holder=self.holder or 0)
+
+    def _release(self, now: float, why: str) -> None:
+        self.holder = self.holder_heard = None
+        if self.state == RUNNING:
+            self.state = OFF
+        self.volts[:] = 0.0
+        self.events.append((now, why))
+
+    def reset_physics(self) -> None:
+        """Back to x0, held there until the next Sync (a new session's start)."""
+        self.plant.reset()
+        self.sensors.reset()
+        self.metrics = MetricsAccumulator(self.plant.dt, theta_limit=math.inf)
+        self.plant_status = kernels.ST_RUNNING
+        self.t_physics0 = None
+        self.volts[:] = 0.0
 
     def tick(self, now: float) -> None:
         """Physics up to ``now``, then the watchdog, the track limit and the
@@ -114,12 +179,12 @@ class VirtualCart:
         if self.state == RUNNING and (self.last_command is None or now - self.last_command > self.watchdog_s):
             self._stop(WATCHDOG, now, f"watchdog: no valid motor command for {self.watchdog_s * 1e3:.0f} ms")
         if self.state != ESTOP and abs(self.plant.state[2]) > self.track_limit_m:
+            self.stop_reason = REASON_TRACK_LIMIT
             self._stop(ESTOP, now, "track limit")
             self.link.send("EmergencyStop", Reason=REASON_TRACK_LIMIT, Source=SOURCE_CART)
-        motor_dead = self.fault_active("motor_dead", now)
-        if motor_dead and self.state != OFF:
-            self._stop(OFF, now, "motor driver died (injected)")
-        if now >= self._next_status and not motor_dead:
+        if self.holder is not None and now - self.holder_heard > SESSION_TIMEOUT_S:
+            self._release(now, f"session 0x{self.holder:04X} timed out (no frame for {SESSION_TIMEOUT_S:g} s)")
+        if now >= self._next_status:
             self._next_status += self.status_period_s
             rejected = sum(self.link.protocol.rejected.values()) % 256
             for i, name in enumerate(("MotorStatusFront", "MotorStatusRear")):
@@ -170,31 +235,10 @@ class VirtualCart:
         self.sensors.record()
         self.plant_status = status
 
-    def arm_fault(self, t0: float) -> None:
-        """Start the node fault ``start_s`` after ``t0`` (the loop's start, as
-        :meth:`cpsmc.faults.FaultyBus.arm` does for link faults)."""
-        if self.fault is not None:
-            self.fault_from = t0 + self.fault.start_s
-
-    def fault_active(self, kind: str, now: float) -> bool:
-        """Whether the injected node fault ``kind`` is active at ``now``."""
-        f = self.fault
-        return f is not None and f.kind == kind and self.fault_from is not None and now >= self.fault_from
-
     def send_sensors(self) -> None:
-        now = self.link.clock()
-        if self.fault_active("sensor_silent", now):
-            return
-        if self.fault_active("sensor_stuck", now) and self._last_sensor_frames:
-            for msg in self._last_sensor_frames:  # the same bytes, counter included
-                self.link.bus.send(msg)
-            return
         enc, imu = self.sensors.read()
-        self._last_sensor_frames = [
-            self.link.send("EncoderFeedback", Counts=int(enc.counts),
-                           TimestampMs=int(enc.t * 1000) % 65536),
-            self.link.send("ImuFeedback", GyroRate=imu.gyro, AccelTangential=imu.accel_t,
-                           AccelAxial=imu.accel_u)]
+        self.link.send("EncoderFeedback", Counts=int(enc.counts), TimestampMs=int(enc.t * 1000) % 65536)
+        self.link.send("ImuFeedback", GyroRate=imu.gyro, AccelTangential=imu.accel_t, AccelAxial=imu.accel_u)
 
     # --- real time ---------------------------------------------------------------------
     def run(self, stop: threading.Event, duration: Optional[float] = None) -> None:

@@ -16,10 +16,21 @@ import can
 import numpy as np
 
 from cpsmc.hal.base import Encoder, Imu, Motor
-from cpsmc.hal.protocol import CartProtocol, FrameRejected
+from cpsmc.hal.interface import CartInterface, MotorDrive, SensorFrame
+from cpsmc.hal.protocol import (CONTROLLER_STATE, SESSION_COMMAND, SESSION_RESULT, STOP_SOURCE,
+                                CartProtocol, FrameRejected)
 from cpsmc.hal.sensors import EncoderReading, ImuReading
 
 AXLE_COMMANDS = ("MotorCommandFront", "MotorCommandRear")
+SENSOR_FRAMES = {"EncoderFeedback", "ImuFeedback"}
+SOURCE_CONTROLLER = STOP_SOURCE["Controller"]
+RUNNING = CONTROLLER_STATE["Running"]
+SESSION_REFUSED = {
+    SESSION_RESULT["Busy"]: "the cart is held by another controller (session 0x{holder:04X}); "
+                            "it is free once that one closes or falls silent for 1 s",
+    SESSION_RESULT["OperatorStop"]: "the cart's operator stop is latched: release it at the cart",
+    SESSION_RESULT["OffTrack"]: "the cart is beyond its track limit: bring it back, then run again",
+}
 
 
 def only_loopback() -> bool:
@@ -160,3 +171,152 @@ class CanImu(Imu):
         signals, t_rx = got
         return ImuReading(float(signals["GyroRate"]), float(signals["AccelTangential"]),
                           float(signals["AccelAxial"]), t_rx)
+
+
+def compute_reserve(Ts: float) -> float:
+    """The end of a period kept for estimate, control and commands (s): a
+    fifth of it, and at least 0.3 ms (what a cycle takes at worst here)."""
+    return max(0.2 * Ts, 3e-4)
+
+
+class CanCart(CartInterface):
+    """A cart over CAN, frames of ``hil/cart.dbc`` (the protocol lives here).
+
+    activate: wait for HeartbeatCart, open a session (Session Open → SessionAck:
+    counters resynchronised, the cart is ours, optionally reset to x0), then a
+    first Sync and its answer (which starts a virtual cart's physics). read: a
+    Sync, then wait at most ``sync_wait`` of the period for encoder and IMU
+    (a lost frame costs one retry, waiting until :func:`compute_reserve`
+    before the period's end; a Sync sent late still gets half of
+    ``sync_wait`` to be answered). write: both axles' voltages, and the
+    controller's heartbeat every 100 ms. deactivate: motors to zero, Close."""
+
+    def __init__(self, link: CanLink, V_max: float, drivetrain, Ts: float, sync_wait: float = 0.5,
+                 connect_timeout_s: float = 10.0, reset_physics: bool = True, stop=None,
+                 busy_wait: bool = False):
+        self.link, self.Ts = link, Ts
+        self.motor, self.encoder, self.imu = CanMotor(link, V_max), CanEncoder(link), CanImu(link)
+        self.drivetrain = MotorDrive(drivetrain)
+        self.sync_wait = sync_wait * Ts
+        self.retry_wait = max(self.sync_wait, Ts - compute_reserve(Ts))
+        self.connect_timeout_s, self.reset_physics = connect_timeout_s, reset_physics
+        self.stop = stop or (lambda: False)
+        link.spin = busy_wait
+        self.period_us = int(round(Ts * 1e6))
+        self.heartbeat_every = max(1, int(round(0.1 / Ts)))
+        self.sync_retries = 0
+        self.session_id: Optional[int] = None
+        self.frame = SensorFrame()
+        self.report = {}
+        self._writes = 0
+        self.t0 = 0.0
+
+    # --- lifecycle ------------------------------------------------------------------
+    def _wait(self, names: set, deadline: float, what: str) -> Optional[str]:
+        link = self.link
+        while not link.wait_for(names, min(deadline, link.clock() + 0.05)):
+            if self.stop():  # Ctrl-C or SIGTERM during bring-up: no need to wait it out
+                return "stopped"
+            if link.clock() >= deadline:
+                return what
+        return None
+
+    def activate(self, t: float) -> Optional[str]:
+        """Bring-up before the clock starts (each step within connect_timeout_s).
+        The first answer of a cold node is the slowest; it is not one of the
+        loop's periods."""
+        import os
+
+        link, timeout = self.link, self.connect_timeout_s
+        link.fresh.discard("HeartbeatCart")
+        why = self._wait({"HeartbeatCart"}, link.clock() + timeout,
+                         f"no cart on the bus (no HeartbeatCart within {timeout:g} s)")
+        if why is not None:
+            return why
+        self.session_id = int.from_bytes(os.urandom(2), "little") or 1
+        deadline = link.clock() + timeout
+        while True:
+            link.send("Session", Command=SESSION_COMMAND["Open"], SessionId=self.session_id,
+                      ResetPhysics=int(self.reset_physics))
+            ack = self._answer(min(deadline, link.clock() + 0.1))
+            if ack is not None:
+                break
+            if self.stop():
+                return "stopped"
+            if link.clock() >= deadline:
+                return f"the cart did not answer a session request within {timeout:g} s"
+        if ack["Result"] != SESSION_RESULT["Accepted"]:
+            self.session_id = None
+            text = SESSION_REFUSED.get(int(ack["Result"]), "the cart refused the session (result {result})")
+            return text.format(holder=int(ack["Holder"]), result=int(ack["Result"]))
+        link.protocol.resync()
+        for name in list(link.fresh):  # nothing from before the session counts
+            link.fresh.discard(name)
+        link.send("Sync", PeriodUs=self.period_us)
+        why = self._wait(SENSOR_FRAMES, link.clock() + timeout,
+                         f"the cart sent no sensor frames within {timeout:g} s of a Sync")
+        if why is not None:
+            return why
+        self.encoder.read()  # the cart's state at bring-up: the loop's readings start here
+        self.imu.read()
+        return None
+
+    def _answer(self, deadline: float) -> Optional[dict]:
+        """The SessionAck for our session, if one arrives by ``deadline``."""
+        link = self.link
+        while link.clock() < deadline:
+            link.poll(max(0.0, min(0.01, deadline - link.clock())))
+            got = link.take("SessionAck")
+            if got is not None and int(got[0]["SessionId"]) == self.session_id:
+                return got[0]
+        return None
+
+    def arm(self, t0: float) -> None:
+        self.t0 = t0
+
+    def deactivate(self, t: float) -> None:
+        self.motor.stop(t)
+        if self.session_id is not None:
+            self.link.send("Session", Command=SESSION_COMMAND["Close"], SessionId=self.session_id,
+                           ResetPhysics=0)
+            self.session_id = None
+        self.report = {"sync_retries": self.sync_retries,
+                       "frames_sent": int(sum(self.link.sent.values())),
+                       "frames_received": int(sum(self.link.received.values())),
+                       "frames_rejected": dict(self.link.protocol.rejected)}
+
+    # --- one period -----------------------------------------------------------------
+    def read(self, t: float) -> SensorFrame:
+        link, f = self.link, self.frame
+        half = 0.5 * self.sync_wait
+        link.send("Sync", PeriodUs=self.period_us)
+        fresh = link.wait_for(SENSOR_FRAMES, max(t + self.sync_wait, link.clock() + half))
+        if not fresh:
+            # A lost Sync or sensor frame: ask once more, while the period allows.
+            self.sync_retries += 1
+            link.send("Sync", PeriodUs=self.period_us)
+            fresh = link.wait_for(SENSOR_FRAMES, max(t + self.retry_wait, link.clock() + half))
+        link.poll(0.0)
+        f.t, f.fresh = t, fresh
+        stop = link.take("EmergencyStop")
+        f.cart_stop = None if stop is None else f"reason {int(stop[0]['Reason'])}"
+        f.encoder, f.imu = self.encoder.read(), self.imu.read()
+        f.sensor_rx = self.imu.latest_rx if self.imu.latest_rx is not None else f.sensor_rx
+        status = link.take("MotorStatusFront")
+        if status is not None:
+            f.motor_status_rx, f.motor_state = status[1], int(status[0]["State"])
+        return f
+
+    def write(self, command: np.ndarray, t: float) -> None:
+        self.motor.command(command, t)
+        self._writes += 1
+        if self._writes % self.heartbeat_every == 0:
+            self.link.send("HeartbeatController", State=RUNNING,
+                           UptimeMs=int(max(0.0, t - self.t0) * 1000) % 2**32)
+
+    def estop(self, reason: int, t: float) -> None:
+        self.motor.stop(t)
+        self.link.send("EmergencyStop", Reason=reason, Source=SOURCE_CONTROLLER)
+
+    def stop_motors(self, t: float) -> None:
+        self.motor.stop(t)

@@ -34,6 +34,9 @@ from cpsmc.resources import dbc_path
 
 DBC_PATH = dbc_path()
 COUNTER_MODULO = 16
+#: Accepted whatever their alive counter: a new session starts the counters
+#: afresh (the DBC's comment on Session).
+SESSION_MESSAGES = frozenset({"Session", "SessionAck"})
 
 
 def enum(message: str, signal: str, dbc_path: str | Path = DBC_PATH) -> dict[str, int]:
@@ -54,6 +57,8 @@ CART_STATE = enum("HeartbeatCart", "State")
 CONTROLLER_STATE = enum("HeartbeatController", "State")
 STOP_REASON = enum("EmergencyStop", "Reason")
 STOP_SOURCE = enum("EmergencyStop", "Source")
+SESSION_COMMAND = enum("Session", "Command")
+SESSION_RESULT = enum("SessionAck", "Result")
 MAX_COUNTER_JUMP = 7   # accept up to 6 lost frames between two accepted ones
 
 
@@ -140,7 +145,7 @@ class CartProtocol:
             reason = "bad_length"
         elif frame_crc(fid, msg.data) != msg.data[7]:
             reason = "bad_crc"
-        else:
+        elif message.name not in SESSION_MESSAGES:
             counter = msg.data[6] & 0x0F
             last = self._rx_counter.get(fid)
             if last is not None and not 1 <= (counter - last) % COUNTER_MODULO <= MAX_COUNTER_JUMP:
@@ -152,6 +157,10 @@ class CartProtocol:
             raise FrameRejected(reason, fid)
         self.accepted += 1
         return message
+
+    def resync(self) -> None:
+        """A new session: the next frame of every id sets its expected counter."""
+        self._rx_counter.clear()
 
     def decode(self, msg: can.Message) -> tuple[str, dict]:
         message = self.check(msg)

@@ -93,6 +93,11 @@ class SimSensors:
         self._history: collections.deque = collections.deque(maxlen=max(depth, 2))
         self.record()
 
+    def reset(self) -> None:
+        """Forget the history (the plant was reset)."""
+        self._history.clear()
+        self.record()
+
     def record(self) -> None:
         p = self.plant
         theta_dd, y_dd = p.accelerations()
