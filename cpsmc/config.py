@@ -28,6 +28,20 @@ from cpsmc.rundir import fit_name
 # (conf/config.yaml: sweep job directories); resolved in every process that
 # imports the schemas, launchers' workers included.
 OmegaConf.register_new_resolver("cpsmc.fit", fit_name, replace=True)
+
+
+def faults_for(hal: str, faults: str) -> str:
+    """``experiment=faults``: the sweep's faults on this HAL; frame-level
+    faults (drop, duplicate, reorder, corrupt) are faults of a CAN link only."""
+    from cpsmc.faults import FaultSpec
+
+    if hal == "can":
+        return faults
+    keep = [f for f in faults.split(",") if not f.startswith(FaultSpec.CAN_ONLY)]
+    return ",".join(keep)
+
+
+OmegaConf.register_new_resolver("cpsmc.faults_for", faults_for, replace=True)
 from cpsmc.schema import schema_from
 
 

@@ -252,4 +252,4 @@ def fault_outcome(fault: FaultSpec, result, cart_events=(), link_stats=None, **e
 def sim_fault_outcome(fault: FaultSpec, result, cart) -> dict:
     """:func:`fault_outcome` of a hal=sim run."""
     return fault_outcome(fault, result, getattr(cart, "events", ()), getattr(cart, "stats", {}),
-                         rejected_by_controller={}, rejected_by_cart=None)
+                         rejected_by_controller={}, rejected_by_cart=None, hal="sim")

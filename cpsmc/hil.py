@@ -150,7 +150,7 @@ def run_hil(exp, sink: Optional[Callable] = None, frame_log=None,
         metrics["fault"] = fault_outcome(
             fault, result, cart.events if cart is not None else (), link_stats,
             rejected_by_controller=dict(link.protocol.rejected),
-            rejected_by_cart=dict(cart.link.protocol.rejected) if cart is not None else None)
+            rejected_by_cart=dict(cart.link.protocol.rejected) if cart is not None else None, hal="can")
     metrics["metrics_source"] = "estimate (the controller's view over CAN)"
     metrics["loop"] = stats
     if cart is not None:

@@ -658,6 +658,11 @@ def log_complete(job_dir: Path, cycles: Optional[int]) -> bool:
     return cycles is None or counts.get("/cartpole/state") == cycles
 
 
+def dash(value) -> str:
+    """A table cell: '–' for a value a run does not have."""
+    return "–" if value is None else str(value)
+
+
 def write_faults_table(sweep_dir: Path, jobs: list[dict]) -> list[dict]:
     """faults.md / faults.csv of an ``experiment=faults`` sweep."""
     rows = []
@@ -686,7 +691,9 @@ def write_faults_table(sweep_dir: Path, jobs: list[dict]) -> list[dict]:
         writer = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
         writer.writeheader()
         writer.writerows([{k: ("" if v is None else v) for k, v in r.items()} for r in rows])
-    lines = ["# Faults on the CAN link: ASTA at 100 Hz, fault from 1 s\n",
+    hals = {str((j.get("fault") or {}).get("hal", "can")) for j in jobs}
+    where = "on the CAN link (hal=can)" if hals == {"can"} else "on the simulated cart (hal=sim)"
+    lines = [f"# Faults {where}: ASTA at 100 Hz, fault from 1 s\n",
              "| fault | severity | stayed up | detected (by) | fault → motors off | frames lost / corrupted / "
              "rejected | Sync retries | missed deadlines | log complete |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -696,8 +703,8 @@ def write_faults_table(sweep_dir: Path, jobs: list[dict]) -> list[dict]:
         stop = "–" if r["time_to_safe_stop_s"] is None else f"{r['time_to_safe_stop_s'] * 1e3:.0f} ms"
         up = "yes" if r["stayed_up"] else f"no: {r['reason'] or r['status']}"
         lines.append(f"| {r['fault']} | {sev} | {up} | {detected} | {stop} | {r['frames_lost']} / "
-                     f"{r['frames_corrupted']} / {r['frames_rejected']} | {r['sync_retries']} | "
-                     f"{r['missed_deadlines']} | {'yes' if r['log_complete'] else 'no'} |")
+                     f"{r['frames_corrupted']} / {r['frames_rejected']} | {dash(r['sync_retries'])} | "
+                     f"{dash(r['missed_deadlines'])} | {'yes' if r['log_complete'] else 'no'} |")
     (Path(sweep_dir) / "faults.md").write_text("\n".join(lines) + "\n")
     return rows
 

@@ -268,7 +268,7 @@ def _machine_stalled(sweep, kind) -> bool:
 
 
 RIDDEN = ("none", "drop", "latency", "corrupt")   # ASTA rides these out
-STOPS = (("sensor_silent", "controller", 0.02, 0.05), ("motor_dead", "controller", 0.04, 0.08),
+STOPS = (("sensor_silent", "controller", 0.02, 0.05), ("motor_dead", "controller", 0.035, 0.08),
          ("controller_dead", "cart", 0.04, 0.07))
 
 

@@ -1,0 +1,323 @@
+"""The one control loop: its safety checks in simulated time (no sleeping),
+faults on the simulated cart, the skeleton backend of docs/backend.md, the
+real-time options, and sessions against one cart process."""
+
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cpsmc import kernels
+from cpsmc.build import ConfigError, build
+from cpsmc.closed_loop import loop_settings
+from cpsmc.config import compose
+from cpsmc.control_loop import CART_STOP, DIED, MOTOR_SILENT, STALE, ControlLoop, LoopSettings
+from cpsmc.faults import FaultSpec, FaultyCart
+from cpsmc.hal.base import SimClock
+from cpsmc.hal.sim import SimCart
+
+ROOT = Path(__file__).resolve().parents[1]
+AT_100HZ = ["controller=asta", "plant.model=upright", "plant.dt=1e-3", "controller.Ts=0.01"]
+
+
+def _loop(overrides=(), fault=None, clock=None, duration=3.0):
+    """A ControlLoop on the simulated cart of ``overrides`` (100 Hz, upright)."""
+    exp = build(compose([*AT_100HZ, f"duration={duration}", *overrides]))
+    cart = SimCart(exp.plant, exp.settings)
+    if fault is not None:
+        cart = FaultyCart(cart, fault)
+    loop = ControlLoop(cart, exp.controller, loop_settings(exp.settings), clock or SimClock())
+    return loop, cart
+
+
+class HiccupClock(SimClock):
+    """Simulated time in which the controller, once, wakes ``pause_s`` late."""
+
+    def __init__(self, pause_at: float, pause_s: float):
+        super().__init__()
+        self.pause_at, self.pause_s, self.paused = pause_at, pause_s, False
+
+    def sleep_until(self, t):
+        if not self.paused and t >= self.pause_at:
+            self.paused = True
+            self.t = t + self.pause_s
+            return self.t
+        return super().sleep_until(t)
+
+
+def test_a_controller_paused_50_ms_is_a_missed_deadline_not_a_silent_cart():
+    loop, cart = _loop(clock=HiccupClock(1.0, 0.05))
+    result = loop.run()
+    assert result.reason is None and result.status_code == kernels.ST_RUNNING
+    assert result.loop["skipped_periods"] == 5 and result.loop["missed_deadlines"] == 5
+    assert result.loop["stale_periods"] == 0
+    assert result.cycles == 300 - 5
+
+
+def test_a_silent_cart_after_a_controller_pause_still_stops_within_two_periods():
+    loop, cart = _loop(fault=FaultSpec("sensor_silent", 0.0, 1.5), clock=HiccupClock(1.0, 0.05))
+    result = loop.run()
+    assert result.reason == STALE
+    assert result.t_end - result.t0 == pytest.approx(1.5 + 2 * 0.01)
+
+
+@pytest.mark.parametrize("kind, reason, by, stop_s", [
+    ("sensor_silent", STALE, "controller", 0.02),       # > 2 unanswered periods: the 3rd period stops
+    ("sensor_stuck", STALE, "controller", 0.02),
+    ("motor_dead", MOTOR_SILENT, "controller", 0.05),   # no status for max(5 Ts, 30 ms)
+    ("controller_dead", DIED, "cart", 0.04),            # the watchdog, 50 ms after the last command at 0.99 s
+])
+def test_faults_on_the_simulated_cart_end_as_on_can_and_deterministically(kind, reason, by, stop_s):
+    runs = [build(compose([*AT_100HZ, "duration=3", f"hal/fault={kind}"])).run() for _ in range(2)]
+    m = runs[0].metrics
+    assert m["status"] == "aborted" and m["abort_reason"] == reason
+    assert m["fault"]["detected_by"] == by
+    assert m["fault"]["time_to_safe_stop_s"] == pytest.approx(stop_s, abs=1e-9)
+    assert runs[0].metrics == runs[1].metrics
+    assert np.array_equal(runs[0].log, runs[1].log, equal_nan=True)
+
+
+def test_motors_are_zero_after_a_safety_stop_and_a_dead_controller_leaves_the_watchdog_to_act():
+    loop, cart = _loop(fault=FaultSpec("sensor_silent", 0.0, 1.0))
+    loop.run()
+    assert cart.cart.force == 0.0 and cart.cart.state == 3  # latched EmergencyStop
+    loop, cart = _loop(fault=FaultSpec("controller_dead", 0.0, 1.0))
+    result = loop.run()
+    assert result.reason == DIED
+    assert cart.cart.force == 0.0
+    assert [e for e in cart.cart.events if e[1].startswith("watchdog")][0][0] == pytest.approx(1.04)
+
+
+def test_a_dead_motor_driver_delivers_no_torque_from_the_fault_on():
+    loop, cart = _loop(fault=FaultSpec("motor_dead", 0.0, 1.0))
+    result = loop.run()
+    row = result.log[np.searchsorted(result.log[:, kernels.L_T], 1.02)]
+    assert row[kernels.L_U] != 0.0           # the controller still commands ...
+    assert cart.cart.force == 0.0            # ... but nothing reaches the wheels
+
+
+def test_the_cart_stopping_itself_ends_the_run_with_its_reason():
+    loop, cart = _loop()
+    read = cart.read
+
+    def stopping_read(t):
+        frame = read(t)
+        frame.cart_stop = "reason 1" if t >= 0.5 else None
+        return frame
+
+    cart.read = stopping_read
+    result = loop.run()
+    assert result.reason == CART_STOP and result.t_end == pytest.approx(0.5)
+
+
+def test_hal_sim_wall_clock_runs_the_simulated_cart_in_real_time():
+    t = time.perf_counter()
+    r = build(compose([*AT_100HZ, "duration=0.5", "hal.clock=wall"])).run()
+    elapsed = time.perf_counter() - t
+    assert r.metrics["status"] == "ok"
+    assert r.metrics["loop"]["clock"] == "wall" and r.metrics["loop"]["cycles"] == 50
+    assert 0.45 < elapsed < 5.0
+
+
+def test_wall_clock_only_options_are_refused_on_the_simulated_clock():
+    with pytest.raises(ConfigError, match=r"^hal.realtime.priority: must be unset with hal.clock=sim"):
+        build(compose([*AT_100HZ, "hal.realtime.priority=10"]))
+    with pytest.raises(ConfigError, match=r"^hal.realtime.cpu: must be one of this process's CPUs"):
+        build(compose([*AT_100HZ, "hal.clock=wall", "hal.realtime.cpu=999"]))
+    with pytest.raises(ConfigError, match=r"^hal.fault.kind: must be a fault of the cart"):
+        build(compose([*AT_100HZ, "hal/fault=drop_5pct"]))
+
+
+def test_a_realtime_option_the_os_refuses_is_refused_in_one_line(monkeypatch):
+    from cpsmc import realtime
+
+    def refuse(*_):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    with pytest.raises(ConfigError) as exc:
+        realtime.check({"priority": 10})
+    assert str(exc.value).startswith("hal.realtime.priority: SCHED_FIFO is not permitted here")
+    assert "\n" not in str(exc.value)
+
+
+def test_realtime_options_are_applied_for_the_loop_and_undone():
+    from cpsmc import realtime
+
+    affinity = os.sched_getaffinity(0)
+    cpu = min(affinity)
+    with realtime.realtime({"cpu": cpu, "priority": None, "lock_memory": False}) as applied:
+        assert os.sched_getaffinity(0) == {cpu}
+    assert applied["cpu"] == cpu and os.sched_getaffinity(0) == affinity
+
+
+# --- the skeleton backend of docs/backend.md -----------------------------------------------
+class FakeDevice:
+    """The driver object the skeleton talks to, around an analytic plant and
+    its simulated sensors (the plant advances one period per request)."""
+
+    def __init__(self, exp, silent_from=None):
+        from cpsmc.drivetrain import DCMotor
+        from cpsmc.hal.sensors import SensorSpec, SimSensors
+
+        self.plant, self.settings = exp.plant, exp.settings
+        self.sensors = SimSensors(exp.plant, SensorSpec(), np.random.default_rng(0), exp.design_model.params.g)
+        self.motor, self.volts, self.silent_from = DCMotor(), np.zeros(2), silent_from
+        self.sample, self.stopped, self.t = None, None, 0.0
+
+    def hello(self):
+        return True
+
+    def now(self):
+        return self.t
+
+    def request_sample(self):
+        if self.t > 0 or self.sample is not None:
+            for _ in range(self.settings.n_sub):
+                omega = self.plant.state[3] / 0.04
+                force = sum(self.motor.wheel_torque(v, omega)[0] for v in self.volts) / 0.04
+                self.plant.advance(force, 1, _NullMetrics())
+                self.sensors.record()
+        self.t = self.plant.t
+        silent = self.silent_from is not None and self.t >= self.silent_from
+        self.sample = None if silent else self.sensors.read()
+
+    def encoder_counts(self):
+        return None if self.sample is None else self.sample[0].counts
+
+    def imu(self):
+        if self.sample is None:
+            return None
+        imu = self.sample[1]
+        return imu.gyro, imu.accel_t, imu.accel_u
+
+    def driver_ok(self):
+        return True
+
+    def set_voltages(self, volts):
+        self.volts = np.array(volts)
+
+    def latch_stop(self, reason):
+        self.stopped = reason
+        self.volts[:] = 0.0
+
+    def bye(self):
+        pass
+
+
+class _NullMetrics:
+    acc = np.zeros(kernels.N_ACC)
+    settle_band, theta_limit, y_limit = 0.005, np.inf, np.inf
+
+
+def _skeleton():
+    text = (ROOT / "docs" / "backend.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    namespace: dict = {}
+    exec(blocks[0], namespace)
+    return namespace["MyCart"]
+
+
+@pytest.mark.parametrize("silent_from", [None, 1.0])
+def test_the_skeleton_backend_in_the_docs_runs_and_its_safety_holds(silent_from):
+    from cpsmc.hal.estimator import StateEstimator
+    from cpsmc.hal.sensors import SensorSpec
+
+    exp = build(compose([*AT_100HZ, "duration=2"]))
+    device = FakeDevice(exp, silent_from)
+    settings = LoopSettings(Ts=0.01, duration_s=2.0)
+    estimator = StateEstimator(SensorSpec(), 0.01, exp.design_model.params.g)
+    result = ControlLoop(_skeleton()(device), exp.controller, settings, SimClock(),
+                         estimator=estimator).run()
+    if silent_from is None:
+        assert result.reason is None and result.status_code == kernels.ST_RUNNING
+        assert abs(exp.plant.state[0]) < 0.05  # it balanced the pendulum
+    else:
+        assert result.reason == STALE and device.stopped is not None
+        assert result.t_end == pytest.approx(1.02)
+
+
+# --- sessions: one cart process, several controller runs ----------------------------------
+def _start_cart(channel: str, *extra):
+    proc = subprocess.Popen([sys.executable, str(ROOT / "hil" / "virtual_cart.py"), "--interface", "unix_datagram",
+                             "--channel", channel, "--duration", "120", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert "ready" in proc.stdout.readline()
+    return proc
+
+
+def _stop_cart(proc) -> dict:
+    proc.terminate()
+    out, _ = proc.communicate(timeout=20)
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def test_a_sweep_of_several_jobs_against_one_cart_process_all_run(tmp_path):
+    channel = f"sessions-{os.getpid()}"
+    cart = _start_cart(channel)
+    try:
+        proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "run.py"), "-m", "hal=can",
+                               "hal.virtual_cart=false", "hal.can.interface=unix_datagram",
+                               f"hal.can.channel={channel}", "controller=asta", "duration=1",
+                               "seed=0,1,2", f"hydra.sweep.dir={tmp_path / 'sweep'}"],
+                              cwd=tmp_path, capture_output=True, text=True, timeout=180)
+    finally:
+        counts = _stop_cart(cart)
+    assert proc.returncode == 0, proc.stderr
+    statuses = [json.loads(p.read_text())["status"] for p in sorted((tmp_path / "sweep").glob("*/metrics.json"))]
+    assert statuses == ["ok", "ok", "ok"], proc.stdout
+    assert sum(e.startswith("session") and e.endswith("opened") for e in counts["events"]) == 3
+    assert sum(e.endswith("closed") for e in counts["events"]) == 3
+
+
+def _session_cart():
+    """A virtual cart on an in-process virtual bus, driven by hand (time given)."""
+    import can
+
+    from cpsmc.hal.can import CanLink
+    from cpsmc.hal.protocol import CartProtocol
+    from cpsmc.hil import make_virtual_cart
+
+    exp = build(compose(["hal=can", "controller=asta"]))
+    channel = f"sess-{os.getpid()}-{time.monotonic_ns()}"
+    cart = make_virtual_cart(exp.plant, can.Bus(interface="virtual", channel=channel), exp.cfg,
+                             np.random.default_rng(0), 9.81)
+    ctrl = CanLink(can.Bus(interface="virtual", channel=channel), CartProtocol())
+    return cart, ctrl
+
+
+def _open(cart, ctrl, sid, now, reset=1):
+    msg = ctrl.protocol.encode("Session", Command=1, SessionId=sid, ResetPhysics=reset)
+    name, signals = cart.link.protocol.decode(msg)
+    cart.handle(name, signals, now)
+    ctrl.poll(0.1)
+    return ctrl.take("SessionAck")[0]
+
+
+def test_sessions_one_holder_at_a_time_and_what_releases_a_latched_stop():
+    from cpsmc.hal.protocol import SESSION_RESULT, STOP_REASON
+
+    cart, ctrl = _session_cart()
+    cart.start(0.0)
+    assert _open(cart, ctrl, 0x0A, 0.0)["Result"] == SESSION_RESULT["Accepted"]
+    assert _open(cart, ctrl, 0x0B, 0.1)["Result"] == SESSION_RESULT["Busy"]      # A holds it
+    cart.handle("EmergencyStop", {"Reason": STOP_REASON["StaleSensors"], "Source": 2}, 0.2)
+    cart.handle("Session", {"Command": 2, "SessionId": 0x0A, "ResetPhysics": 0}, 0.3)
+    ack = _open(cart, ctrl, 0x0B, 0.4)
+    assert ack["Result"] == SESSION_RESULT["Accepted"] and ack["State"] == 0     # a controller's stop: released
+    cart.handle("EmergencyStop", {"Reason": STOP_REASON["Operator"], "Source": 1}, 0.5)
+    cart.handle("Session", {"Command": 2, "SessionId": 0x0B, "ResetPhysics": 0}, 0.6)
+    assert _open(cart, ctrl, 0x0C, 0.7)["Result"] == SESSION_RESULT["OperatorStop"]  # never over the bus
+    cart.tick(0.8)
+    # a holder that falls silent for 1 s loses the cart
+    cart.stop_reason, cart.state = None, 0
+    assert _open(cart, ctrl, 0x0D, 1.0)["Result"] == SESSION_RESULT["Accepted"]
+    cart.tick(2.1)
+    assert cart.holder is None
+    assert _open(cart, ctrl, 0x0E, 2.2)["Result"] == SESSION_RESULT["Accepted"]
