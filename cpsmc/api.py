@@ -163,9 +163,9 @@ def run(controller: Optional[str] = None, scenario: Optional[str] = None,
         cfg = compose(ov)
     except Exception as exc:
         raise ConfigError(one_line(exc)) from None
-    if cfg.hal.name == "can" or cfg.get("montecarlo") is not None:
-        raise ConfigError("hal: cpsmc.run runs single simulated runs; use the cpsmc command for "
-                          "hal=can and experiment=montecarlo")
+    if cfg.hal.name != "sim" or cfg.get("montecarlo") is not None:
+        raise ConfigError("hal: cpsmc.run runs single simulated runs (hal=sim); use the cpsmc command for "
+                          f"hal={cfg.hal.name} and experiment=montecarlo")
     exp = prepare(cfg)
     result = exp.run()
     return Result(result.metrics, Trajectory(result.log, column_names(exp)),

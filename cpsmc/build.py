@@ -76,6 +76,11 @@ class Experiment:
     estimator: Optional[Any] = None  # realistic sensors: the cpsmc.hal.estimator.StateEstimator
 
     def run(self, sink=None, stop: Optional[Callable[[], bool]] = None) -> RunResult:
+        if self.cfg["hal"]["name"] not in ("sim", "can"):  # a third-party cart backend
+            from cpsmc.hil import run_cart
+
+            metrics, result = run_cart(self, sink=sink, stop=stop)
+            return RunResult(result.status_code, {**self.labels(), **metrics}, result.log, 0, loop=result)
         from cpsmc.hal.base import Clock, SimClock
 
         from cpsmc.realtime import realtime
@@ -97,14 +102,16 @@ class Experiment:
         return result
 
     def log_channels(self) -> list:
-        """The extra MCAP channels of this run (plant and sensors). A CAN run
-        logs what the controller sees, and the frames, not the plant's columns."""
-        if self.cfg["hal"]["name"] == "can":
-            return []
+        """The extra MCAP channels of this run (plant and sensors). A run on a
+        cart other than the simulated one logs what the controller sees (the
+        estimate, the readings; on CAN also the frames), not a plant's columns."""
         from cpsmc.control_loop import EstimateLog
 
+        first = kernels.N_LOG + self.controller.state_size()
+        if self.cfg["hal"]["name"] != "sim":  # the estimate and the readings, as the loop logs them
+            return log_channels([EstimateLog(None)], first=first)
         estimate = EstimateLog(self.estimator) if self.estimator is not None else None
-        return log_channels([self.plant, estimate], first=kernels.N_LOG + self.controller.state_size())
+        return log_channels([self.plant, estimate], first=first)
 
     def state_fields(self) -> list[tuple[str, str]]:
         """The controller's own state, logged on /controller/control (name, description)."""
@@ -399,7 +406,7 @@ def check_keys(cfg: dict) -> None:
         "plant": schemas.plant_schemas(),
         "controller": {name: None for name in CONTROLLERS.names()},
         "scenario": schemas.SCENARIO_SCHEMAS,
-        "hal": schemas.HAL_SCHEMAS,
+        "hal": schemas.cart_schemas(),
     }
     top = {f.name for f in dataclasses.fields(schemas.Config)}
     for key in cfg:
@@ -428,8 +435,9 @@ def build(cfg) -> Experiment:
     check_keys(cfg)
     _require("engine", cfg["engine"] in ("auto", "fused", "loop"), "auto, fused or loop",
              cfg["engine"])
-    _require("hal.sensors", cfg["hal"]["sensors"] in ("ideal", "realistic"), "ideal or realistic",
-             cfg["hal"]["sensors"])
+    if "sensors" in cfg["hal"]:
+        _require("hal.sensors", cfg["hal"]["sensors"] in ("ideal", "realistic"), "ideal or realistic",
+                 cfg["hal"]["sensors"])
     settings = build_settings(cfg)
     if cfg["hal"]["name"] == "can":
         check_can(cfg, settings)

@@ -136,7 +136,21 @@ class FaultConfig:
 
 
 @dataclasses.dataclass
-class SimHalConfig:
+class CartConfig:
+    """What every cart backend's schema has (``hal=<name>``): sensor: the
+    encoder and IMU the loop's estimator assumes; sensor_timeout_periods: the
+    stale-sensor limit (unanswered periods); fault: an injected fault;
+    realtime: the wall-clock loop's real-time options."""
+
+    name: str = MISSING
+    sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
+    sensor_timeout_periods: float = 2.0
+    fault: FaultConfig = dataclasses.field(default_factory=FaultConfig)
+    realtime: RealtimeConfig = dataclasses.field(default_factory=RealtimeConfig)
+
+
+@dataclasses.dataclass
+class SimHalConfig(CartConfig):
     """Simulated hardware (cpsmc.hal.sim.SimCart). sensors: ideal (the true
     state passes through) | realistic (the controller sees the estimate from
     encoder and IMU); clock: sim (as fast as the machine goes) | wall (the
@@ -148,13 +162,9 @@ class SimHalConfig:
 
     name: str = "sim"
     sensors: str = "ideal"
-    sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
     clock: str = "sim"
     latency_periods: int = 0
     watchdog_s: Optional[float] = None
-    sensor_timeout_periods: float = 2.0
-    fault: FaultConfig = dataclasses.field(default_factory=FaultConfig)
-    realtime: RealtimeConfig = dataclasses.field(default_factory=RealtimeConfig)
 
 
 @dataclasses.dataclass
@@ -168,7 +178,7 @@ class CanBusConfig:
 
 
 @dataclasses.dataclass
-class CanHalConfig:
+class CanHalConfig(CartConfig):
     """The HAL over CAN (hil/cart.dbc). virtual_cart: start a virtual cart in
     this process on the same bus (the default on the virtual interface);
     sensors: the virtual cart's sensors (ideal | realistic); watchdog_s: the
@@ -178,23 +188,20 @@ class CanHalConfig:
     frames after Sync (fraction of a period); busy_wait: the controller spins
     through each period instead of sleeping (one core at 100 %; needs the cart
     in another process); connect_timeout_s: how long bring-up waits for the
-    cart's heartbeat and for its answer to the first Sync (s); dbc: the CAN
-    database file."""
+    cart's heartbeat, its session answer and its answer to the first Sync
+    (s); dbc: the CAN database file; session_reset: a new session asks a
+    virtual cart to return to x0 (a real cart ignores it)."""
 
     name: str = "can"
     can: CanBusConfig = dataclasses.field(default_factory=CanBusConfig)
     virtual_cart: bool = True
     sensors: str = "realistic"
-    sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
     watchdog_s: float = 0.05
     track_limit_m: float = 2.0
-    sensor_timeout_periods: float = 2.0
     sync_wait: float = 0.5
     busy_wait: bool = False
     connect_timeout_s: float = 10.0
     dbc: Optional[str] = None
-    fault: FaultConfig = dataclasses.field(default_factory=FaultConfig)
-    realtime: RealtimeConfig = dataclasses.field(default_factory=RealtimeConfig)
     session_reset: bool = True
 
 
@@ -315,6 +322,29 @@ def controller_schema(name: str) -> type:
     return schema
 
 
+def cart_schemas() -> dict:
+    """hal backend → its schema: the built-in ones (without importing python-can)
+    and every registered third-party backend's ``Config``."""
+    from cpsmc.hal import CARTS
+
+    out = dict(HAL_SCHEMAS)
+    for name in CARTS.names():
+        if name not in out:
+            out[name] = CARTS.get(name).Config
+    return out
+
+
+def store_cart(name: str, schema) -> None:
+    """``hal=<name>``: the schema as ``hal/<name>_schema`` (a conf/hal/<name>.yaml
+    extends it); with no such file, ``hal/<name>`` is the schema with the
+    groups every cart has (``hal/fault=...``, ``hal/sensor=...``)."""
+    cs = ConfigStore.instance()
+    cs.store(group="hal", name=f"{name}_schema", node=schema)
+    if not (conf_dir() / "hal" / f"{name}.yaml").exists():
+        cs.store(group="hal", name=name, node={"defaults": [f"{name}_schema", {"/hal/sensor@sensor": "default"},
+                                                             {"/hal/fault@fault": "none"}, "_self_"]})
+
+
 def controller_config(name: str, backend: str, shared: dict) -> dict:
     """Controller ``name`` as ``controller=name`` composes it on plant ``backend``
     (schema + its default gains for that plant: ``conf/gains/<name>_<backend>.yaml``
@@ -373,8 +403,8 @@ def register() -> None:
         once(("controller", name, cls), lambda n=name, c=cls: store_controller(n, c))
     for name, node in SCENARIO_SCHEMAS.items():
         once(("scenario", name), lambda n=name, c=node: cs.store(group="scenario", name=f"{n}_schema", node=c))
-    for name, node in HAL_SCHEMAS.items():
-        once(("hal", name), lambda n=name, c=node: cs.store(group="hal", name=f"{n}_schema", node=c))
+    for name, node in cart_schemas().items():
+        once(("hal", name, node), lambda n=name, c=node: store_cart(n, c))
 
 
 CONF_DIR = conf_dir()

@@ -114,22 +114,10 @@ def run_hil(exp, sink: Optional[Callable] = None, frame_log=None,
             frame_log.encode(link.frames, deadline, link.clock)
 
         clock = Clock(spin_s=math.inf) if hcfg["busy_wait"] else Clock()
-        settings = loop_settings(exp.settings, sensor_timeout_periods=hcfg["sensor_timeout_periods"],
-                                 start_delay_s=0.01)
         hooks = LoopHooks(stop=stop, sink=segment, on_start=started, gate=writer_gate,
                           idle=idle if frame_log is not None else None)
-        loop = ControlLoop(wrapped, exp.controller, settings, clock, estimator=estimator, hooks=hooks)
-        previous = sys.getswitchinterval()
-        # Hand the GIL over within 0.5 ms, not 5 ms. A busy-waiting loop never
-        # blocks: the log writer's thread gets the GIL only when forced, so
-        # each such handover is kept to 50 us.
-        sys.setswitchinterval(5e-5 if hcfg["busy_wait"] else 5e-4)
-        try:
-            with realtime(hcfg["realtime"]) as applied:
-                result = loop.run()
-            true_end = cart.plant.state if cart is not None else None  # before it falls, unpowered
-        finally:
-            sys.setswitchinterval(previous)
+        result, applied = run_wall_clock(exp, wrapped, estimator, clock, hooks, busy_wait=hcfg["busy_wait"])
+        true_end = cart.plant.state if cart is not None else None  # before it falls, unpowered
         if frame_log is not None:  # the rest, with no deadline now
             frame_log.encode(link.frames)
             frame_log.flush()
@@ -140,8 +128,7 @@ def run_hil(exp, sink: Optional[Callable] = None, frame_log=None,
         bus.shutdown()
         if cart_bus is not None:
             cart_bus.shutdown()
-    metrics = result.metrics.summary(result.status_code, exp.u_ref, result.reason)
-    stats = {**result.loop, **backend.report, "realtime": applied}
+    metrics, stats = loop_metrics(exp, result, backend, applied)
     if fault.kind != "none":
         link_stats = {}
         for b in faulty:
@@ -152,10 +139,61 @@ def run_hil(exp, sink: Optional[Callable] = None, frame_log=None,
             rejected_by_controller=dict(link.protocol.rejected),
             rejected_by_cart=dict(cart.link.protocol.rejected) if cart is not None else None, hal="can")
     metrics["metrics_source"] = "estimate (the controller's view over CAN)"
-    metrics["loop"] = stats
     if cart is not None:
         metrics["cart"] = {"rejected_frames": dict(cart.link.protocol.rejected),
                            "state": int(cart.state), "events": [e[1] for e in cart.events],
                            "physics_overruns": cart.overruns,
                            "true_state_end": [float(v) for v in true_end]}
     return metrics, stats, cart
+
+
+def run_wall_clock(exp, cart, estimator, clock, hooks: LoopHooks, busy_wait: bool = False):
+    """The one loop on ``cart`` in wall-clock time, with ``hal.realtime``
+    applied; returns (LoopResult, the real-time options applied)."""
+    hcfg = exp.cfg["hal"]
+    settings = loop_settings(exp.settings, sensor_timeout_periods=hcfg["sensor_timeout_periods"],
+                             start_delay_s=0.01)
+    loop = ControlLoop(cart, exp.controller, settings, clock, estimator=estimator, hooks=hooks)
+    previous = sys.getswitchinterval()
+    # Hand the GIL over within 0.5 ms, not 5 ms. A busy-waiting loop never
+    # blocks: the log writer's thread gets the GIL only when forced, so
+    # each such handover is kept to 50 us.
+    sys.setswitchinterval(5e-5 if busy_wait else 5e-4)
+    try:
+        with realtime(hcfg["realtime"]) as applied:
+            return loop.run(), applied
+    finally:
+        sys.setswitchinterval(previous)
+
+
+def loop_metrics(exp, result, backend, applied) -> tuple[dict, dict]:
+    """metrics.json of a wall-clock run on a cart: the estimate's metrics and
+    the ``loop`` object (timing, the backend's counts, real-time options)."""
+    metrics = result.metrics.summary(result.status_code, exp.u_ref, result.reason)
+    stats = {**result.loop, **backend.report, "realtime": applied}
+    metrics["loop"] = stats
+    return metrics, stats
+
+
+def run_cart(exp, sink: Optional[Callable] = None, stop: Optional[Callable[[], bool]] = None,
+             writer_gate: Optional[threading.Event] = None) -> tuple[dict, object]:
+    """A run on a third-party cart backend (``hal=<name>``, :mod:`cpsmc.hal`):
+    its ``from_config``, the estimator unless its frames carry the state, a
+    node fault as a wrapper, the wall clock. Returns (metrics, LoopResult)."""
+    from cpsmc.hal import CARTS
+
+    hcfg = exp.cfg["hal"]
+    cls = CARTS.get(hcfg["name"])
+    backend = cls.from_config(hcfg, exp)
+    fault = FaultSpec(**hcfg["fault"])
+    cart = FaultyCart(backend, fault, delay_commands=False) if fault.kind in NODE_FAULTS else backend
+    estimator = None
+    if not getattr(cls, "full_state", False):
+        estimator = StateEstimator(SensorSpec(**hcfg["sensor"]), exp.settings.Ts, exp.design_model.params.g)
+    hooks = LoopHooks(stop=stop, sink=sink, gate=writer_gate)
+    result, applied = run_wall_clock(exp, cart, estimator, Clock(), hooks)
+    metrics, _ = loop_metrics(exp, result, backend, applied)
+    if fault.kind != "none":
+        metrics["fault"] = fault_outcome(fault, result, getattr(backend, "events", ()), hal=hcfg["name"])
+    metrics["metrics_source"] = f"estimate (the controller's view of {hcfg['name']})"
+    return metrics, result

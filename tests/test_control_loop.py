@@ -158,82 +158,18 @@ def test_realtime_options_are_applied_for_the_loop_and_undone():
 
 
 # --- the skeleton backend of docs/backend.md -----------------------------------------------
-class FakeDevice:
-    """The driver object the skeleton talks to, around an analytic plant and
-    its simulated sensors (the plant advances one period per request)."""
-
-    def __init__(self, exp, silent_from=None):
-        from cpsmc.drivetrain import DCMotor
-        from cpsmc.hal.sensors import SensorSpec, SimSensors
-
-        self.plant, self.settings = exp.plant, exp.settings
-        self.sensors = SimSensors(exp.plant, SensorSpec(), np.random.default_rng(0), exp.design_model.params.g)
-        self.motor, self.volts, self.silent_from = DCMotor(), np.zeros(2), silent_from
-        self.sample, self.stopped, self.t = None, None, 0.0
-
-    def hello(self):
-        return True
-
-    def now(self):
-        return self.t
-
-    def request_sample(self):
-        if self.t > 0 or self.sample is not None:
-            for _ in range(self.settings.n_sub):
-                omega = self.plant.state[3] / 0.04
-                force = sum(self.motor.wheel_torque(v, omega)[0] for v in self.volts) / 0.04
-                self.plant.advance(force, 1, _NullMetrics())
-                self.sensors.record()
-        self.t = self.plant.t
-        silent = self.silent_from is not None and self.t >= self.silent_from
-        self.sample = None if silent else self.sensors.read()
-
-    def encoder_counts(self):
-        return None if self.sample is None else self.sample[0].counts
-
-    def imu(self):
-        if self.sample is None:
-            return None
-        imu = self.sample[1]
-        return imu.gyro, imu.accel_t, imu.accel_u
-
-    def driver_ok(self):
-        return True
-
-    def set_voltages(self, volts):
-        self.volts = np.array(volts)
-
-    def latch_stop(self, reason):
-        self.stopped = reason
-        self.volts[:] = 0.0
-
-    def bye(self):
-        pass
-
-
-class _NullMetrics:
-    acc = np.zeros(kernels.N_ACC)
-    settle_band, theta_limit, y_limit = 0.005, np.inf, np.inf
-
-
-def _skeleton():
-    text = (ROOT / "docs" / "backend.md").read_text()
-    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
-    namespace: dict = {}
-    exec(blocks[0], namespace)
-    return namespace["MyCart"]
-
-
 @pytest.mark.parametrize("silent_from", [None, 1.0])
 def test_the_skeleton_backend_in_the_docs_runs_and_its_safety_holds(silent_from):
     from cpsmc.hal.estimator import StateEstimator
     from cpsmc.hal.sensors import SensorSpec
 
+    from fakecart import FakeDevice, MyCart
+
     exp = build(compose([*AT_100HZ, "duration=2"]))
     device = FakeDevice(exp, silent_from)
     settings = LoopSettings(Ts=0.01, duration_s=2.0)
     estimator = StateEstimator(SensorSpec(), 0.01, exp.design_model.params.g)
-    result = ControlLoop(_skeleton()(device), exp.controller, settings, SimClock(),
+    result = ControlLoop(MyCart(device), exp.controller, settings, SimClock(),
                          estimator=estimator).run()
     if silent_from is None:
         assert result.reason is None and result.status_code == kernels.ST_RUNNING
@@ -241,6 +177,31 @@ def test_the_skeleton_backend_in_the_docs_runs_and_its_safety_holds(silent_from)
     else:
         assert result.reason == STALE and device.stopped is not None
         assert result.t_end == pytest.approx(1.02)
+
+
+def test_a_third_party_cart_backend_runs_from_the_command_line_with_logs_and_faults(tmp_path):
+    """hal=fakecart, registered with cpsmc.hal.register_cart, through the cpsmc
+    command: the wall-clock loop, metrics.json with its loop object, run.mcap
+    with the estimate; and a node fault on it."""
+    from cpsmc.mcapread import read_json_topics
+
+    script = ("import sys, fakecart, cpsmc.hal; cpsmc.hal.register_cart(fakecart.FakeCart); "
+              "from cpsmc.cli import console_main; sys.argv = ['cpsmc', *sys.argv[1:]]; console_main()")
+    env = {**os.environ, "PYTHONPATH": f"{ROOT / 'tests'}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    for name, extra, status in (("ok", [], "ok"), ("silent", ["hal/fault=sensor_silent"], "aborted")):
+        out = tmp_path / name
+        proc = subprocess.run([sys.executable, "-c", script, "hal=fakecart", *AT_100HZ, "duration=2",
+                               *extra, f"hydra.run.dir={out}"], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        m = json.loads((out / "metrics.json").read_text())
+        assert m["status"] == status, m
+        assert m["loop"]["clock"] == "wall" and m["loop"]["missed_deadlines"] <= 2
+        if status == "aborted":
+            assert m["abort_reason"] == STALE and m["fault"]["detected_by"] == "controller"
+        else:
+            topics = read_json_topics(out / "run.mcap", ["/estimate/state"])
+            assert len(topics["/estimate/state"]) >= 190
 
 
 # --- sessions: one cart process, several controller runs ----------------------------------
@@ -321,3 +282,58 @@ def test_sessions_one_holder_at_a_time_and_what_releases_a_latched_stop():
     cart.tick(2.1)
     assert cart.holder is None
     assert _open(cart, ctrl, 0x0E, 2.2)["Result"] == SESSION_RESULT["Accepted"]
+
+
+def _reference_realistic_run(overrides):
+    """The step-by-step path hal=sim hal.sensors=realistic had before the one
+    loop, written out plainly: sensors → estimator → controller → plant, the
+    plant stepped one physics step at a time for the sensors' history."""
+    from cpsmc.hal.estimator import StateEstimator
+    from cpsmc.hal.sensors import SensorSpec, SimSensors
+    from cpsmc.metrics import MetricsAccumulator
+
+    exp = build(compose(overrides))
+    s, plant, ctrl = exp.settings, exp.plant, exp.controller
+    rng = np.random.default_rng(exp.cfg["seed"])
+    spec = SensorSpec(**exp.cfg["hal"]["sensor"])
+    sensors = SimSensors(plant, spec, rng, exp.design_model.params.g, realistic=True)
+    estimator = StateEstimator(spec, s.Ts, exp.design_model.params.g)
+    metrics = MetricsAccumulator(s.dt, s.settle_band, s.theta_limit, s.y_limit)
+    status = kernels.ST_RUNNING
+    while plant.k < s.n_steps and status == kernels.ST_RUNNING:
+        enc, imu = sensors.read()
+        u = ctrl.update(estimator.update(enc, imu).copy())
+        u = kernels.saturate_and_record(u, ctrl.u_limit, ctrl.diag, metrics.acc)
+        plant.actuate(u)
+        for _ in range(s.n_sub):
+            _, status = plant.advance(u, 1, metrics)
+            sensors.record()
+            if status != kernels.ST_RUNNING:
+                break
+    return {**exp.labels(), **metrics.summary(status, exp.u_ref)}
+
+
+@pytest.mark.parametrize("overrides", [
+    ["hal.sensors=realistic", "controller=sta", "scenario=disturbance"],
+    [*AT_100HZ, "hal.sensors=realistic", "plant=pymunk", "duration=2"],
+])
+def test_realistic_sensors_through_the_loop_give_the_metrics_of_the_plain_path(overrides):
+    through_loop = build(compose(overrides)).run().metrics
+    assert through_loop == _reference_realistic_run(overrides)
+
+
+def test_transport_latency_delays_every_command_by_whole_periods():
+    fast = build(compose([*AT_100HZ, "duration=3"])).run()
+    late = build(compose([*AT_100HZ, "duration=3", "hal.latency_periods=2"])).run()
+    assert late.metrics["status"] == "ok"
+    assert late.metrics["ise"] > fast.metrics["ise"]
+    # the force that acts on the plant is the command of two periods before
+    exp = build(compose([*AT_100HZ, "hal.latency_periods=2"]))
+    cart = exp.cart
+    cart.activate(0.0)
+    forces = []
+    for k in range(4):
+        cart.read(0.01 * k)
+        cart.write(np.array([float(k + 1)]), 0.01 * k)
+        forces.append(cart.force)
+    assert forces == [0.0, 0.0, 1.0, 2.0]

@@ -180,6 +180,7 @@ def compute_reserve(Ts: float) -> float:
 
 
 class CanCart(CartInterface):
+    name = "can"
     """A cart over CAN, frames of ``hil/cart.dbc`` (the protocol lives here).
 
     activate: wait for HeartbeatCart, open a session (Session Open → SessionAck:

@@ -67,7 +67,9 @@ class SimImu(SimEncoder, Imu):
 
 
 class SimCart(CartInterface):
-    """A plant as a cart (see the module doc). ``sensors``: SimSensors for
+    name = "sim"
+    """A plant as a cart (see the module doc); ``hal=sim``, built by
+    :func:`cpsmc.build.build_sim_cart`. ``sensors``: SimSensors for
     realistic readings, None for ideal ones (the true state). ``watchdog_s``
     None: five control periods, at least 50 ms (a driver's watchdog must
     outlast a period, or a slow controller would trip it every period)."""
