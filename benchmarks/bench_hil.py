@@ -21,7 +21,15 @@ it (MCAP log with every CAN frame included).
    * the in-process cart (the ``hal=can`` default), which shares Python's GIL
      with the controller.
 
-    python benchmarks/bench_hil.py [--short]     # --short: 10 s and 3 s instead
+3. The 1 kHz run ``--runs`` times (10), as issue 13 asks: the distribution of
+   missed deadlines, plain and with the real-time options (``hal.realtime``:
+   SCHED_FIFO priority 50, the loop pinned to CPU 0 and the cart process to
+   CPU 1, memory locked; or SCHED_FIFO with a sleeping loop), beside the
+   machine's floor measured before each.
+4. Sessions: ``--sessions`` (20) consecutive 10 s runs at 100 Hz against one
+   cart process (unix_datagram): every run must end ``ok``.
+
+    python benchmarks/bench_hil.py [--short] [--runs N] [--sessions N] [--only 1khz|sessions]
 """
 
 from __future__ import annotations
@@ -122,21 +130,82 @@ def machine_floor(seconds: float, Ts: float = 1e-3) -> dict:
         os.rmdir(directory)
 
 
-def cross_process_1khz(seconds: float) -> dict:
-    channel = f"bench1k-{os.getpid()}"
+#: The variants of the 1 kHz run: (label, overrides, CPU of the cart process). SCHED_FIFO is
+#: tried with a sleeping loop only: a spinning SCHED_FIFO thread is throttled by the kernel
+#: for 50 ms of every second (sched_rt_runtime_us = 950000), 5 % of the periods.
+VARIANTS = (
+    ("busy-wait", ["hal.busy_wait=true"], None),
+    ("busy-wait, cpu 0 (cart cpu 1), memory locked",
+     ["hal.busy_wait=true", "hal.realtime.cpu=0", "hal.realtime.lock_memory=true"], 1),
+    ("sleeping, SCHED_FIFO 50, memory locked",
+     ["hal.busy_wait=false", "hal.realtime.priority=50", "hal.realtime.lock_memory=true"], None),
+)
+
+
+def start_cart(channel: str, seconds: float, cpu=None) -> subprocess.Popen:
+    """hil/virtual_cart.py in its own process on ``channel`` (unix_datagram)."""
     cart = subprocess.Popen([sys.executable, str(ROOT / "hil" / "virtual_cart.py"), "--plant", "ode",
                              "--interface", "unix_datagram", "--channel", channel,
-                             "--duration", str(seconds + 30)], stdout=subprocess.PIPE, text=True)
+                             "--duration", str(seconds)], stdout=subprocess.PIPE, text=True)
+    if "ready" not in cart.stdout.readline():
+        raise RuntimeError("the virtual cart did not start")
+    if cpu is not None:
+        os.sched_setaffinity(cart.pid, {cpu})
+    return cart
+
+
+def cross_process_1khz(seconds: float, extra=("hal.busy_wait=true",), cart_cpu=None) -> dict:
+    channel = f"bench1k-{os.getpid()}"
+    cart = start_cart(channel, seconds + 30, cpu=cart_cpu)
     try:
-        if "ready" not in cart.stdout.readline():
-            raise RuntimeError("the virtual cart did not start")
         return run(["controller=lqr", f"duration={seconds}", "controller.Ts=0.001",
                     "hal.virtual_cart=false", "hal.can.interface=unix_datagram",
-                    f"hal.can.channel={channel}", "hal.busy_wait=true",
-                    "hal.sensor_timeout_periods=20"])  # see the module docstring
+                    f"hal.can.channel={channel}",
+                    "hal.sensor_timeout_periods=20",  # see the module docstring
+                    *extra])
     finally:
         cart.terminate()
         cart.wait(timeout=10)
+
+
+def distribution_1khz(runs: int, seconds: float) -> None:
+    """Issue 13: at most 0.1 % missed deadlines in at least 8 of 10 runs."""
+    for label, extra, cart_cpu in VARIANTS:
+        shares, floors = [], []
+        for _ in range(runs):
+            floors.append(share(machine_floor(seconds)))
+            r = cross_process_1khz(seconds, extra, cart_cpu)
+            shares.append(share(r) if r["cycles"] else 1.0)
+            print(f"  {label}: run {len(shares):2d}: {describe(r)}; floor {100 * floors[-1]:.3f} %", flush=True)
+        within = sum(v <= 0.001 for v in shares)
+        print(f"1 kHz x {seconds:g} s x {runs} ({label}): "
+              f"missed % median {100 * sorted(shares)[len(shares) // 2]:.3f}, max {100 * max(shares):.3f}; "
+              f"{within} of {runs} runs <= 0.1 % (target >= 8 of 10); machine floor median "
+              f"{100 * sorted(floors)[len(floors) // 2]:.3f} %, max {100 * max(floors):.3f} %", flush=True)
+
+
+def sessions(n: int, seconds: float = 10.0) -> None:
+    """Issue 13: ``n`` consecutive runs at 100 Hz against one cart process."""
+    channel = f"benchsess-{os.getpid()}"
+    cart = start_cart(channel, n * (seconds + 15) + 30)
+    results = []
+    try:
+        for i in range(n):
+            r = run(["controller=asta", f"duration={seconds}", "hal.virtual_cart=false",
+                     "hal.can.interface=unix_datagram", f"hal.can.channel={channel}"])
+            results.append(r)
+            print(f"  session {i + 1:2d}: {r['status']}{'' if r['status'] == 'ok' else ': ' + str(r['reason'])}, "
+                  f"{r['missed_deadlines']} missed, jitter max {(r['jitter_max_s'] or 0) * 1e3:.2f} ms, "
+                  f"stale periods {r['stale_periods']}", flush=True)
+    finally:
+        cart.terminate()
+        out, _ = cart.communicate(timeout=20)
+    ok = sum(r["status"] == "ok" for r in results)
+    counts = json.loads(out.strip().splitlines()[-1])
+    opened = sum(e.endswith("opened") for e in counts["events"])
+    print(f"sessions: {ok} of {n} consecutive {seconds:g} s runs at 100 Hz against one cart process ok "
+          f"(target {n} of {n}); the cart saw {opened} sessions, rejected frames {counts['rejected_frames']}",
+          flush=True)
 
 
 def share(r: dict) -> float:
@@ -153,11 +222,27 @@ def describe(r: dict) -> str:
 
 
 def main() -> None:
+    import argparse
+
     if sys.argv[1:2] == ["--echo"]:
         _echo(sys.argv[2], float(sys.argv[3]))
         return
-    short = "--short" in sys.argv
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--short", action="store_true", help="10 s and 3 s runs, 3 of each")
+    parser.add_argument("--runs", type=int, default=None, help="1 kHz runs per configuration (10)")
+    parser.add_argument("--sessions", type=int, default=None, help="consecutive 100 Hz sessions (20)")
+    parser.add_argument("--only", choices=("1khz", "sessions"), default=None)
+    args = parser.parse_args()
+    short = args.short
     d100, d1k = (10, 3) if short else (60, 10)
+    runs = args.runs or (3 if short else 10)
+    n_sessions = args.sessions or (3 if short else 20)
+    if args.only == "1khz":
+        distribution_1khz(runs, d1k)
+        return
+    if args.only == "sessions":
+        sessions(n_sessions, 3 if short else 10)
+        return
     a = run(["controller=asta", f"duration={d100}", f"hal.can.channel=bench100-{os.getpid()}"])
     print(f"100 Hz x {d100} s (ASTA, in-process cart, {a['status']}): {a['missed_deadlines']} missed "
           f"deadlines of {a['cycles']} (target 0), jitter p99 {a['jitter_p99_s'] * 1e3:.3f} ms "
@@ -168,12 +253,14 @@ def main() -> None:
     print(f"1 kHz x {d1k} s, machine floor (bare exchange between two processes): "
           f"{floor['missed_deadlines']} missed of {floor['cycles']} = {100 * share(floor):.3f} %, "
           f"{floor['stale_periods']} periods without both answers", flush=True)
-    b = cross_process_1khz(d1k)
+    b = cross_process_1khz(d1k)  # busy-wait, no real-time options
     print(f"1 kHz x {d1k} s (LQR, cart process, unix_datagram, busy-wait): {describe(b)}; "
           f"target <= 0.1 %; {share(b) / max(share(floor), 1 / floor['cycles']):.1f}x the floor",
           flush=True)
     c = run(["controller=lqr", f"duration={d1k}", "controller.Ts=0.001", f"hal.can.channel=bench1k-{os.getpid()}"])
     print(f"1 kHz x {d1k} s (LQR, in-process cart, virtual bus): {describe(c)}", flush=True)
+    distribution_1khz(runs, d1k)
+    sessions(n_sessions, 3 if short else 10)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,9 @@ name                                    what it is
 :func:`register_controller`             add a controller class from Python
 :data:`CONTROLLERS`                     the controller registry (entry points
                                         ``cpsmc.controllers`` included)
+:func:`register_cart`                   add a cart backend (``hal=<name>``) from Python
+:class:`CartInterface`                  base of a cart backend (docs/backend.md)
+:class:`ControlLoop`                    the one control loop, any cart, any clock
 :func:`compose`                         the composed config for CLI overrides
 :func:`load_sweep`                      a sweep's results as a pandas DataFrame
 ======================================  ==========================================
@@ -29,20 +32,24 @@ name                                    what it is
 The science lives in :mod:`cpsmc.model` (equations of motion),
 :mod:`cpsmc.surface` (normal form, sliding surface, u_eq),
 :mod:`cpsmc.controllers`, :mod:`cpsmc.plants`, :mod:`cpsmc.scenarios`,
-:mod:`cpsmc.metrics` and :mod:`cpsmc.closed_loop`. docs/paper.md says what the
+:mod:`cpsmc.metrics` and :mod:`cpsmc.closed_loop`; the hardware side in
+:mod:`cpsmc.control_loop` and :mod:`cpsmc.hal`. docs/paper.md says what the
 paper gets wrong and how cpsmc handles it.
 """
 
 __version__ = "0.2.0"
 
-__all__ = ["CONTROLLERS", "Controller", "Result", "SlidingModeController", "compose", "load_sweep",
-           "register_controller", "run", "simulate", "__version__"]
+__all__ = ["CONTROLLERS", "CartInterface", "ControlLoop", "Controller", "Result", "SlidingModeController",
+           "compose", "load_sweep", "register_cart", "register_controller", "run", "simulate", "__version__"]
 
 _LAZY = {
     "CONTROLLERS": "cpsmc.controllers",
     "Controller": "cpsmc.controllers.base",
     "SlidingModeController": "cpsmc.controllers.base",
     "register_controller": "cpsmc.controllers",
+    "register_cart": "cpsmc.hal",
+    "CartInterface": "cpsmc.hal.interface",
+    "ControlLoop": "cpsmc.control_loop",
     "compose": "cpsmc.config",
     "Result": "cpsmc.api",
     "run": "cpsmc.api",

@@ -176,24 +176,36 @@ class ControlLoop:
         self.row_width = self.first_extra + sum(len(s.log_fields) for s in self.sources)
         self.wall = getattr(clock, "kind", "wall") == "wall"
 
-    def _warm_up(self) -> None:
-        """Run a cycle's compiled code once before the clock starts (numba loads
-        its kernels on first call: milliseconds a 1 kHz loop does not have),
-        then restore the controller and estimator."""
+    def _warm_up(self, cycles: int = 200) -> None:
+        """Run a cycle's code ``cycles`` times before the clock starts, on
+        made-up readings and sending nothing, then restore the controller and
+        estimator: numba loads its kernels on first call, and CPython
+        specialises its bytecode over the first calls, milliseconds a 1 kHz
+        loop does not have in its first periods."""
         import copy
 
-        ctrl_state, diag = self.controller.state.copy(), self.controller.diag.copy()
-        estimator = copy.deepcopy(self.estimator)
+        from cpsmc.hal.sensors import EncoderReading, ImuReading
+
+        ctrl = self.controller
+        ctrl_state, diag = ctrl.state.copy(), ctrl.diag.copy()
+        saved = copy.deepcopy(self.estimator)
+        acc = np.zeros(kernels.N_ACC)
+        row = np.empty(self.row_width)
+        drive = copy.deepcopy(self.cart.drivetrain)
         x = np.zeros(4)
-        u = self.controller.update(x)
-        kernels.saturate_and_record(u, self.controller.u_limit, self.controller.diag, np.zeros(kernels.N_ACC))
-        kernels.accumulate_step(np.zeros(kernels.N_ACC), 0.0, 0.0, x, 0.0, self.settings.Ts, 0.005)
-        kernels.write_log_row(np.empty(self.row_width), 0.0, x, diag, 0.0, np.zeros(kernels.N_ACC))
-        self.controller.state[:] = ctrl_state
-        self.controller.diag[:] = diag
-        self.estimator = estimator
+        for i in range(cycles):
+            if self.estimator is not None:
+                x = self.estimator.update(EncoderReading(i, 0.0), ImuReading(0.0, 0.0, 9.81, 0.0)).copy()
+            u = ctrl.update(x)
+            u = kernels.saturate_and_record(u, ctrl.u_limit, ctrl.diag, acc)
+            drive.command(u, None, x)
+            kernels.accumulate_step(acc, 0.0, 0.0, x, 0.0, self.settings.Ts, 0.005)
+            kernels.write_log_row(row, 0.0, x, ctrl.diag, 0.0, acc)
+        ctrl.state[:] = ctrl_state
+        ctrl.diag[:] = diag
+        self.estimator = saved
         if self.estimate_log is not None:
-            self.estimate_log.estimator = estimator
+            self.estimate_log.estimator = saved
 
     def _write_extras(self, row: np.ndarray) -> None:
         col = self.first_extra

@@ -7,7 +7,8 @@ Firmware-like behaviour:
 Sync (0x010)        the controller's period start: catch the physics up to
                     now, sample encoder and IMU, send both at once (the
                     physics starts at the first Sync: until then the
-                    pendulum is held at x0)
+                    pendulum is held at x0); PeriodUs 0 is a probe of
+                    bring-up: answered, the physics not started
 MotorCommand*       CRC and alive counter checked (bad → rejected, counted
                     and reported in MotorStatus.Rejected); the voltage is
                     clamped to V_max and held
@@ -116,6 +117,9 @@ class VirtualCart:
                 self.state = RUNNING
                 self.events.append((now, "running"))
         elif name == "Sync":
+            if not signals["PeriodUs"]:  # a probe (bring-up): answer, the pendulum still held
+                self.send_sensors()
+                return
             if self.t_physics0 is None:  # the controller is there: let go of the pendulum
                 self.t_physics0 = now
                 self.events.append((now, "physics started"))

@@ -121,7 +121,7 @@ def test_hal_sim_wall_clock_runs_the_simulated_cart_in_real_time():
     r = build(compose([*AT_100HZ, "duration=0.5", "hal.clock=wall"])).run()
     elapsed = time.perf_counter() - t
     assert r.metrics["status"] == "ok"
-    assert r.metrics["loop"]["clock"] == "wall" and r.metrics["loop"]["cycles"] == 50
+    assert r.metrics["loop"]["clock"] == "wall" and r.metrics["loop"]["cycles"] + r.metrics["loop"]["skipped_periods"] == 50
     assert 0.45 < elapsed < 5.0
 
 

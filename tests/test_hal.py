@@ -128,6 +128,9 @@ def test_controller_aborts_on_stale_sensors_with_motors_zero(request):
     original = vc.VirtualCart.send_sensors
 
     def flaky(self):
+        if self.t_physics0 is None:  # a probe of bring-up: not yet the run
+            original(self)
+            return
         stop_answering_at.setdefault("t", self.link.clock() + 0.3)
         if self.link.clock() < stop_answering_at["t"]:
             original(self)
@@ -216,7 +219,7 @@ def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["status"] == "ok", m
     loop = m["loop"]
-    assert loop["cycles"] == 300 and loop["frames_rejected"] == {}
+    assert loop["cycles"] + loop["skipped_periods"] == 300 and loop["frames_rejected"] == {}
     # Timing is reported, not asserted here (benchmarks/bench_hil.py holds the targets).
     assert loop["missed_deadlines"] >= 0 and loop["latency_p99_s"] > 0
     from mcap.reader import make_reader
@@ -247,7 +250,7 @@ def test_ten_second_hil_run_with_asta_at_100hz_stays_up(tmp_path):
         # fault of the loop's. Once more, on a new build; a second failure counts.
         exp = build(compose(["hal=can", "controller=asta", "duration=10", "hal.can.channel=ten_s_again"]))
         metrics, loop, cart = run_hil(exp)
-    assert metrics["status"] == "ok" and loop["cycles"] == 1000, (metrics.get("abort_reason"), loop,
+    assert metrics["status"] == "ok" and loop["cycles"] + loop["skipped_periods"] == 1000, (metrics.get("abort_reason"), loop,
                                                                   metrics.get("cart"))
     assert abs(metrics["cart"]["true_state_end"][0]) < 0.05  # the true pendulum, in the cart
     assert cart.link.protocol.rejected == {}

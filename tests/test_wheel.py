@@ -86,7 +86,7 @@ def test_the_cpsmc_command_runs_single_runs_sweeps_and_hil(venv):
     assert (venv["cwd"] / "sweep" / "table.md").exists()
     _run(venv, cpsmc, "hal=can", "duration=0.3", "hydra.run.dir=can")
     metrics = json.loads((venv["cwd"] / "can" / "metrics.json").read_text())
-    assert metrics["status"] == "ok" and metrics["loop"]["cycles"] == 30
+    assert metrics["status"] == "ok" and metrics["loop"]["cycles"] + metrics["loop"]["skipped_periods"] == 30
     bad = subprocess.run([cpsmc, "plant.m=-1"], cwd=venv["cwd"], env=venv["env"], capture_output=True,
                          text=True, timeout=300)
     assert bad.returncode == 2 and bad.stderr.strip() == "error: plant.m: must be a finite number > 0, got -1.0"

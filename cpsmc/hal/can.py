@@ -184,8 +184,9 @@ class CanCart(CartInterface):
     """A cart over CAN, frames of ``hil/cart.dbc`` (the protocol lives here).
 
     activate: wait for HeartbeatCart, open a session (Session Open → SessionAck:
-    counters resynchronised, the cart is ours, optionally reset to x0), then a
-    first Sync and its answer (which starts a virtual cart's physics). read: a
+    counters resynchronised, the cart is ours, optionally reset to x0), probe
+    Syncs for ``probe_s`` (warm-up), then a first Sync and its answer (which
+    starts a virtual cart's physics). read: a
     Sync, then wait at most ``sync_wait`` of the period for encoder and IMU
     (a lost frame costs one retry, waiting until :func:`compute_reserve`
     before the period's end; a Sync sent late still gets half of
@@ -194,13 +195,13 @@ class CanCart(CartInterface):
 
     def __init__(self, link: CanLink, V_max: float, drivetrain, Ts: float, sync_wait: float = 0.5,
                  connect_timeout_s: float = 10.0, reset_physics: bool = True, stop=None,
-                 busy_wait: bool = False):
+                 busy_wait: bool = False, probe_s: float = 0.2):
         self.link, self.Ts = link, Ts
         self.motor, self.encoder, self.imu = CanMotor(link, V_max), CanEncoder(link), CanImu(link)
         self.drivetrain = MotorDrive(drivetrain)
         self.sync_wait = sync_wait * Ts
         self.retry_wait = max(self.sync_wait, Ts - compute_reserve(Ts))
-        self.connect_timeout_s, self.reset_physics = connect_timeout_s, reset_physics
+        self.connect_timeout_s, self.reset_physics, self.probe_s = connect_timeout_s, reset_physics, probe_s
         self.stop = stop or (lambda: False)
         link.spin = busy_wait
         self.period_us = int(round(Ts * 1e6))
@@ -253,6 +254,9 @@ class CanCart(CartInterface):
         link.protocol.resync()
         for name in list(link.fresh):  # nothing from before the session counts
             link.fresh.discard(name)
+        why = self._probe(timeout)
+        if why is not None:
+            return why
         link.send("Sync", PeriodUs=self.period_us)
         why = self._wait(SENSOR_FRAMES, link.clock() + timeout,
                          f"the cart sent no sensor frames within {timeout:g} s of a Sync")
@@ -260,6 +264,26 @@ class CanCart(CartInterface):
             return why
         self.encoder.read()  # the cart's state at bring-up: the loop's readings start here
         self.imu.read()
+        return None
+
+    def _probe(self, timeout: float) -> Optional[str]:
+        """Warm both nodes up before the clock starts: ``probe_s`` of probe
+        Syncs (PeriodUs 0: answered, a virtual cart's physics not started),
+        one per period. The first few hundred exchanges of a Python node run
+        slower (its interpreter specialises its code as it runs); those are
+        then not periods of the loop."""
+        link = self.link
+        for _ in range(int(round(self.probe_s / self.Ts))):
+            t_next = link.clock() + self.Ts
+            link.send("Sync", PeriodUs=0)
+            why = self._wait(SENSOR_FRAMES, link.clock() + timeout,
+                             f"the cart sent no sensor frames within {timeout:g} s of a Sync")
+            if why is not None:
+                return why
+            self.encoder.read()
+            self.imu.read()
+            while link.clock() < t_next:
+                link.poll(max(0.0, t_next - link.clock()))
         return None
 
     def _answer(self, deadline: float) -> Optional[dict]:
