@@ -287,7 +287,10 @@ def test_sessions_one_holder_at_a_time_and_what_releases_a_latched_stop():
 def _reference_realistic_run(overrides):
     """The step-by-step path hal=sim hal.sensors=realistic had before the one
     loop, written out plainly: sensors → estimator → controller → plant, the
-    plant stepped one physics step at a time for the sensors' history."""
+    plant stepped one physics step at a time for the sensors' history; plus
+    the one difference the loop makes: its safety check on the estimate (the
+    controller's view) ends a falling run at the first period start where
+    |θ̂| is past the limit, if that comes before the true angle passes it."""
     from cpsmc.hal.estimator import StateEstimator
     from cpsmc.hal.sensors import SensorSpec, SimSensors
     from cpsmc.metrics import MetricsAccumulator
@@ -302,8 +305,12 @@ def _reference_realistic_run(overrides):
     status = kernels.ST_RUNNING
     while plant.k < s.n_steps and status == kernels.ST_RUNNING:
         enc, imu = sensors.read()
-        u = ctrl.update(estimator.update(enc, imu).copy())
+        x_hat = estimator.update(enc, imu).copy()
+        u = ctrl.update(x_hat)
         u = kernels.saturate_and_record(u, ctrl.u_limit, ctrl.diag, metrics.acc)
+        if abs(x_hat[0]) > s.theta_limit:
+            status = kernels.ST_FELL
+            break
         plant.actuate(u)
         for _ in range(s.n_sub):
             _, status = plant.advance(u, 1, metrics)
@@ -316,6 +323,10 @@ def _reference_realistic_run(overrides):
 @pytest.mark.parametrize("overrides", [
     ["hal.sensors=realistic", "controller=sta", "scenario=disturbance"],
     [*AT_100HZ, "hal.sensors=realistic", "plant=pymunk", "duration=2"],
+    # Table 2's as-printed surface: the pendulum falls, and the estimate passes
+    # π/2 at 0.270 s, 1 ms before the true angle does (the path before the one
+    # loop ended it at 0.271 s, ISE 0.1624 instead of 0.1599)
+    ["experiment=table2", "controller=sta", "controller.surface=as_printed", "duration=1"],
 ])
 def test_realistic_sensors_through_the_loop_give_the_metrics_of_the_plain_path(overrides):
     through_loop = build(compose(overrides)).run().metrics
