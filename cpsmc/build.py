@@ -90,7 +90,9 @@ class Experiment:
         with realtime(self.cfg["hal"]["realtime"] if wall else {}) as applied:
             result = run_closed_loop(self.plant, self.controller, self.settings, self.u_ref,
                                      sink=sink, engine=self.cfg["engine"], stop=stop,
-                                     cart=self.cart, estimator=self.estimator, clock=clock)
+                                     cart=self.cart, estimator=self.estimator, clock=clock,
+                                     loop_options={"sensor_timeout_periods":
+                                                   self.cfg["hal"]["sensor_timeout_periods"]})
         result.metrics = {**self.labels(), **result.metrics}
         fault = self.cfg["hal"]["fault"]
         if fault["kind"] != "none" and result.loop is not None:

@@ -374,7 +374,8 @@ class ControlLoop:
             kernels.write_log_row(final[0], frame.truth_t, frame.truth, ctrl.diag, frame.f_ext, acc)
             self._write_extras(final[0])
             logs.append(self._flush(final, 1))
-        cart.deactivate(clock.now())
+        if not died:  # a dead controller releases nothing: it is gone
+            cart.deactivate(clock.now())
         full = np.concatenate(logs) if logs else np.empty((0, self.row_width))
         loop = self._stats(jitter, latency, missed, skipped, stale, cycles)
         return LoopResult(status, reason, metrics, full, loop, cycles, t0, t_end)

@@ -348,3 +348,10 @@ def test_transport_latency_delays_every_command_by_whole_periods():
         cart.write(np.array([float(k + 1)]), 0.01 * k)
         forces.append(cart.force)
     assert forces == [0.0, 0.0, 1.0, 2.0]
+
+
+def test_the_stale_sensor_limit_is_the_configured_number_of_unanswered_periods():
+    m = build(compose([*AT_100HZ, "duration=2", "hal/fault=sensor_silent",
+                       "hal.sensor_timeout_periods=5"])).run().metrics
+    assert m["abort_reason"] == STALE
+    assert m["fault"]["time_to_safe_stop_s"] == pytest.approx(0.05, abs=1e-9)

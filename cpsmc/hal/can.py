@@ -189,8 +189,8 @@ class CanCart(CartInterface):
     starts a virtual cart's physics). read: a
     Sync, then wait at most ``sync_wait`` of the period for encoder and IMU
     (a lost frame costs one retry, waiting until :func:`compute_reserve`
-    before the period's end; a Sync sent late still gets half of
-    ``sync_wait`` to be answered). write: both axles' voltages, and the
+    before the period's end; a Sync sent after its deadline, by a late
+    controller, still gets half of ``sync_wait`` to be answered). write: both axles' voltages, and the
     controller's heartbeat every 100 ms. deactivate: motors to zero, Close."""
 
     def __init__(self, link: CanLink, V_max: float, drivetrain, Ts: float, sync_wait: float = 0.5,
@@ -209,7 +209,6 @@ class CanCart(CartInterface):
         self.sync_retries = 0
         self.session_id: Optional[int] = None
         self.frame = SensorFrame()
-        self.report = {}
         self._writes = 0
         self.t0 = 0.0
 
@@ -305,22 +304,32 @@ class CanCart(CartInterface):
             self.link.send("Session", Command=SESSION_COMMAND["Close"], SessionId=self.session_id,
                            ResetPhysics=0)
             self.session_id = None
-        self.report = {"sync_retries": self.sync_retries,
-                       "frames_sent": int(sum(self.link.sent.values())),
-                       "frames_received": int(sum(self.link.received.values())),
-                       "frames_rejected": dict(self.link.protocol.rejected)}
+
+    @property
+    def report(self) -> dict:
+        """The link's counts, for the ``loop`` object of metrics.json."""
+        return {"sync_retries": self.sync_retries,
+                "frames_sent": int(sum(self.link.sent.values())),
+                "frames_received": int(sum(self.link.received.values())),
+                "frames_rejected": dict(self.link.protocol.rejected)}
 
     # --- one period -----------------------------------------------------------------
+    def _deadline(self, t_until: float) -> float:
+        """``t_until``, or, for a Sync sent after it (a late controller), half of
+        sync_wait from now: that Sync still gets an answer, the deadline is
+        lost anyway."""
+        now = self.link.clock()
+        return t_until if t_until > now else now + 0.5 * self.sync_wait
+
     def read(self, t: float) -> SensorFrame:
         link, f = self.link, self.frame
-        half = 0.5 * self.sync_wait
         link.send("Sync", PeriodUs=self.period_us)
-        fresh = link.wait_for(SENSOR_FRAMES, max(t + self.sync_wait, link.clock() + half))
+        fresh = link.wait_for(SENSOR_FRAMES, self._deadline(t + self.sync_wait))
         if not fresh:
             # A lost Sync or sensor frame: ask once more, while the period allows.
             self.sync_retries += 1
             link.send("Sync", PeriodUs=self.period_us)
-            fresh = link.wait_for(SENSOR_FRAMES, max(t + self.retry_wait, link.clock() + half))
+            fresh = link.wait_for(SENSOR_FRAMES, self._deadline(t + self.retry_wait))
         link.poll(0.0)
         f.t, f.fresh = t, fresh
         stop = link.take("EmergencyStop")

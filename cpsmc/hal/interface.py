@@ -17,7 +17,8 @@ call             what it does
                  ``STOP_REASON`` code)
 ``idle(t)``      nothing is sent until ``t``: the cart runs on its own (a
                  simulated cart advances its physics; a real one just runs)
-``deactivate()`` motors to zero, release the cart (end of the session)
+``deactivate()`` motors to zero, release the cart (end of the session; not
+                 called after the controller died: it sends nothing more)
 ===============  ================================================================
 
 A backend is made of the HAL's devices (:mod:`cpsmc.hal.base`): its
@@ -131,8 +132,8 @@ class CartInterface(abc.ABC):
     #: Extra log sources (objects with log_topic, log_title, log_fields,
     #: write_log_extra), e.g. a simulated plant's drivetrain columns.
     log_sources: tuple = ()
-    #: Extra facts for ``metrics.json`` (the ``cart`` object), filled as it runs.
-    report: dict
+    #: Extra facts for the ``loop`` object of metrics.json (a dict; a property may compute it).
+    report: dict = {}
 
     def configure(self) -> None:
         """Open what the cart needs; nothing moves."""

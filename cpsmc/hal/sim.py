@@ -84,7 +84,6 @@ class SimCart(CartInterface):
         self.imu = SimImu(sensors) if sensors is not None else None
         self.log_sources = (plant,) if plant.log_fields else ()
         self.frame = SensorFrame()
-        self.report = {}
         self.events: list[tuple[float, str]] = []
         self.true_metrics: Optional[MetricsAccumulator] = None
 
@@ -144,8 +143,11 @@ class SimCart(CartInterface):
         self.pending.clear()
         if self.state == RUNNING:
             self._set_state(OFF, "session ended")
-        self.report = {"state": int(self.state), "events": [e[1] for e in self.events],
-                       "true_state_end": [float(v) for v in self.plant.state]}
+
+    @property
+    def report(self) -> dict:
+        return {"state": int(self.state), "events": [e[1] for e in self.events],
+                "true_state_end": [float(v) for v in self.plant.state]}
 
     # --- the motor driver -----------------------------------------------------------
     def clock_time(self) -> float:
