@@ -122,7 +122,6 @@ def test_cart_track_limit_is_a_latched_emergency_stop(request):
 
 def test_controller_aborts_on_stale_sensors_with_motors_zero(request):
     """A cart that stops answering: the loop zeroes the motors within 2 periods."""
-    exp = build(compose(["hal=can", "duration=2", f"hal.can.channel={request.node.name}"]))
     stop_answering_at = {}
 
     original = vc.VirtualCart.send_sensors
@@ -135,13 +134,21 @@ def test_controller_aborts_on_stale_sensors_with_motors_zero(request):
         if self.link.clock() < stop_answering_at["t"]:
             original(self)
 
-    vc.VirtualCart.send_sensors = flaky
-    try:
-        metrics, loop, cart = run_hil(exp)
-    finally:
-        vc.VirtualCart.send_sensors = original
+    def once():
+        stop_answering_at.clear()
+        vc.VirtualCart.send_sensors = flaky
+        try:
+            return run_hil(build(compose(["hal=can", "duration=2", f"hal.can.channel={request.node.name}"])))
+        finally:
+            vc.VirtualCart.send_sensors = original
+
+    metrics, loop, cart = once()
+    if not 0.25 < metrics["duration_s"] < 0.5 and (loop.get("jitter_max_s") or 0.0) > 0.01:
+        # The machine left the loop unscheduled for more than a period (a 2-core VM
+        # does, rarely): once more; a second failure counts (as in the 10 s run).
+        metrics, loop, cart = once()
     assert metrics["status"] == "aborted" and metrics["abort_reason"] == "stale sensor data"
-    assert 0.25 < metrics["duration_s"] < 0.5
+    assert 0.25 < metrics["duration_s"] < 0.5, loop
     assert cart.volts.tolist() == [0.0, 0.0]  # the last commands received were zero
 
 

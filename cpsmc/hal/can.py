@@ -189,8 +189,9 @@ class CanCart(CartInterface):
     starts a virtual cart's physics). read: a
     Sync, then wait at most ``sync_wait`` of the period for encoder and IMU
     (a lost frame costs one retry, waiting until :func:`compute_reserve`
-    before the period's end; a Sync sent after its deadline, by a late
-    controller, still gets half of ``sync_wait`` to be answered). write: both axles' voltages, and the
+    before the period's end; a controller that woke after those deadlines
+    polls once and runs the period on the previous readings: a late period
+    keeps its deadline rather than wait for fresh data). write: both axles' voltages, and the
     controller's heartbeat every 100 ms. deactivate: motors to zero, Close."""
 
     def __init__(self, link: CanLink, V_max: float, drivetrain, Ts: float, sync_wait: float = 0.5,
@@ -314,22 +315,15 @@ class CanCart(CartInterface):
                 "frames_rejected": dict(self.link.protocol.rejected)}
 
     # --- one period -----------------------------------------------------------------
-    def _deadline(self, t_until: float) -> float:
-        """``t_until``, or, for a Sync sent after it (a late controller), half of
-        sync_wait from now: that Sync still gets an answer, the deadline is
-        lost anyway."""
-        now = self.link.clock()
-        return t_until if t_until > now else now + 0.5 * self.sync_wait
-
     def read(self, t: float) -> SensorFrame:
         link, f = self.link, self.frame
         link.send("Sync", PeriodUs=self.period_us)
-        fresh = link.wait_for(SENSOR_FRAMES, self._deadline(t + self.sync_wait))
+        fresh = link.wait_for(SENSOR_FRAMES, t + self.sync_wait)
         if not fresh:
             # A lost Sync or sensor frame: ask once more, while the period allows.
             self.sync_retries += 1
             link.send("Sync", PeriodUs=self.period_us)
-            fresh = link.wait_for(SENSOR_FRAMES, self._deadline(t + self.retry_wait))
+            fresh = link.wait_for(SENSOR_FRAMES, t + self.retry_wait)
         link.poll(0.0)
         f.t, f.fresh = t, fresh
         stop = link.take("EmergencyStop")
