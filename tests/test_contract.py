@@ -126,7 +126,7 @@ def test_one_second_over_the_virtual_can_cart(name):
 
     overrides = [f"controller={name}", "hal=can", "duration=1", f"hal.can.channel=contract_{name}"]
     metrics, loop, cart = run_hil(build(compose(overrides)))
-    if metrics["status"] != "ok" and (loop.get("jitter_max_s") or 0.0) > 0.01:
+    if metrics["status"] != "ok" and ((loop.get("jitter_max_s") or 0.0) > 0.01 or loop.get("skipped_periods")):
         # The machine left the loop unscheduled for more than a period (a 2-core VM
         # does, rarely): the data went stale through no fault of the law. Once
         # more; a second failure counts (the same rule as test_hal's 10 s run).

@@ -143,7 +143,7 @@ def test_controller_aborts_on_stale_sensors_with_motors_zero(request):
             vc.VirtualCart.send_sensors = original
 
     metrics, loop, cart = once()
-    if not 0.25 < metrics["duration_s"] < 0.5 and (loop.get("jitter_max_s") or 0.0) > 0.01:
+    if not 0.25 < metrics["duration_s"] < 0.5 and ((loop.get("jitter_max_s") or 0.0) > 0.01 or loop.get("skipped_periods")):
         # The machine left the loop unscheduled for more than a period (a 2-core VM
         # does, rarely): once more; a second failure counts (as in the 10 s run).
         metrics, loop, cart = once()
@@ -251,7 +251,7 @@ def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
 def test_ten_second_hil_run_with_asta_at_100hz_stays_up(tmp_path):
     exp = build(compose(["hal=can", "controller=asta", "duration=10", "hal.can.channel=ten_s"]))
     metrics, loop, cart = run_hil(exp)
-    if metrics["status"] != "ok" and (loop.get("jitter_max_s") or 0.0) > 0.01:
+    if metrics["status"] != "ok" and ((loop.get("jitter_max_s") or 0.0) > 0.01 or loop.get("skipped_periods")):
         # The machine did not run the loop for more than a period (a 2-core virtual
         # machine does, rarely; it failed a fresh CI run once): data went stale with no
         # fault of the loop's. Once more, on a new build; a second failure counts.

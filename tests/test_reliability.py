@@ -264,7 +264,7 @@ def _machine_stalled(sweep, kind) -> bool:
     """The run of ``kind`` woke more than a period (10 ms) late at least once."""
     import json
     loop = json.loads(next(sweep.glob(f"*_{kind}_*/metrics.json")).read_text())["loop"]
-    return (loop.get("jitter_max_s") or 0.0) > 0.01
+    return ((loop.get("jitter_max_s") or 0.0) > 0.01 or loop.get("skipped_periods"))
 
 
 RIDDEN = ("none", "drop", "latency", "corrupt")   # ASTA rides these out
