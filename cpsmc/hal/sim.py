@@ -49,10 +49,12 @@ class SimMotor(Motor):
         self.cart._command(float(force[0]), self.t_command)
 
 
-class SimEncoder(Encoder):
-    def __init__(self, sensors: SimSensors):
-        super().__init__("sim_encoder")
-        self.sensors = sensors
+class _Sampled:
+    """A simulated sensor device: :meth:`SimCart.read` samples the plant's
+    sensors and hands the reading over in ``pending``; ``read`` returns it."""
+
+    def __init__(self, name: str):
+        super().__init__(name)
         self.pending = None
 
     def _read(self):
@@ -60,10 +62,14 @@ class SimEncoder(Encoder):
         return reading
 
 
-class SimImu(SimEncoder, Imu):
-    def __init__(self, sensors: SimSensors):
-        super().__init__(sensors)
-        self.name = "sim_imu"
+class SimEncoder(_Sampled, Encoder):
+    def __init__(self):
+        super().__init__("sim_encoder")
+
+
+class SimImu(_Sampled, Imu):
+    def __init__(self):
+        super().__init__("sim_imu")
 
 
 class SimCart(CartInterface):
@@ -80,8 +86,8 @@ class SimCart(CartInterface):
         self.watchdog_s = max(0.05, 5 * settings.Ts) if watchdog_s is None else watchdog_s
         self.latency_periods = int(latency_periods)
         self.motor = SimMotor(self)
-        self.encoder = SimEncoder(sensors) if sensors is not None else None
-        self.imu = SimImu(sensors) if sensors is not None else None
+        self.encoder = SimEncoder() if sensors is not None else None
+        self.imu = SimImu() if sensors is not None else None
         self.log_sources = (plant,) if plant.log_fields else ()
         self.frame = SensorFrame()
         self.events: list[tuple[float, str]] = []
