@@ -5,13 +5,15 @@ kind               what happens (from ``start_s`` on)                  severity
 =================  ==================================================  ==============
 none               nothing                                             —
 drop               each frame is lost with probability p                p (0..1)
-latency            each frame arrives d ± d/4 late (jitter)             d (s)
+latency            each frame arrives d ± d/4 late (jitter); on         d (s)
+                   hal=sim every command acts d late
 duplicate          each frame arrives twice with probability p          p
 reorder            a frame is held back behind the next with prob. p    p
 corrupt            one random bit of the payload flips with prob. p     p
-sensor_silent      the cart's encoder and IMU stop sending              —
-sensor_stuck       the cart repeats its last sensor frames verbatim     —
-motor_dead         the cart's motor driver stops: no torque, no status  —
+sensor_silent      the encoder and IMU stop answering                   —
+sensor_stuck       they repeat their last readings (frames verbatim,    —
+                   counter included, so never new to the receiver)
+motor_dead         the motor driver stops: no torque, no status         —
 controller_dead    the controller stops sending anything                —
 =================  ==================================================  ==============
 
@@ -19,7 +21,9 @@ Node faults (sensor_silent, sensor_stuck, motor_dead, controller_dead) are
 a wrapper around any cart backend, :class:`FaultyCart`: the loop sees what
 it would see of such a cart, and the cart gets what such a controller sends
 (a dead motor driver delivers no torque; a dead controller sends nothing, so
-only the cart's watchdog acts). ``latency`` on ``hal=sim`` delays every
+only the cart's watchdog acts). A stuck sensor whose frames keep a live
+alive counter would pass every check the loop has: none is modelled.
+``latency`` on ``hal=sim`` delays every
 command by d (the wrapper); on ``hal=can`` it delays every frame, as the
 frame-level faults do. Frame-level faults (drop, latency, duplicate,
 reorder, corrupt) act on frames as each node *receives* them (both

@@ -1,5 +1,8 @@
 """The virtual cart as its own program: the motor driver, encoder and IMU nodes
-of a cart on a CAN bus, with the physics of either plant, in real time.
+of a cart on a CAN bus, with the physics of either plant, in real time. It
+serves one controller session after another (a ``-m`` sweep, or run after
+run); each new session returns it to x0 unless the controller says
+``hal.session_reset=false``.
 
     python hil/virtual_cart.py --plant pymunk --interface socketcan --channel vcan0
     python hil/virtual_cart.py --plant ode --interface remote --channel ws://127.0.0.1:54701/
