@@ -199,7 +199,6 @@ def test_a_few_hostile_command_lines_end_in_one_line_and_exit_2(tmp_path):
 # --- malformed frames and a flood ----------------------------------------------------------
 def test_hil_survives_malformed_frames_and_a_90_percent_bus_load_flood():
     channel = f"flood{os.getpid()}"
-    exp = build(compose(["hal=can", "controller=asta", "duration=3", f"hal.can.channel={channel}"]))
     flooder = can.Bus(interface="virtual", channel=channel)
     stop = threading.Event()
     sent = {"n": 0}
@@ -234,13 +233,26 @@ def test_hil_survives_malformed_frames_and_a_90_percent_bus_load_flood():
             if delay > 0:
                 time.sleep(delay)
 
-    thread = threading.Thread(target=flood, daemon=True)
-    thread.start()
+    def flooded_run():
+        stop.clear()
+        sent["n"] = 0
+        thread = threading.Thread(target=flood, daemon=True)
+        thread.start()
+        try:
+            return run_hil(build(compose(["hal=can", "controller=asta", "duration=3",
+                                          f"hal.can.channel={channel}"])))
+        finally:
+            stop.set()
+            thread.join(timeout=5)
+
     try:
-        metrics, loop, cart = run_hil(exp)
+        metrics, loop, cart = flooded_run()
+        if loop["missed_deadlines"] > 3 and _stalled(loop):
+            # The machine left the loop unscheduled for a period or more (seen in a
+            # fresh CI run, beside the other test worker): once more, as the other
+            # HIL tests do; a second failure counts.
+            metrics, loop, cart = flooded_run()
     finally:
-        stop.set()
-        thread.join(timeout=5)
         flooder.shutdown()
     assert sent["n"] > 2500 * 3 * 0.8  # the flood really ran (>= ~2000 frames/s)
     assert metrics["status"] == "ok", (metrics.get("abort_reason"), loop)
@@ -248,7 +260,7 @@ def test_hil_survives_malformed_frames_and_a_90_percent_bus_load_flood():
     rejected_cart = cart.link.protocol.rejected
     for counts in (rejected_ctrl, rejected_cart):
         assert counts["unknown_id"] > 1000 and counts["bad_length"] > 50 and counts["bad_crc"] > 50
-    assert loop["missed_deadlines"] <= 3  # the loop kept its deadlines
+    assert loop["missed_deadlines"] <= 3, loop  # the loop kept its deadlines
 
 
 def _faults_sweep(tmp_path, sweep):
@@ -260,11 +272,15 @@ def _faults_sweep(tmp_path, sweep):
     return {r["fault"]: r for r in csv.DictReader(open(sweep / "faults.csv"))}
 
 
+def _stalled(loop: dict) -> bool:
+    """The loop woke more than a period (10 ms) late at least once."""
+    return bool((loop.get("jitter_max_s") or 0.0) > 0.01 or loop.get("skipped_periods"))
+
+
 def _machine_stalled(sweep, kind) -> bool:
-    """The run of ``kind`` woke more than a period (10 ms) late at least once."""
+    """The run of ``kind`` woke more than a period late at least once."""
     import json
-    loop = json.loads(next(sweep.glob(f"*_{kind}_*/metrics.json")).read_text())["loop"]
-    return ((loop.get("jitter_max_s") or 0.0) > 0.01 or loop.get("skipped_periods"))
+    return _stalled(json.loads(next(sweep.glob(f"*_{kind}_*/metrics.json")).read_text())["loop"])
 
 
 RIDDEN = ("none", "drop", "latency", "corrupt")   # ASTA rides these out
