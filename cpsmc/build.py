@@ -111,7 +111,7 @@ class Experiment:
 
         first = kernels.N_LOG + self.controller.state_size()
         if self.cfg["hal"]["name"] != "sim":  # the estimate and the readings, as the loop logs them
-            return log_channels([EstimateLog(None)], first=first)
+            return log_channels([EstimateLog], first=first)
         estimate = EstimateLog(self.estimator) if self.estimator is not None else None
         return log_channels([self.plant, estimate], first=first)
 
@@ -456,9 +456,7 @@ def build(cfg) -> Experiment:
     if cfg["engine"] == "fused" and cfg["hal"]["name"] == "sim":
         from cpsmc.closed_loop import fused_refusal
 
-        refusal = fused_refusal(plant, controller, cart, estimator)
-        if refusal is None and cfg["hal"]["clock"] == "wall":
-            refusal = "the fused engine runs in simulated time (hal.clock=sim)"
+        refusal = fused_refusal(plant, controller, cart, estimator, cfg["hal"]["clock"])
         if refusal is not None:
             raise ConfigError(f"engine: fused is not possible here: {refusal}")
     return Experiment(cfg, design, plant, controller, scenario, settings,

@@ -110,8 +110,12 @@ class RunResult:
     loop: Optional[object] = None  # the ControlLoop's LoopResult (engine=loop)
 
 
-def fused_refusal(plant: Plant, controller: Controller, cart=None, estimator=None) -> Optional[str]:
-    """Why the fused engine cannot run this loop, or None when it can."""
+def fused_refusal(plant: Plant, controller: Controller, cart=None, estimator=None,
+                  clock: str = "sim") -> Optional[str]:
+    """Why the fused engine cannot run this loop, or None when it can
+    (``clock``: the kind of clock the run asks for, sim or wall)."""
+    if clock != "sim":
+        return "the fused engine runs in simulated time (hal.clock=sim)"
     if not isinstance(plant, AnalyticPlant):
         return f"the fused engine runs the analytic plant (plant=ode), not {type(plant).__name__}"
     if estimator is not None or (cart is not None and getattr(cart, "sensors", None) is not None):
@@ -169,9 +173,7 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
     from cpsmc.hal.base import SimClock
 
     clock = clock or SimClock()
-    refusal = fused_refusal(plant, controller, cart, estimator)
-    if refusal is None and clock.kind != "sim":
-        refusal = "the fused engine runs in simulated time (hal.clock=sim)"
+    refusal = fused_refusal(plant, controller, cart, estimator, clock.kind)
     fused = refusal is None if engine == "auto" else engine == "fused"
     if fused and refusal is not None:
         raise ValueError(f"engine: fused is not possible here: {refusal}")

@@ -358,7 +358,7 @@ class ControlLoop:
         if died:
             # A dead controller sends nothing: give the cart's watchdog the
             # time it needs to act.
-            until = t_end + 4 * getattr(cart, "watchdog_s", 0.05)
+            until = t_end + 4 * cart.watchdog_s
             clock.sleep_until(until)
             cart.idle(until)
             if truth:

@@ -94,8 +94,8 @@ def run_hil(exp, sink: Optional[Callable] = None, frame_log=None,
         estimator = StateEstimator(spec, Ts, exp.design_model.params.g)
         backend = CanCart(link, motor_params.V_max, Drivetrain(motor_params, radius), Ts,
                           sync_wait=hcfg["sync_wait"], connect_timeout_s=hcfg["connect_timeout_s"],
-                          reset_physics=hcfg["session_reset"], stop=stop, busy_wait=hcfg["busy_wait"])
-        backend.watchdog_s = hcfg["watchdog_s"]
+                          reset_physics=hcfg["session_reset"], stop=stop, busy_wait=hcfg["busy_wait"],
+                          watchdog_s=hcfg["watchdog_s"])
         wrapped = FaultyCart(backend, fault, delay_commands=False) if fault.kind in NODE_FAULTS else backend
 
         def segment(rows: np.ndarray) -> None:

@@ -196,13 +196,14 @@ class CanCart(CartInterface):
 
     def __init__(self, link: CanLink, V_max: float, drivetrain, Ts: float, sync_wait: float = 0.5,
                  connect_timeout_s: float = 10.0, reset_physics: bool = True, stop=None,
-                 busy_wait: bool = False, probe_s: float = 0.2):
+                 busy_wait: bool = False, probe_s: float = 0.2, watchdog_s: float = 0.05):
         self.link, self.Ts = link, Ts
         self.motor, self.encoder, self.imu = CanMotor(link, V_max), CanEncoder(link), CanImu(link)
         self.drivetrain = MotorDrive(drivetrain)
         self.sync_wait = sync_wait * Ts
         self.retry_wait = max(self.sync_wait, Ts - compute_reserve(Ts))
         self.connect_timeout_s, self.reset_physics, self.probe_s = connect_timeout_s, reset_physics, probe_s
+        self.watchdog_s = watchdog_s  # the cart's, as configured (hal.watchdog_s)
         self.stop = stop or (lambda: False)
         link.spin = busy_wait
         self.period_us = int(round(Ts * 1e6))

@@ -129,6 +129,9 @@ class CartInterface(abc.ABC):
     drivetrain = ForceDrive()
     #: A simulation scores the true state here at every physics step (else None).
     true_metrics = None
+    #: How long the cart's own watchdog takes to stop the motors without commands (s):
+    #: after a dead controller the loop lets the cart run four times that long.
+    watchdog_s: float = 0.05
     #: Extra log sources (objects with log_topic, log_title, log_fields,
     #: write_log_extra), e.g. a simulated plant's drivetrain columns.
     log_sources: tuple = ()
