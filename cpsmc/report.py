@@ -593,7 +593,11 @@ def incompleteness(jobs: list[dict], sweep_dir: Path) -> str:
     aborted, never started, crashed or unreadable, and a stop by signal."""
     from cpsmc import stopping
 
-    unfinished = [j for j in jobs if j["status"] in ("aborted", "crashed", "unreadable")]
+    def injected(job) -> bool:  # experiment=faults: stopping safely is the run's result
+        fault = job.get("fault") or {}
+        return job["status"] == "aborted" and fault.get("kind", "none") != "none" and fault.get("detected")
+
+    unfinished = [j for j in jobs if j["status"] in ("aborted", "crashed", "unreadable") and not injected(j)]
     reasons = []
     if stopping.received():
         reasons.append(f"the sweep was stopped by {stopping.received()}")

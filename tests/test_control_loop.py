@@ -356,3 +356,13 @@ def test_the_stale_sensor_limit_is_the_configured_number_of_unanswered_periods()
                        "hal.sensor_timeout_periods=5"])).run().metrics
     assert m["abort_reason"] == STALE
     assert m["fault"]["time_to_safe_stop_s"] == pytest.approx(0.05, abs=1e-9)
+
+
+def test_a_faults_sweep_whose_runs_stop_safely_is_complete_and_a_stopped_job_is_not(tmp_path):
+    from cpsmc.report import incompleteness
+
+    safe_stop = {"status": "aborted", "abort_reason": STALE,
+                 "fault": {"kind": "sensor_silent", "detected": True}}
+    assert incompleteness([{"status": "ok"}, safe_stop], tmp_path) == ""
+    stopped = {"status": "aborted", "abort_reason": "stopped", "fault": {"kind": "none"}}
+    assert "1 of 2 jobs did not finish" in incompleteness([safe_stop, stopped], tmp_path)
