@@ -27,6 +27,9 @@ name                                    what it is
 :class:`ControlLoop`                    the one control loop, any cart, any clock
 :func:`compose`                         the composed config for CLI overrides
 :func:`load_sweep`                      a sweep's results as a pandas DataFrame
+:func:`policy`                          a controller as a policy on the Gymnasium
+                                        environment ``cpsmc/CartPole-v0``
+                                        (:mod:`cpsmc.gym`)
 ======================================  ==========================================
 
 The science lives in :mod:`cpsmc.model` (equations of motion),
@@ -40,7 +43,7 @@ paper gets wrong and how cpsmc handles it.
 __version__ = "0.2.0"
 
 __all__ = ["CONTROLLERS", "CartInterface", "ControlLoop", "Controller", "Result", "SlidingModeController",
-           "compose", "load_sweep", "register_cart", "register_controller", "run", "simulate", "__version__"]
+           "compose", "load_sweep", "policy", "register_cart", "register_controller", "run", "simulate", "__version__"]
 
 _LAZY = {
     "CONTROLLERS": "cpsmc.controllers",
@@ -55,6 +58,7 @@ _LAZY = {
     "run": "cpsmc.api",
     "simulate": "cpsmc.api",
     "load_sweep": "cpsmc.api",
+    "policy": "cpsmc.gym",
 }
 
 

@@ -19,13 +19,22 @@ status      ``kernels.ST_*`` at the end; ``k``: steps taken          —
 ==========  ======================================================  ======
 
 All lanes share the segment starts ``sched_k`` (integration steps).
+
+:func:`advance_lanes` is the open-loop twin for environments whose commands
+come from outside (the Gymnasium environments, :mod:`cpsmc.gym`): every lane
+holds its own command for one control period, through the very
+``kernels.plant_advance`` a single run uses, so lane i of a batch is the
+single lane bit for bit.
 """
 
 from __future__ import annotations
 
 import dataclasses
 
+import math
+
 import numpy as np
+from numba import njit, prange
 
 from cpsmc import kernels
 from cpsmc.controllers.base import Controller
@@ -85,3 +94,58 @@ def run_batch(controller: Controller, X0: np.ndarray, sched_k: np.ndarray, sched
         s.S, s.Keq, s.inv_b, controller.u_limit, settle_band, theta_limit, y_limit, log_every,
         logs, rows, acc, status, steps)
     return BatchResult(X, acc, status, steps, logs, rows)
+
+
+@kernels.jit
+def _advance_lane(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                  settle_band, theta_limit, y_limit, wrap):
+    """Lane i: ``n_sub`` steps of ``dt`` under command U[i] (N) from step K[i];
+    status, the accelerations at the end state (for an accelerometer), and θ
+    wrapped into (−π, π] when ``wrap``."""
+    x = X[i]
+    kernels.accumulate_control(acc[i], U[i])  # the command enters the metrics as in every engine
+    steps, st, f = kernels.plant_advance(x, K[i], n_sub, dt, sched_k, sched_P, sched_f, U[i], acc[i],
+                                         settle_band, theta_limit, y_limit)
+    K[i] += steps
+    status[i] = st
+    if accel.shape[0] > 0:
+        j = kernels.schedule_segment(sched_k, K[i])
+        ddtheta, ddy = kernels._rhs(x[0], x[1], x[3], U[i] + f, sched_P[j])
+        accel[i, 0] = ddtheta
+        accel[i, 1] = ddy
+    if wrap and math.isfinite(x[0]):
+        x[0] = math.atan2(math.sin(x[0]), math.cos(x[0]))
+
+
+@kernels.jit
+def _advance_serial(X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                    settle_band, theta_limit, y_limit, wrap):
+    for i in range(X.shape[0]):
+        _advance_lane(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                      settle_band, theta_limit, y_limit, wrap)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _advance_parallel(X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                      settle_band, theta_limit, y_limit, wrap):
+    for i in prange(X.shape[0]):
+        _advance_lane(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                      settle_band, theta_limit, y_limit, wrap)
+
+
+PARALLEL_LANES = 256  # from this many lanes on, the lanes run on every core (numba prange)
+
+
+def advance_lanes(X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                  settle_band=0.005, theta_limit=math.pi / 2, y_limit=math.inf, wrap=False) -> None:
+    """Advance every lane of ``X`` (N, 4) in place by one control period of
+    ``n_sub`` steps of ``dt`` (s) under its own command ``U`` (N,) (N), from
+    its own step count ``K`` (N,) in the shared scenario schedule
+    (``sched_k`` (S,), ``sched_P`` (S, 6), ``sched_f`` (S,) N). Metric
+    integrals accumulate into ``acc`` (N, N_ACC); ``status`` (N,) gets each
+    lane's ``kernels.ST_*``, ``accel`` (N, 2) its (θ̈, ÿ) at the end state
+    (pass an empty (0, 2) array when they are not needed).
+    A lane that reaches a terminal status stops there (the caller resets it)."""
+    kernel = _advance_parallel if X.shape[0] >= PARALLEL_LANES else _advance_serial
+    kernel(X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+           settle_band, theta_limit, y_limit, wrap)

@@ -17,7 +17,7 @@ from cpsmc.errors import ConfigError
 ROOT = Path(__file__).resolve().parent.parent
 
 
-@pytest.mark.parametrize("module", ["cpsmc", "cpsmc.api", "cpsmc.controllers"])
+@pytest.mark.parametrize("module", ["cpsmc", "cpsmc.api", "cpsmc.controllers", "cpsmc.gym"])
 def test_docstring_examples_run(module):
     result = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0 and result.failed == 0

@@ -1,0 +1,180 @@
+"""The Gymnasium environments (cpsmc.gym): Gymnasium's own checker, seeding,
+batched ≡ single, controllers as policies reproducing cpsmc's own runs."""
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+gymnasium = pytest.importorskip("gymnasium")
+
+import cpsmc  # noqa: E402
+import cpsmc.gym  # noqa: E402  (registers cpsmc/CartPole-v0)
+from cpsmc.errors import ConfigError  # noqa: E402
+
+
+def make(**kw):
+    return gymnasium.make("cpsmc/CartPole-v0", **kw)
+
+
+@pytest.mark.parametrize("kw", [{}, {"task": "swingup"}, {"sensors": True},
+                                {"overrides": ["scenario=disturbance"]}])
+def test_check_env_passes(kw):
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings():
+        # The checker recommends a [-1, 1] action and bounded observations; a
+        # force in N and a state with no bounds are what this environment is.
+        warnings.filterwarnings("ignore", message=".*(symmetric and normalized|infinity).*")
+        check_env(make(**kw).unwrapped)
+
+
+def test_seeded_resets_are_reproducible():
+    def episode(seed):
+        env = make(sensors=True)
+        obs, _ = env.reset(seed=seed)
+        out = [obs]
+        rng = np.random.default_rng(5)
+        for _ in range(50):
+            obs, *_ = env.step(rng.uniform(-5, 5, 1))
+            out.append(obs)
+        return np.array(out)
+
+    assert_array_equal(episode(3), episode(3))
+    assert not np.array_equal(episode(3), episode(4))
+
+
+def single_episode(x0, actions, **kw):
+    env = make(**kw)
+    obs, _ = env.reset(seed=0, options={"x0": x0})
+    rows = []
+    for a in actions:
+        obs, r, term, trunc, info = env.step(a)
+        rows.append((obs, r, term, trunc, info["ise"]))
+        if term or trunc:
+            break
+    return rows
+
+
+@pytest.mark.parametrize("n", [5, 300])  # 300: the lanes run on every core (prange)
+def test_vector_lane_equals_single_env(n):
+    rng = np.random.default_rng(1)
+    x0 = rng.uniform(-0.2, 0.2, (n, 4))
+    actions = rng.uniform(-30, 30, (120, n, 1))
+    envs = gymnasium.make_vec("cpsmc/CartPole-v0", num_envs=n, overrides=["scenario=uncertainty"],
+                              duration=1.0)
+    envs.reset(seed=0, options={"x0": x0})
+    steps = [envs.step(a) for a in actions]
+    for lane in (0, n // 2, n - 1):
+        single = single_episode(x0[lane], actions[:, lane], overrides=["scenario=uncertainty"], duration=1.0)
+        assert len(single) <= len(steps)
+        for k, (obs, r, term, trunc, ise) in enumerate(single):
+            v_obs, v_r, v_term, v_trunc, v_info = steps[k]
+            assert_array_equal(v_obs[lane], obs)
+            assert v_r[lane] == r and v_term[lane] == term and v_trunc[lane] == trunc
+            assert v_info["ise"][lane] == ise
+        # Some lanes fall before 1 s under random forces, others are cut at 1 s: both ends tested.
+    ends = [s[2] | s[3] for s in steps]
+    assert np.any(ends)
+
+
+@pytest.mark.parametrize("controller,scenario", [("asta", "nominal"), ("sta", "uncertainty"),
+                                                 ("fosmc", "disturbance")])
+def test_policy_episode_reproduces_a_cpsmc_run(controller, scenario):
+    """A controller as a policy on the environment is a cpsmc run: the
+    episode's metrics are the run's, to the last bit of the same arithmetic."""
+    env = make(overrides=[f"scenario={scenario}"])
+    obs, info = env.reset(seed=0, options={"x0": [0.1, 0.0, 0.0, 0.0]})
+    policy = cpsmc.policy(controller, env)
+    total = 0.0
+    while True:
+        obs, reward, terminated, truncated, info = env.step(policy(obs))
+        total += reward
+        if terminated or truncated:
+            break
+    run = cpsmc.run(controller, scenario, overrides=["plant.model=upright", "controller.u_limit=30",
+                                                     "plant.dt=0.001", "controller.Ts=0.01"])
+    assert info["status"] == run.metrics["status"] == "ok"
+    for key in ("ise", "iae", "energy", "ise_y"):
+        assert_allclose(info[key], run.metrics[key], rtol=1e-12, err_msg=key)
+    assert_allclose(info["t"], 10.0)
+    # reward: 1 per second alive minus the ISE of θ (defaults)
+    assert_allclose(total, 10.0 - info["ise"], rtol=1e-9)
+
+
+def test_vector_policy_keeps_one_controller_state_per_lane():
+    x0 = np.array([[0.1, 0, 0, 0], [-0.05, 0.2, 0, 0], [0.02, 0, 0.1, 0]])
+    envs = gymnasium.make_vec("cpsmc/CartPole-v0", num_envs=3, duration=2.0)
+    obs, _ = envs.reset(seed=0, options={"x0": x0})
+    policy = cpsmc.policy("asta", envs)
+    for _ in range(200):
+        obs, r, term, trunc, info = envs.step(policy(obs))
+    for lane in range(3):
+        env = make(duration=2.0)
+        o, _ = env.reset(seed=0, options={"x0": x0[lane]})
+        single = cpsmc.policy("asta", env)
+        for _ in range(200):
+            o, _, _, _, i = env.step(single(o))
+        assert i["ise"] == info["ise"][lane]
+
+
+def test_swingup_starts_hanging_and_wraps_the_angle():
+    env = make(task="swingup", duration=3.0, y_limit=50.0)
+    obs, _ = env.reset(seed=2)
+    assert abs(abs(obs[0]) - math.pi) < 0.06
+    # Pump energy in (bang-bang on θ̇ cos θ, against its sign: dE/dt = -m l cos θ θ̇ ÿ): the pole swings up and over.
+    thetas = []
+    for _ in range(300):
+        obs, r, term, trunc, info = env.step(np.array([-20.0 * math.copysign(1.0, obs[1] * math.cos(obs[0]) or 1.0)]))
+        thetas.append(obs[0])
+        if term or trunc:
+            break
+    thetas = np.array(thetas)
+    assert np.all(np.abs(thetas) <= math.pi)
+    assert np.min(np.abs(thetas)) < 1.0, "the bang-bang pump never brought the pole near the top"
+    assert not term, "swing-up has no angle termination"
+
+
+def test_falling_terminates_with_the_penalty():
+    env = make(fall_penalty=10.0)
+    env.reset(seed=0, options={"x0": [1.0, 0.0, 0.0, 0.0]})
+    for _ in range(1000):
+        obs, r, term, trunc, info = env.step(np.zeros(1))
+        if term:
+            break
+    assert term and info["status"] == "fell" and abs(obs[0]) > math.pi / 2
+    assert r < -9.0
+
+
+def test_sensor_observation_is_what_a_cart_measures():
+    env = make(sensors=True, overrides=["hal.sensor.gyro_noise=0", "hal.sensor.accel_noise=0"])
+    obs, _ = env.reset(seed=0, options={"x0": [0.0, 0.0, 0.0123, 0.0]})
+    spec = env.unwrapped.lanes.spec
+    step = 2 * math.pi * spec.wheel_radius / spec.cpr
+    assert_allclose(obs[0] / step, round(obs[0] / step), atol=1e-9)  # whole encoder counts
+    assert abs(obs[0] - 0.0123) <= step
+    assert_allclose(obs[1], spec.gyro_bias, atol=1e-12)                # at rest: only the bias
+    assert_allclose(obs[3], 9.8 + spec.accel_bias, atol=1e-12)         # upright at rest: g along the rod
+
+
+@pytest.mark.parametrize("kw,message", [
+    ({"task": "cartwheel"}, "task: must be one of"),
+    ({"Ts": 0.0015}, "Ts: must be a whole multiple of dt"),
+    ({"force_limit": math.inf}, "force_limit: must be a finite number"),
+    ({"gains": 1}, "gains: not an argument"),
+])
+def test_bad_arguments_fail_in_one_line(kw, message):
+    with pytest.raises((ValueError, TypeError), match=message):
+        make(**kw)
+
+
+def test_the_rigid_body_plant_is_refused():
+    with pytest.raises(ConfigError, match="plant.backend: the environments run the analytic plant"):
+        make(overrides=["plant=pymunk"])
+
+
+def test_policy_refuses_a_sensor_observation():
+    with pytest.raises(ValueError, match="needs the state"):
+        cpsmc.policy("asta", make(sensors=True))
