@@ -115,7 +115,12 @@ FRAME_SCHEMA = {
     "additionalProperties": False,
 }
 METRICS_SCHEMA = {"title": "cpsmc.Metrics", "type": "object", "required": ["status"],
-                  "properties": {"status": {"type": "string"}}}
+                  "properties": {"status": {"type": "string"},
+                                 "ise": _number("∫θ² dt, rad²·s"), "iae": _number("∫|θ| dt, rad·s"),
+                                 "energy": _number("∫u² dt, N²·s"),
+                                 "loop": {"type": "object",
+                                          "description": "wall-clock runs: deadlines, jitter, latency, "
+                                                         "the backend's counts"}}}
 
 
 def git_commit() -> str:
