@@ -39,6 +39,10 @@ it from each period's start until its command is out (open otherwise).
 
 Metadata ``cpsmc``: the resolved config (YAML), the overrides, the cpsmc
 version and git commit, the seed. Attachment: ``config.yaml``.
+
+A :class:`cpsmc.live.LiveView` given as ``live`` gets every channel and,
+from the writer thread, every message right after it is written (the same
+encoded JSON; the log is unchanged by it).
 """
 
 from __future__ import annotations
@@ -191,6 +195,7 @@ class _TableChannel:
     """One channel whose messages are columns of the run log."""
 
     def __init__(self, writer: Writer, topic: str, title: str, fields, columns):
+        self.topic = topic
         schema = object_schema(title, fields)
         schema_id = writer.register_schema(title, "jsonschema", json.dumps(schema).encode())
         self.id = writer.register_channel(topic, "json", schema_id)
@@ -210,8 +215,11 @@ class _TableChannel:
                                        buf, offsets)
         return buf[:size].tobytes(), times, offsets
 
-    def write(self, writer: BatchWriter, rows: np.ndarray, seq0: int) -> int:
-        writer.add_records(self.id, *self.encode(rows, seq0))
+    def write(self, writer: BatchWriter, rows: np.ndarray, seq0: int, live=None) -> int:
+        block = self.encode(rows, seq0)
+        writer.add_records(self.id, *block)
+        if live is not None:
+            live.publish_records(self.id, *block)
         return len(rows)
 
 
@@ -273,8 +281,10 @@ class RunRecorder:
                  events: Optional[list[tuple[float, str, str]]] = None,
                  extra_metadata: Optional[dict] = None, background: bool = True,
                  extra_channels: Iterable[tuple[str, str, tuple, int]] = (),
-                 control_state: Iterable[tuple[str, str]] = ()):
+                 control_state: Iterable[tuple[str, str]] = (), live=None):
         self.path = Path(path)
+        self.live = live
+        self._frames: Optional[CanFrameLog] = None
         self._stream = open(self.path, "wb")
         self.writer = BatchWriter(self._stream, compression=CompressionType.ZSTD, chunk_size=4 * 1024 * 1024)
         self.writer.start(profile="", library=f"cpsmc {__version__}")
@@ -308,6 +318,11 @@ class RunRecorder:
         m_schema = self.writer.register_schema("cpsmc.Metrics", "jsonschema",
                                                json.dumps(METRICS_SCHEMA).encode())
         self.metrics_id = self.writer.register_channel("/run/metrics", "json", m_schema)
+        if live is not None:
+            for table in self.tables:
+                live.add_channel(table.id, table.topic, table.schema)
+            live.add_channel(self.events_id, "/scenario/events", EVENT_SCHEMA)
+            live.add_channel(self.metrics_id, "/run/metrics", METRICS_SCHEMA)
         self._pending = sorted(events or [])
         self._seq = 0
         self._last_t = 0.0
@@ -322,6 +337,8 @@ class RunRecorder:
         self._failed = False  # after a failure the worker drops what is still queued
         self.gate = threading.Event()  # the writer thread works while it is set
         self.gate.set()
+        if live is not None:
+            live.gate = self.gate
         self._queue: Optional[queue.Queue] = None
         self._slots = threading.Semaphore(OUTSTANDING_SEGMENTS)
         if background:
@@ -339,7 +356,7 @@ class RunRecorder:
                 if not self._failed:
                     self.gate.wait()
                     if isinstance(rows, tuple):
-                        self.writer.add_records(*rows)
+                        self._write_records(*rows)
                     else:
                         self._write_segment(rows)
             except BaseException as exc:  # re-raised once in the caller's thread
@@ -360,24 +377,38 @@ class RunRecorder:
         self.writer.add_attachment(now, 0, name, media_type, data)
 
     def can_frames(self) -> CanFrameLog:
-        """The /can/frames channel of a CAN run (call before the run starts)."""
+        """The /can/frames channel of a CAN run (call before the run starts;
+        later calls return the same one)."""
+        if self._frames is not None:
+            return self._frames
         schema = self.writer.register_schema("cpsmc.CanFrame", "jsonschema", json.dumps(FRAME_SCHEMA).encode())
-        return CanFrameLog(self, self.writer.register_channel("/can/frames", "json", schema))
+        channel_id = self.writer.register_channel("/can/frames", "json", schema)
+        if self.live is not None:
+            self.live.add_channel(channel_id, "/can/frames", FRAME_SCHEMA)
+        self._frames = CanFrameLog(self, channel_id)
+        return self._frames
 
     def write_records(self, channel_id: int, blob: bytes, log_times: np.ndarray, offsets: np.ndarray) -> None:
         """Pre-encoded Message records of one channel (:class:`CanFrameLog`),
         written on the background thread like the rows."""
         if self._queue is None:
-            self.writer.add_records(channel_id, blob, log_times, offsets)
+            self._write_records(channel_id, blob, log_times, offsets)
             return
         self._raise_worker_error()
         self._queue.put((channel_id, blob, log_times, offsets))
+
+    def _write_records(self, channel_id: int, blob: bytes, log_times: np.ndarray, offsets: np.ndarray) -> None:
+        self.writer.add_records(channel_id, blob, log_times, offsets)
+        if self.live is not None:
+            self.live.publish_records(channel_id, blob, log_times, offsets)
 
     def event(self, t: float, kind: str, detail: str) -> None:
         t_ns = int(round(t * NS))
         data = json.dumps({"t": t, "kind": kind, "detail": detail}).encode()
         self.writer.add_message(self.events_id, t_ns, data, t_ns, self._seq)
         self._seq += 1
+        if self.live is not None:
+            self.live.publish(self.events_id, data, t_ns)
 
     def write_rows(self, rows: np.ndarray) -> None:
         """Write a segment of log rows (``kernels.L_*``) and flush it to disk
@@ -399,7 +430,7 @@ class RunRecorder:
             self.event(*self._pending.pop(0))
         for table in self.tables:
             self.gate.wait()
-            self._seq += table.write(self.writer, rows, self._seq)
+            self._seq += table.write(self.writer, rows, self._seq, self.live)
         self._last_t = t_last
         self.gate.wait()
         self.writer.flush()
@@ -421,6 +452,8 @@ class RunRecorder:
                 t_ns = int(round(t * NS))
                 data = json.dumps(metrics, allow_nan=False, default=str).encode()
                 self.writer.add_message(self.metrics_id, t_ns, data, t_ns, self._seq)
+                if self.live is not None:
+                    self.live.publish(self.metrics_id, data, t_ns)
             self.writer.finish()
         finally:
             self._stream.close()

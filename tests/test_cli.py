@@ -20,6 +20,13 @@ def run_cli(*args, cwd, timeout=300):
     return subprocess.run([*RUN, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout)
 
 
+def sweep_table(tmp, *args) -> str:
+    """Run the sweep ``args`` into ``tmp/sweep``; its table.csv."""
+    proc = run_cli(*args, f"hydra.sweep.dir={tmp / 'sweep'}", cwd=tmp)
+    assert proc.returncode == 0, proc.stderr
+    return (tmp / "sweep" / "table.csv").read_text()
+
+
 @pytest.fixture(scope="module")
 def single_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("single") / "run"

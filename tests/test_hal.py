@@ -217,13 +217,26 @@ def transport(request, tmp_path):
             hub.wait(timeout=10)
 
 
+from tests.test_reliability import _stalled  # noqa: E402
+
+
 def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
     overrides, cart = transport
+
+    def hil_run(out):
+        proc = run_cli("hal=can", "controller=asta", "duration=3", *overrides, f"hydra.run.dir={out}",
+                       cwd=tmp_path, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        return json.loads((out / "metrics.json").read_text())
+
     out = tmp_path / "run"
-    proc = run_cli("hal=can", "controller=asta", "duration=3", *overrides, f"hydra.run.dir={out}",
-                   cwd=tmp_path, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    m = json.loads((out / "metrics.json").read_text())
+    m = hil_run(out)
+    if m["status"] == "aborted" and _stalled(m["loop"]):
+        # The machine left the loop unscheduled for a period or more (seen with
+        # both test workers busy): once more, as the other HIL tests do; a
+        # second failure counts. The cart process serves the next session.
+        out = tmp_path / "rerun"
+        m = hil_run(out)
     assert m["status"] == "ok", m
     loop = m["loop"]
     assert loop["cycles"] + loop["skipped_periods"] == 300 and loop["frames_rejected"] == {}

@@ -2,17 +2,14 @@
 
 import pytest
 
-from tests.test_cli import run_cli
+from tests.test_cli import run_cli, sweep_table
 
 SWEEP = ["-m", "controller=sta,asta", "scenario=nominal,disturbance", "duration=4"]
 
 
 @pytest.fixture(scope="module")
 def basic_table(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("basic")
-    proc = run_cli(*SWEEP, f"hydra.sweep.dir={tmp / 'sweep'}", cwd=tmp)
-    assert proc.returncode == 0, proc.stderr
-    return (tmp / "sweep" / "table.csv").read_text()
+    return sweep_table(tmp_path_factory.mktemp("basic"), *SWEEP)
 
 
 @pytest.mark.parametrize("launcher,extra", [

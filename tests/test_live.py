@@ -1,0 +1,124 @@
+"""live=true: a run's channels over Foxglove's WebSocket protocol, received
+by a real WebSocket client while the run runs; the log is unchanged by it."""
+
+import json
+import re
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+pytest.importorskip("foxglove")
+pytest.importorskip("websockets")
+
+from cpsmc.live import FoxgloveClient  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+RUN = [sys.executable, str(ROOT / "experiments" / "run.py")]
+
+
+def start_live_run(tmp_path, *overrides):
+    """A run with live=true on a free port, waiting for a viewer; returns (process, url)."""
+    proc = subprocess.Popen([*RUN, *overrides, "live=true", "live.port=0", "live.wait_for_client_s=30",
+                             f"hydra.run.dir={tmp_path}"], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    lines = []
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        lines.append(line)
+        m = re.search(r"live: (ws://\S+)", line)
+        if m:
+            # Keep draining stderr so the run never blocks on a full pipe.
+            threading.Thread(target=proc.stderr.read, daemon=True).start()
+            return proc, m.group(1)
+    proc.kill()
+    raise AssertionError("the run never announced its live view:\n" + "".join(lines))
+
+
+def log_messages(path):
+    with open(path, "rb") as f:
+        return [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages(log_time_order=True)]
+
+
+def test_a_wall_clock_run_is_watched_live(tmp_path):
+    proc, url = start_live_run(tmp_path, "hal.clock=wall", "plant.model=upright", "controller.Ts=0.01",
+                               "duration=2")
+    assert url.startswith("ws://127.0.0.1:")  # loopback unless live.host says otherwise
+    with FoxgloveClient(url) as client:
+        client.wait_for(["/cartpole/state", "/controller/control", "/scenario/events", "/run/metrics"])
+        assert json.loads(client.channels["/cartpole/state"]["schema"])["title"] == "cpsmc.CartPoleState"
+        client.subscribe(["/cartpole/state", "/run/metrics"])
+        got = client.messages()
+    assert proc.wait(timeout=60) == 0
+    states = [m for topic, _, m in got if topic == "/cartpole/state"]
+    assert len(states) >= 150, f"{len(states)} of the 200 periods' states arrived"
+    assert set(states[0]) == {"t", "theta", "dtheta", "y", "dy", "f_ext"}
+    # What arrived is what the log holds: the same messages, byte for byte as JSON.
+    logged = [json.loads(d) for topic, _, d in log_messages(tmp_path / "run.mcap") if topic == "/cartpole/state"]
+    assert states == logged[-len(states):]
+    metrics = [m for topic, _, m in got if topic == "/run/metrics"]
+    assert metrics and metrics[0]["status"] == "ok" and metrics[0]["loop"]["clock"] == "wall"
+
+
+def test_a_can_run_serves_the_estimate_and_the_frames(tmp_path):
+    proc, url = start_live_run(tmp_path, "hal=can", "duration=1")
+    with FoxgloveClient(url) as client:
+        client.wait_for(["/estimate/state", "/can/frames"])
+        client.subscribe(["/estimate/state", "/can/frames"])
+        got = client.messages()
+    assert proc.wait(timeout=60) == 0
+    topics = [t for t, _, _ in got]
+    assert topics.count("/estimate/state") >= 50 and topics.count("/can/frames") >= 100
+    frame = next(m for t, _, m in got if t == "/can/frames")
+    assert {"direction", "id", "name", "signals"} <= set(frame)
+
+
+def test_a_sim_time_run_is_throttled_and_its_log_unchanged(tmp_path):
+    base = ["controller=asta", "scenario=disturbance", "duration=2", "seed=3"]
+    (tmp_path / "live").mkdir()
+    proc, url = start_live_run(tmp_path / "live", *base, "live.rate_hz=20")
+    with FoxgloveClient(url) as client:
+        client.wait_for(["/cartpole/state", "/scenario/events"])
+        client.subscribe(["/cartpole/state", "/scenario/events"])
+        got = client.messages()
+    assert proc.wait(timeout=60) == 0
+    states = [m for t, _, m in got if t == "/cartpole/state"]
+    # At most 20 per simulated second of the 2 s run (+ the run's last row), at least most of them.
+    assert 30 <= len(states) <= 2 * 20 + 1
+    gaps = [b["t"] - a["t"] for a, b in zip(states, states[1:])]
+    assert min(gaps) >= 0.05 - 1e-9
+    assert any(m["kind"].startswith("pulse") or m["kind"] == "end" for t, _, m in got if t == "/scenario/events")
+    (tmp_path / "plain").mkdir()
+    subprocess.run([*RUN, *base, f"hydra.run.dir={tmp_path / 'plain'}"], cwd=tmp_path / "plain", check=True,
+                   timeout=120, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    with_view = log_messages(tmp_path / "live" / "run.mcap")
+    without = log_messages(tmp_path / "plain" / "run.mcap")
+    drop = {"/run/metrics"}  # the metrics hold the run's wall time and its overrides
+    assert [m for m in with_view if m[0] not in drop] == [m for m in without if m[0] not in drop]
+
+
+def test_bad_live_keys_are_refused_in_one_line(tmp_path):
+    for override, message in (("live.port=70000", "live.port: must be a port number"),
+                              ("live.rate_hz=0", "live.rate_hz: must be > 0")):
+        r = subprocess.run([*RUN, "live=true", override], cwd=tmp_path, capture_output=True, text=True,
+                           timeout=120)
+        assert r.returncode == 2 and message in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_the_headless_viewer_watches_a_run(tmp_path):
+    proc, url = start_live_run(tmp_path, "hal.clock=wall", "plant.model=upright", "controller.Ts=0.01",
+                               "duration=2.5")
+    viewer = subprocess.run([sys.executable, "-m", "cpsmc.live", url], capture_output=True, text=True,
+                            timeout=120)
+    assert proc.wait(timeout=60) == 0
+    assert viewer.returncode == 0, viewer.stderr
+    assert re.search(r"/cartpole/state \d+/s", viewer.stdout), viewer.stdout
+    assert "run ended: ok" in viewer.stdout
