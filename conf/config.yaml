@@ -27,6 +27,12 @@ hydra:
   job:
     chdir: false
     name: run   # the job log is run.log, from experiments/run.py or the cpsmc command
+    config:
+      override_dirname:
+        # Keys that change no result stay out of directory names (a resumed
+        # sweep's jobs have the directories, and table rows, of the first).
+        exclude_keys: [sweep.reuse, sweep.store, live, live.enabled, live.host, live.port, live.rate_hz,
+                       live.wait_for_client_s]
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra.job.override_dirname}
   sweep:

@@ -425,7 +425,8 @@ def check_keys(cfg: dict) -> None:
                               f"got {node.get(selector)!r}")
         _unknown_keys(group, node, schema)
     for sub, schema in (("metrics", schemas.MetricsConfig), ("log", schemas.LogConfig),
-                        ("objective", schemas.ObjectiveConfig),
+                        ("objective", schemas.ObjectiveConfig), ("live", schemas.LiveConfig),
+                        ("sweep", schemas.SweepConfig),
                         ("montecarlo", schemas.MonteCarloConfig)):
         if cfg.get(sub) is not None:
             _unknown_keys(sub, cfg[sub], schema)
@@ -435,6 +436,12 @@ def build(cfg) -> Experiment:
     """Build (and so validate) everything a run needs from a composed config."""
     cfg = to_dict(cfg)
     check_keys(cfg)
+    if cfg.get("live") is not None:
+        from cpsmc.live import check as check_live
+
+        check_live(cfg["live"])
+        _require("live", not (cfg["live"]["enabled"] and cfg.get("montecarlo") is not None),
+                 "off for experiment=montecarlo (its lanes write no run log to serve)", "true")
     _require("engine", cfg["engine"] in ("auto", "fused", "loop"), "auto, fused or loop",
              cfg["engine"])
     if "sensors" in cfg["hal"]:

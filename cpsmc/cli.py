@@ -250,8 +250,12 @@ def check_composes(overrides: list[str], multirun: bool, flags: dict) -> None:
 
 def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> None:
     """Run ``hydra_entry`` (a ``@hydra.main`` function) after validating argv."""
-    argv = sys.argv[1:] if argv is None else list(argv)
+    from cpsmc.config import expand_shorthands
+
+    argv = expand_shorthands(sys.argv[1:] if argv is None else list(argv))
     overrides, multirun, info, flags = parse_argv(argv)
+    extra = shard_sweep(overrides) if multirun else []
+    argv, overrides = argv + extra, overrides + extra
     if info and not any(a in _HELP_FLAGS or a.split("=", 1)[0] in _HELP_FLAGS for a in argv):
         try:  # --cfg, --resolve, --info: the config must compose and resolve, said in one line
             check_composes(overrides, multirun, flags)
@@ -278,6 +282,16 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> No
     if status is not None:
         print(f"stopped by {stopping.received()}", file=sys.stderr)
         sys.exit(status)
+
+
+def shard_sweep(overrides: list[str]) -> list[str]:
+    """``montecarlo.shards=K`` in a multirun: the sweep over the K shards
+    (``montecarlo.shard=range(0,K)``), unless the shards are named already."""
+    values = {ov.partition("=")[0].lstrip("+~"): ov.partition("=")[2] for ov in overrides}
+    shards = values.get("montecarlo.shards", "")
+    if "montecarlo.shard" in values or not shards.isdigit() or int(shards) < 2:
+        return []
+    return [f"montecarlo.shard=range(0,{int(shards)})"]
 
 
 def claim_output_dir(base, multirun: bool) -> str:

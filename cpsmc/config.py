@@ -227,6 +227,31 @@ class LogConfig:
 
 
 @dataclasses.dataclass
+class LiveConfig:
+    """The live view (cpsmc.live): ``live=true`` is short for live.enabled=true.
+    host/port: where it listens; rate_hz: sim-time runs send at most this many
+    messages per channel per simulated second; wait_for_client_s: wait this
+    long for a viewer before the run starts."""
+
+    enabled: bool = False
+    host: str = "127.0.0.1"
+    port: int = 8765
+    rate_hz: float = 50.0
+    wait_for_client_s: float = 0.0
+
+
+@dataclasses.dataclass
+class SweepConfig:
+    """Content-addressed results (cpsmc.store): every finished job is filed
+    under the hash of its resolved config and code version in ``store``
+    (relative to the directory the command runs in); with ``reuse`` a job
+    found there with a finished result is copied instead of run."""
+
+    reuse: bool = False
+    store: str = ".cpsmc/store"
+
+
+@dataclasses.dataclass
 class DistConfig:
     """A distribution: uniform (a..b), normal (mean a, std b) or fixed (a)."""
 
@@ -245,7 +270,8 @@ class MonteCarloConfig:
     ``controllers`` on the same draws. m_factor, M_factor, l_factor scale the
     true plant's masses and length; theta0 (rad) is the initial angle;
     disturbance_N a force pulse on the cart of disturbance_duration_s (s)
-    from disturbance_start_s (s)."""
+    from disturbance_start_s (s). shards: the draws split into that many jobs
+    (``-m``), shard: this job's (the command line sets it)."""
 
     n: int = 1000
     controllers: List[str] = dataclasses.field(default_factory=lambda: ["fosmc", "sta", "asta"])
@@ -256,6 +282,8 @@ class MonteCarloConfig:
     disturbance_N: DistConfig = _dist("normal", 0.0, 5.0)
     disturbance_start_s: float = 3.0
     disturbance_duration_s: float = 0.01
+    shards: int = 1                 # jobs the draws are split into (-m: one job each)
+    shard: Optional[int] = None     # this job's shard, 0..shards-1 (set by the sweep)
 
 
 @dataclasses.dataclass
@@ -281,6 +309,8 @@ class Config:
     experiment_name: Optional[str] = None
     metrics: MetricsConfig = dataclasses.field(default_factory=MetricsConfig)
     log: LogConfig = dataclasses.field(default_factory=LogConfig)
+    live: LiveConfig = dataclasses.field(default_factory=LiveConfig)
+    sweep: SweepConfig = dataclasses.field(default_factory=SweepConfig)
     montecarlo: Optional[MonteCarloConfig] = None
     objective: ObjectiveConfig = dataclasses.field(default_factory=ObjectiveConfig)
 
@@ -418,4 +448,17 @@ def compose(overrides: list[str] | tuple[str, ...] = ()):
 
     register()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return hydra_compose(config_name="config", overrides=list(overrides))
+        return hydra_compose(config_name="config", overrides=expand_shorthands(overrides))
+
+
+#: Overrides that are short for another key: ``live=true`` → ``live.enabled=true``.
+SHORTHANDS = {"live": "live.enabled"}
+
+
+def expand_shorthands(overrides) -> list[str]:
+    """The overrides with every shorthand key (:data:`SHORTHANDS`) spelt out."""
+    out = []
+    for ov in overrides:
+        key, eq, value = ov.partition("=")
+        out.append(f"{SHORTHANDS[key]}={value}" if eq and key in SHORTHANDS else ov)
+    return out

@@ -18,6 +18,20 @@ hist.png            histograms of ISE, energy and settling time per controller
 stability_map.png   stayed up (or not) over cart-mass factor × initial angle
 metrics.json        the summary, for sweeps (status ok unless nothing ran)
 ==================  ===========================================================
+
+Sharded: ``-m experiment=montecarlo montecarlo.n=N montecarlo.shards=K`` runs
+K jobs through whichever launcher is chosen (the command line adds
+``montecarlo.shard=range(0,K)``). Every shard draws the whole seeded sequence
+and runs exactly its slice ``[k·N/K, (k+1)·N/K)``, writing ``shard.npz`` (its
+draws and per-draw results) and a ``metrics.json`` that says which slice; the
+sweep's end (and ``python -m cpsmc.report DIR``) merges the shards into the
+same files as above, in the sweep directory, draw for draw those of one
+process (tested).
+
+``plant=pymunk``: the rigid-body cart cannot be batched; every draw is one
+closed loop of its own (the drawn masses and length in the cart, the drawn
+pulse as a scenario event, the controller's nominal design), through the
+same shards.
 """
 
 from __future__ import annotations
@@ -83,17 +97,56 @@ def _progress(label: str, done: int, total: int, t0: float) -> None:
           f"{time.perf_counter() - t0:5.1f} s", end=end, file=sys.stderr, flush=True)
 
 
-def run_montecarlo(cfg: dict, out_dir: Path, progress: bool = True, stop=None) -> dict:
-    """Run the configured Monte Carlo and write its outputs; returns the summary.
+def shard_bounds(n: int, shards: int, shard: int) -> tuple[int, int]:
+    """The draws [lo, hi) of shard ``shard`` of ``shards`` over ``n`` draws."""
+    return shard * n // shards, (shard + 1) * n // shards
 
-    stop: polled between chunks of CHUNK lanes; True ends the run there: the
-    outputs hold the draws that ran, marked incomplete, status aborted."""
+
+def check_shards(mc: dict) -> tuple[int, int]:
+    """(shards, shard) validated, in one line each; shard None = the whole run."""
+    shards, shard = mc["shards"], mc["shard"]
+    if not (isinstance(shards, int) and 1 <= shards <= mc["n"]):
+        raise ConfigError(f"montecarlo.shards: must be an integer 1..montecarlo.n ({mc['n']}), got {shards!r}")
+    if shard is None:
+        if shards > 1:
+            raise ConfigError(f"montecarlo.shards: {shards} shards run as {shards} jobs: add -m (or pick one "
+                              f"with montecarlo.shard=0..{shards - 1})")
+        return shards, None
+    if not (isinstance(shard, int) and 0 <= shard < shards):
+        raise ConfigError(f"montecarlo.shard: must be 0..{shards - 1} (montecarlo.shards - 1), got {shard!r}")
+    return shards, shard
+
+
+def run_montecarlo(cfg: dict, out_dir: Path, progress: bool = True, stop=None) -> dict:
+    """Run the configured Monte Carlo (or its shard) and write its outputs;
+    returns the summary (a shard's: its slice and status).
+
+    stop: polled between chunks of CHUNK lanes (between draws on the rigid
+    cart); True ends the run there: the outputs hold the draws that ran,
+    marked incomplete, status aborted."""
     mc = cfg["montecarlo"]
     settings = build_settings(cfg)
     design = build_design_model(cfg["plant"])
     rng = np.random.default_rng(cfg["seed"])
-    draws = draw_all(mc, rng)
-    n = mc["n"]
+    draws = draw_all(mc, rng)  # the whole sequence: a shard's slice is the same draws
+    shards, shard = check_shards(mc)
+    lo, hi = (0, mc["n"]) if shard is None else shard_bounds(mc["n"], shards, shard)
+    draws = {k: v[lo:hi] for k, v in draws.items()}
+    label = "" if shard is None else f" {shard + 1}/{shards}"
+    if cfg["plant"]["backend"] == "ode":
+        results, stopped = _run_batched(cfg, settings, design, draws, progress, stop, label)
+    else:
+        results, stopped = _run_single(cfg, settings, design, draws, progress, stop, label)
+    if shard is None:
+        return write_outputs(out_dir, draws, results, incomplete=stopped)
+    return write_shard(out_dir, draws, results, {"index": shard, "shards": shards, "lo": lo, "hi": hi,
+                                                 "n": mc["n"]}, incomplete=stopped)
+
+
+def _run_batched(cfg, settings, design, draws, progress, stop, label) -> tuple[dict, bool]:
+    """Every controller on all lanes of the analytic plant (cpsmc.batch)."""
+    mc = cfg["montecarlo"]
+    n = len(draws["theta0"])
     base = design.params
     P = np.array([CartPoleModel(base.__class__(m=base.m * a, M=base.M * b, l=base.l * c, g=base.g,
                                                b_cart=base.b_cart, b_pivot=base.b_pivot),
@@ -120,7 +173,7 @@ def run_montecarlo(cfg: dict, out_dir: Path, progress: bool = True, stop=None) -
                                    settle_band=settings.settle_band, theta_limit=settings.theta_limit,
                                    y_limit=settings.y_limit))
             if progress:
-                _progress(name, hi, n, t0)
+                _progress(name + label, hi, n, t0)
         if parts:
             acc = np.concatenate([p.acc for p in parts])
             status = np.concatenate([p.status for p in parts])
@@ -129,7 +182,56 @@ def run_montecarlo(cfg: dict, out_dir: Path, progress: bool = True, stop=None) -
             if progress:
                 print(file=sys.stderr)
             break
-    return write_outputs(out_dir, draws, results, incomplete=stopped)
+    return results, stopped
+
+
+def _run_single(cfg, settings, design, draws, progress, stop, label) -> tuple[dict, bool]:
+    """Every controller on every draw, one closed loop each (the rigid-body
+    cart): the drawn cart, the drawn pulse, the nominal design."""
+    from cpsmc.build import build_plant
+    from cpsmc.closed_loop import run_closed_loop
+
+    mc = cfg["montecarlo"]
+    pcfg = cfg["plant"]
+    n = len(draws["theta0"])
+    u_ref = design.params.M * design.params.g
+    results, stopped = {}, False
+    for name in list(mc["controllers"]):
+        ccfg = _controller_config(cfg, name)
+        rows = []
+        t0 = time.perf_counter()
+        for i in range(n):
+            if stop is not None and stop():
+                stopped = True
+                break
+            drawn = {**pcfg, "m": pcfg["m"] * draws["m_factor"][i], "M": pcfg["M"] * draws["M_factor"][i],
+                     "l": pcfg["l"] * draws["l_factor"][i]}
+            pulse = ForcePulse(start_s=mc["disturbance_start_s"], duration_s=mc["disturbance_duration_s"],
+                               amplitude_N=float(draws["disturbance_N"][i]))
+            x0 = np.array([draws["theta0"][i], 0.0, 0.0, 0.0])
+            plant = build_plant({**cfg, "plant": drawn}, design, Scenario("montecarlo", (pulse,)), x0)
+            controller = build_controller(ccfg, design, settings.Ts)
+            rows.append(run_closed_loop(plant, controller, settings, u_ref, engine=cfg["engine"]).metrics)
+            if progress:
+                _progress(name + label, i + 1, n, t0)
+        if rows:
+            results[name] = _run_metrics(rows)
+        if stopped:
+            if progress:
+                print(file=sys.stderr)
+            break
+    return results, stopped
+
+
+def _run_metrics(rows: list[dict]) -> dict[str, np.ndarray]:
+    """Single runs' metrics as the per-draw arrays of :func:`_lane_metrics`."""
+    def column(key):
+        return np.array([np.nan if r.get(key) is None else float(r[key]) for r in rows])
+
+    status = np.array([r["status"] for r in rows])
+    return {"status": status, "stayed_up": status == "ok", "ise": column("ise"), "iae": column("iae"),
+            "energy": column("energy"), "settling_time_s": column("settling_time_s"),
+            "fell_at_s": column("fell_at_s")}
 
 
 def pulse_schedule(mc: dict, params, dt: float):
@@ -146,12 +248,14 @@ def pulse_schedule(mc: dict, params, dt: float):
 
 def check(cfg: dict, design, Ts: float) -> None:
     """Validate the montecarlo section before anything runs (called by build)."""
-    if cfg["plant"]["backend"] != "ode":
-        raise ConfigError("plant: the Monte Carlo runs the analytic plant (plant=ode)")
+    if cfg["plant"]["backend"] not in ("ode", "pymunk"):
+        raise ConfigError(f"plant.backend: the Monte Carlo runs ode (batched) or pymunk (one loop per draw), "
+                          f"got {cfg['plant']['backend']!r}")
     draw_all(cfg["montecarlo"], np.random.default_rng(0))
+    check_shards(cfg["montecarlo"])
     pulse_schedule(cfg["montecarlo"], design.params, cfg["plant"]["dt"])
     for name, controller in build_controllers(cfg, design, Ts).items():
-        if not controller.compiled():
+        if cfg["plant"]["backend"] == "ode" and not controller.compiled():
             raise ConfigError(f"montecarlo.controllers: {name}'s law is plain Python; the batched "
                               "engine needs a numba-compiled law (@numba.njit)")
 
@@ -208,9 +312,66 @@ def summarise(results: dict) -> list[dict]:
     return rows
 
 
-def write_outputs(out_dir: Path, draws: dict, results: dict, incomplete: bool = False) -> dict:
+METRIC_ARRAYS = ("status", "stayed_up", "ise", "iae", "energy", "settling_time_s", "fell_at_s")
+SHARD_FILE = "shard.npz"
+
+
+def write_shard(out_dir: Path, draws: dict, results: dict, info: dict, incomplete: bool = False) -> dict:
+    """A shard's ``shard.npz`` (its draws and per-draw results) and
+    ``metrics.json`` (its slice, a summary of its own draws, its status)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    arrays = {f"draw.{k}": v for k, v in draws.items()}
+    for name, r in results.items():
+        arrays.update({f"{name}.{k}": np.asarray(r[k]) for k in METRIC_ARRAYS})
+    tmp = out_dir / (SHARD_FILE + ".tmp.npz")
+    np.savez(tmp, controllers=np.array(list(results)), **arrays)
+    tmp.replace(out_dir / SHARD_FILE)  # never half a shard
+    summary = {"status": "aborted" if incomplete else "ok", "montecarlo_shard": info,
+               "montecarlo": summarise(results), "draws_planned": info["hi"] - info["lo"]}
+    if incomplete:
+        summary.update(abort_reason="stopped by a signal", incomplete=True)
+    (out_dir / "metrics.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
+    return summary
+
+
+def read_shard(job_dir: Path) -> tuple[dict, dict, dict]:
+    """(slice info, draws, results) of one shard job."""
+    info = json.loads((Path(job_dir) / "metrics.json").read_text())["montecarlo_shard"]
+    with np.load(Path(job_dir) / SHARD_FILE) as z:
+        draws = {k: z[f"draw.{k}"] for k in DRAWN}
+        results = {str(name): {k: z[f"{name}.{k}"] for k in METRIC_ARRAYS} for name in z["controllers"]}
+    return info, draws, results
+
+
+def merge_shards(job_dirs: list, out_dir: Path) -> dict:
+    """Merge the shards of one Monte Carlo into ``out_dir`` (the files of a
+    single-process run, draw for draw). Missing or stopped shards make the
+    result incomplete, said in summary.md and metrics.json."""
+    parts = sorted((read_shard(d) for d in job_dirs), key=lambda p: p[0]["lo"])
+    n, shards = parts[0][0]["n"], parts[0][0]["shards"]
+    names = list(parts[0][2])
+    draws = {k: np.concatenate([p[1][k] for p in parts]) for k in DRAWN}
+    results = {}
+    for name in names:
+        have = [p[2][name] for p in parts if name in p[2]]
+        results[name] = {k: np.concatenate([r[k] for r in have]) for k in METRIC_ARRAYS}
+    covered = [(p[0]["lo"], p[0]["hi"]) for p in parts]
+    whole = covered[0][0] == 0 and covered[-1][1] == n and all(
+        a[1] == b[0] for a, b in zip(covered, covered[1:]))
+    full = whole and all(len(r["status"]) == n for r in results.values()) and len(parts) == shards
+    note = "" if full else (f"{len(parts)} of {shards} shards merged (draws "
+                            + ", ".join(f"{lo}..{hi - 1}" for lo, hi in covered)
+                            + f" of 0..{n - 1}); the rows cover those draws")
+    summary = write_outputs(out_dir, draws, results, incomplete=not full, note=note)
+    summary["shards_merged"] = len(parts)
+    return summary
+
+
+def write_outputs(out_dir: Path, draws: dict, results: dict, incomplete: bool = False, note: str = "") -> dict:
     """draws.csv, summary.md/.csv, the figures and metrics.json. incomplete:
-    the run was stopped; each controller's rows cover the draws it ran."""
+    the run was stopped (or, with ``note``, shards are missing); each
+    controller's rows cover the draws it ran."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with open(out_dir / "draws.csv", "w", newline="") as f:
@@ -229,7 +390,9 @@ def write_outputs(out_dir: Path, draws: dict, results: dict, incomplete: bool = 
         writer.writeheader()
         writer.writerows([{k: ("" if v is None else v) for k, v in row.items()} for row in rows])
     lines = ["# Monte Carlo robustness\n"]
-    if incomplete:
+    if incomplete and note:
+        lines.append(f"**Incomplete:** {note}.\n")
+    elif incomplete:
         lines.append(f"**Incomplete: stopped by a signal.** {planned} draws were planned per controller; "
                      "each row covers the draws that ran (column n), controllers not reached are missing.\n")
     lines += [f"{rows[0]['n'] if rows else 0} draws per controller, the same draws for each. Quantiles "
@@ -243,7 +406,7 @@ def write_outputs(out_dir: Path, draws: dict, results: dict, incomplete: bool = 
         _figures(out_dir, draws, results)
     summary = {"status": "aborted" if incomplete else "ok", "montecarlo": rows, "draws_planned": planned}
     if incomplete:
-        summary["abort_reason"] = "stopped by a signal"
+        summary["abort_reason"] = note or "stopped by a signal"
         summary["incomplete"] = True
     (out_dir / "metrics.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
     return summary

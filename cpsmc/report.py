@@ -193,6 +193,7 @@ def table_rows(jobs: list[dict], table_name: Optional[str]) -> list[dict]:
         row["c"] = job.get("c")
         row["sliding_poles"] = job.get("sliding_poles")
         row["job_dir"] = Path(job["job_dir"]).name
+        row["_reused"] = bool(job.get("reused_from"))  # table.md marks it; not a column of table.csv
         rows.append(row)
     # The config values that vary across the sweep, one column each (dotted keys).
     configs = [job_config(job) for job in jobs]
@@ -221,12 +222,13 @@ SURFACE_NOTES = {
 def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
                  normalization: Optional[str], banner: str = "") -> None:
     sweep_dir = Path(sweep_dir)
-    fields = list(dict.fromkeys(k for r in rows for k in r)) if rows else ["controller", "scenario", "status"]
+    fields = list(dict.fromkeys(k for r in rows for k in r if not k.startswith("_"))) if rows \
+        else ["controller", "scenario", "status"]
     with open(sweep_dir / "table.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
         for row in rows:
-            writer.writerow({k: ("" if v is None else v) for k, v in row.items()})
+            writer.writerow({k: ("" if v is None else v) for k, v in row.items() if not k.startswith("_")})
     table = paper_tables().get(table_name) if table_name else None
     lines = []
     title = table["caption"] if table else "Sweep results"
@@ -240,6 +242,8 @@ def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
     lines.append("|" + "---|" * len(head))
     for r in rows:
         label = r["controller"] if r["surface"] == "preset" else f"{r['controller']} ({r['surface']})"
+        if r.get("_reused"):
+            label += " ↺"
         status = r["status"] if r["fell_at_s"] is None else f"{r['status']} at {r['fell_at_s']:.3g} s"
         if r.get("error"):
             status = f"error: {r['error']}"
@@ -251,6 +255,10 @@ def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
                  _fmt(r["chattering"], ".3g")]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
+    reused = sum(1 for r in rows if r.get("_reused"))
+    if reused:
+        lines.append(f"↺ reused from the results store (sweep.reuse=true): {reused} of {len(rows)} rows; "
+                     "their metrics.json names the entry (reused_from).\n")
     lines.append("ISE and IAE are on θ (rad²·s, rad·s). Energy is ∫u² dt of the force (N²·s). ")
     if table:
         lines.append(f"The paper prints its energy in '{table['energy_unit_as_printed']}' without saying "
@@ -570,6 +578,8 @@ def report(sweep_dir: str | Path) -> dict:
     jobs = collect(sweep_dir)
     if not jobs:
         raise FileNotFoundError(f"no job directories with results in {sweep_dir}")
+    if any(j.get("montecarlo_shard") for j in jobs):
+        return merge_montecarlo(sweep_dir, jobs)
     table_name = which_table(jobs)
     rows = table_rows(jobs, table_name)
     normalization = next((j.get("energy_normalization") for j in jobs if j.get("energy_normalization")),
@@ -586,6 +596,26 @@ def report(sweep_dir: str | Path) -> dict:
                             "Fig. 10" if table_name == "table2" else "Figs. 3-9")
     return {"jobs": len(jobs), "table": table_name, "claims": claims, "figures": [str(p) for p in figures],
             "incomplete": bool(banner)}
+
+
+def merge_montecarlo(sweep_dir: Path, jobs: list[dict]) -> dict:
+    """A sharded Monte Carlo sweep: its shards merged into the sweep directory
+    (summary.*, draws.csv, figures), one merge per set of shards that differ
+    only in montecarlo.shard (more than one set: a subdirectory each)."""
+    from cpsmc.montecarlo import merge_shards
+
+    groups: dict[str, list] = {}
+    for job in jobs:
+        if job.get("montecarlo_shard"):
+            cfg = {k: v for k, v in job_config(job).items() if k != "montecarlo.shard"}
+            groups.setdefault(json.dumps(cfg, sort_keys=True, default=str), []).append(job["job_dir"])
+    summaries = []
+    for i, dirs in enumerate(groups.values()):
+        out = sweep_dir if len(groups) == 1 else sweep_dir / f"montecarlo_{i}"
+        summaries.append((out, merge_shards(dirs, out)))
+    incomplete = any(s.get("incomplete") for _, s in summaries)
+    return {"jobs": len(jobs), "table": None, "claims": [], "figures": [], "incomplete": incomplete,
+            "montecarlo": [(str(out), s) for out, s in summaries]}
 
 
 def incompleteness(jobs: list[dict], sweep_dir: Path) -> str:
@@ -720,8 +750,14 @@ class SweepReportCallback(Callback):
         sweep_dir = Path(config.hydra.sweep.dir)
         try:
             out = report(sweep_dir)
-            print(f"report: {out['jobs']} jobs{' (incomplete)' if out['incomplete'] else ''} -> "
-                  f"{sweep_dir / 'table.md'}", flush=True)
+            for where, summary in out.get("montecarlo", []):
+                print(f"montecarlo: {summary['shards_merged']} shards merged"
+                      f"{' (incomplete)' if summary.get('incomplete') else ''}; stayed up: "
+                      + ", ".join(f"{r['controller']} {100 * r['stayed_up']:.1f} %" for r in summary["montecarlo"])
+                      + f" -> {Path(where) / 'summary.md'}", flush=True)
+            if not out.get("montecarlo"):
+                print(f"report: {out['jobs']} jobs{' (incomplete)' if out['incomplete'] else ''} -> "
+                      f"{sweep_dir / 'table.md'}", flush=True)
         except Exception as exc:  # the sweep's results stay on disk either way
             print(f"report: could not be written ({exc}); rerun: python -m cpsmc.report {sweep_dir}",
                   file=sys.stderr)

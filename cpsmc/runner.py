@@ -46,11 +46,15 @@ def scenario_events(exp: Experiment) -> list[tuple[float, str, str]]:
     return [(k * dt, kind, detail) for k, kind, detail in exp.plant.events.times if k != NEVER]
 
 
-def open_recorder(exp: Experiment, path: Path, overrides: list, config_yaml: str) -> RunRecorder:
-    """The run's MCAP log, with every channel this experiment writes."""
-    return RunRecorder(path, config_yaml, overrides, exp.cfg["seed"], events=scenario_events(exp),
-                       extra_metadata={"experiment": exp.cfg.get("experiment_name")},
-                       extra_channels=exp.log_channels(), control_state=exp.state_fields())
+def open_recorder(exp: Experiment, path: Path, overrides: list, config_yaml: str, live=None) -> RunRecorder:
+    """The run's MCAP log, with every channel this experiment writes (served
+    live too when ``live`` is a :class:`cpsmc.live.LiveView`)."""
+    recorder = RunRecorder(path, config_yaml, overrides, exp.cfg["seed"], events=scenario_events(exp),
+                           extra_metadata={"experiment": exp.cfg.get("experiment_name")},
+                           extra_channels=exp.log_channels(), control_state=exp.state_fields(), live=live)
+    if exp.cfg["hal"]["name"] == "can":
+        recorder.can_frames()  # every channel exists before the run (and a live viewer sees it)
+    return recorder
 
 
 def note_signal(metrics: dict, name: str) -> None:
@@ -106,14 +110,17 @@ def _run_montecarlo_job(cfg: DictConfig, out_dir: Path, multirun: bool) -> float
             sys.exit(2)
         return math.inf
     rows = summary["montecarlo"]
+    shard = summary.get("montecarlo_shard")
+    where = out_dir / ("shard.npz" if shard else "summary.md")
     if summary["status"] == "aborted":
-        say(f"montecarlo: stopped by {stopping.received()}; the draws that ran are in {out_dir / 'summary.md'}",
-            sys.stderr)
+        say(f"montecarlo: stopped by {stopping.received()}; the draws that ran are in {where}", sys.stderr)
         return math.inf
-    say(f"montecarlo: {rows[0]['n']} draws x {len(rows)} controllers in "
+    what = (f"shard {shard['index'] + 1}/{shard['shards']}: draws {shard['lo']}..{shard['hi'] - 1}"
+            if shard else f"{rows[0]['n']} draws")
+    say(f"montecarlo: {what} x {len(rows)} controllers in "
         f"{time.perf_counter() - t_wall:.1f} s; stayed up: "
         + ", ".join(f"{r['controller']} {100 * r['stayed_up']:.1f} %" for r in rows)
-        + f"  -> {out_dir / 'summary.md'}")
+        + f"  -> {where}")
     return -min(r["stayed_up"] for r in rows)
 
 
@@ -144,16 +151,33 @@ def run_job(cfg: DictConfig) -> float:
                                                    "abort_reason": f"not started: {stopping.received()}"})
         return math.inf
 
+    plain = exp.cfg
+    store, identity = _store(plain, hc), None
+    if store is not None:
+        from cpsmc.store import job_identity
+
+        identity = job_identity(plain)
+        if plain["sweep"]["reuse"]:
+            entry = store.lookup(identity)
+            if entry is not None:
+                return _reuse(store, entry, out_dir, overrides, cfg)
+
     if cfg.get("montecarlo") is not None:
         with stopping.handling():
-            return _run_montecarlo_job(cfg, out_dir, multirun)
+            value = _run_montecarlo_job(cfg, out_dir, multirun)
+        _file(store, identity, out_dir, plain)
+        return value
 
     config_yaml = OmegaConf.to_yaml(cfg, resolve=True)
     t_wall = time.perf_counter()
     metrics = None
+    live = None
     with stopping.handling():  # SIGINT/SIGTERM: polled between segments (cpsmc.stopping)
         try:
-            recorder = open_recorder(exp, out_dir / LOG_FILE, overrides, config_yaml)
+            live = _open_live(exp, multirun)
+            recorder = open_recorder(exp, out_dir / LOG_FILE, overrides, config_yaml, live)
+            if live is not None and live.wait_for_client(exp.cfg["live"]["wait_for_client_s"]):
+                say("live: a viewer subscribed; the run starts", sys.stderr)
         except OSError as exc:  # no room for even the log's header
             recorder = None
             metrics = {**exp.labels(), "status": "error", "error": f"log: cannot write {LOG_FILE} ({exc})"}
@@ -182,6 +206,8 @@ def run_job(cfg: DictConfig) -> float:
                     if metrics.get("status") != "error":
                         metrics = {**metrics, "status": "error", "error": f"log: {one_line(exc)}"}
                         print(f"error: {metrics['error']}", file=sys.stderr)
+            if live is not None:
+                live.close()
     metrics["wall_time_s"] = time.perf_counter() - t_wall
     metrics["overrides"] = overrides
     metrics["seed"] = cfg.seed
@@ -196,8 +222,60 @@ def run_job(cfg: DictConfig) -> float:
         if not multirun:
             sys.exit(1)
         return math.inf
+    _file(store, identity, out_dir, plain)
     say(summary_line(metrics, out_dir))
     return objective_value(metrics, cfg.objective.energy_weight, cfg.objective.fall_penalty)
+
+
+def _store(cfg: dict, hc):
+    """The job's results store (``sweep.store``, relative to where the command runs)."""
+    from cpsmc.store import ResultStore
+
+    root = Path(cfg["sweep"]["store"])
+    if not root.is_absolute():
+        root = Path(hc.runtime.cwd) / root
+    return ResultStore(root)
+
+
+def _file(store, identity, out_dir: Path, cfg: dict) -> None:
+    """File a finished job in the store; a store that cannot be written costs
+    the reuse, never the run (said in one line)."""
+    if store is None or identity is None:
+        return
+    try:
+        store.file(identity, out_dir, cfg)
+    except OSError as exc:
+        print(f"warning: sweep.store: could not file this job in {store.root} ({exc.strerror or exc})",
+              file=sys.stderr)
+
+
+def _reuse(store, entry: Path, out_dir: Path, overrides: list, cfg: DictConfig) -> float:
+    """The job's result copied from the store instead of computed."""
+    metrics = store.restore(entry, out_dir)
+    metrics["overrides"] = overrides
+    write_json_atomic(out_dir / METRICS_FILE, metrics)
+    if cfg.get("montecarlo") is not None:
+        say(f"montecarlo: reused {entry}")
+        rows = metrics.get("montecarlo") or []
+        return -min((r["stayed_up"] for r in rows), default=0.0)
+    say(summary_line(metrics, out_dir) + " (reused)")
+    return objective_value(metrics, cfg.objective.energy_weight, cfg.objective.fall_penalty)
+
+
+def _open_live(exp: Experiment, multirun: bool):
+    """The job's live view (live=true), or None. A port in use ends a single
+    run with one line, like any bad input; a sweep's job runs on without a
+    viewer (its neighbour holds the port) and says so."""
+    from cpsmc.live import open_live
+
+    try:
+        return open_live(exp.cfg)
+    except ConfigError as exc:
+        if not multirun:
+            print(f"error: {one_line(exc)}", file=sys.stderr)
+            sys.exit(2)
+        print(f"warning: {one_line(exc)}; this job runs without a live view", file=sys.stderr)
+        return None
 
 
 IN_PROCESS_CART_MIN_TS = 0.005  # s: below it the in-process cart cannot keep up (bench_hil.py)

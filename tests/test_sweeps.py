@@ -1,0 +1,170 @@
+"""Beyond one machine: sharded Monte Carlo on any launcher (merged equals
+unsharded, draw for draw) and resumable, content-addressed sweeps."""
+
+import csv
+import json
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from cpsmc.build import to_dict
+from cpsmc.config import compose
+from cpsmc.store import ResultStore, job_identity
+from tests.conftest import cli_refusal
+from tests.test_cli import RUN, run_cli, sweep_table
+
+MC = ["experiment=montecarlo", "montecarlo.n=2000", "duration=2"]
+MERGED = ("draws.csv", "summary.csv", "summary.md")
+
+
+@pytest.fixture(scope="module")
+def unsharded(tmp_path_factory):
+    out = tmp_path_factory.mktemp("mc") / "one"
+    proc = run_cli(*MC, f"hydra.run.dir={out}", cwd=out.parent)
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+@pytest.mark.parametrize("launcher", [[], ["hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5"]],
+                         ids=["basic", "submitit_local"])
+def test_sharded_montecarlo_equals_the_unsharded_run(tmp_path, unsharded, launcher):
+    sweep = tmp_path / "sweep"
+    proc = run_cli("-m", *MC, "montecarlo.shards=4", *launcher, f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "montecarlo: 4 shards merged" in proc.stdout
+    shards = sorted(sweep.glob("*/shard.npz"))
+    assert len(shards) == 4
+    for name in MERGED:
+        assert (sweep / name).read_text() == (unsharded / name).read_text(), name
+    merged = json.loads((sweep / "metrics.json").read_text())
+    assert merged["montecarlo"] == json.loads((unsharded / "metrics.json").read_text())["montecarlo"]
+    for png in ("hist.png", "stability_map.png"):
+        assert (sweep / png).stat().st_size > 10_000
+    # Each shard ran exactly its slice.
+    spans = sorted(json.loads((p.parent / "metrics.json").read_text())["montecarlo_shard"]["lo"] for p in shards)
+    assert spans == [0, 500, 1000, 1500]
+
+
+def test_the_report_command_merges_shards_and_says_what_is_missing(tmp_path):
+    sweep = tmp_path / "sweep"
+    proc = run_cli("-m", "experiment=montecarlo", "montecarlo.n=60", "duration=1", "montecarlo.shards=3",
+                   f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    full = (sweep / "draws.csv").read_text()
+    (sweep / "draws.csv").unlink()
+    assert subprocess.run([*RUN[:1], "-m", "cpsmc.report", str(sweep)], cwd=tmp_path, timeout=120).returncode == 0
+    assert (sweep / "draws.csv").read_text() == full
+    # A lost shard: the merge covers the others and says so.
+    victim = sorted(sweep.glob("*/shard.npz"))[1]
+    victim.unlink()
+    (victim.parent / "metrics.json").unlink()
+    subprocess.run([*RUN[:1], "-m", "cpsmc.report", str(sweep)], cwd=tmp_path, timeout=120, check=True)
+    assert "Incomplete:** 2 of 3 shards merged" in (sweep / "summary.md").read_text()
+    assert json.loads((sweep / "metrics.json").read_text())["incomplete"] is True
+
+
+def test_rigid_body_montecarlo_runs_through_the_same_shards(tmp_path):
+    base = ["experiment=montecarlo", "plant=pymunk", "montecarlo.n=6", "duration=0.5",
+            "montecarlo.controllers=[sta,asta]"]
+    one = tmp_path / "one"
+    proc = run_cli(*base, f"hydra.run.dir={one}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    proc = run_cli("-m", *base, "montecarlo.shards=3", f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    for name in MERGED:
+        assert (tmp_path / "sweep" / name).read_text() == (one / name).read_text(), name
+    rows = list(csv.DictReader(open(one / "draws.csv")))
+    assert len(rows) == 12 and all(r["ise"] for r in rows if r["status"] == "ok")
+
+
+@pytest.mark.parametrize("overrides,key", [
+    (["montecarlo.shards=4"], "montecarlo.shards: 4 shards run as 4 jobs: add -m"),
+    (["montecarlo.shards=4", "montecarlo.shard=4"], "montecarlo.shard: must be 0..3"),
+    (["montecarlo.shards=0"], "montecarlo.shards: must be an integer 1..montecarlo.n"),
+])
+def test_bad_shard_settings_are_one_line(tmp_path, overrides, key):
+    proc = cli_refusal("experiment=montecarlo", "montecarlo.n=50", *overrides, cwd=tmp_path)
+    assert proc.returncode == 2 and key in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+# --- resumable, content-addressed sweeps ----------------------------------------------------
+TABLE1 = ["-m", "experiment=table1"]
+
+
+def jobs_reused(sweep: Path) -> dict[str, bool]:
+    return {p.parent.name: bool(json.loads(p.read_text()).get("reused_from"))
+            for p in sweep.glob("*/metrics.json")}
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    return sweep_table(tmp_path_factory.mktemp("table1"), *TABLE1)
+
+
+def test_an_interrupted_sweep_resumes_to_the_same_table(tmp_path, uninterrupted):
+    first = tmp_path / "first"
+    proc = subprocess.Popen([*RUN, *TABLE1, f"hydra.sweep.dir={first}"], cwd=tmp_path,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list(first.glob("*/metrics.json"))) < 3:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=60) != 0
+    done = [p for p in first.glob("*/metrics.json") if json.loads(p.read_text())["status"] == "ok"]
+    assert 3 <= len(done) < 9, "the sweep was stopped mid-way"
+    second = tmp_path / "second"
+    proc = run_cli(*TABLE1, "sweep.reuse=true", f"hydra.sweep.dir={second}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert (second / "table.csv").read_text() == uninterrupted
+    reused = jobs_reused(second)
+    assert sum(reused.values()) == len(done), reused  # what finished was reused, the rest ran
+    assert "reused from the results store" in (second / "table.md").read_text()
+    # Everything is in the store now: a third run computes nothing.
+    third = tmp_path / "third"
+    proc = run_cli(*TABLE1, "sweep.reuse=true", f"hydra.sweep.dir={third}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert all(jobs_reused(third).values()) and len(jobs_reused(third)) == 9
+    assert proc.stdout.count("(reused)") == 9
+    assert (third / "table.csv").read_text() == uninterrupted
+    logs = sorted(third.glob("*/run.mcap"))
+    assert len(logs) == 9 and all(p.stat().st_size > 1000 for p in logs)  # the logs came along
+
+
+def test_a_changed_value_reruns_exactly_the_jobs_it_affects(tmp_path):
+    base = ["-m", "controller=sta,asta", "duration=1", "sweep.reuse=true"]
+    proc = run_cli(*base, "controller.Ts=1e-4,2e-4", f"hydra.sweep.dir={tmp_path / 'a'}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert not any(jobs_reused(tmp_path / "a").values())
+    proc = run_cli(*base, "controller.Ts=1e-4,5e-4", f"hydra.sweep.dir={tmp_path / 'b'}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    reused = {name: r for name, r in jobs_reused(tmp_path / "b").items()}
+    assert reused == {n: "Ts=0.0001" in n for n in reused}, reused
+    # A store elsewhere (a shared cluster path, say): nothing in it yet.
+    proc = run_cli(*base, "controller.Ts=1e-4", f"sweep.store={tmp_path / 'shared'}",
+                   f"hydra.sweep.dir={tmp_path / 'c'}", cwd=tmp_path)
+    assert proc.returncode == 0 and not any(jobs_reused(tmp_path / "c").values())
+    assert list((tmp_path / "shared").glob("*/*/metrics.json"))
+
+
+def test_identity_is_the_config_that_computes(tmp_path):
+    a = to_dict(compose(["controller=asta"]))
+    assert job_identity(a) == job_identity(to_dict(compose(["controller=asta", "live=true", "sweep.reuse=true"])))
+    assert job_identity(a) != job_identity(to_dict(compose(["controller=asta", "duration=5"])))
+    assert job_identity(a) != job_identity(to_dict(compose(["controller=asta", "controller.alpha_m=3"])))
+
+
+def test_unfinished_jobs_are_never_filed_or_reused(tmp_path):
+    store = ResultStore(tmp_path / "store")
+    job = tmp_path / "job"
+    job.mkdir()
+    cfg = to_dict(compose([]))
+    for status in ("aborted", "error"):
+        (job / "metrics.json").write_text(json.dumps({"status": status}))
+        assert store.file("ab" * 32, job, cfg) is None
+    assert store.lookup("ab" * 32) is None
+    (job / "metrics.json").write_text(json.dumps({"status": "fell", "ise": 1.0}))
+    entry = store.file("ab" * 32, job, cfg)
+    assert store.lookup("ab" * 32) == entry  # a fall is a result
