@@ -14,7 +14,6 @@ import dataclasses
 import math
 from typing import Any, Callable, Optional
 
-import can
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
@@ -33,8 +32,14 @@ from cpsmc.surface import SlidingSurface, design_surface, map_surface, sliding_s
 
 
 MAX_STEPS = 1e10  # integration steps in one run: hours of compute, not a typo's 1e300
-#: python-can's interfaces, its own and those of its ``can.interface`` entry points.
-CAN_INTERFACES = frozenset(can.interfaces.VALID_INTERFACES)
+
+
+def can_interfaces() -> frozenset:
+    """python-can's interfaces, its own and those of its ``can.interface``
+    entry points (python-can is imported only for a CAN run)."""
+    import can
+
+    return frozenset(can.interfaces.VALID_INTERFACES)
 
 
 @contextlib.contextmanager
@@ -297,18 +302,21 @@ def check_can(cfg: dict, settings: RunSettings) -> None:
         _positive(f"hal.{key}", hcfg[key])
     _require("hal.sync_wait", hcfg["sync_wait"] < 1, "< 1 (a fraction of the period)", hcfg["sync_wait"])
     interface = hcfg["can"]["interface"]
-    _require("hal.can.interface", isinstance(interface, str) and interface in CAN_INTERFACES,
-             f"one of {sorted(CAN_INTERFACES)}", interface)
+    interfaces = can_interfaces()
+    _require("hal.can.interface", isinstance(interface, str) and interface in interfaces,
+             f"one of {sorted(interfaces)}", interface)
     from cpsmc.hal.can import only_loopback
     _require("hal.can.interface", interface != "udp_multicast" or only_loopback(),
              "an interface that stays on this machine (udp_multicast sends off the machine; "
              "use it only inside a private network namespace, unshare -rn)", interface)
     if interface == "unix_datagram":
+        from can import CanInitializationError
+
         from cpsmc.hal.unixbus import channel_dir
 
         try:
             channel_dir(str(hcfg["can"]["channel"]), create=False)
-        except can.CanInitializationError as exc:
+        except CanInitializationError as exc:
             raise ConfigError(f"hal.can.channel: {str(exc).removeprefix('unix_datagram: ')}") from None
     _require("hal.virtual_cart", not hcfg["virtual_cart"] or interface == "virtual",
              "false unless hal.can.interface=virtual (a separate cart serves other buses)",

@@ -268,6 +268,7 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> No
         try:
             base, multirun = preflight(overrides, multirun, flags)
             argv = argv + [claim_output_dir(base, multirun)]
+            _validated_already()
         except Exception as exc:  # one line, no traceback: every config error lands here
             if os.environ.get("CPSMC_DEBUG"):
                 raise
@@ -282,6 +283,16 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> No
     if status is not None:
         print(f"stopped by {stopping.received()}", file=sys.stderr)
         sys.exit(status)
+
+
+def _validated_already() -> None:
+    """Hydra's basic sweeper composes every job of a batch once more only to
+    validate it before launching it (and the launcher composes it again):
+    the preflight has composed and built every job, so that pass is skipped
+    in this process (a third of a sweep's start-up)."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+
+    BasicSweeper.validate_batch_is_legal = lambda self, batch: None
 
 
 def shard_sweep(overrides: list[str]) -> list[str]:

@@ -43,7 +43,6 @@ import math
 import time
 from typing import Optional
 
-import can
 import numpy as np
 
 LINK_FAULTS = ("drop", "latency", "duplicate", "reorder", "corrupt")
@@ -115,6 +114,8 @@ class FaultyBus:
             data = bytearray(msg.data)
             bit = int(rng.integers(len(data) * 8))
             data[bit // 8] ^= 1 << (bit % 8)
+            import can  # a CAN run's: python-can is not imported for a simulation
+
             msg = can.Message(arbitration_id=msg.arbitration_id, data=bytes(data),
                               is_extended_id=msg.is_extended_id, timestamp=msg.timestamp)
             self.stats["corrupted"] += 1

@@ -33,9 +33,10 @@ MESSAGE_FIXED = 2 + 4 + 8 + 8
 
 
 @njit(cache=True)
-def _gather(buf, channel, out, pos, count):
-    """Append the payloads of ``channel``'s messages in ``buf`` to ``out`` at
-    ``pos``, comma-separated. Returns (new pos, new count)."""
+def _gather(buf, channel, out, pos, count, seen, stride):
+    """Append the payloads of every ``stride``-th message of ``channel`` in
+    ``buf`` (counting from ``seen`` messages of it before this chunk) to
+    ``out`` at ``pos``, comma-separated. Returns (new pos, new count, new seen)."""
     i = 0
     n = buf.shape[0]
     while i + HEADER <= n:
@@ -47,19 +48,24 @@ def _gather(buf, channel, out, pos, count):
         if op == OP_MESSAGE and length >= MESSAGE_FIXED:
             cid = np.int64(buf[start]) | (np.int64(buf[start + 1]) << 8)
             if cid == channel:
-                if count > 0:
-                    out[pos] = 44  # ","
-                    pos += 1
-                size = length - MESSAGE_FIXED
-                out[pos:pos + size] = buf[start + MESSAGE_FIXED:start + length]
-                pos += size
-                count += 1
+                if seen % stride == 0:
+                    if count > 0:
+                        out[pos] = 44  # ","
+                        pos += 1
+                    size = length - MESSAGE_FIXED
+                    out[pos:pos + size] = buf[start + MESSAGE_FIXED:start + length]
+                    pos += size
+                    count += 1
+                seen += 1
         i = start + length
-    return pos, count
+    return pos, count, seen
 
 
-def read_json_topics(path: str | Path, topics: list[str]) -> Optional[dict[str, list[dict]]]:
-    """topic → its decoded messages in file order, or None if the file has no summary."""
+def read_json_topics(path: str | Path, topics: list[str],
+                     max_messages: Optional[int] = None) -> Optional[dict[str, list[dict]]]:
+    """topic → its decoded messages in file order, or None if the file has no
+    summary. ``max_messages``: at most about that many per topic, evenly
+    spaced (every k-th; the first always), for a figure that cannot show more."""
     path = Path(path)
     with open(path, "rb") as f:
         try:
@@ -88,9 +94,11 @@ def read_json_topics(path: str | Path, topics: list[str]) -> Optional[dict[str, 
         if topic not in ids:
             out[topic] = []
             continue
+        total = summary.statistics.channel_message_counts.get(ids[topic], 0) if summary.statistics else 0
+        stride = max(1, -(-total // max_messages)) if (max_messages and total) else 1
         buf = np.empty(sum(len(c) for c in chunks) + 2, dtype=np.uint8)
-        pos, count = 0, 0
+        pos, count, seen = 0, 0, 0
         for c in chunks:
-            pos, count = _gather(c, ids[topic], buf, pos, count)
+            pos, count, seen = _gather(c, ids[topic], buf, pos, count, seen, stride)
         out[topic] = json.loads(b"[" + buf[:pos].tobytes() + b"]") if count else []
     return out

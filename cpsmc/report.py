@@ -472,9 +472,13 @@ def write_claims(sweep_dir: Path, claims: list[dict], settings_note: str,
 
 
 # --- figures --------------------------------------------------------------------------
-def load_trajectory(job_dir: Path) -> Optional[dict]:
+FIGURE_POINTS = 2000  # per series: a figure 720 px wide shows no more (the log's u_avg already averages)
+
+
+def load_trajectory(job_dir: Path, max_points: Optional[int] = None) -> Optional[dict]:
     """State and control series of a job, read back from its ``run.mcap``
-    (``job_dir`` may also be the .mcap file itself)."""
+    (``job_dir`` may also be the .mcap file itself); ``max_points``: at most
+    about that many rows, evenly spaced (a figure's)."""
     from mcap.records import Channel, Message
 
     path = Path(job_dir)
@@ -483,7 +487,7 @@ def load_trajectory(job_dir: Path) -> Optional[dict]:
         return None
     topics = {"/cartpole/state": "state", "/controller/control": "control"}
     try:
-        decoded = read_json_topics(path, list(topics))
+        decoded = read_json_topics(path, list(topics), max_points)
     except Exception:  # a damaged file: the record-by-record reader below copes
         decoded = None
     if decoded is None:  # no summary (a crashed run) or a damaged chunk: take what is whole
@@ -541,17 +545,18 @@ def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
         fig, axes = plt.subplots(len(panels), 1, figsize=(8, 1.0 + 1.7 * len(panels)), sharex=True,
                                  squeeze=False)
         axes = axes[:, 0]
-        for job in members:
-            traj = load_trajectory(Path(job["job_dir"]))
+        for number, job in enumerate(members):
+            traj = load_trajectory(Path(job["job_dir"]), FIGURE_POINTS)
             if traj is None:
                 continue
             u_ref = job.get("u_ref_N") or 1.0
             label = f"{job.get('controller')} ({job['status']})"
+            color = f"C{number % 10}"  # one colour per controller in every panel (α: ASTA's only)
             for ax, (key, _) in zip(axes, panels):
                 time_key = key.split(".")[0] + ".t"
                 if key in traj and time_key in traj:
                     y = traj[key] / u_ref if key == "control.u_avg" else traj[key]
-                    ax.plot(traj[time_key], y, lw=0.8, label=label)
+                    ax.plot(traj[time_key], y, lw=0.8, label=label, color=color)
         for ax, (_, ylabel) in zip(axes, panels):
             ax.set_ylabel(ylabel)
             ax.grid(True, alpha=0.3)
@@ -561,7 +566,9 @@ def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
         suffix = "" if surface == "preset" else f"_{surface}"
         fig.suptitle(f"Scenario {scenario}{' (' + surface + ' surface)' if suffix else ''}: "
                      f"counterpart of the paper's {counterpart}")
-        fig.tight_layout()
+        # Fixed margins for the fixed stack of panels (tight_layout measured every label: 0.4 s a figure).
+        height = 1.0 + 1.7 * len(panels)
+        fig.subplots_adjust(left=0.11, right=0.98, bottom=0.5 / height, top=1 - 0.55 / height, hspace=0.12)
         path = Path(sweep_dir) / f"fig_{scenario}{suffix}.png"
         fig.savefig(path, dpi=90)
         plt.close(fig)

@@ -12,7 +12,6 @@ import math
 from typing import List
 
 import numpy as np
-import scipy.linalg
 from numba import njit
 
 from cpsmc.checks import positive
@@ -32,6 +31,8 @@ def lqr_gain(model: CartPoleModel, Ts: float, Q=(100.0, 1.0, 10.0, 1.0), R: floa
     aug = np.zeros((5, 5))
     aug[:4, :4] = A
     aug[:4, 4] = B
+    import scipy.linalg  # only when an LQR is built (0.15 s of every start otherwise)
+
     phi = scipy.linalg.expm(aug * Ts)
     Ad, Bd = phi[:4, :4], phi[:4, 4:5]
     Rm = np.array([[R]])
