@@ -178,3 +178,13 @@ def test_the_rigid_body_plant_is_refused():
 def test_policy_refuses_a_sensor_observation():
     with pytest.raises(ValueError, match="needs the state"):
         cpsmc.policy("asta", make(sensors=True))
+
+
+def test_the_id_resolves_without_importing_cpsmc_gym_first():
+    import subprocess
+    import sys
+
+    code = ("import gymnasium; env = gymnasium.make('cpsmc.gym:cpsmc/CartPole-v0'); "
+            "print(env.reset(seed=0)[0].shape)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "(4,)", out.stderr
