@@ -131,6 +131,28 @@ def run_job(cfg: DictConfig) -> float:
     out_dir = Path(hc.runtime.output_dir)
     overrides = list(hc.overrides.task)
     multirun = hc.mode == RunMode.MULTIRUN
+    if stopping.received():  # the sweep was stopped before this job: it does not start
+        labels = {k: cfg[k].get("name") for k in ("controller", "scenario")}
+        write_json_atomic(out_dir / METRICS_FILE, {"status": "aborted", **labels, "overrides": overrides,
+                                                   "abort_reason": f"not started: {stopping.received()}"})
+        return math.inf
+
+    # A job already in the results store is copied before anything is built
+    # (the preflight built it; nothing of it is needed to copy a result).
+    store, identity, plain = None, None, None
+    try:
+        from cpsmc.build import to_dict
+        from cpsmc.store import job_identity
+
+        plain = to_dict(cfg)
+        store, identity = _store(plain, hc), job_identity(plain)
+    except Exception:  # a config that does not resolve: build says why, below
+        pass
+    if store is not None and plain["sweep"]["reuse"]:
+        entry = store.lookup(identity)
+        if entry is not None:
+            return _reuse(store, entry, out_dir, overrides, cfg)
+
     try:
         exp = build(cfg)
     except ConfigError as exc:
@@ -144,23 +166,6 @@ def run_job(cfg: DictConfig) -> float:
                                                    "overrides": overrides})
         print(f"error: {message}", file=sys.stderr)
         return math.inf
-
-    if stopping.received():  # the sweep was stopped before this job: it does not start
-        labels = {k: cfg[k].get("name") for k in ("controller", "scenario")}
-        write_json_atomic(out_dir / METRICS_FILE, {"status": "aborted", **labels, "overrides": overrides,
-                                                   "abort_reason": f"not started: {stopping.received()}"})
-        return math.inf
-
-    plain = exp.cfg
-    store, identity = _store(plain, hc), None
-    if store is not None:
-        from cpsmc.store import job_identity
-
-        identity = job_identity(plain)
-        if plain["sweep"]["reuse"]:
-            entry = store.lookup(identity)
-            if entry is not None:
-                return _reuse(store, entry, out_dir, overrides, cfg)
 
     if cfg.get("montecarlo") is not None:
         with stopping.handling():

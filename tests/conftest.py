@@ -1,4 +1,11 @@
 import os
+
+# One core per test worker: the suite runs on every core through pytest-xdist,
+# and a batched kernel spreading over all of them (numba prange) beside a
+# wall-clock HIL test in the other worker starves its loop. Set before numba
+# is imported; the tests' subprocesses inherit it.
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
 import shutil
 import subprocess
 import sys
