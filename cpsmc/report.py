@@ -807,10 +807,54 @@ def write_tuned_controller(sweep_dir: Path) -> tuple[Path, str]:
     return out, load
 
 
+def readme_table(sweep_dir: Path) -> list[str]:
+    """The rows of the README's Table 1 or Table 2 for a table1/table2 sweep,
+    exactly as the README prints them (``python -m cpsmc.report DIR --readme``;
+    tests/test_docs.py holds the README to this)."""
+    with open(Path(sweep_dir) / "table.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    table = which_table(collect(Path(sweep_dir)))
+    if table not in ("table1", "table2"):
+        raise ValueError(f"{sweep_dir}: not a table1 or table2 sweep")
+    multiplier = paper_tables()[table]["energy_multiplier"]
+
+    def g(v):
+        return "" if v in ("", None) else format(float(v), ".4g")
+
+    def f2(v):
+        return "" if v in ("", None) else f"{float(v):.2f}"
+
+    out = []
+    if table == "table1":
+        for r in rows:
+            out.append(f"| {r['controller']} | {r['scenario']} | {g(r['ise'])} | {g(r['ise_paper'])} | "
+                       f"{f2(r['ise_ratio'])} | {g(r['iae'])} | {g(r['iae_paper'])} | {f2(r['iae_ratio'])} | "
+                       f"{g(r['energy'])} | {float(r['energy_paper']) / multiplier:.3f} |")
+        return out
+    fell = [r for r in rows if r["surface"] != "preset"]
+    for r in rows:
+        if r["surface"] == "preset":
+            out.append(f"| {r['controller']} | preset | {r['status']} | {g(r['ise'])} | {g(r['ise_paper'])} | "
+                       f"{g(r['iae'])} | {g(r['iae_paper'])} | {g(r['energy'])} | "
+                       f"{float(r['energy_paper']) / multiplier:.3f} |")
+    if fell:
+        status = {(r["status"], f"{float(r['fell_at_s']):.2f}" if r["fell_at_s"] else "") for r in fell}
+        text = "; ".join(f"{s} at {t} s" if t else s for s, t in sorted(status))
+        out.append(f"| {', '.join(r['controller'] for r in fell)} | as printed | {text} | | | | | | |")
+    return out
+
+
 def main(argv: Optional[list[str]] = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if len(argv) == 2 and argv[1] == "--readme":
+        try:
+            print("\n".join(readme_table(Path(argv[0]))))
+        except (FileNotFoundError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        return 0
     if len(argv) != 1 or argv[0] in ("-h", "--help"):
-        print("usage: python -m cpsmc.report SWEEP_DIR", file=sys.stderr)
+        print("usage: python -m cpsmc.report SWEEP_DIR [--readme]", file=sys.stderr)
         return 2
     try:
         out = report(argv[0])

@@ -1,0 +1,43 @@
+"""Numbers quoted in the README come from the commands it names: its Table 1
+and Table 2 are the rows ``python -m cpsmc.report DIR --readme`` prints for
+a fresh run of ``-m experiment=table1`` / ``table2``, digit for digit (our
+numbers to 4 significant digits, ratios to 2 decimals: the precision the
+README states by printing them)."""
+
+from pathlib import Path
+
+import pytest
+
+from cpsmc.report import readme_table
+from tests.test_cli import run_cli
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def quoted_rows(heading: str, first_cells: tuple) -> list[str]:
+    """The README's table rows after the line starting ``heading`` whose first cell is in ``first_cells``."""
+    lines = (ROOT / "README.md").read_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(heading))
+    rows = []
+    for line in lines[start + 1:]:
+        if line.startswith("#"):
+            break
+        if line.startswith("|") and line.strip("|").split("|")[0].strip() in first_cells:
+            rows.append(line.strip())
+    return rows
+
+
+@pytest.mark.parametrize("experiment,heading,first", [
+    ("table1", "## Our Table 1 against the paper's", ("fosmc", "sta", "asta")),
+    ("table2", "Our Table 2 (`experiment=table2`", ("fosmc", "sta", "asta", "fosmc, sta, asta")),
+])
+def test_readme_tables_are_what_their_command_gives(tmp_path, experiment, heading, first):
+    quoted = quoted_rows(heading, first)
+    assert len(quoted) >= 4, f"README: no {experiment} rows after {heading!r}"
+    proc = run_cli("-m", f"experiment={experiment}", f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path,
+                   timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    generated = readme_table(tmp_path / "sweep")
+    assert quoted == generated, (f"README's {experiment} drifted from the command; regenerate with "
+                                 f"python -m cpsmc.report <sweep> --readme")
+
