@@ -24,6 +24,7 @@ from cpsmc.controllers.base import Controller
 from cpsmc.checks import positive
 from cpsmc.faults import FaultSpec
 from cpsmc.hal.sensors import SensorSpec
+from cpsmc.metrics import log_chattering
 from cpsmc.model import CONVENTIONS, CartPoleModel, CartPoleParams
 from cpsmc.plants.base import Plant
 from cpsmc.scenarios import Scenario, make_scenario
@@ -85,6 +86,7 @@ class Experiment:
             from cpsmc.hil import run_cart
 
             metrics, result = run_cart(self, sink=sink, stop=stop)
+            metrics.update(log_chattering(result.log, metrics["status"]))
             return RunResult(result.status_code, {**self.labels(), **metrics}, result.log, 0, loop=result)
         from cpsmc.hal.base import Clock, SimClock
 
@@ -98,7 +100,8 @@ class Experiment:
                                      cart=self.cart, estimator=self.estimator, clock=clock,
                                      loop_options={"sensor_timeout_periods":
                                                    self.cfg["hal"]["sensor_timeout_periods"]})
-        result.metrics = {**self.labels(), **result.metrics}
+        result.metrics = {**self.labels(), **result.metrics,
+                          **log_chattering(result.log, result.metrics["status"])}
         fault = self.cfg["hal"]["fault"]
         if fault["kind"] != "none" and result.loop is not None:
             from cpsmc.faults import FaultSpec, sim_fault_outcome

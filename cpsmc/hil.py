@@ -28,6 +28,7 @@ from cpsmc.hal.can import CanCart, CanLink, open_bus
 from cpsmc.hal.estimator import StateEstimator
 from cpsmc.hal.protocol import DBC_PATH, CartProtocol
 from cpsmc.hal.sensors import SensorSpec, SimSensors
+from cpsmc.metrics import log_chattering
 from cpsmc.realtime import realtime
 from cpsmc.virtual_cart import VirtualCart
 
@@ -129,6 +130,7 @@ def run_hil(exp, sink: Optional[Callable] = None, frame_log=None,
         if cart_bus is not None:
             cart_bus.shutdown()
     metrics, stats = loop_metrics(exp, result, backend, applied)
+    metrics.update(log_chattering(result.log, metrics["status"]))
     if fault.kind != "none":
         link_stats = {}
         for b in faulty:

@@ -19,8 +19,30 @@ status                 ok | fell (|θ| > limit, or the pendulum hit the ground) 
 fell_at_s              time of the fall or divergence, else null             s
 =====================  ====================================================  ========
 
-The paper does not say how its control input was normalised (docs/paper.md §5);
-we report the raw energy and our normalised one side by side.
+Chattering and steady-state accuracy, from the run's log over its steady
+state: the last ``STEADY_FRACTION`` (20 %) of a run that stayed up, sampled
+at the log rate (``chatter_sample_hz``; every control period unless
+``log.rate_hz`` or the 1 kHz cap decimates it, when ``u_avg``, the mean
+command per log interval, stands in for u). Null for a run that did not stay up.
+
+======================  ===================================================  ======  ====================
+key                     definition                                           unit    basis
+======================  ===================================================  ======  ====================
+sigma_ss                max |σ| over the steady state (sliding accuracy)     m/s     O(Ts^r) for a sampled
+                                                                                     r-th order sliding
+                                                                                     mode (Levant 1993,
+                                                                                     2003)
+dsigma_ss               max |Δσ/Δt| over the steady state                    m/s²    O(Ts^(r-1)), idem
+chatter_freq_hz         frequency of the largest peak of u's Welch power     Hz      what a describing-
+                        spectrum (mean removed; Hann window)                         function analysis
+chatter_amp_N           amplitude of that harmonic: √(2 ∫ PSD df) over the   N       of the limit cycle
+                        peak's main lobe (±3 bins)                                   predicts
+hf_power_fraction       share of u's variance above ``HF_CUTOFF_HZ`` (50 Hz,   —       spectral: insensitive
+                        ten times the sliding poles' bandwidth)                      to sampling noise
+                                                                                     that du/dt amplifies
+sigma_crossings_per_s   zero crossings of σ per second                       1/s     count
+chattering              (above) total variation of u per second              N/s     count
+======================  ===================================================  ======  ====================
 """
 
 from __future__ import annotations
@@ -44,6 +66,61 @@ STATUS_NAMES = {
     kernels.ST_HIT_GROUND: "fell",
     kernels.ST_WHEEL_LIFTED: "aborted",
 }
+
+
+STEADY_FRACTION = 0.2  # the last part of a run that counts as its steady state
+HF_CUTOFF_HZ = 50.0    # "high frequency" for u: ten times the sliding poles' bandwidth (|s| <= 13 rad/s)
+CHATTER_KEYS = ("sigma_ss", "dsigma_ss", "chatter_freq_hz", "chatter_amp_N", "hf_power_fraction",
+                "sigma_crossings_per_s", "chatter_sample_hz")
+
+
+def chattering_metrics(t: np.ndarray, u: np.ndarray, sigma: np.ndarray,
+                       steady_fraction: float = STEADY_FRACTION, hf_cutoff_hz: float = HF_CUTOFF_HZ) -> dict:
+    """The chattering metrics of the table above from uniformly sampled
+    series t (s), u (N) and σ (m/s), over the last ``steady_fraction`` of t."""
+    from scipy.signal import welch
+
+    t, u, sigma = (np.asarray(a, dtype=float) for a in (t, u, sigma))
+    out = dict.fromkeys(CHATTER_KEYS)
+    if len(t) < 16 or not (np.all(np.isfinite(u)) and np.all(np.isfinite(sigma))):
+        return out
+    start = t[0] + (1.0 - steady_fraction) * (t[-1] - t[0])
+    w = t >= start - 1e-12
+    ts, us, ss = t[w], u[w], sigma[w]
+    if len(ts) < 16:
+        return out
+    dt = float(np.median(np.diff(ts)))
+    fs = 1.0 / dt
+    span = ts[-1] - ts[0] + dt
+    out["chatter_sample_hz"] = fs
+    out["sigma_ss"] = float(np.max(np.abs(ss)))
+    out["dsigma_ss"] = float(np.max(np.abs(np.diff(ss)))) / dt
+    signs = np.sign(ss)
+    signs = signs[signs != 0]
+    out["sigma_crossings_per_s"] = float(np.count_nonzero(signs[1:] != signs[:-1]) / span)
+    centred = us - us.mean()
+    if not np.any(centred):
+        out.update(chatter_freq_hz=0.0, chatter_amp_N=0.0, hf_power_fraction=0.0)
+        return out
+    f, psd = welch(centred, fs=fs, window="hann", nperseg=min(len(centred), 1024), detrend=False,
+                   scaling="density")
+    df = f[1] - f[0]
+    peak = int(np.argmax(psd[1:])) + 1  # not the DC bin
+    lobe = slice(max(1, peak - 3), peak + 4)
+    out["chatter_freq_hz"] = float(f[peak])
+    out["chatter_amp_N"] = float(np.sqrt(2.0 * np.sum(psd[lobe]) * df))
+    total = float(np.sum(psd[1:]))
+    out["hf_power_fraction"] = float(np.sum(psd[f > hf_cutoff_hz]) / total) if total > 0 else 0.0
+    return out
+
+
+def log_chattering(log: np.ndarray, status: str) -> dict:
+    """:func:`chattering_metrics` of a run's log rows (``kernels.L_*``): u_avg
+    (the period's command when every period is logged) and σ; nulls for a
+    run that did not stay up or logged too little."""
+    if status != "ok" or log is None or len(log) < 16:
+        return dict.fromkeys(CHATTER_KEYS)
+    return chattering_metrics(log[:, kernels.L_T], log[:, kernels.L_UAVG], log[:, kernels.L_SIGMA])
 
 
 class MetricsAccumulator:

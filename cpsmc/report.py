@@ -188,12 +188,16 @@ def table_rows(jobs: list[dict], table_name: Optional[str]) -> list[dict]:
         row["energy_normalized"] = job.get("energy_normalized")
         row["settling_time_s"] = job.get("settling_time_s")
         row["chattering"] = job.get("chattering")
+        for key in ("sigma_ss", "dsigma_ss", "chatter_freq_hz", "chatter_amp_N", "hf_power_fraction",
+                    "sigma_crossings_per_s"):  # cpsmc.metrics' chattering table
+            row[key] = job.get(key)
         row["fell_at_s"] = job.get("fell_at_s")
         row["error"] = job.get("error")
         row["c"] = job.get("c")
         row["sliding_poles"] = job.get("sliding_poles")
         row["job_dir"] = Path(job["job_dir"]).name
-        row["_reused"] = bool(job.get("reused_from"))  # table.md marks it; not a column of table.csv
+        row["_reused"] = bool(job.get("reused_from"))
+        row["_chatter_hz"] = job.get("chatter_sample_hz")  # table.md marks it; not a column of table.csv
         rows.append(row)
     # The config values that vary across the sweep, one column each (dotted keys).
     configs = [job_config(job) for job in jobs]
@@ -237,7 +241,7 @@ def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
         lines.append(banner + "\n")
     head = ["controller", "scenario", "status", "ISE", "ISE paper", "ratio", "IAE", "IAE paper",
             "ratio", "energy (N²s)", "energy paper", "ratio", "energy norm.", "settling (s)",
-            "chattering (N/s)"]
+            "chattering (N/s)", "σ_ss (m/s)", "chatter f (Hz)", "u > 50 Hz"]
     lines.append("| " + " | ".join(head) + " |")
     lines.append("|" + "---|" * len(head))
     for r in rows:
@@ -252,14 +256,20 @@ def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
                  _fmt(r["iae"]), _fmt(r["iae_paper"]), _fmt(r["iae_ratio"], ".3f"),
                  _fmt(r["energy"]), _fmt(r["energy_paper"]), _fmt(r["energy_ratio"], ".3f"),
                  _fmt(r["energy_normalized"]), _fmt(r["settling_time_s"], ".3f"),
-                 _fmt(r["chattering"], ".3g")]
+                 _fmt(r["chattering"], ".3g"), _fmt(r["sigma_ss"], ".3g"), _fmt(r["chatter_freq_hz"], ".4g"),
+                 _fmt(r["hf_power_fraction"], ".2f")]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     reused = sum(1 for r in rows if r.get("_reused"))
     if reused:
         lines.append(f"↺ reused from the results store (sweep.reuse=true): {reused} of {len(rows)} rows; "
                      "their metrics.json names the entry (reused_from).\n")
-    lines.append("ISE and IAE are on θ (rad²·s, rad·s). Energy is ∫u² dt of the force (N²·s). ")
+    rates = sorted({f"{r['_chatter_hz']:g}" for r in rows if r.get("_chatter_hz")})
+    lines.append("ISE and IAE are on θ (rad²·s, rad·s). Energy is ∫u² dt of the force (N²·s). "
+                 "σ_ss, the chattering frequency and the share of u's variance above 50 Hz are over the "
+                 "last 20 % of each run, sampled at the log rate"
+                 + (f" ({', '.join(rates)} Hz: a faster switching shows only as its mean per sample)"
+                    if rates else "") + " (cpsmc.metrics). ")
     if table:
         lines.append(f"The paper prints its energy in '{table['energy_unit_as_printed']}' without saying "
                      f"how u was normalised; 'energy paper' is the printed value times "

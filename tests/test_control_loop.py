@@ -21,6 +21,7 @@ from cpsmc.control_loop import CART_STOP, DIED, MOTOR_SILENT, STALE, ControlLoop
 from cpsmc.faults import FaultSpec, FaultyCart
 from cpsmc.hal.base import SimClock
 from cpsmc.hal.sim import SimCart
+from cpsmc.metrics import CHATTER_KEYS
 
 ROOT = Path(__file__).resolve().parents[1]
 AT_100HZ = ["controller=asta", "plant.model=upright", "plant.dt=1e-3", "controller.Ts=0.01"]
@@ -331,7 +332,11 @@ def _reference_realistic_run(overrides):
 ])
 def test_realistic_sensors_through_the_loop_give_the_metrics_of_the_plain_path(overrides):
     through_loop = build(compose(overrides)).run().metrics
-    assert through_loop == _reference_realistic_run(overrides)
+    reference = _reference_realistic_run(overrides)
+    # Every metric of the plain path, exactly; the loop's run adds the
+    # chattering metrics of its log (cpsmc.metrics), which the plain path has no log for.
+    assert {k: through_loop[k] for k in reference} == reference
+    assert set(through_loop) - set(reference) <= set(CHATTER_KEYS)
 
 
 def test_transport_latency_delays_every_command_by_whole_periods():
