@@ -48,6 +48,7 @@ import numpy as np
 from cpsmc.errors import ConfigError
 
 CLOSE_GRACE_S = 0.5  # s: the SDK sends from its own threads; it has no flush
+SUBSCRIBE_SETTLE_S = 0.3  # s: after a viewer's first subscription, for the rest of them
 MESSAGE_HEADER_BYTES = 31  # an MCAP Message record: opcode, length, channel, sequence, two times
 
 
@@ -129,10 +130,16 @@ class LiveView:
         self._next_ns[channel_id] = 0
 
     def wait_for_client(self, timeout_s: float) -> bool:
-        """Block until a viewer subscribes to a channel, at most ``timeout_s``."""
+        """Block until a viewer subscribes to a channel, at most ``timeout_s``,
+        then ``SUBSCRIBE_SETTLE_S`` more: a viewer subscribes to its panels'
+        topics one after another, and a sim-time run would be over before
+        the last of them."""
         if timeout_s <= 0:
             return False
-        return self.listener.event.wait(timeout_s)
+        if not self.listener.event.wait(timeout_s):
+            return False
+        time.sleep(SUBSCRIBE_SETTLE_S)
+        return True
 
     def _keep(self, channel_id: int, log_times: np.ndarray) -> np.ndarray:
         """Indices of the messages to send: all, or the first of every interval."""
