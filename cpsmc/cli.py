@@ -207,6 +207,11 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None):
             bool((flags or {}).get("config_name") or (flags or {}).get("config_dir"))
         if not multirun and maybe_mode and composer.mode_is_multirun(overrides):
             multirun = True
+        if not multirun:
+            for text, ov in zip(overrides, OverridesParser.create().parse_overrides(overrides)):
+                if ov.is_sweep_override():
+                    raise ValueError(f"{ov.get_key_element()}: {text.partition('=')[2]} is a sweep: add -m to run "
+                                     f"each value, or write a list as [a,b]")
         fixed = overrides
         if multirun:
             parsed = OverridesParser.create().parse_overrides(overrides)

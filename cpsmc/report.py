@@ -609,6 +609,10 @@ def report(sweep_dir: str | Path) -> dict:
         write_claims(sweep_dir, claims, " ".join(filter(None, [banner, _settings_note(jobs)])), table_name)
     if any(j.get("experiment_name") == "faults" for j in jobs):
         write_faults_table(sweep_dir, jobs)
+    if any(j.get("experiment_name") == "discretization" for j in jobs):
+        from cpsmc.discretization import write_study
+
+        write_study(sweep_dir, jobs)
     figures = write_figures(sweep_dir, jobs, FIG10_PANELS if table_name == "table2" else PANELS,
                             "Fig. 10" if table_name == "table2" else "Figs. 3-9")
     return {"jobs": len(jobs), "table": table_name, "claims": claims, "figures": [str(p) for p in figures],

@@ -96,6 +96,9 @@ BAD_INPUTS = [
     (["controller.c=[1,2]"], "controller.c: need three"),
     (["hal=can", "hal.busy_wait=true"], "hal.busy_wait: must be false with an in-process cart"),
     (["hal=can", "hal.busy_wait=maybe"], "hal.busy_wait:"),
+    (["plant.m=0,0"], "plant.m: 0,0 is a sweep: add -m"),  # found by the hypothesis test below
+    (["live=true", "live.port=-1"], "live.port: must be a port number"),
+    (["sweep.reuse=maybe"], "sweep.reuse:"),
 ]
 
 

@@ -1,0 +1,160 @@
+"""experiment=discretization: how sampling sets each law's sliding accuracy.
+
+A sampled r-th order sliding mode keeps |σ| = O(Ts^r) (Levant 1993, 2003):
+about slope 1 for first-order sliding mode (FOSMC) and about 2 for the
+second-order algorithms (STA, ASTA, twisting) on a log-log plot of the
+steady-state |σ| against the control period. A boundary layer (fosmc_bl)
+gives up finite-time sliding for continuity: its |σ| stays inside the layer,
+so no power law is expected. This module turns a sweep of ``controller`` ×
+``controller.Ts`` into:
+
+======================  ==========================================================
+discretization.csv      one row per run: controller, Ts, status, ISE, sigma_ss,
+                        dsigma_ss and the chattering metrics (cpsmc.metrics)
+slopes.csv / slopes.md  per controller: the least-squares slope of log σ_ss on
+                        log Ts over the runs that stayed up, its 95 % interval
+                        (Student t on the slope's standard error), the theory's
+                        slope, and whether the interval holds it
+fig_discretization.png  σ_ss against Ts per controller, log-log, with the fits
+======================  ==========================================================
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+ROW_KEYS = ("status", "ise", "sigma_ss", "dsigma_ss", "chatter_freq_hz", "chatter_amp_N",
+            "hf_power_fraction", "sigma_crossings_per_s")
+#: Sliding order r of each law: |σ| = O(Ts^r). None: no power law is expected.
+THEORY = {"fosmc": 1, "sta": 2, "asta": 2, "twisting": 2, "fosmc_bl": None, "lqr": None}
+MIN_POINTS = 3
+
+
+def study_rows(jobs: list[dict]) -> list[dict]:
+    """One row per job of the sweep (its Ts from its resolved config), ordered by controller then Ts."""
+    from cpsmc.report import job_config
+
+    rows = []
+    for job in jobs:
+        ts = job_config(job).get("controller.Ts")
+        rows.append({"controller": job.get("controller"), "Ts": None if ts is None else float(ts),
+                     **{k: job.get(k) for k in ROW_KEYS}})
+    return sorted(rows, key=lambda r: (str(r["controller"]), r["Ts"] or 0.0))
+
+
+def fit_slope(ts: np.ndarray, sigma: np.ndarray) -> dict:
+    """log σ = a + p log Ts by least squares: p, its standard error and 95 % interval."""
+    from scipy import stats
+
+    x, y = np.log(ts), np.log(sigma)
+    fit = stats.linregress(x, y)
+    n = len(x)
+    half = float(stats.t.ppf(0.975, n - 2) * fit.stderr) if n > 2 else math.inf
+    return {"slope": float(fit.slope), "stderr": float(fit.stderr), "low": float(fit.slope) - half,
+            "high": float(fit.slope) + half, "intercept": float(fit.intercept), "points": n,
+            "r2": float(fit.rvalue ** 2)}
+
+
+def slopes(rows: list[dict]) -> list[dict]:
+    """Per controller: the fitted slope over the runs that stayed up with σ_ss > 0."""
+    out = []
+    for name in dict.fromkeys(r["controller"] for r in rows):
+        pts = [(r["Ts"], r["sigma_ss"]) for r in rows
+               if r["controller"] == name and r["status"] == "ok" and r["Ts"] and r["sigma_ss"]]
+        theory = THEORY.get(name)
+        entry = {"controller": name, "theory": theory, "runs": sum(r["controller"] == name for r in rows),
+                 "stayed_up": len(pts)}
+        if len(pts) >= MIN_POINTS:
+            fit = fit_slope(np.array([p[0] for p in pts]), np.array([p[1] for p in pts]))
+            entry.update(fit)
+            entry["agrees"] = None if theory is None else bool(fit["low"] <= theory <= fit["high"])
+        out.append(entry)
+    return out
+
+
+NOT_SLIDING_SLOPE = 0.3  # |slope| below this: σ_ss does not depend on Ts
+
+
+def _verdict(s: dict) -> str:
+    if "slope" not in s:
+        return f"too few runs stayed up ({s['stayed_up']} of {s['runs']})"
+    if abs(s["slope"]) < NOT_SLIDING_SLOPE:
+        return ("σ_ss does not depend on Ts: the law has not reached sliding within the run (σ_ss is its "
+                "transient), so sampling is not what limits it")
+    if s["theory"] is None:
+        return "no power law expected"
+    if s["agrees"]:
+        return f"agrees with r = {s['theory']}"
+    side = "steeper" if s["low"] > s["theory"] else "shallower"
+    return f"{side} than r = {s['theory']}"
+
+
+def write_study(sweep_dir: Path, jobs: list[dict]) -> dict:
+    """discretization.csv, slopes.csv/.md and the figure; returns the slopes."""
+    sweep_dir = Path(sweep_dir)
+    rows = study_rows(jobs)
+    with open(sweep_dir / "discretization.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["controller", "Ts", *ROW_KEYS])
+        writer.writeheader()
+        writer.writerows([{k: ("" if v is None else v) for k, v in r.items()} for r in rows])
+    fits = slopes(rows)
+    fields = ["controller", "theory", "runs", "stayed_up", "slope", "stderr", "low", "high", "r2", "agrees"]
+    with open(sweep_dir / "slopes.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows([{k: ("" if s.get(k) is None else s.get(k)) for k in fields} for s in fits])
+    lines = ["# Sliding accuracy against the control period\n",
+             "Least-squares slope of log σ_ss (max |σ| over the last 20 % of the run) on log Ts, over the runs "
+             "that stayed up; 95 % interval from the slope's standard error (Student t). Theory: a sampled "
+             "r-th order sliding mode keeps |σ| = O(Ts^r) (Levant 1993, 2003).\n",
+             "| controller | theory r | stayed up | slope | 95 % interval | R² | verdict |", "|---|---|---|---|---|---|---|"]
+    for s in fits:
+        has = "slope" in s
+        lines.append(f"| {s['controller']} | {s['theory'] if s['theory'] is not None else '–'} | "
+                     f"{s['stayed_up']} of {s['runs']} | {s['slope']:.2f} | " if has else
+                     f"| {s['controller']} | {s['theory'] if s['theory'] is not None else '–'} | "
+                     f"{s['stayed_up']} of {s['runs']} | – | ")
+        if has:
+            lines[-1] += f"[{s['low']:.2f}, {s['high']:.2f}] | {s['r2']:.3f} | {_verdict(s)} |"
+        else:
+            lines[-1] += f"– | – | {_verdict(s)} |"
+    if any(s["controller"] == "fosmc_bl" for s in fits):
+        lines.append("\nfosmc_bl: inside its boundary layer |σ| < φ the law is linear, not sliding, so the "
+                     "theory predicts no power law; its measured slope is shown for reference.")
+    (sweep_dir / "slopes.md").write_text("\n".join(lines) + "\n")
+    _figure(sweep_dir, rows, fits)
+    return {"slopes": fits}
+
+
+def _figure(sweep_dir: Path, rows: list[dict], fits: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.8))
+    for i, s in enumerate(fits):
+        pts = [(r["Ts"], r["sigma_ss"], r["status"]) for r in rows if r["controller"] == s["controller"]
+               and r["Ts"] and r["sigma_ss"]]
+        if not pts:
+            continue
+        color = f"C{i % 10}"
+        ok = [(t, v) for t, v, st in pts if st == "ok"]
+        label = s["controller"] + (f" (slope {s['slope']:.2f})" if "slope" in s else "")
+        if ok:
+            ax.loglog(*zip(*ok), "o", color=color, label=label)
+        if "slope" in s:
+            t = np.array([min(p[0] for p in ok), max(p[0] for p in ok)])
+            ax.loglog(t, np.exp(s["intercept"]) * t ** s["slope"], "-", color=color, lw=1)
+    ax.set_xlabel("control period Ts (s)")
+    ax.set_ylabel("steady-state max |σ| (m/s)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("Sliding accuracy against sampling (runs that stayed up)")
+    fig.subplots_adjust(left=0.13, right=0.97, bottom=0.12, top=0.92)
+    fig.savefig(sweep_dir / "fig_discretization.png", dpi=90)
+    plt.close(fig)
