@@ -6,7 +6,8 @@ second-order algorithms (STA, ASTA, twisting) on a log-log plot of the
 steady-state |σ| against the control period. A boundary layer (fosmc_bl)
 gives up finite-time sliding for continuity: its |σ| stays inside the layer,
 so no power law is expected. This module turns a sweep of ``controller`` ×
-``controller.Ts`` into:
+``controller.Ts`` (× ``hal.latency_periods``, an input delay in periods,
+which the one loop applies) into:
 
 ======================  ==========================================================
 discretization.csv      one row per run: controller, Ts, status, ISE, sigma_ss,
@@ -40,10 +41,11 @@ def study_rows(jobs: list[dict]) -> list[dict]:
 
     rows = []
     for job in jobs:
-        ts = job_config(job).get("controller.Ts")
+        cfg = job_config(job)
+        ts = cfg.get("controller.Ts")
         rows.append({"controller": job.get("controller"), "Ts": None if ts is None else float(ts),
-                     **{k: job.get(k) for k in ROW_KEYS}})
-    return sorted(rows, key=lambda r: (str(r["controller"]), r["Ts"] or 0.0))
+                     "delay": int(cfg.get("hal.latency_periods") or 0), **{k: job.get(k) for k in ROW_KEYS}})
+    return sorted(rows, key=lambda r: (str(r["controller"]), r["delay"], r["Ts"] or 0.0))
 
 
 def fit_slope(ts: np.ndarray, sigma: np.ndarray) -> dict:
@@ -60,14 +62,14 @@ def fit_slope(ts: np.ndarray, sigma: np.ndarray) -> dict:
 
 
 def slopes(rows: list[dict]) -> list[dict]:
-    """Per controller: the fitted slope over the runs that stayed up with σ_ss > 0."""
+    """Per controller (and input delay, in periods): the fitted slope over
+    the runs that stayed up with σ_ss > 0."""
     out = []
-    for name in dict.fromkeys(r["controller"] for r in rows):
-        pts = [(r["Ts"], r["sigma_ss"]) for r in rows
-               if r["controller"] == name and r["status"] == "ok" and r["Ts"] and r["sigma_ss"]]
+    for name, delay in dict.fromkeys((r["controller"], r["delay"]) for r in rows):
+        group = [r for r in rows if r["controller"] == name and r["delay"] == delay]
+        pts = [(r["Ts"], r["sigma_ss"]) for r in group if r["status"] == "ok" and r["Ts"] and r["sigma_ss"]]
         theory = THEORY.get(name)
-        entry = {"controller": name, "theory": theory, "runs": sum(r["controller"] == name for r in rows),
-                 "stayed_up": len(pts)}
+        entry = {"controller": name, "delay": delay, "theory": theory, "runs": len(group), "stayed_up": len(pts)}
         if len(pts) >= MIN_POINTS:
             fit = fit_slope(np.array([p[0] for p in pts]), np.array([p[1] for p in pts]))
             entry.update(fit)
@@ -98,11 +100,12 @@ def write_study(sweep_dir: Path, jobs: list[dict]) -> dict:
     sweep_dir = Path(sweep_dir)
     rows = study_rows(jobs)
     with open(sweep_dir / "discretization.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["controller", "Ts", *ROW_KEYS])
+        writer = csv.DictWriter(f, fieldnames=["controller", "Ts", "delay", *ROW_KEYS])
         writer.writeheader()
         writer.writerows([{k: ("" if v is None else v) for k, v in r.items()} for r in rows])
     fits = slopes(rows)
-    fields = ["controller", "theory", "runs", "stayed_up", "slope", "stderr", "low", "high", "r2", "agrees"]
+    fields = ["controller", "delay", "theory", "runs", "stayed_up", "slope", "stderr", "low", "high", "r2",
+              "agrees"]
     with open(sweep_dir / "slopes.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
@@ -111,13 +114,13 @@ def write_study(sweep_dir: Path, jobs: list[dict]) -> dict:
              "Least-squares slope of log σ_ss (max |σ| over the last 20 % of the run) on log Ts, over the runs "
              "that stayed up; 95 % interval from the slope's standard error (Student t). Theory: a sampled "
              "r-th order sliding mode keeps |σ| = O(Ts^r) (Levant 1993, 2003).\n",
-             "| controller | theory r | stayed up | slope | 95 % interval | R² | verdict |", "|---|---|---|---|---|---|---|"]
+             "| controller | delay (periods) | theory r | stayed up | slope | 95 % interval | R² | verdict |",
+             "|---|---|---|---|---|---|---|---|"]
     for s in fits:
         has = "slope" in s
-        lines.append(f"| {s['controller']} | {s['theory'] if s['theory'] is not None else '–'} | "
-                     f"{s['stayed_up']} of {s['runs']} | {s['slope']:.2f} | " if has else
-                     f"| {s['controller']} | {s['theory'] if s['theory'] is not None else '–'} | "
-                     f"{s['stayed_up']} of {s['runs']} | – | ")
+        head = (f"| {s['controller']} | {s['delay']} | {s['theory'] if s['theory'] is not None else '–'} | "
+                f"{s['stayed_up']} of {s['runs']} | ")
+        lines.append(head + (f"{s['slope']:.2f} | " if has else "– | "))
         if has:
             lines[-1] += f"[{s['low']:.2f}, {s['high']:.2f}] | {s['r2']:.3f} | {_verdict(s)} |"
         else:
@@ -139,12 +142,13 @@ def _figure(sweep_dir: Path, rows: list[dict], fits: list[dict]) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.8))
     for i, s in enumerate(fits):
         pts = [(r["Ts"], r["sigma_ss"], r["status"]) for r in rows if r["controller"] == s["controller"]
-               and r["Ts"] and r["sigma_ss"]]
+               and r["delay"] == s["delay"] and r["Ts"] and r["sigma_ss"]]
         if not pts:
             continue
         color = f"C{i % 10}"
         ok = [(t, v) for t, v, st in pts if st == "ok"]
-        label = s["controller"] + (f" (slope {s['slope']:.2f})" if "slope" in s else "")
+        label = (s["controller"] + (f", delay {s['delay']}" if s["delay"] else "")
+                 + (f" (slope {s['slope']:.2f})" if "slope" in s else ""))
         if ok:
             ax.loglog(*zip(*ok), "o", color=color, label=label)
         if "slope" in s:
