@@ -40,11 +40,18 @@ def default_out() -> Path:
 
 
 @dataclasses.dataclass(frozen=True)
-class Plot:
-    """A time plot of message paths: (path, legend label) pairs."""
+class _Series:
+    """A panel of message paths over time: (path, legend label) pairs."""
 
     title: str
     series: tuple[tuple[str, str], ...]
+
+    def paths(self) -> list[str]:
+        return [p for p, _ in self.series]
+
+
+class Plot(_Series):
+    """A time plot."""
 
     kind = "Plot"
 
@@ -55,16 +62,9 @@ class Plot:
                 "legendDisplay": "floating", "isSynced": True, "xAxisVal": "timestamp",
                 "foxglovePanelTitle": self.title}
 
-    def paths(self) -> list[str]:
-        return [p for p, _ in self.series]
 
-
-@dataclasses.dataclass(frozen=True)
-class States:
+class States(_Series):
     """A state-transitions panel: discrete values over time."""
-
-    title: str
-    series: tuple[tuple[str, str], ...]
 
     kind = "StateTransitions"
 
@@ -73,16 +73,20 @@ class States:
                           for path, label in self.series],
                 "isSynced": True, "foxglovePanelTitle": self.title}
 
-    def paths(self) -> list[str]:
-        return [p for p, _ in self.series]
-
 
 @dataclasses.dataclass(frozen=True)
-class Raw:
-    """The raw messages of one topic (or a field of it)."""
+class _Topic:
+    """A panel of one topic (or a field of it)."""
 
     title: str
     topic_path: str
+
+    def paths(self) -> list[str]:
+        return [self.topic_path]
+
+
+class Raw(_Topic):
+    """The raw messages."""
 
     kind = "RawMessages"
 
@@ -91,24 +95,14 @@ class Raw:
                 "diffTopicPath": "", "showFullMessageForDiff": False, "expansion": "all",
                 "foxglovePanelTitle": self.title}
 
-    def paths(self) -> list[str]:
-        return [self.topic_path]
 
-
-@dataclasses.dataclass(frozen=True)
-class Table:
-    """One message (or field) as a table."""
-
-    title: str
-    topic_path: str
+class Table(_Topic):
+    """One message as a table."""
 
     kind = "Table"
 
     def config(self) -> dict:
         return {"topicPath": self.topic_path, "foxglovePanelTitle": self.title}
-
-    def paths(self) -> list[str]:
-        return [self.topic_path]
 
 
 @dataclasses.dataclass(frozen=True)
