@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Optional
 
 IDENTITY_FILE = "identity.json"
+NOT_FILED = ("run.log",)  # the job process's own log (Hydra keeps it open): not a result
 #: Statuses that are a result (a fall is one): never reused: error, aborted, crashed.
 UNFINISHED = ("error", "aborted", "crashed", "unreadable")
 #: Config keys that cannot change a result.
@@ -118,7 +119,7 @@ class ResultStore:
         tmp = Path(tempfile.mkdtemp(prefix=f".{identity[:8]}-", dir=entry.parent))
         try:
             for path in Path(job_dir).iterdir():
-                if path.is_file() and not path.name.startswith("."):
+                if path.is_file() and not path.name.startswith(".") and path.name not in NOT_FILED:
                     _link_or_copy(path, tmp / path.name)
             (tmp / IDENTITY_FILE).write_text(json.dumps(
                 {"identity": identity, "config": identity_config(cfg), "code": code_version()},
