@@ -139,6 +139,12 @@ class Experiment:
         }
 
 
+def reference_force(design: CartPoleModel) -> float:
+    """u_ref (N) of ``energy_normalized``: M_design · g, the force that
+    accelerates the design cart at 1 g (cpsmc.metrics)."""
+    return design.params.M * design.params.g
+
+
 def to_dict(cfg) -> dict:
     """A composed config (DictConfig or dict) as a plain, resolved dict."""
     if isinstance(cfg, DictConfig):
@@ -478,4 +484,4 @@ def build(cfg) -> Experiment:
         if refusal is not None:
             raise ConfigError(f"engine: fused is not possible here: {refusal}")
     return Experiment(cfg, design, plant, controller, scenario, settings,
-                      u_ref=design.params.M * design.params.g, rng=rng, cart=cart, estimator=estimator)
+                      u_ref=reference_force(design), rng=rng, cart=cart, estimator=estimator)

@@ -241,16 +241,21 @@ _LANE_ARGS = ("overrides", "task", "sensors", "dt", "Ts", "force_limit", "durati
               "alive_bonus", "q_y", "r_u", "fall_penalty")
 
 
+def _lanes(n: int, kwargs: dict) -> CartPoleLanes:
+    """The lanes of an environment, its keyword arguments checked by name first."""
+    unknown = sorted(set(kwargs) - set(_LANE_ARGS))
+    if unknown:
+        raise TypeError(f"{unknown[0]}: not an argument of {ENV_ID} (one of {list(_LANE_ARGS)})")
+    return CartPoleLanes(n, **kwargs)
+
+
 class CartPoleEnv(gymnasium.Env):
     """One cart-pole (module docstring). Keyword arguments as :class:`CartPoleLanes`."""
 
     metadata = {"render_modes": []}
 
     def __init__(self, **kwargs: Any):
-        unknown = sorted(set(kwargs) - set(_LANE_ARGS))
-        if unknown:
-            raise TypeError(f"{unknown[0]}: not an argument of {ENV_ID} (one of {list(_LANE_ARGS)})")
-        self.lanes = CartPoleLanes(1, **kwargs)
+        self.lanes = _lanes(1, kwargs)
         self.observation_space = self.lanes.observation_space()
         self.action_space = self.lanes.action_space()
         self._done = True
@@ -280,13 +285,10 @@ class CartPoleVectorEnv(VectorEnv):
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, **kwargs: Any):
-        unknown = sorted(set(kwargs) - set(_LANE_ARGS))
-        if unknown:
-            raise TypeError(f"{unknown[0]}: not an argument of {ENV_ID} (one of {list(_LANE_ARGS)})")
         if not (isinstance(num_envs, int) and num_envs >= 1):
             raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
         self.num_envs = num_envs
-        self.lanes = CartPoleLanes(num_envs, **kwargs)
+        self.lanes = _lanes(num_envs, kwargs)
         self.single_observation_space = self.lanes.observation_space()
         self.single_action_space = self.lanes.action_space()
         self.observation_space = batch_space(self.single_observation_space, num_envs)
@@ -326,6 +328,7 @@ class Policy:
     def __init__(self, controller, force_limit: float):
         self.controller = controller
         self.limit = min(float(controller.u_limit), float(force_limit))
+        self._first = np.array(controller.first_state(controller.config_gains), dtype=np.float64)
         self._states: Optional[np.ndarray] = None
 
     def __call__(self, obs) -> np.ndarray:
@@ -334,7 +337,7 @@ class Policy:
         if x.ndim == 1:
             return np.array([np.clip(ctrl.update(x), -self.limit, self.limit)])
         if self._states is None or len(self._states) != len(x):
-            self._states = np.tile(ctrl._initial_state, (len(x), 1))
+            self._states = np.tile(self._first, (len(x), 1))
         out = np.empty((len(x), 1))
         own = ctrl.state
         try:
@@ -350,7 +353,7 @@ class Policy:
         self.controller.reset()
         if self._states is not None:
             rows = slice(None) if mask is None else np.asarray(mask, dtype=bool)
-            self._states[rows] = self.controller._initial_state
+            self._states[rows] = self._first
 
 
 def policy(name: str, env, overrides: Sequence[str] = ()) -> Policy:

@@ -114,7 +114,6 @@ class LiveView:
         self.gate: Optional[threading.Event] = None  # the log writer's: no sending while it is closed
         self._channels: dict[int, object] = {}
         self._next_ns: dict[int, int] = {}
-        self.published = 0
 
     @property
     def url(self) -> str:
@@ -167,14 +166,12 @@ class LiveView:
                 gate.wait()  # a wall-clock period is sensing, computing, commanding: let it
             channel.log(bytes(view[offsets[i] + MESSAGE_HEADER_BYTES:ends[i]]),
                         log_time=self.epoch_ns + int(log_times[i]))
-            self.published += 1
 
     def publish(self, channel_id: int, payload: bytes, t_ns: int) -> None:
         """Send one message (events, the metrics): never thinned out."""
         channel = self._channels.get(channel_id)
         if channel is not None:
             channel.log(payload, log_time=self.epoch_ns + int(t_ns))
-            self.published += 1
 
     def close(self) -> None:
         """Stop the server; a subscribed viewer first gets ``CLOSE_GRACE_S`` to

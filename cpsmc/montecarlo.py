@@ -188,13 +188,13 @@ def _run_batched(cfg, settings, design, draws, progress, stop, label) -> tuple[d
 def _run_single(cfg, settings, design, draws, progress, stop, label) -> tuple[dict, bool]:
     """Every controller on every draw, one closed loop each (the rigid-body
     cart): the drawn cart, the drawn pulse, the nominal design."""
-    from cpsmc.build import build_plant
+    from cpsmc.build import build_plant, reference_force
     from cpsmc.closed_loop import run_closed_loop
 
     mc = cfg["montecarlo"]
     pcfg = cfg["plant"]
     n = len(draws["theta0"])
-    u_ref = design.params.M * design.params.g
+    u_ref = reference_force(design)
     results, stopped = {}, False
     for name in list(mc["controllers"]):
         ccfg = _controller_config(cfg, name)
