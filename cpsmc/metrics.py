@@ -74,12 +74,27 @@ CHATTER_KEYS = ("sigma_ss", "dsigma_ss", "chatter_freq_hz", "chatter_amp_N", "hf
                 "sigma_crossings_per_s", "chatter_sample_hz")
 
 
+def welch_psd(x: np.ndarray, fs: float, nperseg: int) -> tuple[np.ndarray, np.ndarray]:
+    """One-sided power spectral density of x (unit²/Hz) by Welch's method:
+    periodic Hann window of ``nperseg`` samples, half overlap, no detrending
+    (x is centred by the caller), the mean of the segments' periodograms.
+    Equal to ``scipy.signal.welch(x, fs, "hann", nperseg, detrend=False)``
+    (tested); written here because importing scipy.signal costs ~1 s per
+    run process, more than a Table 1 simulation."""
+    x = np.asarray(x, dtype=float)
+    step = nperseg - nperseg // 2
+    starts = np.arange(0, len(x) - nperseg + 1, step)
+    window = 0.5 - 0.5 * np.cos(2.0 * np.pi * np.arange(nperseg) / nperseg)
+    segments = x[starts[:, None] + np.arange(nperseg)] * window
+    psd = np.mean(np.abs(np.fft.rfft(segments, axis=1)) ** 2, axis=0) / (fs * np.sum(window ** 2))
+    psd[1:-1 if nperseg % 2 == 0 else None] *= 2.0  # one-sided: all but DC (and Nyquist)
+    return np.fft.rfftfreq(nperseg, 1.0 / fs), psd
+
+
 def chattering_metrics(t: np.ndarray, u: np.ndarray, sigma: np.ndarray,
                        steady_fraction: float = STEADY_FRACTION, hf_cutoff_hz: float = HF_CUTOFF_HZ) -> dict:
     """The chattering metrics of the table above from uniformly sampled
     series t (s), u (N) and σ (m/s), over the last ``steady_fraction`` of t."""
-    from scipy.signal import welch
-
     t, u, sigma = (np.asarray(a, dtype=float) for a in (t, u, sigma))
     out = dict.fromkeys(CHATTER_KEYS)
     if len(t) < 16 or not (np.all(np.isfinite(u)) and np.all(np.isfinite(sigma))):
@@ -102,8 +117,7 @@ def chattering_metrics(t: np.ndarray, u: np.ndarray, sigma: np.ndarray,
     if not np.any(centred):
         out.update(chatter_freq_hz=0.0, chatter_amp_N=0.0, hf_power_fraction=0.0)
         return out
-    f, psd = welch(centred, fs=fs, window="hann", nperseg=min(len(centred), 1024), detrend=False,
-                   scaling="density")
+    f, psd = welch_psd(centred, fs, nperseg=min(len(centred), 1024))
     df = f[1] - f[0]
     peak = int(np.argmax(psd[1:])) + 1  # not the DC bin
     lobe = slice(max(1, peak - 3), peak + 4)

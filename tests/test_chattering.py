@@ -6,7 +6,7 @@ import math
 import numpy as np
 from numpy.testing import assert_allclose
 
-from cpsmc.metrics import chattering_metrics
+from cpsmc.metrics import chattering_metrics, welch_psd
 
 FS = 1000.0  # Hz
 
@@ -69,3 +69,16 @@ def test_a_constant_command_does_not_chatter_and_bad_input_gives_nulls():
     assert m["chatter_amp_N"] == 0.0 and m["hf_power_fraction"] == 0.0 and m["sigma_ss"] == 0.0
     assert all(v is None for v in chattering_metrics(t[:5], t[:5], t[:5]).values())
     assert all(v is None for v in chattering_metrics(t, np.full_like(t, np.nan), t).values())
+
+
+def test_our_welch_spectrum_is_scipys():
+    from scipy.signal import welch
+
+    rng = np.random.default_rng(3)
+    for n, nperseg in ((5000, 1024), (1023, 1023), (3001, 257), (64, 16)):
+        x = rng.standard_normal(n)
+        x -= x.mean()
+        f_ref, psd_ref = welch(x, fs=200.0, window="hann", nperseg=nperseg, detrend=False)
+        f, psd = welch_psd(x, 200.0, nperseg)
+        assert_allclose(f, f_ref, rtol=1e-12)
+        assert_allclose(psd, psd_ref, rtol=1e-10, atol=1e-15)
