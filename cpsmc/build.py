@@ -389,6 +389,11 @@ def build_sim_cart(cfg: dict, plant: Plant, design: CartPoleModel, settings: Run
     _require("hal.clock", hcfg["clock"] in ("sim", "wall"), "sim or wall", hcfg["clock"])
     latency = hcfg["latency_periods"]
     _require("hal.latency_periods", isinstance(latency, int) and latency >= 0, "an integer >= 0", latency)
+    lag = hcfg["lag_s"]
+    _require("hal.lag_s", isinstance(lag, (int, float)) and math.isfinite(lag) and lag >= 0,
+             "a time constant >= 0 (s)", lag)
+    _require("hal.lag_s", lag == 0 or getattr(plant, "drivetrain_kind", "force") == "force",
+             "0 with the rigid-body cart's motors (their electrical and mechanical dynamics are the lag)", lag)
     if hcfg["watchdog_s"] is not None:
         _positive("hal.watchdog_s", hcfg["watchdog_s"])
     _positive("hal.sensor_timeout_periods", hcfg["sensor_timeout_periods"])
@@ -409,7 +414,8 @@ def build_sim_cart(cfg: dict, plant: Plant, design: CartPoleModel, settings: Run
     if hcfg["sensors"] == "realistic":
         sensors = SimSensors(plant, spec, rng, design.params.g, realistic=True)
         estimator = StateEstimator(spec, settings.Ts, design.params.g)
-    cart = SimCart(plant, settings, sensors, watchdog_s=hcfg["watchdog_s"], latency_periods=latency)
+    cart = SimCart(plant, settings, sensors, watchdog_s=hcfg["watchdog_s"], latency_periods=latency,
+                   lag_s=float(lag))
     if fault.kind != "none":
         cart = FaultyCart(cart, fault)
     return cart, estimator

@@ -121,7 +121,7 @@ def fused_refusal(plant: Plant, controller: Controller, cart=None, estimator=Non
     if estimator is not None or (cart is not None and getattr(cart, "sensors", None) is not None):
         return "the fused engine runs with ideal sensors (hal.sensors=ideal)"
     if cart is not None and not _plain_sim_cart(cart):
-        return "the fused engine runs a plain simulated cart (no hal.fault, no hal.latency_periods, hal.clock=sim)"
+        return "the fused engine runs a plain simulated cart (no hal.fault, no hal.latency_periods, no hal.lag_s, hal.clock=sim)"
     if not controller.compiled():
         return (f"controller {controller.name}'s law is plain Python, not numba-compiled: it runs "
                 "in engine=loop (decorate the law with @numba.njit to run it fused)")
@@ -131,7 +131,7 @@ def fused_refusal(plant: Plant, controller: Controller, cart=None, estimator=Non
 def _plain_sim_cart(cart) -> bool:
     from cpsmc.hal.sim import SimCart
 
-    return type(cart) is SimCart and cart.latency_periods == 0
+    return type(cart) is SimCart and cart.latency_periods == 0 and cart.lag_s == 0.0
 
 
 def log_width(controller: Controller, sources=()) -> int:

@@ -156,6 +156,7 @@ class SimHalConfig(CartConfig):
     encoder and IMU); clock: sim (as fast as the machine goes) | wall (the
     simulated cart in real time: a dry run of a hardware session);
     latency_periods: transport latency of every command (control periods);
+    lag_s: first-order actuator lag, the force's time constant (s; 0: none);
     watchdog_s: the motor driver's watchdog (s; null: 5 periods, at least
     50 ms); sensor_timeout_periods: the controller's stale-sensor limit
     (unanswered periods); fault: an injected fault (cpsmc.faults)."""
@@ -164,6 +165,7 @@ class SimHalConfig(CartConfig):
     sensors: str = "ideal"
     clock: str = "sim"
     latency_periods: int = 0
+    lag_s: float = 0.0
     watchdog_s: Optional[float] = None
 
 

@@ -117,15 +117,27 @@ def chattering_metrics(t: np.ndarray, u: np.ndarray, sigma: np.ndarray,
     if not np.any(centred):
         out.update(chatter_freq_hz=0.0, chatter_amp_N=0.0, hf_power_fraction=0.0)
         return out
-    f, psd = welch_psd(centred, fs, nperseg=min(len(centred), 1024))
-    df = f[1] - f[0]
-    peak = int(np.argmax(psd[1:])) + 1  # not the DC bin
-    lobe = slice(max(1, peak - 3), peak + 4)
-    out["chatter_freq_hz"] = float(f[peak])
-    out["chatter_amp_N"] = float(np.sqrt(2.0 * np.sum(psd[lobe]) * df))
+    line = spectral_line(centred, fs)
+    out["chatter_freq_hz"], out["chatter_amp_N"] = line["peak_hz"], line["amplitude"]
+    f, psd = line["f"], line["psd"]
     total = float(np.sum(psd[1:]))
     out["hf_power_fraction"] = float(np.sum(psd[f > hf_cutoff_hz]) / total) if total > 0 else 0.0
     return out
+
+
+def spectral_line(centred: np.ndarray, fs: float, nperseg: int = 1024) -> dict:
+    """The strongest line of a centred signal's Welch spectrum: ``peak_hz``
+    (its bin), ``centroid_hz`` (the power-weighted mean frequency of its
+    main lobe, finer than a bin), ``amplitude`` (of the sine with the lobe's
+    power), and the spectrum itself (``f``, ``psd``)."""
+    f, psd = welch_psd(centred, fs, nperseg=min(len(centred), nperseg))
+    df = f[1] - f[0]
+    peak = int(np.argmax(psd[1:])) + 1  # not the DC bin
+    lobe = slice(max(1, peak - 3), peak + 4)
+    power = float(np.sum(psd[lobe]))
+    centroid = float(np.sum(f[lobe] * psd[lobe]) / power) if power > 0 else float(f[peak])
+    return {"peak_hz": float(f[peak]), "centroid_hz": centroid,
+            "amplitude": float(np.sqrt(2.0 * power * df)), "f": f, "psd": psd}
 
 
 def log_chattering(log: np.ndarray, status: str) -> dict:

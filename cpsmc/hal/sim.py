@@ -12,7 +12,10 @@ What a motor driver does, the simulated one does too: a command is held
 until the next one; no command for ``watchdog_s`` → force off (state
 Watchdog) until a command comes; an emergency stop latches (force off
 until the next session). ``latency_periods`` delays every command by that
-many control periods (transport latency). :meth:`SimCart.read` advances the
+many control periods (transport latency). ``lag_s`` > 0 makes the force a
+first-order lag of the command (a motor's electrical and mechanical time
+constant): τ·Ḟ = u − F, integrated exactly over each physics step (the
+plant sees the step's mean force; dt ≪ τ). :meth:`SimCart.read` advances the
 physics to the period's start, one physics step at a time when the sensors
 need the history, and scores the true state at every step.
 """
@@ -81,8 +84,9 @@ class SimCart(CartInterface):
     outlast a period, or a slow controller would trip it every period)."""
 
     def __init__(self, plant, settings, sensors: Optional[SimSensors] = None,
-                 watchdog_s: Optional[float] = None, latency_periods: int = 0):
+                 watchdog_s: Optional[float] = None, latency_periods: int = 0, lag_s: float = 0.0):
         self.plant, self.settings, self.sensors = plant, settings, sensors
+        self.lag_s = float(lag_s)
         self.watchdog_s = max(0.05, 5 * settings.Ts) if watchdog_s is None else watchdog_s
         self.latency_periods = int(latency_periods)
         self.motor = SimMotor(self)
@@ -99,7 +103,8 @@ class SimCart(CartInterface):
         self.true_metrics = MetricsAccumulator(s.dt, s.settle_band, s.theta_limit, s.y_limit)
         self.t_origin, self.k_origin = t, self.plant.k
         self.state = RUNNING
-        self.force = 0.0                # the force the plant holds (N)
+        self.force = 0.0                # the force the driver is commanded (N)
+        self.lagged = 0.0               # with lag_s: the force the actuator exerts (N)
         self.last_command: Optional[float] = None  # clock time the last command arrived
         self.k_watchdog: Optional[int] = None      # step at which the watchdog trips
         self.pending: collections.deque = collections.deque()  # (step it applies at, force)
@@ -197,12 +202,25 @@ class SimCart(CartInterface):
             if end <= p.k:  # the watchdog trips now
                 self._set_state(WATCHDOG, f"watchdog: no valid motor command for {self.watchdog_s * 1e3:.0f} ms")
                 continue
-            if self.sensors is None:
+            if self.sensors is None and self.lag_s == 0.0:
                 _, self.status = p.advance(self.force, end - p.k, metrics)
             else:
                 while p.k < end:
-                    _, self.status = p.advance(self.force, 1, metrics)
-                    self.sensors.record()
+                    _, self.status = p.advance(self._step_force(), 1, metrics)
+                    if self.sensors is not None:
+                        self.sensors.record()
                     if self.status != kernels.ST_RUNNING:
                         break
         self._apply_due()
+
+    def _step_force(self) -> float:
+        """The force of the next physics step (N): the held command, or with
+        ``lag_s`` the step's mean of the lag's exact response to it (the lag
+        state moves to the step's end)."""
+        if self.lag_s == 0.0:
+            return self.force
+        dt, u = self.plant.dt, self.force
+        decay = math.exp(-dt / self.lag_s)
+        mean = u + (self.lagged - u) * self.lag_s / dt * (1.0 - decay)
+        self.lagged = u + (self.lagged - u) * decay
+        return mean
