@@ -18,6 +18,8 @@ defaults:
   - experiment: null
   # experiment=tune: the search space of the chosen controller.
   - optional tune_space@hydra.sweeper.params: ${controller}_${experiment}
+  # A study's own gains for a controller (conf/study_gains/<controller>_<experiment>.yaml).
+  - optional study_gains@controller: ${controller}_${experiment}
 
 duration: 10.0   # run length, s
 seed: 0          # the one seed of the run's random generator

@@ -6,8 +6,9 @@ second-order algorithms (STA, ASTA, twisting) on a log-log plot of the
 steady-state |σ| against the control period. A boundary layer (fosmc_bl)
 gives up finite-time sliding for continuity: its |σ| stays inside the layer,
 so no power law is expected. This module turns a sweep of ``controller`` ×
-``controller.Ts`` (× ``hal.latency_periods``, an input delay in periods,
-which the one loop applies) into:
+``controller.Ts`` (× ``hal.latency_periods``, an input delay in periods, and
+× ``hal.lag_s``, a first-order actuator lag, both applied by the one loop)
+into:
 
 ======================  ==========================================================
 discretization.csv      one row per run: controller, Ts, status, ISE, sigma_ss,
@@ -44,8 +45,9 @@ def study_rows(jobs: list[dict]) -> list[dict]:
         cfg = job_config(job)
         ts = cfg.get("controller.Ts")
         rows.append({"controller": job.get("controller"), "Ts": None if ts is None else float(ts),
-                     "delay": int(cfg.get("hal.latency_periods") or 0), **{k: job.get(k) for k in ROW_KEYS}})
-    return sorted(rows, key=lambda r: (str(r["controller"]), r["delay"], r["Ts"] or 0.0))
+                     "delay": int(cfg.get("hal.latency_periods") or 0), "lag": float(cfg.get("hal.lag_s") or 0.0),
+                     **{k: job.get(k) for k in ROW_KEYS}})
+    return sorted(rows, key=lambda r: (str(r["controller"]), r["delay"], r["lag"], r["Ts"] or 0.0))
 
 
 def fit_slope(ts: np.ndarray, sigma: np.ndarray) -> dict:
@@ -62,14 +64,15 @@ def fit_slope(ts: np.ndarray, sigma: np.ndarray) -> dict:
 
 
 def slopes(rows: list[dict]) -> list[dict]:
-    """Per controller (and input delay, in periods): the fitted slope over
-    the runs that stayed up with σ_ss > 0."""
+    """Per controller, input delay (periods) and actuator lag (s): the fitted
+    slope over the runs that stayed up with σ_ss > 0."""
     out = []
-    for name, delay in dict.fromkeys((r["controller"], r["delay"]) for r in rows):
-        group = [r for r in rows if r["controller"] == name and r["delay"] == delay]
+    for name, delay, lag in dict.fromkeys((r["controller"], r["delay"], r["lag"]) for r in rows):
+        group = [r for r in rows if r["controller"] == name and r["delay"] == delay and r["lag"] == lag]
         pts = [(r["Ts"], r["sigma_ss"]) for r in group if r["status"] == "ok" and r["Ts"] and r["sigma_ss"]]
         theory = THEORY.get(name)
-        entry = {"controller": name, "delay": delay, "theory": theory, "runs": len(group), "stayed_up": len(pts)}
+        entry = {"controller": name, "delay": delay, "lag": lag, "theory": theory, "runs": len(group),
+                 "stayed_up": len(pts)}
         if len(pts) >= MIN_POINTS:
             fit = fit_slope(np.array([p[0] for p in pts]), np.array([p[1] for p in pts]))
             entry.update(fit)
@@ -100,11 +103,11 @@ def write_study(sweep_dir: Path, jobs: list[dict]) -> dict:
     sweep_dir = Path(sweep_dir)
     rows = study_rows(jobs)
     with open(sweep_dir / "discretization.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["controller", "Ts", "delay", *ROW_KEYS])
+        writer = csv.DictWriter(f, fieldnames=["controller", "Ts", "delay", "lag", *ROW_KEYS])
         writer.writeheader()
         writer.writerows([{k: ("" if v is None else v) for k, v in r.items()} for r in rows])
     fits = slopes(rows)
-    fields = ["controller", "delay", "theory", "runs", "stayed_up", "slope", "stderr", "low", "high", "r2",
+    fields = ["controller", "delay", "lag", "theory", "runs", "stayed_up", "slope", "stderr", "low", "high", "r2",
               "agrees"]
     with open(sweep_dir / "slopes.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
@@ -114,11 +117,12 @@ def write_study(sweep_dir: Path, jobs: list[dict]) -> dict:
              "Least-squares slope of log σ_ss (max |σ| over the last 20 % of the run) on log Ts, over the runs "
              "that stayed up; 95 % interval from the slope's standard error (Student t). Theory: a sampled "
              "r-th order sliding mode keeps |σ| = O(Ts^r) (Levant 1993, 2003).\n",
-             "| controller | delay (periods) | theory r | stayed up | slope | 95 % interval | R² | verdict |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| controller | delay (periods) | lag (ms) | theory r | stayed up | slope | 95 % interval | R² | verdict |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for s in fits:
         has = "slope" in s
-        head = (f"| {s['controller']} | {s['delay']} | {s['theory'] if s['theory'] is not None else '–'} | "
+        theory = s["theory"] if s["theory"] is not None else "–"
+        head = (f"| {s['controller']} | {s['delay']} | {s['lag'] * 1e3:g} | {theory} | "
                 f"{s['stayed_up']} of {s['runs']} | ")
         lines.append(head + (f"{s['slope']:.2f} | " if has else "– | "))
         if has:
@@ -142,12 +146,13 @@ def _figure(sweep_dir: Path, rows: list[dict], fits: list[dict]) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.8))
     for i, s in enumerate(fits):
         pts = [(r["Ts"], r["sigma_ss"], r["status"]) for r in rows if r["controller"] == s["controller"]
-               and r["delay"] == s["delay"] and r["Ts"] and r["sigma_ss"]]
+               and r["delay"] == s["delay"] and r["lag"] == s["lag"] and r["Ts"] and r["sigma_ss"]]
         if not pts:
             continue
         color = f"C{i % 10}"
         ok = [(t, v) for t, v, st in pts if st == "ok"]
         label = (s["controller"] + (f", delay {s['delay']}" if s["delay"] else "")
+                 + (f", lag {s['lag'] * 1e3:g} ms" if s["lag"] else "")
                  + (f" (slope {s['slope']:.2f})" if "slope" in s else ""))
         if ok:
             ax.loglog(*zip(*ok), "o", color=color, label=label)

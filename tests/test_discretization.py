@@ -4,6 +4,7 @@ theory (|σ| = O(Ts^r), Levant) for the laws that reach sliding."""
 import csv
 
 import numpy as np
+import pytest
 from numpy.testing import assert_allclose
 
 from cpsmc.discretization import fit_slope
@@ -35,13 +36,18 @@ def test_a_small_study_end_to_end(tmp_path):
     assert (sweep / "fig_discretization.png").stat().st_size > 10_000
 
 
-def test_an_input_delay_is_one_more_axis(tmp_path):
+@pytest.mark.parametrize("override, column, values, worse_at", [
+    # A period of delay in the loop costs accuracy at every Ts.
+    ("hal.latency_periods=0,1", "delay", ("0", "1"), ("0.001", "0.003", "0.01")),
+    # Behind a 5 ms lag the switching is a slower limit cycle, and sliding less accurate.
+    ("hal.lag_s=0,0.005", "lag", ("0.0", "0.005"), ("0.001", "0.003")),
+])
+def test_a_delay_or_an_actuator_lag_is_one_more_axis(tmp_path, override, column, values, worse_at):
     sweep = tmp_path / "sweep"
     proc = run_cli("-m", "experiment=discretization", "controller=fosmc", "controller.Ts=1e-3,3e-3,1e-2",
-                   "duration=3", "hal.latency_periods=0,1", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+                   "duration=3", override, f"hydra.sweep.dir={sweep}", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     slopes = list(csv.DictReader(open(sweep / "slopes.csv")))
-    assert [(r["controller"], r["delay"]) for r in slopes] == [("fosmc", "0"), ("fosmc", "1")]
-    rows = {(r["delay"], r["Ts"]): float(r["sigma_ss"]) for r in csv.DictReader(open(sweep / "discretization.csv"))}
-    # A period of delay in the loop costs accuracy at every Ts.
-    assert all(rows[("1", ts)] > rows[("0", ts)] for ts in ("0.001", "0.003", "0.01"))
+    assert [(r["controller"], r[column]) for r in slopes] == [("fosmc", v) for v in values]
+    rows = {(r[column], r["Ts"]): float(r["sigma_ss"]) for r in csv.DictReader(open(sweep / "discretization.csv"))}
+    assert all(rows[(values[1], ts)] > rows[(values[0], ts)] for ts in worse_at)
