@@ -165,9 +165,33 @@ def _ratio(ours, paper) -> Optional[float]:
     return ours / paper
 
 
+def identified() -> Optional[dict]:
+    """What ``python -m cpsmc.identify --install`` found (cpsmc/data/identified.json), or None."""
+    path = resources.files("cpsmc").joinpath("data/identified.json")
+    try:
+        return json.loads(path.read_text())
+    except (FileNotFoundError, ValueError):
+        return None
+
+
+def _identified_energy_ratio(found: Optional[dict], job: dict) -> Optional[float]:
+    """The identified energy ratio of a Table 1 row: only for a run the
+    identification ran itself (same controller, scenario and energy to 1e-9),
+    so the candidate's value it computed from that run's log is this run's."""
+    chosen = (found or {}).get("energy", {}).get("chosen")
+    key = f"{job.get('controller')}/{job.get('scenario')}"
+    default = (found or {}).get("default_rows", {}).get(key)
+    if not chosen or not default or job.get("energy") is None or job.get("surface", "preset") != "preset":
+        return None
+    if not math.isclose(job["energy"], default["energy"], rel_tol=1e-9):
+        return None
+    return chosen["ratio"].get(key)
+
+
 def table_rows(jobs: list[dict], table_name: Optional[str]) -> list[dict]:
     """Rows of the comparison table: ours, the paper's, and ours/paper."""
     table = paper_tables().get(table_name) if table_name else None
+    found = identified() if table_name == "table1" else None
     rows = []
     for job in jobs:
         paper = _paper_row(table, job)
@@ -185,6 +209,8 @@ def table_rows(jobs: list[dict], table_name: Optional[str]) -> list[dict]:
             row[key] = ours
             row[f"{key}_paper"] = ref
             row[f"{key}_ratio"] = _ratio(ours, ref)
+        if found is not None:
+            row["energy_ratio_identified"] = _identified_energy_ratio(found, job)
         row["energy_normalized"] = job.get("energy_normalized")
         row["settling_time_s"] = job.get("settling_time_s")
         row["chattering"] = job.get("chattering")
@@ -239,9 +265,10 @@ def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
     lines.append(f"# {title}: ours beside the paper's\n")
     if banner:
         lines.append(banner + "\n")
+    with_identified = any(r.get("energy_ratio_identified") is not None for r in rows)
     head = ["controller", "scenario", "status", "ISE", "ISE paper", "ratio", "IAE", "IAE paper",
-            "ratio", "energy (N²s)", "energy paper", "ratio", "energy norm.", "settling (s)",
-            "chattering (N/s)", "σ_ss (m/s)", "chatter f (Hz)", "u > 50 Hz"]
+            "ratio", "energy (N²s)", "energy paper", "ratio", *(["ratio, identified"] if with_identified else []),
+            "energy norm.", "settling (s)", "chattering (N/s)", "σ_ss (m/s)", "chatter f (Hz)", "u > 50 Hz"]
     lines.append("| " + " | ".join(head) + " |")
     lines.append("|" + "---|" * len(head))
     for r in rows:
@@ -255,6 +282,7 @@ def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
                  _fmt(r["ise"]), _fmt(r["ise_paper"]), _fmt(r["ise_ratio"], ".3f"),
                  _fmt(r["iae"]), _fmt(r["iae_paper"]), _fmt(r["iae_ratio"], ".3f"),
                  _fmt(r["energy"]), _fmt(r["energy_paper"]), _fmt(r["energy_ratio"], ".3f"),
+                 *([_fmt(r.get("energy_ratio_identified"), ".3f")] if with_identified else []),
                  _fmt(r["energy_normalized"]), _fmt(r["settling_time_s"], ".3f"),
                  _fmt(r["chattering"], ".3g"), _fmt(r["sigma_ss"], ".3g"), _fmt(r["chatter_freq_hz"], ".4g"),
                  _fmt(r["hf_power_fraction"], ".2f")]
@@ -274,6 +302,12 @@ def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
         lines.append(f"The paper prints its energy in '{table['energy_unit_as_printed']}' without saying "
                      f"how u was normalised; 'energy paper' is the printed value times "
                      f"{table['energy_multiplier']:g}, taken as N²·s, so that ratio is indicative only. ")
+    if with_identified:
+        chosen = identified()["energy"]["chosen"]
+        lines.append(f"'ratio, identified' (python -m cpsmc.identify, docs/paper.md §6): the energy normalisation "
+                     f"identified against the printed energies, {chosen['candidate']} × {chosen['scale']:.4g}, over "
+                     "the printed value; a scale fitted to the STA and ASTA rows (within 5 %), shown only for the "
+                     "runs the identification ran. ")
     if normalization:
         lines.append(f"'energy norm.' is ∫(u/u_ref)² dt (s) with {normalization.split('with ', 1)[-1]}.")
     surfaces = {}
@@ -317,6 +351,20 @@ def claims_table1(rows: list[dict]) -> list[dict]:
     against the paper's own Table 1 and against our runs (the claimed numbers
     are in cpsmc/data/paper.json)."""
     data = {"paper": _index(rows, "paper"), "ours": _index(rows, "ours")}
+    found = identified()
+    same_runs = found is not None and all(
+        (c, "nominal") in data["ours"] and math.isclose(
+            data["ours"][(c, "nominal")]["energy"], found["default_rows"][f"{c}/nominal"]["energy"], rel_tol=1e-9)
+        for c in ("fosmc", "sta", "asta"))
+    if same_runs:
+        # Under the identified scenarios (python -m cpsmc.identify): its nine runs; the
+        # nominal rows are our runs' (the same config), so they keep settling and chattering.
+        data["identified"] = {}
+        for key, metrics in found["identified_rows"].items():
+            ctrl, scen = key.split("/")
+            extra = data["ours"].get((ctrl, scen), {}) if scen == "nominal" else {}
+            data["identified"][(ctrl, scen)] = {**{k: v for k, v in extra.items() if k not in METRIC_KEYS},
+                                                **metrics}
     said = paper_tables()["table1"]["claims"]
     mean = said["mean_increase_over_fosmc"]
     ctrls = ("fosmc", "sta", "asta")
@@ -366,7 +414,8 @@ def claims_table1(rows: list[dict]) -> list[dict]:
         if not have(d, [(c, "nominal") for c in ctrls]) or "chattering" not in d[("fosmc", "nominal")]:
             return None
         return all(d[(c, s)]["chattering"] < d[("fosmc", s)]["chattering"]
-                   for s in SCENARIO_ORDER for c in ("sta", "asta") if have(d, [(c, s), ("fosmc", s)]))
+                   for s in SCENARIO_ORDER for c in ("sta", "asta") if have(d, [(c, s), ("fosmc", s)])
+                   and "chattering" in d[(c, s)] and "chattering" in d[("fosmc", s)])
 
     checks: list[dict] = [
         {"claim": "All three controllers bring θ to zero in less than 3 s (|θ| < 0.005 rad)",
@@ -405,7 +454,7 @@ def _evaluate(checks: list[dict], data: dict) -> list[dict]:
     results = []
     for chk in checks:
         entry = {"claim": chk["claim"], "kind": chk["kind"], "claimed": chk.get("claimed")}
-        for source in ("paper", "ours"):
+        for source in data:
             entry[source] = chk["fn"](data[source])
         results.append(entry)
     return results
@@ -467,16 +516,31 @@ def _verdict(entry: dict, source: str) -> str:
     return f"{value:+.1f} % ({'matches' if close else 'differs'})"
 
 
+def _identified_scenario(found: dict, kind: str) -> str:
+    from cpsmc.identify import scenario_text
+
+    return f"{kind}: {scenario_text(kind, found['scenarios'][kind]['joint']['values'])}"
+
+
 def write_claims(sweep_dir: Path, claims: list[dict], settings_note: str,
                  table_name: str = "table1") -> None:
     section_no, table_no = ("3.1", "1") if table_name == "table1" else ("3.2", "2")
+    with_identified = any("identified" in c for c in claims)
     lines = [f"# The paper's claims (section {section_no}) against its own Table {table_no} "
              f"and against our runs\n",
              settings_note, "",
-             "A percentage 'matches' when it is within 25 % (or 1 percentage point) of the claim.\n",
-             f"| claim | in the paper's Table {table_no} | in our runs |", "|---|---|---|"]
+             "A percentage 'matches' when it is within 25 % (or 1 percentage point) of the claim.\n"]
+    if with_identified:
+        found = identified()
+        lines.append("'Under the identified scenarios': our runs with the uncertainty and disturbance sizes fitted "
+                     "to the paper's per-scenario changes (python -m cpsmc.identify, docs/paper.md §6): "
+                     + "; ".join(_identified_scenario(found, k) for k in ("uncertainty", "disturbance")) + ".\n")
+    lines += [f"| claim | in the paper's Table {table_no} | in our runs (defaults) |"
+              + (" under the identified scenarios |" if with_identified else ""),
+              "|---|---|---|" + ("---|" if with_identified else "")]
     for c in claims:
-        lines.append(f"| {c['claim']} | {_verdict(c, 'paper')} | {_verdict(c, 'ours')} |")
+        lines.append(f"| {c['claim']} | {_verdict(c, 'paper')} | {_verdict(c, 'ours')} |"
+                     + (f" {_verdict(c, 'identified')} |" if with_identified else ""))
     lines.append("")
     (Path(sweep_dir) / "claims.md").write_text("\n".join(lines))
 
@@ -613,6 +677,10 @@ def report(sweep_dir: str | Path) -> dict:
         from cpsmc.discretization import write_study
 
         write_study(sweep_dir, jobs)
+    if any(j.get("experiment_name") == "limit_cycle" for j in jobs):
+        from cpsmc import describing
+
+        describing.write_study(sweep_dir, jobs)
     figures = write_figures(sweep_dir, jobs, FIG10_PANELS if table_name == "table2" else PANELS,
                             "Fig. 10" if table_name == "table2" else "Figs. 3-9")
     return {"jobs": len(jobs), "table": table_name, "claims": claims, "figures": [str(p) for p in figures],

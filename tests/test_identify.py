@@ -1,0 +1,126 @@
+"""python -m cpsmc.identify: the lanes it runs are the single runs, its fits
+recover what they are built to, and what the package and docs/paper.md say
+is what today's code computes."""
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from cpsmc import identify
+from cpsmc.report import identified
+from tests.test_cli import run_cli
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def asta_loops():
+    return identify.Table1Loops("asta")
+
+
+def test_a_lane_with_union_segments_is_the_single_run(asta_loops):
+    from cpsmc.api import run
+
+    # Two lanes whose events differ: the shared segment starts are the union of both.
+    lanes = [identify.make("uncertainty", {"masses": "cart", "factor": 1.4, "start_s": 2.0}),
+             identify.make("disturbance", {"amplitude_N": -8.0, "duration_s": 0.02, "start_s": 1.0})]
+    batch = asta_loops.run(lanes)
+    singles = [run("asta", "uncertainty", ["experiment=table1", "scenario.masses=cart", "scenario.factor=1.4",
+                                           "scenario.start_s=2.0"]),
+               run("asta", "disturbance", ["experiment=table1", "scenario.amplitude_N=-8.0",
+                                           "scenario.duration_s=0.02", "scenario.start_s=1.0"])]
+    for i, single in enumerate(singles):
+        for m in identify.METRICS:
+            assert_allclose(batch[m][i], single.metrics[m], rtol=1e-12)
+
+
+def test_the_energy_fit_finds_a_proportional_candidate():
+    rng = np.random.default_rng(1)
+    keys = [(c, s) for c in identify.CONTROLLERS for s in identify.SCENARIOS]
+    printed = {k: float(v) for k, v in zip(keys, rng.uniform(1, 8, len(keys)))}
+    ours = {k: {"proportional": 0.3 * printed[k], "noisy": printed[k] * rng.uniform(0.5, 2.0)} for k in keys}
+    fits = identify.fit_energy(ours, printed, 100.0)
+    assert fits[0]["candidate"] == "proportional"
+    assert fits[0]["rms9"] < 1e-12 and fits[0]["sta_asta_max_error"] < 1e-12
+    assert_allclose(fits[0]["scale"], 1 / 0.3, rtol=1e-12)
+    assert_allclose(fits[0]["as_printed"], 0.003, rtol=1e-12)
+    assert fits[1]["rms9"] > 0.1
+
+
+def test_the_scenario_fit_recovers_sizes_it_is_given(asta_loops):
+    # Targets made by our own loop at a known pulse (a point of the coarse grid):
+    # the fit must land on it, with nothing left over.
+    truth = {"amplitude_N": 10.0, "duration_s": 0.1, "start_s": 1.0}
+    loops = {"asta": asta_loops}
+    nominal = {"asta": {m: float(v[0]) for m, v in asta_loops.run([identify.make("uncertainty", {
+        "factor": 1.0, "start_s": 0.0})]).items() if m in identify.METRICS}}
+    made = asta_loops.run([identify.make("disturbance", truth)])
+    target = {"asta": {m: 100 * (float(made[m][0]) / nominal["asta"][m] - 1) for m in identify.METRICS}}
+    fit = identify.fit_scenario(loops, "disturbance", nominal, target, quick=True, progress=False)
+    assert fit["joint"]["values"] == pytest.approx(truth)
+    assert fit["joint"]["total"] < 1e-12
+
+
+def test_the_command_writes_its_files(tmp_path):
+    proc = run_cli_module("--quick", "--out", str(tmp_path / "id"))
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads((tmp_path / "id" / "identified.json").read_text())
+    assert set(result) >= {"energy", "scenarios", "fosmc", "identified_rows", "default_rows"}
+    text = (tmp_path / "id" / "identify.md").read_text()
+    for heading in ("### Energy normalisation", "### The uncertainty scenario", "### The disturbance scenario",
+                    "### FOSMC's row"):
+        assert heading in text
+
+
+def run_cli_module(*args):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "cpsmc.identify", *args], capture_output=True, text=True,
+                          timeout=300, cwd=ROOT)
+
+
+def test_the_installed_identification_is_todays_code():
+    """cpsmc/data/identified.json (what the Table 1 report quotes) and
+    docs/paper.md §6 come from python -m cpsmc.identify --install: its runs
+    (our defaults and the identified scenarios) are what today's code gives,
+    and the docs' text is its markdown."""
+    found = identified()
+    assert found is not None and not found["quick"]
+    for name in identify.CONTROLLERS:
+        loop = identify.Table1Loops(name)
+        joint = {k: found["scenarios"][k]["joint"]["values"] for k in ("uncertainty", "disturbance")}
+        runs = loop.run([identify.Scenario("nominal"), identify.make("uncertainty", joint["uncertainty"]),
+                         identify.make("disturbance", joint["disturbance"])]
+                        + [identify.default_scenario(s) for s in identify.SCENARIOS])
+        for j, s in enumerate(identify.SCENARIOS):
+            for m in identify.METRICS:
+                assert_allclose(runs[m][j], found["identified_rows"][f"{name}/{s}"][m], rtol=1e-9)
+                assert_allclose(runs[m][3 + j], found["default_rows"][f"{name}/{s}"][m], rtol=1e-9)
+    doc = (ROOT / "docs" / "paper.md").read_text()
+    block = doc.split(identify.DOC_START + "\n", 1)[1].split(identify.DOC_END, 1)[0]
+    assert block == identify.markdown(found), "docs/paper.md §6 drifted: python -m cpsmc.identify --install"
+
+
+def test_the_table1_report_shows_the_identified_columns(tmp_path):
+    sweep = tmp_path / "sweep"
+    proc = run_cli("-m", "experiment=table1", f"hydra.sweep.dir={sweep}", cwd=tmp_path, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    found = identified()
+    rows = list(csv.DictReader(open(sweep / "table.csv")))
+    chosen = found["energy"]["chosen"]
+    for r in rows:
+        assert math.isclose(float(r["energy_ratio_identified"]),
+                            chosen["ratio"][f"{r['controller']}/{r['scenario']}"], rel_tol=1e-12)
+    assert "ratio, identified" in (sweep / "table.md").read_text()
+    claims = (sweep / "claims.md").read_text()
+    assert "under the identified scenarios |" in claims
+    rows = found["identified_rows"]
+    change = 100 * (rows["fosmc/disturbance"]["iae"] / rows["fosmc/nominal"]["iae"] - 1)
+    line = next(x for x in claims.splitlines() if x.startswith("| Disturbance raises FOSMC's IAE"))
+    assert line.split(" | ")[-1].startswith(f"{change:+.1f} %")  # the identified column: its runs' change
