@@ -41,3 +41,29 @@ def test_readme_tables_are_what_their_command_gives(tmp_path, experiment, headin
     assert quoted == generated, (f"README's {experiment} drifted from the command; regenerate with "
                                  f"python -m cpsmc.report <sweep> --readme")
 
+
+
+def _generated_commands() -> list[str]:
+    from cpsmc.docs import blocks, documents
+
+    return sorted({b.cmd for doc in documents() for b in blocks(doc)})
+
+
+@pytest.mark.parametrize("cmd", _generated_commands())
+def test_generated_blocks_are_what_their_command_gives(tmp_path, cmd):
+    """Every ``cpsmc:generated`` block of README.md and docs/ (cpsmc.docs) holds
+    the table its command writes today, digit for digit."""
+    from cpsmc.docs import blocks, documents, drifted, generate
+
+    mine = [b for doc in documents() for b in blocks(doc) if b.cmd == cmd]
+    stale = drifted(mine, generate(mine, tmp_path, progress=False))
+    assert not stale, (f"{', '.join(sorted({b.doc.name for b in stale}))}: the block of `cpsmc {cmd}` drifted; "
+                       "regenerate with python -m cpsmc.docs")
+
+
+def test_the_docs_tool_finds_a_drifted_block(tmp_path):
+    from cpsmc.docs import Block, drifted
+
+    block = Block(tmp_path / "x.md", "-m experiment=faults hal=sim", "faults.md", "| old |\n")
+    assert drifted([block], {block: "| new |\n"}) == [block]
+    assert drifted([block], {block: "| old |\n"}) == []
