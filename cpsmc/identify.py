@@ -337,6 +337,8 @@ def identify(quick: bool = False, progress: bool = True) -> dict:
                              "target": fits[kind]["target"], "defaults": fits[kind]["defaults"],
                              "evaluated": fits[kind]["evaluated"]} for kind in fits},
         "fosmc": {"target": {m: target_row[m] for m in METRICS}, "closest": closest, "searched": len(fosmc),
+                  "stayed_up": sum(r["ok"] for r in fosmc),
+                  "ise_range": [min(r["ise"] for r in fosmc if r["ok"]), max(r["ise"] for r in fosmc if r["ok"])],
                   "default": defaults[("fosmc", "nominal")]},
         "identified_rows": identified_rows,
         "default_rows": {f"{k[0]}/{k[1]}": v for k, v in defaults.items()},
@@ -424,6 +426,12 @@ def markdown(result: dict) -> str:
                    f"No searched setting reproduces the printed row within 10 %: the closest is off by "
                    f"{100 * (c['ise'] / t['ise'] - 1):+.0f} % in ISE and {100 * (c['iae'] / t['iae'] - 1):+.0f} % "
                    "in IAE.")]
+    low, high = f["ise_range"]
+    lines += ["", f"Over the {f['stayed_up']} searched settings that stayed up, ISE lies between {low:.4g} and "
+                  f"{high:.4g}: {'none' if low > t['ise'] else 'some'} below the printed {t['ise']:.4g}. The ISE is "
+                  "set by the reaching phase and the sliding poles of the surface, which none of these settings "
+                  "moves much; the ideal sign's chattering (which the boundary layer removes) changes the energy, "
+                  "not the ISE."]
     return "\n".join(lines) + "\n"
 
 
