@@ -192,11 +192,20 @@ class Composer:
         GlobalHydra.instance().clear()
 
 
-def preflight(overrides: list[str], multirun: bool, flags: dict | None = None):
+def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
+              claim: Callable | None = None):
     """Compose and build every candidate config exactly as Hydra will (same
     config dir, name, search path, logging configs); raises on the first bad
-    one. Returns (the composition of the fixed overrides, hydra.* included,
-    and whether the run is a multirun)."""
+    one. ``claim(base, multirun)``: the override that fixes the output
+    directory (:func:`output_dir`), decided from the first composition.
+    Returns (the composition of the fixed overrides, hydra.* included, whether
+    the run is a multirun, the claim's override or None).
+
+    A sweep of the basic sweeper and launcher (at most PRECOMPOSE_MAX_JOBS
+    jobs) is composed here job by job, exactly as the launcher would, and
+    those very compositions are handed to Hydra (:class:`Precomposed`), so
+    each job is composed once; any other sweep is checked on candidates (each
+    value of each sweep once) and composed again by its launcher."""
     from omegaconf import OmegaConf
 
     composer = Composer(flags or {})
@@ -221,9 +230,12 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None):
         base = composer.compose(fixed, multirun=multirun)
         check_targets(OmegaConf.to_container(base, resolve=False))
         task = lambda cfg: OmegaConf.masked_copy(cfg, [key for key in cfg if key != "hydra"])  # noqa: E731
+        claimed = claim(base, multirun) if claim else None
         if not multirun:
             build(task(base))
-            return base, False
+            return base, False, claimed
+        if precompose(composer, overrides + ([claimed] if claimed else []), base, task):
+            return base, True, claimed
         # hydra.* overrides do not change the task config, except the search
         # path (a tuned controller lives in its sweep directory).
         user = [o for o in overrides
@@ -233,9 +245,111 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None):
             cfg = composer.compose(cand)
             check_targets(OmegaConf.to_container(cfg, resolve=False))
             build(task(cfg))
-        return base, True
+        return base, True, claimed
     finally:
         composer.close()
+
+
+#: Up to this many jobs the preflight composes a basic sweep job by job and
+#: hands the compositions to Hydra (about 0.1 s and a few hundred kB each);
+#: a larger sweep is checked on candidates and composed by its launcher.
+PRECOMPOSE_MAX_JOBS = 200
+BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
+BASIC_LAUNCHER = "hydra._internal.core_plugins.basic_launcher.BasicLauncher"
+
+
+class Precomposed:
+    """Compositions the preflight made, keyed as Hydra's config loader is
+    called for them ((config name, overrides, run mode)), each handed out
+    once (:func:`install` wraps ``ConfigLoaderImpl.load_configuration`` in this
+    process); anything else composes as usual."""
+
+    configs: dict = {}
+
+    @classmethod
+    def put(cls, config_name, overrides, run_mode, cfg) -> None:
+        cls.configs[(config_name, tuple(overrides), run_mode)] = cfg
+
+    @classmethod
+    def install(cls) -> None:
+        from hydra._internal.config_loader_impl import ConfigLoaderImpl
+
+        original = ConfigLoaderImpl.load_configuration
+        if getattr(original, "precomposed", False):
+            return
+
+        def load_configuration(self, config_name, overrides, run_mode, from_shell=True,
+                               validate_sweep_overrides=True):
+            hit = cls.configs.pop((config_name, tuple(overrides), run_mode), None)
+            if hit is not None:
+                return hit
+            return original(self, config_name, overrides, run_mode, from_shell, validate_sweep_overrides)
+
+        load_configuration.precomposed = True
+        ConfigLoaderImpl.load_configuration = load_configuration
+
+
+def _reusable(cfg) -> bool:
+    """With sweep.reuse=true, whether the results store holds this job's finished result."""
+    if not cfg.get("sweep") or not cfg.sweep.get("reuse"):
+        return False
+    from pathlib import Path
+
+    from cpsmc.build import to_dict
+    from cpsmc.store import ResultStore, job_identity
+
+    plain = to_dict(cfg)
+    return ResultStore(Path.cwd() / plain["sweep"]["store"]).lookup(job_identity(plain)) is not None
+
+
+def precompose(composer: "Composer", overrides: list[str], base, task) -> bool:
+    """Compose Hydra's master config and every job of a basic sweep exactly
+    as Hydra's multirun, basic sweeper and basic launcher will, check and
+    build each job, and keep the compositions for Hydra (:class:`Precomposed`).
+    False (nothing kept) for another sweeper or launcher, or a larger sweep."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.types import RunMode
+    from omegaconf import OmegaConf
+
+    if base.hydra.sweeper.get("_target_") != BASIC_SWEEPER or base.hydra.launcher.get("_target_") != BASIC_LAUNCHER \
+            or os.environ.get("CPSMC_PRECOMPOSE") == "0":  # 0: every job composed by its launcher, as Hydra alone does
+        return False
+    loader = composer.hydra.config_loader
+    config_name = composer.config_name
+    kept = {}
+    # Hydra asks for the mode with one composition of the same overrides (it
+    # reads only hydra.mode: the base composition's), then composes the master
+    # with hydra.mode=MULTIRUN added unless the config itself says MULTIRUN.
+    kept[(config_name, tuple(overrides), RunMode.MULTIRUN)] = base
+    mode_given = base.hydra.get("mode") == RunMode.MULTIRUN
+    master_overrides = list(overrides) + ([] if mode_given else ["hydra.mode=MULTIRUN"])
+    params = [f"{k}={v}" for k, v in (base.hydra.sweeper.get("params") or {}).items()]
+    parser = OverridesParser.create(config_loader=loader)
+    task_overrides = [t for t, ov in zip(master_overrides, parser.parse_overrides(master_overrides))
+                      if not ov.is_hydra_override()]
+    batches = BasicSweeper.split_arguments(parser.parse_overrides(params + task_overrides),
+                                           base.hydra.sweeper.get("max_batch_size"))
+    jobs = [list(job) for batch in batches for job in batch]
+    if not jobs or len(jobs) > PRECOMPOSE_MAX_JOBS:  # none: a sweep of no values, which the candidates refuse
+        return False
+    master = loader.load_configuration(config_name=config_name, overrides=master_overrides,
+                                       run_mode=RunMode.MULTIRUN)
+    if list(master.hydra.overrides.task) != task_overrides:  # not what the sweeper will read: compose as usual
+        return False
+    kept[(config_name, tuple(master_overrides), RunMode.MULTIRUN)] = master
+    hydra_overrides = list(master.hydra.overrides.hydra)
+    job_config_name = master.hydra.job.config_name
+    for job in jobs:
+        key = [*hydra_overrides, *job]
+        cfg = loader.load_configuration(config_name=job_config_name, overrides=key, run_mode=RunMode.RUN)
+        check_targets(OmegaConf.to_container(cfg, resolve=False))
+        if not _reusable(task(cfg)):  # a stored result was built from this very config and code
+            build(task(cfg))
+        kept[(job_config_name, tuple(key), RunMode.RUN)] = cfg
+    Precomposed.configs.clear()  # an earlier command's (in one process: the API, tests) are not this one's
+    Precomposed.configs.update(kept)
+    Precomposed.install()
+    return True
 
 
 def check_composes(overrides: list[str], multirun: bool, flags: dict) -> None:
@@ -271,8 +385,15 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> No
             sys.exit(2)
     if not info:
         try:
-            base, multirun = preflight(overrides, multirun, flags)
-            argv = argv + [claim_output_dir(base, multirun)]
+            decided = {}
+
+            def decide(base, multirun):
+                decided["dir"] = output_dir(base, multirun)
+                return decided["dir"][2]
+
+            base, multirun, claimed = preflight(overrides, multirun, flags, claim=decide)
+            claim_output_dir(decided["dir"][0], decided["dir"][1], multirun)
+            argv = argv + [claimed]
             _validated_already()
         except Exception as exc:  # one line, no traceback: every config error lands here
             if os.environ.get("CPSMC_DEBUG"):
@@ -310,20 +431,25 @@ def shard_sweep(overrides: list[str]) -> list[str]:
     return [f"montecarlo.shard=range(0,{int(shards)})"]
 
 
-def claim_output_dir(base, multirun: bool) -> str:
-    """Decide, check and lock the run's (or sweep's) directory before Hydra
-    writes into it (:mod:`cpsmc.rundir`); returns the override that hands
-    Hydra that very directory."""
+def output_dir(base, multirun: bool) -> tuple[str, str, str]:
+    """(config key, path, the override that hands Hydra that very path) of the
+    run's (or sweep's) directory: decided once, before anything is written."""
     from omegaconf import OmegaConf
 
-    from cpsmc.rundir import claim, fit_name, hydra_value
+    from cpsmc.rundir import fit_name, hydra_value
 
     key = "hydra.sweep.dir" if multirun else "hydra.run.dir"
     path = fit_name(str(OmegaConf.select(base, key)))
-    # A sweep directory may hold an earlier sweep's jobs (a re-run into it); a
-    # single run's may not hold a finished run.
+    return key, path, f"{key}={hydra_value(path)}"
+
+
+def claim_output_dir(key: str, path: str, multirun: bool) -> None:
+    """Check and lock the directory :func:`output_dir` decided (:mod:`cpsmc.rundir`)
+    before Hydra writes into it. A sweep directory may hold an earlier sweep's
+    jobs (a re-run into it); a single run's may not hold a finished run."""
+    from cpsmc.rundir import claim
+
     claim(path, key, refuse_finished=not multirun)
-    return f"{key}={hydra_value(path)}"
 
 
 def console_main() -> None:

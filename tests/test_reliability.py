@@ -171,7 +171,7 @@ MC = st.tuples(st.sampled_from(MC_KEYS), VALUES).map(lambda kv: f"{kv[0]}={kv[1]
 @given(FLAGS, st.lists(st.one_of(LAUNCHER, MC, OVERRIDE), min_size=1, max_size=4))
 def test_launcher_options_and_distributions_give_a_run_or_a_one_line_error(flags, overrides):
     try:
-        base, _ = preflight(overrides, multirun=False, flags=flags)
+        base, _, _ = preflight(overrides, multirun=False, flags=flags)
     except Exception as exc:
         message = one_line(exc)
         assert message and "\n" not in message and "Traceback" not in message
@@ -549,9 +549,9 @@ def test_valid_hydra_sweeps_are_accepted(tmp_path):
     from cpsmc.cli import preflight
     from cpsmc.controllers import CONTROLLERS
 
-    _, multirun = preflight(["controller=glob(*)"], multirun=True)
+    _, multirun, _ = preflight(["controller=glob(*)"], multirun=True)
     assert multirun
-    _, multirun = preflight(["hydra.mode=MULTIRUN", "controller=fosmc,sta"], multirun=False)
+    _, multirun, _ = preflight(["hydra.mode=MULTIRUN", "controller=fosmc,sta"], multirun=False)
     assert multirun  # hydra.mode=MULTIRUN makes it a sweep without -m
     with pytest.raises(ValueError, match="glob matches no option"):
         preflight(["controller=glob(zzz*)"], multirun=True)
@@ -612,3 +612,32 @@ def test_a_signal_stops_monte_carlo_with_its_partial_results(tmp_path, sig):
     assert metrics["status"] == "aborted" and metrics["incomplete"] is True
     assert 0 < metrics["montecarlo"][0]["n"] < 20000
     assert "Incomplete: stopped by a signal" in (out / "summary.md").read_text()
+
+
+def test_a_basic_sweep_is_composed_once_per_job_and_as_hydra_alone_would(tmp_path):
+    """The preflight hands Hydra its compositions (cpsmc.cli.Precomposed):
+    every file Hydra writes is the one it writes composing each job itself
+    (CPSMC_PRECOMPOSE=0), and the table is the same."""
+    import os
+    import shutil
+
+    from cpsmc.cli import Precomposed, preflight
+
+    args = ["-m", "controller=fosmc,sta", "scenario=nominal,disturbance", "duration=0.3"]
+    sweep = tmp_path / "sweep"
+    written = {}
+    for precompose in ("1", "0"):
+        env = {**os.environ, "CPSMC_PRECOMPOSE": precompose}
+        proc = subprocess.run([*RUN, *args, f"hydra.sweep.dir={sweep}"], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        written[precompose] = {str(p.relative_to(sweep)): p.read_text() for p in sorted(sweep.rglob("*"))
+                               if p.suffix in (".yaml", ".csv")}
+        shutil.rmtree(sweep)
+    assert len(written["1"]) == 1 + 4 * 3 + 1  # multirun.yaml, 3 per job, table.csv
+    assert written["1"] == written["0"]
+    try:  # the master, Hydra's mode query and the 4 jobs, each composed here once
+        preflight(args[1:] + [f"hydra.sweep.dir={sweep}"], multirun=True, claim=lambda base, m: "hydra.job.chdir=false")
+        assert len(Precomposed.configs) == 2 + 4
+    finally:
+        Precomposed.configs.clear()
