@@ -42,9 +42,19 @@ def paper_tables() -> dict:
 
 # --- collecting jobs ---------------------------------------------------------------
 def _read_yaml(path: Path) -> Any:
+    """A saved config, resolved. Parsed by libyaml where PyYAML has it (a
+    report reads every job's config: OmegaConf's pure-Python parse was most
+    of a reused sweep's report), with OmegaConf's loader as the fallback and
+    for the interpolations."""
+    import yaml
     from omegaconf import OmegaConf
 
-    return OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+    text = Path(path).read_text()
+    loader = getattr(yaml, "CSafeLoader", None)
+    if loader is None:
+        return OmegaConf.to_container(OmegaConf.create(text), resolve=True)
+    data = yaml.load(text, Loader=loader)
+    return OmegaConf.to_container(OmegaConf.create(data), resolve=True) if "${" in text else data
 
 
 def _labels(hydra_cfg: Path) -> dict:
@@ -89,6 +99,7 @@ def collect(sweep_dir: Path) -> list[dict]:
             cfg = _read_yaml(hydra_cfg)
             metrics["surface"] = cfg["controller"].get("surface", "preset")
             metrics["experiment_name"] = cfg.get("experiment_name")
+            metrics["_config"] = flatten(cfg)  # what job_config returns, read once
         jobs.append(metrics)
 
     from cpsmc.controllers import CONTROLLERS
@@ -605,17 +616,30 @@ FIG10_PANELS = [("state.theta", "θ (rad)"), ("control.u_avg", "mean u / u_ref")
 
 def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
                   counterpart: str = "Figs. 3-9") -> list[Path]:
-    """One PNG per scenario (and surface), all controllers overlaid."""
-    import matplotlib
+    """One PNG per scenario (and surface), all controllers overlaid. A figure
+    of results drawn before (the same jobs' results, code and panels) is
+    copied from the results store instead of drawn (:func:`cpsmc.store.figure_key`)."""
+    from cpsmc.store import figure_key
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    store = _figure_store(jobs)
     groups: dict[tuple, list[dict]] = {}
     for job in jobs:
         groups.setdefault((job.get("scenario"), job.get("surface", "preset")), []).append(job)
     written = []
+    plt = None
     for (scenario, surface), members in groups.items():
+        suffix = "" if surface == "preset" else f"_{surface}"
+        path = Path(sweep_dir) / f"fig_{scenario}{suffix}.png"
+        address = figure_key({"panels": panels, "counterpart": counterpart, "scenario": scenario, "surface": surface,
+                          "points": FIGURE_POINTS}, members) if store is not None else None
+        if address is not None and store.fetch_figure(address, path):
+            written.append(path)
+            continue
+        if plt is None:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
         fig, axes = plt.subplots(len(panels), 1, figsize=(8, 1.0 + 1.7 * len(panels)), sharex=True,
                                  squeeze=False)
         axes = axes[:, 0]
@@ -637,17 +661,42 @@ def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
         if axes[0].get_legend_handles_labels()[0]:  # a group whose logs are all unreadable has none
             axes[0].legend(loc="upper right", fontsize=8)
         axes[-1].set_xlabel("t (s)")
-        suffix = "" if surface == "preset" else f"_{surface}"
         fig.suptitle(f"Scenario {scenario}{' (' + surface + ' surface)' if suffix else ''}: "
                      f"counterpart of the paper's {counterpart}")
         # Fixed margins for the fixed stack of panels (tight_layout measured every label: 0.4 s a figure).
         height = 1.0 + 1.7 * len(panels)
         fig.subplots_adjust(left=0.11, right=0.98, bottom=0.5 / height, top=1 - 0.55 / height, hspace=0.12)
-        path = Path(sweep_dir) / f"fig_{scenario}{suffix}.png"
+        path.unlink(missing_ok=True)  # a new file, whatever the old one was linked to
         fig.savefig(path, dpi=90)
         plt.close(fig)
         written.append(path)
+        if address is not None:
+            try:
+                store.file_figure(address, path)
+            except OSError:  # a store that cannot be written costs the next copy, not this figure
+                pass
     return written
+
+
+def _figure_store(jobs: list[dict]):
+    """The results store of a sweep's jobs (``sweep.store`` relative to where
+    the command ran), or None if it cannot be told."""
+    from omegaconf import OmegaConf
+
+    from cpsmc.store import ResultStore
+
+    if not jobs:
+        return None
+    root = job_config(jobs[0]).get("sweep.store")
+    if not root:
+        return None
+    root = Path(root)
+    if not root.is_absolute():
+        try:
+            root = Path(str(OmegaConf.load(Path(jobs[0]["job_dir"]) / ".hydra" / "hydra.yaml").hydra.runtime.cwd)) / root
+        except Exception:
+            return None
+    return ResultStore(root)
 
 
 # --- entry points -----------------------------------------------------------------------

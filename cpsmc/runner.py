@@ -215,6 +215,8 @@ def run_job(cfg: DictConfig) -> float:
                 live.close()
     metrics["wall_time_s"] = time.perf_counter() - t_wall
     metrics["overrides"] = overrides
+    if identity is not None:
+        metrics["identity"] = identity  # its entry in the results store (cpsmc.store)
     metrics["seed"] = cfg.seed
     try:
         write_json_atomic(out_dir / METRICS_FILE, metrics)

@@ -82,11 +82,59 @@ def job_identity(cfg: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+#: What a job's metrics carry that is not its result (a re-run or a reuse changes them).
+VOLATILE_METRICS = ("wall_time_s", "overrides", "reused_from")
+
+
+def figure_key(spec: dict, members: list[dict]) -> Optional[str]:
+    """The content address of a report figure: what it draws (``spec``: its
+    panels and titles), the code and matplotlib that draw it, and each job it
+    shows (its identity and its metrics but for :data:`VOLATILE_METRICS`), so a
+    figure of the same results is the same file. None when a job has no
+    identity (it was not run through a results store)."""
+    if not members or any(not m.get("identity") for m in members):
+        return None
+    from importlib.metadata import version
+
+    code = {k: v for k, v in code_version().items() if k != "git_commit"}
+    jobs = [{k: v for k, v in m.items() if k not in VOLATILE_METRICS and not k.startswith("_") and k != "job_dir"}
+            for m in members]
+    text = json.dumps({"spec": spec, "jobs": jobs, "code": code, "matplotlib": version("matplotlib")},
+                      sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 class ResultStore:
     """The store at ``root`` (created on first filing)."""
 
     def __init__(self, root: str | Path):
         self.root = Path(root)
+
+    def figure(self, key: str) -> Path:
+        """Where the report figure of content address ``key`` is kept (:func:`figure_key`)."""
+        return self.root / "figures" / key[:2] / f"{key}.png"
+
+    def fetch_figure(self, key: str, dest: Path) -> bool:
+        """Copy the kept figure ``key`` to ``dest`` (a copy: a later redraw of
+        ``dest`` must not touch the store); False if there is none."""
+        try:
+            shutil.copyfile(self.figure(key), dest)
+        except OSError:
+            return False
+        return True
+
+    def file_figure(self, key: str, src: Path) -> None:
+        """Keep the figure ``src`` under ``key`` (through a temp file and a rename)."""
+        target = self.figure(key)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".fig-", dir=target.parent)
+        os.close(fd)
+        try:
+            shutil.copyfile(src, tmp)
+            os.replace(tmp, target)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
 
     def entry(self, identity: str) -> Path:
         return self.root / identity[:2] / identity

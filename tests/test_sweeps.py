@@ -131,6 +131,35 @@ def test_an_interrupted_sweep_resumes_to_the_same_table(tmp_path, uninterrupted)
     assert (third / "table.csv").read_text() == uninterrupted
     logs = sorted(third.glob("*/run.mcap"))
     assert len(logs) == 9 and all(p.stat().st_size > 1000 for p in logs)  # the logs came along
+    # The figures of the same results: copied from the store, byte for byte.
+    for scenario in ("nominal", "uncertainty", "disturbance"):
+        assert (third / f"fig_{scenario}.png").read_bytes() == (second / f"fig_{scenario}.png").read_bytes()
+    assert len(list((tmp_path / ".cpsmc" / "store" / "figures").rglob("*.png"))) == 3
+
+
+def test_a_figure_of_the_same_results_is_copied_not_drawn(tmp_path, monkeypatch):
+    import matplotlib.pyplot as plt
+
+    from cpsmc import report
+
+    sweep = tmp_path / "sweep"
+    proc = run_cli("-m", "controller=fosmc,sta", "duration=0.5", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    drawn = (sweep / "fig_nominal.png").read_bytes()
+    (sweep / "fig_nominal.png").unlink()
+
+    def no_drawing(*args, **kwargs):
+        raise AssertionError("drawn, not copied")
+
+    monkeypatch.setattr(plt, "subplots", no_drawing)
+    report.write_figures(sweep, report.collect(sweep))
+    assert (sweep / "fig_nominal.png").read_bytes() == drawn
+    # Other results (one job's metrics changed): another figure, drawn.
+    metrics = next(sweep.glob("0_*/metrics.json"))
+    data = json.loads(metrics.read_text())
+    metrics.write_text(json.dumps({**data, "ise": data["ise"] * 2}))
+    with pytest.raises(AssertionError, match="drawn, not copied"):
+        report.write_figures(sweep, report.collect(sweep))
 
 
 def test_a_changed_value_reruns_exactly_the_jobs_it_affects(tmp_path):
