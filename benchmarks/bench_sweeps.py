@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -26,25 +27,39 @@ ROOT = Path(__file__).resolve().parent.parent
 RUN = [sys.executable, str(ROOT / "experiments" / "run.py")]
 
 
-def timed(args: list[str], cwd: Path) -> float:
+def timed(args: list[str], cwd: Path, env: dict | None = None) -> float:
     t0 = time.perf_counter()
-    subprocess.run([*RUN, *args], cwd=cwd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run([*RUN, *args], cwd=cwd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                   env=None if env is None else {**os.environ, **env})
     return time.perf_counter() - t0
 
 
 def startup(repeat: int) -> None:
+    """A first run has a store of its own (nothing in it: every job and figure
+    computed); the baseline, alternated with it, composes every job in Hydra's
+    launcher as Hydra alone does (CPSMC_PRECOMPOSE=0)."""
     work = Path(tempfile.mkdtemp(prefix="bench-sweeps-"))
-    fresh = [timed(["-m", "experiment=table1", f"sweep.store={work / 'store'}",
-                    f"hydra.sweep.dir={work / f'fresh{i}'}"], work) for i in range(repeat)]
-    reused = [timed(["-m", "experiment=table1", "sweep.reuse=true", f"sweep.store={work / 'store'}",
+    fresh, baseline = [], []
+    for i in range(repeat):
+        fresh.append(timed(["-m", "experiment=table1", f"sweep.store={work / f'store{i}'}",
+                            f"hydra.sweep.dir={work / f'fresh{i}'}"], work))
+        baseline.append(timed(["-m", "experiment=table1", f"sweep.store={work / f'base-store{i}'}",
+                               f"hydra.sweep.dir={work / f'base{i}'}"], work, {"CPSMC_PRECOMPOSE": "0"}))
+    reused = [timed(["-m", "experiment=table1", "sweep.reuse=true", f"sweep.store={work / 'store0'}",
                      f"hydra.sweep.dir={work / f'reused{i}'}"], work) for i in range(repeat)]
     jobs = [json.loads(p.read_text()) for p in (work / "reused0").glob("*/metrics.json")]
     assert len(jobs) == 9 and all(j.get("reused_from") for j in jobs), "the re-run simulated something"
     same = (work / "fresh0" / "table.csv").read_text() == (work / "reused0" / "table.csv").read_text()
-    print(f"-m experiment=table1, end to end: best {min(fresh):.2f} s of {', '.join(f'{t:.2f}' for t in fresh)}"
-          f"  (target <= 3 s: {'met' if min(fresh) <= 3 else 'NOT met'})")
-    print(f"  re-run, every job reused:       best {min(reused):.2f} s of {', '.join(f'{t:.2f}' for t in reused)}"
-          f"  (target <= 2 s: {'met' if min(reused) <= 2 else 'NOT met'}); table.csv identical: {same}")
+
+    def runs(values):
+        return f"best {min(values):.2f} s of {', '.join(f'{t:.2f}' for t in values)}"
+
+    print(f"-m experiment=table1, end to end:      {runs(fresh)}  (target <= 3 s: "
+          f"{'met' if min(fresh) <= 3 else 'NOT met'})")
+    print(f"  baseline, each job composed by Hydra: {runs(baseline)}  (first run / baseline: "
+          f"{min(fresh) / min(baseline):.2f})")
+    print(f"  re-run, every job reused:             {runs(reused)}  (target <= 2 s: "
+          f"{'met' if min(reused) <= 2 else 'NOT met'}); table.csv identical: {same}")
 
 
 def montecarlo(draws: int) -> None:
