@@ -463,8 +463,10 @@ def install(result: dict, text: str) -> None:
     """The result into the package (the Table 1 report's identified columns)
     and its text into docs/paper.md between the markers."""
     root = Path(__file__).resolve().parent
-    (root / "data" / "identified.json").write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
     doc = root.parent / "docs" / "paper.md"
+    if not doc.exists():
+        raise SystemExit(f"error: --install: {doc} not found (it writes into a source checkout of cpsmc)")
+    (root / "data" / "identified.json").write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
     body = doc.read_text()
     if DOC_START in body:
         head, _, rest = body.partition(DOC_START)
