@@ -44,10 +44,25 @@ def study_rows(jobs: list[dict]) -> list[dict]:
     for job in jobs:
         cfg = job_config(job)
         ts = cfg.get("controller.Ts")
-        rows.append({"controller": job.get("controller"), "Ts": None if ts is None else float(ts),
+        alpha = _alpha_end(job) if job.get("status") == "ok" else None
+        rows.append({"controller": job.get("controller"), "Ts": None if ts is None else float(ts), "alpha_end": alpha,
                      "delay": int(cfg.get("hal.latency_periods") or 0), "lag": float(cfg.get("hal.lag_s") or 0.0),
                      **{k: job.get(k) for k in ROW_KEYS}})
     return sorted(rows, key=lambda r: (str(r["controller"]), r["delay"], r["lag"], r["Ts"] or 0.0))
+
+
+def _alpha_end(job: dict):
+    """An adaptive law's gain α at the end of the run (its logged state), or None."""
+    from cpsmc.report import load_trajectory
+
+    traj = load_trajectory(Path(job["job_dir"]), 2000) if job.get("controller") in ADAPTIVE else None
+    if not traj or "control.alpha" not in traj or not len(traj["control.alpha"]):
+        return None
+    return float(traj["control.alpha"][-1])
+
+
+#: Laws whose gain α adapts (logged as their state ``alpha``).
+ADAPTIVE = ("asta",)
 
 
 def fit_slope(ts: np.ndarray, sigma: np.ndarray) -> dict:
@@ -74,9 +89,15 @@ def slopes(rows: list[dict]) -> list[dict]:
         entry = {"controller": name, "delay": delay, "lag": lag, "theory": theory, "runs": len(group),
                  "stayed_up": len(pts)}
         if len(pts) >= MIN_POINTS:
-            fit = fit_slope(np.array([p[0] for p in pts]), np.array([p[1] for p in pts]))
+            ts, sig = (np.array(v) for v in zip(*sorted(pts)))
+            fit = fit_slope(ts, sig)
             entry.update(fit)
             entry["agrees"] = None if theory is None else bool(fit["low"] <= theory <= fit["high"])
+            local = np.diff(np.log(sig)) / np.diff(np.log(ts))  # between neighbouring periods
+            entry["local_low"], entry["local_high"] = float(local.min()), float(local.max())
+            alphas = [r["alpha_end"] for r in group if r.get("alpha_end") is not None]
+            if alphas:
+                entry["alpha_end_low"], entry["alpha_end_high"] = min(alphas), max(alphas)
         out.append(entry)
     return out
 
@@ -98,17 +119,32 @@ def _verdict(s: dict) -> str:
     return f"{side} than r = {s['theory']}"
 
 
+def why_not(s: dict) -> str:
+    """Why a law's fitted slope misses its theory, from what the study measured."""
+    r = s["theory"]
+    holds = s["local_low"] <= r <= s["local_high"]
+    text = (f"{s['controller']}: the fitted slope {s['slope']:.2f} misses r = {r}, but between neighbouring Ts the "
+            f"local slope ranges over [{s['local_low']:.2f}, {s['local_high']:.2f}]"
+            + (f", which holds r = {r}" if holds else "") + ". max |σ| of a sampled cycle depends on where the "
+            "samples fall in it, a deterministic scatter that the fit's interval (which assumes independent "
+            "residuals) does not count")
+    if "alpha_end_low" in s:
+        text += (f"; its adapted gain α ends in [{s['alpha_end_low']:.3g}, {s['alpha_end_high']:.3g}] at every Ts, so "
+                 "the adaptation does not steepen it")
+    return text + "."
+
+
 def write_study(sweep_dir: Path, jobs: list[dict]) -> dict:
     """discretization.csv, slopes.csv/.md and the figure; returns the slopes."""
     sweep_dir = Path(sweep_dir)
     rows = study_rows(jobs)
     with open(sweep_dir / "discretization.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["controller", "Ts", "delay", "lag", *ROW_KEYS])
+        writer = csv.DictWriter(f, fieldnames=["controller", "Ts", "delay", "lag", *ROW_KEYS, "alpha_end"])
         writer.writeheader()
         writer.writerows([{k: ("" if v is None else v) for k, v in r.items()} for r in rows])
     fits = slopes(rows)
     fields = ["controller", "delay", "lag", "theory", "runs", "stayed_up", "slope", "stderr", "low", "high", "r2",
-              "agrees"]
+              "agrees", "local_low", "local_high"]
     with open(sweep_dir / "slopes.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
@@ -129,6 +165,9 @@ def write_study(sweep_dir: Path, jobs: list[dict]) -> dict:
             lines[-1] += f"[{s['low']:.2f}, {s['high']:.2f}] | {s['r2']:.3f} | {_verdict(s)} |"
         else:
             lines[-1] += f"– | – | {_verdict(s)} |"
+    for s in fits:
+        if s.get("agrees") is False:
+            lines.append("\n" + why_not(s))
     if any(s["controller"] == "fosmc_bl" for s in fits):
         lines.append("\nfosmc_bl: inside its boundary layer |σ| < φ the law is linear, not sliding, so the "
                      "theory predicts no power law; its measured slope is shown for reference.")

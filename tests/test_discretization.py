@@ -51,3 +51,13 @@ def test_a_delay_or_an_actuator_lag_is_one_more_axis(tmp_path, override, column,
     assert [(r["controller"], r[column]) for r in slopes] == [("fosmc", v) for v in values]
     rows = {(r[column], r["Ts"]): float(r["sigma_ss"]) for r in csv.DictReader(open(sweep / "discretization.csv"))}
     assert all(rows[(values[1], ts)] > rows[(values[0], ts)] for ts in worse_at)
+
+
+def test_a_missed_slope_is_explained_from_what_was_measured():
+    from cpsmc.discretization import why_not
+
+    entry = {"controller": "asta", "theory": 2, "slope": 2.11, "local_low": 1.65, "local_high": 2.53,
+             "alpha_end_low": 0.236, "alpha_end_high": 0.25}
+    text = why_not(entry)
+    assert "[1.65, 2.53], which holds r = 2" in text and "α ends in [0.236, 0.25]" in text
+    assert "which holds" not in why_not({**entry, "local_low": 2.05})  # the local slopes miss it too
