@@ -343,8 +343,9 @@ def precompose(composer: "Composer", overrides: list[str], base, task) -> bool:
         key = [*hydra_overrides, *job]
         cfg = loader.load_configuration(config_name=job_config_name, overrides=key, run_mode=RunMode.RUN)
         check_targets(OmegaConf.to_container(cfg, resolve=False))
-        if not _reusable(task(cfg)):  # a stored result was built from this very config and code
-            build(task(cfg))
+        job_task = task(cfg)
+        if not _reusable(job_task):  # a stored result was built from this very config and code
+            build(job_task)
         kept[(job_config_name, tuple(key), RunMode.RUN)] = cfg
     Precomposed.configs.clear()  # an earlier command's (in one process: the API, tests) are not this one's
     Precomposed.configs.update(kept)

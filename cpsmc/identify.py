@@ -57,11 +57,11 @@ ENERGY_FIT_TOLERANCE = 0.05  # the issue's bar: a normalisation "fits" STA and A
 class Table1Loops:
     """Table 1's closed loop for one controller, on as many scenario lanes as asked."""
 
-    def __init__(self, controller: str, extra: tuple = ()):
+    def __init__(self, controller: str):
         from cpsmc.build import build
         from cpsmc.config import compose
 
-        self.exp = build(compose(["experiment=table1", f"controller={controller}", *extra]))
+        self.exp = build(compose(["experiment=table1", f"controller={controller}"]))
         self.name = controller
         self.x0 = np.array(self.exp.cfg["x0"], dtype=float)
 
@@ -95,6 +95,8 @@ def lane_schedules(scenarios: list[Scenario], params, convention: str, dt: float
     """One shared set of segment starts (the union of every lane's) and each
     lane's parameters and force in every segment: the batched engine's
     (sched_k, sched_P, sched_f)."""
+    from cpsmc.model import CartPoleModel
+
     lanes = [schedule(sc, params, dt) for sc in scenarios]
     bounds = np.array(sorted({int(b) for lane in lanes for b in lane.k}), dtype=np.int64)
     packed = {}
@@ -105,8 +107,6 @@ def lane_schedules(scenarios: list[Scenario], params, convention: str, dt: float
             seg = lane.segment(int(b))
             p = lane.params[seg]
             if p not in packed:
-                from cpsmc.model import CartPoleModel
-
                 packed[p] = CartPoleModel(p, convention).packed()
             P[i, j] = packed[p]
             F[i, j] = lane.force[seg]
@@ -126,9 +126,14 @@ def paper_rows() -> dict:
     return {(r["controller"], r["scenario"]): r for r in paper_tables()["table1"]["rows"]}
 
 
+def percent_changes(metrics: dict, nominal: dict) -> dict:
+    """Percent change of each metric against the nominal run's."""
+    return {m: 100.0 * (metrics[m] / nominal[m] - 1.0) for m in METRICS}
+
+
 def changes(rows: dict, controller: str, scenario: str) -> dict:
     """Percent change of each metric of ``scenario`` against nominal."""
-    return {m: 100.0 * (rows[(controller, scenario)][m] / rows[(controller, "nominal")][m] - 1.0) for m in METRICS}
+    return percent_changes(rows[(controller, scenario)], rows[(controller, "nominal")])
 
 
 # --- 1. energy normalisation --------------------------------------------------------------
@@ -233,7 +238,8 @@ def scenario_fit(loops: dict, kind: str, candidates: list[dict], nominal: dict, 
         entry = {"values": cand, "changes": {}, "sse": {}}
         for name in loops:
             r = per_ctrl[name]
-            ch = {m: 100.0 * (float(r[m][i]) / nominal[name][m] - 1.0) if r["ok"][i] else math.nan for m in METRICS}
+            ch = percent_changes({m: float(r[m][i]) for m in METRICS}, nominal[name]) if r["ok"][i] \
+                else dict.fromkeys(METRICS, math.nan)
             entry["changes"][name] = ch
             entry["sse"][name] = float(sum((ch[m] - target[name][m]) ** 2 for m in METRICS))
         entry["total"] = float(sum(entry["sse"].values()))
@@ -310,8 +316,8 @@ def identify(quick: bool = False, progress: bool = True) -> dict:
         target = {name: changes(paper, name, kind) for name in CONTROLLERS}
         fits[kind] = fit_scenario(loops, kind, nominal, target, quick, progress)
         fits[kind]["target"] = target
-        fits[kind]["defaults"] = {name: {m: 100.0 * (defaults[(name, kind)][m] / nominal[name][m] - 1.0)
-                                         for m in METRICS} for name in CONTROLLERS}
+        fits[kind]["defaults"] = {name: percent_changes(defaults[(name, kind)], nominal[name])
+                                  for name in CONTROLLERS}
 
     fosmc = fosmc_search(quick, progress)
     target_row = paper[("fosmc", "nominal")]
@@ -353,7 +359,7 @@ def _multiplier() -> float:
 
 # --- the report --------------------------------------------------------------------------------
 def scenario_text(kind: str, values: dict) -> str:
-    return (make(kind, values).events[0].describe())
+    return make(kind, values).events[0].describe()
 
 
 def markdown(result: dict) -> str:
