@@ -78,10 +78,13 @@ def predict(A, B, S, Keq, inv_b: float, h: float, lag_s: float, delay_s: float,
 def predict_for(cfg) -> Optional[dict]:
     """:func:`predict` for a composed run config (FOSMC on the analytic plant
     with ``hal.lag_s``): the design model's linearisation about the upright
-    equilibrium, the built controller's surface and gain."""
+    equilibrium, the built controller's surface and gain; None for another
+    law (its switching term is no ideal relay)."""
     from cpsmc.build import build
 
     exp = build(cfg)
+    if exp.controller.name != "fosmc":  # the ideal relay's describing function: FOSMC's switching term
+        return None
     A, B = exp.design_model.linearise()
     surface, ctrl = exp.controller.surface, exp.controller
     Ts = ctrl.Ts
