@@ -16,6 +16,7 @@ pytest.importorskip("foxglove")
 pytest.importorskip("websockets")
 
 from cpsmc.live import FoxgloveClient  # noqa: E402
+from tests.test_reliability import _stalled  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 RUN = [sys.executable, str(ROOT / "experiments" / "run.py")]
@@ -68,12 +69,21 @@ def test_a_wall_clock_run_is_watched_live(tmp_path):
 
 
 def test_a_can_run_serves_the_estimate_and_the_frames(tmp_path):
-    proc, url = start_live_run(tmp_path, "hal=can", "duration=1")
-    with FoxgloveClient(url) as client:
-        client.wait_for(["/estimate/state", "/can/frames"])
-        client.subscribe(["/estimate/state", "/can/frames"])
-        got = client.messages()
-    assert proc.wait(timeout=60) == 0
+    def served(out):
+        out.mkdir()
+        proc, url = start_live_run(out, "hal=can", "duration=1")
+        with FoxgloveClient(url) as client:
+            client.wait_for(["/estimate/state", "/can/frames"])
+            client.subscribe(["/estimate/state", "/can/frames"])
+            got = client.messages()
+        return proc.wait(timeout=60), got, json.loads((out / "metrics.json").read_text())
+
+    code, got, metrics = served(tmp_path / "run")
+    if metrics["status"] == "aborted" and _stalled(metrics.get("loop") or {}):
+        # The machine left the 100 Hz loop unscheduled (seen with both test workers
+        # busy): once more, as the other wall-clock tests do; a second failure counts.
+        code, got, metrics = served(tmp_path / "rerun")
+    assert code == 0 and metrics["status"] == "ok", metrics
     topics = [t for t, _, _ in got]
     assert topics.count("/estimate/state") >= 50 and topics.count("/can/frames") >= 100
     frame = next(m for t, _, m in got if t == "/can/frames")
