@@ -48,6 +48,10 @@ import numpy as np
 from cpsmc.errors import ConfigError
 
 CLOSE_GRACE_S = 0.5  # s: the SDK sends from its own threads; it has no flush
+#: Messages the SDK queues per viewer before it drops the oldest. Its default
+#: (about a thousand) lost most of a CAN run's frames, which reach the view in
+#: one block per logged second (up to ~1000 at 100 Hz) beside the other channels.
+BACKLOG = 1 << 15
 SUBSCRIBE_SETTLE_S = 0.3  # s: after a viewer's first subscription, for the rest of them
 MESSAGE_HEADER_BYTES = 31  # an MCAP Message record: opcode, length, channel, sequence, two times
 
@@ -105,7 +109,7 @@ class LiveView:
         self.listener = _listener()
         try:
             self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context,
-                                                server_listener=self.listener)
+                                                server_listener=self.listener, message_backlog_size=BACKLOG)
         except Exception as exc:  # the SDK's error for a port in use, a bad address
             raise ConfigError(f"live.port: cannot serve on {host}:{port} ({exc})") from None
         self.host, self.port = host, self.server.port
