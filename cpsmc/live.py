@@ -48,9 +48,10 @@ import numpy as np
 from cpsmc.errors import ConfigError
 
 CLOSE_GRACE_S = 0.5  # s: the SDK sends from its own threads; it has no flush
-#: Messages the SDK queues per viewer before it drops the oldest. Its default
-#: (about a thousand) lost most of a CAN run's frames, which reach the view in
-#: one block per logged second (up to ~1000 at 100 Hz) beside the other channels.
+#: Messages the SDK queues per viewer before it drops the oldest. With its
+#: default, a burst of 3000 messages reached a viewer as 1024-1732 (6 trials):
+#: a CAN run's frames reach the view in one block per logged second (up to
+#: ~1000 at 100 Hz) beside the other channels. With this, every one arrived.
 BACKLOG = 1 << 15
 SUBSCRIBE_SETTLE_S = 0.3  # s: after a viewer's first subscription, for the rest of them
 MESSAGE_HEADER_BYTES = 31  # an MCAP Message record: opcode, length, channel, sequence, two times

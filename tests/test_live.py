@@ -132,3 +132,32 @@ def test_the_headless_viewer_watches_a_run(tmp_path):
     assert viewer.returncode == 0, viewer.stderr
     assert re.search(r"/cartpole/state \d+/s", viewer.stdout), viewer.stdout
     assert "run ended: ok" in viewer.stdout
+
+
+def test_a_burst_of_a_logged_second_reaches_the_viewer_whole():
+    """A CAN run's frames reach the view in one block per logged second: a
+    burst of 10000 messages (published in a few ms: ten seconds of a CAN run's
+    frames) must all arrive. The SDK's default backlog (about a thousand per
+    viewer) dropped the oldest."""
+    from cpsmc.live import LiveView
+
+    view = LiveView("127.0.0.1", 0, None)
+    view.add_channel(1, "/burst", {"title": "burst", "type": "object", "properties": {"i": {"type": "number"}}})
+    got = {}
+
+    def viewer():
+        with FoxgloveClient(view.url) as client:
+            client.wait_for(["/burst"])
+            client.subscribe(["/burst"])
+            got["messages"] = client.messages()
+
+    thread = threading.Thread(target=viewer)
+    thread.start()
+    assert view.listener.event.wait(30), "the viewer never subscribed"
+    time.sleep(0.3)  # the viewer's subscription settles (as LiveView.wait_for_client does)
+    for i in range(10000):
+        view.publish(1, json.dumps({"i": i, "frame": "x" * 100}).encode(), i * 1000)  # a CAN frame's size
+    time.sleep(2.0)  # time to deliver them (0.5 s here unloaded); what a full backlog dropped never arrives
+    view.close()
+    thread.join(timeout=30)
+    assert [m["i"] for _, _, m in got["messages"]] == list(range(10000))
