@@ -226,6 +226,13 @@ class _TableChannel:
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # MCAP Message: opcode, length, channel, sequence, 2 times
 
 
+#: With a live view, encoded frames go to the writer (and the view) every this
+#: many (about 0.15 s at 100 Hz), not only once per logged segment: a second's
+#: frames in one block at a run's end did not all reach a busy viewer before
+#: the view closed.
+LIVE_FLUSH_FRAMES = 100
+
+
 class CanFrameLog:
     """CAN frames (:attr:`cpsmc.hal.can.CanLink.frames` tuples) → /can/frames.
 
@@ -262,6 +269,8 @@ class CanFrameLog:
             self.sequence += 1
             done += 1
         del frames[:done]
+        if self.recorder.live is not None and len(self._times) >= LIVE_FLUSH_FRAMES:
+            self.flush()  # a live view gets the frames as they come, not a second's worth at once
 
     def flush(self) -> None:
         """Give the encoded records to the recorder."""

@@ -85,7 +85,8 @@ def test_a_can_run_serves_the_estimate_and_the_frames(tmp_path):
         code, got, metrics = served(tmp_path / "rerun")
     assert code == 0 and metrics["status"] == "ok", metrics
     topics = [t for t, _, _ in got]
-    assert topics.count("/estimate/state") >= 50 and topics.count("/can/frames") >= 100
+    counts = {t: topics.count(t) for t in set(topics)}
+    assert counts.get("/estimate/state", 0) >= 50 and counts.get("/can/frames", 0) >= 100, (counts, metrics.get("loop"))
     frame = next(m for t, _, m in got if t == "/can/frames")
     assert {"direction", "id", "name", "signals"} <= set(frame)
 
