@@ -47,7 +47,11 @@ import numpy as np
 
 from cpsmc.errors import ConfigError
 
-CLOSE_GRACE_S = 0.5  # s: the SDK sends from its own threads; it has no flush
+#: s a subscribed viewer gets, after the run, to receive its last messages: the
+#: SDK sends from its own threads and has no flush. 0.5 s lost a run's final
+#: events (and, before frames streamed, all of a CAN run's frames) on a busy
+#: machine; the view waits this long only when a viewer is subscribed.
+CLOSE_GRACE_S = 2.0
 #: Messages the SDK queues per viewer before it drops the oldest. With its
 #: default, a burst of 3000 messages reached a viewer as 1024-1732 (6 trials):
 #: a CAN run's frames reach the view in one block per logged second (up to
