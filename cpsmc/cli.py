@@ -293,13 +293,11 @@ def _reusable(cfg) -> bool:
     """With sweep.reuse=true, whether the results store holds this job's finished result."""
     if not cfg.get("sweep") or not cfg.sweep.get("reuse"):
         return False
-    from pathlib import Path
-
     from cpsmc.build import to_dict
     from cpsmc.store import ResultStore, job_identity
 
     plain = to_dict(cfg)
-    return ResultStore(Path.cwd() / plain["sweep"]["store"]).lookup(job_identity(plain)) is not None
+    return ResultStore.configured(plain["sweep"]["store"], os.getcwd()).lookup(job_identity(plain)) is not None
 
 
 def precompose(composer: "Composer", overrides: list[str], base, task) -> bool:

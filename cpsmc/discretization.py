@@ -52,17 +52,19 @@ def study_rows(jobs: list[dict]) -> list[dict]:
 
 
 def _alpha_end(job: dict):
-    """An adaptive law's gain α at the end of the run (its logged state), or None."""
+    """An adaptive law's gain α at the end of the run (its logged state
+    ``alpha``: any registered law that names one), or None."""
+    from cpsmc.controllers import controller_class
     from cpsmc.report import load_trajectory
 
-    traj = load_trajectory(Path(job["job_dir"]), 2000) if job.get("controller") in ADAPTIVE else None
+    try:
+        adaptive = "alpha" in controller_class(job.get("controller")).state_labels()
+    except ValueError:  # not a registered law (here)
+        return None
+    traj = load_trajectory(Path(job["job_dir"]), 2000) if adaptive else None
     if not traj or "control.alpha" not in traj or not len(traj["control.alpha"]):
         return None
     return float(traj["control.alpha"][-1])
-
-
-#: Laws whose gain α adapts (logged as their state ``alpha``).
-ADAPTIVE = ("asta",)
 
 
 def fit_slope(ts: np.ndarray, sigma: np.ndarray) -> dict:

@@ -687,16 +687,14 @@ def _figure_store(jobs: list[dict]):
 
     if not jobs:
         return None
-    root = job_config(jobs[0]).get("sweep.store")
-    if not root:
+    setting = job_config(jobs[0]).get("sweep.store")
+    if not setting:
         return None
-    root = Path(root)
-    if not root.is_absolute():
-        try:
-            root = Path(str(OmegaConf.load(Path(jobs[0]["job_dir"]) / ".hydra" / "hydra.yaml").hydra.runtime.cwd)) / root
-        except Exception:
-            return None
-    return ResultStore(root)
+    try:
+        cwd = str(OmegaConf.load(Path(jobs[0]["job_dir"]) / ".hydra" / "hydra.yaml").hydra.runtime.cwd)
+    except Exception:
+        return None
+    return ResultStore.configured(setting, cwd)
 
 
 # --- entry points -----------------------------------------------------------------------

@@ -238,10 +238,7 @@ def _store(cfg: dict, hc):
     """The job's results store (``sweep.store``, relative to where the command runs)."""
     from cpsmc.store import ResultStore
 
-    root = Path(cfg["sweep"]["store"])
-    if not root.is_absolute():
-        root = Path(hc.runtime.cwd) / root
-    return ResultStore(root)
+    return ResultStore.configured(cfg["sweep"]["store"], hc.runtime.cwd)
 
 
 def _file(store, identity, out_dir: Path, cfg: dict) -> None:

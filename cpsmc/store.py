@@ -110,6 +110,13 @@ class ResultStore:
     def __init__(self, root: str | Path):
         self.root = Path(root)
 
+    @classmethod
+    def configured(cls, setting: str | Path, cwd: str | Path) -> "ResultStore":
+        """The store of a config's ``sweep.store``: relative to ``cwd``, the
+        directory the command runs in, unless absolute."""
+        root = Path(setting)
+        return cls(root if root.is_absolute() else Path(cwd) / root)
+
     def figure(self, key: str) -> Path:
         """Where the report figure of content address ``key`` is kept (:func:`figure_key`)."""
         return self.root / "figures" / key[:2] / f"{key}.png"
