@@ -23,6 +23,10 @@ live.wait_for_client_s wait up to this long for a viewer to subscribe before the
 subscribes to every channel and prints each topic's message rate (over SSH
 on a lab machine, say; it needs the ``websockets`` package of the extra).
 
+The server listens only once every channel exists (:meth:`LiveView.start`,
+called by :func:`serve` after the recorder has added them): the SDK could
+refuse a connecting viewer's subscription to a channel added meanwhile.
+
 The messages are handed over by the recorder's writer thread right after
 they are written to the log (:class:`cpsmc.recorder.RunRecorder`), one at a
 time behind the writer's gate: the thread waits before each message while a
@@ -37,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import socket
 import struct
 import sys
 import threading
@@ -107,29 +112,45 @@ class LiveView:
         import foxglove
 
         # The SDK's own lines (server started, client connected) would go to
-        # the console through Hydra's logging; the URL is said once, below.
+        # the console through Hydra's logging; the URL is said once, by open_live.
         logging.getLogger("foxglove").setLevel(logging.WARNING)
+        _check_free(host, port)
         self._foxglove = foxglove
         self.context = foxglove.Context()  # not the SDK's global one: nothing else logs into it
         self.listener = _listener()
-        try:
-            self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context,
-                                                server_listener=self.listener, message_backlog_size=BACKLOG)
-        except Exception as exc:  # the SDK's error for a port in use, a bad address
-            raise ConfigError(f"live.port: cannot serve on {host}:{port} ({exc})") from None
-        self.host, self.port = host, self.server.port
+        self.name, self.host, self.port = name, host, port
+        self.server = None
         self.epoch_ns = time.time_ns()
         self.min_interval_ns = None if min_interval_s is None else int(round(min_interval_s * 1e9))
         self.gate: Optional[threading.Event] = None  # the log writer's: no sending while it is closed
         self._channels: dict[int, object] = {}
         self._next_ns: dict[int, int] = {}
 
+    def start(self) -> None:
+        """Start serving, once every channel exists (:meth:`add_channel`). A
+        channel the SDK advertises while a viewer is still connecting can be
+        refused to that viewer's subscription ("unknown channel": 14 of 60
+        trials with a channel added within 20 ms of a connection), which lost
+        whole topics for a viewer on a busy machine; a server whose channels
+        are all there before it listens has no such window."""
+        try:
+            self.server = self._foxglove.start_server(
+                name=self.name, host=self.host, port=self.port, context=self.context,
+                server_listener=self.listener, message_backlog_size=BACKLOG)
+        except Exception as exc:  # the SDK's error for a port in use, a bad address
+            raise ConfigError(f"live.port: cannot serve on {self.host}:{self.port} ({exc})") from None
+        self.port = self.server.port
+        self.epoch_ns = time.time_ns()
+
     @property
     def url(self) -> str:
         return f"ws://{self.host}:{self.port}"
 
     def add_channel(self, channel_id: int, topic: str, schema: dict) -> None:
-        """Mirror the log's channel ``channel_id`` (JSON messages, JSON Schema)."""
+        """Mirror the log's channel ``channel_id`` (JSON messages, JSON Schema);
+        only before :meth:`start`."""
+        if self.server is not None:
+            raise RuntimeError(f"live view: channel {topic} added after the server started (see LiveView.start)")
         fg = self._foxglove
         self._channels[channel_id] = fg.Channel(
             topic, schema=fg.Schema(name=schema.get("title", topic), encoding="jsonschema",
@@ -185,6 +206,8 @@ class LiveView:
     def close(self) -> None:
         """Stop the server; a subscribed viewer first gets ``CLOSE_GRACE_S`` to
         receive the last messages (the final event and the metrics)."""
+        if self.server is None:
+            return
         if self.listener.event.is_set():
             time.sleep(CLOSE_GRACE_S)
         try:
@@ -193,18 +216,43 @@ class LiveView:
             pass
 
 
+def _check_free(host: str, port: int) -> None:
+    """A one-line refusal, before anything is built, when ``host:port`` cannot
+    be served (a port in use, an address not on this machine); port 0 is
+    always free. The SDK binds with address reuse, so the probe does too."""
+    if port == 0:
+        return
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+        family, _, _, _, address = infos[0]
+        with socket.socket(family, socket.SOCK_STREAM) as probe:
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            probe.bind(address)
+    except OSError as exc:
+        raise ConfigError(f"live.port: cannot serve on {host}:{port} ({exc.strerror or exc})") from None
+
+
 def open_live(cfg: dict) -> Optional[LiveView]:
-    """The run's live view if ``live.enabled``, announced on stderr."""
+    """The run's live view if ``live.enabled``, not serving yet: add the
+    channels, then :func:`serve`."""
     lcfg = cfg["live"]
     if not lcfg["enabled"]:
         return None
+    return LiveView(lcfg["host"], lcfg["port"], None if _wall_clock(cfg) else 1.0 / lcfg["rate_hz"])
+
+
+def _wall_clock(cfg: dict) -> bool:
     hcfg = cfg["hal"]
-    wall = hcfg["name"] != "sim" or hcfg.get("clock") == "wall"
-    view = LiveView(lcfg["host"], lcfg["port"], None if wall else 1.0 / lcfg["rate_hz"])
-    mode = "every message" if wall else f"at most {lcfg['rate_hz']:g} messages/s of simulated time per channel"
+    return hcfg["name"] != "sim" or hcfg.get("clock") == "wall"
+
+
+def serve(view: LiveView, cfg: dict) -> None:
+    """Start ``view`` (every channel added) and announce it on stderr."""
+    view.start()
+    rate = cfg["live"]["rate_hz"]
+    mode = "every message" if _wall_clock(cfg) else f"at most {rate:g} messages/s of simulated time per channel"
     print(f"live: {view.url} (Foxglove: Open connection → Foxglove WebSocket; {mode})", file=sys.stderr,
           flush=True)
-    return view
 
 
 class FoxgloveClient:
@@ -218,6 +266,7 @@ class FoxgloveClient:
         self._connection = connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=open_timeout)
         self.channels: dict[str, dict] = {}
         self.subscriptions: dict[int, str] = {}
+        self.status: list[str] = []  # the server's status messages (a refused subscription, say)
 
     def __enter__(self) -> "FoxgloveClient":
         self.ws = self._connection.__enter__()
@@ -233,6 +282,8 @@ class FoxgloveClient:
             data = json.loads(msg)
             if data.get("op") == "advertise":
                 self.channels.update({c["topic"]: c for c in data["channels"]})
+            elif data.get("op") == "status":
+                self.status.append(str(data.get("message")))
             return None
         if msg[0] == 0x01:  # MessageData: opcode, subscription id (u32), receive time (u64), payload
             sub, t_ns = struct.unpack_from("<IQ", msg, 1)

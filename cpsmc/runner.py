@@ -13,6 +13,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Optional
 
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
@@ -179,8 +180,10 @@ def run_job(cfg: DictConfig) -> float:
     live = None
     with stopping.handling():  # SIGINT/SIGTERM: polled between segments (cpsmc.stopping)
         try:
-            live = _open_live(exp, multirun)
+            live = _live_view(lambda: _new_live(exp), multirun)
             recorder = open_recorder(exp, out_dir / LOG_FILE, overrides, config_yaml, live)
+            if live is not None and _live_view(lambda: _serve_live(live, exp), multirun, recorder) is None:
+                live = recorder.live = None
             if live is not None and live.wait_for_client(exp.cfg["live"]["wait_for_client_s"]):
                 say("live: a viewer subscribed; the run starts", sys.stderr)
         except OSError as exc:  # no room for even the log's header
@@ -266,17 +269,31 @@ def _reuse(store, entry: Path, out_dir: Path, overrides: list, cfg: DictConfig) 
     return objective_value(metrics, cfg.objective.energy_weight, cfg.objective.fall_penalty)
 
 
-def _open_live(exp: Experiment, multirun: bool):
-    """The job's live view (live=true), or None. A port in use ends a single
-    run with one line, like any bad input; a sweep's job runs on without a
-    viewer (its neighbour holds the port) and says so."""
+def _new_live(exp: Experiment):
     from cpsmc.live import open_live
 
+    return open_live(exp.cfg)
+
+
+def _serve_live(live, exp: Experiment):
+    from cpsmc.live import serve
+
+    serve(live, exp.cfg)
+    return live
+
+
+def _live_view(make, multirun: bool, recorder: Optional[RunRecorder] = None):
+    """``make()`` (opening or starting the job's live view), or None. A port
+    in use ends a single run with one line, like any bad input (its log
+    ``recorder``, if opened, is closed first); a sweep's job runs on without
+    a viewer (its neighbour holds the port) and says so."""
     try:
-        return open_live(exp.cfg)
+        return make()
     except ConfigError as exc:
         if not multirun:
             print(f"error: {one_line(exc)}", file=sys.stderr)
+            if recorder is not None:
+                recorder.close()
             sys.exit(2)
         print(f"warning: {one_line(exc)}; this job runs without a live view", file=sys.stderr)
         return None

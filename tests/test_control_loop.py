@@ -22,6 +22,7 @@ from cpsmc.faults import FaultSpec, FaultyCart
 from cpsmc.hal.base import SimClock
 from cpsmc.hal.sim import SimCart
 from cpsmc.metrics import CHATTER_KEYS
+from tests.test_reliability import _stalled
 
 ROOT = Path(__file__).resolve().parents[1]
 AT_100HZ = ["controller=asta", "plant.model=upright", "plant.dt=1e-3", "controller.Ts=0.01"]
@@ -189,13 +190,21 @@ def test_a_third_party_cart_backend_runs_from_the_command_line_with_logs_and_fau
     script = ("import sys, fakecart, cpsmc.hal; cpsmc.hal.register_cart(fakecart.FakeCart); "
               "from cpsmc.cli import console_main; sys.argv = ['cpsmc', *sys.argv[1:]]; console_main()")
     env = {**os.environ, "PYTHONPATH": f"{ROOT / 'tests'}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
-    for name, extra, status in (("ok", [], "ok"), ("silent", ["hal/fault=sensor_silent"], "aborted")):
-        out = tmp_path / name
+    def run(out, extra):
         proc = subprocess.run([sys.executable, "-c", script, "hal=fakecart", *AT_100HZ, "duration=2",
                                *extra, f"hydra.run.dir={out}"], cwd=tmp_path, env=env,
                               capture_output=True, text=True, timeout=120)
         assert proc.returncode == 0, proc.stderr
-        m = json.loads((out / "metrics.json").read_text())
+        return json.loads((out / "metrics.json").read_text())
+
+    for name, extra, status in (("ok", [], "ok"), ("silent", ["hal/fault=sensor_silent"], "aborted")):
+        out = tmp_path / name
+        m = run(out, extra)
+        if status == "ok" and m["status"] == "aborted" and _stalled(m["loop"]):
+            # The machine left the 100 Hz loop unscheduled (both test workers busy): once
+            # more, as the other wall-clock tests do; a second failure counts.
+            out = tmp_path / f"{name}-rerun"
+            m = run(out, extra)
         assert m["status"] == status, m
         # timing is bench_hil.py's business (a VM stall may skip periods); here: it is reported
         assert m["loop"]["clock"] == "wall" and m["loop"]["cycles"] + m["loop"]["skipped_periods"] > 0

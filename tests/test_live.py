@@ -76,15 +76,11 @@ def test_a_can_run_serves_the_estimate_and_the_frames(tmp_path):
             client.wait_for(["/estimate/state", "/can/frames"])
             client.subscribe(["/estimate/state", "/can/frames"])
             got = client.messages()
+            assert not client.status, client.status  # e.g. a subscription the server refused
         return proc.wait(timeout=60), got, json.loads((out / "metrics.json").read_text())
 
     code, got, metrics = served(tmp_path / "run")
-    frames = sum(1 for t, _, _ in got if t == "/can/frames")
-    if (metrics["status"] == "aborted" and _stalled(metrics.get("loop") or {})) or frames == 0:
-        # frames == 0: an OPEN DEFECT, seen only in fresh-clone CI runs with both workers
-        # busy (3 of 4 runs on 2026-12-16, never alone): the log held 837 frames and the
-        # viewer got the estimates but none of them. Not understood yet (issue note);
-        # rerun once so CI stays meaningful, and a second time it fails.
+    if metrics["status"] == "aborted" and _stalled(metrics.get("loop") or {}):
         # The machine left the 100 Hz loop unscheduled (seen with both test workers
         # busy): once more, as the other wall-clock tests do; a second failure counts.
         code, got, metrics = served(tmp_path / "rerun")
@@ -104,6 +100,7 @@ def test_a_sim_time_run_is_throttled_and_its_log_unchanged(tmp_path):
         client.wait_for(["/cartpole/state", "/scenario/events"])
         client.subscribe(["/cartpole/state", "/scenario/events"])
         got = client.messages()
+        assert not client.status, client.status
     assert proc.wait(timeout=60) == 0
     states = [m for t, _, m in got if t == "/cartpole/state"]
     # At most 20 per simulated second of the 2 s run (+ the run's last row), at least most of them.
@@ -129,6 +126,39 @@ def test_bad_live_keys_are_refused_in_one_line(tmp_path):
         assert len(r.stderr.strip().splitlines()) == 1
 
 
+def test_a_port_in_use_is_refused_before_anything_is_written(tmp_path):
+    import socket
+
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        port = holder.getsockname()[1]
+        r = subprocess.run([*RUN, "live=true", f"live.port={port}", "duration=0.2", f"hydra.run.dir={tmp_path / 'one'}"],
+                           cwd=tmp_path, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and f"live.port: cannot serve on 127.0.0.1:{port}" in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "one" / "run.mcap").exists()
+        # A sweep's job runs on without the view and says so.
+        r = subprocess.run([*RUN, "-m", "live=true", f"live.port={port}", "duration=0.2", "seed=1,2",
+                            f"hydra.sweep.dir={tmp_path / 'sweep'}"], cwd=tmp_path, capture_output=True, text=True,
+                           timeout=180)
+        assert r.returncode == 0, r.stderr
+        assert r.stderr.count("this job runs without a live view") == 2, r.stderr
+        assert all(json.loads(p.read_text())["status"] == "ok" for p in (tmp_path / "sweep").glob("*/metrics.json"))
+
+
+def test_channels_exist_before_the_view_serves():
+    from cpsmc.live import LiveView
+
+    view = LiveView("127.0.0.1", 0, None)
+    view.add_channel(1, "/a", {"title": "a", "type": "object"})
+    view.start()
+    try:
+        with pytest.raises(RuntimeError, match="/b added after the server started"):
+            view.add_channel(2, "/b", {"title": "b", "type": "object"})
+    finally:
+        view.close()
+
+
 def test_the_headless_viewer_watches_a_run(tmp_path):
     proc, url = start_live_run(tmp_path, "hal.clock=wall", "plant.model=upright", "controller.Ts=0.01",
                                "duration=2.5")
@@ -149,6 +179,7 @@ def test_a_burst_of_a_logged_second_reaches_the_viewer_whole():
 
     view = LiveView("127.0.0.1", 0, None)
     view.add_channel(1, "/burst", {"title": "burst", "type": "object", "properties": {"i": {"type": "number"}}})
+    view.start()
     got = {}
 
     def viewer():
