@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 import sys
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Optional
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Glob, IntervalSweep
@@ -152,9 +152,11 @@ class Composer:
         from hydra.core.config_search_path import SearchPathQuery
         from hydra.core.global_hydra import GlobalHydra
 
+        from cpsmc import compose_cache
         from cpsmc.config import CONF_DIR, register
 
         register()
+        compose_cache.install()  # before Precomposed.install: its one-shot hand-outs come first
         primary = flags.get("config_path")
         if primary is None:
             primary = str(CONF_DIR)
@@ -265,6 +267,8 @@ class Precomposed:
     process); anything else composes as usual."""
 
     configs: dict = {}
+    #: Jobs of the last precomposed sweep not found in the results store (None: not precomposed).
+    jobs_to_run: Optional[int] = None
 
     @classmethod
     def put(cls, config_name, overrides, run_mode, cfg) -> None:
@@ -309,12 +313,13 @@ def precompose(composer: "Composer", overrides: list[str], base, task) -> bool:
     from hydra.types import RunMode
     from omegaconf import OmegaConf
 
+    Precomposed.jobs_to_run = None  # until this sweep's are counted
     if base.hydra.sweeper.get("_target_") != BASIC_SWEEPER or base.hydra.launcher.get("_target_") != BASIC_LAUNCHER \
             or os.environ.get("CPSMC_PRECOMPOSE") == "0":  # 0: every job composed by its launcher, as Hydra alone does
         return False
     loader = composer.hydra.config_loader
     config_name = composer.config_name
-    kept = {}
+    kept, to_run = {}, 0
     # Hydra asks for the mode with one composition of the same overrides (it
     # reads only hydra.mode: the base composition's), then composes the master
     # with hydra.mode=MULTIRUN added unless the config itself says MULTIRUN.
@@ -344,9 +349,11 @@ def precompose(composer: "Composer", overrides: list[str], base, task) -> bool:
         job_task = task(cfg)
         if not _reusable(job_task):  # a stored result was built from this very config and code
             build(job_task)
+            to_run += 1
         kept[(job_config_name, tuple(key), RunMode.RUN)] = cfg
     Precomposed.configs.clear()  # an earlier command's (in one process: the API, tests) are not this one's
     Precomposed.configs.update(kept)
+    Precomposed.jobs_to_run = to_run
     Precomposed.install()
     return True
 
@@ -368,6 +375,13 @@ def check_composes(overrides: list[str], multirun: bool, flags: dict) -> None:
 
 def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> None:
     """Run ``hydra_entry`` (a ``@hydra.main`` function) after validating argv."""
+    from cpsmc import compose_cache
+
+    with compose_cache.session():  # one command: its config files do not change under it
+        _main(hydra_entry, argv)
+
+
+def _main(hydra_entry: Callable[[], object], argv: list[str] | None) -> None:
     from cpsmc.config import expand_shorthands
 
     argv = expand_shorthands(sys.argv[1:] if argv is None else list(argv))

@@ -349,9 +349,25 @@ def controller_schema(name: str) -> type:
     schema = dataclasses.make_dataclass(f"{cls.__name__}Config", fields, bases=(ControllerConfig,))
     schema.__doc__ = f"controller={name}: {(cls.__doc__ or '').strip().splitlines()[0] if cls.__doc__ else ''}"
     schema.__module__ = __name__
+    schema.__qualname__ = f"{CONTROLLER_SCHEMA_PREFIX}{name}"  # where pickle finds it (module __getattr__)
     schema.controller_class = cls
     _controller_schemas[name] = schema
     return schema
+
+
+#: A controller's schema is ``cpsmc.config.<prefix><name>`` to pickle (a
+#: composed config refers to its classes by name: :mod:`cpsmc.compose_cache`).
+CONTROLLER_SCHEMA_PREFIX = "ControllerSchema_"
+
+
+def __getattr__(attr: str):
+    """``cpsmc.config.ControllerSchema_<name>``: registered controller ``name``'s schema."""
+    if attr.startswith(CONTROLLER_SCHEMA_PREFIX):
+        try:
+            return controller_schema(attr[len(CONTROLLER_SCHEMA_PREFIX):])
+        except Exception:  # not a registered controller
+            pass
+    raise AttributeError(f"module {__name__!r} has no attribute {attr!r}")
 
 
 def cart_schemas() -> dict:
