@@ -615,67 +615,82 @@ FIG10_PANELS = [("state.theta", "θ (rad)"), ("control.u_avg", "mean u / u_ref")
 
 
 def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
-                  counterpart: str = "Figs. 3-9") -> list[Path]:
+                  counterpart: str = "Figs. 3-9", workers=None) -> list[Path]:
     """One PNG per scenario (and surface), all controllers overlaid. A figure
     of results drawn before (the same jobs' results, code and panels) is
-    copied from the results store instead of drawn (:func:`cpsmc.store.figure_key`)."""
+    copied from the results store instead of drawn (:func:`cpsmc.store.figure_key`).
+    ``workers`` (:class:`cpsmc.figure_workers.FigureWorkers`) draw the rest
+    side by side; what they do not draw is drawn here."""
     from cpsmc.store import figure_key
 
     store = _figure_store(jobs)
     groups: dict[tuple, list[dict]] = {}
     for job in jobs:
         groups.setdefault((job.get("scenario"), job.get("surface", "preset")), []).append(job)
-    written = []
-    plt = None
+    written, to_draw = [], []
     for (scenario, surface), members in groups.items():
         suffix = "" if surface == "preset" else f"_{surface}"
         path = Path(sweep_dir) / f"fig_{scenario}{suffix}.png"
         address = figure_key({"panels": panels, "counterpart": counterpart, "scenario": scenario, "surface": surface,
                           "points": FIGURE_POINTS}, members) if store is not None else None
-        if address is not None and store.fetch_figure(address, path):
-            written.append(path)
-            continue
-        if plt is None:
-            import matplotlib
-
-            matplotlib.use("Agg")
-            import matplotlib.pyplot as plt
-        fig, axes = plt.subplots(len(panels), 1, figsize=(8, 1.0 + 1.7 * len(panels)), sharex=True,
-                                 squeeze=False)
-        axes = axes[:, 0]
-        for number, job in enumerate(members):
-            traj = load_trajectory(Path(job["job_dir"]), FIGURE_POINTS)
-            if traj is None:
-                continue
-            u_ref = job.get("u_ref_N") or 1.0
-            label = f"{job.get('controller')} ({job['status']})"
-            color = f"C{number % 10}"  # one colour per controller in every panel (α: ASTA's only)
-            for ax, (key, _) in zip(axes, panels):
-                time_key = key.split(".")[0] + ".t"
-                if key in traj and time_key in traj:
-                    y = traj[key] / u_ref if key == "control.u_avg" else traj[key]
-                    ax.plot(traj[time_key], y, lw=0.8, label=label, color=color)
-        for ax, (_, ylabel) in zip(axes, panels):
-            ax.set_ylabel(ylabel)
-            ax.grid(True, alpha=0.3)
-        if axes[0].get_legend_handles_labels()[0]:  # a group whose logs are all unreadable has none
-            axes[0].legend(loc="upper right", fontsize=8)
-        axes[-1].set_xlabel("t (s)")
-        fig.suptitle(f"Scenario {scenario}{' (' + surface + ' surface)' if suffix else ''}: "
-                     f"counterpart of the paper's {counterpart}")
-        # Fixed margins for the fixed stack of panels (tight_layout measured every label: 0.4 s a figure).
-        height = 1.0 + 1.7 * len(panels)
-        fig.subplots_adjust(left=0.11, right=0.98, bottom=0.5 / height, top=1 - 0.55 / height, hspace=0.12)
-        path.unlink(missing_ok=True)  # a new file, whatever the old one was linked to
-        fig.savefig(path, dpi=90)
-        plt.close(fig)
         written.append(path)
+        if address is not None and store.fetch_figure(address, path):
+            continue
+        path.unlink(missing_ok=True)  # a new file, whatever the old one was linked to
+        to_draw.append((address, {"path": str(path), "panels": [list(p) for p in panels], "counterpart": counterpart,
+                                  "scenario": scenario, "surface": surface,
+                                  "members": [{k: job.get(k) for k in FIGURE_JOB_KEYS} for job in members]}))
+    drawn = workers.draw([task for _, task in to_draw]) if workers is not None and to_draw else set()
+    for address, task in to_draw:
+        if task["path"] not in drawn:
+            draw_figure(**task)
         if address is not None:
             try:
-                store.file_figure(address, path)
+                store.file_figure(address, Path(task["path"]))
             except OSError:  # a store that cannot be written costs the next copy, not this figure
                 pass
     return written
+
+
+FIGURE_JOB_KEYS = ("job_dir", "u_ref_N", "controller", "status")  # what a figure reads of a job
+
+
+def draw_figure(path: str, panels: list, counterpart: str, scenario, surface: str, members: list[dict]) -> None:
+    """Draw one scenario's figure (every member job's logged series) to ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    suffix = "" if surface == "preset" else f"_{surface}"
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 1.0 + 1.7 * len(panels)), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    for number, job in enumerate(members):
+        traj = load_trajectory(Path(job["job_dir"]), FIGURE_POINTS)
+        if traj is None:
+            continue
+        u_ref = job.get("u_ref_N") or 1.0
+        label = f"{job.get('controller')} ({job['status']})"
+        color = f"C{number % 10}"  # one colour per controller in every panel (α: ASTA's only)
+        for ax, (key, _) in zip(axes, panels):
+            time_key = key.split(".")[0] + ".t"
+            if key in traj and time_key in traj:
+                y = traj[key] / u_ref if key == "control.u_avg" else traj[key]
+                ax.plot(traj[time_key], y, lw=0.8, label=label, color=color)
+    for ax, (_, ylabel) in zip(axes, panels):
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+    if axes[0].get_legend_handles_labels()[0]:  # a group whose logs are all unreadable has none
+        axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle(f"Scenario {scenario}{' (' + surface + ' surface)' if suffix else ''}: "
+                 f"counterpart of the paper's {counterpart}")
+    # Fixed margins for the fixed stack of panels (tight_layout measured every label: 0.4 s a figure).
+    height = 1.0 + 1.7 * len(panels)
+    fig.subplots_adjust(left=0.11, right=0.98, bottom=0.5 / height, top=1 - 0.55 / height, hspace=0.12)
+    Path(path).unlink(missing_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 def _figure_store(jobs: list[dict]):
@@ -698,8 +713,9 @@ def _figure_store(jobs: list[dict]):
 
 
 # --- entry points -----------------------------------------------------------------------
-def report(sweep_dir: str | Path) -> dict:
-    """Rebuild the tables, claims and figures of a sweep directory from its files."""
+def report(sweep_dir: str | Path, figure_workers=None) -> dict:
+    """Rebuild the tables, claims and figures of a sweep directory from its
+    files (``figure_workers``: see :func:`write_figures`)."""
     sweep_dir = Path(sweep_dir)
     if not sweep_dir.is_dir():
         raise FileNotFoundError(f"sweep directory not found: {sweep_dir}")
@@ -729,7 +745,7 @@ def report(sweep_dir: str | Path) -> dict:
 
         describing.write_study(sweep_dir, jobs)
     figures = write_figures(sweep_dir, jobs, FIG10_PANELS if table_name == "table2" else PANELS,
-                            "Fig. 10" if table_name == "table2" else "Figs. 3-9")
+                            "Fig. 10" if table_name == "table2" else "Figs. 3-9", figure_workers)
     return {"jobs": len(jobs), "table": table_name, "claims": claims, "figures": [str(p) for p in figures],
             "incomplete": bool(banner)}
 
@@ -882,10 +898,29 @@ def write_faults_table(sweep_dir: Path, jobs: list[dict]) -> list[dict]:
 class SweepReportCallback(Callback):
     """Writes the sweep report when a multirun ends; never breaks the sweep."""
 
+    workers = None
+
+    def on_multirun_start(self, config, **kwargs) -> None:
+        """Start the figure workers (:mod:`cpsmc.figure_workers`): they import
+        while the basic launcher runs the jobs in this process, on one core.
+        Not for another launcher (its jobs take every core, or run elsewhere),
+        Monte Carlo (no per-scenario figures), nor when the preflight found
+        every job in the results store (their figures are most likely stored
+        too)."""
+        from cpsmc import figure_workers
+        from cpsmc.cli import BASIC_LAUNCHER, Precomposed
+
+        if config.hydra.launcher.get("_target_") == BASIC_LAUNCHER and config.get("montecarlo") is None \
+                and Precomposed.jobs_to_run != 0:
+            self.workers = figure_workers.start()
+
+    def __getstate__(self):  # a launcher that pickles the callbacks does not get our processes
+        return {k: v for k, v in self.__dict__.items() if k != "workers"}
+
     def on_multirun_end(self, config, **kwargs) -> None:
         sweep_dir = Path(config.hydra.sweep.dir)
         try:
-            out = report(sweep_dir)
+            out = report(sweep_dir, self.workers)
             for where, summary in out.get("montecarlo", []):
                 print(f"montecarlo: {summary['shards_merged']} shards merged"
                       f"{' (incomplete)' if summary.get('incomplete') else ''}; stayed up: "
@@ -897,6 +932,10 @@ class SweepReportCallback(Callback):
         except Exception as exc:  # the sweep's results stay on disk either way
             print(f"report: could not be written ({exc}); rerun: python -m cpsmc.report {sweep_dir}",
                   file=sys.stderr)
+        finally:
+            if self.workers is not None:
+                self.workers.close()
+                self.workers = None
         if config.get("experiment_name") == "tune":
             try:
                 path, load = write_tuned_controller(sweep_dir)

@@ -1,0 +1,63 @@
+"""Figures drawn beside a sweep (cpsmc.figure_workers) are the ones the
+report draws itself, and whatever a worker does not draw the report does."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from cpsmc import figure_workers
+from cpsmc.report import FIGURE_JOB_KEYS, PANELS, collect, write_figures
+
+ROOT = Path(__file__).resolve().parent.parent
+RUN = [sys.executable, str(ROOT / "experiments" / "run.py")]
+
+
+def _sweep(tmp_path, name, workers):
+    sweep = tmp_path / name
+    proc = subprocess.run([*RUN, "-m", "controller=fosmc,asta", "scenario=nominal,disturbance", "duration=0.3",
+                           f"sweep.store={tmp_path / (name + '-store')}", f"hydra.sweep.dir={sweep}"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, figure_workers.ENV: workers})
+    assert proc.returncode == 0, proc.stderr
+    return sweep
+
+
+def test_workers_draw_the_bytes_the_report_draws_and_the_report_draws_what_they_do_not(tmp_path, monkeypatch):
+    beside, alone = _sweep(tmp_path, "beside", "2"), _sweep(tmp_path, "alone", "0")
+    figures = sorted(p.name for p in alone.glob("fig_*.png"))
+    assert figures == ["fig_disturbance.png", "fig_nominal.png"]
+    for name in figures:
+        assert (beside / name).read_bytes() == (alone / name).read_bytes(), name
+
+    jobs = collect(alone)
+    members = [{k: j.get(k) for k in FIGURE_JOB_KEYS} for j in jobs if j["scenario"] == "nominal"]
+    good = {"path": str(tmp_path / "good.png"), "panels": [list(p) for p in PANELS], "counterpart": "Figs. 3-9",
+            "scenario": "nominal", "surface": "preset", "members": members}
+    bad = {**good, "path": str(tmp_path / "bad.png"), "panels": [["state.theta"]]}  # no label: draw_figure fails
+    workers = figure_workers.FigureWorkers(1)
+    try:
+        # A failed figure is said so and the worker draws on.
+        assert workers.draw([bad, good]) == {good["path"]}
+        assert Path(good["path"]).read_bytes() == (alone / "fig_nominal.png").read_bytes()
+        for worker in workers.workers:  # gone: nothing drawn, the report draws all of them
+            worker.kill()
+            worker.wait(timeout=5)
+        assert workers.draw([good]) == set()
+        out = tmp_path / "report"
+        out.mkdir()
+        monkeypatch.setattr("cpsmc.report._figure_store", lambda jobs: None)  # drawn, not copied from the store
+        written = write_figures(out, jobs, workers=workers)
+        assert sorted(p.name for p in written) == figures
+        for name in figures:
+            assert (out / name).read_bytes() == (alone / name).read_bytes(), name
+    finally:
+        workers.close()
+
+
+def test_none_on_one_core_or_when_turned_off(monkeypatch):
+    monkeypatch.setenv(figure_workers.ENV, "0")
+    assert figure_workers.start() is None
+    monkeypatch.delenv(figure_workers.ENV)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})
+    assert figure_workers.wanted() == 0
