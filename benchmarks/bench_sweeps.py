@@ -1,7 +1,9 @@
 """Benchmark: sweeps beyond one process (issue 16).
 
 1. ``-m experiment=table1`` end to end (the command, from its start to the
-   report written), best of ``--repeat``; then the same sweep re-run with
+   report written), best of ``--repeat``, from an empty results store, with
+   and without the compositions kept from the command before, against the
+   baseline :data:`BASELINE`; then the same sweep re-run with
    ``sweep.reuse=true`` against a store that holds every job (nothing is
    simulated). Targets: <= 3 s and <= 2 s.
 2. Monte Carlo, ``--draws`` (default 100,000) draws x 10 s at dt = 1 ms for
@@ -34,32 +36,53 @@ def timed(args: list[str], cwd: Path, env: dict | None = None) -> float:
     return time.perf_counter() - t0
 
 
+#: The baseline: each job composed by Hydra's launcher (no preflight hand-over),
+#: no composition kept between commands, figures drawn one after another in
+#: the sweep's process: how the sweep ran before issue 16's part 3.
+BASELINE = {"CPSMC_PRECOMPOSE": "0", "CPSMC_COMPOSE_CACHE": "0", "CPSMC_FIGURE_WORKERS": "0"}
+
+
 def startup(repeat: int) -> None:
-    """A first run has a store of its own (nothing in it: every job and figure
-    computed); the baseline, alternated with it, composes every job in Hydra's
-    launcher as Hydra alone does (CPSMC_PRECOMPOSE=0)."""
+    """A first run starts from an empty results store (every job simulated,
+    every figure drawn) with the compositions kept from the command before
+    (``cpsmc.compose_cache``, like numba's kernels); "nothing kept" also
+    composes every job afresh; the baseline is :data:`BASELINE`. All three
+    alternate, round by round; the re-run reuses every job."""
+    import shutil
+
     work = Path(tempfile.mkdtemp(prefix="bench-sweeps-"))
-    fresh, baseline = [], []
+    store = work / "store"
+
+    def first(name: str, env: dict | None = None) -> float:
+        shutil.rmtree(store, ignore_errors=True)
+        return timed(["-m", "experiment=table1", f"sweep.store={store}", f"hydra.sweep.dir={work / name}"], work, env)
+
+    first("warm-up")  # the compositions of these very overrides are kept from here on
+    fresh, cold, baseline = [], [], []
     for i in range(repeat):
-        fresh.append(timed(["-m", "experiment=table1", f"sweep.store={work / f'store{i}'}",
-                            f"hydra.sweep.dir={work / f'fresh{i}'}"], work))
-        baseline.append(timed(["-m", "experiment=table1", f"sweep.store={work / f'base-store{i}'}",
-                               f"hydra.sweep.dir={work / f'base{i}'}"], work, {"CPSMC_PRECOMPOSE": "0"}))
-    reused = [timed(["-m", "experiment=table1", "sweep.reuse=true", f"sweep.store={work / 'store0'}",
-                     f"hydra.sweep.dir={work / f'reused{i}'}"], work) for i in range(repeat)]
+        fresh.append(first(f"fresh{i}"))
+        cold.append(first(f"cold{i}", {"CPSMC_COMPOSE_CACHE": "0"}))
+        baseline.append(first(f"base{i}", BASELINE))
+    first("fresh")  # the store the re-runs reuse
+    reused = [timed(["-m", "experiment=table1", "sweep.reuse=true", f"sweep.store={store}",
+                     f"hydra.sweep.dir={work / f'reused{i}'}"], work) for i in range(repeat + 1)][1:]
     jobs = [json.loads(p.read_text()) for p in (work / "reused0").glob("*/metrics.json")]
     assert len(jobs) == 9 and all(j.get("reused_from") for j in jobs), "the re-run simulated something"
-    same = (work / "fresh0" / "table.csv").read_text() == (work / "reused0" / "table.csv").read_text()
+    same = all((work / "fresh" / "table.csv").read_text() == (work / d / "table.csv").read_text()
+               for d in ("reused0", "fresh0", "cold0", "base0"))
+    figures_same = all((work / "fresh0" / f.name).read_bytes() == f.read_bytes()
+                       for f in (work / "base0").glob("fig_*.png"))
 
     def runs(values):
         return f"best {min(values):.2f} s of {', '.join(f'{t:.2f}' for t in values)}"
 
     print(f"-m experiment=table1, end to end:      {runs(fresh)}  (target <= 3 s: "
-          f"{'met' if min(fresh) <= 3 else 'NOT met'})")
-    print(f"  baseline, each job composed by Hydra: {runs(baseline)}  (first run / baseline: "
-          f"{min(fresh) / min(baseline):.2f})")
-    print(f"  re-run, every job reused:             {runs(reused)}  (target <= 2 s: "
-          f"{'met' if min(reused) <= 2 else 'NOT met'}); table.csv identical: {same}")
+          f"{'met' if min(fresh) <= 3 else 'NOT met'}; first run / baseline: {min(fresh) / min(baseline):.2f})")
+    print(f"  nothing kept (every job composed):  {runs(cold)}  (/ baseline: {min(cold) / min(baseline):.2f})")
+    print(f"  baseline (before part 3):            {runs(baseline)}")
+    print(f"  re-run, every job reused:            {runs(reused)}  (target <= 2 s: "
+          f"{'met' if min(reused) <= 2 else 'NOT met'}; / baseline: {min(reused) / min(baseline):.2f})")
+    print(f"  table.csv identical in all: {same}; figures identical to the baseline's: {figures_same}")
 
 
 def montecarlo(draws: int) -> None:
