@@ -304,3 +304,31 @@ def test_bring_up_needs_the_carts_answer_to_a_first_sync(request):
     assert metrics["status"] == "aborted"
     assert metrics["abort_reason"] == "the cart sent no sensor frames within 0.3 s of a Sync"
     assert loop["cycles"] == 0 and cart.volts.tolist() == [0.0, 0.0]
+
+
+def test_the_state_codes_read_without_cantools_are_cantools_own():
+    """hal/protocol.py reads the DBC's value tables itself (a simulated run
+    needs neither cantools nor python-can): the same tables as cantools'."""
+    import cantools
+
+    from cpsmc.hal import protocol
+
+    db = cantools.database.load_file(str(protocol.DBC_PATH))
+    ref = {(m.name, s.name): {str(n): int(v) for v, n in s.choices.items()}
+           for m in db.messages for s in m.signals if s.choices}
+    assert ref and protocol.value_tables(str(protocol.DBC_PATH)) == ref
+
+
+def test_a_simulated_run_imports_no_can_no_pymunk_and_no_matplotlib(tmp_path):
+    """What a job does not use is not imported: an ode run (and its sweep
+    start-up, which registers every plant's and cart's schema)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from cpsmc.cli import console_main; sys.argv = ['cpsmc', 'duration=0.2', "
+            f"'hydra.run.dir={tmp_path}']\n"
+            "try:\n    console_main()\nfinally:\n"
+            "    print(sorted(m for m in ('can', 'cantools', 'pymunk', 'matplotlib') if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "[]", proc.stdout

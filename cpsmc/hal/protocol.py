@@ -24,11 +24,9 @@ from __future__ import annotations
 
 import collections
 import functools
+import re
 from pathlib import Path
 from typing import Optional
-
-import can
-import cantools
 
 from cpsmc.resources import dbc_path
 
@@ -42,14 +40,24 @@ SESSION_MESSAGES = frozenset({"Session", "SessionAck"})
 def enum(message: str, signal: str, dbc_path: str | Path = DBC_PATH) -> dict[str, int]:
     """A signal's value table (the DBC's ``VAL_``): name → value. Both nodes
     read their state, reason and source codes from here, never from a copy."""
-    db = _database(str(dbc_path))
-    choices = db.get_message_by_name(message).get_signal_by_name(signal).choices or {}
-    return {str(name): int(value) for value, name in choices.items()}
+    return dict(value_tables(str(dbc_path)).get((message, signal), {}))
+
+
+_MESSAGE_LINE = re.compile(r"^BO_\s+(\d+)\s+(\w+)\s*:", re.MULTILINE)
+_VALUE_LINE = re.compile(r"^VAL_\s+(\d+)\s+(\w+)\s+((?:-?\d+\s+\"[^\"]*\"\s*)*);", re.MULTILINE)
+_VALUE_PAIR = re.compile(r"(-?\d+)\s+\"([^\"]*)\"")
 
 
 @functools.lru_cache(maxsize=None)
-def _database(path: str):
-    return cantools.database.load_file(path)
+def value_tables(path: str) -> dict[tuple[str, str], dict[str, int]]:
+    """(message, signal) → its value table, read from the DBC's ``BO_`` and
+    ``VAL_`` lines alone: a simulated cart needs its state codes but neither
+    cantools nor python-can (a tenth of a second of every run's start);
+    tested equal to cantools' reading of every signal."""
+    text = Path(path).read_text()
+    names = {int(fid): name for fid, name in _MESSAGE_LINE.findall(text)}
+    return {(names[int(fid)], signal): {label: int(value) for value, label in _VALUE_PAIR.findall(pairs)}
+            for fid, signal, pairs in _VALUE_LINE.findall(text) if int(fid) in names}
 
 
 #: The cart's state (HeartbeatCart, MotorStatus*), why and by whom an EmergencyStop was sent.
@@ -106,6 +114,10 @@ class CartProtocol:
     :attr:`rejected`)."""
 
     def __init__(self, dbc_path: str | Path = DBC_PATH):
+        import can
+        import cantools
+
+        self._message = can.Message
         self.db = cantools.database.load_file(str(dbc_path))
         self.dbc_text = Path(dbc_path).read_text()
         self._by_name = {m.name: m for m in self.db.messages}
@@ -132,7 +144,7 @@ class CartProtocol:
         self._tx_counter[message.frame_id] = (counter + 1) % COUNTER_MODULO
         data = bytearray(message.encode({**signals, "Counter": counter, "Crc": 0}, strict=False))
         data[7] = frame_crc(message.frame_id, data)
-        return can.Message(arbitration_id=message.frame_id, data=bytes(data), is_extended_id=False)
+        return self._message(arbitration_id=message.frame_id, data=bytes(data), is_extended_id=False)
 
     def check(self, msg: can.Message) -> cantools.database.Message:
         """The DBC message of a frame that passes every check (else FrameRejected)."""

@@ -33,7 +33,6 @@ import dataclasses
 import math
 
 import numpy as np
-import pymunk
 
 from cpsmc import kernels
 from cpsmc.checks import positive, require_non_negative, require_positive
@@ -166,6 +165,8 @@ class RigidBodyCart(Plant):
     # --- world ---------------------------------------------------------------------
     def reset(self) -> None:
         """Build the world at the initial state x0."""
+        import pymunk  # here: registering plant=pymunk's schema (every start) needs no pymunk
+
         p, c = self.params, self.cart
         space = pymunk.Space()
         space.gravity = (0.0, -p.g)
