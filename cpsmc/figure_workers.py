@@ -1,24 +1,29 @@
-"""Processes that draw a sweep's figures beside it.
+"""Drawing a sweep's figures beside it.
 
 A sweep's report draws one figure per scenario (about 0.3 s each here) after
-importing matplotlib and loading the compiled log reader (about 0.6 s): over
-a second of ``-m experiment=table1``, on one core while the other idles. The
-sweep callback starts these workers when the sweep starts, so they import
-while the jobs run, and the report hands them the figures to draw side by
-side (:func:`cpsmc.report.write_figures`); whatever a worker does not draw
-(it failed, died, or took longer than ``TIMEOUT_S``) the report draws
-itself. A worker draws with the very function the report would
+importing matplotlib (about 0.4 s): over a second of ``-m experiment=table1``,
+on one core while the other idles. The sweep callback starts one figure
+server when the sweep starts; it imports matplotlib while the jobs run (on
+the core they leave idle), and the report hands it every figure to draw
+(:func:`cpsmc.report.write_figures`). The server forks one child per figure,
+up to ``parallel`` at a time, each starting warm. Whatever is not drawn (a
+figure failed, the server died or took longer than ``TIMEOUT_S``) the report
+draws itself. A child draws with the very function the report would
 (:func:`cpsmc.report.draw_figure`): the PNGs are the same bytes (tested).
 
-Protocol (one JSON object per line): the sweep writes a task
-(``draw_figure``'s keyword arguments) to a worker's stdin and reads
-``{"path": ..., "ok": true}`` (or ``"ok": false, "error": ...``) from its
-stdout. A worker exits when its stdin closes, so it never outlives the
-sweep. ``CPSMC_FIGURE_WORKERS=0`` draws in the sweep's process.
+The server is forked from the sweep's process where that is safe (one
+thread; it has imported everything but matplotlib), else started as
+``python -m cpsmc.figure_workers``. Protocol, one JSON object per line: the
+sweep writes tasks (``draw_figure``'s keyword arguments) to the server and
+reads one ``{"path": ..., "ok": true}`` (or ``"ok": false, "error": ...``)
+per task, in any order. The server exits when its input closes, so it never
+outlives the sweep. ``CPSMC_FIGURE_WORKERS=N`` draws N figures at a time
+(default: 2 on two cores or more), ``0`` draws in the sweep's process.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import os
@@ -34,8 +39,8 @@ TIMEOUT_S = 120.0  # for all of a report's figures; then the report draws what i
 
 
 def wanted() -> int:
-    """How many workers to start: up to 2, and none on one core (they would
-    take it from the jobs) or with ``CPSMC_FIGURE_WORKERS=0``."""
+    """How many figures to draw at a time: 2, none on one core (the server
+    would take it from the jobs) or with ``CPSMC_FIGURE_WORKERS=0``."""
     setting = os.environ.get(ENV)
     if setting is not None:
         try:
@@ -46,50 +51,72 @@ def wanted() -> int:
     return 0 if cores < 2 else 2
 
 
-class _Worker:
-    """One worker: ``send`` a task line, ``answers`` (a file to select and
-    read lines from), ``alive``, ``close`` (end of tasks), ``wait``, ``kill``."""
+class FigureServer:
+    """One warm process that draws up to ``parallel`` figures at a time."""
 
-    def __init__(self):
+    def __init__(self, parallel: int):
+        self.parallel = parallel
         if hasattr(os, "fork") and threading.active_count() == 1:
             self._fork()
         else:  # another thread could hold a lock the child would need: a fresh interpreter
-            self._spawn()
-
-    def _spawn(self) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "cpsmc.figure_workers"], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, bufsize=1)
-        self.pid, self.tasks, self.answers = self.proc.pid, self.proc.stdin, self.proc.stdout
+            self.proc = subprocess.Popen([sys.executable, "-m", "cpsmc.figure_workers", str(parallel)],
+                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                         stderr=subprocess.DEVNULL, start_new_session=True)
+            self.pid, self.answers_fd = self.proc.pid, self.proc.stdout.fileno()
+            self.tasks = io.TextIOWrapper(self.proc.stdin)  # closing it ends the server's input
 
     def _fork(self) -> None:
-        """A child of the sweep's process: it has imported everything but matplotlib."""
         task_read, task_write = os.pipe()
         answer_read, answer_write = os.pipe()
         pid = os.fork()
-        if pid == 0:  # the child: serve, and never return into the sweep's code
+        if pid == 0:  # the server: serve, and never return into the sweep's code
             code = 1
             try:
+                os.setsid()  # its own group: a kill takes its drawing children too
                 os.close(task_write)
                 os.close(answer_read)
                 signal.signal(signal.SIGINT, signal.SIG_IGN)  # the sweep stops and closes us
                 signal.signal(signal.SIGTERM, signal.SIG_DFL)
                 logging.disable(logging.CRITICAL)  # the sweep's log handlers are not ours to write
-                with open(task_read) as tasks, open(answer_write, "w") as answers:
-                    code = serve(tasks, answers)
+                with open(task_read) as tasks:
+                    code = serve(tasks, answer_write, self.parallel)
             finally:
                 os._exit(code)
         os.close(task_read)
         os.close(answer_write)
         self.proc = None
-        self.pid, self.tasks, self.answers = pid, open(task_write, "w"), open(answer_read)
+        self.pid, self.tasks, self.answers_fd = pid, open(task_write, "w"), answer_read
 
-    def send(self, task: dict) -> bool:
+    def draw(self, tasks: list[dict], timeout_s: float = TIMEOUT_S) -> set[str]:
+        """Have ``tasks`` drawn; the paths that were."""
+        wanted_paths = {task["path"] for task in tasks}
+        drawn: set[str] = set()
         try:
-            self.tasks.write(json.dumps(task) + "\n")
+            for task in tasks:
+                self.tasks.write(json.dumps(task) + "\n")
             self.tasks.flush()
-            return True
-        except OSError:  # gone
-            return False
+        except (OSError, ValueError):  # gone (or closed): the report draws them
+            return drawn
+        answered, pending = 0, b""
+        deadline = time.monotonic() + timeout_s
+        with selectors.DefaultSelector() as selector:
+            selector.register(self.answers_fd, selectors.EVENT_READ)
+            while answered < len(tasks) and selector.select(timeout=max(0.0, deadline - time.monotonic())):
+                chunk = os.read(self.answers_fd, 1 << 16)  # raw: every whole line that came, none held back
+                if not chunk:  # the server died
+                    break
+                *lines, pending = (pending + chunk).split(b"\n")
+                for line in lines:
+                    answered += 1
+                    try:
+                        answer = json.loads(line)
+                    except ValueError:
+                        continue
+                    if answer.get("ok") and answer.get("path") in wanted_paths:
+                        drawn.add(answer["path"])
+        if answered < len(tasks):  # too slow or dead: the report draws the rest, nobody else
+            self.kill()
+        return drawn
 
     def alive(self) -> bool:
         if self.proc is not None:
@@ -99,128 +126,118 @@ class _Worker:
         except ChildProcessError:
             return False
 
-    def close(self) -> None:
+    def kill(self) -> None:
+        """The server and the children drawing for it (its process group)."""
+        for kill in (os.killpg, os.kill):  # the group, and the server even before it made its group
+            try:
+                kill(self.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """End of tasks: wait for the server's exit (killed after ``timeout_s``)."""
         try:
             self.tasks.close()
         except OSError:
             pass
-
-    def wait(self, timeout: float) -> None:
-        """Wait for the exit, killing it after ``timeout`` s."""
-        deadline = time.monotonic() + timeout
+        deadline = time.monotonic() + timeout_s
         while self.alive() and time.monotonic() < deadline:
             time.sleep(0.01)
         if self.alive():
             self.kill()
         if self.proc is not None:
             self.proc.wait()
+            self.proc.stdout.close()
         else:
             try:
                 os.waitpid(self.pid, 0)
             except ChildProcessError:
                 pass
-        self.answers.close()
-
-    def kill(self) -> None:
-        try:
-            os.kill(self.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+            os.close(self.answers_fd)
 
 
-class FigureWorkers:
-    """``n`` worker processes: forked from the sweep's process where it can
-    fork safely (one thread), else ``python -m cpsmc.figure_workers``."""
-
-    def __init__(self, n: int):
-        self.workers = [_Worker() for _ in range(n)]
-
-    def draw(self, tasks: list[dict], timeout_s: float = TIMEOUT_S) -> set[str]:
-        """Hand out ``tasks`` (one at a time to each idle worker); the paths drawn."""
-        pending = list(tasks)
-        drawn: set[str] = set()
-        selector = selectors.DefaultSelector()
-        busy: dict = {}
-
-        def give(worker) -> None:
-            if pending and worker.send(pending[0]):
-                busy[worker] = pending.pop(0)
-                selector.register(worker.answers, selectors.EVENT_READ, worker)
-
-        for worker in self.workers:
-            if worker.alive():
-                give(worker)
-        deadline = time.monotonic() + timeout_s
-        while busy and time.monotonic() < deadline:
-            for key, _ in selector.select(timeout=max(0.0, deadline - time.monotonic())):
-                worker = key.data
-                selector.unregister(worker.answers)
-                task = busy.pop(worker)
-                line = worker.answers.readline()
-                try:
-                    answer = json.loads(line) if line else {}
-                except ValueError:
-                    answer = {}
-                if answer.get("ok") and answer.get("path") == task["path"]:
-                    drawn.add(task["path"])
-                if line:  # alive: the next one
-                    give(worker)
-        selector.close()
-        for worker in busy:  # too slow: the report draws its figure, nobody else
-            worker.kill()
-        return drawn
-
-    def close(self) -> None:
-        for worker in self.workers:
-            worker.close()
-        for worker in self.workers:
-            worker.wait(timeout=5)
-
-
-def start() -> FigureWorkers | None:
-    """Workers for a sweep (:func:`wanted` of them), or None."""
-    n = wanted()
-    if n == 0:
+def start() -> FigureServer | None:
+    """A figure server for a sweep (:func:`wanted` figures at a time), or None."""
+    parallel = wanted()
+    if parallel == 0:
         return None
     try:
-        return FigureWorkers(n)
-    except OSError:  # no processes to spare: the report draws
+        return FigureServer(parallel)
+    except OSError:  # no process to spare: the report draws
         return None
 
 
 def _warm_up() -> None:
-    """Import what drawing needs and load the compiled log reader."""
+    """Import what drawing needs, load the compiled log reader, and draw one
+    throwaway figure with the report's labels: fonts, glyphs and renderer are
+    loaded once, here, not in every child (a first figure costs about 0.1 s
+    more than the next)."""
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot  # noqa: F401
+    import matplotlib.pyplot as plt
     import numpy as np
 
     from cpsmc.mcapread import _gather
+    from cpsmc.report import FIG10_PANELS, PANELS
 
     empty = np.frombuffer(b"", dtype=np.uint8)  # read-only, as a chunk's bytes are
     _gather(empty, 0, np.empty(2, dtype=np.uint8), 0, 0, 0, 1)
+    labels = [label for _, label in PANELS + FIG10_PANELS]
+    fig, axes = plt.subplots(2, 1, sharex=True)
+    for ax, label in zip(axes, labels):
+        ax.plot([0.0, 1.0], [0.0, 1.0], lw=0.8, label=" ".join(labels))
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Scenario: counterpart of the paper's Figs. 3-9 " + " ".join(labels))
+    fig.savefig(io.BytesIO(), format="png", dpi=90)
+    plt.close(fig)
 
 
-def serve(tasks, answers) -> int:
-    """Draw each task line of ``tasks``; one answer line each to ``answers``."""
-    _warm_up()
+def _draw(task: dict) -> bytes:
     from cpsmc.report import draw_figure
 
+    try:
+        draw_figure(**task)
+        answer = {"path": task["path"], "ok": True}
+    except Exception as exc:  # the sweep draws it itself
+        answer = {"path": task["path"], "ok": False, "error": f"{type(exc).__name__}: {exc}"}
+    return (json.dumps(answer) + "\n").encode()
+
+
+def serve(tasks, answers: int, parallel: int) -> int:
+    """Draw each task line of ``tasks``, up to ``parallel`` at a time in forked
+    children (one after another without fork); one answer line each to the
+    file descriptor ``answers`` (a line is one write, whole on a pipe)."""
+    _warm_up()
+    import cpsmc.report  # noqa: F401  (imported once, here, for every child)
+
+    running: set[int] = set()
     for line in tasks:
         task = json.loads(line)
-        try:
-            draw_figure(**task)
-            answer = {"path": task["path"], "ok": True}
-        except Exception as exc:  # the sweep draws it itself
-            answer = {"path": task["path"], "ok": False, "error": f"{type(exc).__name__}: {exc}"}
-        answers.write(json.dumps(answer) + "\n")
-        answers.flush()
+        if not hasattr(os, "fork"):
+            os.write(answers, _draw(task))
+            continue
+        while len(running) >= parallel:
+            running.discard(os.wait()[0])
+        pid = os.fork()
+        if pid == 0:
+            code = 1
+            try:
+                os.write(answers, _draw(task))
+                code = 0
+            finally:
+                os._exit(code)
+        running.add(pid)
+    while running:
+        running.discard(os.wait()[0])
     return 0
 
 
-def main() -> int:
-    return serve(sys.stdin, sys.stdout)
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    return serve(sys.stdin, sys.stdout.fileno(), int(argv[0]) if argv else 2)
 
 
 if __name__ == "__main__":

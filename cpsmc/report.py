@@ -619,8 +619,8 @@ def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
     """One PNG per scenario (and surface), all controllers overlaid. A figure
     of results drawn before (the same jobs' results, code and panels) is
     copied from the results store instead of drawn (:func:`cpsmc.store.figure_key`).
-    ``workers`` (:class:`cpsmc.figure_workers.FigureWorkers`) draw the rest
-    side by side; what they do not draw is drawn here."""
+    ``workers`` (:class:`cpsmc.figure_workers.FigureServer`) draws the rest
+    side by side; what it does not draw is drawn here."""
     from cpsmc.store import figure_key
 
     store = _figure_store(jobs)

@@ -4,6 +4,7 @@ report draws itself, and whatever a worker does not draw the report does."""
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from cpsmc import figure_workers
@@ -35,14 +36,16 @@ def test_workers_draw_the_bytes_the_report_draws_and_the_report_draws_what_they_
     good = {"path": str(tmp_path / "good.png"), "panels": [list(p) for p in PANELS], "counterpart": "Figs. 3-9",
             "scenario": "nominal", "surface": "preset", "members": members}
     bad = {**good, "path": str(tmp_path / "bad.png"), "panels": [["state.theta"]]}  # no label: draw_figure fails
-    workers = figure_workers.FigureWorkers(1)
+    for server in (figure_workers.FigureServer(2), _spawned(2)):
+        try:
+            # A failed figure is said so and the others are drawn.
+            assert server.draw([bad, good]) == {good["path"]}
+            assert Path(good["path"]).read_bytes() == (alone / "fig_nominal.png").read_bytes()
+        finally:
+            server.close()
+    workers = figure_workers.FigureServer(1)
     try:
-        # A failed figure is said so and the worker draws on.
-        assert workers.draw([bad, good]) == {good["path"]}
-        assert Path(good["path"]).read_bytes() == (alone / "fig_nominal.png").read_bytes()
-        for worker in workers.workers:  # gone: nothing drawn, the report draws all of them
-            worker.kill()
-            worker.wait(timeout=5)
+        workers.kill()  # gone: nothing drawn, the report draws all of them
         assert workers.draw([good]) == set()
         out = tmp_path / "report"
         out.mkdir()
@@ -53,6 +56,37 @@ def test_workers_draw_the_bytes_the_report_draws_and_the_report_draws_what_they_
             assert (out / name).read_bytes() == (alone / name).read_bytes(), name
     finally:
         workers.close()
+
+
+def _spawned(parallel):
+    """A server started as ``python -m cpsmc.figure_workers`` (as where the sweep cannot fork)."""
+    import threading
+
+    hold = threading.Event()
+    thread = threading.Thread(target=hold.wait)  # a second thread: forking is not safe
+    thread.start()
+    try:
+        server = figure_workers.FigureServer(parallel)
+        assert server.proc is not None
+        return server
+    finally:
+        hold.set()
+        thread.join()
+
+
+def test_a_server_that_takes_too_long_is_killed_with_its_children(tmp_path):
+    server = figure_workers.FigureServer(1)
+    try:
+        slow = {"path": str(tmp_path / "x.png"), "panels": [], "counterpart": "", "scenario": "s",
+                "surface": "preset", "members": []}
+        # Too short for the warm-up and the figure: nothing counted as drawn, the server killed.
+        assert server.draw([slow], timeout_s=0.01) == set()
+        deadline = time.monotonic() + 10
+        while server.alive() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert not server.alive()
+    finally:
+        server.close()
 
 
 def test_none_on_one_core_or_when_turned_off(monkeypatch):
