@@ -201,7 +201,15 @@ def file(key: str, cfg) -> None:
         pass
 
 
+_pruned = False  # once per process: a sweep files hundreds of entries
+
+
 def _prune(root: Path) -> None:
+    """Keep the ``MAX_ENTRIES`` most recently used entries."""
+    global _pruned
+    if _pruned:
+        return
+    _pruned = True
     entries = list(root.glob("*.pkl"))
     if len(entries) <= MAX_ENTRIES:
         return

@@ -118,3 +118,14 @@ def test_off_and_uncacheable_compose_as_usual(composer, monkeypatch, tmp_path):
 def test_a_composition_error_is_hydras_own_message(composer):
     with pytest.raises(Exception, match="no_such_scenario"):
         composer.compose(["scenario=no_such_scenario", "hydra.sweep.dir=/tmp/x"], multirun=True)
+
+
+def test_the_least_recently_used_entries_go_beyond_the_limit(tmp_path, monkeypatch):
+    monkeypatch.setattr(compose_cache, "MAX_ENTRIES", 3)
+    monkeypatch.setattr(compose_cache, "_pruned", False)
+    for i in range(5):
+        entry = tmp_path / f"{i}.pkl"
+        entry.write_bytes(b"")
+        os.utime(entry, ns=(i * 10**9, i * 10**9))
+    compose_cache._prune(tmp_path)
+    assert sorted(p.name for p in tmp_path.glob("*.pkl")) == ["2.pkl", "3.pkl", "4.pkl"]
