@@ -19,8 +19,9 @@ the sources read    checked on every hit: each config source the composition
 the environment     checked on every hit: the values of ``hydra.job.env_copy``
 ==================  ===========================================================
 
-An entry is the composed config pickled the moment Hydra returns it (before
-anything resolves it: ``${now:}`` is not frozen). A config that cannot be
+An entry is the composed config pickled the moment Hydra returns it, without
+its resolver cache (``${now:}`` resolves afresh: each command its own output
+directory). A config that cannot be
 pickled (a schema class defined in ``__main__``), a source that is not a
 directory (a zipped package) or any error in the cache itself means: compose
 as usual. ``CPSMC_COMPOSE_CACHE=0`` turns it off, ``CPSMC_COMPOSE_CACHE=DIR``
@@ -189,8 +190,7 @@ def file(key: str, cfg) -> None:
         facts = _facts(cfg)
         if facts is None:
             return
-        blob = pickle.dumps(facts, protocol=pickle.HIGHEST_PROTOCOL) + \
-            pickle.dumps(cfg, protocol=pickle.HIGHEST_PROTOCOL)
+        blob = pickle.dumps(facts, protocol=pickle.HIGHEST_PROTOCOL) + _without_resolved(cfg)
         root = cache_root()
         root.mkdir(parents=True, exist_ok=True)
         tmp = root / f".{key}.{os.getpid()}.tmp"
@@ -202,6 +202,20 @@ def file(key: str, cfg) -> None:
 
 
 _pruned = False  # once per process: a sweep files hundreds of entries
+
+
+def _without_resolved(cfg) -> bytes:
+    """``cfg`` pickled without its resolver cache: Hydra's composition has
+    resolved ``${now:}`` already (the default output directories), and a kept
+    timestamp would send the next command into the last one's directory."""
+    from omegaconf import OmegaConf
+
+    resolved = OmegaConf.get_cache(cfg)
+    OmegaConf.clear_cache(cfg)
+    try:
+        return pickle.dumps(cfg, protocol=pickle.HIGHEST_PROTOCOL)
+    finally:
+        OmegaConf.set_cache(cfg, resolved)
 
 
 def _prune(root: Path) -> None:
@@ -267,7 +281,7 @@ def _placeholders_only_where_expected(cfg, replaced) -> bool:
     key's value: nowhere else."""
     from omegaconf import OmegaConf
 
-    blob = pickle.dumps(cfg, protocol=pickle.HIGHEST_PROTOCOL)
+    blob = _without_resolved(cfg)  # what is filed
     last = {stand_in.partition("=")[0]: stand_in for stand_in, _, _ in replaced}
     for stand_in, _, _ in replaced:
         key, _, token = stand_in.partition("=")

@@ -129,3 +129,15 @@ def test_the_least_recently_used_entries_go_beyond_the_limit(tmp_path, monkeypat
         os.utime(entry, ns=(i * 10**9, i * 10**9))
     compose_cache._prune(tmp_path)
     assert sorted(p.name for p in tmp_path.glob("*.pkl")) == ["2.pkl", "3.pkl", "4.pkl"]
+
+
+def test_each_command_gets_its_own_timestamped_directory(composer):
+    """Hydra's composition resolves ${now:} (the default output directories);
+    a kept composition must not keep that time, or a second command would
+    write into the first one's directory."""
+    from omegaconf import OmegaConf
+
+    first = OmegaConf.select(composer.compose(["scenario=mine"], multirun=True), "hydra.sweep.dir")
+    time.sleep(1.1)  # the directory's name has whole seconds
+    second = OmegaConf.select(composer.compose(["scenario=mine"], multirun=True), "hydra.sweep.dir")
+    assert len(composer.calls) == 1 and first != second
