@@ -275,6 +275,13 @@ class Precomposed:
         cls.configs[(config_name, tuple(overrides), run_mode)] = cfg
 
     @classmethod
+    def job_configs(cls) -> list:
+        """The jobs' compositions not handed out yet (all of them before the sweep starts)."""
+        from hydra.types import RunMode
+
+        return [cfg for (_, _, mode), cfg in cls.configs.items() if mode == RunMode.RUN]
+
+    @classmethod
     def install(cls) -> None:
         from hydra._internal.config_loader_impl import ConfigLoaderImpl
 

@@ -4,9 +4,12 @@ A sweep's report draws one figure per scenario (about 0.3 s each here) after
 importing matplotlib (about 0.4 s): over a second of ``-m experiment=table1``,
 on one core while the other idles. The sweep callback starts one figure
 server when the sweep starts; it imports matplotlib while the jobs run (on
-the core they leave idle), and the report hands it every figure to draw
-(:func:`cpsmc.report.write_figures`). The server forks one child per figure,
-up to ``parallel`` at a time, each starting warm. Whatever is not drawn (a
+the core they leave idle). A figure starts drawing as soon as the last of its
+jobs ends (the callback's ``on_job_end``), into a hidden file; the report
+(:func:`cpsmc.report.write_figures`) adopts it if the jobs it finds for that
+figure are those very ones (a sweep directory may hold an earlier sweep's
+jobs too), and hands the server whatever else is to draw. The server forks
+one child per figure, up to ``parallel`` at a time, each starting warm. Whatever is not drawn (a
 figure failed, the server died or took longer than ``TIMEOUT_S``) the report
 draws itself. A child draws with the very function the report would
 (:func:`cpsmc.report.draw_figure`): the PNGs are the same bytes (tested).
@@ -33,6 +36,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 ENV = "CPSMC_FIGURE_WORKERS"
 TIMEOUT_S = 120.0  # for all of a report's figures; then the report draws what is left
@@ -56,6 +60,9 @@ class FigureServer:
 
     def __init__(self, parallel: int):
         self.parallel = parallel
+        self.early: dict[str, tuple[dict, str]] = {}  # path -> (task, the file it is drawn into)
+        self.answered: dict[str, bool] = {}  # path -> drawn
+        self._pending = b""
         if hasattr(os, "fork") and threading.active_count() == 1:
             self._fork()
         else:  # another thread could hold a lock the child would need: a fresh interpreter
@@ -87,36 +94,68 @@ class FigureServer:
         self.proc = None
         self.pid, self.tasks, self.answers_fd = pid, open(task_write, "w"), answer_read
 
-    def draw(self, tasks: list[dict], timeout_s: float = TIMEOUT_S) -> set[str]:
-        """Have ``tasks`` drawn; the paths that were."""
-        wanted_paths = {task["path"] for task in tasks}
-        drawn: set[str] = set()
+    def _send(self, tasks: list[dict]) -> bool:
         try:
             for task in tasks:
                 self.tasks.write(json.dumps(task) + "\n")
             self.tasks.flush()
+            return True
         except (OSError, ValueError):  # gone (or closed): the report draws them
-            return drawn
-        answered, pending = 0, b""
-        deadline = time.monotonic() + timeout_s
+            return False
+
+    def submit_early(self, task: dict) -> None:
+        """Start drawing ``task`` now (its jobs are done, the sweep is not),
+        into a hidden file beside its path; :meth:`draw` adopts it when the
+        report asks for this very figure, else it is deleted."""
+        final = Path(task["path"])
+        if str(final) in self.early:
+            return
+        temp = str(final.with_name(f".{final.name}.early"))
+        if self._send([{**task, "path": temp}]):
+            self.early[str(final)] = (task, temp)
+
+    def draw(self, tasks: list[dict], timeout_s: float = TIMEOUT_S) -> set[str]:
+        """Have ``tasks`` drawn (those drawn early as asked: adopted); the paths that were."""
+        adopt = {}  # early file -> its path
+        new = []
+        for task in tasks:
+            early = self.early.get(task["path"])
+            if early is not None and early[0] == task:
+                adopt[early[1]] = task["path"]
+            else:
+                new.append(task)
+        if new and not self._send(new):
+            new = []
+        waited = set(adopt) | {task["path"] for task in new}
+        if not self._read_answers(waited, time.monotonic() + timeout_s):
+            self.kill()  # too slow or dead: the report draws the rest, nobody else
+        drawn = {path for path in waited if self.answered.get(path)}
+        for temp, path in adopt.items():
+            drawn.discard(temp)
+            if self.answered.get(temp):
+                os.replace(temp, path)
+                drawn.add(path)
+        return drawn
+
+    def _read_answers(self, paths: set[str], deadline: float) -> bool:
+        """Read answers until every one of ``paths`` has one (True), the
+        server dies or ``deadline`` passes (False)."""
         with selectors.DefaultSelector() as selector:
             selector.register(self.answers_fd, selectors.EVENT_READ)
-            while answered < len(tasks) and selector.select(timeout=max(0.0, deadline - time.monotonic())):
+            while not paths <= self.answered.keys():
+                if not selector.select(timeout=max(0.0, deadline - time.monotonic())):
+                    return False
                 chunk = os.read(self.answers_fd, 1 << 16)  # raw: every whole line that came, none held back
                 if not chunk:  # the server died
-                    break
-                *lines, pending = (pending + chunk).split(b"\n")
+                    return False
+                *lines, self._pending = (self._pending + chunk).split(b"\n")
                 for line in lines:
-                    answered += 1
                     try:
                         answer = json.loads(line)
                     except ValueError:
                         continue
-                    if answer.get("ok") and answer.get("path") in wanted_paths:
-                        drawn.add(answer["path"])
-        if answered < len(tasks):  # too slow or dead: the report draws the rest, nobody else
-            self.kill()
-        return drawn
+                    self.answered[str(answer.get("path"))] = bool(answer.get("ok"))
+        return True
 
     def alive(self) -> bool:
         if self.proc is not None:
@@ -154,6 +193,8 @@ class FigureServer:
             except ChildProcessError:
                 pass
             os.close(self.answers_fd)
+        for _, temp in self.early.values():  # drawn early for a figure the report drew otherwise
+            Path(temp).unlink(missing_ok=True)
 
 
 def start() -> FigureServer | None:

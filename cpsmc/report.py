@@ -68,43 +68,51 @@ def _labels(hydra_cfg: Path) -> dict:
 
 
 def collect(sweep_dir: Path) -> list[dict]:
-    """One record per job directory: its metrics (or a 'crashed' status when
-    the job left none) and where its files are."""
-    jobs = []
+    """One record per job directory (:func:`job_record`), in the tables' order."""
     # A group override such as hal/fault=x puts a "/" into Hydra's job dir name:
     # job dirs may sit one level deeper.
     candidates = {p.parent for p in Path(sweep_dir).glob("*/metrics.json")}
     candidates |= {p.parent for p in Path(sweep_dir).glob("*/*/metrics.json")}
     candidates |= {p.parent.parent for p in Path(sweep_dir).glob("*/.hydra/config.yaml")}
     candidates |= {p.parent.parent for p in Path(sweep_dir).glob("*/*/.hydra/config.yaml")}
-    for job_dir in sorted(candidates):
-        metrics_path = job_dir / "metrics.json"
-        hydra_cfg = job_dir / ".hydra" / "config.yaml"
-        if not metrics_path.exists() and not hydra_cfg.exists():
-            continue
-        metrics = None
-        if metrics_path.exists():
-            try:
-                metrics = json.loads(metrics_path.read_text())
-                if not isinstance(metrics, dict) or "status" not in metrics:
-                    raise ValueError("not a metrics object")
-            except (ValueError, UnicodeDecodeError) as exc:
-                metrics = {"status": "unreadable", "error": f"metrics.json: {str(exc)[:80]}"}
-                metrics.update(_labels(hydra_cfg))
-        if metrics is None:
-            metrics = {"status": "crashed", **_labels(hydra_cfg)}
-        metrics["job_dir"] = str(job_dir)
-        metrics.setdefault("surface", "preset")
-        if hydra_cfg.exists():
-            cfg = _read_yaml(hydra_cfg)
-            metrics["surface"] = cfg["controller"].get("surface", "preset")
-            metrics["experiment_name"] = cfg.get("experiment_name")
-            metrics["_config"] = flatten(cfg)  # what job_config returns, read once
-        jobs.append(metrics)
+    jobs = [job for job in (job_record(d) for d in sorted(candidates)) if job is not None]
+    return sorted(jobs, key=job_order())
 
+
+def job_record(job_dir: Path) -> Optional[dict]:
+    """A job's metrics (or a 'crashed' status when the job left none) and
+    where its files are; None for a directory that is no job's."""
+    metrics_path = job_dir / "metrics.json"
+    hydra_cfg = job_dir / ".hydra" / "config.yaml"
+    if not metrics_path.exists() and not hydra_cfg.exists():
+        return None
+    metrics = None
+    if metrics_path.exists():
+        try:
+            metrics = json.loads(metrics_path.read_text())
+            if not isinstance(metrics, dict) or "status" not in metrics:
+                raise ValueError("not a metrics object")
+        except (ValueError, UnicodeDecodeError) as exc:
+            metrics = {"status": "unreadable", "error": f"metrics.json: {str(exc)[:80]}"}
+            metrics.update(_labels(hydra_cfg))
+    if metrics is None:
+        metrics = {"status": "crashed", **_labels(hydra_cfg)}
+    metrics["job_dir"] = str(job_dir)
+    metrics.setdefault("surface", "preset")
+    if hydra_cfg.exists():
+        cfg = _read_yaml(hydra_cfg)
+        metrics["surface"] = cfg["controller"].get("surface", "preset")
+        metrics["experiment_name"] = cfg.get("experiment_name")
+        metrics["_config"] = flatten(cfg)  # what job_config returns, read once
+    return metrics
+
+
+def job_order():
+    """The sort key of job records: preset surfaces first, then controllers
+    (cpsmc's own, then plug-ins), scenarios, directories."""
     from cpsmc.controllers import CONTROLLERS
 
-    controller_order = CONTROLLERS.names()  # cpsmc's own first, then plug-ins
+    controller_order = CONTROLLERS.names()
 
     def order(job):
         c, s = job.get("controller"), job.get("scenario")
@@ -112,7 +120,7 @@ def collect(sweep_dir: Path) -> list[dict]:
                 controller_order.index(c) if c in controller_order else len(controller_order),
                 SCENARIO_ORDER.index(s) if s in SCENARIO_ORDER else 99, job["job_dir"])
 
-    return sorted(jobs, key=order)
+    return order
 
 
 def flatten(node: Any, prefix: str = "") -> dict:
@@ -624,22 +632,17 @@ def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
     from cpsmc.store import figure_key
 
     store = _figure_store(jobs)
-    groups: dict[tuple, list[dict]] = {}
-    for job in jobs:
-        groups.setdefault((job.get("scenario"), job.get("surface", "preset")), []).append(job)
     written, to_draw = [], []
-    for (scenario, surface), members in groups.items():
-        suffix = "" if surface == "preset" else f"_{surface}"
-        path = Path(sweep_dir) / f"fig_{scenario}{suffix}.png"
-        address = figure_key({"panels": panels, "counterpart": counterpart, "scenario": scenario, "surface": surface,
-                          "points": FIGURE_POINTS}, members) if store is not None else None
+    for task, members in figure_tasks(sweep_dir, jobs, panels, counterpart):
+        path = Path(task["path"])
+        address = figure_key({"panels": panels, "counterpart": counterpart, "scenario": task["scenario"],
+                              "surface": task["surface"], "points": FIGURE_POINTS}, members) \
+            if store is not None else None
         written.append(path)
         if address is not None and store.fetch_figure(address, path):
             continue
         path.unlink(missing_ok=True)  # a new file, whatever the old one was linked to
-        to_draw.append((address, {"path": str(path), "panels": [list(p) for p in panels], "counterpart": counterpart,
-                                  "scenario": scenario, "surface": surface,
-                                  "members": [{k: job.get(k) for k in FIGURE_JOB_KEYS} for job in members]}))
+        to_draw.append((address, task))
     drawn = workers.draw([task for _, task in to_draw]) if workers is not None and to_draw else set()
     for address, task in to_draw:
         if task["path"] not in drawn:
@@ -650,6 +653,27 @@ def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
             except OSError:  # a store that cannot be written costs the next copy, not this figure
                 pass
     return written
+
+
+def figure_panels(table_name: Optional[str]) -> tuple[list, str]:
+    """(panels, the paper's counterpart) of a sweep's figures."""
+    return (FIG10_PANELS, "Fig. 10") if table_name == "table2" else (PANELS, "Figs. 3-9")
+
+
+def figure_tasks(sweep_dir: Path, jobs: list[dict], panels, counterpart: str) -> list[tuple[dict, list[dict]]]:
+    """(:func:`draw_figure`'s arguments, the member jobs) of each figure: one
+    per scenario and surface, its jobs in ``jobs``' order."""
+    groups: dict[tuple, list[dict]] = {}
+    for job in jobs:
+        groups.setdefault((job.get("scenario"), job.get("surface", "preset")), []).append(job)
+    out = []
+    for (scenario, surface), members in groups.items():
+        suffix = "" if surface == "preset" else f"_{surface}"
+        task = {"path": str(Path(sweep_dir) / f"fig_{scenario}{suffix}.png"), "panels": [list(p) for p in panels],
+                "counterpart": counterpart, "scenario": scenario, "surface": surface,
+                "members": [{k: job.get(k) for k in FIGURE_JOB_KEYS} for job in members]}
+        out.append((task, members))
+    return out
 
 
 FIGURE_JOB_KEYS = ("job_dir", "u_ref_N", "controller", "status")  # what a figure reads of a job
@@ -689,7 +713,7 @@ def draw_figure(path: str, panels: list, counterpart: str, scenario, surface: st
     height = 1.0 + 1.7 * len(panels)
     fig.subplots_adjust(left=0.11, right=0.98, bottom=0.5 / height, top=1 - 0.55 / height, hspace=0.12)
     Path(path).unlink(missing_ok=True)
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, format="png")  # a figure drawn early goes to a file of another suffix
     plt.close(fig)
 
 
@@ -744,8 +768,7 @@ def report(sweep_dir: str | Path, figure_workers=None) -> dict:
         from cpsmc import describing
 
         describing.write_study(sweep_dir, jobs)
-    figures = write_figures(sweep_dir, jobs, FIG10_PANELS if table_name == "table2" else PANELS,
-                            "Fig. 10" if table_name == "table2" else "Figs. 3-9", figure_workers)
+    figures = write_figures(sweep_dir, jobs, *figure_panels(table_name), figure_workers)
     return {"jobs": len(jobs), "table": table_name, "claims": claims, "figures": [str(p) for p in figures],
             "incomplete": bool(banner)}
 
@@ -895,6 +918,19 @@ def write_faults_table(sweep_dir: Path, jobs: list[dict]) -> list[dict]:
     return rows
 
 
+def _jobs_per_figure(job_configs) -> dict:
+    """(scenario, surface) → how many of the sweep's jobs that figure shows,
+    keyed as :func:`job_record` keys a finished job."""
+    from omegaconf import OmegaConf
+
+    counts: dict = {}
+    for cfg in job_configs:
+        controller = OmegaConf.to_container(cfg.controller, resolve=False)  # as .hydra/config.yaml has it
+        group = (cfg.scenario.name, controller.get("surface", "preset"))
+        counts[group] = counts.get(group, 0) + 1
+    return counts
+
+
 class SweepReportCallback(Callback):
     """Writes the sweep report when a multirun ends; never breaks the sweep."""
 
@@ -913,6 +949,30 @@ class SweepReportCallback(Callback):
         if config.hydra.launcher.get("_target_") == BASIC_LAUNCHER and config.get("montecarlo") is None \
                 and Precomposed.jobs_to_run != 0:
             self.workers = figure_workers.start()
+        self._expected, self._finished = {}, {}
+        if self.workers is not None:
+            try:  # how many jobs each figure has: drawn as soon as its last one ends
+                self._expected = _jobs_per_figure(Precomposed.job_configs())
+            except Exception:  # a config that does not tell: the report draws them all
+                pass
+
+    def on_job_end(self, config, job_return, **kwargs) -> None:
+        """The figure whose last job this was starts drawing (the report adopts
+        it if its jobs are the ones it finds: :meth:`FigureServer.submit_early`)."""
+        if self.workers is None or not self._expected:
+            return
+        try:
+            job = job_record(Path(config.hydra.runtime.output_dir))
+            group = (job.get("scenario"), job.get("surface", "preset"))
+            done = self._finished.setdefault(group, [])
+            done.append(job)
+            if len(done) == self._expected.get(group):
+                members = sorted(done, key=job_order())
+                sweep_dir = Path(config.hydra.sweep.dir)
+                for task, _ in figure_tasks(sweep_dir, members, *figure_panels(which_table(members))):
+                    self.workers.submit_early(task)
+        except Exception:  # the report draws it
+            pass
 
     def __getstate__(self):  # a launcher that pickles the callbacks does not get our processes
         return {k: v for k, v in self.__dict__.items() if k != "workers"}

@@ -14,14 +14,28 @@ ROOT = Path(__file__).resolve().parent.parent
 RUN = [sys.executable, str(ROOT / "experiments" / "run.py")]
 
 
-def _sweep(tmp_path, name, workers):
+def _sweep(tmp_path, name, workers, *overrides):
     sweep = tmp_path / name
-    proc = subprocess.run([*RUN, "-m", "controller=fosmc,asta", "scenario=nominal,disturbance", "duration=0.3",
+    overrides = overrides or ("controller=fosmc,asta", "scenario=nominal,disturbance")
+    proc = subprocess.run([*RUN, "-m", *overrides, "duration=0.3",
                            f"sweep.store={tmp_path / (name + '-store')}", f"hydra.sweep.dir={sweep}"],
                           cwd=tmp_path, capture_output=True, text=True, timeout=300,
                           env={**os.environ, figure_workers.ENV: workers})
     assert proc.returncode == 0, proc.stderr
+    assert not list(sweep.glob(".*.early")), "a figure drawn early was left behind"
     return sweep
+
+
+def test_a_figure_drawn_early_is_adopted_only_if_the_report_shows_the_same_jobs(tmp_path):
+    """Each figure starts drawing when its last job ends; a sweep run into a
+    directory that holds an earlier sweep's jobs shows them too: that figure
+    is drawn again with all of them (the same bytes as drawn in-process)."""
+    for name, workers in (("beside", "2"), ("alone", "0")):
+        _sweep(tmp_path, name, workers, "controller=fosmc", "scenario=nominal,disturbance")
+        sweep = _sweep(tmp_path, name, workers, "controller=sta,asta", "scenario=nominal")
+        assert len(list(sweep.glob("*/metrics.json"))) == 4
+    for name in ("fig_nominal.png", "fig_disturbance.png"):
+        assert (tmp_path / "beside" / name).read_bytes() == (tmp_path / "alone" / name).read_bytes(), name
 
 
 def test_workers_draw_the_bytes_the_report_draws_and_the_report_draws_what_they_do_not(tmp_path, monkeypatch):
