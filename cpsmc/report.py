@@ -660,12 +660,17 @@ def figure_panels(table_name: Optional[str]) -> tuple[list, str]:
     return (FIG10_PANELS, "Fig. 10") if table_name == "table2" else (PANELS, "Figs. 3-9")
 
 
+def figure_group(job: dict) -> tuple:
+    """Which figure a job record is drawn in: (scenario, surface)."""
+    return job.get("scenario"), job.get("surface", "preset")
+
+
 def figure_tasks(sweep_dir: Path, jobs: list[dict], panels, counterpart: str) -> list[tuple[dict, list[dict]]]:
     """(:func:`draw_figure`'s arguments, the member jobs) of each figure: one
     per scenario and surface, its jobs in ``jobs``' order."""
     groups: dict[tuple, list[dict]] = {}
     for job in jobs:
-        groups.setdefault((job.get("scenario"), job.get("surface", "preset")), []).append(job)
+        groups.setdefault(figure_group(job), []).append(job)
     out = []
     for (scenario, surface), members in groups.items():
         suffix = "" if surface == "preset" else f"_{surface}"
@@ -919,8 +924,9 @@ def write_faults_table(sweep_dir: Path, jobs: list[dict]) -> list[dict]:
 
 
 def _jobs_per_figure(job_configs) -> dict:
-    """(scenario, surface) → how many of the sweep's jobs that figure shows,
-    keyed as :func:`job_record` keys a finished job."""
+    """:func:`figure_group` → how many of the sweep's jobs that figure shows,
+    from their compositions (the surface as ``.hydra/config.yaml`` will hold it,
+    which :func:`job_record` reads)."""
     from omegaconf import OmegaConf
 
     counts: dict = {}
@@ -963,7 +969,7 @@ class SweepReportCallback(Callback):
             return
         try:
             job = job_record(Path(config.hydra.runtime.output_dir))
-            group = (job.get("scenario"), job.get("surface", "preset"))
+            group = figure_group(job)
             done = self._finished.setdefault(group, [])
             done.append(job)
             if len(done) == self._expected.get(group):

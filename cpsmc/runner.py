@@ -180,10 +180,18 @@ def run_job(cfg: DictConfig) -> float:
     live = None
     with stopping.handling():  # SIGINT/SIGTERM: polled between segments (cpsmc.stopping)
         try:
-            live = _live_view(lambda: _new_live(exp), multirun)
+            from cpsmc.live import open_live, serve  # (the SDK itself only with live=true)
+
+            try:
+                live = open_live(exp.cfg)
+            except ConfigError as exc:
+                live = _without_live_view(exc, multirun)
             recorder = open_recorder(exp, out_dir / LOG_FILE, overrides, config_yaml, live)
-            if live is not None and _live_view(lambda: _serve_live(live, exp), multirun, recorder) is None:
-                live = recorder.live = None
+            if live is not None:
+                try:
+                    serve(live, exp.cfg)  # every channel exists now
+                except ConfigError as exc:
+                    live = recorder.live = _without_live_view(exc, multirun, recorder)
             if live is not None and live.wait_for_client(exp.cfg["live"]["wait_for_client_s"]):
                 say("live: a viewer subscribed; the run starts", sys.stderr)
         except OSError as exc:  # no room for even the log's header
@@ -269,34 +277,18 @@ def _reuse(store, entry: Path, out_dir: Path, overrides: list, cfg: DictConfig) 
     return objective_value(metrics, cfg.objective.energy_weight, cfg.objective.fall_penalty)
 
 
-def _new_live(exp: Experiment):
-    from cpsmc.live import open_live
-
-    return open_live(exp.cfg)
-
-
-def _serve_live(live, exp: Experiment):
-    from cpsmc.live import serve
-
-    serve(live, exp.cfg)
-    return live
-
-
-def _live_view(make, multirun: bool, recorder: Optional[RunRecorder] = None):
-    """``make()`` (opening or starting the job's live view), or None. A port
-    in use ends a single run with one line, like any bad input (its log
-    ``recorder``, if opened, is closed first); a sweep's job runs on without
-    a viewer (its neighbour holds the port) and says so."""
-    try:
-        return make()
-    except ConfigError as exc:
-        if not multirun:
-            print(f"error: {one_line(exc)}", file=sys.stderr)
-            if recorder is not None:
-                recorder.close()
-            sys.exit(2)
-        print(f"warning: {one_line(exc)}; this job runs without a live view", file=sys.stderr)
-        return None
+def _without_live_view(exc: ConfigError, multirun: bool, recorder: Optional[RunRecorder] = None) -> None:
+    """The live view cannot serve (a port in use): a single run ends with one
+    line, like any bad input (its log ``recorder``, if opened, closed first);
+    a sweep's job runs on without a viewer (its neighbour holds the port) and
+    says so."""
+    if not multirun:
+        print(f"error: {one_line(exc)}", file=sys.stderr)
+        if recorder is not None:
+            recorder.close()
+        sys.exit(2)
+    print(f"warning: {one_line(exc)}; this job runs without a live view", file=sys.stderr)
+    return None
 
 
 IN_PROCESS_CART_MIN_TS = 0.005  # s: below it the in-process cart cannot keep up (bench_hil.py)
