@@ -200,7 +200,7 @@ class FigureServer:
 def start() -> FigureServer | None:
     """A figure server for a sweep (:func:`wanted` figures at a time), or None."""
     parallel = wanted()
-    if parallel == 0:
+    if parallel == 0 or os.name != "posix":  # pipes in a selector, process groups: POSIX only
         return None
     try:
         return FigureServer(parallel)
