@@ -271,10 +271,6 @@ class Precomposed:
     jobs_to_run: Optional[int] = None
 
     @classmethod
-    def put(cls, config_name, overrides, run_mode, cfg) -> None:
-        cls.configs[(config_name, tuple(overrides), run_mode)] = cfg
-
-    @classmethod
     def job_configs(cls) -> list:
         """The jobs' compositions not handed out yet (all of them before the sweep starts)."""
         from hydra.types import RunMode
