@@ -81,11 +81,12 @@ class Experiment:
     cart: Optional[Any] = None       # hal=sim: the cpsmc.hal.sim.SimCart (maybe wrapped in a fault)
     estimator: Optional[Any] = None  # realistic sensors: the cpsmc.hal.estimator.StateEstimator
 
-    def run(self, sink=None, stop: Optional[Callable[[], bool]] = None) -> RunResult:
+    def run(self, sink=None, stop: Optional[Callable[[], bool]] = None,
+            on_skip: Optional[Callable[[float, int], None]] = None) -> RunResult:
         if self.cfg["hal"]["name"] not in ("sim", "can"):  # a third-party cart backend
             from cpsmc.hil import run_cart
 
-            metrics, result = run_cart(self, sink=sink, stop=stop)
+            metrics, result = run_cart(self, sink=sink, stop=stop, on_skip=on_skip)
             metrics.update(log_chattering(result.log, metrics["status"]))
             return RunResult(result.status_code, {**self.labels(), **metrics}, result.log, 0, loop=result)
         from cpsmc.hal.base import Clock, SimClock
@@ -99,7 +100,8 @@ class Experiment:
                                      sink=sink, engine=self.cfg["engine"], stop=stop,
                                      cart=self.cart, estimator=self.estimator, clock=clock,
                                      loop_options={"sensor_timeout_periods":
-                                                   self.cfg["hal"]["sensor_timeout_periods"]})
+                                                   self.cfg["hal"]["sensor_timeout_periods"]},
+                                     on_skip=on_skip)
         result.metrics = {**self.labels(), **result.metrics,
                           **log_chattering(result.log, result.metrics["status"])}
         fault = self.cfg["hal"]["fault"]

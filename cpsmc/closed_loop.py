@@ -155,7 +155,8 @@ def log_channels(sources, first: int = kernels.N_LOG) -> list[tuple[str, str, tu
 def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
                     u_ref: float, sink: Optional[LogSink] = None, engine: str = "auto",
                     stop: Optional[Callable[[], bool]] = None, cart=None, estimator=None,
-                    clock=None, loop_options: Optional[dict] = None) -> RunResult:
+                    clock=None, loop_options: Optional[dict] = None,
+                    on_skip: Optional[Callable[[float, int], None]] = None) -> RunResult:
     """Run one closed loop from the plant's current state for settings.duration_s.
 
     u_ref: the force that normalises u in ``energy_normalized`` (N).
@@ -165,7 +166,8 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
     no faults); estimator: makes the state from the cart's encoder and IMU
     (realistic sensors); clock: SimClock (default) or the wall clock;
     loop_options: more :class:`cpsmc.control_loop.LoopSettings` fields
-    (``sensor_timeout_periods``). Never raises for a fall or a divergence:
+    (``sensor_timeout_periods``); on_skip(t, periods): a wall-clock loop
+    woke that many periods late (:class:`cpsmc.control_loop.LoopHooks`). Never raises for a fall or a divergence:
     those end the run with their status.
     """
     if engine not in ("auto", "fused", "loop"):
@@ -183,7 +185,7 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
         raise ValueError(f"dt: plant has {plant.dt:g} s, settings {settings.dt:g} s")
     if not fused:
         return _run_loop(plant, controller, settings, u_ref, sink, stop, cart, estimator, clock,
-                         loop_options or {})
+                         loop_options or {}, on_skip)
 
     metrics = MetricsAccumulator(settings.dt, settings.settle_band, settings.theta_limit, settings.y_limit)
     k_end = plant.k + settings.n_steps
@@ -228,14 +230,15 @@ def loop_settings(settings: RunSettings, **kwargs):
                         segment_periods=max(1, settings.segment_steps // settings.n_sub), **kwargs)
 
 
-def _run_loop(plant, controller, settings, u_ref, sink, stop, cart, estimator, clock, options) -> RunResult:
+def _run_loop(plant, controller, settings, u_ref, sink, stop, cart, estimator, clock, options,
+              on_skip=None) -> RunResult:
     """engine=loop: the one control loop (:mod:`cpsmc.control_loop`) on a simulated cart."""
     from cpsmc.control_loop import ControlLoop, LoopHooks
     from cpsmc.hal.sim import SimCart
 
     cart = cart or SimCart(plant, settings)
     loop = ControlLoop(cart, controller, loop_settings(settings, **options), clock, estimator=estimator,
-                       hooks=LoopHooks(stop=stop, sink=sink))
+                       hooks=LoopHooks(stop=stop, sink=sink, on_skip=on_skip))
     result = loop.run()
     summary = result.metrics.summary(result.status_code, u_ref, result.reason)
     return RunResult(result.status_code, summary, result.log, plant.k, loop=result)

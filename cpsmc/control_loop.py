@@ -110,13 +110,16 @@ class LoopHooks:
     stop(): polled every period; sink(rows): each segment's log rows;
     on_start(t0): the clock started; idle(deadline): background work in a
     period's idle end (wall clock); gate: a threading.Event cleared from a
-    period's start until its command is out (the log writer waits on it)."""
+    period's start until its command is out (the log writer waits on it);
+    on_skip(t, periods): the loop woke ``periods`` whole periods late and
+    resumes at log time ``t`` (s): those periods have no log row."""
 
     stop: Optional[Callable[[], bool]] = None
     sink: Optional[Callable[[np.ndarray], None]] = None
     on_start: Optional[Callable[[float], None]] = None
     idle: Optional[Callable[[float], None]] = None
     gate: Optional[object] = None
+    on_skip: Optional[Callable[[float, int], None]] = None
 
 
 @dataclasses.dataclass
@@ -267,6 +270,8 @@ class ControlLoop:
                     skipped += behind
                     missed += behind
                     k += behind
+                    if hooks.on_skip is not None:
+                        hooks.on_skip(k * Ts, behind)
                     continue
                 if gate is not None:
                     gate.clear()  # no log writing while sensing, computing, commanding

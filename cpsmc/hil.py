@@ -58,12 +58,14 @@ def make_virtual_cart(plant, bus, cfg: dict, rng: np.random.Generator, g: float)
 
 def run_hil(exp, sink: Optional[Callable] = None, frame_log=None,
             stop: Optional[Callable[[], bool]] = None,
-            writer_gate: Optional[threading.Event] = None) -> tuple[dict, dict, Optional[VirtualCart]]:
+            writer_gate: Optional[threading.Event] = None,
+            on_skip: Optional[Callable[[float, int], None]] = None) -> tuple[dict, dict, Optional[VirtualCart]]:
     """Run ``exp`` (built with hal=can) in wall-clock time; log rows go to
     ``sink``, every CAN frame to ``frame_log`` (a
     :class:`cpsmc.recorder.CanFrameLog`), encoded in each period's idle end;
     ``writer_gate`` (the recorder's) is closed while a period is sensing,
-    computing and commanding.
+    computing and commanding; ``on_skip(t, periods)`` hears of periods the
+    loop woke too late to run (:class:`cpsmc.control_loop.LoopHooks`).
     Returns (metrics, loop statistics, the in-process virtual cart or None)."""
     cfg = exp.cfg
     hcfg = cfg["hal"]
@@ -116,7 +118,7 @@ def run_hil(exp, sink: Optional[Callable] = None, frame_log=None,
 
         clock = Clock(spin_s=math.inf) if hcfg["busy_wait"] else Clock()
         hooks = LoopHooks(stop=stop, sink=segment, on_start=started, gate=writer_gate,
-                          idle=idle if frame_log is not None else None)
+                          idle=idle if frame_log is not None else None, on_skip=on_skip)
         result, applied = run_wall_clock(exp, wrapped, estimator, clock, hooks, busy_wait=hcfg["busy_wait"])
         true_end = cart.plant.state if cart is not None else None  # before it falls, unpowered
         if frame_log is not None:  # the rest, with no deadline now
@@ -178,7 +180,8 @@ def loop_metrics(exp, result, backend, applied) -> tuple[dict, dict]:
 
 
 def run_cart(exp, sink: Optional[Callable] = None, stop: Optional[Callable[[], bool]] = None,
-             writer_gate: Optional[threading.Event] = None) -> tuple[dict, object]:
+             writer_gate: Optional[threading.Event] = None,
+             on_skip: Optional[Callable[[float, int], None]] = None) -> tuple[dict, object]:
     """A run on a third-party cart backend (``hal=<name>``, :mod:`cpsmc.hal`):
     its ``from_config``, the estimator unless its frames carry the state, a
     node fault as a wrapper, the wall clock. Returns (metrics, LoopResult)."""
@@ -192,7 +195,7 @@ def run_cart(exp, sink: Optional[Callable] = None, stop: Optional[Callable[[], b
     estimator = None
     if not getattr(cls, "full_state", False):
         estimator = StateEstimator(SensorSpec(**hcfg["sensor"]), exp.settings.Ts, exp.design_model.params.g)
-    hooks = LoopHooks(stop=stop, sink=sink, gate=writer_gate)
+    hooks = LoopHooks(stop=stop, sink=sink, gate=writer_gate, on_skip=on_skip)
     result, applied = run_wall_clock(exp, cart, estimator, Clock(), hooks)
     metrics, _ = loop_metrics(exp, result, backend, applied)
     if fault.kind != "none":

@@ -24,7 +24,8 @@ topic                  fields (units)
 /drivetrain/motors     (plant=pymunk) t, V_front, V_rear (V), i_front,
                        i_rear (A), saturated (axles clamped), slip_front,
                        slip_rear (wheel rim minus ground speed, m/s)
-/scenario/events       t, kind, detail: scenario events and the run's end
+/scenario/events       t, kind, detail: scenario events, periods a
+                       wall-clock loop skipped (``skipped``), the run's end
 /run/metrics           the metrics of ``metrics.json``, once, at the end
 /can/frames            (hal=can) every frame sent and received: t (s),
                        direction, id, data (hex), name, signals, rejected
@@ -47,6 +48,7 @@ encoded JSON; the log is unchanged by it).
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import queue
@@ -333,6 +335,7 @@ class RunRecorder:
             live.add_channel(self.events_id, "/scenario/events", EVENT_SCHEMA)
             live.add_channel(self.metrics_id, "/run/metrics", METRICS_SCHEMA)
         self._pending = sorted(events or [])
+        self._pending_lock = threading.Lock()  # the loop adds events while the writer thread takes them
         self._seq = 0
         self._last_t = 0.0
         self._closed = False
@@ -419,6 +422,17 @@ class RunRecorder:
         if self.live is not None:
             self.live.publish(self.events_id, data, t_ns)
 
+    def event_later(self, t: float, kind: str, detail: str) -> None:
+        """An event at log time ``t`` (s), written with the first segment
+        that reaches ``t`` (callable from any thread)."""
+        with self._pending_lock:
+            bisect.insort(self._pending, (t, kind, detail))
+
+    def skipped(self, t: float, periods: int) -> None:
+        """The loop woke ``periods`` periods late and resumes at ``t`` (s): a
+        ``skipped`` event, so a reader of the log tells a stall from lost data."""
+        self.event_later(t, "skipped", f"{periods} period(s) before this time not run (the loop woke late)")
+
     def write_rows(self, rows: np.ndarray) -> None:
         """Write a segment of log rows (``kernels.L_*``) and flush it to disk
         (on the background thread if there is one; ``rows`` must not be
@@ -435,8 +449,12 @@ class RunRecorder:
 
     def _write_segment(self, rows: np.ndarray) -> None:
         t_last = float(rows[-1, kernels.L_T])
-        while self._pending and self._pending[0][0] <= t_last:
-            self.event(*self._pending.pop(0))
+        with self._pending_lock:
+            due = []
+            while self._pending and self._pending[0][0] <= t_last:
+                due.append(self._pending.pop(0))
+        for event in due:
+            self.event(*event)
         for table in self.tables:
             self.gate.wait()
             self._seq += table.write(self.writer, rows, self._seq, self.live)

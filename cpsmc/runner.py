@@ -206,7 +206,7 @@ def run_job(cfg: DictConfig) -> float:
                 elif exp.cfg["hal"]["name"] == "can":
                     metrics = _run_hil(exp, recorder, stop)
                 else:
-                    metrics = exp.run(sink=recorder.write_rows, stop=stop).metrics
+                    metrics = exp.run(sink=recorder.write_rows, stop=stop, on_skip=recorder.skipped).metrics
             except Exception as exc:  # never a traceback: the run ends with its status
                 if os.environ.get("CPSMC_DEBUG"):
                     raise
@@ -303,7 +303,7 @@ def _run_hil(exp, recorder: RunRecorder, stop) -> dict:
         print(f"note: at controller.Ts={exp.settings.Ts:g} s the in-process cart shares Python's GIL with "
               "the controller and answers late; run it in its own process (README: 1 kHz)", file=sys.stderr)
     metrics, _, _ = run_hil(exp, sink=recorder.write_rows, frame_log=recorder.can_frames(), stop=stop,
-                            writer_gate=recorder.gate)
+                            writer_gate=recorder.gate, on_skip=recorder.skipped)
     return {**exp.labels(), **metrics}
 
 

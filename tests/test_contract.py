@@ -23,6 +23,7 @@ from cpsmc.plants.ode import AnalyticPlant
 
 NAMES = CONTROLLERS.names()
 UPRIGHT = ["plant.model=upright", "plant.dt=1e-3", "controller.Ts=1e-3"]
+from tests.wallclock import once_more_after_a_stall
 
 
 def test_the_registry_holds_builtins_contract_laws_and_the_plugin():
@@ -125,12 +126,8 @@ def test_one_second_over_the_virtual_can_cart(name):
     from cpsmc.hil import run_hil
 
     overrides = [f"controller={name}", "hal=can", "duration=1", f"hal.can.channel=contract_{name}"]
-    metrics, loop, cart = run_hil(build(compose(overrides)))
-    if metrics["status"] != "ok" and ((loop.get("jitter_max_s") or 0.0) > 0.01 or loop.get("skipped_periods")):
-        # The machine left the loop unscheduled for more than a period (a 2-core VM
-        # does, rarely): the data went stale through no fault of the law. Once
-        # more; a second failure counts (the same rule as test_hal's 10 s run).
-        metrics, loop, cart = run_hil(build(compose(overrides)))
+    metrics, loop, cart = once_more_after_a_stall(lambda attempt: run_hil(build(compose(overrides))),
+                                                  good=lambda r: r[0]["status"] == "ok", loop=lambda r: r[1])
     assert metrics["status"] == "ok", (metrics.get("abort_reason"), loop)
     # every period ran, or was skipped after a late wake-up (a machine stall; counted)
     assert loop["cycles"] + loop["skipped_periods"] == 100

@@ -22,7 +22,8 @@ from cpsmc.faults import FaultSpec, FaultyCart
 from cpsmc.hal.base import SimClock
 from cpsmc.hal.sim import SimCart
 from cpsmc.metrics import CHATTER_KEYS
-from tests.test_reliability import _stalled
+from tests.test_reliability import missing_periods, skipped_periods
+from tests.wallclock import once_more_after_a_stall
 
 ROOT = Path(__file__).resolve().parents[1]
 AT_100HZ = ["controller=asta", "plant.model=upright", "plant.dt=1e-3", "controller.Ts=0.01"]
@@ -60,6 +61,26 @@ def test_a_controller_paused_50_ms_is_a_missed_deadline_not_a_silent_cart():
     assert result.loop["skipped_periods"] == 5 and result.loop["missed_deadlines"] == 5
     assert result.loop["stale_periods"] == 0
     assert result.cycles == 300 - 5
+
+
+def test_periods_a_stalled_loop_skipped_are_a_logged_event_and_the_only_holes(tmp_path):
+    """A reader of the log tells a stall from lost data: every hole in the
+    state rows is a ``skipped`` event of exactly that many periods."""
+    from cpsmc.control_loop import LoopHooks
+    from cpsmc.mcapread import read_json_topics
+    from cpsmc.recorder import RunRecorder
+
+    exp = build(compose([*AT_100HZ, "duration=2"]))
+    with RunRecorder(tmp_path / "run.mcap", "{}", [], 0) as recorder:
+        loop = ControlLoop(SimCart(exp.plant, exp.settings), exp.controller, loop_settings(exp.settings),
+                           HiccupClock(1.0, 0.05), hooks=LoopHooks(sink=recorder.write_rows, on_skip=recorder.skipped))
+        result = loop.run()
+    topics = read_json_topics(tmp_path / "run.mcap", ["/cartpole/state", "/scenario/events"])
+    times = np.array([m["t"] for m in topics["/cartpole/state"]])
+    periods = np.round(times / 0.01).astype(int)
+    skipped = skipped_periods(topics["/scenario/events"], periods[-1])
+    assert skipped == set(range(100, 105)) and result.loop["skipped_periods"] == 5
+    assert missing_periods(periods) == skipped
 
 
 def test_a_silent_cart_after_a_controller_pause_still_stops_within_two_periods():
@@ -198,13 +219,9 @@ def test_a_third_party_cart_backend_runs_from_the_command_line_with_logs_and_fau
         return json.loads((out / "metrics.json").read_text())
 
     for name, extra, status in (("ok", [], "ok"), ("silent", ["hal/fault=sensor_silent"], "aborted")):
-        out = tmp_path / name
-        m = run(out, extra)
-        if status == "ok" and m["status"] == "aborted" and _stalled(m["loop"]):
-            # The machine left the 100 Hz loop unscheduled (both test workers busy): once
-            # more, as the other wall-clock tests do; a second failure counts.
-            out = tmp_path / f"{name}-rerun"
-            m = run(out, extra)
+        out, m = once_more_after_a_stall(
+            lambda attempt: (tmp_path / f"{name}{attempt}", run(tmp_path / f"{name}{attempt}", extra)),
+            good=lambda r: r[1]["status"] == status, loop=lambda r: r[1]["loop"])
         assert m["status"] == status, m
         # timing is bench_hil.py's business (a VM stall may skip periods); here: it is reported
         assert m["loop"]["clock"] == "wall" and m["loop"]["cycles"] + m["loop"]["skipped_periods"] > 0

@@ -19,6 +19,7 @@ from cpsmc.hal.protocol import CartProtocol, FrameRejected
 from cpsmc.hil import make_virtual_cart, run_hil
 from cpsmc import virtual_cart as vc
 from tests.test_cli import ROOT, run_cli
+from tests.wallclock import once_more_after_a_stall
 
 
 # --- protocol -------------------------------------------------------------------------
@@ -142,11 +143,8 @@ def test_controller_aborts_on_stale_sensors_with_motors_zero(request):
         finally:
             vc.VirtualCart.send_sensors = original
 
-    metrics, loop, cart = once()
-    if not 0.25 < metrics["duration_s"] < 0.5 and ((loop.get("jitter_max_s") or 0.0) > 0.01 or loop.get("skipped_periods")):
-        # The machine left the loop unscheduled for more than a period (a 2-core VM
-        # does, rarely): once more; a second failure counts (as in the 10 s run).
-        metrics, loop, cart = once()
+    metrics, loop, cart = once_more_after_a_stall(lambda attempt: once(),
+                                                  good=lambda r: 0.25 < r[0]["duration_s"] < 0.5, loop=lambda r: r[1])
     assert metrics["status"] == "aborted" and metrics["abort_reason"] == "stale sensor data"
     assert 0.25 < metrics["duration_s"] < 0.5, loop
     assert cart.volts.tolist() == [0.0, 0.0]  # the last commands received were zero
@@ -217,7 +215,6 @@ def transport(request, tmp_path):
             hub.wait(timeout=10)
 
 
-from tests.test_reliability import _stalled  # noqa: E402
 
 
 def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
@@ -229,14 +226,9 @@ def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
         assert proc.returncode == 0, proc.stderr
         return json.loads((out / "metrics.json").read_text())
 
-    out = tmp_path / "run"
-    m = hil_run(out)
-    if m["status"] == "aborted" and _stalled(m["loop"]):
-        # The machine left the loop unscheduled for a period or more (seen with
-        # both test workers busy): once more, as the other HIL tests do; a
-        # second failure counts. The cart process serves the next session.
-        out = tmp_path / "rerun"
-        m = hil_run(out)
+    # The cart process serves a second session if a stall makes a rerun necessary.
+    out, m = once_more_after_a_stall(lambda attempt: (tmp_path / f"run{attempt}", hil_run(tmp_path / f"run{attempt}")),
+                                     good=lambda r: r[1]["status"] == "ok", loop=lambda r: r[1]["loop"])
     assert m["status"] == "ok", m
     loop = m["loop"]
     assert loop["cycles"] + loop["skipped_periods"] == 300 and loop["frames_rejected"] == {}
@@ -262,14 +254,10 @@ def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
 
 
 def test_ten_second_hil_run_with_asta_at_100hz_stays_up(tmp_path):
-    exp = build(compose(["hal=can", "controller=asta", "duration=10", "hal.can.channel=ten_s"]))
-    metrics, loop, cart = run_hil(exp)
-    if metrics["status"] != "ok" and ((loop.get("jitter_max_s") or 0.0) > 0.01 or loop.get("skipped_periods")):
-        # The machine did not run the loop for more than a period (a 2-core virtual
-        # machine does, rarely; it failed a fresh CI run once): data went stale with no
-        # fault of the loop's. Once more, on a new build; a second failure counts.
-        exp = build(compose(["hal=can", "controller=asta", "duration=10", "hal.can.channel=ten_s_again"]))
-        metrics, loop, cart = run_hil(exp)
+    metrics, loop, cart = once_more_after_a_stall(
+        lambda attempt: run_hil(build(compose(["hal=can", "controller=asta", "duration=10",
+                                               f"hal.can.channel=ten_s_{attempt}"]))),
+        good=lambda r: r[0]["status"] == "ok", loop=lambda r: r[1])
     assert metrics["status"] == "ok" and loop["cycles"] + loop["skipped_periods"] == 1000, (metrics.get("abort_reason"), loop,
                                                                   metrics.get("cart"))
     assert abs(metrics["cart"]["true_state_end"][0]) < 0.05  # the true pendulum, in the cart

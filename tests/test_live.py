@@ -16,7 +16,7 @@ pytest.importorskip("foxglove")
 pytest.importorskip("websockets")
 
 from cpsmc.live import FoxgloveClient  # noqa: E402
-from tests.test_reliability import _stalled  # noqa: E402
+from tests.wallclock import once_more_after_a_stall  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 RUN = [sys.executable, str(ROOT / "experiments" / "run.py")]
@@ -79,11 +79,8 @@ def test_a_can_run_serves_the_estimate_and_the_frames(tmp_path):
             assert not client.status, client.status  # e.g. a subscription the server refused
         return proc.wait(timeout=60), got, json.loads((out / "metrics.json").read_text())
 
-    code, got, metrics = served(tmp_path / "run")
-    if metrics["status"] == "aborted" and _stalled(metrics.get("loop") or {}):
-        # The machine left the 100 Hz loop unscheduled (seen with both test workers
-        # busy): once more, as the other wall-clock tests do; a second failure counts.
-        code, got, metrics = served(tmp_path / "rerun")
+    code, got, metrics = once_more_after_a_stall(lambda attempt: served(tmp_path / f"run{attempt}"),
+                                                 good=lambda r: r[2]["status"] == "ok", loop=lambda r: r[2].get("loop"))
     assert code == 0 and metrics["status"] == "ok", metrics
     topics = [t for t, _, _ in got]
     counts = {t: topics.count(t) for t in set(topics)}

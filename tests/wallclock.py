@@ -1,0 +1,34 @@
+"""What the wall-clock tests share: how a machine stall is recognised, and
+the one rerun it allows.
+
+A wall-clock run (HIL, live view, a cart on the wall clock) shares the cores
+with the other test worker. When the machine does not run the loop for a
+period or more, the loop says so itself: it wakes a period late
+(``jitter_max_s`` > Ts) or skips periods (``skipped_periods``). Such a run
+may end for that reason alone (the data went stale through no fault of the
+software), so it runs once more, with the same assertions; a second failure
+fails the test.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, TypeVar
+
+R = TypeVar("R")
+
+
+def stalled(loop: dict) -> bool:
+    """The run's ``loop`` object says the machine stalled it: it woke more
+    than one period late at least once, or slept through whole periods."""
+    period = loop.get("period_s") or 0.01
+    return bool((loop.get("jitter_max_s") or 0.0) > period or loop.get("skipped_periods"))
+
+
+def once_more_after_a_stall(run: Callable[[int], R], good: Callable[[R], bool],
+                            loop: Callable[[R], dict]) -> R:
+    """``run(0)``; if its result is not ``good`` and ``loop(result)`` shows a
+    machine stall, ``run(1)`` once and return that (asserted like the first)."""
+    result = run(0)
+    if not good(result) and stalled(loop(result) or {}):
+        result = run(1)
+    return result
