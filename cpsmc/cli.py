@@ -152,11 +152,9 @@ class Composer:
         from hydra.core.config_search_path import SearchPathQuery
         from hydra.core.global_hydra import GlobalHydra
 
-        from cpsmc import compose_cache
         from cpsmc.config import CONF_DIR, register
 
         register()
-        compose_cache.install()  # before Precomposed.install: its one-shot hand-outs come first
         primary = flags.get("config_path")
         if primary is None:
             primary = str(CONF_DIR)
@@ -378,13 +376,6 @@ def check_composes(overrides: list[str], multirun: bool, flags: dict) -> None:
 
 def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> None:
     """Run ``hydra_entry`` (a ``@hydra.main`` function) after validating argv."""
-    from cpsmc import compose_cache
-
-    with compose_cache.session():  # one command: its config files do not change under it
-        _main(hydra_entry, argv)
-
-
-def _main(hydra_entry: Callable[[], object], argv: list[str] | None) -> None:
     from cpsmc.config import expand_shorthands
 
     argv = expand_shorthands(sys.argv[1:] if argv is None else list(argv))

@@ -623,12 +623,10 @@ FIG10_PANELS = [("state.theta", "θ (rad)"), ("control.u_avg", "mean u / u_ref")
 
 
 def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
-                  counterpart: str = "Figs. 3-9", workers=None) -> list[Path]:
+                  counterpart: str = "Figs. 3-9") -> list[Path]:
     """One PNG per scenario (and surface), all controllers overlaid. A figure
     of results drawn before (the same jobs' results, code and panels) is
-    copied from the results store instead of drawn (:func:`cpsmc.store.figure_key`).
-    ``workers`` (:class:`cpsmc.figure_workers.FigureServer`) draws the rest
-    side by side; what it does not draw is drawn here."""
+    copied from the results store instead of drawn (:func:`cpsmc.store.figure_key`)."""
     from cpsmc.store import figure_key
 
     store = _figure_store(jobs)
@@ -643,10 +641,8 @@ def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
             continue
         path.unlink(missing_ok=True)  # a new file, whatever the old one was linked to
         to_draw.append((address, task))
-    drawn = workers.draw([task for _, task in to_draw]) if workers is not None and to_draw else set()
     for address, task in to_draw:
-        if task["path"] not in drawn:
-            draw_figure(**task)
+        draw_figure(**task)
         if address is not None:
             try:
                 store.file_figure(address, Path(task["path"]))
@@ -718,7 +714,7 @@ def draw_figure(path: str, panels: list, counterpart: str, scenario, surface: st
     height = 1.0 + 1.7 * len(panels)
     fig.subplots_adjust(left=0.11, right=0.98, bottom=0.5 / height, top=1 - 0.55 / height, hspace=0.12)
     Path(path).unlink(missing_ok=True)
-    fig.savefig(path, dpi=90, format="png")  # a figure drawn early goes to a file of another suffix
+    fig.savefig(path, dpi=90, format="png")
     plt.close(fig)
 
 
@@ -742,9 +738,8 @@ def _figure_store(jobs: list[dict]):
 
 
 # --- entry points -----------------------------------------------------------------------
-def report(sweep_dir: str | Path, figure_workers=None) -> dict:
-    """Rebuild the tables, claims and figures of a sweep directory from its
-    files (``figure_workers``: see :func:`write_figures`)."""
+def report(sweep_dir: str | Path) -> dict:
+    """Rebuild the tables, claims and figures of a sweep directory from its files."""
     sweep_dir = Path(sweep_dir)
     if not sweep_dir.is_dir():
         raise FileNotFoundError(f"sweep directory not found: {sweep_dir}")
@@ -773,7 +768,7 @@ def report(sweep_dir: str | Path, figure_workers=None) -> dict:
         from cpsmc import describing
 
         describing.write_study(sweep_dir, jobs)
-    figures = write_figures(sweep_dir, jobs, *figure_panels(table_name), figure_workers)
+    figures = write_figures(sweep_dir, jobs, *figure_panels(table_name))
     return {"jobs": len(jobs), "table": table_name, "claims": claims, "figures": [str(p) for p in figures],
             "incomplete": bool(banner)}
 
@@ -923,70 +918,13 @@ def write_faults_table(sweep_dir: Path, jobs: list[dict]) -> list[dict]:
     return rows
 
 
-def _jobs_per_figure(job_configs) -> dict:
-    """:func:`figure_group` → how many of the sweep's jobs that figure shows,
-    from their compositions (the surface as ``.hydra/config.yaml`` will hold it,
-    which :func:`job_record` reads)."""
-    from omegaconf import OmegaConf
-
-    counts: dict = {}
-    for cfg in job_configs:
-        controller = OmegaConf.to_container(cfg.controller, resolve=False)  # as .hydra/config.yaml has it
-        group = (cfg.scenario.name, controller.get("surface", "preset"))
-        counts[group] = counts.get(group, 0) + 1
-    return counts
-
-
 class SweepReportCallback(Callback):
     """Writes the sweep report when a multirun ends; never breaks the sweep."""
-
-    workers = None
-
-    def on_multirun_start(self, config, **kwargs) -> None:
-        """Start the figure workers (:mod:`cpsmc.figure_workers`): they import
-        while the basic launcher runs the jobs in this process, on one core.
-        Not for another launcher (its jobs take every core, or run elsewhere),
-        Monte Carlo (no per-scenario figures), nor when the preflight found
-        every job in the results store (their figures are most likely stored
-        too)."""
-        from cpsmc import figure_workers
-        from cpsmc.cli import BASIC_LAUNCHER, Precomposed
-
-        if config.hydra.launcher.get("_target_") == BASIC_LAUNCHER and config.get("montecarlo") is None \
-                and Precomposed.jobs_to_run != 0:
-            self.workers = figure_workers.start()
-        self._expected, self._finished = {}, {}
-        if self.workers is not None:
-            try:  # how many jobs each figure has: drawn as soon as its last one ends
-                self._expected = _jobs_per_figure(Precomposed.job_configs())
-            except Exception:  # a config that does not tell: the report draws them all
-                pass
-
-    def on_job_end(self, config, job_return, **kwargs) -> None:
-        """The figure whose last job this was starts drawing (the report adopts
-        it if its jobs are the ones it finds: :meth:`FigureServer.submit_early`)."""
-        if self.workers is None or not self._expected:
-            return
-        try:
-            job = job_record(Path(config.hydra.runtime.output_dir))
-            group = figure_group(job)
-            done = self._finished.setdefault(group, [])
-            done.append(job)
-            if len(done) == self._expected.get(group):
-                members = sorted(done, key=job_order())
-                sweep_dir = Path(config.hydra.sweep.dir)
-                for task, _ in figure_tasks(sweep_dir, members, *figure_panels(which_table(members))):
-                    self.workers.submit_early(task)
-        except Exception:  # the report draws it
-            pass
-
-    def __getstate__(self):  # a launcher that pickles the callbacks does not get our processes
-        return {k: v for k, v in self.__dict__.items() if k != "workers"}
 
     def on_multirun_end(self, config, **kwargs) -> None:
         sweep_dir = Path(config.hydra.sweep.dir)
         try:
-            out = report(sweep_dir, self.workers)
+            out = report(sweep_dir)
             for where, summary in out.get("montecarlo", []):
                 print(f"montecarlo: {summary['shards_merged']} shards merged"
                       f"{' (incomplete)' if summary.get('incomplete') else ''}; stayed up: "
@@ -998,10 +936,6 @@ class SweepReportCallback(Callback):
         except Exception as exc:  # the sweep's results stay on disk either way
             print(f"report: could not be written ({exc}); rerun: python -m cpsmc.report {sweep_dir}",
                   file=sys.stderr)
-        finally:
-            if self.workers is not None:
-                self.workers.close()
-                self.workers = None
         if config.get("experiment_name") == "tune":
             try:
                 path, load = write_tuned_controller(sweep_dir)
