@@ -230,6 +230,7 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
         base = composer.compose(fixed, multirun=multirun)
         check_targets(OmegaConf.to_container(base, resolve=False))
         task = lambda cfg: OmegaConf.masked_copy(cfg, [key for key in cfg if key != "hydra"])  # noqa: E731
+        check_store(task(base))
         claimed = claim(base, multirun) if claim else None
         if not multirun:
             build(task(base))
@@ -299,10 +300,30 @@ def _reusable(cfg) -> bool:
     if not cfg.get("sweep") or not cfg.sweep.get("reuse"):
         return False
     from cpsmc.build import to_dict
-    from cpsmc.store import ResultStore, job_identity
+    from cpsmc.store import ResultStore, Unfileable, job_identity
 
     plain = to_dict(cfg)
-    return ResultStore.configured(plain["sweep"]["store"], os.getcwd()).lookup(job_identity(plain)) is not None
+    store = ResultStore.configured(plain["sweep"]["store"], os.getcwd())
+    try:
+        return store.problem() is None and store.lookup(job_identity(plain)) is not None
+    except Unfileable:
+        return False
+
+
+def check_store(cfg) -> None:
+    """An explicitly named ``sweep.store`` that is not this user's private
+    directory (:mod:`cpsmc.trust`) is refused; the default one is then only
+    not used (the runner says so)."""
+    from cpsmc.config import SweepConfig
+    from cpsmc.errors import ConfigError
+    from cpsmc.store import ResultStore
+
+    setting = cfg.get("sweep", {}).get("store") if cfg.get("sweep") else None
+    if not setting or setting == SweepConfig.store:
+        return
+    problem = ResultStore.configured(setting, os.getcwd()).problem()
+    if problem is not None:
+        raise ConfigError(f"sweep.store: {problem}")
 
 
 def precompose(composer: "Composer", overrides: list[str], base, task) -> bool:

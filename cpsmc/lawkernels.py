@@ -19,7 +19,10 @@ kernel                  what it does
 The generated module lives in the cache directory (``$CPSMC_CACHE_DIR``, else
 ``$XDG_CACHE_HOME/cpsmc`` or ``~/.cache/cpsmc``), under a name that hashes the
 template, :mod:`cpsmc.kernels`, the source of the law's module and the
-versions involved: a changed law gets new kernels, never stale ones. A law that cannot be imported
+versions involved: a changed law gets new kernels, never stale ones. The
+cache directory must be this user's and writable by nobody else
+(:mod:`cpsmc.trust`: modules are imported from it); otherwise the kernels
+are compiled in memory, with one warning. A law that cannot be imported
 by name (defined in ``__main__`` or a notebook) gets the same kernels compiled
 in memory, without the disk cache. A law that is plain Python (not
 ``numba.njit``) gets the same source run by the interpreter: ``compiled`` is
@@ -218,9 +221,9 @@ def kernels_for(cls, fields: tuple, n_state: int) -> SimpleNamespace:
         if _importable(cls):
             try:
                 module = _load_cached(cls, source_for(cls, fields, n_state, cache=True))
-            except OSError as exc:  # an unwritable cache directory: compile in memory instead
+            except OSError as exc:  # an unwritable or untrusted cache directory: compile in memory instead
                 warnings.warn(f"cpsmc: kernels of {cls.__qualname__} not cached on disk ({exc}); "
-                              "set CPSMC_CACHE_DIR to a writable directory", stacklevel=2)
+                              "set CPSMC_CACHE_DIR to a private, writable directory", stacklevel=2)
         if module is None:
             text = source_for(cls, fields, n_state, cache=False)
             module = ModuleType(f"cpsmc_law_{cls.__name__}")
@@ -242,8 +245,13 @@ def _load_cached(cls, text: str) -> ModuleType:
     name = f"cpsmc_law_{cls.__name__.lower()}_{digest.hexdigest()[:16]}"
     if name in sys.modules:
         return sys.modules[name]
+    from cpsmc.trust import private_dir_problem
+
     folder = cache_dir() / "kernels"
-    folder.mkdir(parents=True, exist_ok=True)
+    for where in (cache_dir(), folder):  # modules imported from here: nobody else may write it
+        problem = private_dir_problem(where, create=True)
+        if problem is not None:
+            raise OSError(problem)
     path = folder / f"{name}.py"
     if not path.exists() or path.read_text() != text:
         tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")

@@ -634,7 +634,8 @@ def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
     for task, members in figure_tasks(sweep_dir, jobs, panels, counterpart):
         path = Path(task["path"])
         address = figure_key({"panels": panels, "counterpart": counterpart, "scenario": task["scenario"],
-                              "surface": task["surface"], "points": FIGURE_POINTS}, members) \
+                              "surface": task["surface"], "points": FIGURE_POINTS}, members,
+                             [Path(m["job_dir"]) / "run.mcap" for m in members]) \
             if store is not None else None
         written.append(path)
         if address is not None and store.fetch_figure(address, path):
@@ -642,8 +643,8 @@ def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
         path.unlink(missing_ok=True)  # a new file, whatever the old one was linked to
         to_draw.append((address, task))
     for address, task in to_draw:
-        draw_figure(**task)
-        if address is not None:
+        complete = draw_figure(**task)
+        if address is not None and complete:  # a figure missing a job's log is never kept
             try:
                 store.file_figure(address, Path(task["path"]))
             except OSError:  # a store that cannot be written costs the next copy, not this figure
@@ -680,8 +681,9 @@ def figure_tasks(sweep_dir: Path, jobs: list[dict], panels, counterpart: str) ->
 FIGURE_JOB_KEYS = ("job_dir", "u_ref_N", "controller", "status")  # what a figure reads of a job
 
 
-def draw_figure(path: str, panels: list, counterpart: str, scenario, surface: str, members: list[dict]) -> None:
-    """Draw one scenario's figure (every member job's logged series) to ``path``."""
+def draw_figure(path: str, panels: list, counterpart: str, scenario, surface: str, members: list[dict]) -> bool:
+    """Draw one scenario's figure (every member job's logged series) to
+    ``path``; True if every member's log was read (the figure is complete)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -690,9 +692,11 @@ def draw_figure(path: str, panels: list, counterpart: str, scenario, surface: st
     suffix = "" if surface == "preset" else f"_{surface}"
     fig, axes = plt.subplots(len(panels), 1, figsize=(8, 1.0 + 1.7 * len(panels)), sharex=True, squeeze=False)
     axes = axes[:, 0]
+    complete = True
     for number, job in enumerate(members):
         traj = load_trajectory(Path(job["job_dir"]), FIGURE_POINTS)
         if traj is None:
+            complete = False
             continue
         u_ref = job.get("u_ref_N") or 1.0
         label = f"{job.get('controller')} ({job['status']})"
@@ -716,6 +720,7 @@ def draw_figure(path: str, panels: list, counterpart: str, scenario, surface: st
     Path(path).unlink(missing_ok=True)
     fig.savefig(path, dpi=90, format="png")
     plt.close(fig)
+    return complete
 
 
 def _figure_store(jobs: list[dict]):

@@ -143,14 +143,18 @@ def run_job(cfg: DictConfig) -> float:
     store, identity, plain = None, None, None
     try:
         from cpsmc.build import to_dict
-        from cpsmc.store import job_identity
+        from cpsmc.store import Unfileable, job_identity
 
         plain = to_dict(cfg)
-        store, identity = _store(plain, hc), job_identity(plain)
+        store = _store(plain, hc)
+        identity = job_identity(plain)
+    except Unfileable as exc:  # it runs, is never filed nor reused
+        print(f"note: sweep.store: this job is not filed nor reused: {exc}", file=sys.stderr)
+        store = None
     except Exception:  # a config that does not resolve: build says why, below
-        pass
+        store = None
     if store is not None and plain["sweep"]["reuse"]:
-        entry = store.lookup(identity)
+        entry = store.lookup(identity, warn=lambda message: print(f"warning: {message}", file=sys.stderr))
         if entry is not None:
             return _reuse(store, entry, out_dir, overrides, cfg)
 
@@ -246,10 +250,16 @@ def run_job(cfg: DictConfig) -> float:
 
 
 def _store(cfg: dict, hc):
-    """The job's results store (``sweep.store``, relative to where the command runs)."""
+    """The job's results store (``sweep.store``, relative to where the command
+    runs), or None (said once) if that directory is not to be trusted."""
     from cpsmc.store import ResultStore
 
-    return ResultStore.configured(cfg["sweep"]["store"], hc.runtime.cwd)
+    store = ResultStore.configured(cfg["sweep"]["store"], hc.runtime.cwd)
+    problem = store.problem()
+    if problem is not None:
+        print(f"warning: sweep.store: not used: {problem}", file=sys.stderr)
+        return None
+    return store
 
 
 def _file(store, identity, out_dir: Path, cfg: dict) -> None:

@@ -1,25 +1,36 @@
 """Content-addressed results: every finished job filed under its identity.
 
 A job's identity is the SHA-256 of its resolved config (every key that can
-change a result: all but ``hydra``, ``sweep`` and ``live``) and of the code
-version (:func:`code_version`: the bytes of cpsmc's own sources and configs,
-the versions of the libraries that compute, and the git commit with its
-dirty flag for the record). Two jobs with one identity compute the same
-result, on any machine with the same code.
+change a result: all but ``hydra``, ``sweep`` and ``live``) and of all the
+code that computes it (:func:`job_code`): the bytes of cpsmc's own sources
+and configs, the source files of every plug-in the job uses (its
+controller, plant, scenario events and cart: the files of the distribution
+that provides the class, or the class's own module file), and the versions
+of the libraries that compute. A job whose code cannot be read (a class
+defined in ``__main__`` or a notebook) has no identity: it runs, is not
+filed and is never reused (:class:`Unfileable`).
 
 The store (``sweep.store``, default ``.cpsmc/store/`` in the working
 directory; a shared cluster path works too) holds one directory per
-identity, ``<store>/<id[:2]>/<id>/``: the job's files (``metrics.json``,
-``run.mcap``, a Monte Carlo shard's ``shard.npz``, ...) and ``identity.json``
-(the config and code version it was computed from). An entry is written
-into a temporary directory and renamed into place, so concurrent jobs and a
-crash never leave half an entry.
+identity, ``<store>/<id[:2]>/<id>/``: copies of the job's files
+(``metrics.json``, ``run.mcap``, a Monte Carlo shard's ``shard.npz``, ...;
+a reflink where the file system offers one, never a hard link, so changing
+a job's outputs never changes the store nor the other way round) and
+``identity.json``: the config and code it was computed from and the size
+and SHA-256 of every file. An entry is written into a temporary directory
+and renamed into place, so concurrent jobs and a crash never leave half an
+entry. The store directory must be this user's and writable by nobody else
+(:mod:`cpsmc.trust`).
 
 With ``sweep.reuse=true`` a job whose identity is in the store with a
 finished result (status ``ok`` or a fall: ``fell``, ``off_track``,
-``diverged``, ...) is copied into its job directory instead of running;
-failed, aborted and missing jobs run. ``metrics.json`` then says
-``reused_from`` (the entry), and the sweep's ``table.md`` marks those rows.
+``diverged``, ...) is copied into its job directory instead of running,
+after every file of the entry is verified (a regular file, not a symlink,
+of the recorded size and SHA-256). An entry that fails (a file edited,
+truncated, replaced by a link, missing, or an unreadable ``identity.json``)
+is not used: the job runs, one warning names the entry and what was wrong,
+and the fresh result replaces the entry. ``metrics.json`` of a reused job
+says ``reused_from`` (the entry), and the sweep's ``table.md`` marks those rows.
 """
 
 from __future__ import annotations
@@ -28,6 +39,7 @@ import hashlib
 import json
 import os
 import shutil
+import sys
 import tempfile
 from functools import lru_cache
 from pathlib import Path
@@ -39,35 +51,135 @@ NOT_FILED = ("run.log",)  # the job process's own log (Hydra keeps it open): not
 UNFINISHED = ("error", "aborted", "crashed", "unreadable")
 #: Config keys that cannot change a result.
 NOT_IDENTITY = ("hydra", "sweep", "live")
+#: The libraries whose code computes a result (distribution names).
+COMPUTING_LIBRARIES = ("numpy", "numba", "scipy", "pymunk", "python-can", "cantools", "hydra-core", "omegaconf")
+#: Bytes read at a time when hashing or copying a file.
+_CHUNK = 1 << 20
 _PACKAGE = Path(__file__).resolve().parent
+
+
+class Unfileable(Exception):
+    """The job's code cannot be read, so no identity says what computed it."""
+
+
+class DamagedEntry(Exception):
+    """A store entry that fails verification (the message says what is wrong)."""
+
+
+def sha256_file(path: Path) -> str:
+    """The hex SHA-256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(_CHUNK):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _hash_tree(digest, root: Path, suffixes=(".py", ".yaml", ".dbc", ".json")) -> None:
+    for path in sorted(root.rglob("*")):
+        if path.suffix in suffixes and "__pycache__" not in path.parts and path.is_file():
+            digest.update(str(path.relative_to(root)).encode())
+            digest.update(path.read_bytes())
 
 
 @lru_cache(maxsize=1)
 def code_version() -> dict:
-    """What the results depend on besides the config: a hash of cpsmc's own
-    source and data files (as installed or checked out), the versions of the
-    numerical libraries, and the git commit (+ dirty) for the record."""
+    """What every result depends on besides the config and its plug-ins: a
+    hash of cpsmc's own source and data files (as installed or checked out),
+    the versions of the libraries that compute, and the git commit (+ dirty)
+    for the record."""
+    from importlib.metadata import PackageNotFoundError, version
+
     from cpsmc import __version__
     from cpsmc.recorder import git_commit
     from cpsmc.resources import conf_dir, hil_dir
 
     digest = hashlib.sha256()
-    roots = [_PACKAGE, conf_dir(), hil_dir()]
-    for root in roots:
-        for path in sorted(root.rglob("*")):
-            if path.suffix in (".py", ".yaml", ".dbc", ".json") and "__pycache__" not in path.parts:
-                digest.update(str(path.relative_to(root)).encode())
-                digest.update(path.read_bytes())
+    for root in (_PACKAGE, conf_dir(), hil_dir()):
+        _hash_tree(digest, root)
     libraries = {}
-    for name in ("numpy", "numba", "pymunk", "scipy"):
+    for name in COMPUTING_LIBRARIES:
         try:
-            from importlib.metadata import version
-
             libraries[name] = version(name)
-        except Exception:  # not installed: it computes nothing here
+        except PackageNotFoundError:  # not installed: it computes nothing here
             libraries[name] = None
     return {"cpsmc": __version__, "sources": digest.hexdigest(), "libraries": libraries,
             "git_commit": git_commit()}
+
+
+def _classes_used(cfg: dict) -> list[type]:
+    """The registered classes a job's config uses: controller, plant, scenario events, cart."""
+    from cpsmc.controllers import CONTROLLERS
+    from cpsmc.hal import CARTS
+    from cpsmc.plants import PLANTS
+    from cpsmc.scenarios import EVENTS
+
+    found = []
+    for registry, name in ((CONTROLLERS, (cfg.get("controller") or {}).get("name")),
+                           (PLANTS, (cfg.get("plant") or {}).get("backend")),
+                           (CARTS, (cfg.get("hal") or {}).get("name"))):
+        if name is not None and name in registry:
+            found.append(registry.get(name))
+    for event in (cfg.get("scenario") or {}).get("events") or ():
+        kind = event.get("kind") if isinstance(event, dict) else None
+        if kind is not None and kind in EVENTS:
+            found.append(EVENTS.get(kind))
+    return found
+
+
+def _own(cls: type) -> bool:
+    """A class of cpsmc itself (its sources are in :func:`code_version`)."""
+    module = sys.modules.get(cls.__module__)
+    where = getattr(module, "__file__", None)
+    return bool(where) and Path(where).resolve().is_relative_to(_PACKAGE)
+
+
+@lru_cache(maxsize=None)
+def plugin_code(cls: type) -> dict:
+    """The code of a plug-in class: the name and version of the distribution
+    that provides it and the SHA-256 of its files (for an editable or
+    unpackaged module: of the module's package directory, or its file).
+    Raises :class:`Unfileable` for a class with no source file."""
+    from importlib.metadata import packages_distributions, distribution
+
+    module = sys.modules.get(cls.__module__)
+    where = getattr(module, "__file__", None)
+    if cls.__module__ == "__main__" or not where or not Path(where).is_file():
+        raise Unfileable(f"{cls.__module__}.{cls.__qualname__} has no source file to hash "
+                         f"(defined in __main__ or a notebook)")
+    where = Path(where).resolve()
+    top = cls.__module__.split(".")[0]
+    digest = hashlib.sha256()
+    record = {"class": f"{cls.__module__}.{cls.__qualname__}"}
+    for dist_name in packages_distributions().get(top, []):
+        dist = distribution(dist_name)
+        files = [Path(dist.locate_file(f)).resolve() for f in (dist.files or [])]
+        if where in files:  # an installed distribution: every file it installed
+            for path in sorted(p for p in files if p.is_file() and p.suffix != ".pyc" and p.name != "RECORD"):
+                digest.update(path.name.encode())
+                digest.update(path.read_bytes())
+            record.update(distribution=dist.metadata["Name"], version=dist.version, sha256=digest.hexdigest())
+            return record
+    package = where.parent if where.name == "__init__.py" or "." in cls.__module__ else None
+    if package is not None:
+        while (package.parent / "__init__.py").is_file():
+            package = package.parent
+        _hash_tree(digest, package)
+    else:
+        digest.update(where.read_bytes())
+    record["sha256"] = digest.hexdigest()
+    return record
+
+
+def job_code(cfg: dict) -> dict:
+    """All the code a job's result depends on (:func:`code_version` without
+    the git commit, and every plug-in's :func:`plugin_code`). Raises
+    :class:`Unfileable` when a class's code cannot be read."""
+    code = {k: v for k, v in code_version().items() if k != "git_commit"}  # the sources say it exactly
+    plugins = [plugin_code(cls) for cls in _classes_used(cfg) if not _own(cls)]
+    if plugins:
+        code["plugins"] = plugins
+    return code
 
 
 def identity_config(cfg: dict) -> dict:
@@ -76,9 +188,9 @@ def identity_config(cfg: dict) -> dict:
 
 
 def job_identity(cfg: dict) -> str:
-    """The job's identity (hex SHA-256) from its resolved config and the code version."""
-    code = {k: v for k, v in code_version().items() if k != "git_commit"}  # the sources say it exactly
-    text = json.dumps({"config": identity_config(cfg), "code": code}, sort_keys=True, default=str)
+    """The job's identity (hex SHA-256) from its resolved config and its code
+    (:func:`job_code`; raises :class:`Unfileable` if that cannot be read)."""
+    text = json.dumps({"config": identity_config(cfg), "code": job_code(cfg)}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -86,26 +198,31 @@ def job_identity(cfg: dict) -> str:
 VOLATILE_METRICS = ("wall_time_s", "overrides", "reused_from")
 
 
-def figure_key(spec: dict, members: list[dict]) -> Optional[str]:
+def figure_key(spec: dict, members: list[dict], inputs: list[Path]) -> Optional[str]:
     """The content address of a report figure: what it draws (``spec``: its
-    panels and titles), the code and matplotlib that draw it, and each job it
-    shows (its identity and its metrics but for :data:`VOLATILE_METRICS`), so a
-    figure of the same results is the same file. None when a job has no
-    identity (it was not run through a results store)."""
+    panels and titles), the code and matplotlib that draw it, each job it
+    shows (its identity and its metrics but for :data:`VOLATILE_METRICS`) and
+    the SHA-256 of every file it reads (``inputs``: the jobs' logs), so a
+    figure is only ever served for the very files it was drawn from. None when
+    a job has no identity or an input cannot be read."""
     if not members or any(not m.get("identity") for m in members):
         return None
     from importlib.metadata import version
 
+    try:
+        hashes = [sha256_file(Path(p)) for p in inputs]
+    except OSError:
+        return None
     code = {k: v for k, v in code_version().items() if k != "git_commit"}
     jobs = [{k: v for k, v in m.items() if k not in VOLATILE_METRICS and not k.startswith("_") and k != "job_dir"}
             for m in members]
-    text = json.dumps({"spec": spec, "jobs": jobs, "code": code, "matplotlib": version("matplotlib")},
-                      sort_keys=True, default=str)
+    text = json.dumps({"spec": spec, "jobs": jobs, "inputs": hashes, "code": code,
+                       "matplotlib": version("matplotlib")}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
 class ResultStore:
-    """The store at ``root`` (created on first filing)."""
+    """The store at ``root`` (created, mode 0700, on first filing)."""
 
     def __init__(self, root: str | Path):
         self.root = Path(root)
@@ -117,27 +234,46 @@ class ResultStore:
         root = Path(setting)
         return cls(root if root.is_absolute() else Path(cwd) / root)
 
+    def problem(self) -> Optional[str]:
+        """Why this store may not be trusted (another user's, or writable by
+        others: :mod:`cpsmc.trust`), or None."""
+        from cpsmc.trust import private_dir_problem
+
+        return private_dir_problem(self.root)
+
+    def _private_root(self) -> None:
+        from cpsmc.trust import private_dir_problem
+
+        problem = private_dir_problem(self.root, create=True)
+        if problem is not None:
+            raise OSError(problem)
+
     def figure(self, key: str) -> Path:
         """Where the report figure of content address ``key`` is kept (:func:`figure_key`)."""
         return self.root / "figures" / key[:2] / f"{key}.png"
 
     def fetch_figure(self, key: str, dest: Path) -> bool:
         """Copy the kept figure ``key`` to ``dest`` (a copy: a later redraw of
-        ``dest`` must not touch the store); False if there is none."""
+        ``dest`` must not touch the store); False if there is none, or the
+        store or the figure is not to be trusted (a symlink, say)."""
+        source = self.figure(key)
+        if self.problem() is not None or not source.is_file() or source.is_symlink():
+            return False
         try:
-            shutil.copyfile(self.figure(key), dest)
+            copy_file(source, dest)
         except OSError:
             return False
         return True
 
     def file_figure(self, key: str, src: Path) -> None:
         """Keep the figure ``src`` under ``key`` (through a temp file and a rename)."""
+        self._private_root()
         target = self.figure(key)
-        target.parent.mkdir(parents=True, exist_ok=True)
+        target.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".fig-", dir=target.parent)
         os.close(fd)
         try:
-            shutil.copyfile(src, tmp)
+            copy_file(src, Path(tmp))
             os.replace(tmp, target)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
@@ -146,21 +282,64 @@ class ResultStore:
     def entry(self, identity: str) -> Path:
         return self.root / identity[:2] / identity
 
-    def lookup(self, identity: str) -> Optional[Path]:
-        """The entry of ``identity`` if it holds a finished result, else None."""
+    def verify(self, identity: str) -> dict:
+        """The verified metrics of the entry of ``identity``; raises
+        :class:`DamagedEntry` saying what is wrong, FileNotFoundError if
+        there is no entry."""
         entry = self.entry(identity)
+        problem = self.problem()
+        if problem is not None:
+            raise DamagedEntry(f"the store cannot be trusted: {problem}")
+        if not (entry / IDENTITY_FILE).exists() and not entry.is_symlink():
+            raise FileNotFoundError(entry)
+        if entry.is_symlink() or not entry.is_dir():
+            raise DamagedEntry("the entry is not a directory (a symlink or a file)")
+        try:
+            record = json.loads((entry / IDENTITY_FILE).read_text())
+            files = record["files"]
+            assert record["identity"] == identity and isinstance(files, dict) and "metrics.json" in files
+        except (OSError, ValueError, KeyError, TypeError, AssertionError):
+            raise DamagedEntry(f"{IDENTITY_FILE} is unreadable or incomplete") from None
+        for name, want in files.items():
+            path = entry / name
+            if "/" in name or name.startswith("."):
+                raise DamagedEntry(f"{IDENTITY_FILE} names a file outside the entry: {name!r}")
+            if path.is_symlink():
+                raise DamagedEntry(f"{name} is a symbolic link")
+            if not path.is_file():
+                raise DamagedEntry(f"{name} is missing")
+            if path.stat().st_size != want.get("size"):
+                raise DamagedEntry(f"{name} has {path.stat().st_size} bytes, {want.get('size')} were filed")
+            if sha256_file(path) != want.get("sha256"):
+                raise DamagedEntry(f"{name} was changed after filing (SHA-256 differs)")
         try:
             metrics = json.loads((entry / "metrics.json").read_text())
-        except (OSError, ValueError):
+        except ValueError:
+            raise DamagedEntry("metrics.json is not JSON") from None
+        if not isinstance(metrics, dict) or "status" not in metrics:
+            raise DamagedEntry("metrics.json holds no status")
+        return metrics
+
+    def lookup(self, identity: str, warn=None) -> Optional[Path]:
+        """The entry of ``identity`` if it holds a verified, finished result,
+        else None; ``warn(message)`` hears of an entry that failed verification."""
+        try:
+            metrics = self.verify(identity)
+        except FileNotFoundError:
             return None
-        if not isinstance(metrics, dict) or metrics.get("status") in UNFINISHED or "status" not in metrics:
+        except DamagedEntry as exc:
+            if warn is not None:
+                warn(f"sweep.store: entry {self.entry(identity)} not reused: {exc}; the job runs and replaces it")
             return None
-        return entry
+        if metrics.get("status") in UNFINISHED:
+            return None
+        return self.entry(identity)
 
     def file(self, identity: str, job_dir: Path, cfg: dict) -> Optional[Path]:
-        """File the finished job in ``job_dir`` under ``identity`` (an entry
-        already there stays: it is the same result). Returns the entry, or
-        None for an unfinished job."""
+        """File the finished job in ``job_dir`` under ``identity``: copies of
+        its files and their sizes and SHA-256 in identity.json. A verified
+        entry already there stays (it is the same result); a damaged one is
+        replaced. Returns the entry, or None for an unfinished job."""
         try:
             metrics = json.loads((Path(job_dir) / "metrics.json").read_text())
         except (OSError, ValueError):
@@ -168,17 +347,28 @@ class ResultStore:
         if metrics.get("status") in UNFINISHED or metrics.get("reused_from"):
             return None
         entry = self.entry(identity)
-        if (entry / "metrics.json").exists():
+        try:
+            self.verify(identity)
             return entry
-        entry.parent.mkdir(parents=True, exist_ok=True)
+        except (FileNotFoundError, DamagedEntry):
+            pass
+        self._private_root()
+        entry.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{identity[:8]}-", dir=entry.parent))
         try:
-            for path in Path(job_dir).iterdir():
-                if path.is_file() and not path.name.startswith(".") and path.name not in NOT_FILED:
-                    _link_or_copy(path, tmp / path.name)
+            files = {}
+            for path in sorted(Path(job_dir).iterdir()):
+                if path.is_file() and not path.is_symlink() and not path.name.startswith(".") \
+                        and path.name not in NOT_FILED:
+                    copy_file(path, tmp / path.name)
+                    files[path.name] = {"size": (tmp / path.name).stat().st_size,
+                                        "sha256": sha256_file(tmp / path.name)}
             (tmp / IDENTITY_FILE).write_text(json.dumps(
-                {"identity": identity, "config": identity_config(cfg), "code": code_version()},
+                {"identity": identity, "config": identity_config(cfg), "code": job_code(cfg),
+                 "git_commit": code_version()["git_commit"], "files": files},
                 indent=2, default=str) + "\n")
+            if entry.exists() or entry.is_symlink():  # a damaged entry: the fresh result replaces it
+                _remove(entry)
             try:
                 os.rename(tmp, entry)
             except OSError:  # another job filed the same identity first: the same result
@@ -189,23 +379,43 @@ class ResultStore:
         return entry
 
     def restore(self, entry: Path, job_dir: Path) -> dict:
-        """Copy the entry's files into ``job_dir``; returns its metrics,
-        marked ``reused_from`` (written into the job's metrics.json)."""
+        """Copy the files the entry filed into ``job_dir`` (copies: the job's
+        files and the store stay independent); returns its metrics, marked
+        ``reused_from`` (written into the job's metrics.json). Call after
+        :meth:`lookup` verified the entry."""
         job_dir = Path(job_dir)
         job_dir.mkdir(parents=True, exist_ok=True)
-        for path in entry.iterdir():
-            if path.is_file() and path.name != IDENTITY_FILE:
-                _link_or_copy(path, job_dir / path.name)
+        files = json.loads((entry / IDENTITY_FILE).read_text())["files"]
+        for name in files:
+            target = job_dir / name
+            if target.exists() or target.is_symlink():
+                target.unlink()
+            copy_file(entry / name, target)
         metrics = json.loads((job_dir / "metrics.json").read_text())
         metrics["reused_from"] = str(entry)
         return metrics
 
 
-def _link_or_copy(src: Path, dst: Path) -> None:
-    """A hard link where the file system allows it (no second copy of a log), else a copy."""
-    if dst.exists():
-        dst.unlink()
-    try:
-        os.link(src, dst)
-    except OSError:
-        shutil.copy2(src, dst)
+def _remove(path: Path) -> None:
+    """Remove a file, a link or a directory tree (a damaged entry)."""
+    if path.is_symlink() or path.is_file():
+        path.unlink()
+    else:
+        shutil.rmtree(path)
+
+
+_FICLONE = 0x40049409  # Linux ioctl: share the source's blocks (btrfs, XFS): a copy that costs no space
+
+
+def copy_file(src: Path, dst: Path) -> None:
+    """Copy ``src``'s bytes to a new file ``dst``: a reflink where the file
+    system offers one, else an ordinary copy; never a hard or symbolic link."""
+    with open(src, "rb") as fin, open(dst, "wb") as fout:
+        try:
+            import fcntl
+
+            fcntl.ioctl(fout.fileno(), _FICLONE, fin.fileno())
+            return
+        except (ImportError, OSError):
+            pass
+        shutil.copyfileobj(fin, fout, _CHUNK)

@@ -32,6 +32,20 @@ def test_background_writer_writes_the_same_messages(tmp_path):
     assert bg == sync
 
 
+def test_without_mcaps_internals_the_public_path_writes_the_same_messages(tmp_path, monkeypatch):
+    from cpsmc import recorder
+
+    assert recorder._has_writer_internals()  # the installed mcap has them: the fast path is the default
+    _record(tmp_path / "fast.mcap", False)
+    monkeypatch.setattr(recorder.BatchWriter, "fast", False)  # an mcap without them: add_message per record
+    _record(tmp_path / "public.mcap", False)
+    with open(tmp_path / "public.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    fast, public = _messages(tmp_path / "fast.mcap"), _messages(tmp_path / "public.mcap")
+    assert len(public) > 5000 and public == fast
+    assert summary.statistics.message_count == len(public)
+
+
 def test_a_failure_on_the_writer_thread_reaches_the_caller(tmp_path):
     rec = RunRecorder(tmp_path / "x.mcap", "x: 1\n", [], 0)
     rec.state.columns = [99]  # an invalid column: encoding fails on the worker

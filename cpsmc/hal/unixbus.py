@@ -66,7 +66,9 @@ def bus_root() -> Path:
 
 def _private_dir(path: Path, create: bool) -> None:
     """Make sure ``path`` is a directory of this user's that nobody else may
-    write (created with mode 0700); CanInitializationError otherwise."""
+    write (created with mode 0700; :mod:`cpsmc.trust`); CanInitializationError otherwise."""
+    from cpsmc.trust import private_dir_problem
+
     if create:
         try:
             path.mkdir(mode=0o700)
@@ -74,18 +76,9 @@ def _private_dir(path: Path, create: bool) -> None:
             pass
         except OSError as exc:
             raise can.CanInitializationError(f"unix_datagram: cannot create {path}: {exc}") from exc
-    try:
-        st = os.lstat(path)
-    except FileNotFoundError:
-        return
-    if not stat.S_ISDIR(st.st_mode):
-        raise can.CanInitializationError(f"unix_datagram: {path} is not a directory (a symlink or a file)")
-    if st.st_uid != os.geteuid():
-        raise can.CanInitializationError(f"unix_datagram: {path} belongs to uid {st.st_uid}, not to this "
-                                         f"user ({os.geteuid()}): refusing a bus another user controls")
-    if st.st_mode & 0o022:
-        raise can.CanInitializationError(f"unix_datagram: {path} is writable by group or others "
-                                         f"(mode {stat.S_IMODE(st.st_mode):o}): refusing it; chmod 700 it")
+    problem = private_dir_problem(path)
+    if problem is not None:
+        raise can.CanInitializationError(f"unix_datagram: {problem}: refusing a bus another user may control")
 
 
 def channel_dir(channel: str, create: bool = True) -> Path:

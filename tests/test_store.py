@@ -1,0 +1,258 @@
+"""The results store cannot lie: an entry is an independent, verified copy of
+a job's files, keyed by every input that computed it (plug-ins included);
+a figure is only served for the very logs it was drawn from; and nothing is
+trusted from a directory another user may write."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from cpsmc.store import DamagedEntry, ResultStore, Unfileable, figure_key, job_code, plugin_code
+from tests.conftest import PLUGIN
+from tests.test_cli import RUN
+
+CFG = {"controller": {"name": "asta"}, "seed": 0}
+
+
+def _job(tmp_path, name="job", log=b"MCAP" * 1000):
+    job = tmp_path / name
+    job.mkdir()
+    (job / "metrics.json").write_text(json.dumps({"status": "ok", "ise": 1e-3}))
+    (job / "run.mcap").write_bytes(log)
+    return job
+
+
+def _filed(tmp_path):
+    store = ResultStore(tmp_path / "store")
+    entry = store.file("ab" * 32, _job(tmp_path), CFG)
+    return store, entry
+
+
+def test_an_entry_is_a_copy_with_each_file_s_size_and_sha256(tmp_path):
+    store, entry = _filed(tmp_path)
+    record = json.loads((entry / "identity.json").read_text())
+    assert set(record["files"]) == {"metrics.json", "run.mcap"}
+    assert record["files"]["run.mcap"]["size"] == 4000 and len(record["files"]["run.mcap"]["sha256"]) == 64
+    job_log = tmp_path / "job" / "run.mcap"
+    assert os.stat(job_log).st_ino != os.stat(entry / "run.mcap").st_ino  # not a hard link
+    with open(job_log, "r+b") as f:  # a user empties their own log ...
+        f.truncate(0)
+    assert (entry / "run.mcap").stat().st_size == 4000  # ... and the store keeps its copy
+    assert store.lookup("ab" * 32) == entry
+    restored = tmp_path / "again"
+    store.restore(entry, restored)
+    (restored / "metrics.json").write_text("{}")  # editing a reused job's outputs leaves the entry alone
+    assert json.loads((entry / "metrics.json").read_text())["ise"] == 1e-3
+    assert oct((tmp_path / "store").stat().st_mode & 0o777) == "0o700"
+
+
+def _truncate(entry):
+    with open(entry / "run.mcap", "r+b") as f:
+        f.truncate(10)
+
+
+def _symlink(entry):
+    (entry / "run.mcap").unlink()
+    (entry / "run.mcap").symlink_to("/etc/hostname")
+
+
+@pytest.mark.parametrize("damage,what", [
+    (lambda e: (e / "metrics.json").write_text(json.dumps({"status": "ok", "ise": 9e-3})), "changed after filing"),
+    (lambda e: (e / "metrics.json").write_text(json.dumps({"status": "ok", "ise": 123})), "bytes"),
+    (_truncate, "bytes"),
+    (_symlink, "symbolic link"),
+    (lambda e: (e / "run.mcap").unlink(), "missing"),
+    (lambda e: (e / "identity.json").write_text("{"), "unreadable"),
+])
+def test_a_damaged_entry_is_not_reused_said_once_and_replaced_by_the_fresh_result(tmp_path, damage, what):
+    store, entry = _filed(tmp_path)
+    damage(entry)
+    said = []
+    assert store.lookup("ab" * 32, warn=said.append) is None
+    assert len(said) == 1 and str(entry) in said[0] and what in said[0], said
+    with pytest.raises(DamagedEntry):
+        store.verify("ab" * 32)
+    fresh = _job(tmp_path, "fresh")
+    assert store.file("ab" * 32, fresh, CFG) == entry  # the fresh result replaces the entry
+    assert store.verify("ab" * 32)["ise"] == 1e-3 and not (entry / "run.mcap").is_symlink()
+
+
+def test_a_figure_is_keyed_by_the_logs_it_reads(tmp_path):
+    a, b = _job(tmp_path, "a"), _job(tmp_path, "b", log=b"other bytes")
+    members = [{"identity": "x", "job_dir": str(a), "ise": 1.0}]
+    spec = {"panels": []}
+    key_a = figure_key(spec, members, [a / "run.mcap"])
+    assert key_a is not None and key_a == figure_key(spec, members, [a / "run.mcap"])
+    assert figure_key(spec, members, [b / "run.mcap"]) != key_a  # same metrics, other log: another figure
+    (a / "run.mcap").unlink()
+    assert figure_key(spec, members, [a / "run.mcap"]) is None  # a missing log: nothing to key, nothing kept
+
+
+def test_a_store_writable_by_others_is_refused_when_named_and_not_used_otherwise(tmp_path):
+    from cpsmc.cli import check_store
+    from cpsmc.errors import ConfigError
+    from omegaconf import OmegaConf
+
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    os.chmod(shared, 0o777)
+    assert "writable by group or others" in ResultStore(shared).problem()
+    with pytest.raises(ConfigError, match=r"^sweep\.store: .*writable by group or others"):
+        check_store(OmegaConf.create({"sweep": {"store": str(shared)}}))
+    store = ResultStore(shared)
+    with pytest.raises(OSError):
+        store.file("cd" * 32, _job(tmp_path), CFG)
+    proc = subprocess.run([*RUN, "-m", "controller=sta", "duration=0.1", f"sweep.store={shared}",
+                           f"hydra.sweep.dir={tmp_path / 'sweep'}"], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.strip().startswith("error: sweep.store:"), proc.stderr
+    assert not (tmp_path / "sweep").exists()  # a refusal writes nothing
+    assert list(shared.iterdir()) == []
+
+
+def test_a_kernel_cache_writable_by_others_is_not_used(tmp_path):
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    os.chmod(cache, 0o777)
+    proc = subprocess.run([sys.executable, "-c", "import cpsmc; print(cpsmc.run('sta', duration=0.05).metrics['status'])"],
+                          env={**os.environ, "CPSMC_CACHE_DIR": str(cache)}, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr
+    assert "not cached on disk" in proc.stderr and "writable by group or others" in proc.stderr
+    assert not (cache / "kernels").exists()  # nothing written there, nothing imported from there
+
+
+def test_plugin_code_covers_its_files_and_a_class_without_a_source_file_is_unfileable(tmp_path, monkeypatch):
+    pkg = tmp_path / "planted_plugin"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "laws.py").write_text("class Law:\n    K = 1.0\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    from planted_plugin.laws import Law
+
+    before = plugin_code(Law)
+    (pkg / "laws.py").write_text("class Law:\n    K = 2.0\n")  # edited after the class was hashed
+    plugin_code.cache_clear()
+    assert plugin_code(Law)["sha256"] != before["sha256"]
+    main = type("Law", (), {"__module__": "__main__"})
+    with pytest.raises(Unfileable, match="__main__"):
+        plugin_code(main)
+    # The installed example plug-in: its distribution and every file it installed.
+    code = job_code({"controller": {"name": "powerrate"}})
+    assert code["plugins"][0]["distribution"] == "cpsmc-powerrate" and len(code["plugins"][0]["sha256"]) == 64
+    assert "plugins" not in job_code({"controller": {"name": "asta"}})  # cpsmc's own: in its sources
+    assert set(code["libraries"]) >= {"numpy", "numba", "scipy", "pymunk", "python-can", "cantools",
+                                      "hydra-core", "omegaconf"}
+
+
+def test_a_plugin_edited_after_filing_is_not_reused(tmp_path):
+    """The hostile user's case: install the plug-in, run, edit its law, re-run with reuse."""
+    src, site = tmp_path / "src", tmp_path / "site"
+    shutil.copytree(PLUGIN, src, ignore=shutil.ignore_patterns("build", "*.egg-info"))
+
+    def install():
+        shutil.rmtree(site, ignore_errors=True)
+        subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+                        "--target", str(site), str(src)], check=True, timeout=300, capture_output=True)
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")])}
+
+    def sweep(name):
+        proc = subprocess.run([*RUN, "-m", "controller=powerrate", "duration=1", "sweep.reuse=true",
+                               f"hydra.sweep.dir={tmp_path / name}"], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        return json.loads(next((tmp_path / name).glob("*/metrics.json")).read_text())
+
+    install()
+    first = sweep("first")
+    assert sweep("again").get("reused_from")  # unchanged: reused
+    laws = src / "cpsmc_powerrate" / "laws.py"
+    text = laws.read_text()
+    assert "- gains.q * sigma" in text
+    laws.write_text(text.replace("- gains.q * sigma", "- 1.5 * gains.q * sigma"))  # the law, edited after filing
+    install()
+    edited = sweep("edited")
+    assert not edited.get("reused_from") and edited["identity"] != first["identity"]
+    assert edited["ise"] != first["ise"]  # what the old identity would have served was stale
+
+
+def _third_party_assignments(path: Path) -> list[str]:
+    """``name.attr = ...`` / ``setattr(name, ...)`` in ``path`` where ``name``
+    was imported from another package (a patch of third-party code). The
+    standard library's process state (``sys.argv``, which ``@hydra.main``
+    reads) is not a package's code."""
+    import ast
+
+    tree = ast.parse(path.read_text())
+    foreign = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            foreign |= {(a.asname or a.name).split(".")[0] for a in node.names if not a.name.startswith("cpsmc")}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and not (node.module or "").startswith("cpsmc"):
+            foreign |= {a.asname or a.name for a in node.names}
+    foreign -= set(sys.stdlib_module_names)
+    found = []
+
+    def base(expr):
+        while isinstance(expr, ast.Attribute):
+            expr = expr.value
+        return expr.id if isinstance(expr, ast.Name) else None
+
+    for node in ast.walk(tree):
+        targets = node.targets if isinstance(node, ast.Assign) else \
+            [node.target] if isinstance(node, (ast.AugAssign, ast.AnnAssign)) else []
+        for target in targets:
+            if isinstance(target, ast.Attribute) and base(target) in foreign:
+                found.append(f"{path.name}:{node.lineno}: {ast.unparse(target)}")
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "setattr" \
+                and node.args and base(node.args[0]) in foreign:
+            found.append(f"{path.name}:{node.lineno}: setattr({ast.unparse(node.args[0])}, ...)")
+    return found
+
+
+#: The two patches of Hydra's private classes that remain (issue 24, item 6: to
+#: be replaced by a cpsmc sweeper and launcher in the hydra_plugins namespace).
+#: Listed by the attribute they assign, so that no new one can slip in.
+KNOWN_PATCHES = {"ConfigLoaderImpl.load_configuration", "BasicSweeper.validate_batch_is_legal"}
+
+
+def test_no_module_patches_another_package():
+    package = Path(__file__).resolve().parent.parent / "cpsmc"
+    found = [hit for path in sorted(package.rglob("*.py")) for hit in _third_party_assignments(path)]
+    unknown = [hit for hit in found if hit.split(": ", 1)[1] not in KNOWN_PATCHES]
+    assert not unknown, unknown
+    assert {hit.split(": ", 1)[1] for hit in found} == KNOWN_PATCHES  # a removed one leaves this list too
+
+
+def test_the_scan_finds_a_patch(tmp_path):
+    (tmp_path / "m.py").write_text("import numpy as np\nfrom hydra import main\nnp.pi = 3\nmain.x = 1\n"
+                                   "setattr(np.linalg, 'norm', None)\nfrom cpsmc import kernels\nkernels.N = 1\n")
+    assert [h.split(": ")[1] for h in _third_party_assignments(tmp_path / "m.py")] == \
+        ["np.pi", "main.x", "setattr(np.linalg, ...)"]
+
+
+def test_a_yaml_edit_that_keeps_size_and_mtime_is_seen(tmp_path):
+    from cpsmc.cli import Composer
+
+    conf = tmp_path / "conf"
+    conf.mkdir()
+    mine = conf / "mine.yaml"
+    mine.write_text("defaults: [config, _self_]\nduration: 0.5\n")
+    stamp = mine.stat()
+    values = []
+    for text in ("defaults: [config, _self_]\nduration: 0.5\n", "defaults: [config, _self_]\nduration: 0.7\n"):
+        mine.write_text(text)
+        os.utime(mine, ns=(stamp.st_atime_ns, stamp.st_mtime_ns))  # cp -p, tar, rsync -t
+        composer = Composer({"config_dir": str(conf), "config_name": "mine"})
+        try:
+            values.append(composer.compose([]).duration)
+        finally:
+            composer.close()
+    assert values == [0.5, 0.7]
