@@ -1,11 +1,16 @@
-"""Benchmark: sweeps beyond one process (issue 16).
+"""Benchmark: sweeps beyond one process.
 
 1. ``-m experiment=table1`` end to end (the command, from its start to the
-   report written), best of ``--repeat``, from an empty results store, with
-   and without the compositions kept from the command before, against the
-   baseline :data:`BASELINE`; then the same sweep re-run with
+   report written), from an empty results store and no state kept between
+   commands, against **Hydra's floor** measured in the same run: a bare
+   ``@hydra.main`` app over cpsmc's own ``conf/`` (schemas registered, the
+   task does nothing, no report callback) swept over the same nine jobs with
+   Hydra's basic sweeper and launcher; then the same sweep re-run with
    ``sweep.reuse=true`` against a store that holds every job (nothing is
-   simulated). Targets: <= 3 s and <= 2 s.
+   simulated; every entry verified by SHA-256). The three alternate, round by
+   round; best of ``--repeat`` each. Targets: table1 <= 1.5x the floor, the
+   fully reused re-run <= 1.0x. Also: the reuse verification cost per job
+   (hashing its files) beside the time to run it.
 2. Monte Carlo, ``--draws`` (default 100,000) draws x 10 s at dt = 1 ms for
    one controller (ASTA): one shard (one process) against 4 shards on
    ``hydra/launcher=local_parallel`` (joblib, every core), in the same run;
@@ -36,53 +41,80 @@ def timed(args: list[str], cwd: Path, env: dict | None = None) -> float:
     return time.perf_counter() - t0
 
 
-#: The baseline: each job composed by Hydra's launcher (no preflight hand-over),
-#: no composition kept between commands, figures drawn one after another in
-#: the sweep's process: how the sweep ran before issue 16's part 3.
-BASELINE = {"CPSMC_PRECOMPOSE": "0", "CPSMC_COMPOSE_CACHE": "0", "CPSMC_FIGURE_WORKERS": "0"}
+#: Hydra's floor: its own start-up, composition and job loop over cpsmc's configs, nothing else.
+FLOOR_APP = """
+import hydra
+from cpsmc.config import CONF_DIR, register
+
+register()
+
+
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
+def nothing(cfg):
+    return None
+
+
+nothing()
+"""
 
 
 def startup(repeat: int) -> None:
-    """A first run starts from an empty results store (every job simulated,
-    every figure drawn) with the compositions kept from the command before
-    (``cpsmc.compose_cache``, like numba's kernels); "nothing kept" also
-    composes every job afresh; the baseline is :data:`BASELINE`. All three
-    alternate, round by round; the re-run reuses every job."""
     import shutil
+
+    from cpsmc.store import ResultStore
 
     work = Path(tempfile.mkdtemp(prefix="bench-sweeps-"))
     store = work / "store"
+    floor_app = work / "floor.py"
+    floor_app.write_text(FLOOR_APP)
+    table1 = ["-m", "experiment=table1", f"sweep.store={store}"]
 
-    def first(name: str, env: dict | None = None) -> float:
+    def first(name: str) -> float:
         shutil.rmtree(store, ignore_errors=True)
-        return timed(["-m", "experiment=table1", f"sweep.store={store}", f"hydra.sweep.dir={work / name}"], work, env)
+        return timed([*table1, f"hydra.sweep.dir={work / name}"], work)
 
-    first("warm-up")  # the compositions of these very overrides are kept from here on
-    fresh, cold, baseline = [], [], []
+    def floor(name: str) -> float:
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, str(floor_app), "-m", "experiment=table1", "~hydra.callbacks.sweep_report",
+                        f"hydra.sweep.dir={work / name}"], cwd=work, check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        return time.perf_counter() - t0
+
+    first("warm-up")  # compiled kernels on disk, as on any machine after its first run
+    floor("floor-warm-up")
+    first("filled")  # the store the re-runs reuse
+    fresh, floors, reused = [], [], []
     for i in range(repeat):
+        floors.append(floor(f"floor{i}"))
+        reused.append(timed([*table1, "sweep.reuse=true", f"hydra.sweep.dir={work / f'reused{i}'}"], work))
         fresh.append(first(f"fresh{i}"))
-        cold.append(first(f"cold{i}", {"CPSMC_COMPOSE_CACHE": "0"}))
-        baseline.append(first(f"base{i}", BASELINE))
-    first("fresh")  # the store the re-runs reuse
-    reused = [timed(["-m", "experiment=table1", "sweep.reuse=true", f"sweep.store={store}",
-                     f"hydra.sweep.dir={work / f'reused{i}'}"], work) for i in range(repeat + 1)][1:]
+        if i < repeat - 1:
+            first("filled")
+        else:
+            shutil.copytree(work / "fresh0", work / "kept", dirs_exist_ok=True)
     jobs = [json.loads(p.read_text()) for p in (work / "reused0").glob("*/metrics.json")]
     assert len(jobs) == 9 and all(j.get("reused_from") for j in jobs), "the re-run simulated something"
-    same = all((work / "fresh" / "table.csv").read_text() == (work / d / "table.csv").read_text()
-               for d in ("reused0", "fresh0", "cold0", "base0"))
-    figures_same = all((work / "fresh0" / f.name).read_bytes() == f.read_bytes()
-                       for f in (work / "base0").glob("fig_*.png"))
+    same = all((work / "fresh0" / "table.csv").read_text() == (work / d / "table.csv").read_text()
+               for d in ("reused0", f"fresh{repeat - 1}"))
+    # Verification cost: hashing one entry's files, against running that job.
+    entries = sorted(p.parent for p in store.rglob("identity.json"))
+    t0 = time.perf_counter()
+    for entry in entries:
+        ResultStore(store).verify(entry.name)
+    verify = (time.perf_counter() - t0) / max(1, len(entries))
+    run_s = [json.loads(p.read_text())["wall_time_s"] for p in (work / "fresh0").glob("*/metrics.json")]
 
     def runs(values):
         return f"best {min(values):.2f} s of {', '.join(f'{t:.2f}' for t in values)}"
 
-    print(f"-m experiment=table1, end to end:      {runs(fresh)}  (target <= 3 s: "
-          f"{'met' if min(fresh) <= 3 else 'NOT met'}; first run / baseline: {min(fresh) / min(baseline):.2f})")
-    print(f"  nothing kept (every job composed):  {runs(cold)}  (/ baseline: {min(cold) / min(baseline):.2f})")
-    print(f"  baseline (before part 3):            {runs(baseline)}")
-    print(f"  re-run, every job reused:            {runs(reused)}  (target <= 2 s: "
-          f"{'met' if min(reused) <= 2 else 'NOT met'}; / baseline: {min(reused) / min(baseline):.2f})")
-    print(f"  table.csv identical in all: {same}; figures identical to the baseline's: {figures_same}")
+    best_floor = min(floors)
+    print(f"Hydra's floor (nine jobs that do nothing): {runs(floors)}")
+    print(f"-m experiment=table1, end to end:          {runs(fresh)}  ({min(fresh) / best_floor:.2f}x the floor; "
+          f"target <= 1.5x: {'met' if min(fresh) <= 1.5 * best_floor else 'NOT met'})")
+    print(f"  re-run, every job reused:                {runs(reused)}  ({min(reused) / best_floor:.2f}x the floor; "
+          f"target <= 1.0x: {'met' if min(reused) <= best_floor else 'NOT met'})")
+    print(f"  reuse verification: {1e3 * verify:.1f} ms per job (hashing its files) against "
+          f"{1e3 * sum(run_s) / len(run_s):.0f} ms to run one; table.csv identical in all: {same}")
 
 
 def montecarlo(draws: int) -> None:

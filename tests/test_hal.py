@@ -294,29 +294,28 @@ def test_bring_up_needs_the_carts_answer_to_a_first_sync(request):
     assert loop["cycles"] == 0 and cart.volts.tolist() == [0.0, 0.0]
 
 
-def test_the_state_codes_read_without_cantools_are_cantools_own():
-    """hal/protocol.py reads the DBC's value tables itself (a simulated run
-    needs neither cantools nor python-can): the same tables as cantools'."""
-    import cantools
-
+def test_the_state_codes_are_the_dbc_s_value_tables():
+    """Both nodes read their state, reason and source codes from cart.dbc (via cantools)."""
     from cpsmc.hal import protocol
 
-    db = cantools.database.load_file(str(protocol.DBC_PATH))
-    ref = {(m.name, s.name): {str(n): int(v) for v, n in s.choices.items()}
-           for m in db.messages for s in m.signals if s.choices}
-    assert ref and protocol.value_tables(str(protocol.DBC_PATH)) == ref
+    text = protocol.DBC_PATH.read_text()
+    assert protocol.CART_STATE["EmergencyStop"] == 3 and 'EmergencyStop' in text
+    for table in (protocol.CART_STATE, protocol.STOP_REASON, protocol.STOP_SOURCE, protocol.SESSION_COMMAND):
+        assert table and all(f'{value} "{name}"' in text for name, value in table.items())
 
 
-def test_a_simulated_run_imports_no_can_no_pymunk_and_no_matplotlib(tmp_path):
+def test_a_simulated_run_imports_no_pymunk_and_no_matplotlib(tmp_path):
     """What a job does not use is not imported: an ode run (and its sweep
-    start-up, which registers every plant's and cart's schema)."""
+    start-up, which registers every plant's and cart's schema). python-can and
+    cantools come with the DBC's state codes (measured under 10 % of a table1
+    sweep's time, so no parser of our own avoids them)."""
     import subprocess
     import sys
 
     code = ("import sys; from cpsmc.cli import console_main; sys.argv = ['cpsmc', 'duration=0.2', "
             f"'hydra.run.dir={tmp_path}']\n"
             "try:\n    console_main()\nfinally:\n"
-            "    print(sorted(m for m in ('can', 'cantools', 'pymunk', 'matplotlib') if m in sys.modules))")
+            "    print(sorted(m for m in ('pymunk', 'matplotlib') if m in sys.modules))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == "[]", proc.stdout

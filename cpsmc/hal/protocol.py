@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import collections
 import functools
-import re
 from pathlib import Path
 from typing import Optional
 
@@ -43,21 +42,14 @@ def enum(message: str, signal: str, dbc_path: str | Path = DBC_PATH) -> dict[str
     return dict(value_tables(str(dbc_path)).get((message, signal), {}))
 
 
-_MESSAGE_LINE = re.compile(r"^BO_\s+(\d+)\s+(\w+)\s*:", re.MULTILINE)
-_VALUE_LINE = re.compile(r"^VAL_\s+(\d+)\s+(\w+)\s+((?:-?\d+\s+\"[^\"]*\"\s*)*);", re.MULTILINE)
-_VALUE_PAIR = re.compile(r"(-?\d+)\s+\"([^\"]*)\"")
-
-
 @functools.lru_cache(maxsize=None)
 def value_tables(path: str) -> dict[tuple[str, str], dict[str, int]]:
-    """(message, signal) → its value table, read from the DBC's ``BO_`` and
-    ``VAL_`` lines alone: a simulated cart needs its state codes but neither
-    cantools nor python-can (a tenth of a second of every run's start);
-    tested equal to cantools' reading of every signal."""
-    text = Path(path).read_text()
-    names = {int(fid): name for fid, name in _MESSAGE_LINE.findall(text)}
-    return {(names[int(fid)], signal): {label: int(value) for value, label in _VALUE_PAIR.findall(pairs)}
-            for fid, signal, pairs in _VALUE_LINE.findall(text) if int(fid) in names}
+    """(message, signal) → its value table, as cantools reads the DBC."""
+    import cantools
+
+    db = cantools.database.load_file(path)
+    return {(m.name, s.name): {str(label): int(value) for value, label in s.choices.items()}
+            for m in db.messages for s in m.signals if s.choices}
 
 
 #: The cart's state (HeartbeatCart, MotorStatus*), why and by whom an EmergencyStop was sent.
