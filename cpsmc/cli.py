@@ -17,6 +17,7 @@ from hydra.core.override_parser.types import Glob, IntervalSweep
 
 from cpsmc.prepare import prepare as build
 from cpsmc.errors import one_line
+from cpsmc.hydra_private import Composer
 
 # Hydra flags after which no run happens (help, printing the config, ...).
 _INFO_FLAGS = {"--help", "-h", "--hydra-help", "--version", "--cfg", "-c", "--info", "-i",
@@ -109,7 +110,8 @@ def _candidates(overrides: list[str], sweep_params: dict, group_options=None) ->
 #: What a config may instantiate (Hydra builds every ``_target_`` it finds under
 #: ``hydra``: callbacks, launchers, sweepers, samplers). Configs are trusted like
 #: code, and still limited to the project's own classes and the plugins it uses.
-ALLOWED_TARGETS = ("cpsmc.", "hydra._internal.", "hydra.core.", "hydra_plugins.hydra_joblib_launcher.",
+ALLOWED_TARGETS = ("cpsmc.", "hydra._internal.", "hydra.core.", "hydra_plugins.cpsmc_sweeper.",
+                   "hydra_plugins.hydra_joblib_launcher.",
                    "hydra_plugins.hydra_submitit_launcher.", "hydra_plugins.hydra_optuna_sweeper.",
                    "optuna.samplers.", "optuna.pruners.")
 
@@ -140,58 +142,6 @@ def check_targets(node, path: str = "") -> None:
             check_targets(value, f"{path}[{i}]")
 
 
-class Composer:
-    """Hydra's own composition for the command line's flags: the same primary
-    config directory (``--config-path``), extra directory (``--config-dir``,
-    where Hydra puts it in the search path), config name (``--config-name``),
-    search-path plugins and logging configs as the run will see."""
-
-    def __init__(self, flags: dict):
-        from hydra._internal.hydra import Hydra
-        from hydra._internal.utils import create_config_search_path
-        from hydra.core.config_search_path import SearchPathQuery
-        from hydra.core.global_hydra import GlobalHydra
-
-        from cpsmc.config import CONF_DIR, register
-
-        register()
-        primary = flags.get("config_path")
-        if primary is None:
-            primary = str(CONF_DIR)
-        elif not os.path.isabs(primary) and not primary.startswith("pkg://"):
-            primary = os.path.join(os.path.dirname(os.path.abspath(__file__)), primary)  # as hydra.main does
-        self.config_name = flags.get("config_name") or "config"
-        search_path = create_config_search_path(primary if primary.startswith("pkg://") else f"file://{primary}")
-        if flags.get("config_dir"):
-            extra = os.path.abspath(flags["config_dir"])
-            if not os.path.isdir(extra):
-                raise ValueError(f"--config-dir: {extra} is not a directory")
-            search_path.prepend(provider="command-line", path=f"file://{extra}",
-                                anchor=SearchPathQuery(provider="schema"))
-        GlobalHydra.instance().clear()
-        self.hydra = Hydra.create_main_hydra2(task_name="run", config_search_path=search_path)
-
-    def compose(self, overrides: list[str], multirun: bool = False, sweeps: bool = False):
-        from hydra.types import RunMode
-
-        return self.hydra.compose_config(config_name=self.config_name, overrides=list(overrides),
-                                         run_mode=RunMode.MULTIRUN if multirun else RunMode.RUN,
-                                         with_log_configuration=False, validate_sweep_overrides=sweeps)
-
-    def mode_is_multirun(self, overrides: list[str]) -> bool:
-        from hydra.types import RunMode
-
-        return self.hydra.get_mode(config_name=self.config_name, overrides=list(overrides)) == RunMode.MULTIRUN
-
-    def group_options(self, group: str) -> list[str]:
-        return self.hydra.config_loader.get_group_options(group)
-
-    def close(self) -> None:
-        from hydra.core.global_hydra import GlobalHydra
-
-        GlobalHydra.instance().clear()
-
-
 def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
               claim: Callable | None = None):
     """Compose and build every candidate config exactly as Hydra will (same
@@ -199,13 +149,15 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
     one. ``claim(base, multirun)``: the override that fixes the output
     directory (:func:`output_dir`), decided from the first composition.
     Returns (the composition of the fixed overrides, hydra.* included, whether
-    the run is a multirun, the claim's override or None).
+    the run is a multirun, the overrides to hand Hydra besides the user's: the
+    claim's and, for a sweep, :func:`cpsmc_sweep_defaults`).
 
-    A sweep of the basic sweeper and launcher (at most PRECOMPOSE_MAX_JOBS
-    jobs) is composed here job by job, exactly as the launcher would, and
-    those very compositions are handed to Hydra (:class:`Precomposed`), so
-    each job is composed once; any other sweep is checked on candidates (each
-    value of each sweep once) and composed again by its launcher."""
+    A sweep of cpsmc's sweeper (the default of ``-m``) is only composed here
+    with its fixed overrides: the sweeper composes and checks every job
+    before the first one runs, and claims the sweep directory after that
+    (``hydra_plugins/cpsmc_sweeper``). Any other sweeper's sweep (Optuna's)
+    is checked here on candidates (each value of each sweep once) and
+    composed by its launcher."""
     from omegaconf import OmegaConf
 
     composer = Composer(flags or {})
@@ -228,15 +180,18 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
         # One composition with every fixed override, hydra.* included: it is
         # what Hydra will instantiate from, and what a single run builds.
         base = composer.compose(fixed, multirun=multirun)
+        chosen = cpsmc_sweep_defaults(base, overrides) if multirun else []
+        if chosen:
+            base = composer.compose(fixed + chosen, multirun=True)
         check_targets(OmegaConf.to_container(base, resolve=False))
         task = lambda cfg: OmegaConf.masked_copy(cfg, [key for key in cfg if key != "hydra"])  # noqa: E731
         check_store(task(base))
         claimed = claim(base, multirun) if claim else None
         if not multirun:
             build(task(base))
-            return base, False, claimed
-        if precompose(composer, overrides + ([claimed] if claimed else []), base, task):
-            return base, True, claimed
+            return base, False, [claimed] if claimed else []
+        if base.hydra.sweeper.get("_target_") == CPSMC_SWEEPER:
+            return base, True, chosen + ([claimed] if claimed else [])  # it composes and checks every job
         # hydra.* overrides do not change the task config, except the search
         # path (a tuned controller lives in its sweep directory).
         user = [o for o in overrides
@@ -246,53 +201,26 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
             cfg = composer.compose(cand)
             check_targets(OmegaConf.to_container(cfg, resolve=False))
             build(task(cfg))
-        return base, True, claimed
+        return base, True, chosen + ([claimed] if claimed else [])
     finally:
         composer.close()
 
 
-#: Up to this many jobs the preflight composes a basic sweep job by job and
-#: hands the compositions to Hydra (about 0.1 s and a few hundred kB each);
-#: a larger sweep is checked on candidates and composed by its launcher.
-PRECOMPOSE_MAX_JOBS = 200
-BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
-BASIC_LAUNCHER = "hydra._internal.core_plugins.basic_launcher.BasicLauncher"
+#: cpsmc's sweeper (hydra_plugins/cpsmc_sweeper), the default of ``-m``.
+CPSMC_SWEEPER = "hydra_plugins.cpsmc_sweeper.cpsmc_sweeper.CpsmcSweeper"
 
 
-class Precomposed:
-    """Compositions the preflight made, keyed as Hydra's config loader is
-    called for them ((config name, overrides, run mode)), each handed out
-    once (:func:`install` wraps ``ConfigLoaderImpl.load_configuration`` in this
-    process); anything else composes as usual."""
-
-    configs: dict = {}
-    #: Jobs of the last precomposed sweep not found in the results store (None: not precomposed).
-    jobs_to_run: Optional[int] = None
-
-    @classmethod
-    def job_configs(cls) -> list:
-        """The jobs' compositions not handed out yet (all of them before the sweep starts)."""
-        from hydra.types import RunMode
-
-        return [cfg for (_, _, mode), cfg in cls.configs.items() if mode == RunMode.RUN]
-
-    @classmethod
-    def install(cls) -> None:
-        from hydra._internal.config_loader_impl import ConfigLoaderImpl
-
-        original = ConfigLoaderImpl.load_configuration
-        if getattr(original, "precomposed", False):
-            return
-
-        def load_configuration(self, config_name, overrides, run_mode, from_shell=True,
-                               validate_sweep_overrides=True):
-            hit = cls.configs.pop((config_name, tuple(overrides), run_mode), None)
-            if hit is not None:
-                return hit
-            return original(self, config_name, overrides, run_mode, from_shell, validate_sweep_overrides)
-
-        load_configuration.precomposed = True
-        ConfigLoaderImpl.load_configuration = load_configuration
+def cpsmc_sweep_defaults(base, overrides: list[str]) -> list[str]:
+    """The command line's default sweeper and launcher: where Hydra's basic
+    one would run (nothing chose another: not the command line, not an
+    experiment such as ``tune``, which selects Optuna's), cpsmc's
+    (``hydra/sweeper=cpsmc``, ``hydra/launcher=cpsmc``). A choice in the
+    primary config's defaults list would beat an experiment's, so the
+    command line makes it, after seeing what the config chose."""
+    typed = {o.lstrip("+~").partition("=")[0] for o in overrides}
+    choices = base.hydra.runtime.choices
+    return [f"{group}=cpsmc" for group in ("hydra/sweeper", "hydra/launcher")
+            if choices.get(group) == "basic" and group not in typed]
 
 
 def _reusable(cfg) -> bool:
@@ -310,6 +238,27 @@ def _reusable(cfg) -> bool:
         return False
 
 
+def check_job(cfg) -> None:
+    """One composed job (``hydra`` included) as the sweeper checks it before
+    any job runs: only the project's targets, and it builds (a job whose
+    result the results store holds was built from this very config and code)."""
+    from omegaconf import OmegaConf
+
+    check_targets(OmegaConf.to_container(cfg, resolve=False))
+    task = OmegaConf.masked_copy(cfg, [key for key in cfg if key != "hydra"])
+    if not _reusable(task):
+        build(task)
+
+
+def refuse(exc: BaseException) -> None:
+    """End the command for a bad config: one line on stderr, exit code 2
+    (``CPSMC_DEBUG=1``: the traceback instead)."""
+    if os.environ.get("CPSMC_DEBUG"):
+        raise exc
+    print(f"error: {one_line(exc)}", file=sys.stderr)
+    sys.exit(2)
+
+
 def check_store(cfg) -> None:
     """An explicitly named ``sweep.store`` that is not this user's private
     directory (:mod:`cpsmc.trust`) is refused; the default one is then only
@@ -324,60 +273,6 @@ def check_store(cfg) -> None:
     problem = ResultStore.configured(setting, os.getcwd()).problem()
     if problem is not None:
         raise ConfigError(f"sweep.store: {problem}")
-
-
-def precompose(composer: "Composer", overrides: list[str], base, task) -> bool:
-    """Compose Hydra's master config and every job of a basic sweep exactly
-    as Hydra's multirun, basic sweeper and basic launcher will, check and
-    build each job, and keep the compositions for Hydra (:class:`Precomposed`).
-    False (nothing kept) for another sweeper or launcher, or a larger sweep."""
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-    from hydra.types import RunMode
-    from omegaconf import OmegaConf
-
-    Precomposed.jobs_to_run = None  # until this sweep's are counted
-    if base.hydra.sweeper.get("_target_") != BASIC_SWEEPER or base.hydra.launcher.get("_target_") != BASIC_LAUNCHER \
-            or os.environ.get("CPSMC_PRECOMPOSE") == "0":  # 0: every job composed by its launcher, as Hydra alone does
-        return False
-    loader = composer.hydra.config_loader
-    config_name = composer.config_name
-    kept, to_run = {}, 0
-    # Hydra asks for the mode with one composition of the same overrides (it
-    # reads only hydra.mode: the base composition's), then composes the master
-    # with hydra.mode=MULTIRUN added unless the config itself says MULTIRUN.
-    kept[(config_name, tuple(overrides), RunMode.MULTIRUN)] = base
-    mode_given = base.hydra.get("mode") == RunMode.MULTIRUN
-    master_overrides = list(overrides) + ([] if mode_given else ["hydra.mode=MULTIRUN"])
-    params = [f"{k}={v}" for k, v in (base.hydra.sweeper.get("params") or {}).items()]
-    parser = OverridesParser.create(config_loader=loader)
-    task_overrides = [t for t, ov in zip(master_overrides, parser.parse_overrides(master_overrides))
-                      if not ov.is_hydra_override()]
-    batches = BasicSweeper.split_arguments(parser.parse_overrides(params + task_overrides),
-                                           base.hydra.sweeper.get("max_batch_size"))
-    jobs = [list(job) for batch in batches for job in batch]
-    if not jobs or len(jobs) > PRECOMPOSE_MAX_JOBS:  # none: a sweep of no values, which the candidates refuse
-        return False
-    master = loader.load_configuration(config_name=config_name, overrides=master_overrides,
-                                       run_mode=RunMode.MULTIRUN)
-    if list(master.hydra.overrides.task) != task_overrides:  # not what the sweeper will read: compose as usual
-        return False
-    kept[(config_name, tuple(master_overrides), RunMode.MULTIRUN)] = master
-    hydra_overrides = list(master.hydra.overrides.hydra)
-    job_config_name = master.hydra.job.config_name
-    for job in jobs:
-        key = [*hydra_overrides, *job]
-        cfg = loader.load_configuration(config_name=job_config_name, overrides=key, run_mode=RunMode.RUN)
-        check_targets(OmegaConf.to_container(cfg, resolve=False))
-        job_task = task(cfg)
-        if not _reusable(job_task):  # a stored result was built from this very config and code
-            build(job_task)
-            to_run += 1
-        kept[(job_config_name, tuple(key), RunMode.RUN)] = cfg
-    Precomposed.configs.clear()  # an earlier command's (in one process: the API, tests) are not this one's
-    Precomposed.configs.update(kept)
-    Precomposed.jobs_to_run = to_run
-    Precomposed.install()
-    return True
 
 
 def check_composes(overrides: list[str], multirun: bool, flags: dict) -> None:
@@ -419,15 +314,12 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> No
                 decided["dir"] = output_dir(base, multirun)
                 return decided["dir"][2]
 
-            base, multirun, claimed = preflight(overrides, multirun, flags, claim=decide)
-            claim_output_dir(decided["dir"][0], decided["dir"][1], multirun)
-            argv = argv + [claimed]
-            _validated_already()
+            base, multirun, added = preflight(overrides, multirun, flags, claim=decide)
+            if not (multirun and base.hydra.sweeper.get("_target_") == CPSMC_SWEEPER):
+                claim_output_dir(decided["dir"][0], decided["dir"][1], multirun)  # (the sweeper claims its own)
+            argv = argv + added
         except Exception as exc:  # one line, no traceback: every config error lands here
-            if os.environ.get("CPSMC_DEBUG"):
-                raise
-            print(f"error: {one_line(exc)}", file=sys.stderr)
-            sys.exit(2)
+            refuse(exc)
     sys.argv = [sys.argv[0], *argv]  # what the @hydra.main entry parses
     from cpsmc import stopping
 
@@ -437,16 +329,6 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> No
     if status is not None:
         print(f"stopped by {stopping.received()}", file=sys.stderr)
         sys.exit(status)
-
-
-def _validated_already() -> None:
-    """Hydra's basic sweeper composes every job of a batch once more only to
-    validate it before launching it (and the launcher composes it again):
-    the preflight has composed and built every job, so that pass is skipped
-    in this process (a third of a sweep's start-up)."""
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-
-    BasicSweeper.validate_batch_is_legal = lambda self, batch: None
 
 
 def shard_sweep(overrides: list[str]) -> list[str]:

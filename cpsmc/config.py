@@ -434,7 +434,9 @@ def register() -> None:
     Cheap to call again: only what is new since the last call is stored (a
     store costs milliseconds per node, and every compose calls this)."""
     from cpsmc.controllers import CONTROLLERS
+    from cpsmc.hydra_private import make_plugin_discoverable
 
+    make_plugin_discoverable()  # conf/config.yaml's -m default: hydra/sweeper=cpsmc
     cs = ConfigStore.instance()
     if "config_schema.yaml" not in cs.repo:  # a cleared store (tests) starts afresh
         _stored.clear()

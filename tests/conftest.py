@@ -79,6 +79,32 @@ def cli_refusal(*args, cwd):
     return types.SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue())
 
 
+def cli_in_process(*args, cwd):
+    """``python experiments/run.py ARGS`` in this process: its very
+    ``@hydra.main`` entry, Hydra included (for refusals that happen inside
+    Hydra, as a sweep's bad job does in cpsmc's sweeper). Returns an object
+    with ``returncode``, ``stdout`` and ``stderr`` like subprocess.run's."""
+    import contextlib
+    import io
+    import runpy
+    import types
+
+    out, err = io.StringIO(), io.StringIO()
+    previous_argv, previous_cwd = sys.argv, os.getcwd()
+    os.chdir(cwd)
+    sys.argv = [str(ROOT / "experiments" / "run.py"), *args]
+    code = 0
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            runpy.run_path(str(ROOT / "experiments" / "run.py"), run_name="__main__")
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        sys.argv = previous_argv
+        os.chdir(previous_cwd)
+    return types.SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue())
+
+
 def columns(exp, result):
     """The run's log as named columns (cpsmc.api.Trajectory)."""
     from cpsmc.api import Trajectory, column_names

@@ -10,7 +10,7 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from tests.conftest import cli_refusal
+from tests.conftest import cli_in_process, cli_refusal
 
 ROOT = Path(__file__).resolve().parent.parent
 RUN = [sys.executable, str(ROOT / "experiments" / "run.py")]
@@ -116,7 +116,7 @@ def test_bad_input_is_one_line_nonzero_and_writes_nothing(tmp_path, overrides, e
 
 def test_bad_sweep_value_is_refused_before_any_job(tmp_path):
     sweep = tmp_path / "sweep"
-    proc = cli_refusal("-m", "controller=fosmc,nope", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    proc = cli_in_process("-m", "controller=fosmc,nope", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
     assert proc.returncode == 2
     assert "controller: no option 'nope'" in proc.stderr
     assert not sweep.exists()

@@ -28,7 +28,7 @@ from cpsmc.errors import ConfigError
 from cpsmc.hil import run_hil
 from cpsmc.recover import recover
 from cpsmc.report import load_trajectory
-from tests.conftest import cli_refusal
+from tests.conftest import cli_in_process, cli_refusal
 from tests.test_cli import ROOT, RUN
 from tests.wallclock import once_more_after_a_stall, stalled
 
@@ -573,8 +573,6 @@ def test_valid_hydra_sweeps_are_accepted(tmp_path):
     assert multirun
     _, multirun, _ = preflight(["hydra.mode=MULTIRUN", "controller=fosmc,sta"], multirun=False)
     assert multirun  # hydra.mode=MULTIRUN makes it a sweep without -m
-    with pytest.raises(ValueError, match="glob matches no option"):
-        preflight(["controller=glob(zzz*)"], multirun=True)
     assert len(CONTROLLERS.names()) >= 6
 
 
@@ -634,30 +632,53 @@ def test_a_signal_stops_monte_carlo_with_its_partial_results(tmp_path, sig):
     assert "Incomplete: stopped by a signal" in (out / "summary.md").read_text()
 
 
-def test_a_basic_sweep_is_composed_once_per_job_and_as_hydra_alone_would(tmp_path):
-    """The preflight hands Hydra its compositions (cpsmc.cli.Precomposed):
-    every file Hydra writes is the one it writes composing each job itself
-    (CPSMC_PRECOMPOSE=0), and the table is the same."""
-    import os
-    import shutil
+def test_a_sweep_composes_each_job_once_and_writes_what_plain_hydra_writes(tmp_path, monkeypatch):
+    """cpsmc's sweeper and launcher (hydra_plugins/cpsmc_sweeper, the default of
+    -m) against Hydra's basic sweeper and launcher over the same jobs: every
+    job's .hydra/config.yaml and overrides.yaml, multirun.yaml's task part and
+    table.csv are the same; hydra.yaml differs only where it names the
+    sweeper, the launcher and the sweep directory. And each job is composed
+    once (Hydra's basic sweep composes it twice: once to validate the batch)."""
+    from hydra.core.config_loader import ConfigLoader
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
 
-    from cpsmc.cli import Precomposed, preflight
-
+    calls = []
+    original = ConfigLoaderImpl.load_sweep_config
+    monkeypatch.setattr(ConfigLoaderImpl, "load_sweep_config",  # the test counts; the code patches nothing
+                        lambda self, master_config, sweep_overrides: calls.append(sweep_overrides) or
+                        original(self, master_config, sweep_overrides))
+    assert issubclass(ConfigLoaderImpl, ConfigLoader)
     args = ["-m", "controller=fosmc,sta", "scenario=nominal,disturbance", "duration=0.3"]
-    sweep = tmp_path / "sweep"
     written = {}
-    for precompose in ("1", "0"):
-        env = {**os.environ, "CPSMC_PRECOMPOSE": precompose}
-        proc = subprocess.run([*RUN, *args, f"hydra.sweep.dir={sweep}"], cwd=tmp_path, env=env,
-                              capture_output=True, text=True, timeout=300)
+    for name, extra in (("cpsmc", []), ("basic", ["hydra/sweeper=basic", "hydra/launcher=basic"])):
+        calls.clear()
+        sweep = tmp_path / name
+        proc = cli_in_process(*args, *extra, f"hydra.sweep.dir={sweep}", cwd=tmp_path)
         assert proc.returncode == 0, proc.stderr
-        written[precompose] = {str(p.relative_to(sweep)): p.read_text() for p in sorted(sweep.rglob("*"))
-                               if p.suffix in (".yaml", ".csv")}
-        shutil.rmtree(sweep)
-    assert len(written["1"]) == 1 + 4 * 3 + 1  # multirun.yaml, 3 per job, table.csv
-    assert written["1"] == written["0"]
-    try:  # the master, Hydra's mode query and the 4 jobs, each composed here once
-        preflight(args[1:] + [f"hydra.sweep.dir={sweep}"], multirun=True, claim=lambda base, m: "hydra.job.chdir=false")
-        assert len(Precomposed.configs) == 2 + 4
-    finally:
-        Precomposed.configs.clear()
+        written[name] = {str(p.relative_to(sweep)): p.read_text() for p in sorted(sweep.rglob("*"))
+                         if p.suffix in (".yaml", ".csv") and p.name != "hydra.yaml"}
+        written[name]["multirun.yaml"] = OmegaConf.to_yaml(OmegaConf.masked_copy(
+            OmegaConf.load(sweep / "multirun.yaml"), [k for k in ("plant", "controller", "scenario", "duration")]))
+        hydra_yaml = OmegaConf.load(next(sweep.glob("0_*/.hydra/hydra.yaml")))
+        for key in ("sweep", "sweeper", "launcher", "overrides", "runtime"):
+            hydra_yaml.hydra.pop(key)
+        written[name]["hydra.yaml"] = OmegaConf.to_yaml(hydra_yaml)
+        written[name]["compositions"] = len(calls)
+    assert len([k for k in written["cpsmc"] if k.endswith(".yaml")]) == 1 + 4 * 2 + 1
+    assert written["cpsmc"]["compositions"] == 4 and written["basic"]["compositions"] == 8
+    written["basic"]["compositions"] = 4
+    assert written["cpsmc"] == written["basic"]
+
+
+def test_a_bad_job_of_a_sweep_is_refused_before_any_job_runs(tmp_path):
+    """The sweeper composes and builds every job first: the second job's bad
+    value ends the command in one line, exit 2, before the first job ran and
+    before anything is written."""
+    proc = cli_in_process("-m", "plant.m=1,-1", "duration=0.3", f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.strip() == "error: plant.m: must be a finite number > 0, got -1.0", \
+        proc.stderr
+    assert not (tmp_path / "sweep").exists() and "#0" not in proc.stdout + proc.stderr  # no job launched
+    proc = cli_in_process("-m", "controller=glob(zzz*)", f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.strip() == \
+        "error: controller: glob(zzz*) matches no option: a sweep of no jobs", proc.stderr
+    assert not (tmp_path / "sweep").exists()

@@ -217,18 +217,11 @@ def _third_party_assignments(path: Path) -> list[str]:
     return found
 
 
-#: The two patches of Hydra's private classes that remain (issue 24, item 6: to
-#: be replaced by a cpsmc sweeper and launcher in the hydra_plugins namespace).
-#: Listed by the attribute they assign, so that no new one can slip in.
-KNOWN_PATCHES = {"ConfigLoaderImpl.load_configuration", "BasicSweeper.validate_batch_is_legal"}
-
-
 def test_no_module_patches_another_package():
-    package = Path(__file__).resolve().parent.parent / "cpsmc"
-    found = [hit for path in sorted(package.rglob("*.py")) for hit in _third_party_assignments(path)]
-    unknown = [hit for hit in found if hit.split(": ", 1)[1] not in KNOWN_PATCHES]
-    assert not unknown, unknown
-    assert {hit.split(": ", 1)[1] for hit in found} == KNOWN_PATCHES  # a removed one leaves this list too
+    package = Path(__file__).resolve().parent.parent
+    found = [hit for root in (package / "cpsmc", package / "plugins") for path in sorted(root.rglob("*.py"))
+             for hit in _third_party_assignments(path)]
+    assert not found, found
 
 
 def test_the_scan_finds_a_patch(tmp_path):

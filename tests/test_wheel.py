@@ -81,6 +81,8 @@ def test_the_cpsmc_command_runs_single_runs_sweeps_and_hil(venv):
     _run(venv, cpsmc, "-m", "controller=fosmc,twisting", "duration=0.5", "hydra.sweep.dir=sweep")
     table = (venv["cwd"] / "sweep" / "table.md").read_text()
     assert "| fosmc |" in table and "| twisting |" in table
+    hydra_yaml = next((venv["cwd"] / "sweep").glob("0_*/.hydra/hydra.yaml")).read_text()
+    assert "hydra_plugins.cpsmc_sweeper.cpsmc_sweeper.CpsmcSweeper" in hydra_yaml  # the wheel's plug-in, found by Hydra
     (venv["cwd"] / "sweep" / "table.md").unlink()
     _run(venv, venv["py"], "-m", "cpsmc.report", "sweep")
     assert (venv["cwd"] / "sweep" / "table.md").exists()
