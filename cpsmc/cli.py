@@ -180,9 +180,9 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
         # One composition with every fixed override, hydra.* included: it is
         # what Hydra will instantiate from, and what a single run builds.
         base = composer.compose(fixed, multirun=multirun)
+        # (Hydra composes with these added; the task config and directories are
+        # the same, and cpsmc's sweeper and launcher are allowed targets.)
         chosen = cpsmc_sweep_defaults(base, overrides) if multirun else []
-        if chosen:
-            base = composer.compose(fixed + chosen, multirun=True)
         check_targets(OmegaConf.to_container(base, resolve=False))
         task = lambda cfg: OmegaConf.masked_copy(cfg, [key for key in cfg if key != "hydra"])  # noqa: E731
         check_store(task(base))
@@ -190,7 +190,7 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
         if not multirun:
             build(task(base))
             return base, False, [claimed] if claimed else []
-        if base.hydra.sweeper.get("_target_") == CPSMC_SWEEPER:
+        if "hydra/sweeper=cpsmc" in chosen or base.hydra.sweeper.get("_target_") == CPSMC_SWEEPER:
             return base, True, chosen + ([claimed] if claimed else [])  # it composes and checks every job
         # hydra.* overrides do not change the task config, except the search
         # path (a tuned controller lives in its sweep directory).
@@ -315,7 +315,8 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> No
                 return decided["dir"][2]
 
             base, multirun, added = preflight(overrides, multirun, flags, claim=decide)
-            if not (multirun and base.hydra.sweeper.get("_target_") == CPSMC_SWEEPER):
+            cpsmc_sweeps = "hydra/sweeper=cpsmc" in added or base.hydra.sweeper.get("_target_") == CPSMC_SWEEPER
+            if not (multirun and cpsmc_sweeps):
                 claim_output_dir(decided["dir"][0], decided["dir"][1], multirun)  # (the sweeper claims its own)
             argv = argv + added
         except Exception as exc:  # one line, no traceback: every config error lands here
