@@ -16,7 +16,16 @@ ROOT = Path(__file__).resolve().parent.parent
 RUN = [sys.executable, str(ROOT / "experiments" / "run.py")]
 
 
-def run_cli(*args, cwd, timeout=300):
+def run_cli(*args, cwd, timeout=300, own_process=False):
+    """``python experiments/run.py ARGS`` in ``cwd``: in this process (its
+    very entry, Hydra included: tests/conftest.py cli_in_process), or with
+    ``own_process`` as a subprocess, where the process itself is what a test
+    looks at. Returns an object like subprocess.run's."""
+    # A launcher that runs the jobs in other processes (joblib, submitit) unpickles
+    # their configs there, where classes this test process registered do not exist.
+    other = any(a.startswith("hydra/launcher=") and a.split("=", 1)[1] not in ("basic", "cpsmc") for a in args)
+    if not (own_process or other):
+        return cli_in_process(*args, cwd=cwd)
     return subprocess.run([*RUN, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout)
 
 
