@@ -211,16 +211,22 @@ CPSMC_SWEEPER = "hydra_plugins.cpsmc_sweeper.cpsmc_sweeper.CpsmcSweeper"
 
 
 def cpsmc_sweep_defaults(base, overrides: list[str]) -> list[str]:
-    """The command line's default sweeper and launcher: where Hydra's basic
-    one would run (nothing chose another: not the command line, not an
-    experiment such as ``tune``, which selects Optuna's), cpsmc's
+    """The command line's default sweeper and launcher: where Hydra's default
+    (``basic``) would run and the command line chose nothing (neither the
+    group nor any ``hydra.sweeper.*`` key), and no config chose another (an
+    experiment such as ``tune`` selects Optuna's), cpsmc's
     (``hydra/sweeper=cpsmc``, ``hydra/launcher=cpsmc``). A choice in the
     primary config's defaults list would beat an experiment's, so the
     command line makes it, after seeing what the config chose."""
     typed = {o.lstrip("+~").partition("=")[0] for o in overrides}
     choices = base.hydra.runtime.choices
+
+    def chosen(group: str) -> bool:  # by name, or by a _target_ (hydra.sweeper._target_=...)
+        node = group.replace("/", ".")
+        return group in typed or any(key == node or key.startswith(node + ".") for key in typed)
+
     return [f"{group}=cpsmc" for group in ("hydra/sweeper", "hydra/launcher")
-            if choices.get(group) == "basic" and group not in typed]
+            if choices.get(group) == "basic" and not chosen(group)]
 
 
 def _reusable(cfg) -> bool:
@@ -246,6 +252,7 @@ def check_job(cfg) -> None:
 
     check_targets(OmegaConf.to_container(cfg, resolve=False))
     task = OmegaConf.masked_copy(cfg, [key for key in cfg if key != "hydra"])
+    check_store(task)  # a sweep value may name the store
     if not _reusable(task):
         build(task)
 

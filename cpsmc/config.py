@@ -436,7 +436,7 @@ def register() -> None:
     from cpsmc.controllers import CONTROLLERS
     from cpsmc.hydra_private import make_plugin_discoverable
 
-    make_plugin_discoverable()  # conf/config.yaml's -m default: hydra/sweeper=cpsmc
+    make_plugin_discoverable()  # hydra/sweeper=cpsmc, the command line's default for -m
     cs = ConfigStore.instance()
     if "config_schema.yaml" not in cs.repo:  # a cleared store (tests) starts afresh
         _stored.clear()

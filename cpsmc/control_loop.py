@@ -266,7 +266,7 @@ class ControlLoop:
                 if late >= Ts:
                     # Slept through whole periods (the controller's own stall):
                     # they are missed, not run back to back on old deadlines.
-                    behind = int(late // Ts)
+                    behind = min(int(late // Ts), n_periods - k)  # never past the run's end
                     skipped += behind
                     missed += behind
                     k += behind

@@ -493,7 +493,8 @@ class RunRecorder:
         t_last = float(rows[-1, kernels.L_T])
         with self._pending_lock:
             due = []
-            while self._pending and self._pending[0][0] <= t_last:
+            # (a row's time and an event's come from different sums of periods: 1e-9 s of slack)
+            while self._pending and self._pending[0][0] <= t_last + 1e-9:
                 due.append(self._pending.pop(0))
         for event in due:
             self.event(*event)
@@ -515,6 +516,10 @@ class RunRecorder:
                 self._queue.put(None)
                 self._worker.join()
                 self._raise_worker_error()
+            with self._pending_lock:  # events after the last row (a skip in the last periods)
+                late, self._pending = [e for e in self._pending if e[1] == "skipped"], []
+            for event in late:
+                self.event(*event)
             if metrics is not None:
                 t = float(metrics.get("duration_s") or self._last_t)
                 self.event(t, "end", f"status {metrics.get('status')}")

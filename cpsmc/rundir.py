@@ -79,3 +79,14 @@ def claim(path: str, key: str, refuse_finished: bool = True) -> Path:
                           "choose another directory")
     _held.append(handle)
     return directory
+
+
+def release_claims() -> None:
+    """Unlock and close every directory this process claimed (what its exit
+    does; for a process that runs several commands, as the tests do)."""
+    while _held:
+        handle = _held.pop()
+        try:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+        finally:
+            handle.close()

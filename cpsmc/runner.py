@@ -156,7 +156,13 @@ def run_job(cfg: DictConfig) -> float:
     if store is not None and plain["sweep"]["reuse"]:
         entry = store.lookup(identity, warn=lambda message: print(f"warning: {message}", file=sys.stderr))
         if entry is not None:
-            return _reuse(store, entry, out_dir, overrides, cfg)
+            from cpsmc.store import DamagedEntry
+
+            try:
+                return _reuse(store, entry, out_dir, overrides, cfg)
+            except DamagedEntry as exc:  # changed since the lookup: computed afresh
+                print(f"warning: sweep.store: entry {entry} not reused: {exc}; the job runs and replaces it",
+                      file=sys.stderr)
 
     try:
         exp = build(cfg)

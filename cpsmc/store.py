@@ -38,6 +38,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import platform
 import shutil
 import sys
 import tempfile
@@ -52,7 +53,8 @@ UNFINISHED = ("error", "aborted", "crashed", "unreadable")
 #: Config keys that cannot change a result.
 NOT_IDENTITY = ("hydra", "sweep", "live")
 #: The libraries whose code computes a result (distribution names).
-COMPUTING_LIBRARIES = ("numpy", "numba", "scipy", "pymunk", "python-can", "cantools", "hydra-core", "omegaconf")
+COMPUTING_LIBRARIES = ("numpy", "numba", "llvmlite", "scipy", "pymunk", "python-can", "cantools", "hydra-core",
+                       "omegaconf")
 #: Bytes read at a time when hashing or copying a file.
 _CHUNK = 1 << 20
 _PACKAGE = Path(__file__).resolve().parent
@@ -104,7 +106,7 @@ def code_version() -> dict:
         except PackageNotFoundError:  # not installed: it computes nothing here
             libraries[name] = None
     return {"cpsmc": __version__, "sources": digest.hexdigest(), "libraries": libraries,
-            "git_commit": git_commit()}
+            "python": sys.version, "machine": platform.machine(), "git_commit": git_commit()}
 
 
 def _classes_used(cfg: dict) -> list[type]:
@@ -260,6 +262,7 @@ class ResultStore:
         if self.problem() is not None or not source.is_file() or source.is_symlink():
             return False
         try:
+            Path(dest).unlink(missing_ok=True)  # never write through a link left at dest
             copy_file(source, dest)
         except OSError:
             return False
@@ -285,40 +288,22 @@ class ResultStore:
     def verify(self, identity: str) -> dict:
         """The verified metrics of the entry of ``identity``; raises
         :class:`DamagedEntry` saying what is wrong, FileNotFoundError if
-        there is no entry."""
+        there is no entry at all."""
         entry = self.entry(identity)
         problem = self.problem()
         if problem is not None:
             raise DamagedEntry(f"the store cannot be trusted: {problem}")
-        if not (entry / IDENTITY_FILE).exists() and not entry.is_symlink():
+        if not os.path.lexists(entry):
             raise FileNotFoundError(entry)
-        if entry.is_symlink() or not entry.is_dir():
-            raise DamagedEntry("the entry is not a directory (a symlink or a file)")
         try:
-            record = json.loads((entry / IDENTITY_FILE).read_text())
-            files = record["files"]
-            assert record["identity"] == identity and isinstance(files, dict) and "metrics.json" in files
-        except (OSError, ValueError, KeyError, TypeError, AssertionError):
-            raise DamagedEntry(f"{IDENTITY_FILE} is unreadable or incomplete") from None
-        for name, want in files.items():
-            path = entry / name
-            if "/" in name or name.startswith("."):
-                raise DamagedEntry(f"{IDENTITY_FILE} names a file outside the entry: {name!r}")
-            if path.is_symlink():
-                raise DamagedEntry(f"{name} is a symbolic link")
-            if not path.is_file():
-                raise DamagedEntry(f"{name} is missing")
-            if path.stat().st_size != want.get("size"):
-                raise DamagedEntry(f"{name} has {path.stat().st_size} bytes, {want.get('size')} were filed")
-            if sha256_file(path) != want.get("sha256"):
-                raise DamagedEntry(f"{name} was changed after filing (SHA-256 differs)")
-        try:
-            metrics = json.loads((entry / "metrics.json").read_text())
-        except ValueError:
-            raise DamagedEntry("metrics.json is not JSON") from None
-        if not isinstance(metrics, dict) or "status" not in metrics:
-            raise DamagedEntry("metrics.json holds no status")
-        return metrics
+            if entry.is_symlink() or entry.parent.is_symlink() or not entry.is_dir():
+                raise DamagedEntry("the entry or its folder is not a directory (a symlink or a file)")
+            files = _record_files(_read_json(entry / IDENTITY_FILE), identity)
+            return _checked(entry, files)
+        except DamagedEntry:
+            raise
+        except (OSError, ValueError) as exc:  # an entry being replaced, unreadable bytes, ...
+            raise DamagedEntry(f"it cannot be read ({exc})") from None
 
     def lookup(self, identity: str, warn=None) -> Optional[Path]:
         """The entry of ``identity`` if it holds a verified, finished result,
@@ -367,11 +352,27 @@ class ResultStore:
                 {"identity": identity, "config": identity_config(cfg), "code": job_code(cfg),
                  "git_commit": code_version()["git_commit"], "files": files},
                 indent=2, default=str) + "\n")
-            if entry.exists() or entry.is_symlink():  # a damaged entry: the fresh result replaces it
-                _remove(entry)
+            try:
+                os.rename(tmp, entry)  # atomic; fails if an entry is there
+                return entry
+            except OSError:
+                pass
+            try:  # another job filed the same identity meanwhile: the same result, kept
+                self.verify(identity)
+                shutil.rmtree(tmp, ignore_errors=True)
+                return entry
+            except (FileNotFoundError, DamagedEntry):
+                pass
+            # A damaged entry: moved aside under a unique name (atomic), then the fresh one in.
+            aside = Path(tempfile.mkdtemp(prefix=f".damaged-{identity[:8]}-", dir=entry.parent))
+            try:
+                os.rename(entry, aside / "entry")
+            except OSError:
+                pass
+            shutil.rmtree(aside, ignore_errors=True)
             try:
                 os.rename(tmp, entry)
-            except OSError:  # another job filed the same identity first: the same result
+            except OSError:  # a concurrent filer won the race: its entry stands
                 shutil.rmtree(tmp, ignore_errors=True)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -380,28 +381,81 @@ class ResultStore:
 
     def restore(self, entry: Path, job_dir: Path) -> dict:
         """Copy the files the entry filed into ``job_dir`` (copies: the job's
-        files and the store stay independent); returns its metrics, marked
-        ``reused_from`` (written into the job's metrics.json). Call after
-        :meth:`lookup` verified the entry."""
+        files and the store stay independent) and verify the *copies* against
+        the entry's record, so what is restored is what was filed even if the
+        entry changed after :meth:`lookup`. Returns the metrics, marked
+        ``reused_from`` (written into the job's metrics.json); raises
+        :class:`DamagedEntry` (the copies may be partial: the caller runs the
+        job instead)."""
         job_dir = Path(job_dir)
         job_dir.mkdir(parents=True, exist_ok=True)
-        files = json.loads((entry / IDENTITY_FILE).read_text())["files"]
-        for name in files:
-            target = job_dir / name
-            if target.exists() or target.is_symlink():
-                target.unlink()
-            copy_file(entry / name, target)
-        metrics = json.loads((job_dir / "metrics.json").read_text())
+        try:
+            files = _record_files(_read_json(entry / IDENTITY_FILE), entry.name)
+            for name in files:
+                target = job_dir / name
+                if target.exists() or target.is_symlink():
+                    target.unlink()
+                if (entry / name).is_symlink():
+                    raise DamagedEntry(f"{name} is a symbolic link")
+                copy_file(entry / name, target)
+            metrics = _checked(job_dir, files)
+        except DamagedEntry:
+            raise
+        except (OSError, ValueError) as exc:
+            raise DamagedEntry(f"it cannot be read ({exc})") from None
         metrics["reused_from"] = str(entry)
         return metrics
 
 
-def _remove(path: Path) -> None:
-    """Remove a file, a link or a directory tree (a damaged entry)."""
-    if path.is_symlink() or path.is_file():
-        path.unlink()
-    else:
-        shutil.rmtree(path)
+def _read_json(path: Path):
+    """A JSON file's value; DamagedEntry if it is missing or not JSON."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        raise DamagedEntry(f"{path.name} is unreadable or incomplete") from None
+
+
+def _record_files(record, identity: str) -> dict:
+    """The ``files`` of an identity.json record, checked for shape; DamagedEntry otherwise."""
+    files = record.get("files") if isinstance(record, dict) else None
+    if not isinstance(record, dict) or record.get("identity") != identity or not isinstance(files, dict) \
+            or "metrics.json" not in files:
+        raise DamagedEntry(f"{IDENTITY_FILE} is unreadable or incomplete")
+    for name, want in files.items():
+        if not isinstance(name, str) or "/" in name or name.startswith(".") or name in ("", IDENTITY_FILE):
+            raise DamagedEntry(f"{IDENTITY_FILE} names a file outside the entry: {name!r}")
+        if not (isinstance(want, dict) and isinstance(want.get("size"), int) and isinstance(want.get("sha256"), str)):
+            raise DamagedEntry(f"{IDENTITY_FILE} has no size and SHA-256 for {name!r}")
+    return files
+
+
+def _checked(folder: Path, files: dict) -> dict:
+    """Check every file of ``files`` in ``folder`` (a regular file of the
+    recorded size and SHA-256) and return the metrics parsed from the very
+    bytes that were hashed; DamagedEntry saying what is wrong."""
+    metrics_bytes = None
+    for name, want in files.items():
+        path = folder / name
+        if path.is_symlink():
+            raise DamagedEntry(f"{name} is a symbolic link")
+        if not path.is_file():
+            raise DamagedEntry(f"{name} is missing")
+        if path.stat().st_size != want["size"]:
+            raise DamagedEntry(f"{name} has {path.stat().st_size} bytes, {want['size']} were filed")
+        if name == "metrics.json":
+            metrics_bytes = path.read_bytes()
+            digest = hashlib.sha256(metrics_bytes).hexdigest()
+        else:
+            digest = sha256_file(path)
+        if digest != want["sha256"]:
+            raise DamagedEntry(f"{name} was changed after filing (SHA-256 differs)")
+    try:
+        metrics = json.loads(metrics_bytes)
+    except ValueError:
+        raise DamagedEntry("metrics.json is not JSON") from None
+    if not isinstance(metrics, dict) or "status" not in metrics:
+        raise DamagedEntry("metrics.json holds no status")
+    return metrics
 
 
 _FICLONE = 0x40049409  # Linux ioctl: share the source's blocks (btrfs, XFS): a copy that costs no space

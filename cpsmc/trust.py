@@ -19,7 +19,8 @@ from typing import Optional
 def private_dir_problem(path: str | Path, create: bool = False) -> Optional[str]:
     """What makes ``path`` untrustworthy as a private directory, or None if it
     is one (or does not exist and ``create`` is false). With ``create`` a
-    missing directory is made, mode 0700, with its missing parents (also 0700)."""
+    missing directory is made, mode 0700 (missing parents get the umask's
+    mode; only the directory itself is checked)."""
     path = Path(path)
     if create:
         try:

@@ -102,6 +102,9 @@ def cli_in_process(*args, cwd):
     finally:
         sys.argv = previous_argv
         os.chdir(previous_cwd)
+        from cpsmc.rundir import release_claims
+
+        release_claims()  # the command is over, as if its process had exited
     return types.SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue())
 
 

@@ -63,6 +63,13 @@ def test_a_controller_paused_50_ms_is_a_missed_deadline_not_a_silent_cart():
     assert result.cycles == 300 - 5
 
 
+def test_a_stall_in_the_last_periods_counts_only_the_periods_left():
+    loop, cart = _loop(clock=HiccupClock(2.97, 0.5), duration=3.0)  # 50 periods late, 3 left
+    result = loop.run()
+    assert result.loop["skipped_periods"] == 3 and result.cycles == 297
+    assert result.cycles + result.loop["skipped_periods"] == 300
+
+
 def test_periods_a_stalled_loop_skipped_are_a_logged_event_and_the_only_holes(tmp_path):
     """A reader of the log tells a stall from lost data: every hole in the
     state rows is a ``skipped`` event of exactly that many periods."""

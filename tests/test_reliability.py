@@ -675,9 +675,9 @@ def test_a_bad_job_of_a_sweep_is_refused_before_any_job_runs(tmp_path):
     value ends the command in one line, exit 2, before the first job ran and
     before anything is written."""
     proc = cli_in_process("-m", "plant.m=1,-1", "duration=0.3", f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path)
-    assert proc.returncode == 2 and proc.stderr.strip() == "error: plant.m: must be a finite number > 0, got -1.0", \
-        proc.stderr
-    assert not (tmp_path / "sweep").exists() and "#0" not in proc.stdout + proc.stderr  # no job launched
+    assert proc.returncode == 2 and proc.stderr.strip() == \
+        "error: plant.m: must be a finite number > 0, got -1.0 (job #1: plant.m=-1 duration=0.3)", proc.stderr
+    assert not (tmp_path / "sweep").exists()  # nothing written, so no job ran
     proc = cli_in_process("-m", "controller=glob(zzz*)", f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path)
     assert proc.returncode == 2 and proc.stderr.strip() == \
         "error: controller: glob(zzz*) matches no option: a sweep of no jobs", proc.stderr

@@ -249,3 +249,64 @@ def test_a_yaml_edit_that_keeps_size_and_mtime_is_seen(tmp_path):
         finally:
             composer.close()
     assert values == [0.5, 0.7]
+
+
+def test_an_entry_changed_after_the_lookup_is_not_restored(tmp_path):
+    """What is restored is verified as copied: an entry edited between the
+    lookup and the copy is refused (the runner then computes the job)."""
+    store, entry = _filed(tmp_path)
+    assert store.lookup("ab" * 32) == entry
+    (entry / "metrics.json").write_text(json.dumps({"status": "ok", "ise": 9e-3}))  # after the lookup
+    with pytest.raises(DamagedEntry, match="changed after filing"):
+        store.restore(entry, tmp_path / "restored")
+
+
+@pytest.mark.parametrize("record", [
+    {"files": {"metrics.json": "not a dict"}},
+    {"files": {"../../etc/passwd": {"size": 1, "sha256": "x"}, "metrics.json": {"size": 1, "sha256": "x"}}},
+    ["a list"],
+])
+def test_a_malformed_identity_json_is_a_damaged_entry_not_a_crash(tmp_path, record):
+    store, entry = _filed(tmp_path)
+    if isinstance(record, dict):
+        record = {"identity": "ab" * 32, **record}
+    (entry / "identity.json").write_text(json.dumps(record))
+    said = []
+    assert store.lookup("ab" * 32, warn=said.append) is None and len(said) == 1
+    assert store.file("ab" * 32, _job(tmp_path, "fresh"), CFG) == entry  # replaced
+    assert store.verify("ab" * 32)["ise"] == 1e-3
+
+
+def test_a_symlinked_entry_is_refused(tmp_path):
+    store, entry = _filed(tmp_path)
+    elsewhere = tmp_path / "elsewhere"
+    entry.rename(elsewhere)
+    entry.symlink_to(elsewhere)  # the same files, reached through a link
+    with pytest.raises(DamagedEntry, match="symlink"):
+        store.verify("ab" * 32)
+
+
+def test_concurrent_filers_of_one_identity_leave_one_good_entry(tmp_path):
+    """Jobs with one identity (a repeated value, or a parallel launcher) file at
+    once: every filer returns, and the entry is whole and verified."""
+    import threading
+
+    store = ResultStore(tmp_path / "store")
+    jobs = [_job(tmp_path, f"job{i}") for i in range(6)]
+    errors = []
+
+    def file(job):
+        try:
+            store.file("ef" * 32, job, CFG)
+            store.verify("ef" * 32)
+        except Exception as exc:  # noqa: BLE001 - the test reports any
+            errors.append(exc)
+
+    threads = [threading.Thread(target=file, args=(job,)) for job in jobs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors
+    assert store.verify("ef" * 32)["ise"] == 1e-3
+    assert [p.name for p in (tmp_path / "store" / "ef").iterdir()] == ["ef" * 32]  # no temporary left

@@ -112,22 +112,25 @@ class CpsmcSweeper(Sweeper):
 
     def sweep(self, arguments: List[str]) -> Any:
         from cpsmc.cli import check_job, claim_output_dir, refuse
+        from cpsmc.errors import ConfigError, one_line
 
         parser = OverridesParser.create(config_loader=self.hydra_context.config_loader)
         composed = {}
         try:
             overrides = parser.parse_overrides([f"{k}={v}" for k, v in self.params.items()] + list(arguments))
             batches = job_overrides(overrides, self.max_batch_size)
-            for batch in batches:
-                for job in batch:
+            for number, job in enumerate(job for batch in batches for job in batch):
+                try:
                     cfg = self.hydra_context.config_loader.load_sweep_config(self.config, list(job))
                     check_job(cfg)
-                    composed[tuple(job)] = cfg
+                except Exception as exc:  # said with the job it is in
+                    raise ConfigError(f"{one_line(exc)} (job #{number}: {' '.join(filter_overrides(job))})") from exc
+                composed[tuple(job)] = cfg
             sweep_dir = str(self.config.hydra.sweep.dir)
             claim_output_dir("hydra.sweep.dir", sweep_dir, multirun=True)
-        except Exception as exc:  # one line, exit 2, nothing written (cpsmc.cli.refuse)
+            OmegaConf.save(self.config, Path(sweep_dir) / "multirun.yaml")
+        except Exception as exc:  # one line, exit 2 (cpsmc.cli.refuse); nothing written before the claim
             refuse(exc)
-        OmegaConf.save(self.config, Path(sweep_dir) / "multirun.yaml")
         if isinstance(self.launcher, CpsmcLauncher):
             self.launcher.composed = composed
         returns, first = [], 0
