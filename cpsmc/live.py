@@ -53,14 +53,14 @@ import numpy as np
 from cpsmc.errors import ConfigError
 
 #: s a subscribed viewer gets, after the run, to receive its last messages: the
-#: SDK sends from its own threads and has no flush. 0.5 s lost a run's final
-#: events (and, before frames streamed, all of a CAN run's frames) on a busy
-#: machine; the view waits this long only when a viewer is subscribed.
+#: SDK sends from its own threads and has no flush, so too short a grace loses
+#: a run's final events on a busy machine; the view waits this long only when
+#: a viewer is subscribed.
 CLOSE_GRACE_S = 2.0
-#: Messages the SDK queues per viewer before it drops the oldest. With its
-#: default, a burst of 3000 messages reached a viewer as 1024-1732 (6 trials):
-#: a CAN run's frames reach the view in one block per logged second (up to
-#: ~1000 at 100 Hz) beside the other channels. With this, every one arrived.
+#: Messages the SDK queues per viewer before it drops the oldest. Its default
+#: (about a thousand) drops messages of a burst: a CAN run's frames reach the
+#: view in blocks beside the other channels. tests/test_live.py sends a burst
+#: of 10,000 that must arrive whole.
 BACKLOG = 1 << 15
 SUBSCRIBE_SETTLE_S = 0.3  # s: after a viewer's first subscription, for the rest of them
 MESSAGE_HEADER_BYTES = 31  # an MCAP Message record: opcode, length, channel, sequence, two times
@@ -129,8 +129,7 @@ class LiveView:
     def start(self) -> None:
         """Start serving, once every channel exists (:meth:`add_channel`). A
         channel the SDK advertises while a viewer is still connecting can be
-        refused to that viewer's subscription ("unknown channel": 14 of 60
-        trials with a channel added within 20 ms of a connection), which lost
+        refused to that viewer's subscription ("unknown channel"), which lost
         whole topics for a viewer on a busy machine; a server whose channels
         are all there before it listens has no such window."""
         try:

@@ -714,7 +714,7 @@ def draw_figure(path: str, panels: list, counterpart: str, scenario, surface: st
     axes[-1].set_xlabel("t (s)")
     fig.suptitle(f"Scenario {scenario}{' (' + surface + ' surface)' if suffix else ''}: "
                  f"counterpart of the paper's {counterpart}")
-    # Fixed margins for the fixed stack of panels (tight_layout measured every label: 0.4 s a figure).
+    # Fixed margins for the fixed stack of panels (tight_layout measures every label, which is slow).
     height = 1.0 + 1.7 * len(panels)
     fig.subplots_adjust(left=0.11, right=0.98, bottom=0.5 / height, top=1 - 0.55 / height, hspace=0.12)
     Path(path).unlink(missing_ok=True)
