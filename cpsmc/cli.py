@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 import sys
-from typing import Callable, Iterable, Optional
+from typing import Callable, Iterable
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Glob, IntervalSweep
@@ -190,7 +190,7 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
         if not multirun:
             build(task(base))
             return base, False, [claimed] if claimed else []
-        if "hydra/sweeper=cpsmc" in chosen or base.hydra.sweeper.get("_target_") == CPSMC_SWEEPER:
+        if cpsmc_sweeps(base, chosen):
             return base, True, chosen + ([claimed] if claimed else [])  # it composes and checks every job
         # hydra.* overrides do not change the task config, except the search
         # path (a tuned controller lives in its sweep directory).
@@ -229,6 +229,12 @@ def cpsmc_sweep_defaults(base, overrides: list[str]) -> list[str]:
             if choices.get(group) == "basic" and not chosen(group)]
 
 
+def cpsmc_sweeps(base, added: list[str]) -> bool:
+    """Whether cpsmc's sweeper runs this sweep: the config names it, or the
+    command line adds it (:func:`cpsmc_sweep_defaults`)."""
+    return "hydra/sweeper=cpsmc" in added or base.hydra.sweeper.get("_target_") == CPSMC_SWEEPER
+
+
 def _reusable(cfg) -> bool:
     """With sweep.reuse=true, whether the results store holds this job's finished result."""
     if not cfg.get("sweep") or not cfg.sweep.get("reuse"):
@@ -239,7 +245,7 @@ def _reusable(cfg) -> bool:
     plain = to_dict(cfg)
     store = ResultStore.configured(plain["sweep"]["store"], os.getcwd())
     try:
-        return store.problem() is None and store.lookup(job_identity(plain)) is not None
+        return store.lookup(job_identity(plain)) is not None  # (an untrusted store verifies nothing)
     except Unfileable:
         return False
 
@@ -322,8 +328,7 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> No
                 return decided["dir"][2]
 
             base, multirun, added = preflight(overrides, multirun, flags, claim=decide)
-            cpsmc_sweeps = "hydra/sweeper=cpsmc" in added or base.hydra.sweeper.get("_target_") == CPSMC_SWEEPER
-            if not (multirun and cpsmc_sweeps):
+            if not (multirun and cpsmc_sweeps(base, added)):
                 claim_output_dir(decided["dir"][0], decided["dir"][1], multirun)  # (the sweeper claims its own)
             argv = argv + added
         except Exception as exc:  # one line, no traceback: every config error lands here

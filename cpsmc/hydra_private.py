@@ -6,7 +6,7 @@ config directory, ``--config-dir``, ``--config-name``, search-path plugins
 and run mode. Hydra's public ``compose`` API does not build that search path
 nor take a run mode, so :class:`Composer` creates Hydra's main object as
 ``@hydra.main`` does. Nothing here assigns to Hydra's classes or modules.
-Covered by ``tests/test_reliability.py::test_a_sweep_writes_what_plain_hydra_writes``
+Covered by ``tests/test_reliability.py::test_a_sweep_composes_each_job_once_and_writes_what_plain_hydra_writes``
 (the compositions Hydra then makes match) and by every command-line test.
 """
 

@@ -245,13 +245,11 @@ def _load_cached(cls, text: str) -> ModuleType:
     name = f"cpsmc_law_{cls.__name__.lower()}_{digest.hexdigest()[:16]}"
     if name in sys.modules:
         return sys.modules[name]
-    from cpsmc.trust import private_dir_problem
+    from cpsmc.trust import require_private_dir
 
     folder = cache_dir() / "kernels"
     for where in (cache_dir(), folder):  # modules imported from here: nobody else may write it
-        problem = private_dir_problem(where, create=True)
-        if problem is not None:
-            raise OSError(problem)
+        require_private_dir(where)
     path = folder / f"{name}.py"
     if not path.exists() or path.read_text() != text:
         tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")

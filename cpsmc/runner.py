@@ -156,13 +156,12 @@ def run_job(cfg: DictConfig) -> float:
     if store is not None and plain["sweep"]["reuse"]:
         entry = store.lookup(identity, warn=lambda message: print(f"warning: {message}", file=sys.stderr))
         if entry is not None:
-            from cpsmc.store import DamagedEntry
+            from cpsmc.store import DamagedEntry, not_reused
 
             try:
                 return _reuse(store, entry, out_dir, overrides, cfg)
             except DamagedEntry as exc:  # changed since the lookup: computed afresh
-                print(f"warning: sweep.store: entry {entry} not reused: {exc}; the job runs and replaces it",
-                      file=sys.stderr)
+                print(f"warning: {not_reused(entry, exc)}", file=sys.stderr)
 
     try:
         exp = build(cfg)

@@ -46,6 +46,8 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Optional
 
+from cpsmc.trust import private_dir_problem, require_private_dir
+
 IDENTITY_FILE = "identity.json"
 NOT_FILED = ("run.log",)  # the job process's own log (Hydra keeps it open): not a result
 #: Statuses that are a result (a fall is one): never reused: error, aborted, crashed.
@@ -239,16 +241,7 @@ class ResultStore:
     def problem(self) -> Optional[str]:
         """Why this store may not be trusted (another user's, or writable by
         others: :mod:`cpsmc.trust`), or None."""
-        from cpsmc.trust import private_dir_problem
-
         return private_dir_problem(self.root)
-
-    def _private_root(self) -> None:
-        from cpsmc.trust import private_dir_problem
-
-        problem = private_dir_problem(self.root, create=True)
-        if problem is not None:
-            raise OSError(problem)
 
     def figure(self, key: str) -> Path:
         """Where the report figure of content address ``key`` is kept (:func:`figure_key`)."""
@@ -270,7 +263,7 @@ class ResultStore:
 
     def file_figure(self, key: str, src: Path) -> None:
         """Keep the figure ``src`` under ``key`` (through a temp file and a rename)."""
-        self._private_root()
+        require_private_dir(self.root)
         target = self.figure(key)
         target.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".fig-", dir=target.parent)
@@ -314,7 +307,7 @@ class ResultStore:
             return None
         except DamagedEntry as exc:
             if warn is not None:
-                warn(f"sweep.store: entry {self.entry(identity)} not reused: {exc}; the job runs and replaces it")
+                warn(not_reused(self.entry(identity), exc))
             return None
         if metrics.get("status") in UNFINISHED:
             return None
@@ -337,7 +330,7 @@ class ResultStore:
             return entry
         except (FileNotFoundError, DamagedEntry):
             pass
-        self._private_root()
+        require_private_dir(self.root)
         entry.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{identity[:8]}-", dir=entry.parent))
         try:
@@ -405,6 +398,11 @@ class ResultStore:
             raise DamagedEntry(f"it cannot be read ({exc})") from None
         metrics["reused_from"] = str(entry)
         return metrics
+
+
+def not_reused(entry: Path, damage: DamagedEntry) -> str:
+    """The one line that says an entry was not reused, and why."""
+    return f"sweep.store: entry {entry} not reused: {damage}; the job runs and replaces it"
 
 
 def _read_json(path: Path):

@@ -40,3 +40,11 @@ def private_dir_problem(path: str | Path, create: bool = False) -> Optional[str]
     if st.st_mode & 0o022:
         return f"{path} is writable by group or others (mode {stat.S_IMODE(st.st_mode):o}); chmod 700 it"
     return None
+
+
+def require_private_dir(path: str | Path) -> None:
+    """Create ``path`` if missing (mode 0700) and make sure it is a private
+    directory (:func:`private_dir_problem`); OSError saying why not."""
+    problem = private_dir_problem(path, create=True)
+    if problem is not None:
+        raise OSError(problem)

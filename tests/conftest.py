@@ -50,62 +50,55 @@ def run_config(*overrides):
     return exp, exp.run()
 
 
-def cli_refusal(*args, cwd):
-    """The command line's answer to input it must refuse, in this process:
-    cpsmc.cli.main exactly as the ``cpsmc`` command and experiments/run.py call
-    it, with a Hydra entry that fails the test if it is ever reached (a
-    refusal happens before Hydra creates anything). Returns an object with
-    ``returncode``, ``stdout`` and ``stderr`` like subprocess.run's."""
+def _captured(cwd, argv: list[str], command):
+    """Run ``command()`` in ``cwd`` with ``sys.argv`` = ``argv``, capturing
+    its output and exit code as subprocess.run does (``returncode``,
+    ``stdout``, ``stderr``); the run-directory locks it took are released
+    afterwards, as its process's exit would."""
     import contextlib
     import io
     import types
 
-    from cpsmc.cli import main
-
-    def hydra_entry():
-        raise AssertionError(f"the CLI accepted {args} and would have started Hydra")
-
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    previous = os.getcwd()
-    os.chdir(cwd)
-    try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            main(hydra_entry, list(args))
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    finally:
-        os.chdir(previous)
-    return types.SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue())
-
-
-def cli_in_process(*args, cwd):
-    """``python experiments/run.py ARGS`` in this process: its very
-    ``@hydra.main`` entry, Hydra included (for refusals that happen inside
-    Hydra, as a sweep's bad job does in cpsmc's sweeper). Returns an object
-    with ``returncode``, ``stdout`` and ``stderr`` like subprocess.run's."""
-    import contextlib
-    import io
-    import runpy
-    import types
+    from cpsmc.rundir import release_claims
 
     out, err = io.StringIO(), io.StringIO()
     previous_argv, previous_cwd = sys.argv, os.getcwd()
     os.chdir(cwd)
-    sys.argv = [str(ROOT / "experiments" / "run.py"), *args]
+    sys.argv = argv
     code = 0
     try:
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            runpy.run_path(str(ROOT / "experiments" / "run.py"), run_name="__main__")
+            command()
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else 1
     finally:
         sys.argv = previous_argv
         os.chdir(previous_cwd)
-        from cpsmc.rundir import release_claims
-
-        release_claims()  # the command is over, as if its process had exited
+        release_claims()
     return types.SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue())
+
+
+def cli_refusal(*args, cwd):
+    """The command line's answer to input it must refuse, in this process:
+    cpsmc.cli.main exactly as the ``cpsmc`` command and experiments/run.py call
+    it, with a Hydra entry that fails the test if it is ever reached (a
+    refusal happens before Hydra creates anything)."""
+    from cpsmc.cli import main
+
+    def hydra_entry():
+        raise AssertionError(f"the CLI accepted {args} and would have started Hydra")
+
+    return _captured(cwd, sys.argv[:1], lambda: main(hydra_entry, list(args)))
+
+
+def cli_in_process(*args, cwd):
+    """``python experiments/run.py ARGS`` in this process: its very
+    ``@hydra.main`` entry, Hydra included (for refusals that happen inside
+    Hydra, as a sweep's bad job does in cpsmc's sweeper)."""
+    import runpy
+
+    script = str(ROOT / "experiments" / "run.py")
+    return _captured(cwd, [script, *args], lambda: runpy.run_path(script, run_name="__main__"))
 
 
 def columns(exp, result):

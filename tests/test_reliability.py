@@ -297,7 +297,7 @@ def _faults_sweep(tmp_path, sweep):
     assert proc.returncode == 0, proc.stderr
     rows = {r["fault"]: r for r in csv.DictReader(open(sweep / "faults.csv"))}
     for row in rows.values():
-        job = next(sweep.glob(f"*_{row['fault']}_*/metrics.json"), None) or next(sweep.glob(f"*_{row['fault']}*/metrics.json"))
+        job = next(sweep.glob(f"*_{row['fault']}*/metrics.json"))  # (each fault's name is unique in this sweep)
         row["_loop"] = json.loads(job.read_text())["loop"]
     return rows
 
