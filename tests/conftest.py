@@ -36,8 +36,49 @@ def install_plugin() -> Path:
     return target
 
 
+#: Where the first process of a test run installed the plug-in; xdist's
+#: workers, started after it, inherit this and reuse that install.
+PLUGIN_SITE = "CPSMC_TEST_PLUGIN_SITE"
+
+
 def pytest_configure(config):
-    install_plugin()
+    site = os.environ.get(PLUGIN_SITE)
+    if site and Path(site).is_dir():
+        sys.path.insert(0, site)  # PYTHONPATH, inherited, already names it
+    else:
+        os.environ[PLUGIN_SITE] = str(install_plugin())
+
+
+def _shared_root(tmp_path_factory) -> Path:
+    """A directory every process of this test run shares (xdist's workers
+    have one base directory each, under a common one), and no other run."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
+def shared_run(tmp_path_factory, *args) -> Path:
+    """The output directory of ``python experiments/run.py ARGS``, run once
+    per test run whichever test (in whichever worker) asks first; the others
+    wait for it (a file lock) and read the same files. For tests that only
+    read a run's outputs: a test that changes them copies them first."""
+    import fcntl
+    import hashlib
+
+    key = hashlib.sha256("\0".join(args).encode()).hexdigest()[:16]
+    root = _shared_root(tmp_path_factory) / "shared-runs"
+    root.mkdir(exist_ok=True)
+    out, done = root / key, root / f"{key}.done"
+    with open(root / f"{key}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            if out.exists():  # a run that failed in another test: run it again, here
+                shutil.rmtree(out)
+            out.mkdir()
+            multirun = "-m" in args or "--multirun" in args
+            proc = cli_in_process(*args, f"hydra.{'sweep' if multirun else 'run'}.dir={out / 'out'}", cwd=out)
+            assert proc.returncode == 0, proc.stderr
+            done.write_text(" ".join(args))
+    return out / "out"
 
 
 from cpsmc.build import build  # noqa: E402  (after the plug-in is on the path)
@@ -99,6 +140,18 @@ def cli_in_process(*args, cwd):
 
     script = str(ROOT / "experiments" / "run.py")
     return _captured(cwd, [script, *args], lambda: runpy.run_path(script, run_name="__main__"))
+
+
+def module_in_process(module: str, *args, cwd):
+    """``python -m MODULE ARGS`` in this process: what the module's
+    ``__main__`` block does, ``sys.exit(main())``, with its output and exit
+    code captured."""
+    import importlib
+
+    def command():
+        sys.exit(importlib.import_module(module).main(list(args)))
+
+    return _captured(cwd, [module, *args], command)
 
 
 def columns(exp, result):

@@ -10,7 +10,7 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from tests.conftest import cli_in_process, cli_refusal
+from tests.conftest import cli_in_process, cli_refusal, module_in_process
 
 ROOT = Path(__file__).resolve().parent.parent
 RUN = [sys.executable, str(ROOT / "experiments" / "run.py")]
@@ -162,13 +162,11 @@ def test_report_rebuilds_from_files(nine_job_sweep, tmp_path):
     before = (nine_job_sweep / "table.csv").read_text()
     (nine_job_sweep / "table.csv").unlink()
     (nine_job_sweep / "fig_nominal.png").unlink()
-    proc = subprocess.run([sys.executable, "-m", "cpsmc.report", str(nine_job_sweep)],
-                          capture_output=True, text=True, timeout=300)
+    proc = module_in_process("cpsmc.report", str(nine_job_sweep), cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert (nine_job_sweep / "table.csv").read_text() == before
     assert (nine_job_sweep / "fig_nominal.png").exists()
-    missing = subprocess.run([sys.executable, "-m", "cpsmc.report", str(tmp_path / "nothing")],
-                             capture_output=True, text=True, timeout=60)
+    missing = module_in_process("cpsmc.report", str(tmp_path / "nothing"), cwd=tmp_path)
     assert missing.returncode == 2 and "not found" in missing.stderr
 
 

@@ -4,7 +4,6 @@ real-time options, and sessions against one cart process."""
 
 import json
 import os
-import re
 import subprocess
 import sys
 import time

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from cpsmc.report import readme_table
-from tests.test_cli import run_cli
+from tests.conftest import shared_run
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -31,13 +31,10 @@ def quoted_rows(heading: str, first_cells: tuple) -> list[str]:
     ("table1", "## Our Table 1 against the paper's", ("fosmc", "sta", "asta")),
     ("table2", "Our Table 2 (`experiment=table2`", ("fosmc", "sta", "asta", "fosmc, sta, asta")),
 ])
-def test_readme_tables_are_what_their_command_gives(tmp_path, experiment, heading, first):
+def test_readme_tables_are_what_their_command_gives(tmp_path_factory, experiment, heading, first):
     quoted = quoted_rows(heading, first)
     assert len(quoted) >= 4, f"README: no {experiment} rows after {heading!r}"
-    proc = run_cli("-m", f"experiment={experiment}", f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path,
-                   timeout=600)
-    assert proc.returncode == 0, proc.stderr
-    generated = readme_table(tmp_path / "sweep")
+    generated = readme_table(shared_run(tmp_path_factory, "-m", f"experiment={experiment}"))
     assert quoted == generated, (f"README's {experiment} drifted from the command; regenerate with "
                                  f"python -m cpsmc.report <sweep> --readme")
 

@@ -13,7 +13,7 @@ from numpy.testing import assert_allclose
 
 from cpsmc import identify
 from cpsmc.report import identified
-from tests.test_cli import run_cli
+from tests.conftest import module_in_process, shared_run
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -78,11 +78,7 @@ def test_the_command_writes_its_files(tmp_path):
 
 
 def run_cli_module(*args):
-    import subprocess
-    import sys
-
-    return subprocess.run([sys.executable, "-m", "cpsmc.identify", *args], capture_output=True, text=True,
-                          timeout=300, cwd=ROOT)
+    return module_in_process("cpsmc.identify", *args, cwd=ROOT)
 
 
 def test_the_installed_identification_is_todays_code():
@@ -107,10 +103,8 @@ def test_the_installed_identification_is_todays_code():
     assert block == identify.markdown(found), "docs/paper.md §6 drifted: python -m cpsmc.identify --install"
 
 
-def test_the_table1_report_shows_the_identified_columns(tmp_path):
-    sweep = tmp_path / "sweep"
-    proc = run_cli("-m", "experiment=table1", f"hydra.sweep.dir={sweep}", cwd=tmp_path, timeout=600)
-    assert proc.returncode == 0, proc.stderr
+def test_the_table1_report_shows_the_identified_columns(tmp_path_factory):
+    sweep = shared_run(tmp_path_factory, "-m", "experiment=table1")
     found = identified()
     rows = list(csv.DictReader(open(sweep / "table.csv")))
     chosen = found["energy"]["chosen"]

@@ -2,14 +2,13 @@
 message path it shows exists in the schemas of a real run.mcap of each kind."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
 
 from cpsmc import layout
+from tests.conftest import cli_in_process
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -26,9 +25,8 @@ def logs(tmp_path_factory):
     out = {}
     for kind, overrides in KIND_RUNS.items():
         run_dir = tmp_path_factory.mktemp(kind)
-        subprocess.run([sys.executable, str(ROOT / "experiments" / "run.py"), *overrides,
-                        f"hydra.run.dir={run_dir}"], check=True, cwd=run_dir, timeout=300,
-                       stdout=subprocess.DEVNULL)
+        proc = cli_in_process(*overrides, f"hydra.run.dir={run_dir}", cwd=run_dir)
+        assert proc.returncode == 0, proc.stderr
         with open(run_dir / "run.mcap", "rb") as f:
             summary = make_reader(f).get_summary()
         out[kind] = {ch.topic: json.loads(summary.schemas[ch.schema_id].data)

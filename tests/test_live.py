@@ -16,6 +16,7 @@ pytest.importorskip("foxglove")
 pytest.importorskip("websockets")
 
 from cpsmc.live import FoxgloveClient  # noqa: E402
+from tests.conftest import cli_in_process, cli_refusal  # noqa: E402
 from tests.wallclock import once_more_after_a_stall  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -106,8 +107,7 @@ def test_a_sim_time_run_is_throttled_and_its_log_unchanged(tmp_path):
     assert min(gaps) >= 0.05 - 1e-9
     assert any(m["kind"].startswith("pulse") or m["kind"] == "end" for t, _, m in got if t == "/scenario/events")
     (tmp_path / "plain").mkdir()
-    subprocess.run([*RUN, *base, f"hydra.run.dir={tmp_path / 'plain'}"], cwd=tmp_path / "plain", check=True,
-                   timeout=120, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    assert cli_in_process(*base, f"hydra.run.dir={tmp_path / 'plain'}", cwd=tmp_path / "plain").returncode == 0
     with_view = log_messages(tmp_path / "live" / "run.mcap")
     without = log_messages(tmp_path / "plain" / "run.mcap")
     drop = {"/run/metrics"}  # the metrics hold the run's wall time and its overrides
@@ -117,8 +117,7 @@ def test_a_sim_time_run_is_throttled_and_its_log_unchanged(tmp_path):
 def test_bad_live_keys_are_refused_in_one_line(tmp_path):
     for override, message in (("live.port=70000", "live.port: must be a port number"),
                               ("live.rate_hz=0", "live.rate_hz: must be > 0")):
-        r = subprocess.run([*RUN, "live=true", override], cwd=tmp_path, capture_output=True, text=True,
-                           timeout=120)
+        r = cli_refusal("live=true", override, cwd=tmp_path)
         assert r.returncode == 2 and message in r.stderr, r.stderr
         assert len(r.stderr.strip().splitlines()) == 1
 
@@ -130,14 +129,13 @@ def test_a_port_in_use_is_refused_before_anything_is_written(tmp_path):
         holder.bind(("127.0.0.1", 0))
         holder.listen()
         port = holder.getsockname()[1]
-        r = subprocess.run([*RUN, "live=true", f"live.port={port}", "duration=0.2", f"hydra.run.dir={tmp_path / 'one'}"],
-                           cwd=tmp_path, capture_output=True, text=True, timeout=120)
+        r = cli_in_process("live=true", f"live.port={port}", "duration=0.2", f"hydra.run.dir={tmp_path / 'one'}",
+                           cwd=tmp_path)
         assert r.returncode == 2 and f"live.port: cannot serve on 127.0.0.1:{port}" in r.stderr, r.stderr
         assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "one" / "run.mcap").exists()
         # A sweep's job runs on without the view and says so.
-        r = subprocess.run([*RUN, "-m", "live=true", f"live.port={port}", "duration=0.2", "seed=1,2",
-                            f"hydra.sweep.dir={tmp_path / 'sweep'}"], cwd=tmp_path, capture_output=True, text=True,
-                           timeout=180)
+        r = cli_in_process("-m", "live=true", f"live.port={port}", "duration=0.2", "seed=1,2",
+                           f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path)
         assert r.returncode == 0, r.stderr
         assert r.stderr.count("this job runs without a live view") == 2, r.stderr
         assert all(json.loads(p.read_text())["status"] == "ok" for p in (tmp_path / "sweep").glob("*/metrics.json"))

@@ -112,7 +112,8 @@ def test_sigint_and_sigterm_finalise_the_log_and_write_aborted_metrics(tmp_path,
     deadline = time.time() + 60
     while time.time() < deadline and not (out / "run.mcap").exists():
         time.sleep(0.1)
-    time.sleep(1.5)
+    while time.time() < deadline and _last_log_time(out / "run.mcap") < 0.6:  # 60 periods on disk
+        time.sleep(0.1)
     proc.send_signal(sig)
     proc.wait(timeout=20)
     metrics = json.loads((out / "metrics.json").read_text())
@@ -150,15 +151,18 @@ OVERRIDE = st.one_of(st.tuples(st.sampled_from(KEYS), VALUES).map(lambda kv: f"{
 @given(st.lists(OVERRIDE, min_size=1, max_size=4))
 def test_random_overrides_give_a_run_or_a_one_line_error(overrides):
     try:
-        preflight(overrides, multirun=False)
+        base, _, _ = preflight(overrides, multirun=False)
     except Exception as exc:  # what the CLI prints instead of a traceback
         message = one_line(exc)
         assert message and "\n" not in message and "Traceback" not in message
         return
-    # Accepted: it must also run (briefly) without an exception.
+    # Accepted: it must also run (briefly) without an exception. The preflight's
+    # composition is the run's, with a short duration unless one was given.
+    cfg = OmegaConf.masked_copy(base, [key for key in base if key != "hydra"])
+    if not any(o.startswith("duration=") for o in overrides):
+        cfg.duration = 0.05
     try:
-        exp = build(compose([*overrides, "duration=0.05"]) if not any(o.startswith("duration=") for o in overrides)
-                    else compose(overrides))
+        exp = build(cfg)
     except ConfigError as exc:  # the test's own 0.05 s may not be a whole number of the config's periods
         assert str(exc).startswith("duration: must be"), exc
         return
@@ -290,10 +294,10 @@ def _faults_sweep(tmp_path, sweep):
     """The faults sweep into ``sweep``: {fault: its faults.csv row, with the
     job's ``loop`` object of metrics.json under "_loop"}."""
     import csv
-    # The faults start at 1 s (conf/hal/fault/): a second after that shows a run riding one out.
-    proc = subprocess.run([*RUN, "-m", "experiment=faults", "duration=2",
-                           "hal/fault=none,drop_5pct,latency_5ms,corrupt_5pct,sensor_silent,motor_dead,controller_dead",
-                           f"hydra.sweep.dir={sweep}"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    # Each fault from 0.5 s on (1 s in conf/hal/fault/): a second of it shows a run riding one out.
+    proc = cli_in_process("-m", "experiment=faults", "duration=1.5", "hal.fault.start_s=0.5",
+                          "hal/fault=none,drop_5pct,latency_5ms,corrupt_5pct,sensor_silent,motor_dead,controller_dead",
+                          f"hydra.sweep.dir={sweep}", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     rows = {r["fault"]: r for r in csv.DictReader(open(sweep / "faults.csv"))}
     for row in rows.values():
@@ -355,9 +359,12 @@ def test_faults_sweep_rides_out_loss_and_latency_and_stops_safely_otherwise(tmp_
 
 
 def test_a_config_cannot_instantiate_outside_the_projects_targets(tmp_path):
-    for target in ("builtins.print", "subprocess.run", "os.system"):
-        proc = subprocess.run([*RUN, f"+hydra.callbacks.x._target_={target}", f"hydra.run.dir={tmp_path / 'x'}"],
-                              cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    for i, target in enumerate(("builtins.print", "subprocess.run", "os.system")):
+        args = [f"+hydra.callbacks.x._target_={target}", f"hydra.run.dir={tmp_path / 'x'}"]
+        if i == 0:  # the real command once, as a user types it
+            proc = subprocess.run([*RUN, *args], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        else:
+            proc = cli_refusal(*args, cwd=tmp_path)
         assert proc.returncode == 2 and "is not a target cpsmc instantiates" in proc.stderr, proc.stderr
         assert not (tmp_path / "x").exists()
 
@@ -473,7 +480,7 @@ def test_long_overrides_get_a_directory_name_within_the_file_system_limit(tmp_pa
     args = [f"{k}={v}{'0' * 30}1" for k, v in (("plant.m", "0.25"), ("plant.M", "1.0"), ("plant.l", "0.45"),
                                              ("plant.g", "9.8"), ("plant.b_cart", "0.0"), ("plant.b_pivot", "0.0"),
                                              ("controller.alpha0", "0.522"), ("controller.mu0", "0.15"))]
-    proc = subprocess.run([*RUN, "duration=0.2", *args], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    proc = cli_in_process("duration=0.2", *args, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     runs = list((tmp_path / "outputs").glob("*/*/metrics.json"))
     assert len(runs) == 1 and len(runs[0].parent.name.encode()) <= NAME_MAX
@@ -612,16 +619,23 @@ def test_a_signal_stops_the_whole_sweep_and_the_report_says_so(tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGINT])  # SIGTERM takes the same path (the sweep test sends it)
 def test_a_signal_stops_monte_carlo_with_its_partial_results(tmp_path, sig):
     out = tmp_path / "mc"
-    proc = subprocess.Popen([*RUN, "experiment=montecarlo", "montecarlo.n=20000", f"hydra.run.dir={out}"],
+    proc = subprocess.Popen([*RUN, "experiment=montecarlo", "montecarlo.n=20000", "duration=2",
+                             f"hydra.run.dir={out}"],
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    watchdog = threading.Timer(240, proc.kill)  # the read below blocks: bounded by this
+    watchdog.start()
     try:
-        deadline = time.time() + 120
-        while time.time() < deadline and not (out / "run.log").exists():
-            time.sleep(0.05)
-        time.sleep(3.0)  # into the draws
+        seen = ""  # into the draws: the first progress line (one per batch of draws) is out
+        while "draws" not in seen:
+            char = proc.stderr.read(1)
+            if not char:
+                break
+            seen += char
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=120)
+        err = seen + err
     finally:
+        watchdog.cancel()
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 128 + sig, err

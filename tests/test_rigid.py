@@ -16,8 +16,7 @@ from cpsmc.metrics import MetricsAccumulator
 from cpsmc.model import CartPoleModel, CartPoleParams
 from cpsmc.plants.ode import AnalyticPlant
 from cpsmc.plants.rigid import RigidBodyCart, RigidCartParams
-from tests.conftest import cli_refusal, columns, run_config
-from tests.test_cli import run_cli
+from tests.conftest import cli_refusal, columns, run_config, shared_run
 
 PAPER = CartPoleParams(m=0.25, M=1.0, l=0.45, g=9.8)
 # Validation setting: the force acts on the chassis and the wheels slide, so
@@ -140,10 +139,8 @@ def test_bad_rigid_body_input_is_one_line(tmp_path, overrides, key):
     assert not (out / "run.mcap").exists() and not (out / "metrics.json").exists()
 
 
-def test_table2_sweep_writes_the_table_claims_and_fig10(tmp_path):
-    sweep = tmp_path / "sweep"
-    proc = run_cli("-m", "experiment=table2", f"hydra.sweep.dir={sweep}", cwd=tmp_path, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+def test_table2_sweep_writes_the_table_claims_and_fig10(tmp_path_factory):
+    sweep = shared_run(tmp_path_factory, "-m", "experiment=table2")
     rows = list(csv.DictReader(open(sweep / "table.csv")))
     assert [(r["controller"], r["surface"]) for r in rows] == [
         ("fosmc", "preset"), ("sta", "preset"), ("asta", "preset"),

@@ -13,8 +13,8 @@ import pytest
 from cpsmc.build import to_dict
 from cpsmc.config import compose
 from cpsmc.store import ResultStore, job_identity
-from tests.conftest import cli_refusal
-from tests.test_cli import RUN, run_cli, sweep_table
+from tests.conftest import cli_refusal, module_in_process, shared_run
+from tests.test_cli import RUN, run_cli
 
 MC = ["experiment=montecarlo", "montecarlo.n=2000", "duration=2"]
 MERGED = ("draws.csv", "summary.csv", "summary.md")
@@ -55,13 +55,13 @@ def test_the_report_command_merges_shards_and_says_what_is_missing(tmp_path):
     assert proc.returncode == 0, proc.stderr
     full = (sweep / "draws.csv").read_text()
     (sweep / "draws.csv").unlink()
-    assert subprocess.run([*RUN[:1], "-m", "cpsmc.report", str(sweep)], cwd=tmp_path, timeout=120).returncode == 0
+    assert module_in_process("cpsmc.report", str(sweep), cwd=tmp_path).returncode == 0
     assert (sweep / "draws.csv").read_text() == full
     # A lost shard: the merge covers the others and says so.
     victim = sorted(sweep.glob("*/shard.npz"))[1]
     victim.unlink()
     (victim.parent / "metrics.json").unlink()
-    subprocess.run([*RUN[:1], "-m", "cpsmc.report", str(sweep)], cwd=tmp_path, timeout=120, check=True)
+    assert module_in_process("cpsmc.report", str(sweep), cwd=tmp_path).returncode == 0
     assert "Incomplete:** 2 of 3 shards merged" in (sweep / "summary.md").read_text()
     assert json.loads((sweep / "metrics.json").read_text())["incomplete"] is True
 
@@ -101,7 +101,7 @@ def jobs_reused(sweep: Path) -> dict[str, bool]:
 
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
-    return sweep_table(tmp_path_factory.mktemp("table1"), *TABLE1)
+    return (shared_run(tmp_path_factory, *TABLE1) / "table.csv").read_text()
 
 
 def test_an_interrupted_sweep_resumes_to_the_same_table(tmp_path, uninterrupted):
