@@ -684,13 +684,13 @@ FIGURE_JOB_KEYS = ("job_dir", "u_ref_N", "controller", "status")  # what a figur
 def draw_figure(path: str, panels: list, counterpart: str, scenario, surface: str, members: list[dict]) -> bool:
     """Draw one scenario's figure (every member job's logged series) to
     ``path``; True if every member's log was read (the figure is complete)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # A Figure of its own, drawn by Agg on savefig: no pyplot (its import and
+    # backend machinery are a third of matplotlib's import), no global state.
+    from matplotlib.figure import Figure
 
     suffix = "" if surface == "preset" else f"_{surface}"
-    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 1.0 + 1.7 * len(panels)), sharex=True, squeeze=False)
+    fig = Figure(figsize=(8, 1.0 + 1.7 * len(panels)))
+    axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)
     axes = axes[:, 0]
     complete = True
     for number, job in enumerate(members):
@@ -719,7 +719,6 @@ def draw_figure(path: str, panels: list, counterpart: str, scenario, surface: st
     fig.subplots_adjust(left=0.11, right=0.98, bottom=0.5 / height, top=1 - 0.55 / height, hspace=0.12)
     Path(path).unlink(missing_ok=True)
     fig.savefig(path, dpi=90, format="png")
-    plt.close(fig)
     return complete
 
 

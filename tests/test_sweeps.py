@@ -138,8 +138,6 @@ def test_an_interrupted_sweep_resumes_to_the_same_table(tmp_path, uninterrupted)
 
 
 def test_a_figure_of_the_same_results_is_copied_not_drawn(tmp_path, monkeypatch):
-    import matplotlib.pyplot as plt
-
     from cpsmc import report
 
     sweep = tmp_path / "sweep"
@@ -151,7 +149,7 @@ def test_a_figure_of_the_same_results_is_copied_not_drawn(tmp_path, monkeypatch)
     def no_drawing(*args, **kwargs):
         raise AssertionError("drawn, not copied")
 
-    monkeypatch.setattr(plt, "subplots", no_drawing)
+    monkeypatch.setattr(report, "draw_figure", no_drawing)
     report.write_figures(sweep, report.collect(sweep))
     assert (sweep / "fig_nominal.png").read_bytes() == drawn
     # Other results (one job's metrics changed): another figure, drawn.
