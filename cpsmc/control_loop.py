@@ -57,12 +57,11 @@ from typing import Callable, Optional
 import numpy as np
 
 from cpsmc import kernels
-from cpsmc.hal.interface import CartInterface, ControllerDied
-from cpsmc.hal.protocol import STOP_REASON
+from cpsmc.hal.interface import CartInterface, ControllerDied, StopReason
 from cpsmc.metrics import MetricsAccumulator
 
-REASON_CONTROLLER_ABORT = STOP_REASON["ControllerAbort"]
-REASON_STALE, REASON_ANGLE = STOP_REASON["StaleSensors"], STOP_REASON["AngleLimit"]
+REASON_CONTROLLER_ABORT = int(StopReason.ControllerAbort)
+REASON_STALE, REASON_ANGLE = int(StopReason.StaleSensors), int(StopReason.AngleLimit)
 STALE = "stale sensor data"
 MOTOR_SILENT = "motor driver silent"
 CART_STOP = "emergency stop from the cart"

@@ -295,27 +295,34 @@ def test_bring_up_needs_the_carts_answer_to_a_first_sync(request):
 
 
 def test_the_state_codes_are_the_dbc_s_value_tables():
-    """Both nodes read their state, reason and source codes from cart.dbc (via cantools)."""
+    """Both CAN nodes read their state, reason and source codes from cart.dbc
+    (via cantools); the cart interface's enums, which the loop and the
+    simulated cart use without the CAN package, are the same tables."""
     from cpsmc.hal import protocol
+    from cpsmc.hal.interface import CartState, StopReason, StopSource
 
     text = protocol.DBC_PATH.read_text()
     assert protocol.CART_STATE["EmergencyStop"] == 3 and 'EmergencyStop' in text
     for table in (protocol.CART_STATE, protocol.STOP_REASON, protocol.STOP_SOURCE, protocol.SESSION_COMMAND):
         assert table and all(f'{value} "{name}"' in text for name, value in table.items())
+    for codes, table in ((CartState, protocol.CART_STATE), (StopReason, protocol.STOP_REASON),
+                         (StopSource, protocol.STOP_SOURCE)):
+        assert {member.name: member.value for member in codes} == table, codes.__name__
 
 
 def test_a_simulated_run_imports_no_pymunk_and_no_matplotlib(tmp_path):
     """What a job does not use is not imported: an ode run (and its sweep
-    start-up, which registers every plant's and cart's schema). python-can and
-    cantools come with the DBC's state codes (measured under 10 % of a table1
-    sweep's time, so no parser of our own avoids them)."""
+    start-up, which registers every plant's and cart's schema) imports no
+    pymunk, no matplotlib, and nothing of the CAN link (python-can,
+    cantools, the DBC)."""
     import subprocess
     import sys
 
     code = ("import sys; from cpsmc.cli import console_main; sys.argv = ['cpsmc', 'duration=0.2', "
             f"'hydra.run.dir={tmp_path}']\n"
             "try:\n    console_main()\nfinally:\n"
-            "    print(sorted(m for m in ('pymunk', 'matplotlib') if m in sys.modules))")
+            "    print(sorted(m for m in ('pymunk', 'matplotlib', 'can', 'cantools', 'cpsmc.hal.protocol')"
+            " if m in sys.modules))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == "[]", proc.stdout

@@ -14,7 +14,7 @@ call             what it does
 ``write(c, t)``  once per period: the actuator command ``c`` (a NumPy array in
                  the units of :attr:`CartInterface.drivetrain`)
 ``estop(why)``   motors to zero at once and latch the cart's stop (a
-                 ``STOP_REASON`` code)
+                 :class:`StopReason`)
 ``idle(t)``      nothing is sent until ``t``: the cart runs on its own (a
                  simulated cart advances its physics; a real one just runs)
 ``deactivate()`` motors to zero, release the cart (end of the session; not
@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import enum
 import math
 from typing import Optional
 
@@ -42,6 +43,36 @@ import numpy as np
 
 from cpsmc import kernels
 from cpsmc.hal.sensors import EncoderReading, ImuReading
+
+
+class CartState(enum.IntEnum):
+    """The motor driver's state, as every cart reports it. Named and numbered
+    as the CAN protocol's value table (hil/cart.dbc, ``HeartbeatCart.State``;
+    a test holds them equal)."""
+
+    Off = 0            # no session, motors off
+    Running = 1        # in a session, taking motor commands
+    Watchdog = 2       # no valid motor command within the watchdog time: motors off, latched
+    EmergencyStop = 3  # an emergency stop: motors off, latched until the next session
+
+
+class StopReason(enum.IntEnum):
+    """Why a cart was stopped (``CartInterface.estop``), as the CAN protocol's
+    ``EmergencyStop.Reason`` numbers it."""
+
+    TrackLimit = 1       # the cart reached the end of its track
+    Watchdog = 2         # the motor driver's watchdog fired
+    Operator = 3         # a person pressed stop
+    ControllerAbort = 4  # the controller aborted the run (its own error, a fault it detected)
+    StaleSensors = 5     # the sensors' data was too old to control with
+    AngleLimit = 6       # the pendulum left the angle the run allows
+
+
+class StopSource(enum.IntEnum):
+    """Who sent an emergency stop (``EmergencyStop.Source``)."""
+
+    Cart = 1
+    Controller = 2
 
 
 class ControllerDied(Exception):
@@ -67,7 +98,7 @@ class SensorFrame:
                         estimator makes the state from encoder and IMU
     sensor_rx           when the newest readings arrived (s, loop clock)
     motor_status_rx     when the motor driver last reported (s), None if never
-    motor_state         its state (``CART_STATE``), None if never
+    motor_state         its state (:class:`CartState`), None if never
     cart_stop           the cart stopped itself (emergency stop frame): why
     truth, truth_t      the true state and its time (s): simulation only
     f_ext               external force on the cart at truth_t (N)

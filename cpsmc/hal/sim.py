@@ -30,12 +30,12 @@ import numpy as np
 
 from cpsmc import kernels
 from cpsmc.hal.base import Encoder, Imu, Motor
-from cpsmc.hal.interface import CartInterface, SensorFrame
-from cpsmc.hal.protocol import CART_STATE
+from cpsmc.hal.interface import CartInterface, CartState, SensorFrame
 from cpsmc.hal.sensors import SimSensors
 from cpsmc.metrics import MetricsAccumulator
 
-OFF, RUNNING, WATCHDOG, ESTOP = (CART_STATE[n] for n in ("Off", "Running", "Watchdog", "EmergencyStop"))
+OFF, RUNNING, WATCHDOG, ESTOP = (int(s) for s in (CartState.Off, CartState.Running, CartState.Watchdog,
+                                                   CartState.EmergencyStop))
 
 
 class SimMotor(Motor):
