@@ -144,13 +144,16 @@ def column_names(exp) -> list[str]:
 
 def run(controller: Optional[str] = None, scenario: Optional[str] = None,
         overrides: Optional[Iterable[str] | Mapping] = None, **kwargs) -> Result:
-    """Compose the config the CLI would (``conf/`` + the overrides), run it in
-    simulated time, and return its :class:`Result`. A bad value raises
+    """Compose the config the CLI would (``conf/`` + the overrides), run it,
+    and return its :class:`Result`. A bad value raises
     :class:`cpsmc.errors.ConfigError` with the CLI's one-line message.
 
     controller, scenario: group options (``"asta"``, ``"uncertainty"``);
     overrides: dotted ``key=value`` strings or a dict; kwargs: more overrides
-    (``duration=2.0``, ``seed=3``). ``hal=can`` runs are for the CLI.
+    (``duration=2.0``, ``seed=3``). ``hal=can`` drives the cart over CAN in
+    wall-clock time (the virtual cart unless ``hal.virtual_cart=false``), as
+    the command line does; its metrics hold the loop's statistics
+    (``metrics["loop"]``). A Monte Carlo study is for the command line.
     """
     from omegaconf import OmegaConf
 
@@ -163,9 +166,9 @@ def run(controller: Optional[str] = None, scenario: Optional[str] = None,
         cfg = compose(ov)
     except Exception as exc:
         raise ConfigError(one_line(exc)) from None
-    if cfg.hal.name != "sim" or cfg.get("montecarlo") is not None:
-        raise ConfigError("hal: cpsmc.run runs single simulated runs (hal=sim); use the cpsmc command for "
-                          f"hal={cfg.hal.name} and experiment=montecarlo")
+    if cfg.get("montecarlo") is not None:
+        raise ConfigError("experiment: cpsmc.run runs single runs; use the cpsmc command for "
+                          "experiment=montecarlo")
     exp = prepare(cfg)
     result = exp.run()
     return Result(result.metrics, Trajectory(result.log, column_names(exp)),

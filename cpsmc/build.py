@@ -83,7 +83,12 @@ class Experiment:
 
     def run(self, sink=None, stop: Optional[Callable[[], bool]] = None,
             on_skip: Optional[Callable[[float, int], None]] = None) -> RunResult:
-        if self.cfg["hal"]["name"] not in ("sim", "can"):  # a third-party cart backend
+        if self.cfg["hal"]["name"] == "can":  # the wall-clock loop over CAN, as the command line drives it
+            from cpsmc.hil import can_session
+
+            metrics, _, _, result = can_session(self, sink=sink, stop=stop, on_skip=on_skip)
+            return RunResult(result.status_code, {**self.labels(), **metrics}, result.log, 0, loop=result)
+        if self.cfg["hal"]["name"] != "sim":  # a third-party cart backend
             from cpsmc.hil import run_cart
 
             metrics, result = run_cart(self, sink=sink, stop=stop, on_skip=on_skip)

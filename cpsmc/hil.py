@@ -67,6 +67,16 @@ def run_hil(exp, sink: Optional[Callable] = None, frame_log=None,
     computing and commanding; ``on_skip(t, periods)`` hears of periods the
     loop woke too late to run (:class:`cpsmc.control_loop.LoopHooks`).
     Returns (metrics, loop statistics, the in-process virtual cart or None)."""
+    metrics, stats, cart, _ = can_session(exp, sink, frame_log, stop, writer_gate, on_skip)
+    return metrics, stats, cart
+
+
+def can_session(exp, sink: Optional[Callable] = None, frame_log=None,
+                stop: Optional[Callable[[], bool]] = None,
+                writer_gate: Optional[threading.Event] = None,
+                on_skip: Optional[Callable[[float, int], None]] = None):
+    """:func:`run_hil`, also returning the loop's own result (its log rows):
+    (metrics, loop statistics, the in-process virtual cart or None, LoopResult)."""
     cfg = exp.cfg
     hcfg = cfg["hal"]
     bus_cfg = hcfg["can"]
@@ -148,7 +158,7 @@ def run_hil(exp, sink: Optional[Callable] = None, frame_log=None,
                            "state": int(cart.state), "events": [e[1] for e in cart.events],
                            "physics_overruns": cart.overruns,
                            "true_state_end": [float(v) for v in true_end]}
-    return metrics, stats, cart
+    return metrics, stats, cart, result
 
 
 def run_wall_clock(exp, cart, estimator, clock, hooks: LoopHooks, busy_wait: bool = False):

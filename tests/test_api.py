@@ -6,6 +6,7 @@ import dataclasses
 import doctest
 import importlib
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -233,3 +234,30 @@ def test_load_sweep_gives_one_row_per_job_with_metrics_and_the_varied_config(tmp
     assert "config.plant.m" in cpsmc.load_sweep(sweep, all_config=True).columns
     header = (sweep / "table.csv").read_text().splitlines()[0].split(",")
     assert "controller.name" in header and "scenario.amplitude_N" in header  # table.csv has them too
+
+
+def test_a_can_config_run_from_python_drives_the_cart_as_the_command_line_does(request):
+    """``hal=can`` from Python (built then run, or cpsmc.run) drives the
+    virtual CAN cart in wall-clock time and returns the loop's statistics;
+    it never silently simulates."""
+    from cpsmc.build import build
+    from cpsmc.config import compose
+    from tests.wallclock import once_more_after_a_stall
+
+    channel = f"api-{request.node.name}-{os.getpid()}"
+
+    def both(attempt):
+        built = build(compose(["hal=can", "duration=0.5", f"hal.can.channel={channel}-{attempt}"])).run()
+        api = cpsmc.run("asta", duration=0.5, hal="can", overrides={"hal.can.channel": f"{channel}-api-{attempt}"})
+        return built, api
+
+    built, api = once_more_after_a_stall(
+        both, good=lambda r: all(x.metrics["status"] == "ok" for x in r),
+        loop=lambda r: next((x.metrics["loop"] for x in r if x.metrics["status"] != "ok"), r[0].metrics["loop"]))
+    for metrics in (built.metrics, api.metrics):
+        loop = metrics["loop"]
+        assert metrics["status"] == "ok", metrics
+        assert metrics["metrics_source"] == "estimate (the controller's view over CAN)"
+        assert loop["cycles"] + loop["skipped_periods"] == 50
+        assert "rejected_frames" in metrics["cart"]  # the in-process virtual cart served the session
+    assert built.loop is not None and len(api.trajectory["t"]) == api.metrics["loop"]["cycles"]
