@@ -17,6 +17,7 @@ from hydra.core.override_parser.types import Glob, IntervalSweep
 
 from cpsmc.prepare import prepare as build
 from cpsmc.errors import one_line
+from cpsmc import settings
 from cpsmc.hydra_private import Composer
 
 # Hydra flags after which no run happens (help, printing the config, ...).
@@ -266,7 +267,7 @@ def check_job(cfg) -> None:
 def refuse(exc: BaseException) -> None:
     """End the command for a bad config: one line on stderr, exit code 2
     (``CPSMC_DEBUG=1``: the traceback instead)."""
-    if os.environ.get("CPSMC_DEBUG"):
+    if settings.debug():
         raise exc
     print(f"error: {one_line(exc)}", file=sys.stderr)
     sys.exit(2)
@@ -315,7 +316,7 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> No
         try:  # --cfg, --resolve, --info: the config must compose and resolve, said in one line
             check_composes(overrides, multirun, flags)
         except Exception as exc:
-            if os.environ.get("CPSMC_DEBUG"):
+            if settings.debug():
                 raise
             print(f"error: {one_line(exc)}", file=sys.stderr)
             sys.exit(2)

@@ -356,7 +356,8 @@ def controller_schema(name: str) -> type:
 
 
 #: A controller's schema is ``cpsmc.config.<prefix><name>`` to pickle (a
-#: composed config refers to its classes by name: :mod:`cpsmc.compose_cache`).
+#: composed config refers to its classes by name, and a launcher that runs
+#: jobs in other processes, joblib's or submitit's, pickles the configs).
 CONTROLLER_SCHEMA_PREFIX = "ControllerSchema_"
 
 

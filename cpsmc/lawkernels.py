@@ -150,12 +150,10 @@ _modules: dict[type, SimpleNamespace] = {}
 
 
 def cache_dir() -> Path:
-    """Where generated kernel modules and their numba caches live."""
-    root = os.environ.get("CPSMC_CACHE_DIR")
-    if root:
-        return Path(root)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "cpsmc"
+    """Where generated kernel modules and their numba caches live (:mod:`cpsmc.settings`)."""
+    from cpsmc.settings import kernel_cache_dir
+
+    return kernel_cache_dir()
 
 
 def is_compiled(fn) -> bool:

@@ -23,7 +23,7 @@ from cpsmc.build import Experiment
 from cpsmc.prepare import prepare as build
 from cpsmc.errors import ConfigError, one_line
 from cpsmc.kernels import NEVER
-from cpsmc import stopping
+from cpsmc import settings, stopping
 from cpsmc.recorder import RunRecorder
 
 METRICS_FILE = "metrics.json"
@@ -217,7 +217,7 @@ def run_job(cfg: DictConfig) -> float:
                 else:
                     metrics = exp.run(sink=recorder.write_rows, stop=stop, on_skip=recorder.skipped).metrics
             except Exception as exc:  # never a traceback: the run ends with its status
-                if os.environ.get("CPSMC_DEBUG"):
+                if settings.debug():
                     raise
                 metrics = {**exp.labels(), "status": "error", "error": one_line(exc)}
                 print(f"error: {metrics['error']}", file=sys.stderr)

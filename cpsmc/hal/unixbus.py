@@ -48,6 +48,8 @@ from typing import Any, Optional
 
 import can
 
+from cpsmc import settings
+
 _HEADER = struct.Struct("<IBB")  # arbitration id, flags, dlc; then the data bytes
 _EXTENDED, _REMOTE, _ERROR, _FD = 1, 2, 4, 8
 _instances = 0
@@ -58,7 +60,7 @@ _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}")
 
 def bus_root() -> Path:
     """This user's directory of named channels."""
-    runtime = os.environ.get("XDG_RUNTIME_DIR")
+    runtime = settings.runtime_dir()
     if runtime and os.path.isdir(runtime) and os.stat(runtime).st_uid == os.geteuid():
         return Path(runtime) / "cpsmc-can"
     return Path(tempfile.gettempdir()) / f"cpsmc-can-{os.geteuid()}"
