@@ -155,6 +155,7 @@ def can_session(exp, sink: Optional[Callable] = None, frame_log=None,
     metrics["metrics_source"] = "estimate (the controller's view over CAN)"
     if cart is not None:
         metrics["cart"] = {"rejected_frames": dict(cart.link.protocol.rejected),
+                           "saturated_samples": dict(cart.link.protocol.saturated),
                            "state": int(cart.state), "events": [e[1] for e in cart.events],
                            "physics_overruns": cart.overruns,
                            "true_state_end": [float(v) for v in true_end]}

@@ -326,3 +326,24 @@ def test_a_simulated_run_imports_no_pymunk_and_no_matplotlib(tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == "[]", proc.stdout
+
+
+def test_a_value_beyond_its_signal_s_range_is_sent_at_the_limit_and_counted():
+    """A real sensor saturates: a reading the DBC cannot carry (a whipping
+    pendulum's rate, a stalled motor's current, not a number) goes out at the
+    signal's nearest limit and is counted; encoding never fails."""
+    from cpsmc.hal.protocol import CartProtocol
+
+    sender, receiver = CartProtocol(), CartProtocol()
+    nan, inf = float("nan"), float("inf")
+    # (gyro sent, gyro received), (acceleration sent, received): rad/s, m/s².
+    sent = [((16.9, 16.3835), (327.0, 32.767)), ((-40.0, -16.384), (-50.0, -32.768)),
+            ((inf, 16.3835), (inf, 32.767)), ((nan, 0.0), (-inf, -32.768)), ((1.0, 1.0), (10.0, 10.0))]
+    for (gyro, gyro_got), (accel, accel_got) in sent:
+        _, got = receiver.decode(sender.encode("ImuFeedback", GyroRate=gyro, AccelTangential=accel, AccelAxial=0.0))
+        assert got["GyroRate"] == pytest.approx(gyro_got, abs=5e-4), (gyro, got)
+        assert got["AccelTangential"] == pytest.approx(accel_got, abs=1e-3), (accel, got)
+    _, status = receiver.decode(sender.encode("MotorStatusFront", Voltage=1.0, Current=40.0, State=1, Rejected=3))
+    assert status["Current"] == pytest.approx(32.767) and status["Rejected"] == 3
+    assert sender.saturated == {"ImuFeedback.GyroRate": 4, "ImuFeedback.AccelTangential": 4,
+                                "MotorStatusFront.Current": 1}

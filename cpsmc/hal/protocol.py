@@ -118,6 +118,12 @@ class CartProtocol:
         self._rx_counter: dict[int, int] = {}
         self.rejected: collections.Counter = collections.Counter()
         self.accepted = 0
+        #: "Message.Signal" → how many values sent were outside the signal's
+        #: range (or not a number) and went out at its nearest limit.
+        self.saturated: collections.Counter = collections.Counter()
+        self._limits = {m.name: {sig.name: (sig.minimum, sig.maximum) for sig in m.signals
+                                 if sig.minimum is not None and sig.maximum is not None}
+                        for m in self.db.messages}
 
     def warm_up(self) -> None:
         """Encode and decode every message once, touching no counter: cantools
@@ -131,7 +137,17 @@ class CartProtocol:
         return cycle / 1000.0 if cycle else None
 
     def encode(self, name: str, **signals) -> can.Message:
+        """The frame of message ``name``. A value beyond its signal's DBC range
+        goes out at the nearest limit, as a real sensor saturates (NaN: at
+        the limit nearer zero), and is counted in :attr:`saturated`; no value
+        makes encoding fail."""
         message = self._by_name[name]
+        limits = self._limits[name]
+        for key, value in signals.items():
+            if key in limits and not limits[key][0] <= value <= limits[key][1]:
+                low, high = limits[key]
+                signals[key] = high if value > high else low if value < low else min(max(0.0, low), high)
+                self.saturated[f"{name}.{key}"] += 1
         counter = self._tx_counter[message.frame_id]
         self._tx_counter[message.frame_id] = (counter + 1) % COUNTER_MODULO
         data = bytearray(message.encode({**signals, "Counter": counter, "Crc": 0}, strict=False))
