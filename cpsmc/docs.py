@@ -107,6 +107,11 @@ def main(argv: Optional[list[str]] = None) -> int:
     ap.add_argument("--check", action="store_true", help="only check; exit 1 if a block drifted")
     ap.add_argument("docs", nargs="*", type=Path, help="documents (default: README.md and docs/*.md)")
     args = ap.parse_args(argv)
+    for doc in args.docs:
+        if not doc.is_file():
+            print(f"error: {doc}: {'is a directory' if doc.is_dir() else 'not found'}; "
+                  "give Markdown documents (default: README.md and docs/*.md)", file=sys.stderr)
+            return 2
     all_blocks = [b for doc in (args.docs or documents()) for b in blocks(doc)]
     with tempfile.TemporaryDirectory() as tmp:
         fresh = generate(all_blocks, Path(tmp))

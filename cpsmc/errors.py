@@ -45,3 +45,28 @@ def one_line(exc: BaseException) -> str:
         return f"{found.group(1)}: unknown key (see the schema in cpsmc/config.py)"
     lines = [line.strip() for line in text.splitlines() if line.strip()]
     return lines[0] if lines else type(exc).__name__
+
+
+def refuse_output(option: str, path, kind: str) -> None:
+    """End a ``python -m cpsmc.*`` command whose output ``path`` (given as
+    ``option``) cannot be what it must be, in one line and exit code 2,
+    before anything is written. ``kind``: ``"file"`` (a file in a directory
+    that exists) or ``"directory"`` (one that exists, or whose parent does:
+    only that last directory is ever created, never a chain of parents)."""
+    import sys
+    from pathlib import Path
+
+    path = Path(path)
+    problem = None
+    if kind == "file":
+        if path.is_dir():
+            problem = "is a directory; give a file name"
+        elif not path.parent.is_dir():
+            problem = f"directory {path.parent} does not exist"
+    elif path.exists() and not path.is_dir():
+        problem = "exists and is not a directory"
+    elif not path.exists() and not path.parent.is_dir():
+        problem = f"directory {path.parent} does not exist (only the last directory of the path is created)"
+    if problem:
+        print(f"error: {option} {path}: {problem}", file=sys.stderr)
+        sys.exit(2)

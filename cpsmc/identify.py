@@ -45,6 +45,7 @@ from typing import Optional
 import numpy as np
 
 from cpsmc import kernels
+from cpsmc.errors import refuse_output
 from cpsmc.scenarios import ForcePulse, MassChange, Scenario, schedule
 
 CONTROLLERS = ("fosmc", "sta", "asta")
@@ -449,7 +450,8 @@ def main(argv: Optional[list[str]] = None) -> int:
                     help="also write cpsmc/data/identified.json and docs/paper.md §6 (a source checkout)")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    refuse_output("--out", out, "directory")
+    out.mkdir(exist_ok=True)
     t0 = time.perf_counter()
     result = identify(quick=args.quick)
     (out / "identified.json").write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")

@@ -31,6 +31,8 @@ import json
 import sys
 from pathlib import Path
 
+from cpsmc.errors import refuse_output
+
 LAYOUT_FILE = Path(__file__).resolve().parent.parent / "foxglove" / "cpsmc.json"  # in the repository
 
 
@@ -196,7 +198,7 @@ def main(argv=None) -> int:
             return 1
         print(f"{args.out}: up to date")
         return 0
-    args.out.parent.mkdir(parents=True, exist_ok=True)
+    refuse_output("--out", args.out, "file")
     args.out.write_text(text)
     print(f"wrote {args.out}")
     return 0

@@ -326,6 +326,12 @@ def main(argv=None) -> int:
     parser.add_argument("url", nargs="?", default="ws://127.0.0.1:8765")
     parser.add_argument("--seconds", type=float, default=3600.0, help="stop after this long (s)")
     args = parser.parse_args(argv)
+    if not args.url.startswith(("ws://", "wss://")):
+        print(f"error: {args.url}: not a live view's address; give the ws://host:port the run printed "
+              "(live: ws://...)", file=sys.stderr)
+        return 2
+    from websockets.exceptions import WebSocketException
+
     try:
         with FoxgloveClient(args.url) as client:
             client.wait_for(["/run/metrics"], timeout=10.0)
@@ -343,8 +349,9 @@ def main(argv=None) -> int:
                     last[0] = now
 
             got = client.messages(timeout=args.seconds, on_message=tick)
-    except (OSError, TimeoutError) as exc:
-        print(f"error: {args.url}: {exc}", file=sys.stderr)
+    except (OSError, TimeoutError, WebSocketException) as exc:
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"error: {args.url}: no live view there ({reason})", file=sys.stderr)
         return 1
     for topic, _, payload in got:
         if topic == "/run/metrics":

@@ -100,7 +100,14 @@ def job_record(job_dir: Path) -> Optional[dict]:
     metrics["job_dir"] = str(job_dir)
     metrics.setdefault("surface", "preset")
     if hydra_cfg.exists():
-        cfg = _read_yaml(hydra_cfg)
+        try:
+            cfg = _read_yaml(hydra_cfg)
+            if not isinstance(cfg, dict) or not isinstance(cfg.get("controller"), dict):
+                raise ValueError("not a job's config")
+        except Exception as exc:  # this job is unreadable; the others are reported
+            detail = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            metrics.update({"status": "unreadable", "error": f"{hydra_cfg}: {detail}", "_config": {}})
+            return metrics
         metrics["surface"] = cfg["controller"].get("surface", "preset")
         metrics["experiment_name"] = cfg.get("experiment_name")
         metrics["_config"] = flatten(cfg)  # what job_config returns, read once
@@ -296,7 +303,7 @@ def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
             label += " ↺"
         status = r["status"] if r["fell_at_s"] is None else f"{r['status']} at {r['fell_at_s']:.3g} s"
         if r.get("error"):
-            status = f"error: {r['error']}"
+            status = f"{r['status']}: {r['error']}"  # error: ..., unreadable: ...
         cells = [_fmt(label), _fmt(r["scenario"]), status,
                  _fmt(r["ise"]), _fmt(r["ise_paper"]), _fmt(r["ise_ratio"], ".3f"),
                  _fmt(r["iae"]), _fmt(r["iae_paper"]), _fmt(r["iae_ratio"], ".3f"),
@@ -750,6 +757,9 @@ def report(sweep_dir: str | Path) -> dict:
     jobs = collect(sweep_dir)
     if not jobs:
         raise FileNotFoundError(f"no job directories with results in {sweep_dir}")
+    for job in jobs:
+        if job["status"] == "unreadable":
+            print(f"report: {job['error']}: that job is marked unreadable", file=sys.stderr)
     if any(j.get("montecarlo_shard") for j in jobs):
         return merge_montecarlo(sweep_dir, jobs)
     table_name = which_table(jobs)
@@ -819,18 +829,28 @@ def incompleteness(jobs: list[dict], sweep_dir: Path) -> str:
 def _scenario_config(jobs: list[dict], name: str) -> Optional[dict]:
     """The scenario config of the first job that ran scenario ``name``."""
     for job in jobs:
-        path = Path(job["job_dir"]) / ".hydra" / "config.yaml"
-        if job.get("scenario") == name and path.exists():
-            return _read_yaml(path)["scenario"]
+        cfg = _job_yaml(job) if job.get("scenario") == name else None
+        if cfg is not None:
+            return cfg["scenario"]
     return None
 
 
+def _job_yaml(job: dict) -> Optional[dict]:
+    """A job's saved config, or None when it has none or it cannot be read
+    (:func:`job_record` marked the job unreadable)."""
+    path = Path(job["job_dir"]) / ".hydra" / "config.yaml"
+    if job.get("status") == "unreadable" and not job.get("_config") or not path.exists():
+        return None
+    try:
+        return _read_yaml(path)
+    except Exception:
+        return None
+
+
 def _settings_note(jobs: list[dict]) -> str:
-    job_dir = Path(jobs[0]["job_dir"])
-    cfg_path = job_dir / ".hydra" / "config.yaml"
-    if not cfg_path.exists():
+    cfg = next((c for c in map(_job_yaml, jobs) if c is not None), None)
+    if cfg is None:
         return ""
-    cfg = _read_yaml(cfg_path)
     unc = _scenario_config(jobs, "uncertainty")
     dist = _scenario_config(jobs, "disturbance")
     integrator = "pymunk" if cfg["plant"].get("backend") == "pymunk" else "RK4"

@@ -276,3 +276,14 @@ class VirtualCart:
         thread.start()
         return thread, stop
 
+
+if __name__ == "__main__":
+    # ``python -m cpsmc.virtual_cart`` runs the virtual cart's program, the one
+    # installed beside the CAN database (hil/virtual_cart.py in a checkout):
+    # this module is the cart itself, the program adds the command line.
+    import runpy
+
+    from cpsmc.resources import hil_dir
+
+    runpy.run_path(str(hil_dir() / "virtual_cart.py"), run_name="__main__")
+

@@ -696,3 +696,59 @@ def test_a_bad_job_of_a_sweep_is_refused_before_any_job_runs(tmp_path):
     assert proc.returncode == 2 and proc.stderr.strip() == \
         "error: controller: glob(zzz*) matches no option: a sweep of no jobs", proc.stderr
     assert not (tmp_path / "sweep").exists()
+
+
+# --- round three (issue 26): the commands' bad inputs end in one line -------------------------
+def _one_line(proc, code: int, *parts: str) -> None:
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == code and len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert all(part in lines[0] for part in parts), (parts, lines)
+
+
+def test_the_commands_refuse_a_bad_output_or_address_in_one_line(tmp_path):
+    from tests.conftest import module_in_process
+
+    afile = tmp_path / "afile"
+    afile.write_text("mine")
+    _one_line(module_in_process("cpsmc.layout", "--out", str(tmp_path), cwd=tmp_path), 2, "is a directory")
+    deep = tmp_path / "no" / "such" / "x.json"
+    _one_line(module_in_process("cpsmc.layout", "--out", str(deep), cwd=tmp_path), 2, "does not exist")
+    assert not (tmp_path / "no").exists()  # no chain of parents created
+    _one_line(module_in_process("cpsmc.identify", "--quick", "--out", str(afile), cwd=tmp_path), 2,
+              "exists and is not a directory")
+    assert afile.read_text() == "mine"
+    _one_line(module_in_process("cpsmc.docs", str(tmp_path), cwd=tmp_path), 2, "is a directory")
+    for url in ("notaurl", "http://127.0.0.1:8765"):
+        _one_line(module_in_process("cpsmc.live", url, cwd=tmp_path), 2, url, "not a live view's address")
+    _one_line(module_in_process("cpsmc.live", "ws://127.0.0.1:1", cwd=tmp_path), 1, "no live view there")
+
+
+def test_a_job_whose_config_is_corrupt_is_marked_unreadable_and_the_others_reported(tmp_path):
+    import cpsmc
+    from tests.conftest import module_in_process
+
+    sweep = tmp_path / "sweep"
+    proc = cli_in_process("-m", "controller=sta,asta", "duration=0.3", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    corrupt = next(sweep.glob("0_*")) / ".hydra" / "config.yaml"
+    corrupt.write_text(": [not yaml\n")
+    (sweep / "table.md").unlink()
+    proc = module_in_process("cpsmc.report", str(sweep), cwd=tmp_path)
+    _one_line(proc, 0, str(corrupt), "marked unreadable")
+    assert "| asta | nominal | ok |" in (sweep / "table.md").read_text()
+    frame = cpsmc.load_sweep(sweep)
+    assert sorted(frame["status"]) == ["ok", "unreadable"]
+    assert str(corrupt) in frame.loc[frame["status"] == "unreadable", "error"].iloc[0]
+
+
+def test_python_m_cpsmc_virtual_cart_is_the_virtual_cart_program(tmp_path):
+    import sys
+
+    bad = subprocess.run([sys.executable, "-m", "cpsmc.virtual_cart", "--duration", "-1"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--duration: must be a finite number of seconds > 0" in bad.stderr
+    ran = subprocess.run([sys.executable, "-m", "cpsmc.virtual_cart", "--duration", "0.2",
+                          "--channel", f"vc-{os.getpid()}"], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=120)
+    assert ran.returncode == 0 and "virtual cart (ode)" in ran.stdout, ran.stderr
+    assert json.loads(ran.stdout.strip().splitlines()[-1])["accepted_frames"] == 0
