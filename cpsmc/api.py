@@ -23,6 +23,7 @@ from typing import Iterable, Optional
 import numpy as np
 
 from cpsmc import kernels
+from cpsmc.errors import ConfigError
 
 BASE_COLUMNS = kernels.LOG_COLUMNS
 
@@ -84,35 +85,46 @@ class Result:
         ``overwrite`` (as the command line refuses it)."""
         from omegaconf import OmegaConf
 
+        from cpsmc.rundir import claimed
         from cpsmc.runner import LOG_FILE, METRICS_FILE, open_recorder, write_json_atomic
 
         out = Path(directory)
-        if (out / METRICS_FILE).exists() and not overwrite:
-            raise FileExistsError(f"save: {out} already holds a finished run ({METRICS_FILE}); "
-                                  "pass overwrite=True or choose another directory")
-        out.mkdir(parents=True, exist_ok=True)
         if self._experiment is None:
             raise ValueError("save: this result has no experiment to describe its log")
-        config_yaml = OmegaConf.to_yaml(OmegaConf.create(self.config))
-        recorder = open_recorder(self._experiment, out / LOG_FILE, self._overrides, config_yaml)
-        try:
-            recorder.write_rows(self.trajectory.rows)
-        finally:
-            recorder.close(self.metrics)
-        write_json_atomic(out / METRICS_FILE, {**self.metrics, "overrides": self._overrides,
-                                               "seed": self.config.get("seed")})
+        # The run-directory lock, as the command line takes it: a second save
+        # (or a run) into the same directory at the same time is refused.
+        with claimed(out, "save", refuse_finished=False):
+            if (out / METRICS_FILE).exists() and not overwrite:
+                raise FileExistsError(f"save: {out} already holds a finished run ({METRICS_FILE}); "
+                                      "pass overwrite=True or choose another directory")
+            config_yaml = OmegaConf.to_yaml(OmegaConf.create(self.config))
+            recorder = open_recorder(self._experiment, out / LOG_FILE, self._overrides, config_yaml)
+            try:
+                recorder.write_rows(self.trajectory.rows)
+            finally:
+                recorder.close(self.metrics)
+            write_json_atomic(out / METRICS_FILE, {**self.metrics, "overrides": self._overrides,
+                                                   "seed": self.config.get("seed")})
         return out
 
 
 def _format(value) -> str:
-    if isinstance(value, bool):
+    """A Python value as the command line writes it (numbers, NumPy's
+    included, and sequences of them: ``x0=np.array([...])``)."""
+    import numbers
+
+    if isinstance(value, (bool, np.bool_)):
         return "true" if value else "false"
     if value is None:
         return "null"
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
     if isinstance(value, (list, tuple)):
         return "[" + ",".join(_format(v) for v in value) + "]"
-    if isinstance(value, float):
-        return repr(value)
+    if isinstance(value, numbers.Integral):
+        return str(int(value))
+    if isinstance(value, numbers.Real):
+        return repr(float(value))
     return str(value)
 
 
@@ -130,6 +142,12 @@ def overrides_list(controller: Optional[str], scenario: Optional[str], overrides
             raise TypeError("overrides: a list of 'key=value' strings or a dict, not one string")
         out += list(overrides)
     out += [f"{k}={_format(v)}" for k, v in kwargs.items()]
+    seen: dict[str, str] = {}
+    for override in out:
+        key = override.lstrip("+~").partition("=")[0]
+        if key in seen:
+            raise ConfigError(f"{key}: given twice ({seen[key]!r} and {override!r}); give each key once")
+        seen[key] = override
     return out
 
 
@@ -158,7 +176,7 @@ def run(controller: Optional[str] = None, scenario: Optional[str] = None,
     from omegaconf import OmegaConf
 
     from cpsmc.config import compose
-    from cpsmc.errors import ConfigError, one_line
+    from cpsmc.errors import one_line
     from cpsmc.prepare import prepare
 
     ov = overrides_list(controller, scenario, overrides, kwargs)
@@ -193,7 +211,15 @@ def simulate(model, controller, scenario=None, duration: float = 10.0, dt: float
     >>> r.metrics["status"], len(r.trajectory["t"])
     ('ok', 3001)
     """
+    from cpsmc.controllers.base import Controller
+    from cpsmc.model import CartPoleModel
     from cpsmc.plants.ode import AnalyticPlant
+
+    if not isinstance(model, CartPoleModel):
+        raise TypeError(f"model: a cpsmc.model.CartPoleModel, got {type(model).__name__} {model!r:.40}")
+    if not isinstance(controller, Controller):
+        raise TypeError(f"controller: a controller instance (cpsmc.Controller), got "
+                        f"{type(controller).__name__} {controller!r:.40}")
     from cpsmc.closed_loop import RunSettings, run_closed_loop
 
     plant = AnalyticPlant(model, dt, x0=x0, scenario=scenario)

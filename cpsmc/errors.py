@@ -21,7 +21,12 @@ def one_line(exc: BaseException) -> str:
         found = re.search(r"Could not find '([^']+)'", text)
         options = [o for o in (getattr(exc, "options", None) or []) if not o.endswith("_schema")]
         if found and "/" in found.group(1):
+            from cpsmc.registry import why_missing
+
             group, name = found.group(1).rsplit("/", 1)
+            why = why_missing(group, name)
+            if why:
+                return f"{group}: no option {name!r}: its plug-in is installed but {why}"
             return f"{group}: no option {name!r} (available: {', '.join(options) or 'none'})"
         return text.splitlines()[0]
     if isinstance(exc, OverrideParseException):

@@ -16,7 +16,10 @@ entry-point group      registry                        what a class provides
 =====================  ==============================  =========================
 
 Entry points are loaded on first look-up; a broken one is skipped with a
-warning that names it, so one bad plug-in never takes cpsmc down.
+warning that names it, so one bad plug-in never takes cpsmc down, and a
+config that asks for it is told why it is missing (:func:`why_missing`). An
+entry point that takes a name cpsmc already has is skipped with a warning
+naming both.
 """
 
 from __future__ import annotations
@@ -26,20 +29,28 @@ from importlib.metadata import entry_points
 from typing import Callable, Iterator, Optional
 
 
+#: config group → the registry whose names are its options (``controller``, ``plant``, ``hal``).
+BY_CONFIG_GROUP: dict[str, "Registry"] = {}
+
+
 class Registry:
     """name → class, for one kind of extension.
 
     what: the kind, for messages ("controller"); group: the entry-point group;
-    key: how a class names itself when registered without a name.
+    key: how a class names itself when registered without a name;
+    config_group: the config group whose options these names are, if any.
     """
 
     def __init__(self, what: str, group: str, key: Callable[[type], str],
-                 validate: Optional[Callable[[type], None]] = None):
+                 validate: Optional[Callable[[type], None]] = None, config_group: Optional[str] = None):
         self.what, self.group, self._key = what, group, key
         self.validate = validate  # raises for a class that breaks the kind's contract
         self._items: dict[str, type] = {}
         self._builtin: list[str] = []
         self._loaded = False
+        self.broken: dict[str, str] = {}  # entry-point name → why it was not loaded
+        if config_group:
+            BY_CONFIG_GROUP[config_group] = self
 
     def register(self, cls: type, name: Optional[str] = None, builtin: bool = False) -> type:
         """Add ``cls`` under ``name`` (default: its own name); returns ``cls``.
@@ -86,12 +97,21 @@ class Registry:
         self._loaded = True
         for ep in entry_points(group=self.group):
             if ep.name in self._items:
+                taken = self._items[ep.name]
+                where = taken.replace(":", ".") if isinstance(taken, str) else _qualname(taken)
+                if where != ep.value.replace(":", "."):  # another class under that name
+                    owner = "cpsmc's own" if ep.name in self._builtin else "already registered as a"
+                    warnings.warn(f"{self.group}: entry point {ep.name!r} ({ep.value}) not loaded: "
+                                  f"{ep.name!r} is {owner} {self.what} ({where}); give the plug-in's "
+                                  "another name", stacklevel=2)
                 continue
             try:
                 cls = ep.load()
                 self.register(cls, ep.name)
             except Exception as exc:  # one broken plug-in must not break the rest
-                warnings.warn(f"{self.group}: entry point {ep.name!r} ({ep.value}) not loaded: {exc}",
+                reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+                self.broken[ep.name] = f"entry point {ep.value} failed to load: {reason}"
+                warnings.warn(f"{self.group}: entry point {ep.name!r} ({ep.value}) not loaded: {reason}",
                               stacklevel=2)
 
     def get(self, name) -> type:
@@ -117,6 +137,16 @@ class Registry:
 
     def items(self):
         return [(n, self._resolve(n)) for n in self.names()]
+
+
+def why_missing(config_group: str, name: str) -> Optional[str]:
+    """Why option ``name`` of ``config_group`` is not there, when a plug-in
+    meant to provide it failed to load; else None."""
+    registry = BY_CONFIG_GROUP.get(config_group)
+    if registry is None:
+        return None
+    registry._load_entry_points()
+    return registry.broken.get(name)
 
 
 def _qualname(cls) -> str:

@@ -20,6 +20,7 @@ checked is the name used.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import fcntl
 import hashlib
@@ -56,6 +57,26 @@ def claim(path: str, key: str, refuse_finished: bool = True) -> Path:
     """Create ``path``, lock it for this process and return it; ConfigError
     naming ``key`` if it cannot be created or written, another run holds it,
     or (``refuse_finished``) it already holds a finished run."""
+    directory, handle = _lock(path, key, refuse_finished)
+    _held.append(handle)
+    return directory
+
+
+@contextlib.contextmanager
+def claimed(path: str, key: str, refuse_finished: bool = True):
+    """:func:`claim` for the ``with`` block only (a save from the Python
+    API): the directory is unlocked when the block ends."""
+    directory, handle = _lock(path, key, refuse_finished)
+    try:
+        yield directory
+    finally:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+        finally:
+            handle.close()
+
+
+def _lock(path: str, key: str, refuse_finished: bool):
     directory = Path(path)
     if directory.exists() and not directory.is_dir():
         raise ConfigError(f"{key}: {path} exists and is not a directory")
@@ -77,8 +98,7 @@ def claim(path: str, key: str, refuse_finished: bool = True) -> Path:
         handle.close()
         raise ConfigError(f"{key}: {path} already holds a finished run (metrics.json); remove it or "
                           "choose another directory")
-    _held.append(handle)
-    return directory
+    return directory, handle
 
 
 def release_claims() -> None:

@@ -261,3 +261,80 @@ def test_a_can_config_run_from_python_drives_the_cart_as_the_command_line_does(r
         assert loop["cycles"] + loop["skipped_periods"] == 50
         assert "rejected_frames" in metrics["cart"]  # the in-process virtual cart served the session
     assert built.loop is not None and len(api.trajectory["t"]) == api.metrics["loop"]["cycles"]
+
+
+def test_the_api_refuses_a_key_given_twice_and_takes_numpy_values():
+    with pytest.raises(ConfigError, match=r"^duration: given twice"):
+        cpsmc.run(duration=0.1, overrides={"duration": 0.2})
+    with pytest.raises(ConfigError, match=r"^controller: given twice"):
+        cpsmc.run("asta", overrides=["controller=sta"], duration=0.1)
+    r = cpsmc.run("sta", duration=0.1, x0=np.array([0.05, 0.0, 0.0, 0.0]), seed=np.int64(3))
+    assert r.config["x0"] == [0.05, 0.0, 0.0, 0.0] and r.config["seed"] == 3
+    assert r.metrics["status"] == "ok"
+
+
+def test_simulate_names_the_argument_of_the_wrong_kind():
+    from cpsmc.model import CartPoleModel
+
+    with pytest.raises(TypeError, match=r"^model: a cpsmc.model.CartPoleModel, got str"):
+        cpsmc.simulate("x", None)
+    with pytest.raises(TypeError, match=r"^controller: a controller instance"):
+        cpsmc.simulate(CartPoleModel(), "asta")
+
+
+def test_a_save_into_a_directory_another_writer_holds_is_refused(tmp_path):
+    """Result.save takes the run-directory lock the command line takes: two
+    writers into one directory at once, one is refused, nothing interleaves."""
+    from cpsmc.rundir import claimed
+
+    result = cpsmc.run("sta", duration=0.1)
+    out = tmp_path / "run"
+    with claimed(out, "hydra.run.dir"):  # a run (or another save) writing there now
+        with pytest.raises(ConfigError, match="another run is writing into"):
+            result.save(out)
+        assert not (out / "metrics.json").exists() and not (out / "run.mcap").exists()
+    assert result.save(out) == out and (out / "metrics.json").exists()
+    with pytest.raises(FileExistsError, match="already holds a finished run"):
+        result.save(out)
+    result.save(out, overwrite=True)
+
+
+def test_a_plugin_that_collides_fails_or_misnames_its_gains_is_told_so(tmp_path, monkeypatch):
+    """An entry point named like a built-in is skipped with a warning naming
+    both; one whose import fails makes ``controller=<it>`` say why it is
+    missing; a gain named like a Hydra key is refused at registration."""
+    from cpsmc.controllers import CONTROLLERS
+    from tests.conftest import cli_refusal
+
+    dist = tmp_path / "cpsmc_probe-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: cpsmc-probe\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text(
+        "[cpsmc.controllers]\nasta = cpsmc_probe_laws:Asta\nboom = cpsmc_probe_missing_module:Boom\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(CONTROLLERS, "_loaded", False)
+    monkeypatch.setattr(CONTROLLERS, "broken", {})
+    with pytest.warns(UserWarning) as caught:
+        names = CONTROLLERS.names()
+    messages = [str(w.message) for w in caught]
+    assert any("'asta' (cpsmc_probe_laws:Asta) not loaded: 'asta' is cpsmc's own controller" in m
+               and "cpsmc.controllers.asta.ASTA" in m for m in messages), messages
+    assert any("'boom'" in m and "No module named 'cpsmc_probe_missing_module'" in m for m in messages), messages
+    assert "boom" not in names and CONTROLLERS.get("asta").__module__ == "cpsmc.controllers.asta"
+    proc = cli_refusal("controller=boom", cwd=tmp_path)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert ("controller: no option 'boom': its plug-in is installed but entry point "
+            "cpsmc_probe_missing_module:Boom failed to load: No module named") in proc.stderr, proc.stderr
+
+    @dataclasses.dataclass
+    class Gains:
+        defaults: float = 1.0
+
+    class Clash(cpsmc.SlidingModeController):
+        @staticmethod
+        def law(gains, state, sigma, Ts):
+            return 0.0
+
+    Clash.Gains = Gains
+    with pytest.raises(TypeError, match=r"Clash.Gains.defaults: a gain may not be named like a Hydra key"):
+        cpsmc.register_controller(Clash)

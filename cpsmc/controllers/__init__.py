@@ -31,7 +31,10 @@ def validate_contract(cls) -> None:
     what = getattr(cls, "__qualname__", repr(cls))
     if not (isinstance(cls, type) and issubclass(cls, Controller)):
         raise TypeError(f"{what}: a controller subclasses cpsmc.Controller or cpsmc.SlidingModeController")
-    cls.fields()  # Gains: a dataclass or NamedTuple whose fields have defaults
+    for name, _, _ in cls.fields():  # Gains: a dataclass or NamedTuple whose fields have defaults
+        if name == "defaults" or name.startswith("_"):
+            raise TypeError(f"{what}.Gains.{name}: a gain may not be named like a Hydra key "
+                            "(defaults, or a name starting with _)")
     law = inspect.getattr_static(cls, "law")
     if law is inspect.getattr_static(Controller, "law") or law is inspect.getattr_static(SlidingModeController, "law"):
         raise TypeError(f"{what}: defines no law")
@@ -52,7 +55,7 @@ def validate_contract(cls) -> None:
 
 #: name → controller class (cpsmc's own, then entry points, then register_controller).
 CONTROLLERS = Registry("controller", "cpsmc.controllers", key=lambda cls: cls.name or cls.__name__.lower(),
-                       validate=validate_contract)
+                       validate=validate_contract, config_group="controller")
 
 
 def register_controller(cls, name: str | None = None):

@@ -20,7 +20,7 @@ backends register under the entry-point group ``cpsmc.carts`` or with
 from cpsmc.registry import Registry
 
 #: backend name → cart class.
-CARTS = Registry("cart backend", "cpsmc.carts", key=lambda cls: cls.name)
+CARTS = Registry("cart backend", "cpsmc.carts", key=lambda cls: cls.name, config_group="hal")
 # Imported when a run asks for them: python-can is not every user's import.
 CARTS.register_lazy("sim", "cpsmc.hal.sim:SimCart", builtin=True)
 CARTS.register_lazy("can", "cpsmc.hal.can:CanCart", builtin=True)

@@ -18,7 +18,7 @@ from cpsmc.plants.ode import AnalyticPlant
 from cpsmc.registry import Registry
 
 #: backend name → plant class.
-PLANTS = Registry("plant", "cpsmc.plants", key=lambda cls: cls.name)
+PLANTS = Registry("plant", "cpsmc.plants", key=lambda cls: cls.name, config_group="plant")
 PLANTS.register(AnalyticPlant, builtin=True)
 # pymunk is imported when a run asks for the rigid-body cart, not by every user of ode.
 PLANTS.register_lazy("pymunk", "cpsmc.plants.rigid:RigidBodyCart", builtin=True)
