@@ -34,7 +34,7 @@ hydra:
         # Keys that change no result stay out of directory names (a resumed
         # sweep's jobs have the directories, and table rows, of the first).
         exclude_keys: [sweep.reuse, sweep.store, live, live.enabled, live.host, live.port, live.rate_hz,
-                       live.wait_for_client_s]
+                       live.wait_for_client_s, live.allow_remote]
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra.job.override_dirname}
   sweep:

@@ -190,6 +190,11 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
         claimed = claim(base, multirun) if claim else None
         if not multirun:
             build(task(base))
+            live = task(base).live
+            if live.enabled:  # a port in use refuses the run before its directory exists
+                from cpsmc.live import check_free
+
+                check_free(live.host, live.port)
             return base, False, [claimed] if claimed else []
         if cpsmc_sweeps(base, chosen):
             return base, True, chosen + ([claimed] if claimed else [])  # it composes and checks every job

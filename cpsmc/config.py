@@ -233,13 +233,15 @@ class LiveConfig:
     """The live view (cpsmc.live): ``live=true`` is short for live.enabled=true.
     host/port: where it listens; rate_hz: sim-time runs send at most this many
     messages per channel per simulated second; wait_for_client_s: wait this
-    long for a viewer before the run starts."""
+    long for a viewer before the run starts; allow_remote: listen on an
+    address other machines reach (the protocol has no authentication)."""
 
     enabled: bool = False
     host: str = "127.0.0.1"
     port: int = 8765
     rate_hz: float = 50.0
     wait_for_client_s: float = 0.0
+    allow_remote: bool = False
 
 
 @dataclasses.dataclass

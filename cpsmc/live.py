@@ -17,6 +17,10 @@ live.rate_hz           sim-time runs: at most this many messages per channel per
                        every logged message
 live.wait_for_client_s wait up to this long for a viewer to subscribe before the
                        run starts (0: do not wait)
+live.allow_remote      a ``live.host`` other than loopback (``0.0.0.0``, a LAN
+                       address) is refused unless this is true: anyone who
+                       reaches the port sees the run, there is no
+                       authentication (a warning says so when it is allowed)
 =====================  ==========================================================
 
 ``python -m cpsmc.live ws://127.0.0.1:8765`` is a headless viewer: it
@@ -70,6 +74,9 @@ def check(lcfg: dict) -> None:
     """One-line refusals of the ``live`` keys (and of a missing SDK when enabled)."""
     if not isinstance(lcfg["host"], str) or not lcfg["host"]:
         raise ConfigError(f"live.host: must be a host name or address, got {lcfg['host']!r}")
+    if not loopback(lcfg["host"]) and not lcfg.get("allow_remote"):
+        raise ConfigError(f"live.host: {lcfg['host']} is reachable from other machines and the live view has "
+                          "no authentication; set live.allow_remote=true to serve there anyway")
     port = lcfg["port"]
     if not (isinstance(port, int) and 0 <= port <= 65535):
         raise ConfigError(f"live.port: must be a port number 0..65535 (0: any free port), got {port!r}")
@@ -82,6 +89,18 @@ def check(lcfg: dict) -> None:
             import foxglove  # noqa: F401
         except ImportError:
             raise ConfigError("live: needs the Foxglove SDK: pip install 'cpsmc[live]'") from None
+
+
+def loopback(host: str) -> bool:
+    """``host`` is this machine only: localhost, 127.0.0.0/8 or ::1."""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name: what it resolves to is not ours to promise
+        return False
 
 
 def _listener():
@@ -114,7 +133,7 @@ class LiveView:
         # The SDK's own lines (server started, client connected) would go to
         # the console through Hydra's logging; the URL is said once, by open_live.
         logging.getLogger("foxglove").setLevel(logging.WARNING)
-        _check_free(host, port)
+        check_free(host, port)
         self._foxglove = foxglove
         self.context = foxglove.Context()  # not the SDK's global one: nothing else logs into it
         self.listener = _listener()
@@ -215,7 +234,7 @@ class LiveView:
             pass
 
 
-def _check_free(host: str, port: int) -> None:
+def check_free(host: str, port: int) -> None:
     """A one-line refusal, before anything is built, when ``host:port`` cannot
     be served (a port in use, an address not on this machine); port 0 is
     always free. The SDK binds with address reuse, so the probe does too."""
@@ -237,6 +256,9 @@ def open_live(cfg: dict) -> Optional[LiveView]:
     lcfg = cfg["live"]
     if not lcfg["enabled"]:
         return None
+    if not loopback(lcfg["host"]):
+        print(f"warning: live.host={lcfg['host']}: the live view is open to every machine that reaches "
+              f"port {lcfg['port']}, without authentication (live.allow_remote=true)", file=sys.stderr)
     return LiveView(lcfg["host"], lcfg["port"], None if _wall_clock(cfg) else 1.0 / lcfg["rate_hz"])
 
 

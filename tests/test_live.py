@@ -129,10 +129,10 @@ def test_a_port_in_use_is_refused_before_anything_is_written(tmp_path):
         holder.bind(("127.0.0.1", 0))
         holder.listen()
         port = holder.getsockname()[1]
-        r = cli_in_process("live=true", f"live.port={port}", "duration=0.2", f"hydra.run.dir={tmp_path / 'one'}",
-                           cwd=tmp_path)
+        r = cli_refusal("live=true", f"live.port={port}", "duration=0.2", f"hydra.run.dir={tmp_path / 'one'}",
+                        cwd=tmp_path)  # refused before Hydra starts
         assert r.returncode == 2 and f"live.port: cannot serve on 127.0.0.1:{port}" in r.stderr, r.stderr
-        assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "one" / "run.mcap").exists()
+        assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "one").exists()  # nothing written
         # A sweep's job runs on without the view and says so.
         r = cli_in_process("-m", "live=true", f"live.port={port}", "duration=0.2", "seed=1,2",
                            f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path)
@@ -193,3 +193,31 @@ def test_a_burst_of_a_logged_second_reaches_the_viewer_whole():
     view.close()
     thread.join(timeout=30)
     assert [m["i"] for _, _, m in got["messages"]] == list(range(10000))
+
+
+def test_a_live_view_beyond_loopback_is_refused_unless_allowed(tmp_path):
+    from cpsmc.live import check, loopback
+
+    for host in ("0.0.0.0", "192.168.1.20", "::", "example.org"):
+        proc = cli_refusal("live=true", f"live.host={host}", "duration=0.2", cwd=tmp_path)
+        assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+        assert f"live.host: {host} is reachable from other machines" in proc.stderr, proc.stderr
+        assert "live.allow_remote=true" in proc.stderr
+    assert all(loopback(h) for h in ("127.0.0.1", "127.3.2.1", "::1", "localhost"))
+    check({"host": "0.0.0.0", "port": 0, "rate_hz": 50.0, "wait_for_client_s": 0.0, "enabled": False,
+           "allow_remote": True})  # allowed when asked for
+    assert not list(tmp_path.iterdir())  # nothing written by a refusal
+
+
+def test_an_allowed_remote_live_view_says_it_is_open_to_every_machine(capsys):
+    from cpsmc.live import open_live
+
+    cfg = {"live": {"enabled": True, "host": "0.0.0.0", "port": 0, "rate_hz": 50.0, "wait_for_client_s": 0.0,
+                    "allow_remote": True}, "hal": {"name": "sim", "clock": "sim"}}
+    view = open_live(cfg)  # not started: nothing listens in this test
+    try:
+        err = capsys.readouterr().err
+        assert "warning: live.host=0.0.0.0: the live view is open to every machine" in err
+        assert "without authentication" in err
+    finally:
+        view.close()
