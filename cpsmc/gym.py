@@ -56,6 +56,7 @@ observation to action) with the environment's model, Ts and force limit.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any, Optional, Sequence
 
 import gymnasium
@@ -75,13 +76,44 @@ INFO_KEYS = (("ise", kernels.A_ISE_THETA), ("iae", kernels.A_IAE_THETA), ("ise_y
              ("iae_y", kernels.A_IAE_Y), ("energy", kernels.A_ENERGY))
 
 
+#: The config keys an environment reads (an override of any other key would
+#: be ignored, so it is refused); a policy's controller.* keys come with it.
+ENV_KEYS = ("plant", "scenario", "metrics", "hal.sensors", "hal.sensor", "duration")
+
+
+def env_overrides(overrides, allowed: Sequence[str] = ENV_KEYS) -> list[str]:
+    """``overrides`` (one string, a list of strings, or a mapping key →
+    value, as :func:`cpsmc.run` takes them) as the CLI's strings; a key the
+    environment does not read is refused in one line."""
+    from cpsmc.api import overrides_list
+
+    if isinstance(overrides, str):
+        overrides = [overrides]
+    elif not isinstance(overrides, (Mapping, Sequence)):
+        raise TypeError(f"overrides: a 'key=value' string, a list of them or a mapping, got {overrides!r}")
+    out = overrides_list(None, None, overrides, {})
+    for text in out:
+        key = text.lstrip("+~").partition("=")[0]
+        group = key.replace("/", ".")
+        if not any(group == a or group.startswith(a + ".") for a in allowed):
+            raise ConfigError(f"{key}: cannot act in {ENV_ID} (it reads {', '.join(allowed)}; "
+                              "the seed and the initial state go to reset())")
+    return out
+
+
 def env_config(overrides: Sequence[str] = ()) -> dict:
     """The cpsmc config of an environment: the upright model, ``overrides``
     on top (the CLI's). Refuses what cannot be batched, in one line."""
     from cpsmc.build import to_dict
     from cpsmc.config import compose
+    from cpsmc.errors import one_line
 
-    cfg = to_dict(compose(["plant.model=upright", *overrides]))
+    try:
+        cfg = to_dict(compose(["plant.model=upright", *overrides]))
+    except ConfigError:
+        raise
+    except Exception as exc:  # Hydra's multi-line message as the CLI says it
+        raise ConfigError(one_line(exc)) from None
     if cfg["plant"]["backend"] != "ode":
         raise ConfigError(f"plant.backend: the environments run the analytic plant (ode), "
                           f"got {cfg['plant']['backend']!r}")
@@ -109,7 +141,9 @@ class CartPoleLanes:
                            ("fall_penalty", fall_penalty)):
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
                 raise ValueError(f"{key}: must be a finite number, got {value!r}")
-        self.overrides = list(overrides)
+        if not isinstance(sensors, (bool, np.bool_)):
+            raise ValueError(f"sensors: must be True or False, got {sensors!r}")
+        self.overrides = env_overrides(overrides)
         self.cfg = cfg = env_config(self.overrides)
         self.design = build_design_model(cfg["plant"])
         if not (isinstance(dt, (int, float)) and dt > 0 and math.isfinite(dt)):
@@ -191,6 +225,18 @@ class CartPoleLanes:
             kernels.cartpole_derivs(self.X[i], float(self.sched_f[0]), self.sched_P[0], out)
             self.accel[i] = out[1], out[3]
 
+    def forces(self, action, single: bool) -> np.ndarray:
+        """The lanes' forces (N) from an action of the single env (shape (1,)
+        or a number) or a vector env's batch (shape (n, 1) or (n,)); any other
+        shape, or complex numbers, refused in one line."""
+        a = np.asarray(action)
+        allowed = ((), (1,)) if single else ((self.n, 1), (self.n,))
+        if a.shape not in allowed or a.dtype.kind not in "biuf":
+            what = "action" if single else "actions"
+            raise ValueError(f"{what}: expected real forces (N) of shape {allowed[1] if single else allowed[0]}, "
+                             f"got {a.dtype} of shape {a.shape}")
+        return a.astype(np.float64).reshape(self.n)
+
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One control period on every lane: (reward, terminated, truncated)."""
         u = np.asarray(action, dtype=np.float64).reshape(self.n, -1)[:, 0]
@@ -269,7 +315,7 @@ class CartPoleEnv(gymnasium.Env):
     def step(self, action):
         if self._done:
             raise RuntimeError(f"{ENV_ID}: call reset() before step() (and after an episode ends)")
-        reward, terminated, truncated = self.lanes.step(np.asarray(action, dtype=np.float64).reshape(1, -1))
+        reward, terminated, truncated = self.lanes.step(self.lanes.forces(action, single=True))
         self._done = bool(terminated[0] or truncated[0])
         return (self.lanes.observe(self.np_random)[0], float(reward[0]), bool(terminated[0]),
                 bool(truncated[0]), self._info())
@@ -309,7 +355,7 @@ class CartPoleVectorEnv(VectorEnv):
         if not self._started:
             raise RuntimeError(f"{ENV_ID}: call reset() before step()")
         restart = self._prev_done.copy()
-        reward, terminated, truncated = self.lanes.step(actions)
+        reward, terminated, truncated = self.lanes.step(self.lanes.forces(actions, single=False))
         if restart.any():  # these lanes' step was their reset (next-step autoreset)
             self.lanes.reset(restart, self.np_random, self._options)
             reward[restart] = 0.0
@@ -332,7 +378,13 @@ class Policy:
         self._states: Optional[np.ndarray] = None
 
     def __call__(self, obs) -> np.ndarray:
-        x = np.asarray(obs, dtype=np.float64)
+        x = np.asarray(obs)
+        if x.ndim not in (1, 2) or x.shape[-1] != 4 or x.dtype.kind not in "biuf":
+            raise ValueError(f"obs: expected the state [θ, θ̇, y, ẏ] (shape (4,), or (n, 4) for a vector env), "
+                             f"got {x.dtype} of shape {x.shape}")
+        x = x.astype(np.float64)
+        if not np.all(np.isfinite(x)):
+            raise ValueError("obs: not finite (NaN or inf): no action for an unknown state")
         ctrl = self.controller
         if x.ndim == 1:
             return np.array([np.clip(ctrl.update(x), -self.limit, self.limit)])
@@ -368,7 +420,8 @@ def policy(name: str, env, overrides: Sequence[str] = ()) -> Policy:
         raise ValueError(f"env: a cpsmc environment ({ENV_ID}), got {type(env).__name__}")
     if lanes.sensors:
         raise ValueError("env: a controller needs the state as its observation (make the env with sensors=False)")
-    cfg = env_config([*lanes.overrides, f"controller={name}", *overrides])
+    cfg = env_config([*lanes.overrides, f"controller={name}",
+                      *env_overrides(overrides, allowed=(*ENV_KEYS, "controller"))])
     design = build_design_model(cfg["plant"])
     return Policy(build_controller(cfg["controller"], design, lanes.Ts), lanes.force_limit)
 

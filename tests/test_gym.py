@@ -13,6 +13,7 @@ gymnasium = pytest.importorskip("gymnasium")
 import cpsmc  # noqa: E402
 import cpsmc.gym  # noqa: E402  (registers cpsmc/CartPole-v0)
 from cpsmc.errors import ConfigError  # noqa: E402
+from cpsmc.gym import ENV_ID  # noqa: E402
 
 
 def make(**kw):
@@ -188,3 +189,35 @@ def test_the_id_resolves_without_importing_cpsmc_gym_first():
             "print(env.reset(seed=0)[0].shape)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.strip() == "(4,)", out.stderr
+
+
+def test_inputs_an_environment_cannot_use_are_refused_in_one_line():
+    env = gymnasium.make(ENV_ID)
+    env.reset(seed=0)
+    for bad in ([1.0, 2.0], [[1.0]], np.array([1 + 2j])):
+        with pytest.raises(ValueError, match=r"^action: expected real forces \(N\) of shape \(1,\)"):
+            env.step(bad)
+    env.step(np.array([1.0]))
+    env.step(0.5)  # a number is the one force
+    venv = gymnasium.make_vec(ENV_ID, num_envs=4, vectorization_mode="vector_entry_point")
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match=r"^actions: expected real forces \(N\) of shape \(4, 1\), got float64 of "
+                                         r"shape \(4, 2\)"):
+        venv.step(np.zeros((4, 2)))
+    venv.step(np.zeros(4))
+    # Overrides: a string, a list or a mapping; a key the environment does not read is refused.
+    for overrides in ("scenario=disturbance", ["scenario=disturbance"], {"scenario": "disturbance"}):
+        assert gymnasium.make(ENV_ID, overrides=overrides).unwrapped.lanes.overrides == ["scenario=disturbance"]
+    assert gymnasium.make(ENV_ID, overrides=["duration=2"]).unwrapped.lanes.duration == 2.0
+    for key in ("hal=can", "live=true", "controller.Ts=0.1", "seed=3"):
+        with pytest.raises(ConfigError, match=rf"^{key.split('=')[0]}: cannot act in {ENV_ID}"):
+            gymnasium.make(ENV_ID, overrides=[key])
+    with pytest.raises(ValueError, match=r"^sensors: must be True or False, got 'yes'"):
+        gymnasium.make(ENV_ID, sensors="yes")
+    with pytest.raises(ConfigError, match=r"^controller: no option 'nope' \(available: "):
+        cpsmc.policy("nope", env)
+    act = cpsmc.policy("asta", env)
+    with pytest.raises(ValueError, match=r"^obs: expected the state"):
+        act([0.1, 0.0, 0.0])
+    with pytest.raises(ValueError, match=r"^obs: not finite"):
+        act([np.nan, 0.0, 0.0, 0.0])
