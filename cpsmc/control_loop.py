@@ -359,6 +359,8 @@ class ControlLoop:
                 if truth and (frame is None or frame.status == kernels.ST_RUNNING):
                     frame = cart.read(t_sched)  # the simulated world to the run's end, driven
                 cart.stop_motors(clock.now())  # every way out: motors to zero
+        if reason in (STALE, MOTOR_SILENT):  # the motors are off: was it the data, or the whole cart?
+            reason = cart.silent(t_end) or reason
         if died:
             # A dead controller sends nothing: give the cart's watchdog the
             # time it needs to act.

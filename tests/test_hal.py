@@ -294,6 +294,30 @@ def test_bring_up_needs_the_carts_answer_to_a_first_sync(request):
     assert loop["cycles"] == 0 and cart.volts.tolist() == [0.0, 0.0]
 
 
+def test_a_cart_that_dies_mid_run_is_named_silent_not_late(request, monkeypatch):
+    """The cart crashes 0.3 s into the run (its period raises: it stops
+    serving, heartbeat included): the controller's run says the cart fell
+    silent, with its last heartbeat's time, not that its data was late."""
+    from cpsmc import virtual_cart as vc
+
+    original = vc.VirtualCart.send_sensors
+    crash_at = {}
+
+    def crashing(self):
+        if self.t_physics0 is not None:
+            crash_at.setdefault("t", self.link.clock() + 0.3)
+            if self.link.clock() >= crash_at["t"]:
+                raise RuntimeError("injected: the cart's firmware crashed")
+        original(self)
+
+    monkeypatch.setattr(vc.VirtualCart, "send_sensors", crashing)
+    metrics, loop, cart = run_hil(build(compose(["hal=can", "duration=2", f"hal.can.channel={request.node.name}"])))
+    assert metrics["status"] == "aborted", metrics
+    assert metrics["abort_reason"].startswith("cart silent: no HeartbeatCart for 0.35 s (the last at t = "), metrics
+    last = float(metrics["abort_reason"].split("t = ")[1].split(" s")[0])
+    assert 0.0 < last < metrics["duration_s"] + 0.1 and cart.crash.startswith("RuntimeError: injected")
+
+
 def test_the_state_codes_are_the_dbc_s_value_tables():
     """Both CAN nodes read their state, reason and source codes from cart.dbc
     (via cantools); the cart interface's enums, which the loop and the

@@ -300,6 +300,20 @@ class CanCart(CartInterface):
     def arm(self, t0: float) -> None:
         self.t0 = t0
 
+    def silent(self, t: float) -> Optional[str]:
+        """The cart is gone when its own heartbeat (HeartbeatCart, every
+        100 ms per the DBC) does not come within three and a half of its
+        periods from now (three heartbeats: a lossy link that drops one
+        frame in five misses all three once in a hundred and twenty-five
+        times); its data was only late when it does."""
+        cycle = self.link.protocol.cycle_time_s("HeartbeatCart") or 0.1
+        last = self.link.latest.get("HeartbeatCart", (None, None))[1]
+        self.link.fresh.discard("HeartbeatCart")
+        if self.link.wait_for({"HeartbeatCart"}, self.link.clock() + 3.5 * cycle):
+            return None
+        when = "none since the session began" if last is None else f"the last at t = {last - self.t0:.3f} s"
+        return f"cart silent: no HeartbeatCart for {3.5 * cycle:.2f} s ({when})"
+
     def deactivate(self, t: float) -> None:
         self.motor.stop(t)
         if self.session_id is not None:

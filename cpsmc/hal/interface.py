@@ -195,6 +195,12 @@ class CartInterface(abc.ABC):
     def idle(self, t: float) -> None:
         """Let the cart run without commands until ``t`` (nothing by default)."""
 
+    def silent(self, t: float) -> Optional[str]:
+        """Asked when the loop gives up on the cart's data at ``t``: why the
+        cart itself seems gone (no sign of life of its own), or None when it
+        is alive or cannot tell (the loop's reason stands)."""
+        return None
+
     def deactivate(self, t: float) -> None:
         """Motors to zero and release the cart."""
         self.stop_motors(t)
