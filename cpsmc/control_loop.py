@@ -245,7 +245,7 @@ class ControlLoop:
         status, reason = kernels.ST_RUNNING, None
         frame = None
         x_prev = None
-        last_status = t0
+        last_status = None  # the driver's silence counts from the first period that runs
         died = False
         idle_margin = max(0.1 * Ts, 1e-4)
         gate = hooks.gate
@@ -292,6 +292,8 @@ class ControlLoop:
                 else:
                     unanswered += 1
                     stale += 1
+                if last_status is None:  # (a stall before it is the controller's, not the driver's)
+                    last_status = now
                 if frame.motor_status_rx is not None:
                     last_status = max(last_status, frame.motor_status_rx)
                 if now - last_status > s.motor_timeout + 1e-9:  # (1e-9: sim times are sums of periods)

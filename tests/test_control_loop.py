@@ -403,3 +403,34 @@ def test_a_faults_sweep_whose_runs_stop_safely_is_complete_and_a_stopped_job_is_
     assert incompleteness([{"status": "ok"}, safe_stop], tmp_path) == ""
     stopped = {"status": "aborted", "abort_reason": "stopped", "fault": {"kind": "none"}}
     assert "1 of 2 jobs did not finish" in incompleteness([safe_stop, stopped], tmp_path)
+
+
+def test_a_stall_before_the_first_period_is_not_a_silent_motor_driver():
+    """A wall-clock run stalled at its start (a live view's start-up, a busy
+    machine) skips the periods it slept through; the motor driver's silence
+    counts from the first period that runs, as a CAN driver answers commands."""
+    import dataclasses
+
+    class AnswersCommands:
+        """The simulated cart, its motor status only after the first command (as over CAN)."""
+
+        def __init__(self, cart):
+            self.cart, self.commanded = cart, False
+
+        def __getattr__(self, name):
+            return getattr(self.cart, name)
+
+        def read(self, t):
+            frame = self.cart.read(t)
+            return frame if self.commanded else dataclasses.replace(frame, motor_status_rx=None)
+
+        def write(self, command, t):
+            self.commanded = True
+            self.cart.write(command, t)
+
+    exp = build(compose([*AT_100HZ, "duration=1"]))
+    cart = AnswersCommands(SimCart(exp.plant, exp.settings))
+    loop = ControlLoop(cart, exp.controller, loop_settings(exp.settings), HiccupClock(0.0, 0.08))
+    result = loop.run()
+    assert result.reason is None and result.status_code == kernels.ST_RUNNING, result.reason
+    assert result.loop["skipped_periods"] == 8 and result.cycles == 100 - 8
