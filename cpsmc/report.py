@@ -760,6 +760,8 @@ def report(sweep_dir: str | Path) -> dict:
     for job in jobs:
         if job["status"] == "unreadable":
             print(f"report: {job['error']}: that job is marked unreadable", file=sys.stderr)
+    for left in sweep_dir.glob(".fig_*.png.early"):  # an older cpsmc's figure process, killed mid-draw
+        left.unlink(missing_ok=True)
     if any(j.get("montecarlo_shard") for j in jobs):
         return merge_montecarlo(sweep_dir, jobs)
     table_name = which_table(jobs)

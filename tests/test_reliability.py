@@ -733,9 +733,11 @@ def test_a_job_whose_config_is_corrupt_is_marked_unreadable_and_the_others_repor
     corrupt = next(sweep.glob("0_*")) / ".hydra" / "config.yaml"
     corrupt.write_text(": [not yaml\n")
     (sweep / "table.md").unlink()
+    (sweep / ".fig_nominal.png.early").write_bytes(b"half a figure")  # an older version's, killed mid-draw
     proc = module_in_process("cpsmc.report", str(sweep), cwd=tmp_path)
     _one_line(proc, 0, str(corrupt), "marked unreadable")
     assert "| asta | nominal | ok |" in (sweep / "table.md").read_text()
+    assert not list(sweep.glob(".fig_*"))  # a later report cleans what a killed one left
     frame = cpsmc.load_sweep(sweep)
     assert sorted(frame["status"]) == ["ok", "unreadable"]
     assert str(corrupt) in frame.loc[frame["status"] == "unreadable", "error"].iloc[0]
