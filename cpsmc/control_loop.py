@@ -65,6 +65,7 @@ REASON_STALE, REASON_ANGLE = int(StopReason.StaleSensors), int(StopReason.AngleL
 STALE = "stale sensor data"
 MOTOR_SILENT = "motor driver silent"
 CART_STOP = "emergency stop from the cart"
+TAKEN_OVER = "session taken over"
 DIED = "controller died (injected)"
 
 
@@ -285,6 +286,10 @@ class ControlLoop:
                     break
                 if frame.cart_stop is not None:
                     reason = CART_STOP
+                    break
+                if frame.takeover is not None:  # another node has the cart: stop it, safely
+                    reason = f"{TAKEN_OVER}: {frame.takeover}"
+                    cart.estop(REASON_CONTROLLER_ABORT, clock.now())
                     break
                 now = clock.now()
                 if frame.fresh:

@@ -318,6 +318,50 @@ def test_a_cart_that_dies_mid_run_is_named_silent_not_late(request, monkeypatch)
     assert 0.0 < last < metrics["duration_s"] + 0.1 and cart.crash.startswith("RuntimeError: injected")
 
 
+def test_a_foreign_session_on_the_bus_aborts_the_run_with_a_safe_stop(request):
+    """Another node learns the session from its Open, closes it and opens its
+    own (resetting the physics): the controller sees it on the bus and stops
+    the run safely, with a reason, instead of reporting ok."""
+    import threading
+
+    import can
+
+    from cpsmc.hal.protocol import SESSION_COMMAND, CartProtocol
+
+    channel = f"takeover-{request.node.name}-{os.getpid()}"
+    done = threading.Event()
+
+    def intruder():
+        protocol = CartProtocol()
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            session = None
+            while session is None and not done.is_set():  # the holder's Open names its session
+                msg = bus.recv(0.05)
+                if msg is not None and msg.arbitration_id == protocol._by_name["Session"].frame_id:
+                    name, signals = protocol.decode(msg)
+                    if signals["Command"] == SESSION_COMMAND["Open"]:
+                        session = int(signals["SessionId"])
+            if done.wait(0.5):
+                return
+            bus.send(protocol.encode("Session", Command=SESSION_COMMAND["Close"], SessionId=session, ResetPhysics=0))
+            if done.wait(0.05):  # (the cart answers the Close before the Open arrives)
+                return
+            bus.send(protocol.encode("Session", Command=SESSION_COMMAND["Open"], SessionId=(session + 1) % 65536 or 1,
+                                     ResetPhysics=1))
+            done.wait(5)
+
+    thread = threading.Thread(target=intruder, daemon=True)
+    thread.start()
+    try:
+        metrics, loop, cart = run_hil(build(compose(["hal=can", "duration=3", f"hal.can.channel={channel}"])))
+    finally:
+        done.set()
+        thread.join(timeout=10)
+    assert metrics["status"] == "aborted", metrics
+    assert metrics["abort_reason"].startswith("session taken over: "), metrics["abort_reason"]
+    assert metrics["duration_s"] < 2.5 and cart.volts.tolist() == [0.0, 0.0]
+
+
 def test_the_state_codes_are_the_dbc_s_value_tables():
     """Both CAN nodes read their state, reason and source codes from cart.dbc
     (via cantools); the cart interface's enums, which the loop and the

@@ -343,12 +343,33 @@ class CanCart(CartInterface):
         f.t, f.fresh = t, fresh
         stop = link.take("EmergencyStop")
         f.cart_stop = None if stop is None else f"reason {int(stop[0]['Reason'])}"
+        f.takeover = self._takeover(link.take("Session"), link.take("SessionAck"))
         f.encoder, f.imu = self.encoder.read(), self.imu.read()
         f.sensor_rx = self.imu.latest_rx if self.imu.latest_rx is not None else f.sensor_rx
         status = link.take("MotorStatusFront")
         if status is not None:
             f.motor_status_rx, f.motor_state = status[1], int(status[0]["State"])
         return f
+
+    def _takeover(self, session, ack) -> Optional[str]:
+        """Why this controller no longer holds the cart, from the session
+        frames it did not send (it sees every frame on the bus): a Close of
+        its session, or the cart's SessionAck that it accepted another's or
+        closed this one. A refused Open of another controller changes nothing.
+        (CAN has no authentication: this notices, it does not prevent.)"""
+        ours = self.session_id
+        if ours is None:
+            return None
+        if session is not None and int(session[0]["Command"]) == SESSION_COMMAND["Close"] \
+                and int(session[0]["SessionId"]) == ours:
+            return f"another node closed this controller's session {ours} (a Session Close it did not send)"
+        if ack is not None:
+            result, sid = int(ack[0]["Result"]), int(ack[0]["SessionId"])
+            if result == SESSION_RESULT["Accepted"] and sid != ours:
+                return f"the cart accepted another node's session {sid} while session {ours} held it"
+            if result == SESSION_RESULT["Closed"] and sid == ours:
+                return f"the cart closed session {ours} at another node's request"
+        return None
 
     def write(self, command: np.ndarray, t: float) -> None:
         self.motor.command(command, t)

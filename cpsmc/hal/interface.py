@@ -100,6 +100,9 @@ class SensorFrame:
     motor_status_rx     when the motor driver last reported (s), None if never
     motor_state         its state (:class:`CartState`), None if never
     cart_stop           the cart stopped itself (emergency stop frame): why
+    takeover            another node took or closed this controller's session
+                        of the cart (a Session frame it did not send, a
+                        SessionAck for another holder): what it saw
     truth, truth_t      the true state and its time (s): simulation only
     f_ext               external force on the cart at truth_t (N)
     status              the true plant's status (``kernels.ST_*``)
@@ -115,6 +118,7 @@ class SensorFrame:
     motor_status_rx: Optional[float] = None
     motor_state: Optional[int] = None
     cart_stop: Optional[str] = None
+    takeover: Optional[str] = None
     truth: Optional[np.ndarray] = None
     truth_t: float = 0.0
     f_ext: float = 0.0
