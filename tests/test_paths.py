@@ -23,6 +23,8 @@ def named_paths() -> dict[str, set[str]]:
                            check=True).stdout.split()
     named: dict[str, set[str]] = {}
     for rel in files:
+        if rel == "tests/test_paths.py":  # its own examples of paths that do not exist
+            continue
         if rel.endswith(TEXT) or rel == ".ci/run":
             for match in PATH.finditer((ROOT / rel).read_text(errors="replace")):
                 named.setdefault(match.group(1).rstrip("."), set()).add(rel)
