@@ -249,15 +249,25 @@ class ResultStore:
 
     def fetch_figure(self, key: str, dest: Path) -> bool:
         """Copy the kept figure ``key`` to ``dest`` (a copy: a later redraw of
-        ``dest`` must not touch the store); False if there is none, or the
-        store or the figure is not to be trusted (a symlink, say)."""
+        ``dest`` must not touch the store) and verify the copy against the
+        size and SHA-256 recorded when it was filed; False if there is none,
+        or the store or the figure is not to be trusted (a symlink, a record
+        missing or unreadable, other bytes: that figure is removed, and the
+        report draws and files it afresh)."""
         source = self.figure(key)
-        if self.problem() is not None or not source.is_file() or source.is_symlink():
+        record = source.with_suffix(".json")
+        if self.problem() is not None or not source.is_file() or source.is_symlink() or record.is_symlink():
             return False
         try:
+            recorded = json.loads(record.read_text())
             Path(dest).unlink(missing_ok=True)  # never write through a link left at dest
             copy_file(source, dest)
-        except OSError:
+            if [Path(dest).stat().st_size, sha256_file(Path(dest))] != [recorded["size"], recorded["sha256"]]:
+                raise ValueError("not the figure filed")
+        except (OSError, ValueError, KeyError, TypeError):
+            Path(dest).unlink(missing_ok=True)
+            for damaged in (source, record):
+                damaged.unlink(missing_ok=True)
             return False
         return True
 
@@ -266,14 +276,18 @@ class ResultStore:
         require_private_dir(self.root)
         target = self.figure(key)
         target.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".fig-", dir=target.parent)
-        os.close(fd)
-        try:
-            copy_file(src, Path(tmp))
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        record = {"size": Path(src).stat().st_size, "sha256": sha256_file(Path(src))}
+        # The record first: a figure a reader finds always has its record.
+        for path, write in ((target.with_suffix(".json"), lambda tmp: tmp.write_text(json.dumps(record))),
+                            (target, lambda tmp: copy_file(src, tmp))):
+            fd, tmp = tempfile.mkstemp(prefix=".fig-", dir=target.parent)
+            os.close(fd)
+            try:
+                write(Path(tmp))
+                os.replace(tmp, path)
+            except BaseException:
+                Path(tmp).unlink(missing_ok=True)
+                raise
 
     def entry(self, identity: str) -> Path:
         return self.root / identity[:2] / identity

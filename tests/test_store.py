@@ -93,6 +93,30 @@ def test_a_figure_is_keyed_by_the_logs_it_reads(tmp_path):
     assert figure_key(spec, members, [a / "run.mcap"]) is None  # a missing log: nothing to key, nothing kept
 
 
+def test_a_kept_figure_is_verified_when_fetched_and_a_changed_one_is_drawn_afresh(tmp_path):
+    """A stored figure is served only as the bytes filed (size and SHA-256
+    recorded beside it); an edited, truncated or unrecorded one is removed
+    and not served, and the next filing replaces it."""
+    store = ResultStore(tmp_path / "store")
+    drawn = tmp_path / "fig.png"
+    drawn.write_bytes(b"\x89PNG the figure")
+    key = "cd" * 32
+    store.file_figure(key, drawn)
+    out = tmp_path / "out.png"
+    assert store.fetch_figure(key, out) and out.read_bytes() == drawn.read_bytes()
+    kept = store.figure(key)
+    for damage in (lambda: kept.write_bytes(b"\x89PNG an edited figure"),  # other bytes
+                   lambda: kept.write_bytes(kept.read_bytes()[:5]),          # truncated
+                   lambda: kept.with_suffix(".json").unlink()):              # no record (an older store)
+        store.file_figure(key, drawn)
+        damage()
+        out.unlink(missing_ok=True)
+        assert not store.fetch_figure(key, out)
+        assert not out.exists() and not kept.exists()  # not served, and gone from the store
+    store.file_figure(key, drawn)  # the report files what it drew
+    assert store.fetch_figure(key, out) and out.read_bytes() == drawn.read_bytes()
+
+
 def test_a_store_writable_by_others_is_refused_when_named_and_not_used_otherwise(tmp_path):
     from cpsmc.cli import check_store
     from cpsmc.errors import ConfigError
