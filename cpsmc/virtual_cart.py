@@ -17,6 +17,11 @@ watchdog            no valid command for ``watchdog_s`` (50 ms) → motors off,
 track limit         |y| > ``track_limit_m`` → motors off, EmergencyStop
                     frame (reason TrackLimit), state EmergencyStop (latched)
 EmergencyStop       from the controller: motors off, latched
+cart fault          an exception in the cart's own period (a frame it cannot
+                    handle, a plant that fails): motors off, EmergencyStop
+                    frame (reason CartFault), latched; the cart keeps serving
+                    (heartbeats, the next session), as a motor driver's
+                    firmware that traps a fault does
 Session Open        a controller takes the cart (refused, SessionAck Busy,
                     while another holds it); the expected alive counters
                     start afresh; a latched stop is released (not an
@@ -53,6 +58,7 @@ OFF, RUNNING, WATCHDOG, ESTOP = (CART_STATE[n] for n in ("Off", "Running", "Watc
 REASON_TRACK_LIMIT, REASON_WATCHDOG = STOP_REASON["TrackLimit"], STOP_REASON["Watchdog"]
 SOURCE_CART = STOP_SOURCE["Cart"]
 REASON_OPERATOR = STOP_REASON["Operator"]
+REASON_CART_FAULT = STOP_REASON["CartFault"]
 OPEN, CLOSE = SESSION_COMMAND["Open"], SESSION_COMMAND["Close"]
 SESSION_TIMEOUT_S = 1.0  # the holder's heartbeat silent this long: the session ends
 
@@ -81,6 +87,7 @@ class VirtualCart:
         self.holder: Optional[int] = None        # the session holding the cart
         self.holder_heard: Optional[float] = None  # when its heartbeat (or any frame) last came
         self.sessions = 0
+        self.faults: list[str] = []  # the exceptions of its periods (each one an emergency stop)
         self.stop_reason: Optional[int] = None   # why a latched EmergencyStop is on
 
     # --- the cart's core, time given --------------------------------------------------
@@ -265,9 +272,25 @@ class VirtualCart:
         while not stop.is_set() and clock() < end:
             base = self.t_physics0 if self.t_physics0 is not None else clock()
             next_step = base + (self.plant.k + 1) * self.plant.dt
-            for name in self.link.poll(max(0.0, min(next_step - clock(), 0.002))):
-                self.handle(name, self.link.latest[name][0], self.link.latest[name][1])
-            self.tick(clock())
+            try:
+                for name in self.link.poll(max(0.0, min(next_step - clock(), 0.002))):
+                    self.handle(name, self.link.latest[name][0], self.link.latest[name][1])
+                self.tick(clock())
+            except Exception as exc:  # nothing a frame carries takes the cart down: it stops, safely
+                self.fault(clock(), exc)
+
+    def fault(self, now: float, exc: Exception) -> None:
+        """An exception in a period: motors off and a latched EmergencyStop
+        (reason CartFault), said once on the bus; the next session releases it."""
+        self.faults.append(f"{type(exc).__name__}: {exc}")
+        if self.state == ESTOP and self.stop_reason == REASON_CART_FAULT:
+            return
+        self.stop_reason = REASON_CART_FAULT
+        self._stop(ESTOP, now, f"cart fault: {self.faults[-1]}")
+        try:
+            self.link.send("EmergencyStop", Reason=REASON_CART_FAULT, Source=SOURCE_CART)
+        except Exception:  # (a bus that fails too: the motors are off all the same)
+            pass
 
     def start_thread(self) -> tuple[threading.Thread, threading.Event]:
         """Run in a daemon thread (the in-process HIL default); returns (thread, stop)."""

@@ -295,27 +295,54 @@ def test_bring_up_needs_the_carts_answer_to_a_first_sync(request):
 
 
 def test_a_cart_that_dies_mid_run_is_named_silent_not_late(request, monkeypatch):
-    """The cart crashes 0.3 s into the run (its period raises: it stops
-    serving, heartbeat included): the controller's run says the cart fell
-    silent, with its last heartbeat's time, not that its data was late."""
+    """The cart is gone 0.3 s into the run (killed, hung, unplugged: nothing
+    more from it on the bus, heartbeat included): the controller's run says
+    the cart fell silent, with its last heartbeat's time, not that its data
+    was late."""
     from cpsmc import virtual_cart as vc
 
-    original = vc.VirtualCart.send_sensors
-    crash_at = {}
+    gone_at = {}
 
-    def crashing(self):
-        if self.t_physics0 is not None:
-            crash_at.setdefault("t", self.link.clock() + 0.3)
-            if self.link.clock() >= crash_at["t"]:
-                raise RuntimeError("injected: the cart's firmware crashed")
-        original(self)
+    def silenced(original):
+        def method(self, *args):
+            if self.t_physics0 is not None:
+                gone_at.setdefault("t", self.link.clock() + 0.3)
+                if self.link.clock() >= gone_at["t"]:
+                    return None  # no sensors, no status, no heartbeat: the cart is gone
+            return original(self, *args)
+        return method
 
-    monkeypatch.setattr(vc.VirtualCart, "send_sensors", crashing)
+    monkeypatch.setattr(vc.VirtualCart, "send_sensors", silenced(vc.VirtualCart.send_sensors))
+    monkeypatch.setattr(vc.VirtualCart, "tick", silenced(vc.VirtualCart.tick))
     metrics, loop, cart = run_hil(build(compose(["hal=can", "duration=2", f"hal.can.channel={request.node.name}"])))
     assert metrics["status"] == "aborted", metrics
     assert metrics["abort_reason"].startswith("cart silent: no HeartbeatCart for 0.35 s (the last at t = "), metrics
     last = float(metrics["abort_reason"].split("t = ")[1].split(" s")[0])
-    assert 0.0 < last < metrics["duration_s"] + 0.1 and cart.crash.startswith("RuntimeError: injected")
+    assert 0.0 < last < metrics["duration_s"] + 0.1
+
+
+def test_an_exception_in_the_cart_s_period_is_an_emergency_stop_and_the_cart_serves_on(request, monkeypatch):
+    """Nothing a frame carries takes the cart down: an exception in its
+    period stops the motors, latches an EmergencyStop (reason CartFault) the
+    controller hears, and the cart goes on serving (heartbeats, sessions)."""
+    from cpsmc import virtual_cart as vc
+
+    original = vc.VirtualCart.send_sensors
+    fail_at = {}
+
+    def failing_once(self):
+        if self.t_physics0 is not None:
+            fail_at.setdefault("t", self.link.clock() + 0.3)
+            if self.link.clock() >= fail_at["t"] and not self.faults:
+                raise OverflowError("injected: a reading beyond what the cart can encode")
+        original(self)
+
+    monkeypatch.setattr(vc.VirtualCart, "send_sensors", failing_once)
+    metrics, loop, cart = run_hil(build(compose(["hal=can", "duration=2", f"hal.can.channel={request.node.name}"])))
+    assert metrics["status"] == "aborted" and metrics["abort_reason"] == "emergency stop from the cart", metrics
+    assert cart.faults == ["OverflowError: injected: a reading beyond what the cart can encode"]
+    assert "cart fault: OverflowError: injected: a reading beyond what the cart can encode" in metrics["cart"]["events"]
+    assert cart.crash is None and cart.volts.tolist() == [0.0, 0.0]  # it served to the end, motors off
 
 
 def test_a_foreign_session_on_the_bus_aborts_the_run_with_a_safe_stop(request):

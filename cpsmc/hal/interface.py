@@ -66,6 +66,7 @@ class StopReason(enum.IntEnum):
     ControllerAbort = 4  # the controller aborted the run (its own error, a fault it detected)
     StaleSensors = 5     # the sensors' data was too old to control with
     AngleLimit = 6       # the pendulum left the angle the run allows
+    CartFault = 7        # the cart's own software failed in a period (it stops, and keeps serving)
 
 
 class StopSource(enum.IntEnum):
