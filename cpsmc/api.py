@@ -140,7 +140,11 @@ def overrides_list(controller: Optional[str], scenario: Optional[str], overrides
     elif overrides is not None:
         if isinstance(overrides, str):
             raise TypeError("overrides: a list of 'key=value' strings or a dict, not one string")
-        out += list(overrides)
+        listed = list(overrides)
+        bad = next((o for o in listed if not isinstance(o, str)), None)
+        if bad is not None:
+            raise ConfigError(f"overrides: each one a 'key=value' string, got {bad!r}")
+        out += [o.strip() for o in listed]
     out += [f"{k}={_format(v)}" for k, v in kwargs.items()]
     seen: dict[str, str] = {}
     for override in out:

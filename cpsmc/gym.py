@@ -420,8 +420,12 @@ def policy(name: str, env, overrides: Sequence[str] = ()) -> Policy:
         raise ValueError(f"env: a cpsmc environment ({ENV_ID}), got {type(env).__name__}")
     if lanes.sensors:
         raise ValueError("env: a controller needs the state as its observation (make the env with sensors=False)")
-    cfg = env_config([*lanes.overrides, f"controller={name}",
-                      *env_overrides(overrides, allowed=(*ENV_KEYS, "controller"))])
+    from cpsmc.api import overrides_list
+
+    own = env_overrides(overrides, allowed=(*ENV_KEYS, "controller"))
+    if any(o.lstrip("+~").partition("=")[0] == "controller" for o in own):
+        raise ConfigError(f"controller: the policy's law is its name, {name!r}; overrides set controller.* keys")
+    cfg = env_config(overrides_list(None, None, [*lanes.overrides, f"controller={name}", *own], {}))
     design = build_design_model(cfg["plant"])
     return Policy(build_controller(cfg["controller"], design, lanes.Ts), lanes.force_limit)
 

@@ -74,7 +74,7 @@ def check(lcfg: dict) -> None:
     """One-line refusals of the ``live`` keys (and of a missing SDK when enabled)."""
     if not isinstance(lcfg["host"], str) or not lcfg["host"]:
         raise ConfigError(f"live.host: must be a host name or address, got {lcfg['host']!r}")
-    if not loopback(lcfg["host"]) and not lcfg.get("allow_remote"):
+    if lcfg["enabled"] and not loopback(lcfg["host"]) and not lcfg.get("allow_remote"):
         raise ConfigError(f"live.host: {lcfg['host']} is reachable from other machines and the live view has "
                           "no authentication; set live.allow_remote=true to serve there anyway")
     port = lcfg["port"]

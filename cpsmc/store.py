@@ -260,16 +260,22 @@ class ResultStore:
             return False
         try:
             recorded = json.loads(record.read_text())
-            Path(dest).unlink(missing_ok=True)  # never write through a link left at dest
-            copy_file(source, dest)
-            if [Path(dest).stat().st_size, sha256_file(Path(dest))] != [recorded["size"], recorded["sha256"]]:
-                raise ValueError("not the figure filed")
-        except (OSError, ValueError, KeyError, TypeError):
+            expected = [int(recorded["size"]), str(recorded["sha256"])]
+        except (OSError, ValueError, KeyError, TypeError):  # no record, or not one: a damaged entry
+            expected = None
+        if expected is not None:
+            try:
+                Path(dest).unlink(missing_ok=True)  # never write through a link left at dest
+                copy_file(source, dest)
+            except OSError:  # the destination's problem (a full disk, say): the entry stays
+                Path(dest).unlink(missing_ok=True)
+                return False
+            if [Path(dest).stat().st_size, sha256_file(Path(dest))] == expected:
+                return True
             Path(dest).unlink(missing_ok=True)
-            for damaged in (source, record):
-                damaged.unlink(missing_ok=True)
-            return False
-        return True
+        for damaged in (source, record):  # other bytes than filed, or no record: drawn afresh
+            damaged.unlink(missing_ok=True)
+        return False
 
     def file_figure(self, key: str, src: Path) -> None:
         """Keep the figure ``src`` under ``key`` (through a temp file and a rename)."""

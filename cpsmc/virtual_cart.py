@@ -87,7 +87,8 @@ class VirtualCart:
         self.holder: Optional[int] = None        # the session holding the cart
         self.holder_heard: Optional[float] = None  # when its heartbeat (or any frame) last came
         self.sessions = 0
-        self.faults: list[str] = []  # the exceptions of its periods (each one an emergency stop)
+        self.faults: list[str] = []  # the first exception of each CartFault stop
+        self.fault_count = 0         # every exception of its periods
         self.stop_reason: Optional[int] = None   # why a latched EmergencyStop is on
 
     # --- the cart's core, time given --------------------------------------------------
@@ -195,6 +196,10 @@ class VirtualCart:
             self.link.send("EmergencyStop", Reason=REASON_TRACK_LIMIT, Source=SOURCE_CART)
         if self.holder is not None and now - self.holder_heard > SESSION_TIMEOUT_S:
             self._release(now, f"session 0x{self.holder:04X} timed out (no frame for {SESSION_TIMEOUT_S:g} s)")
+        self.send_periodic(now)
+
+    def send_periodic(self, now: float) -> None:
+        """MotorStatus and HeartbeatCart when they are due."""
         if now >= self._next_status:
             self._next_status += self.status_period_s
             rejected = sum(self.link.protocol.rejected.values()) % 256
@@ -254,8 +259,9 @@ class VirtualCart:
     # --- real time ---------------------------------------------------------------------
     def run(self, stop: threading.Event, duration: Optional[float] = None) -> None:
         """Serve the bus in real time until ``stop`` is set (or ``duration`` s).
-        An exception stops the cart with its motors off (as a crashed motor
-        driver would: silent), and is kept in :attr:`crash` and the events."""
+        An exception in a period is a CartFault stop (:meth:`fault`) and the
+        cart serves on; one outside them (starting up) stops the cart with
+        its motors off, silent, kept in :attr:`crash` and the events."""
         self.crash: Optional[str] = None
         try:
             self._serve(stop, duration)
@@ -272,19 +278,28 @@ class VirtualCart:
         while not stop.is_set() and clock() < end:
             base = self.t_physics0 if self.t_physics0 is not None else clock()
             next_step = base + (self.plant.k + 1) * self.plant.dt
-            try:
-                for name in self.link.poll(max(0.0, min(next_step - clock(), 0.002))):
+            # Nothing a frame carries, nor a failing period, takes the cart down:
+            # it stops, safely, and goes on answering (each frame on its own).
+            for name in self.link.poll(max(0.0, min(next_step - clock(), 0.002))):
+                try:
                     self.handle(name, self.link.latest[name][0], self.link.latest[name][1])
+                except Exception as exc:
+                    self.fault(clock(), exc)
+            try:
                 self.tick(clock())
-            except Exception as exc:  # nothing a frame carries takes the cart down: it stops, safely
+            except Exception as exc:
+                self.plant_status = kernels.ST_DIVERGED  # a plant that fails is not stepped again
                 self.fault(clock(), exc)
+                self.send_periodic(clock())  # the status and the heartbeat go on: the cart is alive
 
     def fault(self, now: float, exc: Exception) -> None:
         """An exception in a period: motors off and a latched EmergencyStop
-        (reason CartFault), said once on the bus; the next session releases it."""
-        self.faults.append(f"{type(exc).__name__}: {exc}")
+        (reason CartFault), said once on the bus; the next session releases it.
+        :attr:`faults` keeps each latch's first exception; :attr:`fault_count` counts all."""
+        self.fault_count += 1
         if self.state == ESTOP and self.stop_reason == REASON_CART_FAULT:
             return
+        self.faults.append(f"{type(exc).__name__}: {exc}")
         self.stop_reason = REASON_CART_FAULT
         self._stop(ESTOP, now, f"cart fault: {self.faults[-1]}")
         try:

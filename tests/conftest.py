@@ -36,17 +36,20 @@ def install_plugin() -> Path:
     return target
 
 
-#: Where the first process of a test run installed the plug-in; xdist's
-#: workers, started after it, inherit this and reuse that install.
+#: "pid:directory": where the first process of a test run (pid) installed
+#: the plug-in; xdist's workers, its children, reuse that install. Any other
+#: process (a value left in a shell, an outer pytest) installs its own.
 PLUGIN_SITE = "CPSMC_TEST_PLUGIN_SITE"
 
 
 def pytest_configure(config):
-    site = os.environ.get(PLUGIN_SITE)
-    if site and Path(site).is_dir():
-        sys.path.insert(0, site)  # PYTHONPATH, inherited, already names it
+    pid, _, site = os.environ.get(PLUGIN_SITE, "").partition(":")
+    if pid == str(os.getppid()) and site and Path(site).is_dir():
+        sys.path.insert(0, site)
+        if site not in os.environ.get("PYTHONPATH", "").split(os.pathsep):  # for this worker's subprocesses
+            os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [site, os.environ.get("PYTHONPATH")]))
     else:
-        os.environ[PLUGIN_SITE] = str(install_plugin())
+        os.environ[PLUGIN_SITE] = f"{os.getpid()}:{install_plugin()}"
 
 
 def _shared_root(tmp_path_factory) -> Path:

@@ -268,6 +268,10 @@ def test_the_api_refuses_a_key_given_twice_and_takes_numpy_values():
         cpsmc.run(duration=0.1, overrides={"duration": 0.2})
     with pytest.raises(ConfigError, match=r"^controller: given twice"):
         cpsmc.run("asta", overrides=["controller=sta"], duration=0.1)
+    with pytest.raises(ConfigError, match=r"^overrides: each one a 'key=value' string, got 1"):
+        cpsmc.run("sta", overrides=["duration=0.1", 1])
+    with pytest.raises(ConfigError, match=r"^duration: given twice"):
+        cpsmc.run(duration=0.1, overrides=[" duration=0.2"])
     r = cpsmc.run("sta", duration=0.1, x0=np.array([0.05, 0.0, 0.0, 0.0]), seed=np.int64(3))
     assert r.config["x0"] == [0.05, 0.0, 0.0, 0.0] and r.config["seed"] == 3
     assert r.metrics["status"] == "ok"

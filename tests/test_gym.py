@@ -216,6 +216,8 @@ def test_inputs_an_environment_cannot_use_are_refused_in_one_line():
         gymnasium.make(ENV_ID, sensors="yes")
     with pytest.raises(ConfigError, match=r"^controller: no option 'nope' \(available: "):
         cpsmc.policy("nope", env)
+    with pytest.raises(ConfigError, match=r"^controller: the policy's law is its name, 'asta'"):
+        cpsmc.policy("asta", env, overrides=["controller=sta"])
     act = cpsmc.policy("asta", env)
     with pytest.raises(ValueError, match=r"^obs: expected the state"):
         act([0.1, 0.0, 0.0])

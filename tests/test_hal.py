@@ -316,7 +316,7 @@ def test_a_cart_that_dies_mid_run_is_named_silent_not_late(request, monkeypatch)
     monkeypatch.setattr(vc.VirtualCart, "tick", silenced(vc.VirtualCart.tick))
     metrics, loop, cart = run_hil(build(compose(["hal=can", "duration=2", f"hal.can.channel={request.node.name}"])))
     assert metrics["status"] == "aborted", metrics
-    assert metrics["abort_reason"].startswith("cart silent: no HeartbeatCart for 0.35 s (the last at t = "), metrics
+    assert metrics["abort_reason"].startswith("cart silent: no frame from the cart for 0.35 s (its HeartbeatCart: the last at t = "), metrics
     last = float(metrics["abort_reason"].split("t = ")[1].split(" s")[0])
     assert 0.0 < last < metrics["duration_s"] + 0.1
 
@@ -425,15 +425,15 @@ def test_a_simulated_run_imports_no_pymunk_and_no_matplotlib(tmp_path):
 
 def test_a_value_beyond_its_signal_s_range_is_sent_at_the_limit_and_counted():
     """A real sensor saturates: a reading the DBC cannot carry (a whipping
-    pendulum's rate, a stalled motor's current, not a number) goes out at the
-    signal's nearest limit and is counted; encoding never fails."""
+    pendulum's rate, a stalled motor's current) goes out at the signal's
+    nearest limit and is counted; not a number is refused, not sent as 0."""
     from cpsmc.hal.protocol import CartProtocol
 
     sender, receiver = CartProtocol(), CartProtocol()
     nan, inf = float("nan"), float("inf")
     # (gyro sent, gyro received), (acceleration sent, received): rad/s, m/s².
     sent = [((16.9, 16.3835), (327.0, 32.767)), ((-40.0, -16.384), (-50.0, -32.768)),
-            ((inf, 16.3835), (inf, 32.767)), ((nan, 0.0), (-inf, -32.768)), ((1.0, 1.0), (10.0, 10.0))]
+            ((inf, 16.3835), (inf, 32.767)), ((-inf, -16.384), (-inf, -32.768)), ((1.0, 1.0), (10.0, 10.0))]
     for (gyro, gyro_got), (accel, accel_got) in sent:
         _, got = receiver.decode(sender.encode("ImuFeedback", GyroRate=gyro, AccelTangential=accel, AccelAxial=0.0))
         assert got["GyroRate"] == pytest.approx(gyro_got, abs=5e-4), (gyro, got)
@@ -442,3 +442,5 @@ def test_a_value_beyond_its_signal_s_range_is_sent_at_the_limit_and_counted():
     assert status["Current"] == pytest.approx(32.767) and status["Rejected"] == 3
     assert sender.saturated == {"ImuFeedback.GyroRate": 4, "ImuFeedback.AccelTangential": 4,
                                 "MotorStatusFront.Current": 1}
+    with pytest.raises(ValueError, match=r"^ImuFeedback.GyroRate: not a number"):  # no reading: no value sent
+        sender.encode("ImuFeedback", GyroRate=nan, AccelTangential=0.0, AccelAxial=0.0)

@@ -206,6 +206,8 @@ def test_a_live_view_beyond_loopback_is_refused_unless_allowed(tmp_path):
     assert all(loopback(h) for h in ("127.0.0.1", "127.3.2.1", "::1", "localhost"))
     check({"host": "0.0.0.0", "port": 0, "rate_hz": 50.0, "wait_for_client_s": 0.0, "enabled": False,
            "allow_remote": True})  # allowed when asked for
+    check({"host": "0.0.0.0", "port": 0, "rate_hz": 50.0, "wait_for_client_s": 0.0, "enabled": False,
+           "allow_remote": False})  # and nothing to refuse while no view is served
     assert not list(tmp_path.iterdir())  # nothing written by a refusal
 
 

@@ -115,6 +115,8 @@ def test_a_kept_figure_is_verified_when_fetched_and_a_changed_one_is_drawn_afres
         assert not out.exists() and not kept.exists()  # not served, and gone from the store
     store.file_figure(key, drawn)  # the report files what it drew
     assert store.fetch_figure(key, out) and out.read_bytes() == drawn.read_bytes()
+    # A destination that cannot be written is its own problem: the kept figure stays.
+    assert not store.fetch_figure(key, tmp_path / "no" / "such" / "dir.png") and kept.exists()
 
 
 def test_a_store_writable_by_others_is_refused_when_named_and_not_used_otherwise(tmp_path):

@@ -301,18 +301,26 @@ class CanCart(CartInterface):
         self.t0 = t0
 
     def silent(self, t: float) -> Optional[str]:
-        """The cart is gone when its own heartbeat (HeartbeatCart, every
-        100 ms per the DBC) does not come within three and a half of its
-        periods from now (three heartbeats: a lossy link that drops one
-        frame in five misses all three once in a hundred and twenty-five
-        times); its data was only late when it does."""
-        cycle = self.link.protocol.cycle_time_s("HeartbeatCart") or 0.1
-        last = self.link.latest.get("HeartbeatCart", (None, None))[1]
-        self.link.fresh.discard("HeartbeatCart")
-        if self.link.wait_for({"HeartbeatCart"}, self.link.clock() + 3.5 * cycle):
-            return None
+        """The cart is gone when no valid frame of its own (the DBC's CART
+        messages: its heartbeat every 100 ms, its motor status every 10 ms,
+        ...) comes within three and a half heartbeat periods from now: some
+        forty frames, which no lossy link loses all of; its data was only
+        late when one does."""
+        link = self.link
+        cycle = link.protocol.cycle_time_s("HeartbeatCart") or 0.1
+        last = link.latest.get("HeartbeatCart", (None, None))[1]
+        mine = [m.name for m in link.protocol.db.messages if "CART" in m.senders]
+        before = sum(link.received[name] for name in mine)
+        deadline = link.clock() + 3.5 * cycle
+        while True:
+            if sum(link.received[name] for name in mine) > before:
+                return None
+            remaining = deadline - link.clock()
+            if remaining <= 0:
+                break
+            link.poll(min(0.01, remaining))
         when = "none since the session began" if last is None else f"the last at t = {last - self.t0:.3f} s"
-        return f"cart silent: no HeartbeatCart for {3.5 * cycle:.2f} s ({when})"
+        return f"cart silent: no frame from the cart for {3.5 * cycle:.2f} s (its HeartbeatCart: {when})"
 
     def deactivate(self, t: float) -> None:
         self.motor.stop(t)

@@ -138,15 +138,18 @@ class CartProtocol:
 
     def encode(self, name: str, **signals) -> can.Message:
         """The frame of message ``name``. A value beyond its signal's DBC range
-        goes out at the nearest limit, as a real sensor saturates (NaN: at
-        the limit nearer zero), and is counted in :attr:`saturated`; no value
-        makes encoding fail."""
+        (infinities included) goes out at the nearest limit, as a real sensor
+        saturates, and is counted in :attr:`saturated`. Not a number is no
+        reading at all: ValueError naming the signal (a cart stops on it, a
+        CartFault), never a plausible value on the bus."""
         message = self._by_name[name]
         limits = self._limits[name]
         for key, value in signals.items():
             if key in limits and not limits[key][0] <= value <= limits[key][1]:
+                if value != value:
+                    raise ValueError(f"{name}.{key}: not a number, no reading to send")
                 low, high = limits[key]
-                signals[key] = high if value > high else low if value < low else min(max(0.0, low), high)
+                signals[key] = high if value > high else low
                 self.saturated[f"{name}.{key}"] += 1
         counter = self._tx_counter[message.frame_id]
         self._tx_counter[message.frame_id] = (counter + 1) % COUNTER_MODULO
