@@ -146,9 +146,11 @@ def overrides_list(controller: Optional[str], scenario: Optional[str], overrides
             raise ConfigError(f"overrides: each one a 'key=value' string, got {bad!r}")
         out += [o.strip() for o in listed]
     out += [f"{k}={_format(v)}" for k, v in kwargs.items()]
+    from cpsmc.config import override_key
+
     seen: dict[str, str] = {}
     for override in out:
-        key = override.lstrip("+~").partition("=")[0]
+        key = override_key(override)
         if key in seen:
             raise ConfigError(f"{key}: given twice ({seen[key]!r} and {override!r}); give each key once")
         seen[key] = override
@@ -215,6 +217,7 @@ def simulate(model, controller, scenario=None, duration: float = 10.0, dt: float
     >>> r.metrics["status"], len(r.trajectory["t"])
     ('ok', 3001)
     """
+    from cpsmc.closed_loop import RunSettings, run_closed_loop
     from cpsmc.controllers.base import Controller
     from cpsmc.model import CartPoleModel
     from cpsmc.plants.ode import AnalyticPlant
@@ -224,7 +227,6 @@ def simulate(model, controller, scenario=None, duration: float = 10.0, dt: float
     if not isinstance(controller, Controller):
         raise TypeError(f"controller: a controller instance (cpsmc.Controller), got "
                         f"{type(controller).__name__} {controller!r:.40}")
-    from cpsmc.closed_loop import RunSettings, run_closed_loop
 
     plant = AnalyticPlant(model, dt, x0=x0, scenario=scenario)
     settings = RunSettings(duration_s=duration, dt=dt, Ts=controller.Ts, log_dt=None)

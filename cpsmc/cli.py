@@ -224,7 +224,9 @@ def cpsmc_sweep_defaults(base, overrides: list[str]) -> list[str]:
     (``hydra/sweeper=cpsmc``, ``hydra/launcher=cpsmc``). A choice in the
     primary config's defaults list would beat an experiment's, so the
     command line makes it, after seeing what the config chose."""
-    typed = {o.lstrip("+~").partition("=")[0] for o in overrides}
+    from cpsmc.config import override_key
+
+    typed = {override_key(o) for o in overrides}
     choices = base.hydra.runtime.choices
 
     def chosen(group: str) -> bool:  # by name, or by a _target_ (hydra.sweeper._target_=...)

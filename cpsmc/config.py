@@ -474,6 +474,11 @@ def compose(overrides: list[str] | tuple[str, ...] = ()):
         return hydra_compose(config_name="config", overrides=expand_shorthands(overrides))
 
 
+def override_key(override: str) -> str:
+    """The key an override string sets: ``+a.b=1``, ``~a.b``, ``a/b=x`` → ``a.b``, ``a.b``, ``a/b``."""
+    return override.lstrip("+~").partition("=")[0]
+
+
 #: Overrides that are short for another key: ``live=true`` → ``live.enabled=true``.
 SHORTHANDS = {"live": "live.enabled"}
 

@@ -48,7 +48,12 @@ def one_line(exc: BaseException) -> str:
     found = re.search(r"Could not override '([^']+)'", text)
     if found:
         return f"{found.group(1)}: unknown key (see the schema in cpsmc/config.py)"
-    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    return first_line(exc)
+
+
+def first_line(exc: BaseException) -> str:
+    """An exception's first non-empty line of text, else its type's name."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
     return lines[0] if lines else type(exc).__name__
 
 

@@ -86,6 +86,7 @@ def env_overrides(overrides, allowed: Sequence[str] = ENV_KEYS) -> list[str]:
     value, as :func:`cpsmc.run` takes them) as the CLI's strings; a key the
     environment does not read is refused in one line."""
     from cpsmc.api import overrides_list
+    from cpsmc.config import override_key
 
     if isinstance(overrides, str):
         overrides = [overrides]
@@ -93,7 +94,7 @@ def env_overrides(overrides, allowed: Sequence[str] = ENV_KEYS) -> list[str]:
         raise TypeError(f"overrides: a 'key=value' string, a list of them or a mapping, got {overrides!r}")
     out = overrides_list(None, None, overrides, {})
     for text in out:
-        key = text.lstrip("+~").partition("=")[0]
+        key = override_key(text)
         group = key.replace("/", ".")
         if not any(group == a or group.startswith(a + ".") for a in allowed):
             raise ConfigError(f"{key}: cannot act in {ENV_ID} (it reads {', '.join(allowed)}; "
@@ -231,17 +232,18 @@ class CartPoleLanes:
         shape, or complex numbers, refused in one line."""
         a = np.asarray(action)
         allowed = ((), (1,)) if single else ((self.n, 1), (self.n,))
+        what = "action" if single else "actions"
         if a.shape not in allowed or a.dtype.kind not in "biuf":
-            what = "action" if single else "actions"
             raise ValueError(f"{what}: expected real forces (N) of shape {allowed[1] if single else allowed[0]}, "
                              f"got {a.dtype} of shape {a.shape}")
-        return a.astype(np.float64).reshape(self.n)
-
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One control period on every lane: (reward, terminated, truncated)."""
-        u = np.asarray(action, dtype=np.float64).reshape(self.n, -1)[:, 0]
+        u = a.astype(np.float64).reshape(self.n)
         if not np.all(np.isfinite(u)):
-            raise ValueError(f"action: must be finite forces (N), got {action!r}")
+            raise ValueError(f"{what}: must be finite forces (N), got {action!r}")
+        return u
+
+    def step(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One control period on every lane, forces ``u`` (N, one per lane,
+        from :meth:`forces`): (reward, terminated, truncated)."""
         np.clip(u, -self.force_limit, self.force_limit, out=self.U)
         acc = self.acc
         before = self._cost(acc)
@@ -421,9 +423,10 @@ def policy(name: str, env, overrides: Sequence[str] = ()) -> Policy:
     if lanes.sensors:
         raise ValueError("env: a controller needs the state as its observation (make the env with sensors=False)")
     from cpsmc.api import overrides_list
+    from cpsmc.config import override_key
 
     own = env_overrides(overrides, allowed=(*ENV_KEYS, "controller"))
-    if any(o.lstrip("+~").partition("=")[0] == "controller" for o in own):
+    if any(override_key(o) == "controller" for o in own):
         raise ConfigError(f"controller: the policy's law is its name, {name!r}; overrides set controller.* keys")
     cfg = env_config(overrides_list(None, None, [*lanes.overrides, f"controller={name}", *own], {}))
     design = build_design_model(cfg["plant"])

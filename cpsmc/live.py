@@ -54,7 +54,7 @@ from typing import Optional
 
 import numpy as np
 
-from cpsmc.errors import ConfigError
+from cpsmc.errors import ConfigError, first_line
 
 #: s a subscribed viewer gets, after the run, to receive its last messages: the
 #: SDK sends from its own threads and has no flush, so too short a grace loses
@@ -372,8 +372,7 @@ def main(argv=None) -> int:
 
             got = client.messages(timeout=args.seconds, on_message=tick)
     except (OSError, TimeoutError, WebSocketException) as exc:
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f"error: {args.url}: no live view there ({reason})", file=sys.stderr)
+        print(f"error: {args.url}: no live view there ({first_line(exc)})", file=sys.stderr)
         return 1
     for topic, _, payload in got:
         if topic == "/run/metrics":

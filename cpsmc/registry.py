@@ -28,6 +28,8 @@ import warnings
 from importlib.metadata import entry_points
 from typing import Callable, Iterator, Optional
 
+from cpsmc.errors import first_line
+
 
 #: config group → the registry whose names are its options (``controller``, ``plant``, ``hal``).
 BY_CONFIG_GROUP: dict[str, "Registry"] = {}
@@ -109,7 +111,7 @@ class Registry:
                 cls = ep.load()
                 self.register(cls, ep.name)
             except Exception as exc:  # one broken plug-in must not break the rest
-                reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+                reason = first_line(exc)
                 self.broken[ep.name] = f"entry point {ep.value} failed to load: {reason}"
                 warnings.warn(f"{self.group}: entry point {ep.name!r} ({ep.value}) not loaded: {reason}",
                               stacklevel=2)

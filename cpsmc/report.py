@@ -26,6 +26,7 @@ from typing import Any, Optional
 import numpy as np
 from hydra.experimental.callback import Callback
 
+from cpsmc.errors import first_line
 from cpsmc.mcapread import read_json_topics
 from cpsmc.surface import format_poles
 
@@ -105,8 +106,7 @@ def job_record(job_dir: Path) -> Optional[dict]:
             if not isinstance(cfg, dict) or not isinstance(cfg.get("controller"), dict):
                 raise ValueError("not a job's config")
         except Exception as exc:  # this job is unreadable; the others are reported
-            detail = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-            metrics.update({"status": "unreadable", "error": f"{hydra_cfg}: {detail}", "_config": {}})
+            metrics.update({"status": "unreadable", "error": f"{hydra_cfg}: {first_line(exc)}", "_config": {}})
             return metrics
         metrics["surface"] = cfg["controller"].get("surface", "preset")
         metrics["experiment_name"] = cfg.get("experiment_name")

@@ -259,20 +259,22 @@ class ResultStore:
         if self.problem() is not None or not source.is_file() or source.is_symlink() or record.is_symlink():
             return False
         try:
-            recorded = json.loads(record.read_text())
-            expected = [int(recorded["size"]), str(recorded["sha256"])]
-        except (OSError, ValueError, KeyError, TypeError):  # no record, or not one: a damaged entry
-            expected = None
-        if expected is not None:
+            want = _read_json(record)
+            _check_record(want, source.name)
+        except DamagedEntry:  # no record, or not one
+            want = None
+        if want is not None:
             try:
                 Path(dest).unlink(missing_ok=True)  # never write through a link left at dest
                 copy_file(source, dest)
             except OSError:  # the destination's problem (a full disk, say): the entry stays
                 Path(dest).unlink(missing_ok=True)
                 return False
-            if [Path(dest).stat().st_size, sha256_file(Path(dest))] == expected:
+            try:
+                _check_file(Path(dest), source.name, want)
                 return True
-            Path(dest).unlink(missing_ok=True)
+            except DamagedEntry:
+                Path(dest).unlink(missing_ok=True)
         for damaged in (source, record):  # other bytes than filed, or no record: drawn afresh
             damaged.unlink(missing_ok=True)
         return False
@@ -282,7 +284,7 @@ class ResultStore:
         require_private_dir(self.root)
         target = self.figure(key)
         target.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
-        record = {"size": Path(src).stat().st_size, "sha256": sha256_file(Path(src))}
+        record = _file_record(Path(src))
         # The record first: a figure a reader finds always has its record.
         for path, write in ((target.with_suffix(".json"), lambda tmp: tmp.write_text(json.dumps(record))),
                             (target, lambda tmp: copy_file(src, tmp))):
@@ -359,8 +361,7 @@ class ResultStore:
                 if path.is_file() and not path.is_symlink() and not path.name.startswith(".") \
                         and path.name not in NOT_FILED:
                     copy_file(path, tmp / path.name)
-                    files[path.name] = {"size": (tmp / path.name).stat().st_size,
-                                        "sha256": sha256_file(tmp / path.name)}
+                    files[path.name] = _file_record(tmp / path.name)
             (tmp / IDENTITY_FILE).write_text(json.dumps(
                 {"identity": identity, "config": identity_config(cfg), "code": job_code(cfg),
                  "git_commit": code_version()["git_commit"], "files": files},
@@ -442,31 +443,47 @@ def _record_files(record, identity: str) -> dict:
     for name, want in files.items():
         if not isinstance(name, str) or "/" in name or name.startswith(".") or name in ("", IDENTITY_FILE):
             raise DamagedEntry(f"{IDENTITY_FILE} names a file outside the entry: {name!r}")
-        if not (isinstance(want, dict) and isinstance(want.get("size"), int) and isinstance(want.get("sha256"), str)):
-            raise DamagedEntry(f"{IDENTITY_FILE} has no size and SHA-256 for {name!r}")
+        _check_record(want, name)
     return files
 
 
+def _file_record(path: Path) -> dict:
+    """What filing records of a file: its size and SHA-256."""
+    return {"size": path.stat().st_size, "sha256": sha256_file(path)}
+
+
+def _check_record(want, name: str) -> None:
+    """A record of :func:`_file_record`'s shape; DamagedEntry otherwise."""
+    if not (isinstance(want, dict) and isinstance(want.get("size"), int) and isinstance(want.get("sha256"), str)):
+        raise DamagedEntry(f"{IDENTITY_FILE} has no size and SHA-256 for {name!r}")
+
+
+def _check_file(path: Path, name: str, want: dict, keep: bool = False) -> Optional[bytes]:
+    """``path`` is a regular file of the recorded size and SHA-256 (its
+    bytes returned with ``keep``: what was hashed is what is used);
+    DamagedEntry saying what is wrong."""
+    if path.is_symlink():
+        raise DamagedEntry(f"{name} is a symbolic link")
+    if not path.is_file():
+        raise DamagedEntry(f"{name} is missing")
+    if path.stat().st_size != want["size"]:
+        raise DamagedEntry(f"{name} has {path.stat().st_size} bytes, {want['size']} were filed")
+    data = path.read_bytes() if keep else None
+    digest = hashlib.sha256(data).hexdigest() if keep else sha256_file(path)
+    if digest != want["sha256"]:
+        raise DamagedEntry(f"{name} was changed after filing (SHA-256 differs)")
+    return data
+
+
 def _checked(folder: Path, files: dict) -> dict:
-    """Check every file of ``files`` in ``folder`` (a regular file of the
-    recorded size and SHA-256) and return the metrics parsed from the very
-    bytes that were hashed; DamagedEntry saying what is wrong."""
+    """Check every file of ``files`` in ``folder`` (:func:`_check_file`) and
+    return the metrics parsed from the very bytes that were hashed;
+    DamagedEntry saying what is wrong."""
     metrics_bytes = None
     for name, want in files.items():
-        path = folder / name
-        if path.is_symlink():
-            raise DamagedEntry(f"{name} is a symbolic link")
-        if not path.is_file():
-            raise DamagedEntry(f"{name} is missing")
-        if path.stat().st_size != want["size"]:
-            raise DamagedEntry(f"{name} has {path.stat().st_size} bytes, {want['size']} were filed")
-        if name == "metrics.json":
-            metrics_bytes = path.read_bytes()
-            digest = hashlib.sha256(metrics_bytes).hexdigest()
-        else:
-            digest = sha256_file(path)
-        if digest != want["sha256"]:
-            raise DamagedEntry(f"{name} was changed after filing (SHA-256 differs)")
+        data = _check_file(folder / name, name, want, keep=name == "metrics.json")
+        if data is not None:
+            metrics_bytes = data
     try:
         metrics = json.loads(metrics_bytes)
     except ValueError:
