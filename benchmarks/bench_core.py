@@ -19,8 +19,8 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from cpsmc.build import build
-from cpsmc.config import compose
+from cpsmc.config.build import build
+from cpsmc.config.compose import compose
 
 OVERRIDES = ["controller=asta", "plant.model=paper", "plant.dt=1e-4"]
 

@@ -2,7 +2,7 @@
 
 A hal=can run at 100 Hz for ``--seconds`` (default 60) against the
 in-process virtual cart, twice in the same session: without a live view,
-and with ``live=true`` and a viewer (cpsmc.live.FoxgloveClient) subscribed
+and with ``live=true`` and a viewer (cpsmc.io.live.FoxgloveClient) subscribed
 to every channel. Prints each run's missed deadlines, skipped periods,
 p99 jitter and latency, and the messages the viewer received.
 Target: 0 missed deadlines with the viewer, as without.
@@ -22,7 +22,7 @@ import threading
 import time
 from pathlib import Path
 
-from cpsmc.live import FoxgloveClient
+from cpsmc.io.live import FoxgloveClient
 
 ROOT = Path(__file__).resolve().parent.parent
 RUN = [sys.executable, str(ROOT / "experiments" / "run.py"), "hal=can", "controller.Ts=0.01"]

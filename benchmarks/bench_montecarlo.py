@@ -1,7 +1,7 @@
 """Benchmark: batched Monte Carlo (issue 6).
 
 1. 10,000 draws x 10 s at step 1e-3 for one controller (ASTA, continuous, upright
-   model), through cpsmc.batch on all cores: wall time (target <= 20 s) and
+   model), through cpsmc.engine.batch on all cores: wall time (target <= 20 s) and
    lane-steps per second (target >= 5 million).
 2. The same closed loop per lane against solve_ivp (RK45, one call per control
    period, rtol 1e-8), measured in this run over 0.5 s of one lane and scaled
@@ -17,10 +17,10 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from cpsmc.batch import run_batch
-from cpsmc.build import build
-from cpsmc.config import compose
-from cpsmc.model import CartPoleModel, CartPoleParams
+from cpsmc.config.build import build
+from cpsmc.config.compose import compose
+from cpsmc.core.model import CartPoleModel, CartPoleParams
+from cpsmc.engine.batch import run_batch
 
 OVERRIDES = ["experiment=montecarlo", "controller=asta"]
 N = 10_000

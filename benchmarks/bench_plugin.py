@@ -24,13 +24,13 @@ import time
 
 import numpy as np
 
-from cpsmc import kernels
-from cpsmc.batch import run_batch
-from cpsmc.build import build
-from cpsmc.config import compose
+from cpsmc.config.build import build
+from cpsmc.config.compose import compose
 from cpsmc.controllers import CONTROLLERS
-from cpsmc.metrics import MetricsAccumulator
-from cpsmc.model import CartPoleModel, CartPoleParams
+from cpsmc.core.metrics import MetricsAccumulator
+from cpsmc.core.model import CartPoleModel, CartPoleParams
+from cpsmc.engine.batch import run_batch
+from cpsmc.numerics import kernels
 
 LAWS = [n for n in ("asta", "fosmc_bl", "twisting", "powerrate") if n in CONTROLLERS]
 
@@ -81,8 +81,8 @@ def batch_rate(name: str, n: int = 10_000) -> float:
 COMPILE_SCRIPT = """
 import time
 t = time.perf_counter()
-from cpsmc.build import build
-from cpsmc.config import compose
+from cpsmc.config.build import build
+from cpsmc.config.compose import compose
 exp = build(compose(["controller=twisting", "duration=0.01"]))
 t_build = time.perf_counter()
 exp.run()

@@ -14,9 +14,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from cpsmc.build import build
-from cpsmc.config import compose
-from cpsmc.recorder import RunRecorder
+from cpsmc.config.build import build
+from cpsmc.config.compose import compose
+from cpsmc.io.recorder import RunRecorder
 
 REPEATS = 3
 OVERRIDES = ["experiment=table2", "controller=asta"]

@@ -44,7 +44,7 @@ def timed(args: list[str], cwd: Path, env: dict | None = None) -> float:
 #: Hydra's floor: its own start-up, composition and job loop over cpsmc's configs, nothing else.
 FLOOR_APP = """
 import hydra
-from cpsmc.config import CONF_DIR, register
+from cpsmc.config.compose import CONF_DIR, register
 
 register()
 
@@ -61,7 +61,7 @@ nothing()
 def startup(repeat: int) -> None:
     import shutil
 
-    from cpsmc.store import ResultStore
+    from cpsmc.io.store import ResultStore
 
     work = Path(tempfile.mkdtemp(prefix="bench-sweeps-"))
     store = work / "store"

@@ -18,10 +18,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from cpsmc.build import build
-from cpsmc.config import compose
-from cpsmc.recorder import RunRecorder
-from cpsmc.report import report
+from cpsmc.analysis.report import report
+from cpsmc.config.build import build
+from cpsmc.config.compose import compose
+from cpsmc.io.recorder import RunRecorder
 
 ROOT = Path(__file__).resolve().parent.parent
 

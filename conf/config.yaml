@@ -1,5 +1,5 @@
 # cpsmc primary config. Every group option extends a dataclass schema in
-# cpsmc/config.py, so a typo in an override fails before anything runs.
+# cpsmc/config/compose.py, so a typo in an override fails before anything runs.
 defaults:
   - config_schema
   - plant: ode
@@ -42,4 +42,4 @@ hydra:
     subdir: ${cpsmc.fit:${hydra.job.num}_${hydra.job.override_dirname}}   # long names shortened with a hash
   callbacks:
     sweep_report:
-      _target_: cpsmc.report.SweepReportCallback
+      _target_: cpsmc.analysis.report.SweepReportCallback

@@ -32,11 +32,11 @@ name                                    what it is
                                         (:mod:`cpsmc.gym`)
 ======================================  ==========================================
 
-The science lives in :mod:`cpsmc.model` (equations of motion),
-:mod:`cpsmc.surface` (normal form, sliding surface, u_eq),
-:mod:`cpsmc.controllers`, :mod:`cpsmc.plants`, :mod:`cpsmc.scenarios`,
-:mod:`cpsmc.metrics` and :mod:`cpsmc.closed_loop`; the hardware side in
-:mod:`cpsmc.control_loop` and :mod:`cpsmc.hal`. docs/paper.md says what the
+The science lives in :mod:`cpsmc.core.model` (equations of motion),
+:mod:`cpsmc.core.surface` (normal form, sliding surface, u_eq),
+:mod:`cpsmc.controllers`, :mod:`cpsmc.plants`, :mod:`cpsmc.core.scenarios`,
+:mod:`cpsmc.core.metrics` and :mod:`cpsmc.engine.closed_loop`; the hardware side in
+:mod:`cpsmc.engine.control_loop` and :mod:`cpsmc.hal`. docs/paper.md says what the
 paper gets wrong and how cpsmc handles it.
 """
 
@@ -52,12 +52,12 @@ _LAZY = {
     "register_controller": "cpsmc.controllers",
     "register_cart": "cpsmc.hal",
     "CartInterface": "cpsmc.hal.interface",
-    "ControlLoop": "cpsmc.control_loop",
-    "compose": "cpsmc.config",
-    "Result": "cpsmc.api",
-    "run": "cpsmc.api",
-    "simulate": "cpsmc.api",
-    "load_sweep": "cpsmc.api",
+    "ControlLoop": "cpsmc.engine.control_loop",
+    "compose": "cpsmc.config.compose",
+    "Result": "cpsmc.app.api",
+    "run": "cpsmc.app.api",
+    "simulate": "cpsmc.app.api",
+    "load_sweep": "cpsmc.app.api",
     "policy": "cpsmc.gym",
 }
 

@@ -6,7 +6,7 @@
     python experiments/run.py -m experiment=table1              # the paper's Table 1
 """
 
-from cpsmc.cli import console_main
+from cpsmc.app.cli import console_main
 
 if __name__ == "__main__":
     console_main()

@@ -29,11 +29,11 @@ import threading
 
 import numpy as np
 
-from cpsmc.build import ConfigError, build
-from cpsmc.cli import one_line
-from cpsmc.config import compose
-from cpsmc.hal.can import open_bus
-from cpsmc.hil import make_virtual_cart
+from cpsmc.app.cli import one_line
+from cpsmc.config.build import ConfigError, build
+from cpsmc.config.compose import compose
+from cpsmc.engine.session import make_virtual_cart
+from cpsmc.hal.can.cart import open_bus
 
 
 def positive_seconds(text: str) -> float:

@@ -84,8 +84,8 @@ def shared_run(tmp_path_factory, *args) -> Path:
     return out / "out"
 
 
-from cpsmc.build import build  # noqa: E402  (after the plug-in is on the path)
-from cpsmc.config import compose  # noqa: E402
+from cpsmc.config.build import build  # noqa: E402  (after the plug-in is on the path)
+from cpsmc.config.compose import compose  # noqa: E402
 
 
 def run_config(*overrides):
@@ -103,7 +103,7 @@ def _captured(cwd, argv: list[str], command):
     import io
     import types
 
-    from cpsmc.rundir import release_claims
+    from cpsmc.io.rundir import release_claims
 
     out, err = io.StringIO(), io.StringIO()
     previous_argv, previous_cwd = sys.argv, os.getcwd()
@@ -124,10 +124,10 @@ def _captured(cwd, argv: list[str], command):
 
 def cli_refusal(*args, cwd):
     """The command line's answer to input it must refuse, in this process:
-    cpsmc.cli.main exactly as the ``cpsmc`` command and experiments/run.py call
+    cpsmc.app.cli.main exactly as the ``cpsmc`` command and experiments/run.py call
     it, with a Hydra entry that fails the test if it is ever reached (a
     refusal happens before Hydra creates anything)."""
-    from cpsmc.cli import main
+    from cpsmc.app.cli import main
 
     def hydra_entry():
         raise AssertionError(f"the CLI accepted {args} and would have started Hydra")
@@ -158,8 +158,8 @@ def module_in_process(module: str, *args, cwd):
 
 
 def columns(exp, result):
-    """The run's log as named columns (cpsmc.api.Trajectory)."""
-    from cpsmc.api import Trajectory, column_names
+    """The run's log as named columns (cpsmc.app.api.Trajectory)."""
+    from cpsmc.app.api import Trajectory, column_names
 
     return Trajectory(result.log, column_names(exp))
 

@@ -9,8 +9,8 @@ from typing import Optional
 
 import numpy as np
 
-from cpsmc import kernels
-from cpsmc.config import CartConfig
+from cpsmc.config.compose import CartConfig
+from cpsmc.numerics import kernels
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "backend.md"
 
@@ -37,7 +37,7 @@ class FakeDevice:
     then samples encoder and IMU; from ``silent_from`` (s) no sample comes."""
 
     def __init__(self, exp, silent_from: Optional[float] = None):
-        from cpsmc.drivetrain import DCMotor
+        from cpsmc.core.drivetrain import DCMotor
         from cpsmc.hal.sensors import SensorSpec, SimSensors
 
         self.plant, self.settings = exp.plant, exp.settings

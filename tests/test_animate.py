@@ -3,15 +3,15 @@
 import pytest
 from PIL import Image
 
+from cpsmc.config.build import build
+from cpsmc.config.compose import compose
+from cpsmc.tools import animate
 import cpsmc
-from cpsmc import animate
-from cpsmc.build import build
-from cpsmc.config import compose
 
 
 @pytest.mark.parametrize("plant", ["ode", "pymunk"])
 def test_animation_of_a_run_is_a_playable_gif(tmp_path, plant, capsys):
-    # The run's log as the CLI writes it (cpsmc.api.Result.save writes the same
+    # The run's log as the CLI writes it (cpsmc.app.api.Result.save writes the same
     # run.mcap), then the animate command's main, in this process.
     run = cpsmc.run("lqr", duration=1.2, overrides=[f"plant={plant}"]).save(tmp_path / "run")
     out = tmp_path / "anim.gif"
@@ -35,7 +35,7 @@ def test_animation_bad_input_is_one_line(tmp_path, capsys):
 def test_frames_stream_to_the_file_and_decode_back(tmp_path):
     from PIL import Image
 
-    from cpsmc.animate import StreamingGifWriter
+    from cpsmc.tools.animate import StreamingGifWriter
 
     writer = StreamingGifWriter(fps=20)
     writer.file, writer._global_table = open(tmp_path / "s.gif", "wb"), None
@@ -66,10 +66,10 @@ def test_absurd_frame_rates_and_counts_are_refused_at_once(tmp_path, capsys):
 def test_a_damaged_log_still_animates_and_recovers_with_what_was_lost(tmp_path, capsys):
     from mcap.reader import make_reader
 
-    from cpsmc.recover import main as recover_main
-    from cpsmc.report import report
+    from cpsmc.io.recover import main as recover_main
+    from cpsmc.analysis.report import report
 
-    from cpsmc.runner import open_recorder
+    from cpsmc.app.runner import open_recorder
 
     run = tmp_path / "run"  # written segment by segment, as the command line writes it
     run.mkdir()

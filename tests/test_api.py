@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cpsmc.common.errors import ConfigError
 import cpsmc
-from cpsmc.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-@pytest.mark.parametrize("module", ["cpsmc", "cpsmc.api", "cpsmc.controllers", "cpsmc.gym"])
+@pytest.mark.parametrize("module", ["cpsmc", "cpsmc.app.api", "cpsmc.controllers", "cpsmc.gym"])
 def test_docstring_examples_run(module):
     result = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0 and result.failed == 0
@@ -42,7 +42,7 @@ def test_run_composes_like_the_cli_and_saves_the_same_files(tmp_path):
     assert r.save(out, overwrite=True) == out
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["ise"] == r.metrics["ise"] and saved["status"] == "ok"
-    from cpsmc.report import load_trajectory
+    from cpsmc.analysis.report import load_trajectory
 
     series = load_trajectory(out)
     np.testing.assert_allclose(series["state.theta"], r.trajectory["theta"], rtol=1e-9)
@@ -58,9 +58,9 @@ def test_run_refuses_a_bad_value_in_one_line():
 
 def test_simulate_runs_objects_built_by_hand():
     from cpsmc.controllers import FOSMC
-    from cpsmc.model import CartPoleModel
-    from cpsmc.scenarios import ForcePulse, Scenario
-    from cpsmc.surface import sliding_surface
+    from cpsmc.core.model import CartPoleModel
+    from cpsmc.core.scenarios import ForcePulse, Scenario
+    from cpsmc.core.surface import sliding_surface
 
     model = CartPoleModel(convention="paper")
     ctrl = FOSMC(sliding_surface(model, [1.0, 3.2, 8.2]), Ts=1e-4)
@@ -176,8 +176,7 @@ class CachedRelay(cpsmc.SlidingModeController):
 
 
 def test_kernels_are_compiled_in_memory_when_the_cache_directory_is_unusable(monkeypatch):
-    from cpsmc import lawkernels
-
+    from cpsmc.numerics import lawkernels
     monkeypatch.setenv("CPSMC_CACHE_DIR", "/dev/null/cpsmc")  # below a file: mkdir fails
     with pytest.warns(UserWarning, match="not cached on disk"):
         k = lawkernels.kernels_for(CachedRelay, ("h",), 0)
@@ -206,11 +205,11 @@ def test_a_plugin_ships_default_gains_per_plant_and_monte_carlo_runs_it(tmp_path
     assert cpsmc.compose(["controller=ships_gains"]).controller.h == 1.0
     on_cart = cpsmc.compose(["controller=ships_gains", "plant=pymunk"]).controller
     assert on_cart.h == 2.5 and on_cart.Ts == 0.01
-    from cpsmc.config import controller_config
+    from cpsmc.config.compose import controller_config
 
     assert controller_config("ships_gains", "pymunk", {})["h"] == 2.5
-    from cpsmc.build import to_dict
-    from cpsmc.montecarlo import run_montecarlo
+    from cpsmc.config.build import to_dict
+    from cpsmc.studies.montecarlo import run_montecarlo
 
     cfg = to_dict(cpsmc.compose(["experiment=montecarlo", "montecarlo.n=8", "duration=1",
                                  "montecarlo.controllers=[ships_gains,asta]"]))
@@ -240,8 +239,8 @@ def test_a_can_config_run_from_python_drives_the_cart_as_the_command_line_does(r
     """``hal=can`` from Python (built then run, or cpsmc.run) drives the
     virtual CAN cart in wall-clock time and returns the loop's statistics;
     it never silently simulates."""
-    from cpsmc.build import build
-    from cpsmc.config import compose
+    from cpsmc.config.build import build
+    from cpsmc.config.compose import compose
     from tests.wallclock import once_more_after_a_stall
 
     channel = f"api-{request.node.name}-{os.getpid()}"
@@ -278,9 +277,9 @@ def test_the_api_refuses_a_key_given_twice_and_takes_numpy_values():
 
 
 def test_simulate_names_the_argument_of_the_wrong_kind():
-    from cpsmc.model import CartPoleModel
+    from cpsmc.core.model import CartPoleModel
 
-    with pytest.raises(TypeError, match=r"^model: a cpsmc.model.CartPoleModel, got str"):
+    with pytest.raises(TypeError, match=r"^model: a cpsmc.core.model.CartPoleModel, got str"):
         cpsmc.simulate("x", None)
     with pytest.raises(TypeError, match=r"^controller: a controller instance"):
         cpsmc.simulate(CartPoleModel(), "asta")
@@ -289,7 +288,7 @@ def test_simulate_names_the_argument_of_the_wrong_kind():
 def test_a_save_into_a_directory_another_writer_holds_is_refused(tmp_path):
     """Result.save takes the run-directory lock the command line takes: two
     writers into one directory at once, one is refused, nothing interleaves."""
-    from cpsmc.rundir import claimed
+    from cpsmc.io.rundir import claimed
 
     result = cpsmc.run("sta", duration=0.1)
     out = tmp_path / "run"

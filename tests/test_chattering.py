@@ -1,4 +1,4 @@
-"""The chattering metrics (cpsmc.metrics.chattering_metrics) on signals whose
+"""The chattering metrics (cpsmc.core.metrics.chattering_metrics) on signals whose
 answer is known: a pure sine, two sines, a relay's square-wave limit cycle."""
 
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 from numpy.testing import assert_allclose
 
-from cpsmc.metrics import chattering_metrics, welch_psd
+from cpsmc.core.metrics import chattering_metrics, welch_psd
 
 FS = 1000.0  # Hz
 

@@ -162,11 +162,11 @@ def test_report_rebuilds_from_files(nine_job_sweep, tmp_path):
     before = (nine_job_sweep / "table.csv").read_text()
     (nine_job_sweep / "table.csv").unlink()
     (nine_job_sweep / "fig_nominal.png").unlink()
-    proc = module_in_process("cpsmc.report", str(nine_job_sweep), cwd=tmp_path)
+    proc = module_in_process("cpsmc.analysis.report", str(nine_job_sweep), cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert (nine_job_sweep / "table.csv").read_text() == before
     assert (nine_job_sweep / "fig_nominal.png").exists()
-    missing = module_in_process("cpsmc.report", str(tmp_path / "nothing"), cwd=tmp_path)
+    missing = module_in_process("cpsmc.analysis.report", str(tmp_path / "nothing"), cwd=tmp_path)
     assert missing.returncode == 2 and "not found" in missing.stderr
 
 

@@ -8,10 +8,10 @@ import sys
 import numpy as np
 import pytest
 
+from cpsmc.config.build import ConfigError, build
+from cpsmc.config.compose import compose
+from cpsmc.numerics import kernels
 import cpsmc
-from cpsmc import kernels
-from cpsmc.build import ConfigError, build
-from cpsmc.config import compose
 from conftest import run_config
 
 SLIDING = ["fosmc", "sta", "asta"]
@@ -85,8 +85,8 @@ def test_fused_engine_equals_step_by_step_loop(controller):
 
 TRAJECTORY_SCRIPT = """
 import sys, numpy as np
-from cpsmc.build import build
-from cpsmc.config import compose
+from cpsmc.config.build import build
+from cpsmc.config.compose import compose
 exp = build(compose(sys.argv[2:]))
 np.save(sys.argv[1], exp.run().log)
 """

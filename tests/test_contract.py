@@ -12,13 +12,13 @@ import json
 import numpy as np
 import pytest
 
-from cpsmc import kernels
-from cpsmc.batch import run_batch
-from cpsmc.build import build
-from cpsmc.config import compose
+from cpsmc.common.errors import ConfigError, one_line
+from cpsmc.config.build import build
+from cpsmc.config.compose import compose
 from cpsmc.controllers import CONTROLLERS
-from cpsmc.errors import ConfigError, one_line
-from cpsmc.model import CartPoleModel, CartPoleParams
+from cpsmc.core.model import CartPoleModel, CartPoleParams
+from cpsmc.engine.batch import run_batch
+from cpsmc.numerics import kernels
 from cpsmc.plants.ode import AnalyticPlant
 
 NAMES = CONTROLLERS.names()
@@ -123,7 +123,7 @@ def test_describe_round_trips_through_the_config(name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_one_second_over_the_virtual_can_cart(name):
-    from cpsmc.hil import run_hil
+    from cpsmc.engine.session import run_hil
 
     overrides = [f"controller={name}", "hal=can", "duration=1", f"hal.can.channel=contract_{name}"]
     metrics, loop, cart = once_more_after_a_stall(lambda attempt: run_hil(build(compose(overrides))),

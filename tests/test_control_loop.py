@@ -12,15 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cpsmc import kernels
-from cpsmc.build import ConfigError, build
-from cpsmc.closed_loop import loop_settings
-from cpsmc.config import compose
-from cpsmc.control_loop import CART_STOP, DIED, MOTOR_SILENT, STALE, ControlLoop, LoopSettings
-from cpsmc.faults import FaultSpec, FaultyCart
+from cpsmc.config.build import ConfigError, build
+from cpsmc.config.compose import compose
+from cpsmc.core.metrics import CHATTER_KEYS
+from cpsmc.engine.closed_loop import loop_settings
+from cpsmc.engine.control_loop import CART_STOP, DIED, MOTOR_SILENT, STALE, ControlLoop, LoopSettings
 from cpsmc.hal.base import SimClock
+from cpsmc.hal.faults import FaultSpec, FaultyCart
 from cpsmc.hal.sim import SimCart
-from cpsmc.metrics import CHATTER_KEYS
+from cpsmc.numerics import kernels
 from tests.test_reliability import missing_periods, skipped_periods
 from tests.wallclock import once_more_after_a_stall
 
@@ -72,9 +72,9 @@ def test_a_stall_in_the_last_periods_counts_only_the_periods_left():
 def test_periods_a_stalled_loop_skipped_are_a_logged_event_and_the_only_holes(tmp_path):
     """A reader of the log tells a stall from lost data: every hole in the
     state rows is a ``skipped`` event of exactly that many periods."""
-    from cpsmc.control_loop import LoopHooks
-    from cpsmc.mcapread import read_json_topics
-    from cpsmc.recorder import RunRecorder
+    from cpsmc.engine.control_loop import LoopHooks
+    from cpsmc.io.mcapread import read_json_topics
+    from cpsmc.io.recorder import RunRecorder
 
     exp = build(compose([*AT_100HZ, "duration=2"]))
     with RunRecorder(tmp_path / "run.mcap", "{}", [], 0) as recorder:
@@ -164,8 +164,7 @@ def test_wall_clock_only_options_are_refused_on_the_simulated_clock():
 
 
 def test_a_realtime_option_the_os_refuses_is_refused_in_one_line(monkeypatch):
-    from cpsmc import realtime
-
+    from cpsmc.hal import realtime
     def refuse(*_):
         raise PermissionError(1, "Operation not permitted")
 
@@ -177,8 +176,7 @@ def test_a_realtime_option_the_os_refuses_is_refused_in_one_line(monkeypatch):
 
 
 def test_realtime_options_are_applied_for_the_loop_and_undone():
-    from cpsmc import realtime
-
+    from cpsmc.hal import realtime
     affinity = os.sched_getaffinity(0)
     cpu = min(affinity)
     with realtime.realtime({"cpu": cpu, "priority": None, "lock_memory": False}) as applied:
@@ -212,10 +210,10 @@ def test_a_third_party_cart_backend_runs_from_the_command_line_with_logs_and_fau
     """hal=fakecart, registered with cpsmc.hal.register_cart, through the cpsmc
     command: the wall-clock loop, metrics.json with its loop object, run.mcap
     with the estimate; and a node fault on it."""
-    from cpsmc.mcapread import read_json_topics
+    from cpsmc.io.mcapread import read_json_topics
 
     script = ("import sys, fakecart, cpsmc.hal; cpsmc.hal.register_cart(fakecart.FakeCart); "
-              "from cpsmc.cli import console_main; sys.argv = ['cpsmc', *sys.argv[1:]]; console_main()")
+              "from cpsmc.app.cli import console_main; sys.argv = ['cpsmc', *sys.argv[1:]]; console_main()")
     env = {**os.environ, "PYTHONPATH": f"{ROOT / 'tests'}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     def run(out, extra):
         proc = subprocess.run([sys.executable, "-c", script, "hal=fakecart", *AT_100HZ, "duration=2",
@@ -275,9 +273,9 @@ def _session_cart():
     """A virtual cart on an in-process virtual bus, driven by hand (time given)."""
     import can
 
-    from cpsmc.hal.can import CanLink
-    from cpsmc.hal.protocol import CartProtocol
-    from cpsmc.hil import make_virtual_cart
+    from cpsmc.hal.can.cart import CanLink
+    from cpsmc.hal.can.protocol import CartProtocol
+    from cpsmc.engine.session import make_virtual_cart
 
     exp = build(compose(["hal=can", "controller=asta"]))
     channel = f"sess-{os.getpid()}-{time.monotonic_ns()}"
@@ -296,7 +294,7 @@ def _open(cart, ctrl, sid, now, reset=1):
 
 
 def test_sessions_one_holder_at_a_time_and_what_releases_a_latched_stop():
-    from cpsmc.hal.protocol import SESSION_RESULT, STOP_REASON
+    from cpsmc.hal.can.protocol import SESSION_RESULT, STOP_REASON
 
     cart, ctrl = _session_cart()
     cart.start(0.0)
@@ -327,7 +325,7 @@ def _reference_realistic_run(overrides):
     |θ̂| is past the limit, if that comes before the true angle passes it."""
     from cpsmc.hal.estimator import StateEstimator
     from cpsmc.hal.sensors import SensorSpec, SimSensors
-    from cpsmc.metrics import MetricsAccumulator
+    from cpsmc.core.metrics import MetricsAccumulator
 
     exp = build(compose(overrides))
     s, plant, ctrl = exp.settings, exp.plant, exp.controller
@@ -366,7 +364,7 @@ def test_realistic_sensors_through_the_loop_give_the_metrics_of_the_plain_path(o
     through_loop = build(compose(overrides)).run().metrics
     reference = _reference_realistic_run(overrides)
     # Every metric of the plain path, exactly; the loop's run adds the
-    # chattering metrics of its log (cpsmc.metrics), which the plain path has no log for.
+    # chattering metrics of its log (cpsmc.core.metrics), which the plain path has no log for.
     assert {k: through_loop[k] for k in reference} == reference
     assert set(through_loop) - set(reference) <= set(CHATTER_KEYS)
 
@@ -396,7 +394,7 @@ def test_the_stale_sensor_limit_is_the_configured_number_of_unanswered_periods()
 
 
 def test_a_faults_sweep_whose_runs_stop_safely_is_complete_and_a_stopped_job_is_not(tmp_path):
-    from cpsmc.report import incompleteness
+    from cpsmc.analysis.report import incompleteness
 
     safe_stop = {"status": "aborted", "abort_reason": STALE,
                  "fault": {"kind": "sensor_silent", "detected": True}}

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from cpsmc.discretization import fit_slope
+from cpsmc.studies.discretization import fit_slope
 from tests.test_cli import run_cli
 
 
@@ -54,7 +54,7 @@ def test_a_delay_or_an_actuator_lag_is_one_more_axis(tmp_path, override, column,
 
 
 def test_a_missed_slope_is_explained_from_what_was_measured():
-    from cpsmc.discretization import why_not
+    from cpsmc.studies.discretization import why_not
 
     entry = {"controller": "asta", "theory": 2, "slope": 2.11, "local_low": 1.65, "local_high": 2.53,
              "alpha_end_low": 0.236, "alpha_end_high": 0.25}

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from cpsmc.report import readme_table
+from cpsmc.analysis.report import readme_table
 from tests.conftest import shared_run
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -41,16 +41,16 @@ def test_readme_tables_are_what_their_command_gives(tmp_path_factory, experiment
 
 
 def _generated_commands() -> list[str]:
-    from cpsmc.docs import blocks, documents
+    from cpsmc.tools.docs import blocks, documents
 
     return sorted({b.cmd for doc in documents() for b in blocks(doc)})
 
 
 @pytest.mark.parametrize("cmd", _generated_commands())
 def test_generated_blocks_are_what_their_command_gives(tmp_path, cmd):
-    """Every ``cpsmc:generated`` block of README.md and docs/ (cpsmc.docs) holds
+    """Every ``cpsmc:generated`` block of README.md and docs/ (cpsmc.tools.docs) holds
     the table its command writes today, digit for digit."""
-    from cpsmc.docs import blocks, documents, drifted, generate
+    from cpsmc.tools.docs import blocks, documents, drifted, generate
 
     mine = [b for doc in documents() for b in blocks(doc) if b.cmd == cmd]
     stale = drifted(mine, generate(mine, tmp_path, progress=False))
@@ -59,7 +59,7 @@ def test_generated_blocks_are_what_their_command_gives(tmp_path, cmd):
 
 
 def test_the_docs_tool_finds_a_drifted_block(tmp_path):
-    from cpsmc.docs import Block, drifted
+    from cpsmc.tools.docs import Block, drifted
 
     block = Block(tmp_path / "x.md", "-m experiment=faults hal=sim", "faults.md", "| old |\n")
     assert drifted([block], {block: "| new |\n"}) == [block]

@@ -10,10 +10,10 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 gymnasium = pytest.importorskip("gymnasium")
 
+from cpsmc.common.errors import ConfigError  # noqa: E402
+from cpsmc.gym import ENV_ID  # noqa: E402
 import cpsmc  # noqa: E402
 import cpsmc.gym  # noqa: E402  (registers cpsmc/CartPole-v0)
-from cpsmc.errors import ConfigError  # noqa: E402
-from cpsmc.gym import ENV_ID  # noqa: E402
 
 
 def make(**kw):

@@ -12,12 +12,12 @@ import can
 import numpy as np
 import pytest
 
-from cpsmc.build import build
-from cpsmc.config import compose
-from cpsmc.hal.can import CanLink
-from cpsmc.hal.protocol import CartProtocol, FrameRejected
-from cpsmc.hil import make_virtual_cart, run_hil
-from cpsmc import virtual_cart as vc
+from cpsmc.config.build import build
+from cpsmc.config.compose import compose
+from cpsmc.engine.session import make_virtual_cart, run_hil
+from cpsmc.hal.can.cart import CanLink
+from cpsmc.hal.can import virtual_cart as vc
+from cpsmc.hal.can.protocol import CartProtocol, FrameRejected
 from tests.test_cli import ROOT, run_cli
 from tests.wallclock import once_more_after_a_stall
 
@@ -265,7 +265,7 @@ def test_ten_second_hil_run_with_asta_at_100hz_stays_up(tmp_path):
 
 
 def test_udp_multicast_is_refused_outside_a_private_network_namespace(tmp_path):
-    from cpsmc.hal.can import only_loopback, open_bus
+    from cpsmc.hal.can.cart import only_loopback, open_bus
     if only_loopback():
         pytest.skip("running inside a loopback-only namespace: udp_multicast is allowed here")
     with pytest.raises(ValueError, match="udp_multicast sends off the machine"):
@@ -299,8 +299,7 @@ def test_a_cart_that_dies_mid_run_is_named_silent_not_late(request, monkeypatch)
     more from it on the bus, heartbeat included): the controller's run says
     the cart fell silent, with its last heartbeat's time, not that its data
     was late."""
-    from cpsmc import virtual_cart as vc
-
+    from cpsmc.hal.can import virtual_cart as vc
     gone_at = {}
 
     def silenced(original):
@@ -325,8 +324,7 @@ def test_an_exception_in_the_cart_s_period_is_an_emergency_stop_and_the_cart_ser
     """Nothing a frame carries takes the cart down: an exception in its
     period stops the motors, latches an EmergencyStop (reason CartFault) the
     controller hears, and the cart goes on serving (heartbeats, sessions)."""
-    from cpsmc import virtual_cart as vc
-
+    from cpsmc.hal.can import virtual_cart as vc
     original = vc.VirtualCart.send_sensors
     fail_at = {}
 
@@ -353,7 +351,7 @@ def test_a_foreign_session_on_the_bus_aborts_the_run_with_a_safe_stop(request):
 
     import can
 
-    from cpsmc.hal.protocol import SESSION_COMMAND, CartProtocol
+    from cpsmc.hal.can.protocol import SESSION_COMMAND, CartProtocol
 
     channel = f"takeover-{request.node.name}-{os.getpid()}"
     done = threading.Event()
@@ -393,7 +391,7 @@ def test_the_state_codes_are_the_dbc_s_value_tables():
     """Both CAN nodes read their state, reason and source codes from cart.dbc
     (via cantools); the cart interface's enums, which the loop and the
     simulated cart use without the CAN package, are the same tables."""
-    from cpsmc.hal import protocol
+    from cpsmc.hal.can import protocol
     from cpsmc.hal.interface import CartState, StopReason, StopSource
 
     text = protocol.DBC_PATH.read_text()
@@ -413,10 +411,10 @@ def test_a_simulated_run_imports_no_pymunk_and_no_matplotlib(tmp_path):
     import subprocess
     import sys
 
-    code = ("import sys; from cpsmc.cli import console_main; sys.argv = ['cpsmc', 'duration=0.2', "
+    code = ("import sys; from cpsmc.app.cli import console_main; sys.argv = ['cpsmc', 'duration=0.2', "
             f"'hydra.run.dir={tmp_path}']\n"
             "try:\n    console_main()\nfinally:\n"
-            "    print(sorted(m for m in ('pymunk', 'matplotlib', 'can', 'cantools', 'cpsmc.hal.protocol')"
+            "    print(sorted(m for m in ('pymunk', 'matplotlib', 'can', 'cantools', 'cpsmc.hal.can.protocol')"
             " if m in sys.modules))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
@@ -427,7 +425,7 @@ def test_a_value_beyond_its_signal_s_range_is_sent_at_the_limit_and_counted():
     """A real sensor saturates: a reading the DBC cannot carry (a whipping
     pendulum's rate, a stalled motor's current) goes out at the signal's
     nearest limit and is counted; not a number is refused, not sent as 0."""
-    from cpsmc.hal.protocol import CartProtocol
+    from cpsmc.hal.can.protocol import CartProtocol
 
     sender, receiver = CartProtocol(), CartProtocol()
     nan, inf = float("nan"), float("inf")

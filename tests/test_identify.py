@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from cpsmc import identify
-from cpsmc.report import identified
+from cpsmc.analysis.report import identified
+from cpsmc.studies import identify
 from tests.conftest import module_in_process, shared_run
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -24,7 +24,7 @@ def asta_loops():
 
 
 def test_a_lane_with_union_segments_is_the_single_run(asta_loops):
-    from cpsmc.api import run
+    from cpsmc.app.api import run
 
     # Two lanes whose events differ: the shared segment starts are the union of both.
     lanes = [identify.make("uncertainty", {"masses": "cart", "factor": 1.4, "start_s": 2.0}),
@@ -78,7 +78,7 @@ def test_the_command_writes_its_files(tmp_path):
 
 
 def run_cli_module(*args):
-    return module_in_process("cpsmc.identify", *args, cwd=ROOT)
+    return module_in_process("cpsmc.studies.identify", *args, cwd=ROOT)
 
 
 def test_the_installed_identification_is_todays_code():

@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 
-from cpsmc import jsonfast
+from cpsmc.io import jsonfast
 
 
 def test_encoded_payloads_parse_back_to_the_values(rng):

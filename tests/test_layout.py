@@ -1,4 +1,4 @@
-"""foxglove/cpsmc.json: up to date with cpsmc.layout, well formed, and every
+"""foxglove/cpsmc.json: up to date with cpsmc.io.layout, well formed, and every
 message path it shows exists in the schemas of a real run.mcap of each kind."""
 
 import json
@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from cpsmc import layout
+from cpsmc.io import layout
 from tests.conftest import cli_in_process
 
 ROOT = Path(__file__).resolve().parent.parent

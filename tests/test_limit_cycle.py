@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from cpsmc.config import compose
-from cpsmc.build import build
-from cpsmc.describing import predict
-from cpsmc.errors import ConfigError
+from cpsmc.common.errors import ConfigError
+from cpsmc.config.build import build
+from cpsmc.config.compose import compose
+from cpsmc.studies.describing import predict
 from tests.test_cli import run_cli
 
 
@@ -46,14 +46,14 @@ def test_the_lag_is_first_order_and_exact_over_each_step():
     ("hal.lag_s=0.01 plant=pymunk", "motors"),
 ])
 def test_a_bad_lag_is_refused_in_one_line(override, message):
-    from cpsmc.api import run
+    from cpsmc.app.api import run
 
     with pytest.raises(ConfigError, match=message):
         run(overrides=override.split() + ["duration=0.01"])
 
 
 def test_a_lagged_run_takes_the_loop_and_chatters_slower():
-    from cpsmc.api import run
+    from cpsmc.app.api import run
 
     base = ["controller=fosmc", "plant.model=upright", "plant.dt=1e-4", "controller.Ts=1e-4", "duration=2",
             "log.max_rate_hz=10000"]
@@ -71,7 +71,7 @@ def test_the_study_end_to_end(tmp_path):
     assert [float(r["lag_s"]) for r in rows] == [0.005, 0.02] and all(r["status"] == "ok" for r in rows)
     for r in rows:
         # Harmonic balance keeps only the fundamental of a linearised loop: the
-        # full study (cpsmc.describing) agrees within 15 % on frequency, 24 % on
+        # full study (cpsmc.studies.describing) agrees within 15 % on frequency, 24 % on
         # σ's amplitude; these bounds leave a margin over those.
         assert abs(float(r["freq_error"])) < 0.2, r
         assert abs(float(r["sigma_amp_error"])) < 0.3, r

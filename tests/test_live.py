@@ -15,7 +15,7 @@ from mcap.reader import make_reader
 pytest.importorskip("foxglove")
 pytest.importorskip("websockets")
 
-from cpsmc.live import FoxgloveClient  # noqa: E402
+from cpsmc.io.live import FoxgloveClient  # noqa: E402
 from tests.conftest import cli_in_process, cli_refusal  # noqa: E402
 from tests.wallclock import once_more_after_a_stall  # noqa: E402
 
@@ -142,7 +142,7 @@ def test_a_port_in_use_is_refused_before_anything_is_written(tmp_path):
 
 
 def test_channels_exist_before_the_view_serves():
-    from cpsmc.live import LiveView
+    from cpsmc.io.live import LiveView
 
     view = LiveView("127.0.0.1", 0, None)
     view.add_channel(1, "/a", {"title": "a", "type": "object"})
@@ -170,7 +170,7 @@ def test_a_burst_of_a_logged_second_reaches_the_viewer_whole():
     burst of 10000 messages (published in a few ms: ten seconds of a CAN run's
     frames) must all arrive. The SDK's default backlog (about a thousand per
     viewer) dropped the oldest."""
-    from cpsmc.live import LiveView
+    from cpsmc.io.live import LiveView
 
     view = LiveView("127.0.0.1", 0, None)
     view.add_channel(1, "/burst", {"title": "burst", "type": "object", "properties": {"i": {"type": "number"}}})
@@ -196,7 +196,7 @@ def test_a_burst_of_a_logged_second_reaches_the_viewer_whole():
 
 
 def test_a_live_view_beyond_loopback_is_refused_unless_allowed(tmp_path):
-    from cpsmc.live import check, loopback
+    from cpsmc.io.live import check, loopback
 
     for host in ("0.0.0.0", "192.168.1.20", "::", "example.org"):
         proc = cli_refusal("live=true", f"live.host={host}", "duration=0.2", cwd=tmp_path)
@@ -212,7 +212,7 @@ def test_a_live_view_beyond_loopback_is_refused_unless_allowed(tmp_path):
 
 
 def test_an_allowed_remote_live_view_says_it_is_open_to_every_machine(capsys):
-    from cpsmc.live import open_live
+    from cpsmc.io.live import open_live
 
     cfg = {"live": {"enabled": True, "host": "0.0.0.0", "port": 0, "rate_hz": 50.0, "wait_for_client_s": 0.0,
                     "allow_remote": True}, "hal": {"name": "sim", "clock": "sim"}}

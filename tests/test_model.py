@@ -6,8 +6,8 @@ import sympy as sp
 from numpy.testing import assert_allclose
 from scipy.linalg import expm
 
-from cpsmc import kernels
-from cpsmc.model import CartPoleModel, CartPoleParams
+from cpsmc.core.model import CartPoleModel, CartPoleParams
+from cpsmc.numerics import kernels
 
 
 def lagrange_accelerations(convention):

@@ -3,9 +3,9 @@
 import csv
 import json
 
-from cpsmc.build import to_dict
-from cpsmc.config import compose
-from cpsmc.montecarlo import run_montecarlo
+from cpsmc.config.build import to_dict
+from cpsmc.config.compose import compose
+from cpsmc.studies.montecarlo import run_montecarlo
 from tests.conftest import cli_refusal
 from tests.test_cli import run_cli
 

@@ -40,5 +40,5 @@ def test_every_repository_path_named_exists():
 
 
 def test_the_scan_sees_a_path_that_does_not_exist(tmp_path):
-    text = "see docs/nowhere.md and cpsmc/model.py, not outputs/x or a.cpsmc/y"
-    assert [m.group(1) for m in PATH.finditer(text)] == ["docs/nowhere.md", "cpsmc/model.py"]
+    text = "see docs/nowhere.md and cpsmc/core/model.py, not outputs/x or a.cpsmc/y"
+    assert [m.group(1) for m in PATH.finditer(text)] == ["docs/nowhere.md", "cpsmc/core/model.py"]

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from cpsmc.build import build
-from cpsmc.config import compose
-from cpsmc.recorder import RunRecorder
+from cpsmc.config.build import build
+from cpsmc.config.compose import compose
+from cpsmc.io.recorder import RunRecorder
 
 
 def _messages(path):
@@ -33,8 +33,7 @@ def test_background_writer_writes_the_same_messages(tmp_path):
 
 
 def test_without_mcaps_internals_the_public_path_writes_the_same_messages(tmp_path, monkeypatch):
-    from cpsmc import recorder
-
+    from cpsmc.io import recorder
     assert recorder._has_writer_internals()  # the installed mcap has them: the fast path is the default
     _record(tmp_path / "fast.mcap", False)
     monkeypatch.setattr(recorder.BatchWriter, "fast", False)  # an mcap without them: add_message per record
@@ -61,8 +60,8 @@ def test_a_failure_on_the_writer_thread_reaches_the_caller(tmp_path):
 def test_fast_read_back_equals_mcaps_reader_and_falls_back_on_a_truncated_file(tmp_path):
     import json
 
-    from cpsmc.mcapread import read_json_topics
-    from cpsmc.report import load_trajectory
+    from cpsmc.io.mcapread import read_json_topics
+    from cpsmc.analysis.report import load_trajectory
 
     _record(tmp_path / "run.mcap", True)
     topics = ["/cartpole/state", "/controller/control", "/scenario/events"]
@@ -110,7 +109,7 @@ def test_can_frames_are_encoded_within_the_callers_deadline_and_read_back_whole(
 
 def test_the_writer_thread_waits_while_the_gate_is_closed(tmp_path):
     import time
-    from cpsmc import kernels
+    from cpsmc.numerics import kernels
     path = tmp_path / "g.mcap"
     rec = RunRecorder(path, "x: 1\n", [], 0)
     size_open = path.stat().st_size

@@ -20,14 +20,14 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from omegaconf import OmegaConf
 
-from cpsmc import kernels
-from cpsmc.build import build
-from cpsmc.cli import one_line, preflight
-from cpsmc.config import compose
-from cpsmc.errors import ConfigError
-from cpsmc.hil import run_hil
-from cpsmc.recover import recover
-from cpsmc.report import load_trajectory
+from cpsmc.analysis.report import load_trajectory
+from cpsmc.app.cli import one_line, preflight
+from cpsmc.common.errors import ConfigError
+from cpsmc.config.build import build
+from cpsmc.config.compose import compose
+from cpsmc.engine.session import run_hil
+from cpsmc.io.recover import recover
+from cpsmc.numerics import kernels
 from tests.conftest import cli_in_process, cli_refusal
 from tests.test_cli import ROOT, RUN
 from tests.wallclock import once_more_after_a_stall, stalled
@@ -411,7 +411,7 @@ def test_a_segment_longer_than_the_run_allocates_one_run_not_terabytes():
 
 
 def test_a_signal_after_the_run_ended_leaves_its_status_and_says_so():
-    from cpsmc.runner import note_signal
+    from cpsmc.app.runner import note_signal
 
     stopped = {"status": "aborted", "abort_reason": "stopped"}
     note_signal(stopped, "SIGTERM")
@@ -469,7 +469,7 @@ def test_an_output_directory_that_cannot_be_created_is_refused_before_anything_r
 
 
 def test_long_overrides_get_a_directory_name_within_the_file_system_limit(tmp_path):
-    from cpsmc.rundir import NAME_MAX, fit_name
+    from cpsmc.io.rundir import NAME_MAX, fit_name
 
     long = "19-00-00_" + ",".join(f"plant.m=0.25{'0' * 40}{i}" for i in range(8))
     fitted = fit_name(f"outputs/2026-12-15/{long}")
@@ -520,8 +520,7 @@ def test_a_full_disk_ends_the_run_with_status_error_one_line_and_metrics(tmp_pat
 def test_at_most_one_segment_waits_for_the_disk_at_any_log_rate(tmp_path, monkeypatch):
     """A crash loses the segment being computed and the one being written: the
     recorder must never accept a segment while another is still unwritten."""
-    from cpsmc import recorder as rec
-
+    from cpsmc.io import recorder as rec
     written = []
     real = rec.RunRecorder._write_segment
 
@@ -573,7 +572,7 @@ def test_configs_from_another_directory_are_checked_as_hydra_will_run_them(tmp_p
 
 
 def test_valid_hydra_sweeps_are_accepted(tmp_path):
-    from cpsmc.cli import preflight
+    from cpsmc.app.cli import preflight
     from cpsmc.controllers import CONTROLLERS
 
     _, multirun, _ = preflight(["controller=glob(*)"], multirun=True)
@@ -710,17 +709,17 @@ def test_the_commands_refuse_a_bad_output_or_address_in_one_line(tmp_path):
 
     afile = tmp_path / "afile"
     afile.write_text("mine")
-    _one_line(module_in_process("cpsmc.layout", "--out", str(tmp_path), cwd=tmp_path), 2, "is a directory")
+    _one_line(module_in_process("cpsmc.io.layout", "--out", str(tmp_path), cwd=tmp_path), 2, "is a directory")
     deep = tmp_path / "no" / "such" / "x.json"
-    _one_line(module_in_process("cpsmc.layout", "--out", str(deep), cwd=tmp_path), 2, "does not exist")
+    _one_line(module_in_process("cpsmc.io.layout", "--out", str(deep), cwd=tmp_path), 2, "does not exist")
     assert not (tmp_path / "no").exists()  # no chain of parents created
-    _one_line(module_in_process("cpsmc.identify", "--quick", "--out", str(afile), cwd=tmp_path), 2,
+    _one_line(module_in_process("cpsmc.studies.identify", "--quick", "--out", str(afile), cwd=tmp_path), 2,
               "exists and is not a directory")
     assert afile.read_text() == "mine"
-    _one_line(module_in_process("cpsmc.docs", str(tmp_path), cwd=tmp_path), 2, "is a directory")
+    _one_line(module_in_process("cpsmc.tools.docs", str(tmp_path), cwd=tmp_path), 2, "is a directory")
     for url in ("notaurl", "http://127.0.0.1:8765"):
-        _one_line(module_in_process("cpsmc.live", url, cwd=tmp_path), 2, url, "not a live view's address")
-    _one_line(module_in_process("cpsmc.live", "ws://127.0.0.1:1", cwd=tmp_path), 1, "no live view there")
+        _one_line(module_in_process("cpsmc.io.live", url, cwd=tmp_path), 2, url, "not a live view's address")
+    _one_line(module_in_process("cpsmc.io.live", "ws://127.0.0.1:1", cwd=tmp_path), 1, "no live view there")
 
 
 def test_a_job_whose_config_is_corrupt_is_marked_unreadable_and_the_others_reported(tmp_path):
@@ -734,7 +733,7 @@ def test_a_job_whose_config_is_corrupt_is_marked_unreadable_and_the_others_repor
     corrupt.write_text(": [not yaml\n")
     (sweep / "table.md").unlink()
     (sweep / ".fig_nominal.png.early").write_bytes(b"half a figure")  # an older version's, killed mid-draw
-    proc = module_in_process("cpsmc.report", str(sweep), cwd=tmp_path)
+    proc = module_in_process("cpsmc.analysis.report", str(sweep), cwd=tmp_path)
     _one_line(proc, 0, str(corrupt), "marked unreadable")
     assert "| asta | nominal | ok |" in (sweep / "table.md").read_text()
     assert not list(sweep.glob(".fig_*"))  # a later report cleans what a killed one left
@@ -746,10 +745,10 @@ def test_a_job_whose_config_is_corrupt_is_marked_unreadable_and_the_others_repor
 def test_python_m_cpsmc_virtual_cart_is_the_virtual_cart_program(tmp_path):
     import sys
 
-    bad = subprocess.run([sys.executable, "-m", "cpsmc.virtual_cart", "--duration", "-1"], cwd=tmp_path,
+    bad = subprocess.run([sys.executable, "-m", "cpsmc.hal.can.virtual_cart", "--duration", "-1"], cwd=tmp_path,
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--duration: must be a finite number of seconds > 0" in bad.stderr
-    ran = subprocess.run([sys.executable, "-m", "cpsmc.virtual_cart", "--duration", "0.2",
+    ran = subprocess.run([sys.executable, "-m", "cpsmc.hal.can.virtual_cart", "--duration", "0.2",
                           "--channel", f"vc-{os.getpid()}"], cwd=tmp_path, capture_output=True, text=True,
                          timeout=120)
     assert ran.returncode == 0 and "virtual cart (ode)" in ran.stdout, ran.stderr

@@ -10,10 +10,10 @@ import pytest
 from mcap.reader import make_reader
 from numpy.testing import assert_allclose
 
-from cpsmc import kernels
-from cpsmc.drivetrain import DCMotor, Drivetrain
-from cpsmc.metrics import MetricsAccumulator
-from cpsmc.model import CartPoleModel, CartPoleParams
+from cpsmc.core.drivetrain import DCMotor, Drivetrain
+from cpsmc.core.metrics import MetricsAccumulator
+from cpsmc.core.model import CartPoleModel, CartPoleParams
+from cpsmc.numerics import kernels
 from cpsmc.plants.ode import AnalyticPlant
 from cpsmc.plants.rigid import RigidBodyCart, RigidCartParams
 from tests.conftest import cli_refusal, columns, run_config, shared_run

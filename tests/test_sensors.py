@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from cpsmc.hal.protocol import crc8
+from cpsmc.hal.can.protocol import crc8
 from cpsmc.hal.sensors import specific_force
 from tests.conftest import columns, run_config
 

@@ -1,11 +1,11 @@
 """The environment variables cpsmc reads are read in one module
-(cpsmc/settings.py), which documents each in its table."""
+(cpsmc/common/settings.py), which documents each in its table."""
 
 import ast
 import re
 from pathlib import Path
 
-from cpsmc import settings
+from cpsmc.common import settings
 
 ROOT = Path(__file__).resolve().parent.parent
 SOURCES = [p for top in ("cpsmc", "plugins", "hil") for p in (ROOT / top).rglob("*.py")]
@@ -20,11 +20,11 @@ def environment_reads(tree: ast.AST) -> list[int]:
 def test_only_the_settings_module_reads_the_environment():
     readers = {str(p.relative_to(ROOT)): lines for p in SOURCES
                if (lines := environment_reads(ast.parse(p.read_text())))}
-    assert set(readers) == {"cpsmc/settings.py"}, readers
+    assert set(readers) == {"cpsmc/common/settings.py"}, readers
 
 
 def test_every_variable_read_is_in_the_table():
-    source = (ROOT / "cpsmc" / "settings.py").read_text()
+    source = (ROOT / "cpsmc" / "common" / "settings.py").read_text()
     read = set(re.findall(r'os\.environ\.get\("(\w+)"\)', source))
     table = set(re.findall(r"^``(\w+)``", settings.__doc__, flags=re.M))
     assert read and read == table, (read, table)

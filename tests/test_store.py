@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from cpsmc.store import DamagedEntry, ResultStore, Unfileable, figure_key, job_code, plugin_code
+from cpsmc.io.store import DamagedEntry, ResultStore, Unfileable, figure_key, job_code, plugin_code
 from tests.conftest import PLUGIN
 from tests.test_cli import RUN
 
@@ -120,8 +120,8 @@ def test_a_kept_figure_is_verified_when_fetched_and_a_changed_one_is_drawn_afres
 
 
 def test_a_store_writable_by_others_is_refused_when_named_and_not_used_otherwise(tmp_path):
-    from cpsmc.cli import check_store
-    from cpsmc.errors import ConfigError
+    from cpsmc.app.cli import check_store
+    from cpsmc.common.errors import ConfigError
     from omegaconf import OmegaConf
 
     shared = tmp_path / "shared"
@@ -257,7 +257,7 @@ def test_the_scan_finds_a_patch(tmp_path):
 
 
 def test_a_yaml_edit_that_keeps_size_and_mtime_is_seen(tmp_path):
-    from cpsmc.cli import Composer
+    from cpsmc.app.cli import Composer
 
     conf = tmp_path / "conf"
     conf.mkdir()

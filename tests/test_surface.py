@@ -5,8 +5,8 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
-from cpsmc.model import CartPoleModel
-from cpsmc.surface import (SurfaceNotHurwitz, design_surface, map_surface, normal_form,
+from cpsmc.core.model import CartPoleModel
+from cpsmc.core.surface import (SurfaceNotHurwitz, design_surface, map_surface, normal_form,
                            sliding_poles, sliding_surface)
 
 PAPER_C_SIMULINK = (1.0, 3.2, 8.2)

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from cpsmc.build import to_dict
-from cpsmc.config import compose
-from cpsmc.store import ResultStore, job_identity
+from cpsmc.config.build import to_dict
+from cpsmc.config.compose import compose
+from cpsmc.io.store import ResultStore, job_identity
 from tests.conftest import cli_refusal, module_in_process, shared_run
 from tests.test_cli import RUN, run_cli
 
@@ -55,13 +55,13 @@ def test_the_report_command_merges_shards_and_says_what_is_missing(tmp_path):
     assert proc.returncode == 0, proc.stderr
     full = (sweep / "draws.csv").read_text()
     (sweep / "draws.csv").unlink()
-    assert module_in_process("cpsmc.report", str(sweep), cwd=tmp_path).returncode == 0
+    assert module_in_process("cpsmc.analysis.report", str(sweep), cwd=tmp_path).returncode == 0
     assert (sweep / "draws.csv").read_text() == full
     # A lost shard: the merge covers the others and says so.
     victim = sorted(sweep.glob("*/shard.npz"))[1]
     victim.unlink()
     (victim.parent / "metrics.json").unlink()
-    assert module_in_process("cpsmc.report", str(sweep), cwd=tmp_path).returncode == 0
+    assert module_in_process("cpsmc.analysis.report", str(sweep), cwd=tmp_path).returncode == 0
     assert "Incomplete:** 2 of 3 shards merged" in (sweep / "summary.md").read_text()
     assert json.loads((sweep / "metrics.json").read_text())["incomplete"] is True
 
@@ -138,8 +138,7 @@ def test_an_interrupted_sweep_resumes_to_the_same_table(tmp_path, uninterrupted)
 
 
 def test_a_figure_of_the_same_results_is_copied_not_drawn(tmp_path, monkeypatch):
-    from cpsmc import report
-
+    from cpsmc.analysis import report
     sweep = tmp_path / "sweep"
     proc = run_cli("-m", "controller=fosmc,sta", "duration=0.5", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr

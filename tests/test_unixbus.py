@@ -13,8 +13,8 @@ import time
 import can
 import pytest
 
-from cpsmc.hal.can import open_bus
-from cpsmc.hal.unixbus import UnixDatagramBus, bus_root, channel_dir
+from cpsmc.hal.can.cart import open_bus
+from cpsmc.hal.can.unixbus import UnixDatagramBus, bus_root, channel_dir
 
 
 @pytest.fixture
@@ -90,7 +90,7 @@ def test_a_node_that_joins_later_is_found_and_one_that_leaves_is_forgotten(chann
 
 def test_a_crashed_nodes_socket_is_cleaned_up(channel):
     a = UnixDatagramBus(channel, rescan_s=0.0)
-    code = ("import sys, os; from cpsmc.hal.unixbus import UnixDatagramBus; "
+    code = ("import sys, os; from cpsmc.hal.can.unixbus import UnixDatagramBus; "
             f"b = UnixDatagramBus({channel!r}); os._exit(0)")  # exits without shutdown
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
     try:

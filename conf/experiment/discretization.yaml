@@ -6,7 +6,7 @@
 # Each run logs every control period, so the chattering metrics see u and σ
 # at Ts. The sweep's report adds discretization.csv, slopes.csv/.md (the
 # log-log slope of sigma_ss against Ts per law, with a 95 % interval) and
-# fig_discretization.png (cpsmc.discretization).
+# fig_discretization.png (cpsmc.studies.discretization).
 # Run with: python experiments/run.py -m experiment=discretization
 defaults:
   - override /plant: ode

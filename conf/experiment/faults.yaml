@@ -1,5 +1,5 @@
 # @package _global_
-# Fault x severity matrix (ASTA at 100 Hz, the fault from 1 s on; cpsmc/faults.py):
+# Fault x severity matrix (ASTA at 100 Hz, the fault from 1 s on; cpsmc/hal/faults.py):
 # on the CAN link of a HIL run with an in-process virtual cart, or with
 # hal=sim on the simulated cart in simulated time (seconds; the frame-level
 # faults, which need a CAN link, are left out there). The sweep directory

@@ -1,7 +1,7 @@
 # @package _global_
 # FOSMC behind a first-order actuator lag (hal.lag_s): its chattering is a
 # limit cycle, predicted by the relay's describing function and measured in
-# the closed loop (cpsmc.describing). Upright analytic model, preset surface,
+# the closed loop (cpsmc.studies.describing). Upright analytic model, preset surface,
 # section 3.1 gain h; every control period logged. The sweep's report adds
 # limit_cycle.csv, limit_cycle.md (prediction beside simulation: frequency,
 # sigma's and the command's fundamental amplitudes) and fig_limit_cycle.png.

@@ -2,7 +2,7 @@
 # friction on the ground, pendulum on a pivot. Always an upright pendulum.
 # Every key and its default is in the schema (cpsmc/plants/rigid.py
 # PymunkPlantConfig, from cpsmc.plants.rigid.RigidCartParams and
-# cpsmc.drivetrain.DCMotor, whose docstrings give units and reasons); the
+# cpsmc.core.drivetrain.DCMotor, whose docstrings give units and reasons); the
 # linearised dynamics match plant=ode plant.model=upright (cpsmc/plants/rigid.py).
 defaults:
   - pymunk_schema

@@ -23,8 +23,9 @@ from __future__ import annotations
 
 import inspect
 
+from cpsmc.common.registry import Registry
 from cpsmc.controllers.base import Controller, SlidingModeController, gain_fields
-from cpsmc.registry import Registry
+
 
 def validate_contract(cls) -> None:
     """Refuse a class that does not follow the controller contract, in one line."""
@@ -73,11 +74,7 @@ def register_controller(cls, name: str | None = None):
     >>> cpsmc.register_controller(Relay).name
     'relay'
     """
-    CONTROLLERS.register(cls, name)
-    name = cls.name
-    from cpsmc import config  # the Hydra schema: controller=<name> works at once
-
-    config.store_controller(name, cls)
+    CONTROLLERS.register(cls, name)  # its Hydra schema is stored at the next composition
     return cls
 
 
@@ -86,10 +83,10 @@ def controller_class(name: str):
     return CONTROLLERS.get(name)
 
 
-from cpsmc.controllers.fosmc import FOSMC  # noqa: E402
-from cpsmc.controllers.sta import STA  # noqa: E402
 from cpsmc.controllers.asta import ASTA  # noqa: E402
+from cpsmc.controllers.fosmc import FOSMC  # noqa: E402
 from cpsmc.controllers.lqr import LQR, lqr_gain  # noqa: E402
+from cpsmc.controllers.sta import STA  # noqa: E402
 
 for _cls in (FOSMC, STA, ASTA, LQR):
     CONTROLLERS.register(_cls, builtin=True)

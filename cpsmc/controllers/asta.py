@@ -32,9 +32,9 @@ import math
 
 from numba import njit
 
-from cpsmc.checks import positive, require_positive
+from cpsmc.common.checks import positive, require_positive
 from cpsmc.controllers.base import SlidingModeController
-from cpsmc.kernels import sign
+from cpsmc.numerics.kernels import sign
 
 ADAPTATIONS = ("printed", "shtessel")
 

@@ -43,9 +43,9 @@ from typing import Any, ClassVar, Optional
 
 import numpy as np
 
-from cpsmc import kernels
-from cpsmc.checks import positive
-from cpsmc.surface import SlidingSurface
+from cpsmc.common.checks import positive
+from cpsmc.core.surface import SlidingSurface
+from cpsmc.numerics import kernels
 
 
 def gain_fields(gains_cls) -> list[tuple[str, Any, Any]]:
@@ -147,9 +147,8 @@ class Controller:
 
     @classmethod
     def kernels(cls):
-        """This law's compiled (or interpreted) kernels (:mod:`cpsmc.lawkernels`)."""
-        from cpsmc import lawkernels
-
+        """This law's compiled (or interpreted) kernels (:mod:`cpsmc.numerics.lawkernels`)."""
+        from cpsmc.numerics import lawkernels
         return lawkernels.kernels_for(cls, cls.law_field_names(), cls.state_size())
 
     @classmethod
@@ -172,7 +171,7 @@ class Controller:
     @classmethod
     def compiled(cls) -> bool:
         """True when the law is numba-compiled (every engine can run it)."""
-        from cpsmc.lawkernels import _raw_law, is_compiled
+        from cpsmc.numerics.lawkernels import _raw_law, is_compiled
 
         return is_compiled(_raw_law(cls))
 

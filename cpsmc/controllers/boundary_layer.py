@@ -22,7 +22,7 @@ import dataclasses
 from numba import njit
 
 from cpsmc import SlidingModeController
-from cpsmc.checks import require_positive
+from cpsmc.common.checks import require_positive
 
 
 @dataclasses.dataclass

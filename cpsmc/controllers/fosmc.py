@@ -13,9 +13,9 @@ import dataclasses
 
 from numba import njit
 
-from cpsmc.checks import positive
+from cpsmc.common.checks import positive
 from cpsmc.controllers.base import SlidingModeController
-from cpsmc.kernels import sign
+from cpsmc.numerics.kernels import sign
 
 
 @dataclasses.dataclass

@@ -14,9 +14,9 @@ from typing import List
 import numpy as np
 from numba import njit
 
-from cpsmc.checks import positive
+from cpsmc.common.checks import positive
 from cpsmc.controllers.base import Controller
-from cpsmc.model import CartPoleModel
+from cpsmc.core.model import CartPoleModel
 
 
 def lqr_gain(model: CartPoleModel, Ts: float, Q=(100.0, 1.0, 10.0, 1.0), R: float = 1.0) -> np.ndarray:

@@ -19,9 +19,9 @@ import math
 
 from numba import njit
 
-from cpsmc.checks import require_positive
+from cpsmc.common.checks import require_positive
 from cpsmc.controllers.base import SlidingModeController
-from cpsmc.kernels import sign
+from cpsmc.numerics.kernels import sign
 
 
 @dataclasses.dataclass

@@ -32,8 +32,8 @@ import dataclasses
 from numba import njit
 
 from cpsmc import SlidingModeController
-from cpsmc.checks import require_positive
-from cpsmc.kernels import sign
+from cpsmc.common.checks import require_positive
+from cpsmc.numerics.kernels import sign
 
 
 @dataclasses.dataclass

@@ -5,25 +5,25 @@ name        cart                                           class
 ==========  =============================================  ==========================
 ``sim``     a plant, its simulated sensors and motor       :class:`cpsmc.hal.sim.SimCart`
             driver (simulated time, or ``hal.clock=wall``)
-``can``     a cart over CAN, frames of ``hil/cart.dbc``    :class:`cpsmc.hal.can.CanCart`
+``can``     a cart over CAN, frames of ``hil/cart.dbc``    :class:`cpsmc.hal.can.cart.CanCart`
 ==========  =============================================  ==========================
 
 A backend class implements :class:`cpsmc.hal.interface.CartInterface` and has
 ``name``, ``Config`` (its Hydra schema, ``hal=<name>``: a subclass of
-:class:`cpsmc.config.CartConfig`), ``from_config(hal_cfg, experiment)`` (the
+:class:`cpsmc.config.compose.CartConfig`), ``from_config(hal_cfg, experiment)`` (the
 cart of one run) and ``full_state`` (True when its frames carry the whole
 state; else the loop's estimator makes it from encoder and IMU). Third-party
 backends register under the entry-point group ``cpsmc.carts`` or with
 :func:`register_cart`; they run on the wall clock (docs/backend.md).
 """
 
-from cpsmc.registry import Registry
+from cpsmc.common.registry import Registry
 
 #: backend name → cart class.
 CARTS = Registry("cart backend", "cpsmc.carts", key=lambda cls: cls.name, config_group="hal")
 # Imported when a run asks for them: python-can is not every user's import.
 CARTS.register_lazy("sim", "cpsmc.hal.sim:SimCart", builtin=True)
-CARTS.register_lazy("can", "cpsmc.hal.can:CanCart", builtin=True)
+CARTS.register_lazy("can", "cpsmc.hal.can.cart:CanCart", builtin=True)
 
 
 def register_cart(cls, name: str | None = None):
@@ -32,10 +32,7 @@ def register_cart(cls, name: str | None = None):
     for attr in ("Config", "from_config"):
         if not hasattr(cls, attr):
             raise TypeError(f"{cls.__qualname__}: a cart backend needs {attr} (docs/backend.md)")
-    CARTS.register(cls, name)
-    from cpsmc import config
-
-    config.store_cart(cls.name, cls.Config)
+    CARTS.register(cls, name)  # its Hydra schema is stored at the next composition
     return cls
 
 

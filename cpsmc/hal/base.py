@@ -17,7 +17,7 @@ Clock        ``now()``, ``sleep_until(t)``: monotonic seconds (SimClock:
 
 A cart backend (:mod:`cpsmc.hal.interface`) is made of a Motor, an Encoder
 and an Imu: :mod:`cpsmc.hal.sim` (a plant, its simulated sensors) and
-:mod:`cpsmc.hal.can` (frames of ``hil/cart.dbc`` over any python-can bus).
+:mod:`cpsmc.hal.can.cart` (frames of ``hil/cart.dbc`` over any python-can bus).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from typing import Optional
 
 import numpy as np
 
-from cpsmc.checks import positive
+from cpsmc.common.checks import positive
 from cpsmc.hal.sensors import EncoderReading, ImuReading
 
 

@@ -24,7 +24,7 @@ call             what it does
 A backend is made of the HAL's devices (:mod:`cpsmc.hal.base`): its
 ``motor`` (a :class:`~cpsmc.hal.base.Motor`), ``encoder`` and ``imu``.
 
-The loop (:mod:`cpsmc.control_loop`) knows nothing of how a backend reaches
+The loop (:mod:`cpsmc.engine.control_loop`) knows nothing of how a backend reaches
 its cart: it reads one frame and writes one command per period. A backend
 that knows the true state (a simulation) reports it in the frame and scores
 it in :attr:`CartInterface.true_metrics` at every physics step; the loop
@@ -41,8 +41,8 @@ from typing import Optional
 
 import numpy as np
 
-from cpsmc import kernels
 from cpsmc.hal.sensors import EncoderReading, ImuReading
+from cpsmc.numerics import kernels
 
 
 class CartState(enum.IntEnum):
@@ -140,7 +140,7 @@ class ForceDrive:
 
 class MotorDrive:
     """The drivetrain of a motor-driven cart: the cart force → one voltage per
-    axle at the estimated wheel speed (:class:`cpsmc.drivetrain.Drivetrain`)."""
+    axle at the estimated wheel speed (:class:`cpsmc.core.drivetrain.Drivetrain`)."""
 
     unit = "V"
 

@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from cpsmc.checks import require_non_negative, require_positive
+from cpsmc.common.checks import require_non_negative, require_positive
 
 
 @dataclasses.dataclass(frozen=True)

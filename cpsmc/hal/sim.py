@@ -28,11 +28,11 @@ from typing import Optional
 
 import numpy as np
 
-from cpsmc import kernels
+from cpsmc.core.metrics import MetricsAccumulator
 from cpsmc.hal.base import Encoder, Imu, Motor
 from cpsmc.hal.interface import CartInterface, CartState, SensorFrame
 from cpsmc.hal.sensors import SimSensors
-from cpsmc.metrics import MetricsAccumulator
+from cpsmc.numerics import kernels
 
 OFF, RUNNING, WATCHDOG, ESTOP = (int(s) for s in (CartState.Off, CartState.Running, CartState.Watchdog,
                                                    CartState.EmergencyStop))
@@ -78,7 +78,7 @@ class SimImu(_Sampled, Imu):
 class SimCart(CartInterface):
     name = "sim"
     """A plant as a cart (see the module doc); ``hal=sim``, built by
-    :func:`cpsmc.build.build_sim_cart`. ``sensors``: SimSensors for
+    :func:`cpsmc.config.build.build_sim_cart`. ``sensors``: SimSensors for
     realistic readings, None for ideal ones (the true state). ``watchdog_s``
     None: five control periods, at least 50 ms (a driver's watchdog must
     outlast a period, or a slow controller would trip it every period)."""

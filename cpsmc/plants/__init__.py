@@ -3,7 +3,7 @@
 ==========  ==============================================  ===================
 backend     plant                                           module
 ==========  ==============================================  ===================
-``ode``     the analytic model of :mod:`cpsmc.model`, RK4   :mod:`.ode`
+``ode``     the analytic model of :mod:`cpsmc.core.model`, RK4   :mod:`.ode`
 ``pymunk``  the rigid-body cart: chassis, axles, DC motors  :mod:`.rigid`
 ==========  ==============================================  ===================
 
@@ -13,9 +13,9 @@ A plant class has ``name``, ``Config`` (its Hydra schema, ``plant=<name>``),
 sees). Third-party plants register under the entry-point group ``cpsmc.plants``.
 """
 
+from cpsmc.common.registry import Registry
 from cpsmc.plants.base import Plant
 from cpsmc.plants.ode import AnalyticPlant
-from cpsmc.registry import Registry
 
 #: backend name → plant class.
 PLANTS = Registry("plant", "cpsmc.plants", key=lambda cls: cls.name, config_group="plant")

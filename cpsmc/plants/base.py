@@ -6,7 +6,7 @@ import abc
 
 import numpy as np
 
-from cpsmc.metrics import MetricsAccumulator
+from cpsmc.core.metrics import MetricsAccumulator
 
 
 class Plant(abc.ABC):

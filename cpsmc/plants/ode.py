@@ -1,4 +1,4 @@
-"""The analytic plant: :mod:`cpsmc.model` integrated with fixed-step RK4.
+"""The analytic plant: :mod:`cpsmc.core.model` integrated with fixed-step RK4.
 
 ========  ===================================================  ======
 item      meaning                                              unit
@@ -18,17 +18,17 @@ import dataclasses
 
 import numpy as np
 
-from cpsmc import kernels
-from cpsmc.checks import positive
-from cpsmc.metrics import MetricsAccumulator
-from cpsmc.model import CartPoleModel, CartPoleParams
+from cpsmc.common.checks import positive
+from cpsmc.common.schema import schema_from
+from cpsmc.core.metrics import MetricsAccumulator
+from cpsmc.core.model import CartPoleModel, CartPoleParams
+from cpsmc.core.scenarios import Scenario, schedule
+from cpsmc.numerics import kernels
 from cpsmc.plants.base import Plant
-from cpsmc.scenarios import Scenario, schedule
-from cpsmc.schema import schema_from
 
 PlantConfig = schema_from(
     CartPoleParams, "PlantConfig",
-    """Analytic plant: the fields of cpsmc.model.CartPoleParams (m, M kg, l m,
+    """Analytic plant: the fields of cpsmc.core.model.CartPoleParams (m, M kg, l m,
     g m/s², b_cart N·s/m, b_pivot N·m·s/rad), dt: RK4 step (s); model: paper | upright.""",
     __name__,
     extra=[("backend", str, dataclasses.field(default="ode")),

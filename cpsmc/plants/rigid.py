@@ -21,7 +21,7 @@ sits at ``l`` from the pivot with a small inertia ``J`` about its centre of
 mass (a 1 cm bob; the analytic model's point mass is ``J = 0``); ``M`` is the
 whole cart *including* the wheels. With ``drivetrain=ideal`` and
 ``ground_friction=0`` the wheels slide and the equations of motion are those
-of :mod:`cpsmc.model` (upright) up to J; the tests check trajectories against
+of :mod:`cpsmc.core.model` (upright) up to J; the tests check trajectories against
 ``plant=ode plant.model=upright``. With friction the wheels roll and add
 ``2 I_w / r²`` to the cart's apparent mass (about 10 % with the defaults): a
 real model error the controller must tolerate, as on a real cart.
@@ -34,15 +34,15 @@ import math
 
 import numpy as np
 
-from cpsmc import kernels
-from cpsmc.checks import positive, require_non_negative, require_positive
-from cpsmc.drivetrain import DCMotor, Drivetrain
-from cpsmc.metrics import MetricsAccumulator
-from cpsmc.model import CartPoleParams
+from cpsmc.common.checks import positive, require_non_negative, require_positive
+from cpsmc.common.schema import schema_from
+from cpsmc.core.drivetrain import DCMotor, Drivetrain
+from cpsmc.core.metrics import MetricsAccumulator
+from cpsmc.core.model import CartPoleParams
+from cpsmc.core.scenarios import Scenario, schedule
+from cpsmc.numerics import kernels
 from cpsmc.plants.base import Plant
 from cpsmc.plants.ode import PlantConfig
-from cpsmc.scenarios import Scenario, schedule
-from cpsmc.schema import schema_from
 
 DRIVETRAINS = ("motors", "ideal")
 GROUND_HALF_LENGTH = 1000.0  # m: the track is this long either side of 0
@@ -85,7 +85,7 @@ class RigidCartParams:
 
 MotorConfig = schema_from(
     DCMotor, "MotorConfig",
-    """One geared DC motor per axle (cpsmc.drivetrain.DCMotor): R (Ω), K_t (N·m/A),
+    """One geared DC motor per axle (cpsmc.core.drivetrain.DCMotor): R (Ω), K_t (N·m/A),
     K_e (V·s/rad), gear (motor turns per wheel turn), V_max (V), b_m (N·m·s/rad)
     and tau_c (N·m): viscous and Coulomb friction at the shaft.""", __name__)
 

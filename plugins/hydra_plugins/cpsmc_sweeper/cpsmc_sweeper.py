@@ -4,7 +4,7 @@
 product of the sweep overrides and ``hydra.sweeper.params``, in batches of
 ``max_batch_size``), with one difference of order: it composes *every* job
 first (``ConfigLoader.load_sweep_config``, as every launcher does), checks
-its targets and builds it (:func:`cpsmc.cli.check_job`), and only then
+its targets and builds it (:func:`cpsmc.app.cli.check_job`), and only then
 claims the sweep directory and launches. A bad job ends the command with
 one line and exit code 2, and nothing is written. The compositions are
 handed to :class:`CpsmcLauncher` (the basic launcher's loop: the jobs one
@@ -111,8 +111,8 @@ class CpsmcSweeper(Sweeper):
                                                                 task_function=task_function, config=config)
 
     def sweep(self, arguments: List[str]) -> Any:
-        from cpsmc.cli import check_job, claim_output_dir, refuse
-        from cpsmc.errors import ConfigError, one_line
+        from cpsmc.app.cli import check_job, claim_output_dir, refuse
+        from cpsmc.common.errors import ConfigError, one_line
 
         parser = OverridesParser.create(config_loader=self.hydra_context.config_loader)
         composed = {}
@@ -129,7 +129,7 @@ class CpsmcSweeper(Sweeper):
             sweep_dir = str(self.config.hydra.sweep.dir)
             claim_output_dir("hydra.sweep.dir", sweep_dir, multirun=True)
             OmegaConf.save(self.config, Path(sweep_dir) / "multirun.yaml")
-        except Exception as exc:  # one line, exit 2 (cpsmc.cli.refuse); nothing written before the claim
+        except Exception as exc:  # one line, exit 2 (cpsmc.app.cli.refuse); nothing written before the claim
             refuse(exc)
         if isinstance(self.launcher, CpsmcLauncher):
             self.launcher.composed = composed

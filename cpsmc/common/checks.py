@@ -1,0 +1,35 @@
+"""Shared validation of physical parameters: one message format everywhere.
+
+The messages start with the field name, so :func:`cpsmc.config.build.section` can
+prefix the config path (``plant.motor.R: must be ...``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Iterable
+
+
+def _finite_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def positive(name: str, value: Any) -> float:
+    """``value`` as a float if it is a finite number > 0, else ValueError naming ``name``."""
+    if not (_finite_number(value) and value > 0):
+        raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def require_positive(obj: Any, names: Iterable[str], prefix: str = "") -> None:
+    """Raise ValueError unless every attribute ``names`` of ``obj`` is a finite number > 0."""
+    for name in names:
+        positive(f"{prefix}{name}", getattr(obj, name))
+
+
+def require_non_negative(obj: Any, names: Iterable[str], prefix: str = "") -> None:
+    """Raise ValueError unless every attribute ``names`` of ``obj`` is a finite number >= 0."""
+    for name in names:
+        value = getattr(obj, name)
+        if not (_finite_number(value) and value >= 0):
+            raise ValueError(f"{prefix}{name}: must be a finite number >= 0, got {value!r}")

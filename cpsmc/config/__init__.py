@@ -1,0 +1,5 @@
+"""From Hydra's composed config to built objects: the schemas, resolvers and
+composition (:mod:`.compose`), the one place of private Hydra use
+(:mod:`.hydra_private`), validation and construction of an experiment
+(:mod:`.build`) and Hydra's exceptions as one line (:mod:`.explain`).
+"""

@@ -1,0 +1,497 @@
+"""Config → experiment objects. Every physical check happens here, before a run.
+
+:func:`build` turns a composed config (see :mod:`cpsmc.config.compose`) into an
+:class:`Experiment`: the plant (true system, with the scenario), the
+controller (on its own *copy* of the nominal parameters: the design model)
+and the run settings. Any problem raises :class:`ConfigError` with a
+one-line message that starts with the full config key.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+from typing import Any, Callable, Optional
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from cpsmc.common.checks import positive
+from cpsmc.common.errors import ConfigError
+from cpsmc.controllers import controller_class
+from cpsmc.controllers.base import Controller
+from cpsmc.core.metrics import log_chattering
+from cpsmc.core.model import CONVENTIONS, CartPoleModel, CartPoleParams
+from cpsmc.core.scenarios import Scenario, make_scenario
+from cpsmc.core.surface import SlidingSurface, design_surface, map_surface, sliding_surface
+from cpsmc.engine.closed_loop import RunResult, RunSettings, log_channels, run_closed_loop
+from cpsmc.hal.faults import FaultSpec
+from cpsmc.hal.sensors import SensorSpec
+from cpsmc.numerics import kernels
+from cpsmc.plants.base import Plant
+
+
+MAX_STEPS = 1e10  # integration steps in one run: hours of compute, not a typo's 1e300
+
+
+def can_interfaces() -> frozenset:
+    """python-can's interfaces, its own and those of its ``can.interface``
+    entry points (python-can is imported only for a CAN run)."""
+    import can
+
+    return frozenset(can.interfaces.VALID_INTERFACES)
+
+
+@contextlib.contextmanager
+def section(prefix: str):
+    """Prefix the key of ValueErrors raised inside with ``prefix.``."""
+    try:
+        yield
+    except ConfigError:
+        raise
+    except ValueError as exc:
+        raise ConfigError(f"{prefix}.{exc}") from None
+
+
+def _require(key: str, ok: bool, what: str, value: Any) -> None:
+    if not ok:
+        raise ConfigError(f"{key}: must be {what}, got {value!r}")
+
+
+def _positive(key: str, value: Any) -> float:
+    try:
+        return positive(key, value)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+@dataclasses.dataclass
+class Experiment:
+    """A built experiment, ready to run once."""
+
+    cfg: dict
+    design_model: CartPoleModel
+    plant: Plant
+    controller: Controller
+    scenario: Scenario
+    settings: RunSettings
+    u_ref: float
+    rng: np.random.Generator
+    cart: Optional[Any] = None       # hal=sim: the cpsmc.hal.sim.SimCart (maybe wrapped in a fault)
+    estimator: Optional[Any] = None  # realistic sensors: the cpsmc.hal.estimator.StateEstimator
+
+    def run(self, sink=None, stop: Optional[Callable[[], bool]] = None,
+            on_skip: Optional[Callable[[float, int], None]] = None) -> RunResult:
+        if self.cfg["hal"]["name"] == "can":  # the wall-clock loop over CAN, as the command line drives it
+            from cpsmc.engine.session import can_session
+
+            metrics, _, _, result = can_session(self, sink=sink, stop=stop, on_skip=on_skip)
+            return RunResult(result.status_code, {**self.labels(), **metrics}, result.log, 0, loop=result)
+        if self.cfg["hal"]["name"] != "sim":  # a third-party cart backend
+            from cpsmc.engine.session import run_cart
+
+            metrics, result = run_cart(self, sink=sink, stop=stop, on_skip=on_skip)
+            metrics.update(log_chattering(result.log, metrics["status"]))
+            return RunResult(result.status_code, {**self.labels(), **metrics}, result.log, 0, loop=result)
+        from cpsmc.hal.base import Clock, SimClock
+
+        from cpsmc.hal.realtime import realtime
+
+        wall = self.cfg["hal"].get("clock") == "wall"
+        clock = Clock() if wall else SimClock()
+        with realtime(self.cfg["hal"]["realtime"] if wall else {}) as applied:
+            result = run_closed_loop(self.plant, self.controller, self.settings, self.u_ref,
+                                     sink=sink, engine=self.cfg["engine"], stop=stop,
+                                     cart=self.cart, estimator=self.estimator, clock=clock,
+                                     loop_options={"sensor_timeout_periods":
+                                                   self.cfg["hal"]["sensor_timeout_periods"]},
+                                     on_skip=on_skip)
+        result.metrics = {**self.labels(), **result.metrics,
+                          **log_chattering(result.log, result.metrics["status"])}
+        fault = self.cfg["hal"]["fault"]
+        if fault["kind"] != "none" and result.loop is not None:
+            from cpsmc.hal.faults import FaultSpec, sim_fault_outcome
+
+            result.metrics["fault"] = sim_fault_outcome(FaultSpec(**fault), result.loop, self.cart)
+        if result.loop is not None and wall:
+            result.metrics["loop"] = {**result.loop.loop, "realtime": applied}
+        return result
+
+    def log_channels(self) -> list:
+        """The extra MCAP channels of this run (plant and sensors). A run on a
+        cart other than the simulated one logs what the controller sees (the
+        estimate, the readings; on CAN also the frames), not a plant's columns."""
+        from cpsmc.engine.control_loop import EstimateLog
+
+        first = kernels.N_LOG + self.controller.state_size()
+        if self.cfg["hal"]["name"] != "sim":  # the estimate and the readings, as the loop logs them
+            return log_channels([EstimateLog], first=first)
+        estimate = EstimateLog(self.estimator) if self.estimator is not None else None
+        return log_channels([self.plant, estimate], first=first)
+
+    def state_fields(self) -> list[tuple[str, str]]:
+        """The controller's own state, logged on /controller/control (name, description)."""
+        return [(name, f"controller state {name}") for name in self.controller.state_labels()]
+
+    def labels(self) -> dict:
+        """What identifies the run in tables: controller, scenario, plant, model."""
+        return {
+            "controller": self.cfg["controller"]["name"],
+            "scenario": self.cfg["scenario"]["name"],
+            "plant": self.cfg["plant"]["backend"],
+            "model": self.design_model.convention,
+            "c": list(self.controller.surface.c),
+            "sliding_poles": [str(complex(p)) for p in self.controller.surface.poles],
+        }
+
+
+def reference_force(design: CartPoleModel) -> float:
+    """u_ref (N) of ``energy_normalized``: M_design · g, the force that
+    accelerates the design cart at 1 g (cpsmc.core.metrics)."""
+    return design.params.M * design.params.g
+
+
+def to_dict(cfg) -> dict:
+    """A composed config (DictConfig or dict) as a plain, resolved dict."""
+    if isinstance(cfg, DictConfig):
+        return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
+    return dict(cfg)
+
+
+def build_params(plant_cfg: dict) -> CartPoleParams:
+    """The plant's nominal physical parameters (m, M, l, g, frictions)."""
+    with section("plant"):
+        return CartPoleParams(m=plant_cfg["m"], M=plant_cfg["M"], l=plant_cfg["l"],
+                              g=plant_cfg["g"], b_cart=plant_cfg["b_cart"],
+                              b_pivot=plant_cfg["b_pivot"])
+
+
+def plant_class(pcfg: dict):
+    """The registered plant class of ``plant.backend``."""
+    from cpsmc.plants import PLANTS
+
+    try:
+        return PLANTS.get(pcfg["backend"])
+    except ValueError:
+        raise ConfigError(f"plant.backend: must be one of {PLANTS.names()}, got {pcfg['backend']!r}") from None
+
+
+def build_design_model(plant_cfg: dict) -> CartPoleModel:
+    """The controller's design model: a copy of the plant's nominal parameters,
+    as the plant's designer would write them down (``design_params``)."""
+    _require("plant.model", plant_cfg["model"] in CONVENTIONS, f"one of {list(CONVENTIONS)}",
+             plant_cfg["model"])
+    params = build_params(plant_cfg)
+    cls = plant_class(plant_cfg)
+    if hasattr(cls, "design_params"):
+        with section("plant"):
+            params = cls.design_params(plant_cfg, params)
+    return CartPoleModel(params, plant_cfg["model"])
+
+
+def resolve_surface_c(ccfg: dict, design: CartPoleModel) -> np.ndarray:
+    """The surface c this config asks for (see ControllerConfig)."""
+    if ccfg.get("c") is not None:
+        return np.asarray(ccfg["c"], dtype=float)
+    if ccfg.get("poles") is not None:
+        try:
+            poles = [complex(str(p).replace(" ", "")) for p in ccfg["poles"]]
+        except ValueError:
+            raise ConfigError(f"controller.poles: not numbers: {ccfg['poles']}") from None
+        with section("controller"):
+            try:
+                return design_surface(design, poles)
+            except np.linalg.LinAlgError:
+                raise ValueError("poles: no surface places these poles on this model") from None
+    _require("controller.surface", ccfg["surface"] in ("preset", "as_printed"),
+             "preset or as_printed", ccfg["surface"])
+    paper_c = np.asarray(ccfg["paper_c"], dtype=float)
+    if ccfg["surface"] == "as_printed" or design.convention == "paper":
+        return paper_c
+    # The paper's surfaces were tuned on the printed (hanging) model; carry
+    # them to this model with the same sliding poles (docs/paper.md §3).
+    printed = CartPoleModel(design.params, "paper")
+    return map_surface(paper_c, printed, design)
+
+
+def build_surface(ccfg: dict, design: CartPoleModel) -> SlidingSurface:
+    c = resolve_surface_c(ccfg, design)
+    with section("controller"):
+        return sliding_surface(design, c, allow_unstable=bool(ccfg["allow_unstable_surface"]))
+
+
+def build_controller(ccfg: dict, design: CartPoleModel, Ts: float) -> Controller:
+    """The registered controller ``ccfg['name']`` with the configured gains."""
+    surface = build_surface(ccfg, design)
+    try:
+        cls = controller_class(ccfg["name"])
+    except ValueError as exc:
+        raise ConfigError(f"controller.{exc}") from None
+    gains = {name: ccfg[name] for name, _, _ in cls.fields() if name in ccfg}
+    with section("controller"):
+        return cls(surface, Ts, u_limit=ccfg["u_limit"], model=design, **gains)
+
+
+def build_scenario(scfg: dict) -> Scenario:
+    fields = {k: v for k, v in scfg.items() if k not in ("name", "events")}
+    with section("scenario"):
+        return make_scenario(scfg["name"], events=_events(list(scfg.get("events") or [])), **fields)
+
+
+def _events(specs: list) -> tuple:
+    from cpsmc.core.scenarios import make_event
+
+    out = []
+    for i, spec in enumerate(specs):
+        if not isinstance(spec, dict):
+            raise ValueError(f"events[{i}]: must be a mapping with a kind, got {spec!r}")
+        try:
+            out.append(make_event(spec))
+        except ValueError as exc:
+            raise ValueError(f"events[{i}].{exc}") from None
+    return tuple(out)
+
+
+def build_settings(cfg: dict) -> RunSettings:
+    dt = _positive("plant.dt", cfg["plant"]["dt"])
+    Ts = _positive("controller.Ts", cfg["controller"]["Ts"])
+    duration = _positive("duration", cfg["duration"])
+    _require("plant.dt", duration / dt <= MAX_STEPS,
+             f"a step that gives at most {MAX_STEPS:.0e} steps in duration = {duration:g} s", dt)
+    ratio = Ts / dt
+    _require("controller.Ts", ratio >= 1 - 1e-9 and abs(ratio - round(ratio)) <= 1e-9 * ratio,
+             f"a whole multiple of plant.dt = {dt:g} s", Ts)
+    # A run is a whole number of control periods, at least one: nothing is
+    # rounded silently (Ts = 15 s would otherwise run 15 s for duration = 10).
+    periods = duration / Ts
+    _require("duration", periods >= 1 - 1e-9, f"at least one control period (controller.Ts = {Ts:g} s)",
+             duration)
+    _require("duration", abs(periods - round(periods)) <= 1e-6 * periods,
+             f"a whole number of control periods of controller.Ts = {Ts:g} s ({periods:.6g} periods)",
+             duration)
+    mcfg, lcfg = cfg["metrics"], cfg["log"]
+    for key in ("settle_band", "theta_limit"):
+        _positive(f"metrics.{key}", mcfg[key])
+    _require("metrics.y_limit", mcfg["y_limit"] > 0, "> 0", mcfg["y_limit"])
+    max_rate = _positive("log.max_rate_hz", lcfg["max_rate_hz"])
+    rate = 1.0 / Ts if lcfg["rate_hz"] is None else _positive("log.rate_hz", lcfg["rate_hz"])
+    segment = _positive("log.segment_s", lcfg["segment_s"])
+    return RunSettings(duration_s=duration, dt=dt, Ts=Ts, log_dt=1.0 / min(rate, max_rate),
+                       theta_limit=mcfg["theta_limit"], y_limit=mcfg["y_limit"],
+                       settle_band=mcfg["settle_band"], segment_s=segment)
+
+
+def build_x0(cfg: dict) -> np.ndarray:
+    x0 = cfg["x0"]
+    _require("x0", len(x0) == 4 and all(math.isfinite(v) for v in x0),
+             "four finite numbers [theta, dtheta, y, dy]", x0)
+    return np.asarray(x0, dtype=float)
+
+
+def build_plant(cfg: dict, design: CartPoleModel, scenario: Scenario, x0: np.ndarray) -> Plant:
+    pcfg = cfg["plant"]
+    with section("plant"):
+        return plant_class(pcfg).from_config(pcfg, design, scenario, x0)
+
+
+def _unknown_keys(prefix: str, node: dict, schema) -> None:
+    """Refuse keys of ``node`` that the dataclass ``schema`` does not declare,
+    descending into nested dataclass fields."""
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    for key, value in node.items():
+        field = fields.get(key)
+        if field is None:
+            raise ConfigError(f"{prefix}.{key}: unknown key")
+        nested = field.default_factory if field.default_factory is not dataclasses.MISSING else None
+        if isinstance(value, dict) and dataclasses.is_dataclass(nested):
+            _unknown_keys(f"{prefix}.{key}", value, nested)
+
+
+def check_can(cfg: dict, settings: RunSettings) -> None:
+    """hal=can runs in wall-clock time: the limits of a real loop."""
+    hcfg = cfg["hal"]
+    _require("controller.Ts", settings.Ts >= 1e-3, ">= 0.001 s for a wall-clock loop", settings.Ts)
+    _require("plant.model", cfg["plant"]["model"] == "upright", "upright (a cart's pendulum stands up)",
+             cfg["plant"]["model"])
+    for key in ("watchdog_s", "track_limit_m", "sensor_timeout_periods", "sync_wait", "connect_timeout_s"):
+        _positive(f"hal.{key}", hcfg[key])
+    _require("hal.sync_wait", hcfg["sync_wait"] < 1, "< 1 (a fraction of the period)", hcfg["sync_wait"])
+    interface = hcfg["can"]["interface"]
+    interfaces = can_interfaces()
+    _require("hal.can.interface", isinstance(interface, str) and interface in interfaces,
+             f"one of {sorted(interfaces)}", interface)
+    from cpsmc.hal.can.cart import only_loopback
+    _require("hal.can.interface", interface != "udp_multicast" or only_loopback(),
+             "an interface that stays on this machine (udp_multicast sends off the machine; "
+             "use it only inside a private network namespace, unshare -rn)", interface)
+    if interface == "unix_datagram":
+        from can import CanInitializationError
+
+        from cpsmc.hal.can.unixbus import channel_dir
+
+        try:
+            channel_dir(str(hcfg["can"]["channel"]), create=False)
+        except CanInitializationError as exc:
+            raise ConfigError(f"hal.can.channel: {str(exc).removeprefix('unix_datagram: ')}") from None
+    _require("hal.virtual_cart", not hcfg["virtual_cart"] or interface == "virtual",
+             "false unless hal.can.interface=virtual (a separate cart serves other buses)",
+             hcfg["virtual_cart"])
+    _require("hal.busy_wait", not hcfg["busy_wait"] or not hcfg["virtual_cart"],
+             "false with an in-process cart (a spinning loop holds Python's GIL and starves the "
+             "cart's thread; run the cart in its own process)", hcfg["busy_wait"])
+    if hcfg["dbc"] is not None:
+        check_dbc(hcfg["dbc"])
+    with section("hal.sensor"):
+        SensorSpec(**hcfg["sensor"])
+    with section("hal.fault"):
+        FaultSpec(**hcfg["fault"])
+    from cpsmc.hal import realtime
+    realtime.check(hcfg["realtime"])
+
+
+def check_dbc(path) -> None:
+    """hal.dbc: a CAN database that cantools reads and that has every message
+    of cart.dbc with the same signals (the protocol both nodes speak)."""
+    from pathlib import Path
+
+    from cpsmc.hal.can.protocol import DBC_PATH, CartProtocol
+
+    _require("hal.dbc", Path(path).is_file(), "an existing .dbc file", path)
+    try:
+        theirs = CartProtocol(path).db
+    except Exception as exc:  # cantools raises many kinds for a file that is no DBC
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise ConfigError(f"hal.dbc: {path} is not a CAN database cantools can read ({first[:120]})") from None
+    ours = CartProtocol(DBC_PATH).db
+    for message in ours.messages:
+        try:
+            found = theirs.get_message_by_name(message.name)
+        except KeyError:
+            raise ConfigError(f"hal.dbc: {path} has no message {message.name} (the cart protocol needs it)") from None
+        missing = {sig.name for sig in message.signals} - {sig.name for sig in found.signals}
+        if missing:
+            raise ConfigError(f"hal.dbc: {path}: message {message.name} lacks signals {sorted(missing)}")
+
+
+def build_sensor_spec(hcfg: dict) -> SensorSpec:
+    with section("hal.sensor"):
+        return SensorSpec(**hcfg["sensor"])
+
+
+def build_sim_cart(cfg: dict, plant: Plant, design: CartPoleModel, settings: RunSettings,
+                   rng: np.random.Generator):
+    """hal=sim: (the simulated cart, wrapped in its fault if any; the estimator
+    for realistic sensors or None)."""
+    from cpsmc.hal.faults import FaultSpec, FaultyCart
+    from cpsmc.hal.estimator import StateEstimator
+    from cpsmc.hal.sensors import SimSensors
+    from cpsmc.hal.sim import SimCart
+
+    hcfg = cfg["hal"]
+    spec = build_sensor_spec(hcfg)  # checked even when unused: a bad value is a bad config
+    if hcfg["name"] != "sim":
+        return None, None
+    _require("hal.clock", hcfg["clock"] in ("sim", "wall"), "sim or wall", hcfg["clock"])
+    latency = hcfg["latency_periods"]
+    _require("hal.latency_periods", isinstance(latency, int) and latency >= 0, "an integer >= 0", latency)
+    lag = hcfg["lag_s"]
+    _require("hal.lag_s", isinstance(lag, (int, float)) and math.isfinite(lag) and lag >= 0,
+             "a time constant >= 0 (s)", lag)
+    _require("hal.lag_s", lag == 0 or getattr(plant, "drivetrain_kind", "force") == "force",
+             "0 with the rigid-body cart's motors (their electrical and mechanical dynamics are the lag)", lag)
+    if hcfg["watchdog_s"] is not None:
+        _positive("hal.watchdog_s", hcfg["watchdog_s"])
+    _positive("hal.sensor_timeout_periods", hcfg["sensor_timeout_periods"])
+    from cpsmc.hal import realtime
+    rt = hcfg["realtime"]
+    if hcfg["clock"] == "sim":
+        asked = [k for k, v in rt.items() if v not in (None, False)]
+        _require(f"hal.realtime.{asked[0]}" if asked else "hal.realtime", not asked,
+                 "unset with hal.clock=sim (real-time options are for the wall clock)", rt.get(asked[0]) if asked else None)
+    realtime.check(rt)
+    with section("hal.fault"):
+        fault = FaultSpec(**hcfg["fault"])
+    _require("hal.fault.kind", fault.kind not in FaultSpec.CAN_ONLY,
+             f"a fault of the cart, not of a CAN link ({', '.join(FaultSpec.CAN_ONLY)} need hal=can)",
+             fault.kind)
+    estimator, sensors = None, None
+    if hcfg["sensors"] == "realistic":
+        sensors = SimSensors(plant, spec, rng, design.params.g, realistic=True)
+        estimator = StateEstimator(spec, settings.Ts, design.params.g)
+    cart = SimCart(plant, settings, sensors, watchdog_s=hcfg["watchdog_s"], latency_periods=latency,
+                   lag_s=float(lag))
+    if fault.kind != "none":
+        cart = FaultyCart(cart, fault)
+    return cart, estimator
+
+
+def check_keys(cfg: dict) -> None:
+    """Refuse keys that no schema declares (``+plant.typo=1`` gets past Hydra)."""
+    from cpsmc.config import compose as schemas
+    from cpsmc.controllers import CONTROLLERS
+
+    groups = {
+        "plant": schemas.plant_schemas(),
+        "controller": {name: None for name in CONTROLLERS.names()},
+        "scenario": schemas.SCENARIO_SCHEMAS,
+        "hal": schemas.cart_schemas(),
+    }
+    top = {f.name for f in dataclasses.fields(schemas.Config)}
+    for key in cfg:
+        if key not in top and key != "hydra":
+            raise ConfigError(f"{key}: unknown key")
+    for group, options in groups.items():
+        node = cfg[group]
+        selector = "backend" if group == "plant" else "name"
+        schema = options.get(node.get(selector))
+        if group == "controller" and node.get(selector) in options:
+            schema = schemas.controller_schema(node[selector])
+        if schema is None:
+            raise ConfigError(f"{group}.{selector}: must be one of {sorted(options)}, "
+                              f"got {node.get(selector)!r}")
+        _unknown_keys(group, node, schema)
+    for sub, schema in (("metrics", schemas.MetricsConfig), ("log", schemas.LogConfig),
+                        ("objective", schemas.ObjectiveConfig), ("live", schemas.LiveConfig),
+                        ("sweep", schemas.SweepConfig),
+                        ("montecarlo", schemas.MonteCarloConfig)):
+        if cfg.get(sub) is not None:
+            _unknown_keys(sub, cfg[sub], schema)
+
+
+def build(cfg) -> Experiment:
+    """Build (and so validate) everything a run needs from a composed config."""
+    cfg = to_dict(cfg)
+    check_keys(cfg)
+    if cfg.get("live") is not None:
+        from cpsmc.io.live import check as check_live
+
+        check_live(cfg["live"])
+        _require("live", not (cfg["live"]["enabled"] and cfg.get("montecarlo") is not None),
+                 "off for experiment=montecarlo (its lanes write no run log to serve)", "true")
+    _require("engine", cfg["engine"] in ("auto", "fused", "loop"), "auto, fused or loop",
+             cfg["engine"])
+    if "sensors" in cfg["hal"]:
+        _require("hal.sensors", cfg["hal"]["sensors"] in ("ideal", "realistic"), "ideal or realistic",
+                 cfg["hal"]["sensors"])
+    settings = build_settings(cfg)
+    if cfg["hal"]["name"] == "can":
+        check_can(cfg, settings)
+    design = build_design_model(cfg["plant"])
+    scenario = build_scenario(cfg["scenario"])
+    controller = build_controller(cfg["controller"], design, settings.Ts)
+    x0 = build_x0(cfg)
+    plant = build_plant(cfg, design, scenario, x0)
+    seed = cfg["seed"]
+    _require("seed", isinstance(seed, int) and not isinstance(seed, bool) and 0 <= seed < 2**63,
+             "an integer from 0 to 2**63 - 1", seed)
+    rng = np.random.default_rng(seed)
+    cart, estimator = build_sim_cart(cfg, plant, design, settings, rng)
+    if cfg["engine"] == "fused" and cfg["hal"]["name"] == "sim":
+        from cpsmc.engine.closed_loop import fused_refusal
+
+        refusal = fused_refusal(plant, controller, cart, estimator, cfg["hal"]["clock"])
+        if refusal is not None:
+            raise ConfigError(f"engine: fused is not possible here: {refusal}")
+    return Experiment(cfg, design, plant, controller, scenario, settings,
+                      u_ref=reference_force(design), rng=rng, cart=cart, estimator=estimator)

@@ -1,0 +1,151 @@
+"""Batched closed loops: N lanes of the analytic plant under one controller law.
+
+Each lane is the very kernel of a single run (the law's
+``closed_loop_segment``, :mod:`cpsmc.numerics.lawkernels`) with its own true
+parameters, initial state and scenario schedule; lanes run in parallel on all
+cores (numba ``prange``). Because the arithmetic per lane is the single-run
+arithmetic, a lane reproduces the single run bit for bit (tested for every
+registered controller).
+
+==========  ======================================================  ======
+array       per lane                                                unit
+==========  ======================================================  ======
+X0          initial state [θ, θ̇, y, ẏ]                              rad, m
+sched_P     packed true parameters of each scenario segment          —
+            (``Schedule.packed``; one segment: shape (N, 1, 6))
+sched_f     external force on the cart in each segment               N
+acc         metric accumulators at the end (``kernels.A_*``)         —
+status      ``kernels.ST_*`` at the end; ``k``: steps taken          —
+==========  ======================================================  ======
+
+All lanes share the segment starts ``sched_k`` (integration steps).
+
+:func:`advance_lanes` is the open-loop twin for environments whose commands
+come from outside (the Gymnasium environments, :mod:`cpsmc.gym`): every lane
+holds its own command for one control period, through the very
+``kernels.plant_advance`` a single run uses, so lane i of a batch is the
+single lane bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from cpsmc.controllers.base import Controller
+from cpsmc.numerics import kernels
+
+
+@dataclasses.dataclass
+class BatchResult:
+    """End state, metric accumulators, status and steps of every lane, and
+    the logged rows when a log was asked for (``logs[i, :rows[i]]``)."""
+
+    x: np.ndarray
+    acc: np.ndarray
+    status: np.ndarray
+    steps: np.ndarray
+    logs: np.ndarray
+    rows: np.ndarray
+
+
+def run_batch(controller: Controller, X0: np.ndarray, sched_k: np.ndarray, sched_P: np.ndarray,
+              sched_f: np.ndarray, dt: float, n_steps: int, settle_band: float = 0.005,
+              theta_limit: float = np.pi / 2, y_limit: float = np.inf, log_every: int = 0,
+              log_rows: int = 0) -> BatchResult:
+    """Run every lane from its X0 for ``n_steps`` integration steps of ``dt`` (s).
+
+    controller: its law, gains, surface, Ts and initial state serve every lane
+    (it is not advanced; its law must be numba-compiled). sched_k (S,),
+    sched_P (N, S, 6), sched_f (N, S): the lanes' scenario schedules.
+    log_every/log_rows: 0 for no log, else a row every ``log_every`` steps (a
+    multiple of the control period) into ``log_rows`` rows.
+    """
+    if not controller.compiled():
+        raise ValueError(f"controller: the batched engine needs a numba-compiled law; "
+                         f"{controller.name}'s is plain Python")
+    X = np.array(X0, dtype=np.float64, order="C", copy=True)
+    n = X.shape[0]
+    sched_k = np.ascontiguousarray(sched_k, dtype=np.int64)
+    sched_P = np.ascontiguousarray(sched_P, dtype=np.float64)
+    sched_f = np.ascontiguousarray(np.broadcast_to(np.asarray(sched_f, dtype=np.float64),
+                                                   (n, len(sched_k))))
+    if X.shape != (n, 4) or sched_P.shape != (n, len(sched_k), kernels.N_PARAMS):
+        raise ValueError(f"batch: X0 must be (N, 4) and sched_P (N, {len(sched_k)}, {kernels.N_PARAMS}), "
+                         f"got {X.shape} and {sched_P.shape}")
+    n_sub = int(round(controller.Ts / dt))
+    if n_sub < 1 or abs(n_sub * dt - controller.Ts) > 1e-9 * controller.Ts:
+        raise ValueError(f"batch: Ts = {controller.Ts:g} s is not a whole multiple of dt = {dt:g} s")
+    if log_every <= 0:
+        log_every, log_rows = kernels.NEVER, 1  # only the row at k = 0, into a scratch buffer
+    width = kernels.N_LOG + controller.state_size()
+    logs = np.zeros((n, max(1, log_rows), width))
+    rows = np.zeros(n, dtype=np.int64)
+    acc = np.zeros((n, kernels.N_ACC))
+    status = np.zeros(n, dtype=np.int64)
+    steps = np.zeros(n, dtype=np.int64)
+    s = controller.surface
+    controller.kernels().batch_kernel(
+        X, sched_k, sched_P, sched_f, n_steps, n_sub, dt, controller.gains, controller.state.copy(),
+        s.S, s.Keq, s.inv_b, controller.u_limit, settle_band, theta_limit, y_limit, log_every,
+        logs, rows, acc, status, steps)
+    return BatchResult(X, acc, status, steps, logs, rows)
+
+
+@kernels.jit
+def _advance_lane(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                  settle_band, theta_limit, y_limit, wrap):
+    """Lane i: ``n_sub`` steps of ``dt`` under command U[i] (N) from step K[i];
+    status, the accelerations at the end state (for an accelerometer), and θ
+    wrapped into (−π, π] when ``wrap``."""
+    x = X[i]
+    kernels.accumulate_control(acc[i], U[i])  # the command enters the metrics as in every engine
+    steps, st, f = kernels.plant_advance(x, K[i], n_sub, dt, sched_k, sched_P, sched_f, U[i], acc[i],
+                                         settle_band, theta_limit, y_limit)
+    K[i] += steps
+    status[i] = st
+    if accel.shape[0] > 0:
+        j = kernels.schedule_segment(sched_k, K[i])
+        ddtheta, ddy = kernels._rhs(x[0], x[1], x[3], U[i] + f, sched_P[j])
+        accel[i, 0] = ddtheta
+        accel[i, 1] = ddy
+    if wrap and math.isfinite(x[0]):
+        x[0] = math.atan2(math.sin(x[0]), math.cos(x[0]))
+
+
+@kernels.jit
+def _advance_serial(X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                    settle_band, theta_limit, y_limit, wrap):
+    for i in range(X.shape[0]):
+        _advance_lane(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                      settle_band, theta_limit, y_limit, wrap)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _advance_parallel(X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                      settle_band, theta_limit, y_limit, wrap):
+    for i in prange(X.shape[0]):
+        _advance_lane(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                      settle_band, theta_limit, y_limit, wrap)
+
+
+PARALLEL_LANES = 256  # from this many lanes on, the lanes run on every core (numba prange)
+
+
+def advance_lanes(X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                  settle_band=0.005, theta_limit=math.pi / 2, y_limit=math.inf, wrap=False) -> None:
+    """Advance every lane of ``X`` (N, 4) in place by one control period of
+    ``n_sub`` steps of ``dt`` (s) under its own command ``U`` (N,) (N), from
+    its own step count ``K`` (N,) in the shared scenario schedule
+    (``sched_k`` (S,), ``sched_P`` (S, 6), ``sched_f`` (S,) N). Metric
+    integrals accumulate into ``acc`` (N, N_ACC); ``status`` (N,) gets each
+    lane's ``kernels.ST_*``, ``accel`` (N, 2) its (θ̈, ÿ) at the end state
+    (pass an empty (0, 2) array when they are not needed).
+    A lane that reaches a terminal status stops there (the caller resets it)."""
+    kernel = _advance_parallel if X.shape[0] >= PARALLEL_LANES else _advance_serial
+    kernel(X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+           settle_band, theta_limit, y_limit, wrap)

@@ -1,0 +1,443 @@
+"""Gymnasium environments on cpsmc's compiled cart-pole (``pip install cpsmc[gym]``).
+
+>>> import gymnasium, cpsmc.gym  # importing cpsmc.gym registers the id
+>>> env = gymnasium.make("cpsmc/CartPole-v0", task="balance")
+>>> obs, info = env.reset(seed=0, options={"x0": [0.1, 0.0, 0.0, 0.0]})
+>>> policy = cpsmc.policy("asta", env)
+>>> while True:
+...     obs, reward, terminated, truncated, info = env.step(policy(obs))
+...     if terminated or truncated:
+...         break
+>>> info["status"], round(info["t"], 3), f"{info['ise']:.4e}"
+('ok', 10.0, '1.3460e-03')
+
+``gymnasium.make_vec("cpsmc/CartPole-v0", num_envs=N)`` gives N lanes of the
+same compiled plant (:func:`cpsmc.engine.batch.advance_lanes`, on every core from
+256 lanes); lane i of a vector environment is a single environment bit for
+bit (tested). The plant is the upright analytic model (``plant.model=upright``,
+θ = 0 up) with the parameters, integration step and scenario of the cpsmc
+config composed from ``overrides`` (the CLI's, e.g. ``["scenario=disturbance",
+"plant.m=0.3"]``); a scenario's events run on each episode's own clock.
+
+=============  ===============================================================
+observation    ``sensors=False``: the state [θ (rad), θ̇ (rad/s), y (m), ẏ (m/s)],
+               float64. ``sensors=True``: what a real cart measures, from
+               ``hal.sensor``: [y from the encoder (m, quantised to
+               ``cpr`` counts per wheel turn), gyro (rad/s), accel_t, accel_u
+               (m/s², the IMU's specific force along and across the rod)],
+               each IMU channel with its bias and white noise from the
+               environment's seeded generator (no IMU latency or sample rate).
+action         [u]: force on the cart (N), in [−force_limit, force_limit]
+               (default 30 N), held for one control period ``Ts`` (default
+               0.01 s), a whole multiple of the integration step ``dt`` (the
+               fixed-step RK4 of every cpsmc run; default 1 ms, the paper's
+               runs use 0.1 ms).
+reward         per period: ``alive_bonus`` · Ts − (ΔISE_θ + ``q_y`` · ΔISE_y +
+               ``r_u`` · Δenergy), the period's share of the metrics of
+               cpsmc's tables (trapezoidal ∫θ², ∫y², ∫u² dt; θ wrapped into
+               (−π, π] in swing-up), minus ``fall_penalty`` on the period
+               that terminates. Defaults: 1 per second, 0, 0, 10.
+terminated     balance: |θ| > ``theta_limit`` (π/2, cpsmc's "fell"); both
+               tasks: |y| > ``y_limit`` (2.4 m) or a non-finite state.
+truncated      after ``duration`` s (the config's, default 10 s).
+reset          balance: every state uniform in ±0.05; swing-up: θ = π + that
+               (hanging down, at rest within ±0.05). ``options={"x0": [...]}``
+               starts from a given state, ``options={"low": a, "high": b}``
+               changes the bounds.
+info           the episode so far, named as cpsmc's metrics: ``t`` (s),
+               ``ise``, ``iae`` (of θ), ``ise_y``, ``iae_y``, ``energy`` (N²s),
+               ``status`` (``ok``, ``fell``, ``off_track``, ``diverged``).
+=============  ===============================================================
+
+:func:`policy` turns any registered controller into a policy (a callable from
+observation to action) with the environment's model, Ts and force limit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any, Optional, Sequence
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from cpsmc.common.errors import ConfigError
+from cpsmc.engine.batch import advance_lanes
+from cpsmc.numerics import kernels
+
+ENV_ID = "cpsmc/CartPole-v0"
+TASKS = ("balance", "swingup")
+STATUS = np.array(["ok", "fell", "diverged", "off_track", "hit_ground", "wheel_lifted"])  # by kernels.ST_*
+INFO_KEYS = (("ise", kernels.A_ISE_THETA), ("iae", kernels.A_IAE_THETA), ("ise_y", kernels.A_ISE_Y),
+             ("iae_y", kernels.A_IAE_Y), ("energy", kernels.A_ENERGY))
+
+
+#: The config keys an environment reads (an override of any other key would
+#: be ignored, so it is refused); a policy's controller.* keys come with it.
+ENV_KEYS = ("plant", "scenario", "metrics", "hal.sensors", "hal.sensor", "duration")
+
+
+def env_overrides(overrides, allowed: Sequence[str] = ENV_KEYS) -> list[str]:
+    """``overrides`` (one string, a list of strings, or a mapping key →
+    value, as :func:`cpsmc.run` takes them) as the CLI's strings; a key the
+    environment does not read is refused in one line."""
+    from cpsmc.app.api import overrides_list
+    from cpsmc.config.compose import override_key
+
+    if isinstance(overrides, str):
+        overrides = [overrides]
+    elif not isinstance(overrides, (Mapping, Sequence)):
+        raise TypeError(f"overrides: a 'key=value' string, a list of them or a mapping, got {overrides!r}")
+    out = overrides_list(None, None, overrides, {})
+    for text in out:
+        key = override_key(text)
+        group = key.replace("/", ".")
+        if not any(group == a or group.startswith(a + ".") for a in allowed):
+            raise ConfigError(f"{key}: cannot act in {ENV_ID} (it reads {', '.join(allowed)}; "
+                              "the seed and the initial state go to reset())")
+    return out
+
+
+def env_config(overrides: Sequence[str] = ()) -> dict:
+    """The cpsmc config of an environment: the upright model, ``overrides``
+    on top (the CLI's). Refuses what cannot be batched, in one line."""
+    from cpsmc.config.build import to_dict
+    from cpsmc.config.compose import compose
+    from cpsmc.common.errors import one_line
+
+    try:
+        cfg = to_dict(compose(["plant.model=upright", *overrides]))
+    except ConfigError:
+        raise
+    except Exception as exc:  # Hydra's multi-line message as the CLI says it
+        raise ConfigError(one_line(exc)) from None
+    if cfg["plant"]["backend"] != "ode":
+        raise ConfigError(f"plant.backend: the environments run the analytic plant (ode), "
+                          f"got {cfg['plant']['backend']!r}")
+    return cfg
+
+
+class CartPoleLanes:
+    """N lanes of the compiled plant with their episode clocks, metric
+    integrals and status: the one implementation behind both environments."""
+
+    def __init__(self, n: int, overrides: Sequence[str] = (), task: str = "balance",
+                 sensors: bool = False, dt: float = 1e-3, Ts: float = 0.01, force_limit: float = 30.0,
+                 duration: Optional[float] = None, theta_limit: Optional[float] = None,
+                 y_limit: float = 2.4, alive_bonus: float = 1.0, q_y: float = 0.0, r_u: float = 0.0,
+                 fall_penalty: float = 10.0):
+        from cpsmc.config.build import build_design_model, build_scenario, build_sensor_spec
+        from cpsmc.core.scenarios import schedule
+
+        if task not in TASKS:
+            raise ValueError(f"task: must be one of {list(TASKS)}, got {task!r}")
+        for key, value in (("force_limit", force_limit), ("y_limit", y_limit)):
+            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+                raise ValueError(f"{key}: must be a finite number > 0, got {value!r}")
+        for key, value in (("alive_bonus", alive_bonus), ("q_y", q_y), ("r_u", r_u),
+                           ("fall_penalty", fall_penalty)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                raise ValueError(f"{key}: must be a finite number, got {value!r}")
+        if not isinstance(sensors, (bool, np.bool_)):
+            raise ValueError(f"sensors: must be True or False, got {sensors!r}")
+        self.overrides = env_overrides(overrides)
+        self.cfg = cfg = env_config(self.overrides)
+        self.design = build_design_model(cfg["plant"])
+        if not (isinstance(dt, (int, float)) and dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"dt: must be a finite number > 0 (s), got {dt!r}")
+        self.dt = float(dt)
+        self.Ts = float(Ts)
+        n_sub = self.Ts / self.dt
+        if not (n_sub >= 1 - 1e-9 and abs(n_sub - round(n_sub)) <= 1e-9 * n_sub):
+            raise ValueError(f"Ts: must be a whole multiple of dt = {self.dt:g} s, got {self.Ts!r}")
+        self.n_sub = int(round(n_sub))
+        self.duration = float(cfg["duration"] if duration is None else duration)
+        self.max_periods = int(round(self.duration / self.Ts))
+        if self.max_periods < 1:
+            raise ValueError(f"duration: must be at least one period Ts = {self.Ts:g} s, got {self.duration!r}")
+        self.task, self.sensors = task, bool(sensors)
+        self.force_limit = float(force_limit)
+        limit = cfg["metrics"]["theta_limit"] if theta_limit is None else theta_limit
+        self.theta_limit = math.inf if task == "swingup" else float(limit)
+        self.y_limit = float(y_limit)
+        self.alive_bonus, self.q_y, self.r_u = float(alive_bonus), float(q_y), float(r_u)
+        self.fall_penalty = float(fall_penalty)
+        self.settle_band = float(cfg["metrics"]["settle_band"])
+        plan = schedule(build_scenario(cfg["scenario"]), self.design.params, self.dt)
+        self.sched_k = np.ascontiguousarray(plan.k, dtype=np.int64)
+        self.sched_P = np.ascontiguousarray(plan.packed(self.design.convention))
+        self.sched_f = np.ascontiguousarray(plan.force, dtype=np.float64)
+        self.spec = build_sensor_spec(cfg["hal"])
+        self.g = self.design.params.g
+        self.n = int(n)
+        self.X = np.zeros((self.n, 4))
+        self.K = np.zeros(self.n, dtype=np.int64)
+        self.periods = np.zeros(self.n, dtype=np.int64)
+        self.acc = np.zeros((self.n, kernels.N_ACC))
+        self.status = np.zeros(self.n, dtype=np.int64)
+        self.accel = np.zeros((self.n if self.sensors else 0, 2))  # (θ̈, ÿ) for the IMU
+        self.U = np.zeros(self.n)
+
+    # --- spaces ------------------------------------------------------------------------
+    def observation_space(self) -> spaces.Box:
+        return spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float64)
+
+    def action_space(self) -> spaces.Box:
+        return spaces.Box(-self.force_limit, self.force_limit, shape=(1,), dtype=np.float64)
+
+    # --- episodes ------------------------------------------------------------------------
+    def reset(self, mask: np.ndarray, rng: np.random.Generator, options: Optional[dict]) -> None:
+        """Start new episodes on the lanes in ``mask`` (a boolean (N,) array)."""
+        count = int(mask.sum())
+        if count == 0:
+            return
+        options = options or {}
+        if options.get("x0") is not None:
+            x0 = np.asarray(options["x0"], dtype=np.float64)
+            if x0.shape not in ((4,), (self.n, 4)) or not np.all(np.isfinite(x0)):
+                raise ValueError(f"options.x0: must be four finite numbers [theta, dtheta, y, dy] "
+                                 f"(or one row per lane), got {options['x0']!r}")
+            start = np.broadcast_to(x0, (self.n, 4))[mask]
+        else:
+            low, high = float(options.get("low", -0.05)), float(options.get("high", 0.05))
+            if not low <= high:
+                raise ValueError(f"options.low: must be <= options.high, got {low!r} > {high!r}")
+            start = rng.uniform(low, high, size=(count, 4))
+            if self.task == "swingup":
+                start[:, 0] += math.pi
+        self.X[mask] = start
+        self.K[mask] = 0
+        self.periods[mask] = 0
+        self.acc[mask] = 0.0
+        self.status[mask] = kernels.ST_RUNNING
+        self.U[mask] = 0.0
+        self._sense_accel(mask)
+
+    def _sense_accel(self, mask: np.ndarray) -> None:
+        """(θ̈, ÿ) at the reset state with no force (what the IMU reads at rest)."""
+        if not self.sensors:
+            return
+        out = np.empty(4)
+        for i in np.flatnonzero(mask):
+            kernels.cartpole_derivs(self.X[i], float(self.sched_f[0]), self.sched_P[0], out)
+            self.accel[i] = out[1], out[3]
+
+    def forces(self, action, single: bool) -> np.ndarray:
+        """The lanes' forces (N) from an action of the single env (shape (1,)
+        or a number) or a vector env's batch (shape (n, 1) or (n,)); any other
+        shape, or complex numbers, refused in one line."""
+        a = np.asarray(action)
+        allowed = ((), (1,)) if single else ((self.n, 1), (self.n,))
+        what = "action" if single else "actions"
+        if a.shape not in allowed or a.dtype.kind not in "biuf":
+            raise ValueError(f"{what}: expected real forces (N) of shape {allowed[1] if single else allowed[0]}, "
+                             f"got {a.dtype} of shape {a.shape}")
+        u = a.astype(np.float64).reshape(self.n)
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f"{what}: must be finite forces (N), got {action!r}")
+        return u
+
+    def step(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One control period on every lane, forces ``u`` (N, one per lane,
+        from :meth:`forces`): (reward, terminated, truncated)."""
+        np.clip(u, -self.force_limit, self.force_limit, out=self.U)
+        acc = self.acc
+        before = self._cost(acc)
+        advance_lanes(self.X, self.K, self.U, self.n_sub, self.dt, self.sched_k, self.sched_P,
+                      self.sched_f, acc, self.status, self.accel, self.settle_band, self.theta_limit,
+                      self.y_limit, self.task == "swingup")
+        self.periods += 1
+        terminated = self.status != kernels.ST_RUNNING
+        truncated = ~terminated & (self.periods >= self.max_periods)
+        reward = self.alive_bonus * self.Ts - (self._cost(acc) - before)
+        reward[terminated] -= self.fall_penalty
+        return reward, terminated, truncated
+
+    def _cost(self, acc: np.ndarray) -> np.ndarray:
+        return acc[:, kernels.A_ISE_THETA] + self.q_y * acc[:, kernels.A_ISE_Y] + self.r_u * acc[:, kernels.A_ENERGY]
+
+    def observe(self, rng: np.random.Generator) -> np.ndarray:
+        """The lanes' observations (N, 4)."""
+        if not self.sensors:
+            return self.X.copy()
+        s = self.spec
+        step = 2 * math.pi * s.wheel_radius / s.cpr  # m per encoder count
+        y_enc = np.floor(self.X[:, 2] / step) * step
+        theta, dtheta = self.X[:, 0], self.X[:, 1]
+        ddtheta, ddy = self.accel[:, 0], self.accel[:, 1]
+        sin, cos = np.sin(theta), np.cos(theta)
+        f_t = ddy * cos + s.imu_mount * ddtheta - self.g * sin
+        f_u = ddy * sin - s.imu_mount * dtheta * dtheta + self.g * cos
+        noise = rng.standard_normal((self.n, 3))
+        return np.stack([y_enc,
+                         dtheta + s.gyro_bias + s.gyro_noise * noise[:, 0],
+                         f_t + s.accel_bias + s.accel_noise * noise[:, 1],
+                         f_u + s.accel_bias + s.accel_noise * noise[:, 2]], axis=1)
+
+    def info(self) -> dict[str, np.ndarray]:
+        out = {key: self.acc[:, idx].copy() for key, idx in INFO_KEYS}
+        out["t"] = self.K * self.dt
+        out["status"] = STATUS[self.status]
+        return out
+
+
+_LANE_ARGS = ("overrides", "task", "sensors", "dt", "Ts", "force_limit", "duration", "theta_limit", "y_limit",
+              "alive_bonus", "q_y", "r_u", "fall_penalty")
+
+
+def _lanes(n: int, kwargs: dict) -> CartPoleLanes:
+    """The lanes of an environment, its keyword arguments checked by name first."""
+    unknown = sorted(set(kwargs) - set(_LANE_ARGS))
+    if unknown:
+        raise TypeError(f"{unknown[0]}: not an argument of {ENV_ID} (one of {list(_LANE_ARGS)})")
+    return CartPoleLanes(n, **kwargs)
+
+
+class CartPoleEnv(gymnasium.Env):
+    """One cart-pole (module docstring). Keyword arguments as :class:`CartPoleLanes`."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, **kwargs: Any):
+        self.lanes = _lanes(1, kwargs)
+        self.observation_space = self.lanes.observation_space()
+        self.action_space = self.lanes.action_space()
+        self._done = True
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        super().reset(seed=seed)
+        self.lanes.reset(np.ones(1, dtype=bool), self.np_random, options)
+        self._done = False
+        return self.lanes.observe(self.np_random)[0], self._info()
+
+    def step(self, action):
+        if self._done:
+            raise RuntimeError(f"{ENV_ID}: call reset() before step() (and after an episode ends)")
+        reward, terminated, truncated = self.lanes.step(self.lanes.forces(action, single=True))
+        self._done = bool(terminated[0] or truncated[0])
+        return (self.lanes.observe(self.np_random)[0], float(reward[0]), bool(terminated[0]),
+                bool(truncated[0]), self._info())
+
+    def _info(self) -> dict:
+        return {k: (v[0].item() if v.dtype.kind != "U" else str(v[0])) for k, v in self.lanes.info().items()}
+
+
+class CartPoleVectorEnv(VectorEnv):
+    """``num_envs`` cart-poles on the batched compiled plant; episodes that
+    end are reset on the next step (Gymnasium's next-step autoreset)."""
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, **kwargs: Any):
+        if not (isinstance(num_envs, int) and num_envs >= 1):
+            raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
+        self.num_envs = num_envs
+        self.lanes = _lanes(num_envs, kwargs)
+        self.single_observation_space = self.lanes.observation_space()
+        self.single_action_space = self.lanes.action_space()
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._prev_done = np.zeros(num_envs, dtype=bool)
+        self._options: Optional[dict] = None
+        self._started = False
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        super().reset(seed=seed)
+        self._options = options
+        self.lanes.reset(np.ones(self.num_envs, dtype=bool), self.np_random, options)
+        self._prev_done[:] = False
+        self._started = True
+        return self.lanes.observe(self.np_random), self.lanes.info()
+
+    def step(self, actions):
+        if not self._started:
+            raise RuntimeError(f"{ENV_ID}: call reset() before step()")
+        restart = self._prev_done.copy()
+        reward, terminated, truncated = self.lanes.step(self.lanes.forces(actions, single=False))
+        if restart.any():  # these lanes' step was their reset (next-step autoreset)
+            self.lanes.reset(restart, self.np_random, self._options)
+            reward[restart] = 0.0
+            terminated[restart] = False
+            truncated[restart] = False
+        self._prev_done = terminated | truncated
+        return self.lanes.observe(self.np_random), reward, terminated, truncated, self.lanes.info()
+
+
+class Policy:
+    """A cpsmc controller as a policy: ``policy(obs) -> action`` for one
+    environment (obs (4,)) or a vector one (obs (N, 4), one controller state
+    per lane). ``reset()`` (all lanes, or a boolean mask) restarts the
+    controllers' own state, e.g. ASTA's adaptive gain, for new episodes."""
+
+    def __init__(self, controller, force_limit: float):
+        self.controller = controller
+        self.limit = min(float(controller.u_limit), float(force_limit))
+        self._first = np.array(controller.first_state(controller.config_gains), dtype=np.float64)
+        self._states: Optional[np.ndarray] = None
+
+    def __call__(self, obs) -> np.ndarray:
+        x = np.asarray(obs)
+        if x.ndim not in (1, 2) or x.shape[-1] != 4 or x.dtype.kind not in "biuf":
+            raise ValueError(f"obs: expected the state [θ, θ̇, y, ẏ] (shape (4,), or (n, 4) for a vector env), "
+                             f"got {x.dtype} of shape {x.shape}")
+        x = x.astype(np.float64)
+        if not np.all(np.isfinite(x)):
+            raise ValueError("obs: not finite (NaN or inf): no action for an unknown state")
+        ctrl = self.controller
+        if x.ndim == 1:
+            return np.array([np.clip(ctrl.update(x), -self.limit, self.limit)])
+        if self._states is None or len(self._states) != len(x):
+            self._states = np.tile(self._first, (len(x), 1))
+        out = np.empty((len(x), 1))
+        own = ctrl.state
+        try:
+            for i in range(len(x)):
+                ctrl.state = self._states[i]  # a view: the lane's state is advanced in place
+                out[i, 0] = ctrl.update(x[i])
+        finally:
+            ctrl.state = own
+        np.clip(out, -self.limit, self.limit, out=out)
+        return out
+
+    def reset(self, mask: Optional[np.ndarray] = None) -> None:
+        self.controller.reset()
+        if self._states is not None:
+            rows = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+            self._states[rows] = self._first
+
+
+def policy(name: str, env, overrides: Sequence[str] = ()) -> Policy:
+    """Controller ``name`` (any registered law, its configured gains and
+    surface on the upright model; ``overrides`` as the CLI's, e.g.
+    ``["controller.k1=5"]``) as a policy on ``env`` (a cpsmc environment, as
+    made, wrapped or vectorised): its model, Ts and force limit."""
+    from cpsmc.config.build import build_controller, build_design_model
+
+    lanes = getattr(getattr(env, "unwrapped", env), "lanes", None)
+    if not isinstance(lanes, CartPoleLanes):
+        raise ValueError(f"env: a cpsmc environment ({ENV_ID}), got {type(env).__name__}")
+    if lanes.sensors:
+        raise ValueError("env: a controller needs the state as its observation (make the env with sensors=False)")
+    from cpsmc.app.api import overrides_list
+    from cpsmc.config.compose import override_key
+
+    own = env_overrides(overrides, allowed=(*ENV_KEYS, "controller"))
+    if any(override_key(o) == "controller" for o in own):
+        raise ConfigError(f"controller: the policy's law is its name, {name!r}; overrides set controller.* keys")
+    cfg = env_config(overrides_list(None, None, [*lanes.overrides, f"controller={name}", *own], {}))
+    design = build_design_model(cfg["plant"])
+    return Policy(build_controller(cfg["controller"], design, lanes.Ts), lanes.force_limit)
+
+
+def register() -> None:
+    """Register ``cpsmc/CartPole-v0`` (single and vector entry points) with Gymnasium."""
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=ENV_ID, entry_point="cpsmc.gym:CartPoleEnv",
+                           vector_entry_point="cpsmc.gym:CartPoleVectorEnv", disable_env_checker=False)
+
+
+register()

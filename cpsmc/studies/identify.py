@@ -1,0 +1,488 @@
+"""What the paper leaves open, identified against its own numbers.
+
+    python -m cpsmc.identify [--out DIR] [--quick]
+
+Three questions the paper's text does not answer, each settled by fitting
+our closed loops (Table 1's configuration: the printed model, section 3.1
+gains, Ts = dt = 0.1 ms, 10 s) to the numbers it prints:
+
+=====================  ==============================================================
+energy normalisation   a stated list of candidates (raw ∫u² dt, over (M g)², per
+                       unit time, over each run's own peak force, ∫|u| dt, the
+                       mechanical work ∫|u ẏ| dt, the switching part ∫u_sw² dt),
+                       each with one fitted scale (the unit the paper does not
+                       state) against the nine printed energies: the residual
+                       of each, and whether the best fits STA and ASTA within 5 %
+scenario sizes         which masses change, by what factor and from when; the
+                       pulse's amplitude, duration and time: least squares on
+                       the paper's per-scenario changes (Table 1's rows against
+                       its nominal row, in percent: the numbers section 3.1
+                       quotes), one set for all three controllers, and the best
+                       set for each controller alone
+FOSMC's row            its gain h, a boundary layer φ, the control period and
+                       the integration step: the reachable ISE/IAE/energy
+                       closest to the printed row
+=====================  ==============================================================
+
+Every candidate scenario runs as a lane of the batched engine
+(:mod:`cpsmc.engine.batch`: the single run's arithmetic, lane by lane). Outputs in
+``--out`` (default ``identify/``): ``identified.json`` (what the Table 1
+report reads when it is installed as ``cpsmc/data/identified.json``, which
+``--install`` does) and ``identify.md`` (the text of docs/paper.md §6).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from cpsmc.common.errors import refuse_output
+from cpsmc.core.scenarios import ForcePulse, MassChange, Scenario, schedule
+from cpsmc.numerics import kernels
+
+CONTROLLERS = ("fosmc", "sta", "asta")
+SCENARIOS = ("nominal", "uncertainty", "disturbance")
+METRICS = ("ise", "iae", "energy")
+ENERGY_FIT_TOLERANCE = 0.05  # the issue's bar: a normalisation "fits" STA and ASTA within 5 %
+
+
+# --- the closed loops -------------------------------------------------------------------
+class Table1Loops:
+    """Table 1's closed loop for one controller, on as many scenario lanes as asked."""
+
+    def __init__(self, controller: str):
+        from cpsmc.config.build import build
+        from cpsmc.config.compose import compose
+
+        self.exp = build(compose(["experiment=table1", f"controller={controller}"]))
+        self.name = controller
+        self.x0 = np.array(self.exp.cfg["x0"], dtype=float)
+
+    def run(self, scenarios: list[Scenario], log: bool = False, controller=None,
+            dt: Optional[float] = None) -> dict:
+        """Metrics (arrays over lanes) of every scenario; ``log``: also the
+        per-period log rows; ``controller``/``dt``: another law or step."""
+        from cpsmc.engine.batch import run_batch
+
+        s = self.exp.settings
+        dt = s.dt if dt is None else dt
+        ctrl = self.exp.controller if controller is None else controller
+        params, convention = self.exp.design_model.params, self.exp.design_model.convention
+        k, P, f = lane_schedules(scenarios, params, convention, dt)
+        n_steps = int(round(s.duration_s / dt))
+        n_sub = int(round(ctrl.Ts / dt))
+        X0 = np.repeat(self.x0[None, :], len(scenarios), axis=0)
+        out = run_batch(ctrl, X0, k, P, f, dt, n_steps, settle_band=s.settle_band, theta_limit=s.theta_limit,
+                        y_limit=s.y_limit, log_every=n_sub if log else 0,
+                        log_rows=n_steps // n_sub + 1 if log else 0)
+        acc, ok = out.acc, out.status == kernels.ST_RUNNING
+        result = {m: np.where(ok, acc[:, i], np.nan) for m, i in
+                  (("ise", kernels.A_ISE_THETA), ("iae", kernels.A_IAE_THETA), ("energy", kernels.A_ENERGY))}
+        result["ok"] = ok
+        if log:
+            result["logs"] = [out.logs[i, :out.rows[i]] for i in range(len(scenarios))]
+        return result
+
+
+def lane_schedules(scenarios: list[Scenario], params, convention: str, dt: float):
+    """One shared set of segment starts (the union of every lane's) and each
+    lane's parameters and force in every segment: the batched engine's
+    (sched_k, sched_P, sched_f)."""
+    from cpsmc.core.model import CartPoleModel
+
+    lanes = [schedule(sc, params, dt) for sc in scenarios]
+    bounds = np.array(sorted({int(b) for lane in lanes for b in lane.k}), dtype=np.int64)
+    packed = {}
+    P = np.empty((len(lanes), len(bounds), kernels.N_PARAMS))
+    F = np.empty((len(lanes), len(bounds)))
+    for i, lane in enumerate(lanes):
+        for j, b in enumerate(bounds):
+            seg = lane.segment(int(b))
+            p = lane.params[seg]
+            if p not in packed:
+                packed[p] = CartPoleModel(p, convention).packed()
+            P[i, j] = packed[p]
+            F[i, j] = lane.force[seg]
+    return bounds, P, F
+
+
+def default_scenario(name: str) -> Scenario:
+    """Our default scenario ``name`` (conf/scenario/, cpsmc.core.scenarios defaults)."""
+    from cpsmc.core.scenarios import make_scenario
+
+    return make_scenario(name)
+
+
+def paper_rows() -> dict:
+    from cpsmc.analysis.report import paper_tables
+
+    return {(r["controller"], r["scenario"]): r for r in paper_tables()["table1"]["rows"]}
+
+
+def percent_changes(metrics: dict, nominal: dict) -> dict:
+    """Percent change of each metric against the nominal run's."""
+    return {m: 100.0 * (metrics[m] / nominal[m] - 1.0) for m in METRICS}
+
+
+def changes(rows: dict, controller: str, scenario: str) -> dict:
+    """Percent change of each metric of ``scenario`` against nominal."""
+    return percent_changes(rows[(controller, scenario)], rows[(controller, "nominal")])
+
+
+# --- 1. energy normalisation --------------------------------------------------------------
+def energy_candidates(log: np.ndarray, Ts: float, M: float, g: float, duration: float) -> dict:
+    """Each candidate energy of one run from its per-period log rows (N, N·s, J ...)."""
+    u, dy, usw = log[:, kernels.L_U], log[:, kernels.L_DY], log[:, kernels.L_USW]
+    raw = float(np.sum(u * u) * Ts)
+    peak = float(np.max(np.abs(u)))
+    return {
+        "raw ∫u² dt (N²·s)": raw,
+        "∫u² dt / (M g)² (s)": raw / (M * g) ** 2,
+        "∫u² dt / T, mean power (N²)": raw / duration,
+        "∫(u / max|u|)² dt, own peak (s)": raw / peak ** 2 if peak > 0 else math.nan,
+        "∫|u| dt (N·s)": float(np.sum(np.abs(u)) * Ts),
+        "∫|u ẏ| dt, mechanical work (J)": float(np.sum(np.abs(u * dy)) * Ts),
+        "∫u_sw² dt, switching part ((m/s²)²·s)": float(np.sum(usw * usw) * Ts),
+    }
+
+
+def fit_energy(ours: dict, printed: dict, multiplier: float) -> list[dict]:
+    """Per candidate, with one free scale s (least squares on log(s·ours/printed)):
+
+    * ``rms9``: the residual over all nine rows (RMS of the log ratio, as a
+      factor - 1), with the scale fitted to all nine;
+    * ``scale``, ``sta_asta_max_error``, ``fosmc_max_error``: the scale fitted
+      to the six STA and ASTA rows (where our runs match the paper's ISE; FOSMC's
+      run differs from the paper's in more than its unit, see FOSMC's row), the
+      largest error of those rows, and of FOSMC's under it;
+    * ``as_printed``: the median ratio with the unit as printed (scale 1/multiplier).
+
+    Ordered best first: the candidates that fit STA and ASTA within
+    ENERGY_FIT_TOLERANCE, by ``rms9``, then the rest by ``rms9``."""
+    keys = sorted(printed)
+    second = np.array([k[0] != "fosmc" for k in keys])
+    out = []
+    for name in next(iter(ours.values())):
+        c = np.array([ours[k][name] for k in keys])
+        p = np.array([printed[k] for k in keys])
+        logr = np.log(p / c)
+        rms9 = float(np.exp(np.sqrt(np.mean((logr - logr.mean()) ** 2))) - 1.0)
+        scale = float(np.exp(np.mean(logr[second])))
+        err = scale * c / p - 1.0
+        out.append({"candidate": name, "scale": scale, "rms9": rms9,
+                    "sta_asta_max_error": float(np.max(np.abs(err[second]))),
+                    "fosmc_max_error": float(np.max(np.abs(err[~second]))),
+                    "as_printed": float(np.median(c / (p * multiplier))),
+                    "errors": {f"{k[0]}/{k[1]}": float(e) for k, e in zip(keys, err)},
+                    "values": {f"{k[0]}/{k[1]}": float(v) for k, v in zip(keys, c)}})
+    return sorted(out, key=lambda r: (r["sta_asta_max_error"] > ENERGY_FIT_TOLERANCE, r["rms9"]))
+
+
+# --- 2. scenario sizes ----------------------------------------------------------------------
+MASSES = ("pendulum", "cart", "both")
+
+
+def uncertainty_grid(quick: bool) -> list[dict]:
+    factors = (0.5, 0.8, 1.2, 1.6, 2.0) if quick else (0.25, 0.5, 0.7, 0.8, 0.9, 1.1, 1.2, 1.4, 1.6, 2.0, 2.5, 3.0)
+    starts = (0.0, 1.0, 3.0) if quick else (0.0, 0.25, 0.5, 1.0, 2.0, 3.0, 5.0)
+    return [{"masses": m, "factor": f, "start_s": s} for m, f, s in itertools.product(MASSES, factors, starts)]
+
+
+def disturbance_grid(quick: bool) -> list[dict]:
+    amps = (-10.0, -2.0, 2.0, 10.0) if quick else (-50.0, -20.0, -10.0, -5.0, -2.0, -1.0, 1.0, 2.0, 5.0, 10.0,
+                                                   20.0, 50.0)
+    durations = (0.01, 0.1) if quick else (0.01, 0.05, 0.1, 0.2, 0.5, 1.0)
+    starts = (1.0, 3.0) if quick else (0.5, 1.0, 2.0, 3.0, 5.0)
+    return [{"amplitude_N": a, "duration_s": d, "start_s": s} for a, d, s in itertools.product(amps, durations, starts)]
+
+
+def refine(best: dict, kind: str) -> list[dict]:
+    """A finer grid around a grid point."""
+    if kind == "uncertainty":
+        f, s = best["factor"], best["start_s"]
+        return [{"masses": best["masses"], "factor": float(a), "start_s": float(b)}
+                for a in np.linspace(0.85 * f, 1.15 * f, 7) for b in sorted({max(0.0, s + d) for d in
+                                                                          (-0.5, -0.2, 0.0, 0.2, 0.5)})]
+    a, d, s = best["amplitude_N"], best["duration_s"], best["start_s"]
+    return [{"amplitude_N": float(x), "duration_s": float(y), "start_s": float(z)}
+            for x in np.linspace(0.7 * a, 1.3 * a, 7) for y in np.geomspace(0.6 * d, 1.6 * d, 5)
+            for z in sorted({max(0.05, s + e) for e in (-0.5, 0.0, 0.5)})]
+
+
+def make(kind: str, values: dict) -> Scenario:
+    event = MassChange(**values) if kind == "uncertainty" else ForcePulse(**values)
+    return Scenario(kind, (event,))
+
+
+def scenario_fit(loops: dict, kind: str, candidates: list[dict], nominal: dict, target: dict,
+                 progress: bool) -> list[dict]:
+    """Each candidate's percent changes against our nominal run, per controller
+    and metric, and their squared distance (percentage points²) from the
+    paper's, per controller and summed."""
+    results = []
+    per_ctrl = {}
+    for name, loop in loops.items():
+        t0 = time.perf_counter()
+        per_ctrl[name] = loop.run([make(kind, c) for c in candidates])
+        if progress:
+            print(f"  {kind}: {len(candidates)} candidates x {name} in {time.perf_counter() - t0:.1f} s",
+                  file=sys.stderr)
+    for i, cand in enumerate(candidates):
+        entry = {"values": cand, "changes": {}, "sse": {}}
+        for name in loops:
+            r = per_ctrl[name]
+            ch = percent_changes({m: float(r[m][i]) for m in METRICS}, nominal[name]) if r["ok"][i] \
+                else dict.fromkeys(METRICS, math.nan)
+            entry["changes"][name] = ch
+            entry["sse"][name] = float(sum((ch[m] - target[name][m]) ** 2 for m in METRICS))
+        entry["total"] = float(sum(entry["sse"].values()))
+        results.append(entry)
+    return results
+
+
+def best_of(results: list[dict], key=lambda e: e["total"]) -> dict:
+    finite = [e for e in results if math.isfinite(key(e))]
+    return min(finite, key=key)
+
+
+def fit_scenario(loops, kind, nominal, target, quick, progress) -> dict:
+    grid = scenario_fit(loops, kind, uncertainty_grid(quick) if kind == "uncertainty" else disturbance_grid(quick),
+                        nominal, target, progress)
+    joint = best_of(grid)
+    fine = scenario_fit(loops, kind, refine(joint["values"], kind), nominal, target, progress)
+    joint = best_of(grid + fine)
+    alone = {name: best_of(grid + fine, key=lambda e, n=name: e["sse"][n]) for name in loops}
+    return {"joint": joint, "alone": alone, "evaluated": len(grid) + len(fine)}
+
+
+# --- 3. FOSMC's row ----------------------------------------------------------------------
+def fosmc_search(quick: bool, progress: bool) -> list[dict]:
+    """ISE, IAE, energy of FOSMC over h × φ × Ts × dt, nominal scenario."""
+    from cpsmc.config.build import build_controller
+
+    loops = {"fosmc": Table1Loops("fosmc"), "fosmc_bl": Table1Loops("fosmc_bl")}
+    hs = (0.68, 1.36, 2.72) if quick else (0.17, 0.34, 0.68, 1.0, 1.36, 2.0, 2.72, 5.44)
+    phis = (0.0, 0.01) if quick else (0.0, 1e-3, 1e-2, 0.05, 0.1)
+    steps = ((1e-4, 1e-4), (1e-3, 1e-4)) if quick else ((1e-5, 1e-5), (1e-4, 1e-5), (1e-4, 1e-4), (1e-3, 1e-4),
+                                                         (1e-2, 1e-4), (1e-3, 1e-3), (1e-2, 1e-3))
+    out = []
+    t0 = time.perf_counter()
+    for h, phi, (Ts, dt) in itertools.product(hs, phis, steps):
+        loop = loops["fosmc_bl" if phi else "fosmc"]
+        ccfg = dict(loop.exp.cfg["controller"], h=h, **({"phi": phi} if phi else {}))
+        ctrl = build_controller(ccfg, loop.exp.design_model, Ts)
+        r = loop.run([Scenario("nominal")], controller=ctrl, dt=dt)
+        out.append({"h": h, "phi": phi, "Ts": Ts, "dt": dt, "ok": bool(r["ok"][0]),
+                    **{m: float(r[m][0]) for m in METRICS}})
+    if progress:
+        print(f"  FOSMC: {len(out)} settings in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return out
+
+
+# --- the whole identification ----------------------------------------------------------------
+def identify(quick: bool = False, progress: bool = True) -> dict:
+    paper = paper_rows()
+    multiplier = _multiplier()
+    loops = {name: Table1Loops(name) for name in CONTROLLERS}
+    design = loops["fosmc"].exp.design_model.params
+    Ts = loops["fosmc"].exp.controller.Ts
+    duration = loops["fosmc"].exp.settings.duration_s
+
+    # Our defaults: the nine runs, with their per-period logs.
+    defaults, ours_energy = {}, {}
+    for name, loop in loops.items():
+        r = loop.run([default_scenario(s) for s in SCENARIOS], log=True)
+        for j, s in enumerate(SCENARIOS):
+            defaults[(name, s)] = {m: float(r[m][j]) for m in METRICS}
+            ours_energy[(name, s)] = energy_candidates(r["logs"][j], Ts, design.M, design.g, duration)
+    printed_energy = {k: v["energy"] for k, v in paper.items()}
+    energy = fit_energy(ours_energy, printed_energy, multiplier)
+    best = energy[0]
+    energy_choice = best if best["sta_asta_max_error"] <= ENERGY_FIT_TOLERANCE else None
+    chosen = energy_choice and {"candidate": best["candidate"], "scale": best["scale"],
+                                "ratio": {k: best["scale"] * v / printed_energy[tuple(k.split("/"))]
+                                          for k, v in best["values"].items()}}
+
+    nominal = {name: defaults[(name, "nominal")] for name in CONTROLLERS}
+    fits = {}
+    for kind in ("uncertainty", "disturbance"):
+        target = {name: changes(paper, name, kind) for name in CONTROLLERS}
+        fits[kind] = fit_scenario(loops, kind, nominal, target, quick, progress)
+        fits[kind]["target"] = target
+        fits[kind]["defaults"] = {name: percent_changes(defaults[(name, kind)], nominal[name])
+                                  for name in CONTROLLERS}
+
+    fosmc = fosmc_search(quick, progress)
+    target_row = paper[("fosmc", "nominal")]
+
+    def distance(r):  # log distance on ISE and IAE (the energy's unit is what part 1 identifies)
+        return math.hypot(math.log(r["ise"] / target_row["ise"]), math.log(r["iae"] / target_row["iae"])) \
+            if r["ok"] else math.inf
+
+    closest = sorted(fosmc, key=distance)[:5]
+
+    # Table 1 under the identified scenarios: the rows the report sets beside ours.
+    identified_rows = {}
+    for name, loop in loops.items():
+        r = loop.run([Scenario("nominal"), make("uncertainty", fits["uncertainty"]["joint"]["values"]),
+                      make("disturbance", fits["disturbance"]["joint"]["values"])])
+        for j, s in enumerate(SCENARIOS):
+            identified_rows[f"{name}/{s}"] = {m: float(r[m][j]) for m in METRICS}
+    return {
+        "command": "python -m cpsmc.identify" + (" --quick" if quick else ""),
+        "quick": quick,
+        "energy": {"candidates": energy, "chosen": chosen, "tolerance": ENERGY_FIT_TOLERANCE, "multiplier": multiplier},
+        "scenarios": {kind: {"joint": fits[kind]["joint"], "alone": fits[kind]["alone"],
+                             "target": fits[kind]["target"], "defaults": fits[kind]["defaults"],
+                             "evaluated": fits[kind]["evaluated"]} for kind in fits},
+        "fosmc": {"target": {m: target_row[m] for m in METRICS}, "closest": closest, "searched": len(fosmc),
+                  "stayed_up": sum(r["ok"] for r in fosmc),
+                  "ise_range": [min(r["ise"] for r in fosmc if r["ok"]), max(r["ise"] for r in fosmc if r["ok"])],
+                  "default": defaults[("fosmc", "nominal")]},
+        "identified_rows": identified_rows,
+        "default_rows": {f"{k[0]}/{k[1]}": v for k, v in defaults.items()},
+    }
+
+
+def _multiplier() -> float:
+    from cpsmc.analysis.report import paper_tables
+
+    return float(paper_tables()["table1"]["energy_multiplier"])
+
+
+# --- the report --------------------------------------------------------------------------------
+def scenario_text(kind: str, values: dict) -> str:
+    return make(kind, values).events[0].describe()
+
+
+def markdown(result: dict) -> str:
+    e = result["energy"]
+    lines = [f"Generated by `{result['command']}` (the closed loops of `experiment=table1`; "
+             "every candidate a lane of the batched engine).", "",
+             "### Energy normalisation", "",
+             "Each candidate with one free scale (the unit the paper does not state; least squares on the log "
+             "ratio). *Nine-row residual*: RMS of that ratio over all nine printed energies, the scale fitted "
+             "to all nine. *Scale*, *STA/ASTA* and *FOSMC*: the scale fitted to the six STA and ASTA rows (our "
+             "runs match the paper's ISE there), the largest error of those rows, and of FOSMC's under it. "
+             "*As printed*: the median of ours / (printed × 100), the unit read literally.", "",
+             "| candidate | nine-row residual | scale | STA/ASTA max error | FOSMC max error | as printed |",
+             "|---|---|---|---|---|---|"]
+    for c in e["candidates"]:
+        lines.append(f"| {c['candidate']} | {100 * c['rms9']:.0f} % | {c['scale']:.4g} | "
+                     f"{100 * c['sta_asta_max_error']:.1f} % | {100 * c['fosmc_max_error']:.0f} % | "
+                     f"{c['as_printed']:.3g} |")
+    best = e["candidates"][0]
+    if e["chosen"]:
+        fits = [c for c in e["candidates"] if c["sta_asta_max_error"] <= e["tolerance"]]
+        lines += ["", f"{len(fits)} of {len(e['candidates'])} candidates fit STA and ASTA within "
+                      f"{100 * e['tolerance']:.0f} % with their own scale; of those, **{best['candidate']}** has the "
+                      f"smallest nine-row residual, and the Table 1 report's *identified* energy ratio uses it "
+                      f"(scale {best['scale']:.4g}). Under it FOSMC is off by {100 * best['fosmc_max_error']:.0f} %: "
+                      "the paper's FOSMC energy is below its STA's, ours far above, and no candidate turns one into "
+                      "the other, so that difference is in the run (FOSMC's row, below), not in the unit."]
+    else:
+        lines += ["", f"No candidate fits STA and ASTA within {100 * e['tolerance']:.0f} % (best: "
+                      f"{best['candidate']}, {100 * best['sta_asta_max_error']:.1f} %): the energy column stays "
+                      "compared by ranking only."]
+    for kind in ("uncertainty", "disturbance"):
+        s = result["scenarios"][kind]
+        joint = s["joint"]
+        lines += ["", f"### The {kind} scenario", "",
+                  f"Least squares over {s['evaluated']} candidates (a grid, then a finer grid around its best) on "
+                  f"the paper's percent changes of ISE, IAE and energy against its nominal row, all three "
+                  "controllers at once. Identified: **" + scenario_text(kind, joint["values"]) + "** "
+                  f"(residual {math.sqrt(joint['total'] / 9):.2f} percentage points RMS over 9 changes).", "",
+                  "| controller | metric | paper | ours, defaults | ours, identified |", "|---|---|---|---|---|"]
+        for name in CONTROLLERS:
+            for m in METRICS:
+                lines.append(f"| {name} | {m} | {s['target'][name][m]:+.2f} % | {s['defaults'][name][m]:+.2f} % | "
+                             f"{joint['changes'][name][m]:+.2f} % |")
+        lines += ["", "Each controller alone:", ""]
+        for name in CONTROLLERS:
+            a = s["alone"][name]
+            lines.append(f"- {name}: {scenario_text(kind, a['values'])} (residual "
+                         f"{math.sqrt(a['sse'][name] / 3):.2f} points RMS over its 3 changes; the joint set: "
+                         f"{math.sqrt(joint['sse'][name] / 3):.2f})")
+        worst = max(math.sqrt(joint["sse"][n] / 3) for n in CONTROLLERS)
+        lines += ["", ("One set explains all three controllers" if worst <= 2.0 else
+                       "No one set explains all three controllers") +
+                  f" (largest per-controller residual of the joint set: {worst:.2f} points RMS; bar 2 points)."]
+    f = result["fosmc"]
+    t, d = f["target"], f["default"]
+    lines += ["", "### FOSMC's row", "",
+              f"Searched {f['searched']} settings: gain h, boundary layer φ (0: the ideal sign), control period "
+              "Ts and integration step dt (RK4; Simulink's variable-step solver is not available here), nominal "
+              f"scenario. Printed: ISE {t['ise']:.4g}, IAE {t['iae']:.4g}; ours with the paper's settings: ISE "
+              f"{d['ise']:.4g}, IAE {d['iae']:.4g}. Closest (log distance on ISE and IAE):", "",
+              "| h | φ | Ts (s) | dt (s) | ISE | IAE | energy (N²s) |", "|---|---|---|---|---|---|---|"]
+    for r in f["closest"]:
+        lines.append(f"| {r['h']:g} | {r['phi']:g} | {r['Ts']:g} | {r['dt']:g} | {r['ise']:.4g} | {r['iae']:.4g} | "
+                     f"{r['energy']:.4g} |")
+    c = f["closest"][0]
+    close = abs(c["ise"] / t["ise"] - 1) <= 0.1 and abs(c["iae"] / t["iae"] - 1) <= 0.1
+    lines += ["", (f"A setting reproduces the printed ISE and IAE within 10 %: h = {c['h']:g}, φ = {c['phi']:g}, "
+                   f"Ts = {c['Ts']:g} s, dt = {c['dt']:g} s." if close else
+                   f"No searched setting reproduces the printed row within 10 %: the closest is off by "
+                   f"{100 * (c['ise'] / t['ise'] - 1):+.0f} % in ISE and {100 * (c['iae'] / t['iae'] - 1):+.0f} % "
+                   "in IAE.")]
+    low, high = f["ise_range"]
+    lines += ["", f"Over the {f['stayed_up']} searched settings that stayed up, ISE lies between {low:.4g} and "
+                  f"{high:.4g}: {'none' if low > t['ise'] else 'some'} below the printed {t['ise']:.4g}. The ISE is "
+                  "set by the reaching phase and the sliding poles of the surface, which none of these settings "
+                  "moves much; the ideal sign's chattering (which the boundary layer removes) changes the energy, "
+                  "not the ISE."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m cpsmc.identify", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default="identify", help="output directory (default: identify/)")
+    ap.add_argument("--quick", action="store_true", help="coarse grids (for tests): a few seconds")
+    ap.add_argument("--install", action="store_true",
+                    help="also write cpsmc/data/identified.json and docs/paper.md §6 (a source checkout)")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    refuse_output("--out", out, "directory")
+    out.mkdir(exist_ok=True)
+    t0 = time.perf_counter()
+    result = identify(quick=args.quick)
+    (out / "identified.json").write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
+    text = markdown(result)
+    (out / "identify.md").write_text(text)
+    if args.install:
+        install(result, text)
+    print(f"identify: {out / 'identify.md'} ({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
+DOC_START = "<!-- generated by python -m cpsmc.identify --install: do not edit below -->"
+DOC_END = "<!-- end of python -m cpsmc.identify -->"
+
+
+def install(result: dict, text: str) -> None:
+    """The result into the package (the Table 1 report's identified columns)
+    and its text into docs/paper.md between the markers."""
+    from cpsmc.common.resources import PACKAGE as root
+
+    doc = root.parent / "docs" / "paper.md"
+    if not doc.exists():
+        raise SystemExit(f"error: --install: {doc} not found (it writes into a source checkout of cpsmc)")
+    (root / "data" / "identified.json").write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
+    body = doc.read_text()
+    if DOC_START in body:
+        head, _, rest = body.partition(DOC_START)
+        _, _, tail = rest.partition(DOC_END)
+        body = head + DOC_START + "\n" + text + DOC_END + tail
+    else:
+        section = "## §6 What the paper leaves open, identified\n\n" + DOC_START + "\n" + text + DOC_END + "\n\n"
+        anchor = "## Where each fact is checked"
+        body = body.replace(anchor, section + anchor) if anchor in body else body.rstrip("\n") + "\n\n" + section
+    doc.write_text(body)
