@@ -29,7 +29,7 @@ import threading
 
 import numpy as np
 
-from cpsmc.app.cli import one_line
+from cpsmc.config.explain import one_line
 from cpsmc.config.build import ConfigError, build
 from cpsmc.config.compose import compose
 from cpsmc.engine.session import make_virtual_cart

@@ -12,7 +12,9 @@ import json
 import numpy as np
 import pytest
 
-from cpsmc.common.errors import ConfigError, one_line
+from cpsmc.common.errors import ConfigError
+
+from cpsmc.config.explain import one_line
 from cpsmc.config.build import build
 from cpsmc.config.compose import compose
 from cpsmc.controllers import CONTROLLERS

@@ -14,6 +14,7 @@ from numpy.testing import assert_allclose
 from cpsmc.analysis.report import identified
 from cpsmc.studies import identify
 from tests.conftest import module_in_process, shared_run
+from cpsmc.core.scenarios import scenario_of
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -27,8 +28,8 @@ def test_a_lane_with_union_segments_is_the_single_run(asta_loops):
     from cpsmc.app.api import run
 
     # Two lanes whose events differ: the shared segment starts are the union of both.
-    lanes = [identify.make("uncertainty", {"masses": "cart", "factor": 1.4, "start_s": 2.0}),
-             identify.make("disturbance", {"amplitude_N": -8.0, "duration_s": 0.02, "start_s": 1.0})]
+    lanes = [scenario_of("uncertainty", {"masses": "cart", "factor": 1.4, "start_s": 2.0}),
+             scenario_of("disturbance", {"amplitude_N": -8.0, "duration_s": 0.02, "start_s": 1.0})]
     batch = asta_loops.run(lanes)
     singles = [run("asta", "uncertainty", ["experiment=table1", "scenario.masses=cart", "scenario.factor=1.4",
                                            "scenario.start_s=2.0"]),
@@ -57,9 +58,9 @@ def test_the_scenario_fit_recovers_sizes_it_is_given(asta_loops):
     # the fit must land on it, with nothing left over.
     truth = {"amplitude_N": 10.0, "duration_s": 0.1, "start_s": 1.0}
     loops = {"asta": asta_loops}
-    nominal = {"asta": {m: float(v[0]) for m, v in asta_loops.run([identify.make("uncertainty", {
+    nominal = {"asta": {m: float(v[0]) for m, v in asta_loops.run([scenario_of("uncertainty", {
         "factor": 1.0, "start_s": 0.0})]).items() if m in identify.METRICS}}
-    made = asta_loops.run([identify.make("disturbance", truth)])
+    made = asta_loops.run([scenario_of("disturbance", truth)])
     target = {"asta": {m: 100 * (float(made[m][0]) / nominal["asta"][m] - 1) for m in identify.METRICS}}
     fit = identify.fit_scenario(loops, "disturbance", nominal, target, quick=True, progress=False)
     assert fit["joint"]["values"] == pytest.approx(truth)
@@ -91,8 +92,8 @@ def test_the_installed_identification_is_todays_code():
     for name in identify.CONTROLLERS:
         loop = identify.Table1Loops(name)
         joint = {k: found["scenarios"][k]["joint"]["values"] for k in ("uncertainty", "disturbance")}
-        runs = loop.run([identify.Scenario("nominal"), identify.make("uncertainty", joint["uncertainty"]),
-                         identify.make("disturbance", joint["disturbance"])]
+        runs = loop.run([identify.Scenario("nominal"), scenario_of("uncertainty", joint["uncertainty"]),
+                         scenario_of("disturbance", joint["disturbance"])]
                         + [identify.default_scenario(s) for s in identify.SCENARIOS])
         for j, s in enumerate(identify.SCENARIOS):
             for m in identify.METRICS:

@@ -21,7 +21,8 @@ from mcap.reader import make_reader
 from omegaconf import OmegaConf
 
 from cpsmc.analysis.report import load_trajectory
-from cpsmc.app.cli import one_line, preflight
+from cpsmc.app.cli import preflight
+from cpsmc.config.explain import one_line
 from cpsmc.common.errors import ConfigError
 from cpsmc.config.build import build
 from cpsmc.config.compose import compose

@@ -27,8 +27,15 @@ import numpy as np
 from hydra.experimental.callback import Callback
 
 from cpsmc.common.errors import first_line
+from cpsmc.common.registry import Registry
+from cpsmc.core.scenarios import scenario_of
 from cpsmc.core.surface import format_poles
 from cpsmc.io.mcapread import read_json_topics
+
+#: experiment name → the writer of that study's sweep outputs, ``write(sweep_dir, jobs)``
+#: (a dict of what it wrote). Studies register under the entry-point group
+#: ``cpsmc.studies`` (cpsmc's own among them): the report imports none of them.
+STUDIES = Registry("study", "cpsmc.studies", key=lambda fn: fn.__name__, lazy=True)
 
 log = logging.getLogger(__name__)
 
@@ -542,9 +549,12 @@ def _verdict(entry: dict, source: str) -> str:
     return f"{value:+.1f} % ({'matches' if close else 'differs'})"
 
 
-def _identified_scenario(found: dict, kind: str) -> str:
-    from cpsmc.studies.identify import scenario_text
+def scenario_text(kind: str, values: dict) -> str:
+    """The identified scenario ``kind`` with these values, in words."""
+    return scenario_of(kind, values).events[0].describe()
 
+
+def _identified_scenario(found: dict, kind: str) -> str:
     return f"{kind}: {scenario_text(kind, found['scenarios'][kind]['joint']['values'])}"
 
 
@@ -762,8 +772,8 @@ def report(sweep_dir: str | Path) -> dict:
             print(f"report: {job['error']}: that job is marked unreadable", file=sys.stderr)
     for left in sweep_dir.glob(".fig_*.png.early"):  # an older cpsmc's figure process, killed mid-draw
         left.unlink(missing_ok=True)
-    if any(j.get("montecarlo_shard") for j in jobs):
-        return merge_montecarlo(sweep_dir, jobs)
+    if any(j.get("montecarlo_shard") for j in jobs):  # its shards merged: the sweep's one result
+        return STUDIES.get("montecarlo")(sweep_dir, jobs)
     table_name = which_table(jobs)
     rows = table_rows(jobs, table_name)
     normalization = next((j.get("energy_normalization") for j in jobs if j.get("energy_normalization")),
@@ -776,36 +786,12 @@ def report(sweep_dir: str | Path) -> dict:
         write_claims(sweep_dir, claims, " ".join(filter(None, [banner, _settings_note(jobs)])), table_name)
     if any(j.get("experiment_name") == "faults" for j in jobs):
         write_faults_table(sweep_dir, jobs)
-    if any(j.get("experiment_name") == "discretization" for j in jobs):
-        from cpsmc.studies.discretization import write_study
-
-        write_study(sweep_dir, jobs)
-    if any(j.get("experiment_name") == "limit_cycle" for j in jobs):
-        from cpsmc.studies import describing
-        describing.write_study(sweep_dir, jobs)
+    for name in STUDIES.names():  # each study's own outputs, for the jobs of its experiment
+        if name != "montecarlo" and any(j.get("experiment_name") == name for j in jobs):
+            STUDIES.get(name)(sweep_dir, jobs)
     figures = write_figures(sweep_dir, jobs, *figure_panels(table_name))
     return {"jobs": len(jobs), "table": table_name, "claims": claims, "figures": [str(p) for p in figures],
             "incomplete": bool(banner)}
-
-
-def merge_montecarlo(sweep_dir: Path, jobs: list[dict]) -> dict:
-    """A sharded Monte Carlo sweep: its shards merged into the sweep directory
-    (summary.*, draws.csv, figures), one merge per set of shards that differ
-    only in montecarlo.shard (more than one set: a subdirectory each)."""
-    from cpsmc.studies.montecarlo import merge_shards
-
-    groups: dict[str, list] = {}
-    for job in jobs:
-        if job.get("montecarlo_shard"):
-            cfg = {k: v for k, v in job_config(job).items() if k != "montecarlo.shard"}
-            groups.setdefault(json.dumps(cfg, sort_keys=True, default=str), []).append(job["job_dir"])
-    summaries = []
-    for i, dirs in enumerate(groups.values()):
-        out = sweep_dir if len(groups) == 1 else sweep_dir / f"montecarlo_{i}"
-        summaries.append((out, merge_shards(dirs, out)))
-    incomplete = any(s.get("incomplete") for _, s in summaries)
-    return {"jobs": len(jobs), "table": None, "claims": [], "figures": [], "incomplete": incomplete,
-            "montecarlo": [(str(out), s) for out, s in summaries]}
 
 
 def incompleteness(jobs: list[dict], sweep_dir: Path) -> str:

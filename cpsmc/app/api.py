@@ -182,7 +182,7 @@ def run(controller: Optional[str] = None, scenario: Optional[str] = None,
     from omegaconf import OmegaConf
 
     from cpsmc.config.compose import compose
-    from cpsmc.common.errors import one_line
+    from cpsmc.config.explain import one_line
     from cpsmc.app.prepare import prepare
 
     ov = overrides_list(controller, scenario, overrides, kwargs)

@@ -17,7 +17,7 @@ from hydra.core.override_parser.types import Glob, IntervalSweep
 
 from cpsmc.app.prepare import prepare as build
 from cpsmc.common import settings
-from cpsmc.common.errors import one_line
+from cpsmc.config.explain import one_line
 from cpsmc.config.hydra_private import Composer
 
 # Hydra flags after which no run happens (help, printing the config, ...).

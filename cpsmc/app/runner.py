@@ -22,7 +22,8 @@ from omegaconf import DictConfig, OmegaConf
 from cpsmc.app.prepare import prepare as build
 from cpsmc.common import settings
 from cpsmc.common import stopping
-from cpsmc.common.errors import ConfigError, one_line
+from cpsmc.common.errors import ConfigError
+from cpsmc.config.explain import one_line
 from cpsmc.config.build import Experiment
 from cpsmc.io.recorder import RunRecorder
 from cpsmc.numerics.kernels import NEVER

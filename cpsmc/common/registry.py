@@ -44,8 +44,10 @@ class Registry:
     """
 
     def __init__(self, what: str, group: str, key: Callable[[type], str],
-                 validate: Optional[Callable[[type], None]] = None, config_group: Optional[str] = None):
+                 validate: Optional[Callable[[type], None]] = None, config_group: Optional[str] = None,
+                 lazy: bool = False):
         self.what, self.group, self._key = what, group, key
+        self.lazy = lazy  # entry points imported on first get(), not when the names are listed
         self.validate = validate  # raises for a class that breaks the kind's contract
         self._items: dict[str, type] = {}
         self._builtin: list[str] = []
@@ -107,6 +109,9 @@ class Registry:
                                   f"{ep.name!r} is {owner} {self.what} ({where}); give the plug-in's "
                                   "another name", stacklevel=2)
                 continue
+            if self.lazy:
+                self.register_lazy(ep.name, ep.value)
+                continue
             try:
                 cls = ep.load()
                 self.register(cls, ep.name)
@@ -123,6 +128,9 @@ class Registry:
             return self._resolve(name)
         except (KeyError, TypeError):
             raise ValueError(f"name: no {self.what} {name!r} (registered: {', '.join(self.names())})") from None
+        except Exception as exc:  # a lazy entry whose module does not import
+            self.broken[name] = f"{self._items[name]} failed to load: {first_line(exc)}"
+            raise ValueError(f"name: {self.what} {name!r}: {self.broken[name]}") from exc
 
     def names(self) -> list[str]:
         """Every registered name: cpsmc's own first, in their order, then the rest sorted."""

@@ -111,7 +111,8 @@ class Experiment:
                           **log_chattering(result.log, result.metrics["status"])}
         fault = self.cfg["hal"]["fault"]
         if fault["kind"] != "none" and result.loop is not None:
-            from cpsmc.hal.faults import FaultSpec, sim_fault_outcome
+            from cpsmc.engine.outcomes import sim_fault_outcome
+            from cpsmc.hal.faults import FaultSpec
 
             result.metrics["fault"] = sim_fault_outcome(FaultSpec(**fault), result.loop, self.cart)
         if result.loop is not None and wall:

@@ -13,13 +13,16 @@ y0 m, ẏ0 m/s]), ``engine`` (auto|fused|loop), and the groups ``plant``,
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
+import pkgutil
+import sys
 from typing import Any, List, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
-from cpsmc.common.resources import conf_dir
+from cpsmc.common.resources import PACKAGE, conf_dir
 from cpsmc.core.scenarios import ForcePulse, MassChange
 from cpsmc.hal.sensors import SensorSpec
 from cpsmc.io.rundir import fit_name
@@ -429,6 +432,31 @@ def store_controller(name: str, cls) -> None:
         cs.store(group="gains", name=f"{name}_{backend}", node=dict(values))
 
 
+#: Where the checkout keeps cpsmc's Hydra plug-in (``plugins/hydra_plugins/cpsmc_sweeper``).
+_CHECKOUT_PLUGINS = PACKAGE.parent / "plugins"
+
+
+def make_plugin_discoverable() -> None:
+    """Let Hydra's plug-in scan find ``hydra_plugins.cpsmc_sweeper`` in an
+    editable install. Hydra 1.3 finds plug-ins by listing the
+    ``hydra_plugins`` namespace package (``pkgutil.walk_packages``); a PEP 660
+    editable install (setuptools >= 64, ``pip install -e .``) makes the
+    package importable through an import hook that cannot be listed (Hydra's
+    issues 2359 and 3252; entry points arrive in Hydra 1.4). In a checkout the
+    plug-in's folder, which holds nothing but ``hydra_plugins/``, then goes on
+    ``sys.path``. An installed wheel has the package in site-packages, where
+    the scan lists it, and nothing is changed."""
+    try:
+        import hydra_plugins
+    except ImportError:
+        hydra_plugins = None
+    if hydra_plugins is not None and any(m.name == "cpsmc_sweeper" for m in pkgutil.iter_modules(hydra_plugins.__path__)):
+        return
+    if (_CHECKOUT_PLUGINS / "hydra_plugins" / "cpsmc_sweeper").is_dir() and str(_CHECKOUT_PLUGINS) not in sys.path:
+        sys.path.append(str(_CHECKOUT_PLUGINS))
+        importlib.invalidate_caches()
+
+
 _stored: set = set()  # what register() has put into the ConfigStore in this process
 
 
@@ -437,7 +465,6 @@ def register() -> None:
     Cheap to call again: only what is new since the last call is stored (a
     store costs milliseconds per node, and every compose calls this)."""
     from cpsmc.controllers import CONTROLLERS
-    from cpsmc.config.hydra_private import make_plugin_discoverable
 
     make_plugin_discoverable()  # hydra/sweeper=cpsmc, the command line's default for -m
     cs = ConfigStore.instance()

@@ -12,36 +12,8 @@ Covered by ``tests/test_reliability.py::test_a_sweep_composes_each_job_once_and_
 
 from __future__ import annotations
 
-import importlib.util
 import os
-import pkgutil
-import sys
 from cpsmc.common.resources import PACKAGE
-
-#: Where the checkout keeps cpsmc's Hydra plug-in (``plugins/hydra_plugins/cpsmc_sweeper``).
-_CHECKOUT_PLUGINS = PACKAGE.parent / "plugins"
-
-
-def make_plugin_discoverable() -> None:
-    """Let Hydra's plug-in scan find ``hydra_plugins.cpsmc_sweeper`` in an
-    editable install. Hydra 1.3 finds plug-ins by listing the
-    ``hydra_plugins`` namespace package (``pkgutil.walk_packages``); a PEP 660
-    editable install (setuptools >= 64, ``pip install -e .``) makes the
-    package importable through an import hook that cannot be listed (Hydra's
-    issues 2359 and 3252; entry points arrive in Hydra 1.4). In a checkout the
-    plug-in's folder, which holds nothing but ``hydra_plugins/``, then goes on
-    ``sys.path``. An installed wheel has the package in site-packages, where
-    the scan lists it, and nothing is changed."""
-    try:
-        import hydra_plugins
-    except ImportError:
-        hydra_plugins = None
-    if hydra_plugins is not None and any(m.name == "cpsmc_sweeper" for m in pkgutil.iter_modules(hydra_plugins.__path__)):
-        return
-    if (_CHECKOUT_PLUGINS / "hydra_plugins" / "cpsmc_sweeper").is_dir() and str(_CHECKOUT_PLUGINS) not in sys.path:
-        sys.path.append(str(_CHECKOUT_PLUGINS))
-        importlib.invalidate_caches()
-
 
 class Composer:
     """Hydra's own composition for the command line's flags: the same primary

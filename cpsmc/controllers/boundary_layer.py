@@ -21,8 +21,8 @@ import dataclasses
 
 from numba import njit
 
-from cpsmc import SlidingModeController
 from cpsmc.common.checks import require_positive
+from cpsmc.controllers.base import SlidingModeController  # cpsmc.SlidingModeController
 
 
 @dataclasses.dataclass

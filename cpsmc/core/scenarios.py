@@ -247,3 +247,11 @@ def make_scenario(name: str, events: tuple | list = (), **fields) -> Scenario:
         raise ValueError(f"name: must be one of {sorted(SCENARIOS)}, got {name!r}")
     extra = tuple(e if isinstance(e, PlantEvent) else make_event(e) for e in events)
     return Scenario(name, SCENARIOS[name](**fields) + extra)
+
+
+def scenario_of(kind: str, values: dict) -> Scenario:
+    """The paper's scenario ``kind`` with these event values: ``"uncertainty"`` a
+    :class:`MassChange`, ``"disturbance"`` a :class:`ForcePulse` (the fields of
+    either, SI units)."""
+    event = MassChange(**values) if kind == "uncertainty" else ForcePulse(**values)
+    return Scenario(kind, (event,))

@@ -23,12 +23,13 @@ from cpsmc.core.drivetrain import DCMotor, Drivetrain
 from cpsmc.core.metrics import log_chattering
 from cpsmc.engine.closed_loop import loop_settings
 from cpsmc.engine.control_loop import ControlLoop, LoopHooks
+from cpsmc.engine.outcomes import fault_outcome
 from cpsmc.hal.base import Clock
 from cpsmc.hal.can.cart import CanCart, CanLink, open_bus
 from cpsmc.hal.can.protocol import DBC_PATH, CartProtocol
 from cpsmc.hal.can.virtual_cart import VirtualCart
 from cpsmc.hal.estimator import StateEstimator
-from cpsmc.hal.faults import NODE_FAULTS, FaultSpec, FaultyBus, FaultyCart, fault_outcome
+from cpsmc.hal.faults import NODE_FAULTS, FaultSpec, FaultyBus, FaultyCart
 from cpsmc.hal.realtime import realtime
 from cpsmc.hal.sensors import SensorSpec, SimSensors
 

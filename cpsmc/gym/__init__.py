@@ -107,7 +107,7 @@ def env_config(overrides: Sequence[str] = ()) -> dict:
     on top (the CLI's). Refuses what cannot be batched, in one line."""
     from cpsmc.config.build import to_dict
     from cpsmc.config.compose import compose
-    from cpsmc.common.errors import one_line
+    from cpsmc.config.explain import one_line
 
     try:
         cfg = to_dict(compose(["plant.model=upright", *overrides]))

@@ -19,11 +19,9 @@ backends register under the entry-point group ``cpsmc.carts`` or with
 
 from cpsmc.common.registry import Registry
 
-#: backend name → cart class.
-CARTS = Registry("cart backend", "cpsmc.carts", key=lambda cls: cls.name, config_group="hal")
-# Imported when a run asks for them: python-can is not every user's import.
-CARTS.register_lazy("sim", "cpsmc.hal.sim:SimCart", builtin=True)
-CARTS.register_lazy("can", "cpsmc.hal.can.cart:CanCart", builtin=True)
+#: backend name → cart class. cpsmc's own (sim, can) come from its entry points exactly as a plug-in's do, and
+#: each is imported when a run asks for it: python-can is not every user's import.
+CARTS = Registry("cart backend", "cpsmc.carts", key=lambda cls: cls.name, config_group="hal", lazy=True)
 
 
 def register_cart(cls, name: str | None = None):

@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cpsmc.analysis.report import job_config
 from cpsmc.config.build import ConfigError, build_controller, build_design_model, build_settings, section
 from cpsmc.config.compose import controller_config
 from cpsmc.core.metrics import STATUS_NAMES
@@ -366,6 +367,24 @@ def merge_shards(job_dirs: list, out_dir: Path) -> dict:
     summary = write_outputs(out_dir, draws, results, incomplete=not full, note=note)
     summary["shards_merged"] = len(parts)
     return summary
+
+
+def write_study(sweep_dir: Path, jobs: list[dict]) -> dict:
+    """A sharded Monte Carlo sweep: its shards merged into the sweep directory
+    (summary.*, draws.csv, figures), one merge per set of shards that differ
+    only in montecarlo.shard (more than one set: a subdirectory each)."""
+    groups: dict[str, list] = {}
+    for job in jobs:
+        if job.get("montecarlo_shard"):
+            cfg = {k: v for k, v in job_config(job).items() if k != "montecarlo.shard"}
+            groups.setdefault(json.dumps(cfg, sort_keys=True, default=str), []).append(job["job_dir"])
+    summaries = []
+    for i, dirs in enumerate(groups.values()):
+        out = sweep_dir if len(groups) == 1 else sweep_dir / f"montecarlo_{i}"
+        summaries.append((out, merge_shards(dirs, out)))
+    incomplete = any(s.get("incomplete") for _, s in summaries)
+    return {"jobs": len(jobs), "table": None, "claims": [], "figures": [], "incomplete": incomplete,
+            "montecarlo": [(str(out), s) for out, s in summaries]}
 
 
 def write_outputs(out_dir: Path, draws: dict, results: dict, incomplete: bool = False, note: str = "") -> dict:

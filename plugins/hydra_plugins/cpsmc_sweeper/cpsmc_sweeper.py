@@ -112,7 +112,8 @@ class CpsmcSweeper(Sweeper):
 
     def sweep(self, arguments: List[str]) -> Any:
         from cpsmc.app.cli import check_job, claim_output_dir, refuse
-        from cpsmc.common.errors import ConfigError, one_line
+        from cpsmc.common.errors import ConfigError
+        from cpsmc.config.explain import one_line
 
         parser = OverridesParser.create(config_loader=self.hydra_context.config_loader)
         composed = {}

@@ -1,0 +1,187 @@
+"""The package's layers, read from its imports: every import points down.
+
+Each folder of ``cpsmc/`` is a layer with a rank (:data:`RANKS`); a module may
+import its own layer and layers of a lower rank, never a higher one nor
+another layer of the same rank. Imports inside functions count as much as
+those at the top, and so do the ``"module:attr"`` targets of a registry's
+lazy entries and of ``importlib.import_module``. No module takes part in an
+import cycle; the science layers never import Hydra or OmegaConf; the report
+reads files and imports no engine, config or study.
+"""
+
+from __future__ import annotations
+
+import ast
+import collections
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGE = ROOT / "cpsmc"
+
+#: layer (the folder under cpsmc/, or hal.can) → rank; imports go to a lower rank.
+RANKS = {
+    "common": 0, "numerics": 1, "core": 2, "controllers": 3, "plants": 3, "hal": 4, "hal.can": 5,
+    "engine": 6, "io": 6, "config": 7, "analysis": 8, "studies": 9, "app": 10, "gym": 11, "tools": 11,
+    "commands": 12,  # cpsmc/<command>.py: python -m cpsmc.report and the others
+}
+SCIENCE = ("common", "numerics", "core", "controllers", "plants")
+#: what the report (analysis) must not import: it reads files.
+NOT_FROM_ANALYSIS = ("engine", "config", "studies", "app", "hal", "hal.can", "plants")
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {module_name(p): p for p in sorted(PACKAGE.rglob("*.py"))
+           if not {"conf", "cart"} & set(p.relative_to(PACKAGE).parts[:1])}
+
+
+def layer(module: str) -> str:
+    """The layer of a cpsmc module: its folder ("hal.can" for cpsmc/hal/can), "commands"
+    for a module beside cpsmc/__init__.py, "root" for cpsmc itself (the lazy facade)."""
+    parts = module.split(".")[1:]
+    if not parts:
+        return "root"
+    if parts[:2] == ["hal", "can"]:
+        return "hal.can"
+    if len(parts) == 1 and MODULES[module].parent == PACKAGE and MODULES[module].name != "__init__.py":
+        return "commands"
+    return parts[0]
+
+
+def _internal(target: str) -> str | None:
+    """The cpsmc module that ``target`` (a dotted name) names, or None."""
+    while target and target not in MODULES:
+        target = target.rpartition(".")[0]
+    return target or None
+
+
+def imports(module: str) -> list[tuple[str, int, bool, str]]:
+    """(imported cpsmc module, line, inside a function, the names taken) of one module."""
+    path = MODULES[module]
+    tree = ast.parse(path.read_text())
+    in_function = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            in_function.update(id(n) for n in ast.walk(node) if n is not node)
+    found = []
+    for node in ast.walk(tree):
+        inner = id(node) in in_function
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                found.append((alias.name, node.lineno, inner, ""))
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            for alias in node.names:
+                full = f"{node.module}.{alias.name}"
+                found.append((full if full in MODULES else node.module, node.lineno, inner, alias.name))
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.startswith("cpsmc."):
+            target = node.value.split(":")[0]  # "cpsmc.hal.sim:SimCart" (a lazy registry entry)
+            if ":" in node.value and target in MODULES:
+                found.append((target, node.lineno, True, ""))
+        elif (isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", "")) == "import_module"
+              and node.args and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
+            found.append((node.args[0].value, node.lineno, True, ""))
+    return [(m, line, inner, names) for name, line, inner, names in found
+            if name.split(".")[0] in ("cpsmc", "hydra", "omegaconf")
+            for m in [name if not name.startswith("cpsmc") else _internal(name)] if m and m != module]
+
+
+GRAPH = {m: imports(m) for m in MODULES}
+
+
+def test_the_map_of_layers_covers_every_folder():
+    folders = {p.name for p in PACKAGE.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
+    assert folders <= set(RANKS), f"a folder without a rank: {sorted(folders - set(RANKS))}"
+    for folder in folders | {"hal/can"}:
+        init = PACKAGE / folder / "__init__.py"
+        assert ast.get_docstring(ast.parse(init.read_text())), f"cpsmc/{folder}/__init__.py: says nothing of its layer"
+
+
+def test_every_import_points_down():
+    upward = []
+    for module, found in GRAPH.items():
+        here = layer(module)
+        for target, line, _inner, names in found:
+            if target.split(".")[0] != "cpsmc":
+                continue
+            there = layer(target)
+            if there == "root":
+                if names != "__version__":
+                    upward.append(f"{MODULES[module].relative_to(ROOT)}:{line}: imports {names} from cpsmc's facade")
+                continue
+            if here == "root" or there == here:
+                continue
+            if RANKS[there] >= RANKS[here]:
+                upward.append(f"{MODULES[module].relative_to(ROOT)}:{line}: {here} imports {target} ({there})")
+    assert not upward, "\n".join(upward)
+
+
+def test_no_module_is_in_an_import_cycle():
+    edges = {m: {t for t, *_ in found if t in MODULES and layer(t) != "root"} for m, found in GRAPH.items()}
+    index, low, stack, on_stack, cycles = {}, {}, [], set(), []
+
+    def visit(v):  # Tarjan's strongly connected components
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in edges[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                cycles.append(sorted(component))
+
+    for v in edges:
+        if v not in index:
+            visit(v)
+    assert not cycles, cycles
+
+
+@pytest.mark.parametrize("science", SCIENCE)
+def test_the_science_never_imports_hydra_or_omegaconf(science):
+    found = [f"{MODULES[m].relative_to(ROOT)}:{line}: {t}" for m, imps in GRAPH.items() if layer(m) == science
+             for t, line, *_ in imps if t.split(".")[0] in ("hydra", "omegaconf")]
+    assert not found, found
+
+
+def test_the_report_reads_files_and_imports_no_engine():
+    found = [f"{MODULES[m].relative_to(ROOT)}:{line}: {t}" for m, imps in GRAPH.items() if layer(m) == "analysis"
+             for t, line, *_ in imps if t.startswith("cpsmc") and layer(t) in NOT_FROM_ANALYSIS]
+    assert not found, found
+
+
+def test_the_checker_sees_a_planted_upward_import(tmp_path, monkeypatch):
+    """The scan is not vacuous: an upward import inside a function is found."""
+    planted = tmp_path / "cpsmc" / "core" / "planted.py"
+    planted.parent.mkdir(parents=True)
+    planted.write_text("def f():\n    from cpsmc.app.cli import main\n")
+    monkeypatch.setitem(MODULES, "cpsmc.core.planted", planted)
+    found = imports("cpsmc.core.planted")
+    assert ("cpsmc.app.cli", 2, True, "main") in found
+    assert RANKS[layer("cpsmc.app.cli")] > RANKS[layer("cpsmc.core.planted")]
+
+
+def counts() -> dict:
+    """The graph's numbers, for the note: modules, internal imports, function-level ones."""
+    internal = [(m, t, inner) for m, imps in GRAPH.items() for t, _l, inner, _n in imps if t.startswith("cpsmc")]
+    by_layer = collections.Counter(layer(m) for m in MODULES)
+    return {"modules": len(MODULES), "imports": len(internal), "in_functions": sum(1 for *_, i in internal if i),
+            "layers": dict(by_layer)}
+
+
+if __name__ == "__main__":
+    print(counts())
