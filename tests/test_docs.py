@@ -1,8 +1,8 @@
-"""Numbers quoted in the README come from the commands it names: its Table 1
+"""Numbers quoted in the docs come from the commands they name: the tutorial's Table 1
 and Table 2 are the rows ``python -m cpsmc.report DIR --readme`` prints for
 a fresh run of ``-m experiment=table1`` / ``table2``, digit for digit (our
 numbers to 4 significant digits, ratios to 2 decimals: the precision the
-README states by printing them)."""
+page states by printing them)."""
 
 from pathlib import Path
 
@@ -14,9 +14,12 @@ from tests.conftest import shared_run
 ROOT = Path(__file__).resolve().parent.parent
 
 
+TABLES = ROOT / "docs" / "tutorials" / "reproduce.md"
+
+
 def quoted_rows(heading: str, first_cells: tuple) -> list[str]:
-    """The README's table rows after the line starting ``heading`` whose first cell is in ``first_cells``."""
-    lines = (ROOT / "README.md").read_text().splitlines()
+    """The tutorial's table rows after the line starting ``heading`` whose first cell is in ``first_cells``."""
+    lines = TABLES.read_text().splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith(heading))
     rows = []
     for line in lines[start + 1:]:
@@ -33,9 +36,9 @@ def quoted_rows(heading: str, first_cells: tuple) -> list[str]:
 ])
 def test_readme_tables_are_what_their_command_gives(tmp_path_factory, experiment, heading, first):
     quoted = quoted_rows(heading, first)
-    assert len(quoted) >= 4, f"README: no {experiment} rows after {heading!r}"
+    assert len(quoted) >= 4, f"{TABLES.name}: no {experiment} rows after {heading!r}"
     generated = readme_table(shared_run(tmp_path_factory, "-m", f"experiment={experiment}"))
-    assert quoted == generated, (f"README's {experiment} drifted from the command; regenerate with "
+    assert quoted == generated, (f"{TABLES.name}'s {experiment} drifted from the command; regenerate with "
                                  f"python -m cpsmc.report <sweep> --readme")
 
 

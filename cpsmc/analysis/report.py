@@ -986,9 +986,9 @@ def write_tuned_controller(sweep_dir: Path) -> tuple[Path, str]:
 
 
 def readme_table(sweep_dir: Path) -> list[str]:
-    """The rows of the README's Table 1 or Table 2 for a table1/table2 sweep,
-    exactly as the README prints them (``python -m cpsmc.report DIR --readme``;
-    tests/test_docs.py holds the README to this)."""
+    """The rows of the docs' Table 1 or Table 2 for a table1/table2 sweep,
+    exactly as docs/tutorials/reproduce.md prints them (``python -m cpsmc.report
+    DIR --readme``; tests/test_docs.py holds the page to this)."""
     with open(Path(sweep_dir) / "table.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     table = which_table(collect(Path(sweep_dir)))

@@ -1,13 +1,13 @@
 """The Python API: run an experiment as the command line does, from a notebook.
 
->>> import cpsmc
->>> r = cpsmc.run(controller="asta", scenario="uncertainty", duration=2.0)
->>> r.metrics["controller"], r.metrics["scenario"], r.metrics["status"]
-('asta', 'uncertainty', 'ok')
->>> sorted(r.trajectory)[:4]
-['alpha', 'beta', 'dtheta', 'dy']
->>> r.config["plant"]["model"]
-'paper'
+    >>> import cpsmc
+    >>> r = cpsmc.run(controller="asta", scenario="uncertainty", duration=2.0)
+    >>> r.metrics["controller"], r.metrics["scenario"], r.metrics["status"]
+    ('asta', 'uncertainty', 'ok')
+    >>> sorted(r.trajectory)[:4]
+    ['alpha', 'beta', 'dtheta', 'dy']
+    >>> r.config["plant"]["model"]
+    'paper'
 
 Overrides are the CLI's: keyword arguments (``duration=2.0``), or dotted keys
 through a dict or a list (``cpsmc.run("sta", overrides=["plant.model=upright"])``).
@@ -207,15 +207,15 @@ def simulate(model, controller, scenario=None, duration: float = 10.0, dt: float
     ``duration`` s with RK4 step ``dt`` (s; the controller's Ts must be a
     multiple of it), every control period logged.
 
-    >>> import cpsmc
-    >>> from cpsmc.core.model import CartPoleModel
-    >>> from cpsmc.core.surface import sliding_surface
-    >>> from cpsmc.controllers import STA
-    >>> model = CartPoleModel(convention="paper")
-    >>> sta = STA(sliding_surface(model, [1.0, 3.2, 8.2]), Ts=1e-3, lam=0.5, W=0.5)
-    >>> r = cpsmc.simulate(model, sta, duration=3.0, dt=1e-3)
-    >>> r.metrics["status"], len(r.trajectory["t"])
-    ('ok', 3001)
+        >>> import cpsmc
+        >>> from cpsmc.core.model import CartPoleModel
+        >>> from cpsmc.core.surface import sliding_surface
+        >>> from cpsmc.controllers import STA
+        >>> model = CartPoleModel(convention="paper")
+        >>> sta = STA(sliding_surface(model, [1.0, 3.2, 8.2]), Ts=1e-3, lam=0.5, W=0.5)
+        >>> r = cpsmc.simulate(model, sta, duration=3.0, dt=1e-3)
+        >>> r.metrics["status"], len(r.trajectory["t"])
+        ('ok', 3001)
     """
     from cpsmc.engine.closed_loop import RunSettings, run_closed_loop
     from cpsmc.controllers.base import Controller
@@ -250,8 +250,8 @@ def load_sweep(directory, all_config: bool = False):
     (``controller.name``, ``scenario.amplitude_N``), prefixed ``config.``,
     and ``log``, the path of its ``run.mcap`` (None if it has none). Needs pandas.
 
-    >>> frame = cpsmc.load_sweep(sweep_dir)                       # doctest: +SKIP
-    >>> frame.groupby("config.controller.name")["ise"].mean()     # doctest: +SKIP
+        >>> frame = cpsmc.load_sweep(sweep_dir)                       # doctest: +SKIP
+        >>> frame.groupby("config.controller.name")["ise"].mean()     # doctest: +SKIP
     """
     try:
         import pandas as pd

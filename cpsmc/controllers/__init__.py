@@ -62,17 +62,17 @@ CONTROLLERS = Registry("controller", "cpsmc.controllers", key=lambda cls: cls.na
 def register_controller(cls, name: str | None = None):
     """Register a controller class (also usable as a decorator); returns it.
 
-    >>> import dataclasses, cpsmc
-    >>> @dataclasses.dataclass
-    ... class Gains:
-    ...     h: float = 1.0
-    >>> class Relay(cpsmc.SlidingModeController):
-    ...     Gains = Gains
-    ...     @staticmethod
-    ...     def law(gains, state, sigma, Ts):
-    ...         return -gains.h if sigma > 0 else gains.h
-    >>> cpsmc.register_controller(Relay).name
-    'relay'
+        >>> import dataclasses, cpsmc
+        >>> @dataclasses.dataclass
+        ... class Gains:
+        ...     h: float = 1.0
+        >>> class Relay(cpsmc.SlidingModeController):
+        ...     Gains = Gains
+        ...     @staticmethod
+        ...     def law(gains, state, sigma, Ts):
+        ...         return -gains.h if sigma > 0 else gains.h
+        >>> cpsmc.register_controller(Relay).name
+        'relay'
     """
     CONTROLLERS.register(cls, name)  # its Hydra schema is stored at the next composition
     return cls

@@ -1,15 +1,15 @@
 """Gymnasium environments on cpsmc's compiled cart-pole (``pip install cpsmc[gym]``).
 
->>> import gymnasium, cpsmc.gym  # importing cpsmc.gym registers the id
->>> env = gymnasium.make("cpsmc/CartPole-v0", task="balance")
->>> obs, info = env.reset(seed=0, options={"x0": [0.1, 0.0, 0.0, 0.0]})
->>> policy = cpsmc.policy("asta", env)
->>> while True:
-...     obs, reward, terminated, truncated, info = env.step(policy(obs))
-...     if terminated or truncated:
-...         break
->>> info["status"], round(info["t"], 3), f"{info['ise']:.4e}"
-('ok', 10.0, '1.3460e-03')
+    >>> import gymnasium, cpsmc.gym  # importing cpsmc.gym registers the id
+    >>> env = gymnasium.make("cpsmc/CartPole-v0", task="balance")
+    >>> obs, info = env.reset(seed=0, options={"x0": [0.1, 0.0, 0.0, 0.0]})
+    >>> policy = cpsmc.policy("asta", env)
+    >>> while True:
+    ...     obs, reward, terminated, truncated, info = env.step(policy(obs))
+    ...     if terminated or truncated:
+    ...         break
+    >>> info["status"], round(info["t"], 3), f"{info['ise']:.4e}"
+    ('ok', 10.0, '1.3460e-03')
 
 ``gymnasium.make_vec("cpsmc/CartPole-v0", num_envs=N)`` gives N lanes of the
 same compiled plant (:func:`cpsmc.engine.batch.advance_lanes`, on every core from

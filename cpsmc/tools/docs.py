@@ -13,7 +13,7 @@ holds the table rows (the lines starting with ``|``) of ``file`` as
     python -m cpsmc.docs --check    # run them, exit 1 naming every block that drifted
 
 tests/test_docs.py runs the check, so a quoted number that drifts fails the
-suite. (README's Table 1 and Table 2 are held the same way by
+suite. (The Table 1 and Table 2 of docs/tutorials/reproduce.md are held the same way by
 ``python -m cpsmc.report DIR --readme``; docs/paper.md §6 by
 ``python -m cpsmc.identify --install``.)
 """
@@ -58,7 +58,7 @@ def blocks(doc: Path) -> list[Block]:
 
 
 def documents(root: Path = ROOT) -> list[Path]:
-    return [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+    return [root / "README.md", *sorted((root / "docs").rglob("*.md"))]
 
 
 def run_command(cmd: str, sweep_dir: Path, cwd: Path) -> None:
@@ -106,12 +106,12 @@ def rewrite(fresh: dict[Block, str]) -> None:
 def main(argv: Optional[list[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cpsmc.docs", description=__doc__.split("\n\n")[0])
     ap.add_argument("--check", action="store_true", help="only check; exit 1 if a block drifted")
-    ap.add_argument("docs", nargs="*", type=Path, help="documents (default: README.md and docs/*.md)")
+    ap.add_argument("docs", nargs="*", type=Path, help="documents (default: README.md and docs/**/*.md)")
     args = ap.parse_args(argv)
     for doc in args.docs:
         if not doc.is_file():
             print(f"error: {doc}: {'is a directory' if doc.is_dir() else 'not found'}; "
-                  "give Markdown documents (default: README.md and docs/*.md)", file=sys.stderr)
+                  "give Markdown documents (default: README.md and docs/**/*.md)", file=sys.stderr)
             return 2
     all_blocks = [b for doc in (args.docs or documents()) for b in blocks(doc)]
     with tempfile.TemporaryDirectory() as tmp:
