@@ -701,8 +701,8 @@ FIGURE_JOB_KEYS = ("job_dir", "u_ref_N", "controller", "status")  # what a figur
 def draw_figure(path: str, panels: list, counterpart: str, scenario, surface: str, members: list[dict]) -> bool:
     """Draw one scenario's figure (every member job's logged series) to
     ``path``; True if every member's log was read (the figure is complete)."""
-    # A Figure of its own, drawn by Agg on savefig: no pyplot (its import and
-    # backend machinery are a third of matplotlib's import), no global state.
+    # A Figure of its own, drawn by Agg on savefig: no pyplot (no import of its
+    # backend machinery), no global state.
     from matplotlib.figure import Figure
 
     suffix = "" if surface == "preset" else f"_{surface}"

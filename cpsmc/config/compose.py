@@ -462,8 +462,8 @@ _stored: set = set()  # what register() has put into the ConfigStore in this pro
 
 def register() -> None:
     """Store the schemas; conf/ files extend them through their defaults lists.
-    Cheap to call again: only what is new since the last call is stored (a
-    store costs milliseconds per node, and every compose calls this)."""
+    Cheap to call again: only what is new since the last call is stored
+    (every compose calls this, and storing a node is not free)."""
     from cpsmc.controllers import CONTROLLERS
 
     make_plugin_discoverable()  # hydra/sweeper=cpsmc, the command line's default for -m

@@ -30,12 +30,10 @@ import numpy as np
 
 from cpsmc.core.metrics import MetricsAccumulator
 from cpsmc.hal.base import Encoder, Imu, Motor
-from cpsmc.hal.interface import CartInterface, CartState, SensorFrame
+from cpsmc.hal.driver import RUNNING, MotorDriver
+from cpsmc.hal.interface import CartInterface, SensorFrame
 from cpsmc.hal.sensors import SimSensors
 from cpsmc.numerics import kernels
-
-OFF, RUNNING, WATCHDOG, ESTOP = (int(s) for s in (CartState.Off, CartState.Running, CartState.Watchdog,
-                                                   CartState.EmergencyStop))
 
 
 class SimMotor(Motor):
@@ -94,7 +92,7 @@ class SimCart(CartInterface):
         self.imu = SimImu() if sensors is not None else None
         self.log_sources = (plant,) if plant.log_fields else ()
         self.frame = SensorFrame()
-        self.events: list[tuple[float, str]] = []
+        self.driver = MotorDriver(self.watchdog_s)
         self.true_metrics: Optional[MetricsAccumulator] = None
 
     # --- lifecycle ------------------------------------------------------------------
@@ -102,10 +100,9 @@ class SimCart(CartInterface):
         s = self.settings
         self.true_metrics = MetricsAccumulator(s.dt, s.settle_band, s.theta_limit, s.y_limit)
         self.t_origin, self.k_origin = t, self.plant.k
-        self.state = RUNNING
+        self.driver = MotorDriver(self.watchdog_s, state=RUNNING)  # the simulated driver starts powered
         self.force = 0.0                # the force the driver is commanded (N)
         self.lagged = 0.0               # with lag_s: the force the actuator exerts (N)
-        self.last_command: Optional[float] = None  # clock time the last command arrived
         self.k_watchdog: Optional[int] = None      # step at which the watchdog trips
         self.pending: collections.deque = collections.deque()  # (step it applies at, force)
         self.status = kernels.ST_RUNNING
@@ -142,18 +139,29 @@ class SimCart(CartInterface):
         if k <= self.plant.k:
             self._apply_due()
 
+    @property
+    def state(self) -> int:
+        """The motor driver's state (a :class:`cpsmc.hal.interface.CartState` code)."""
+        return self.driver.state
+
+    @property
+    def events(self) -> list[tuple[float, str]]:
+        """(clock time s, what) of each change of the motor driver's state."""
+        return self.driver.events
+
     def estop(self, reason: int, t: float) -> None:
         self._advance_to(self.step_at(t))
         self.pending.clear()
-        self._set_state(ESTOP, "emergency stop from the controller")
+        self.driver.latch(self.clock_time(), "emergency stop from the controller", reason)
+        self._motors_off()
 
     def idle(self, t: float) -> None:
         self._advance_to(self.step_at(t))
 
     def deactivate(self, t: float) -> None:
         self.pending.clear()
-        if self.state == RUNNING:
-            self._set_state(OFF, "session ended")
+        self.driver.switch_off(self.clock_time(), "session ended")
+        self._motors_off()
 
     @property
     def report(self) -> dict:
@@ -165,11 +173,9 @@ class SimCart(CartInterface):
         """The physics' present time on the loop's clock (s)."""
         return self.t_origin + (self.plant.k - self.k_origin) * self.plant.dt
 
-    def _set_state(self, state: int, why: str) -> None:
-        if state != self.state:
-            self.events.append((self.clock_time(), why))
-        self.state = state
-        if state != RUNNING:
+    def _motors_off(self) -> None:
+        """No force, and no watchdog to trip, unless the driver runs."""
+        if not self.driver.running:
             self.force = 0.0
             self.k_watchdog = None
 
@@ -178,12 +184,9 @@ class SimCart(CartInterface):
         p = self.plant
         while self.pending and self.pending[0][0] <= p.k:
             _, force = self.pending.popleft()
-            if self.state == ESTOP:
-                continue
-            if self.state != RUNNING:
-                self._set_state(RUNNING, "running")
+            if not self.driver.command(self.clock_time()):
+                continue  # a latched stop
             self.force = force
-            self.last_command = p.t
             self.k_watchdog = p.k + int(round(self.watchdog_s / p.dt))
             p.actuate(force)
 
@@ -200,7 +203,8 @@ class SimCart(CartInterface):
             if self.k_watchdog is not None:
                 end = min(end, self.k_watchdog)
             if end <= p.k:  # the watchdog trips now
-                self._set_state(WATCHDOG, f"watchdog: no valid motor command for {self.watchdog_s * 1e3:.0f} ms")
+                self.driver.trip_watchdog(self.clock_time())
+                self._motors_off()
                 continue
             if self.sensors is None and self.lag_s == 0.0:
                 _, self.status = p.advance(self.force, end - p.k, metrics)

@@ -1,7 +1,7 @@
 """Fast read-back of the JSON messages of a finalised ``run.mcap``.
 
-mcap's reader parses every record in Python, which made the report spend
-seconds per sweep reading logs back. Here each chunk (located through the
+mcap's reader parses every record in Python, the slow part of a report that
+reads every job's log back. Here each chunk (located through the
 summary's chunk index) is decompressed once and its Message records are
 scanned by a compiled loop that gathers the payloads of the wanted channels
 into one JSON array, parsed by a single ``json.loads``. A file without a

@@ -52,7 +52,7 @@ from cpsmc.numerics import kernels
 CONTROLLERS = ("fosmc", "sta", "asta")
 SCENARIOS = ("nominal", "uncertainty", "disturbance")
 METRICS = ("ise", "iae", "energy")
-ENERGY_FIT_TOLERANCE = 0.05  # the bar: a normalisation "fits" STA and ASTA within 5 %
+ENERGY_FIT_TOLERANCE = 0.05  # a normalisation "fits" when it puts STA and ASTA within 5 %
 
 
 # --- the closed loops -------------------------------------------------------------------

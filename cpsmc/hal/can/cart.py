@@ -175,7 +175,8 @@ class CanImu(Imu):
 
 def compute_reserve(Ts: float) -> float:
     """The end of a period kept for estimate, control and commands (s): a
-    fifth of it, and at least 0.3 ms (what a cycle takes at worst here)."""
+    fifth of it, and at least 0.3 ms (a cycle's worst case, with room:
+    ``benchmarks/bench_hil.py`` reports the loop's latency)."""
     return max(0.2 * Ts, 3e-4)
 
 

@@ -5,9 +5,9 @@ entry point in pyproject.toml).
 Every node binds a Unix datagram socket in the channel's directory; a frame
 sent goes to every other socket there, one datagram per frame, as a frame on
 a CAN bus reaches every other node. Unix sockets cannot leave the machine, no
-relay process sits in the path, and nothing needs SocketCAN. (Through
-python-can-remote's hub, a third process relaying every frame, a 1 kHz loop
-here missed 4.6-5.3 % of its deadlines, against 0.06-0.25 % on this bus.)
+relay process sits in the path, and nothing needs SocketCAN. (python-can-remote's
+hub is a third process relaying every frame: a delay in every frame's path, which
+a 1 kHz loop feels as missed deadlines.)
 
 ==================  ========================================================
 channel             a directory: absolute, or a name (letters, digits,

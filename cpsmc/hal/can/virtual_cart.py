@@ -50,11 +50,11 @@ import numpy as np
 from cpsmc.core.drivetrain import DCMotor
 from cpsmc.core.metrics import MetricsAccumulator
 from cpsmc.hal.can.cart import CanLink
-from cpsmc.hal.can.protocol import CART_STATE, SESSION_COMMAND, SESSION_RESULT, STOP_REASON, STOP_SOURCE
+from cpsmc.hal.can.protocol import SESSION_COMMAND, SESSION_RESULT, STOP_REASON, STOP_SOURCE
+from cpsmc.hal.driver import ESTOP, OFF, RUNNING, WATCHDOG, MotorDriver  # noqa: F401 (OFF, WATCHDOG: the cart's states, for its users)
 from cpsmc.hal.sensors import SimSensors
 from cpsmc.numerics import kernels
 
-OFF, RUNNING, WATCHDOG, ESTOP = (CART_STATE[n] for n in ("Off", "Running", "Watchdog", "EmergencyStop"))
 REASON_TRACK_LIMIT, REASON_WATCHDOG = STOP_REASON["TrackLimit"], STOP_REASON["Watchdog"]
 SOURCE_CART = STOP_SOURCE["Cart"]
 REASON_OPERATOR = STOP_REASON["Operator"]
@@ -71,17 +71,15 @@ class VirtualCart:
                  status_period_s: float = 0.01, heartbeat_period_s: float = 0.1):
         self.plant, self.link, self.sensors = plant, link, sensors
         self.motor, self.wheel_radius = motor, wheel_radius
-        self.track_limit_m, self.watchdog_s = track_limit_m, watchdog_s
+        self.track_limit_m = track_limit_m
         self.status_period_s, self.heartbeat_period_s = status_period_s, heartbeat_period_s
-        self.state = OFF
+        self.driver = MotorDriver(watchdog_s)
         self.volts = np.zeros(2)
         self.current = np.zeros(2)
-        self.last_command: Optional[float] = None
         self.t0: Optional[float] = None
         self.t_physics0: Optional[float] = None  # set by the first Sync
         self.metrics = MetricsAccumulator(plant.dt, theta_limit=math.inf)
         self.plant_status = kernels.ST_RUNNING
-        self.events: list[tuple[float, str]] = []
         self._next_status = self._next_heartbeat = 0.0
         self.overruns = 0
         self.holder: Optional[int] = None        # the session holding the cart
@@ -89,7 +87,29 @@ class VirtualCart:
         self.sessions = 0
         self.faults: list[str] = []  # the first exception of each CartFault stop
         self.fault_count = 0         # every exception of its periods
-        self.stop_reason: Optional[int] = None   # why a latched EmergencyStop is on
+
+    # --- the motor driver's state (cpsmc.hal.driver) ------------------------------------
+    @property
+    def state(self) -> int:
+        return self.driver.state
+
+    @state.setter
+    def state(self, value: int) -> None:
+        self.driver.state = value
+
+    @property
+    def stop_reason(self) -> Optional[int]:
+        """Why a latched EmergencyStop is on (a StopReason code)."""
+        return self.driver.stop_reason
+
+    @stop_reason.setter
+    def stop_reason(self, value: Optional[int]) -> None:
+        self.driver.stop_reason = value
+
+    @property
+    def events(self) -> list[tuple[float, str]]:
+        """(clock time s, what) of each change of state, session and fault."""
+        return self.driver.events
 
     # --- the cart's core, time given --------------------------------------------------
     def warm_up(self) -> None:
@@ -116,14 +136,10 @@ class VirtualCart:
             self.holder_heard = now
         if name in ("MotorCommandFront", "MotorCommandRear"):
             axle = 0 if name.endswith("Front") else 1
-            self.last_command = now
-            if self.state == ESTOP:
-                return
+            if not self.driver.command(now):
+                return  # a latched stop
             v = float(signals["Voltage"]) if signals["Enable"] else 0.0
             self.volts[axle] = min(self.motor.V_max, max(-self.motor.V_max, v))
-            if self.state in (OFF, WATCHDOG):
-                self.state = RUNNING
-                self.events.append((now, "running"))
         elif name == "Sync":
             if not signals["PeriodUs"]:  # a probe (bring-up): answer, the pendulum still held
                 self.send_sensors()
@@ -134,8 +150,7 @@ class VirtualCart:
             self.advance_to(now)
             self.send_sensors()
         elif name == "EmergencyStop":
-            self.stop_reason = int(signals["Reason"])
-            self._stop(ESTOP, now, "emergency stop from the controller")
+            self._latch(now, "emergency stop from the controller", int(signals["Reason"]))
 
     def _session(self, signals: dict, now: float) -> None:
         """A controller opens or closes its session (the DBC's Session)."""
@@ -162,16 +177,13 @@ class VirtualCart:
                 self.events.append((now, f"session 0x{sid:04X} opened"))
             self.holder, self.holder_heard = sid, now
             self.link.protocol.resync()  # the new controller's counters start anywhere
-            if self.state in (ESTOP, WATCHDOG):
-                self.state, self.stop_reason = OFF, None
-            self.last_command = None
+            self.driver.release()
         self.link.send("SessionAck", SessionId=sid, Result=result, State=self.state,
                        Holder=self.holder or 0)
 
     def _release(self, now: float, why: str) -> None:
         self.holder = self.holder_heard = None
-        if self.state == RUNNING:
-            self.state = OFF
+        self.driver.switch_off(now)
         self.volts[:] = 0.0
         self.events.append((now, why))
 
@@ -188,11 +200,11 @@ class VirtualCart:
         """Physics up to ``now``, then the watchdog, the track limit and the
         periodic frames."""
         self.advance_to(now)
-        if self.state == RUNNING and (self.last_command is None or now - self.last_command > self.watchdog_s):
-            self._stop(WATCHDOG, now, f"watchdog: no valid motor command for {self.watchdog_s * 1e3:.0f} ms")
+        if self.driver.watchdog_expired(now):
+            self.driver.trip_watchdog(now)
+            self.volts[:] = 0.0
         if self.state != ESTOP and abs(self.plant.state[2]) > self.track_limit_m:
-            self.stop_reason = REASON_TRACK_LIMIT
-            self._stop(ESTOP, now, "track limit")
+            self._latch(now, "track limit", REASON_TRACK_LIMIT)
             self.link.send("EmergencyStop", Reason=REASON_TRACK_LIMIT, Source=SOURCE_CART)
         if self.holder is not None and now - self.holder_heard > SESSION_TIMEOUT_S:
             self._release(now, f"session 0x{self.holder:04X} timed out (no frame for {SESSION_TIMEOUT_S:g} s)")
@@ -211,10 +223,9 @@ class VirtualCart:
             self.link.send("HeartbeatCart", State=self.state,
                            UptimeMs=int((now - self.t0) * 1000) % 2**32)
 
-    def _stop(self, state: int, now: float, why: str) -> None:
-        if self.state != state:
-            self.events.append((now, why))
-        self.state = state
+    def _latch(self, now: float, why: str, reason: int) -> None:
+        """A latched EmergencyStop: motors off until a new session."""
+        self.driver.latch(now, why, reason)
         self.volts[:] = 0.0
 
     def advance_to(self, now: float) -> None:
@@ -300,8 +311,7 @@ class VirtualCart:
         if self.state == ESTOP and self.stop_reason == REASON_CART_FAULT:
             return
         self.faults.append(f"{type(exc).__name__}: {exc}")
-        self.stop_reason = REASON_CART_FAULT
-        self._stop(ESTOP, now, f"cart fault: {self.faults[-1]}")
+        self._latch(now, f"cart fault: {self.faults[-1]}", REASON_CART_FAULT)
         try:
             self.link.send("EmergencyStop", Reason=REASON_CART_FAULT, Source=SOURCE_CART)
         except Exception:  # (a bus that fails too: the motors are off all the same)
