@@ -29,10 +29,10 @@ import threading
 
 import numpy as np
 
-from cpsmc.config.explain import one_line
 from cpsmc.config.build import ConfigError, build
 from cpsmc.config.compose import compose
-from cpsmc.engine.session import make_virtual_cart
+from cpsmc.config.explain import one_line
+from cpsmc.hal.can.backend import make_virtual_cart
 from cpsmc.hal.can.cart import open_bus
 
 

@@ -13,10 +13,9 @@ import numpy as np
 import pytest
 
 from cpsmc.common.errors import ConfigError
-
-from cpsmc.config.explain import one_line
 from cpsmc.config.build import build
 from cpsmc.config.compose import compose
+from cpsmc.config.explain import one_line
 from cpsmc.controllers import CONTROLLERS
 from cpsmc.core.model import CartPoleModel, CartPoleParams
 from cpsmc.engine.batch import run_batch
@@ -125,7 +124,7 @@ def test_describe_round_trips_through_the_config(name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_one_second_over_the_virtual_can_cart(name):
-    from cpsmc.engine.session import run_hil
+    from tests.wallclock import run_hil
 
     overrides = [f"controller={name}", "hal=can", "duration=1", f"hal.can.channel=contract_{name}"]
     metrics, loop, cart = once_more_after_a_stall(lambda attempt: run_hil(build(compose(overrides))),

@@ -275,7 +275,7 @@ def _session_cart():
 
     from cpsmc.hal.can.cart import CanLink
     from cpsmc.hal.can.protocol import CartProtocol
-    from cpsmc.engine.session import make_virtual_cart
+    from cpsmc.hal.can.backend import make_virtual_cart
 
     exp = build(compose(["hal=can", "controller=asta"]))
     channel = f"sess-{os.getpid()}-{time.monotonic_ns()}"

@@ -14,12 +14,12 @@ import pytest
 
 from cpsmc.config.build import build
 from cpsmc.config.compose import compose
-from cpsmc.engine.session import make_virtual_cart, run_hil
-from cpsmc.hal.can.cart import CanLink
 from cpsmc.hal.can import virtual_cart as vc
+from cpsmc.hal.can.backend import make_virtual_cart
+from cpsmc.hal.can.cart import CanLink
 from cpsmc.hal.can.protocol import CartProtocol, FrameRejected
 from tests.test_cli import ROOT, run_cli
-from tests.wallclock import once_more_after_a_stall
+from tests.wallclock import once_more_after_a_stall, run_hil
 
 
 # --- protocol -------------------------------------------------------------------------

@@ -22,16 +22,15 @@ from omegaconf import OmegaConf
 
 from cpsmc.analysis.report import load_trajectory
 from cpsmc.app.cli import preflight
-from cpsmc.config.explain import one_line
 from cpsmc.common.errors import ConfigError
 from cpsmc.config.build import build
 from cpsmc.config.compose import compose
-from cpsmc.engine.session import run_hil
+from cpsmc.config.explain import one_line
 from cpsmc.io.recover import recover
 from cpsmc.numerics import kernels
 from tests.conftest import cli_in_process, cli_refusal
 from tests.test_cli import ROOT, RUN
-from tests.wallclock import once_more_after_a_stall, stalled
+from tests.wallclock import once_more_after_a_stall, run_hil, stalled
 
 
 def missing_periods(periods) -> set:

@@ -32,3 +32,12 @@ def once_more_after_a_stall(run: Callable[[int], R], good: Callable[[R], bool],
     if not good(result) and stalled(loop(result) or {}):
         result = run(1)
     return result
+
+
+def run_hil(exp, **kwargs):
+    """A hal=can session (:func:`cpsmc.engine.session.run_session`): (its
+    metrics, their ``loop`` object, the in-process virtual cart or None)."""
+    from cpsmc.engine.session import run_session
+
+    session = run_session(exp, **kwargs)
+    return session.metrics, session.metrics["loop"], session.backend.virtual_cart

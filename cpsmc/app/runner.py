@@ -55,7 +55,7 @@ def open_recorder(exp: Experiment, path: Path, overrides: list, config_yaml: str
     recorder = RunRecorder(path, config_yaml, overrides, exp.cfg["seed"], events=scenario_events(exp),
                            extra_metadata={"experiment": exp.cfg.get("experiment_name")},
                            extra_channels=exp.log_channels(), control_state=exp.state_fields(), live=live)
-    if exp.cfg["hal"]["name"] == "can":
+    if exp.cart_class().logs_frames:
         recorder.can_frames()  # every channel exists before the run (and a live viewer sees it)
     return recorder
 
@@ -212,12 +212,8 @@ def run_job(cfg: DictConfig) -> float:
         try:
             stop = lambda: stopping.received() is not None  # noqa: E731
             try:
-                if recorder is None:
-                    pass
-                elif exp.cfg["hal"]["name"] == "can":
-                    metrics = _run_hil(exp, recorder, stop)
-                else:
-                    metrics = exp.run(sink=recorder.write_rows, stop=stop, on_skip=recorder.skipped).metrics
+                if recorder is not None:
+                    metrics = _run(exp, recorder, stop)
             except Exception as exc:  # never a traceback: the run ends with its status
                 if settings.debug():
                     raise
@@ -308,20 +304,15 @@ def _without_live_view(exc: ConfigError, multirun: bool, recorder: Optional[RunR
     return None
 
 
-IN_PROCESS_CART_MIN_TS = 0.005  # s: below it the in-process cart cannot keep up (bench_hil.py)
-
-
-def _run_hil(exp, recorder: RunRecorder, stop) -> dict:
-    """hal=can: the wall-clock loop over CAN; every frame and the DBC go to the log."""
-    from cpsmc.engine.session import dbc_path, run_hil
-
-    recorder.attach("cart.dbc", "text/plain", dbc_path(exp.cfg).read_bytes())
-    if exp.cfg["hal"]["virtual_cart"] and exp.settings.Ts < IN_PROCESS_CART_MIN_TS:
-        print(f"note: at controller.Ts={exp.settings.Ts:g} s the in-process cart shares Python's GIL with "
-              "the controller and answers late; run it in its own process (README: 1 kHz)", file=sys.stderr)
-    metrics, _, _ = run_hil(exp, sink=recorder.write_rows, frame_log=recorder.can_frames(), stop=stop,
-                            writer_gate=recorder.gate, on_skip=recorder.skipped)
-    return {**exp.labels(), **metrics}
+def _run(exp, recorder: RunRecorder, stop) -> dict:
+    """The run, logged: rows to the recorder, and for a cart that logs its
+    frames every frame and the files it names (a CAN run: cart.dbc)."""
+    cls = exp.cart_class()
+    for name, data in cls.attachments(exp.cfg).items():
+        recorder.attach(name, "text/plain", data)
+    frames = recorder.can_frames() if cls.logs_frames else None
+    return exp.run(sink=recorder.write_rows, stop=stop, on_skip=recorder.skipped, frame_log=frames,
+                   writer_gate=recorder.gate).metrics
 
 
 def objective_value(metrics: dict, energy_weight: float, fall_penalty: float) -> float:

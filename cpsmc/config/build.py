@@ -81,19 +81,27 @@ class Experiment:
     cart: Optional[Any] = None       # hal=sim: the cpsmc.hal.sim.SimCart (maybe wrapped in a fault)
     estimator: Optional[Any] = None  # realistic sensors: the cpsmc.hal.estimator.StateEstimator
 
+    def cart_class(self) -> type:
+        """The registered class of this run's cart (``hal=<name>``)."""
+        from cpsmc.hal import CARTS
+
+        return CARTS.get(self.cfg["hal"]["name"])
+
     def run(self, sink=None, stop: Optional[Callable[[], bool]] = None,
-            on_skip: Optional[Callable[[float, int], None]] = None) -> RunResult:
-        if self.cfg["hal"]["name"] == "can":  # the wall-clock loop over CAN, as the command line drives it
-            from cpsmc.engine.session import can_session
+            on_skip: Optional[Callable[[float, int], None]] = None, frame_log=None,
+            writer_gate=None) -> RunResult:
+        """Run once: a cart advanced with this process's plant (``hal=sim``) in
+        the fused engine or the loop (:func:`cpsmc.engine.closed_loop.run_closed_loop`);
+        any other in the session runner (:func:`cpsmc.engine.session.run_session`).
+        ``sink`` takes the log rows; ``frame_log``/``writer_gate``: the recorder's,
+        for a session."""
+        if not self.cart_class().lockstep:
+            from cpsmc.engine.session import run_session
 
-            metrics, _, _, result = can_session(self, sink=sink, stop=stop, on_skip=on_skip)
-            return RunResult(result.status_code, {**self.labels(), **metrics}, result.log, 0, loop=result)
-        if self.cfg["hal"]["name"] != "sim":  # a third-party cart backend
-            from cpsmc.engine.session import run_cart
-
-            metrics, result = run_cart(self, sink=sink, stop=stop, on_skip=on_skip)
-            metrics.update(log_chattering(result.log, metrics["status"]))
-            return RunResult(result.status_code, {**self.labels(), **metrics}, result.log, 0, loop=result)
+            session = run_session(self, sink=sink, stop=stop, on_skip=on_skip, frame_log=frame_log,
+                                  writer_gate=writer_gate)
+            result = session.loop
+            return RunResult(result.status_code, {**self.labels(), **session.metrics}, result.log, 0, loop=result)
         from cpsmc.hal.base import Clock, SimClock
 
         from cpsmc.hal.realtime import realtime
@@ -126,7 +134,7 @@ class Experiment:
         from cpsmc.engine.control_loop import EstimateLog
 
         first = kernels.N_LOG + self.controller.state_size()
-        if self.cfg["hal"]["name"] != "sim":  # the estimate and the readings, as the loop logs them
+        if not self.cart_class().lockstep:  # the estimate and the readings, as the loop logs them
             return log_channels([EstimateLog], first=first)
         estimate = EstimateLog(self.estimator) if self.estimator is not None else None
         return log_channels([self.plant, estimate], first=first)
@@ -391,7 +399,9 @@ def build_sim_cart(cfg: dict, plant: Plant, design: CartPoleModel, settings: Run
 
     hcfg = cfg["hal"]
     spec = build_sensor_spec(hcfg)  # checked even when unused: a bad value is a bad config
-    if hcfg["name"] != "sim":
+    from cpsmc.hal import CARTS
+
+    if not CARTS.get(hcfg["name"]).lockstep:  # a cart the session runner opens itself
         return None, None
     _require("hal.clock", hcfg["clock"] in ("sim", "wall"), "sim or wall", hcfg["clock"])
     latency = hcfg["latency_periods"]
@@ -488,7 +498,9 @@ def build(cfg) -> Experiment:
              "an integer from 0 to 2**63 - 1", seed)
     rng = np.random.default_rng(seed)
     cart, estimator = build_sim_cart(cfg, plant, design, settings, rng)
-    if cfg["engine"] == "fused" and cfg["hal"]["name"] == "sim":
+    from cpsmc.hal import CARTS
+
+    if cfg["engine"] == "fused" and CARTS.get(cfg["hal"]["name"]).lockstep:
         from cpsmc.engine.closed_loop import fused_refusal
 
         refusal = fused_refusal(plant, controller, cart, estimator, cfg["hal"]["clock"])

@@ -5,7 +5,7 @@ name        cart                                           class
 ==========  =============================================  ==========================
 ``sim``     a plant, its simulated sensors and motor       :class:`cpsmc.hal.sim.SimCart`
             driver (simulated time, or ``hal.clock=wall``)
-``can``     a cart over CAN, frames of ``hil/cart.dbc``    :class:`cpsmc.hal.can.cart.CanCart`
+``can``     a cart over CAN, frames of ``hil/cart.dbc``    :class:`cpsmc.hal.can.backend.CanBackend`
 ==========  =============================================  ==========================
 
 A backend class implements :class:`cpsmc.hal.interface.CartInterface` and has

@@ -34,6 +34,7 @@ then scores only the commands there. Otherwise the loop scores its estimate.
 from __future__ import annotations
 
 import abc
+import contextlib
 import dataclasses
 import enum
 import math
@@ -173,6 +174,55 @@ class CartInterface(abc.ABC):
     log_sources: tuple = ()
     #: Extra facts for the ``loop`` object of metrics.json (a dict; a property may compute it).
     report: dict = {}
+    #: True for a cart the engines advance in lock-step with a plant of this process
+    #: (``hal=sim``: the fused engine may stand in for the loop); else the session runner
+    #: (:func:`cpsmc.engine.session.run_session`) drives it on the wall clock.
+    lockstep: bool = False
+    #: True when the cart's frames carry the whole state (no estimator needed).
+    full_state: bool = False
+    #: True when the cart's frames go to the run's log (``/can/frames``).
+    logs_frames: bool = False
+    #: True to spin through each period instead of sleeping.
+    busy_wait: bool = False
+    #: Background work for each period's idle end, ``f(deadline)`` (or None).
+    idle_work = None
+
+    # --- the session (cpsmc.engine.session.run_session) ---------------------------------
+    @classmethod
+    @contextlib.contextmanager
+    def session(cls, exp, frame_log=None, stop=None):
+        """The cart of one run, open for its session: by default
+        ``cls.from_config(exp.cfg["hal"], exp)``. A backend whose session opens
+        something (a bus, a device) overrides this and closes it after the run.
+        ``frame_log``: the recorder's frame log, for a cart that
+        :attr:`logs_frames`; ``stop()``: True when the run is asked to end."""
+        yield cls.from_config(exp.cfg["hal"], exp)
+
+    @classmethod
+    def attachments(cls, cfg: dict) -> dict:
+        """Files the run's log carries (name → bytes), e.g. a CAN database."""
+        return {}
+
+    def loop_clock(self):
+        """The clock of the session's loop."""
+        from cpsmc.hal.base import Clock
+
+        return Clock()
+
+    def segment_written(self) -> None:
+        """A segment of log rows went to the recorder."""
+
+    def finish(self) -> None:
+        """The loop ended; the session is still open."""
+
+    def fault_evidence(self) -> tuple:
+        """What an injected fault's outcome reads: (the cart's own stops as
+        (clock time s, what), the link's fault counts, extra facts)."""
+        return getattr(self, "events", ()), {}, {}
+
+    def session_metrics(self) -> dict:
+        """Extra keys of metrics.json."""
+        return {"metrics_source": f"estimate (the controller's view of {getattr(self, 'name', type(self).__name__)})"}
 
     def configure(self) -> None:
         """Open what the cart needs; nothing moves."""

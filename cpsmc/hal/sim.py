@@ -74,12 +74,14 @@ class SimImu(_Sampled, Imu):
 
 
 class SimCart(CartInterface):
-    name = "sim"
     """A plant as a cart (see the module doc); ``hal=sim``, built by
     :func:`cpsmc.config.build.build_sim_cart`. ``sensors``: SimSensors for
     realistic readings, None for ideal ones (the true state). ``watchdog_s``
     None: five control periods, at least 50 ms (a driver's watchdog must
     outlast a period, or a slow controller would trip it every period)."""
+
+    name = "sim"
+    lockstep = True  # advanced with this process's plant: the engines run it (cpsmc.engine.closed_loop)
 
     def __init__(self, plant, settings, sensors: Optional[SimSensors] = None,
                  watchdog_s: Optional[float] = None, latency_periods: int = 0, lag_s: float = 0.0):

@@ -263,8 +263,10 @@ def open_live(cfg: dict) -> Optional[LiveView]:
 
 
 def _wall_clock(cfg: dict) -> bool:
+    from cpsmc.hal import CARTS
+
     hcfg = cfg["hal"]
-    return hcfg["name"] != "sim" or hcfg.get("clock") == "wall"
+    return not CARTS.get(hcfg["name"]).lockstep or hcfg.get("clock") == "wall"
 
 
 def serve(view: LiveView, cfg: dict) -> None:

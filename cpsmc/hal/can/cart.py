@@ -181,7 +181,6 @@ def compute_reserve(Ts: float) -> float:
 
 
 class CanCart(CartInterface):
-    name = "can"
     """A cart over CAN, frames of ``hil/cart.dbc`` (the protocol lives here).
 
     activate: wait for HeartbeatCart, open a session (Session Open → SessionAck:
@@ -206,7 +205,7 @@ class CanCart(CartInterface):
         self.connect_timeout_s, self.reset_physics, self.probe_s = connect_timeout_s, reset_physics, probe_s
         self.watchdog_s = watchdog_s  # the cart's, as configured (hal.watchdog_s)
         self.stop = stop or (lambda: False)
-        link.spin = busy_wait
+        link.spin = self.busy_wait = busy_wait
         self.period_us = int(round(Ts * 1e6))
         self.heartbeat_every = max(1, int(round(0.1 / Ts)))
         self.sync_retries = 0

@@ -1,0 +1,173 @@
+"""``hal=can`` as a cart backend: the :class:`cpsmc.hal.can.cart.CanCart` of one
+run and what its session opens and closes.
+
+:meth:`CanBackend.session` opens the bus (wrapped in a link fault if one is
+asked for), starts the in-process :class:`cpsmc.hal.can.virtual_cart.VirtualCart`
+on its own bus end when ``hal.virtual_cart`` is true, and yields the backend;
+at the end it stops the cart's thread and shuts the buses down. During the run
+the backend arms the link faults with the loop's clock, hands every frame to
+the recorder's frame log in each period's idle end, and afterwards says what
+the fault outcome and ``metrics.json`` need (the link's counts, the virtual
+cart's own). The session runner (:func:`cpsmc.engine.session.run_session`)
+drives it as it drives any backend.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import sys
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from cpsmc.core.drivetrain import DCMotor, Drivetrain
+from cpsmc.hal.base import Clock
+from cpsmc.hal.can.cart import CanCart, CanLink, open_bus
+from cpsmc.hal.can.protocol import DBC_PATH, CartProtocol
+from cpsmc.hal.can.virtual_cart import VirtualCart
+from cpsmc.hal.faults import FaultSpec, FaultyBus
+from cpsmc.hal.sensors import SensorSpec, SimSensors
+
+#: Below this control period (s) an in-process cart, sharing Python's GIL with the
+#: controller, answers late (benchmarks/bench_hil.py runs 1 kHz with the cart apart).
+IN_PROCESS_CART_MIN_TS = 0.005
+
+
+def motor_model(cfg: dict) -> tuple[DCMotor, float]:
+    """The cart's motors and wheel radius (m): the rigid-body plant's own, or
+    the defaults on the analytic plant's virtual wheels."""
+    pcfg = cfg["plant"]
+    if pcfg["backend"] == "pymunk":
+        return DCMotor(**pcfg["motor"]), float(pcfg["wheel_radius"])
+    return DCMotor(), float(cfg["hal"]["sensor"]["wheel_radius"])
+
+
+def dbc_path(cfg: dict) -> Path:
+    """The CAN database both nodes speak: ``hal.dbc``, else cart.dbc."""
+    return Path(cfg["hal"]["dbc"]) if cfg["hal"].get("dbc") else DBC_PATH
+
+
+def make_virtual_cart(plant, bus, cfg: dict, rng: np.random.Generator, g: float) -> VirtualCart:
+    """The virtual cart of a composed config around ``plant`` on ``bus``
+    (its sensors' noise from ``rng``; ``g`` in m/s²)."""
+    hcfg = cfg["hal"]
+    motor, radius = motor_model(cfg)
+    spec = SensorSpec(**hcfg["sensor"])
+    sensors = SimSensors(plant, spec, rng, g, realistic=hcfg["sensors"] == "realistic")
+    link = CanLink(bus, CartProtocol(dbc_path(cfg)), record_frames=False)
+    return VirtualCart(plant, link, sensors, motor, radius, track_limit_m=hcfg["track_limit_m"],
+                       watchdog_s=hcfg["watchdog_s"])
+
+
+class CanBackend(CanCart):
+    """The CAN cart of one run (``hal=can``), made by :meth:`session`."""
+
+    name = "can"
+    logs_frames = True
+
+    #: Set by :meth:`session`: the in-process virtual cart (or None), the buses
+    #: that inject a link fault, the recorder's frame log (or None).
+    virtual_cart: Optional[VirtualCart] = None
+    faulty_buses: tuple = ()
+    frame_log = None
+    true_state_end = None
+
+    @classmethod
+    def attachments(cls, cfg: dict) -> dict[str, bytes]:
+        """Files the run's log carries: the CAN database."""
+        return {"cart.dbc": dbc_path(cfg).read_bytes()}
+
+    @classmethod
+    @contextlib.contextmanager
+    def session(cls, exp, frame_log=None, stop=None):
+        cfg = exp.cfg
+        hcfg = cfg["hal"]
+        bus_cfg = hcfg["can"]
+        if hcfg["virtual_cart"] and exp.settings.Ts < IN_PROCESS_CART_MIN_TS:
+            print(f"note: at controller.Ts={exp.settings.Ts:g} s the in-process cart shares Python's GIL with "
+                  "the controller and answers late; run it in its own process (docs: drive a cart over CAN, "
+                  "1 kHz)", file=sys.stderr)
+        fault = FaultSpec(**hcfg["fault"])
+        fault_rng = np.random.default_rng([cfg["seed"], 2])
+        bus = open_bus(bus_cfg["interface"], bus_cfg["channel"], bus_cfg["bitrate"])
+        faulty = []
+        if fault.active_on_link:
+            bus = FaultyBus(bus, fault, fault_rng)
+            faulty.append(bus)
+        virtual = cart_thread = cart_stop = cart_bus = None
+        try:
+            if hcfg["virtual_cart"]:
+                cart_bus = open_bus(bus_cfg["interface"], bus_cfg["channel"])
+                if fault.active_on_link:
+                    cart_bus = FaultyBus(cart_bus, fault, fault_rng)
+                    faulty.append(cart_bus)
+                # The cart's noise has its own stream of the run's seed.
+                cart_rng = np.random.default_rng([cfg["seed"], 1])
+                virtual = make_virtual_cart(exp.plant, cart_bus, cfg, cart_rng, exp.design_model.params.g)
+                cart_thread, cart_stop = virtual.start_thread()
+            link = CanLink(bus, CartProtocol(dbc_path(cfg)), record_frames=frame_log is not None)
+            motor_params, radius = motor_model(cfg)
+            backend = cls(link, motor_params.V_max, Drivetrain(motor_params, radius), exp.settings.Ts,
+                          sync_wait=hcfg["sync_wait"], connect_timeout_s=hcfg["connect_timeout_s"],
+                          reset_physics=hcfg["session_reset"], stop=stop, busy_wait=hcfg["busy_wait"],
+                          watchdog_s=hcfg["watchdog_s"])
+            backend.virtual_cart, backend.faulty_buses, backend.frame_log = virtual, tuple(faulty), frame_log
+            yield backend
+        finally:
+            if cart_stop is not None:
+                cart_stop.set()
+                cart_thread.join(timeout=2.0)
+            bus.shutdown()
+            if cart_bus is not None:
+                cart_bus.shutdown()
+
+    # --- the session runner's hooks (cpsmc.hal.interface.CartInterface) -------------------
+    def loop_clock(self) -> Clock:
+        return Clock(spin_s=math.inf) if self.busy_wait else Clock()
+
+    def arm(self, t0: float) -> None:
+        super().arm(t0)
+        for bus in self.faulty_buses:
+            bus.arm(t0)
+        if self.frame_log is not None:
+            self.frame_log.t0 = t0
+
+    def segment_written(self) -> None:
+        if self.frame_log is not None:
+            self.frame_log.flush()
+
+    @property
+    def idle_work(self):
+        if self.frame_log is None:
+            return None
+        return lambda deadline: self.frame_log.encode(self.link.frames, deadline, self.link.clock)
+
+    def finish(self) -> None:
+        if self.virtual_cart is not None:
+            self.true_state_end = self.virtual_cart.plant.state  # before it falls, unpowered
+        if self.frame_log is not None:  # the rest, with no deadline now
+            self.frame_log.encode(self.link.frames)
+            self.frame_log.flush()
+
+    def fault_evidence(self) -> tuple:
+        link_stats: dict = {}
+        for bus in self.faulty_buses:
+            for key, value in bus.stats.items():
+                link_stats[key] = link_stats.get(key, 0) + value
+        cart = self.virtual_cart
+        return (cart.events if cart is not None else (), link_stats,
+                {"rejected_by_controller": dict(self.link.protocol.rejected),
+                 "rejected_by_cart": dict(cart.link.protocol.rejected) if cart is not None else None})
+
+    def session_metrics(self) -> dict:
+        out = {"metrics_source": "estimate (the controller's view over CAN)"}
+        cart = self.virtual_cart
+        if cart is not None:
+            out["cart"] = {"rejected_frames": dict(cart.link.protocol.rejected),
+                           "saturated_samples": dict(cart.link.protocol.saturated),
+                           "state": int(cart.state), "events": [e[1] for e in cart.events],
+                           "physics_overruns": cart.overruns,
+                           "true_state_end": [float(v) for v in self.true_state_end]}
+        return out
