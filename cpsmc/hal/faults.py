@@ -29,8 +29,7 @@ frame-level faults do. Frame-level faults (drop, latency, duplicate,
 reorder, corrupt) act on frames as each node *receives* them (both
 directions, once each), through :class:`FaultyBus`, a wrapper with
 python-can's ``send``/``recv``. All randomness comes from one seeded
-generator. What each fault should lead to is in the README's reliability
-section; ``experiment=faults`` runs the matrix.
+generator. What each fault should lead to is in docs/reliability.md; ``experiment=faults`` runs the matrix.
 """
 
 from __future__ import annotations

@@ -15,8 +15,8 @@ stale_counter  the counter did not advance by 1..MAX_COUNTER_JUMP since
                a frame from the past)
 =============  ============================================================
 
-What this protects against and what it does not is in the README
-("Driving a real cart"): it detects corruption, repetition and loss; it does
+What this protects against and what it does not is in docs/can.md
+(the CAN protocol): it detects corruption, repetition and loss; it does
 not authenticate anyone (CAN has no authentication).
 """
 

@@ -36,8 +36,9 @@ from __future__ import annotations
 
 import errno
 import os
-import select
 import re
+import secrets
+import select
 import socket
 import stat
 import struct
@@ -52,7 +53,6 @@ from cpsmc.common import settings
 
 _HEADER = struct.Struct("<IBB")  # arbitration id, flags, dlc; then the data bytes
 _EXTENDED, _REMOTE, _ERROR, _FD = 1, 2, 4, 8
-_instances = 0
 
 
 _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}")
@@ -120,12 +120,11 @@ class UnixDatagramBus(can.BusABC):
     """One node on a machine-local bus (see the module docstring)."""
 
     def __init__(self, channel: str = "cpsmc", rescan_s: float = 0.05, **kwargs: Any) -> None:
-        global _instances
         if not isinstance(channel, str) or not channel:
             raise can.CanInitializationError("unix_datagram: the channel must be a directory or a name")
-        _instances += 1
         self.directory = channel_dir(channel, create=False)
-        self.path = self.directory / f"{os.getpid()}-{_instances}.sock"
+        # This node's socket: the process, and a random part for each of its nodes.
+        self.path = self.directory / f"{os.getpid()}-{secrets.token_hex(4)}.sock"
         if len(os.fsencode(self.path)) > 107:  # sockaddr_un's limit
             raise can.CanInitializationError(f"unix_datagram: socket path too long: {self.path}")
         channel_dir(channel)
