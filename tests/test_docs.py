@@ -43,6 +43,25 @@ def test_readme_tables_are_what_their_command_gives(tmp_path_factory, experiment
 
 
 
+def test_the_tutorial_s_summary_of_table1_is_what_the_table_gives(tmp_path_factory):
+    """The sentence under the tutorial's Table 1: the ISE ratios' range per group
+    of controllers, and FOSMC the most energetic in every scenario."""
+    import csv
+
+    sweep = shared_run(tmp_path_factory, "-m", "experiment=table1")
+    rows = list(csv.DictReader((sweep / "table.csv").open()))
+    ratios = {"smooth": [float(r["ise_ratio"]) for r in rows if r["controller"] in ("sta", "asta")],
+              "fosmc": [float(r["ise_ratio"]) for r in rows if r["controller"] == "fosmc"]}
+    text = " ".join(TABLES.read_text().split())
+    said = (f"Our ISE is {min(ratios['smooth']):.2f} to {max(ratios['smooth']):.2f} times the paper's for STA "
+            f"and ASTA and {min(ratios['fosmc']):.2f} to {max(ratios['fosmc']):.2f} times it for FOSMC, whose "
+            "energy is the largest of the three in every scenario")
+    assert said in text, f"{TABLES.name}: expected {said!r}"
+    energy = {(r["controller"], r["scenario"]): float(r["energy"]) for r in rows}
+    for scenario in ("nominal", "uncertainty", "disturbance"):
+        assert energy[("fosmc", scenario)] > max(energy[("sta", scenario)], energy[("asta", scenario)])
+
+
 def _generated_commands() -> list[str]:
     from cpsmc.tools.docs import blocks, documents
 
