@@ -341,3 +341,31 @@ def test_a_plugin_that_collides_fails_or_misnames_its_gains_is_told_so(tmp_path,
     Clash.Gains = Gains
     with pytest.raises(TypeError, match=r"Clash.Gains.defaults: a gain may not be named like a Hydra key"):
         cpsmc.register_controller(Clash)
+
+
+def test_a_cart_backend_that_does_not_import_is_skipped_and_one_that_is_no_cart_interface_refused(monkeypatch):
+    """A broken cart plug-in never takes a composition down (hal=sim composes, with a
+    warning naming it); a class that is not a CartInterface is refused when registered."""
+    from cpsmc.config.compose import compose
+    from cpsmc.hal import CARTS
+
+    CARTS.names()  # the entry points loaded first, as in any run
+    monkeypatch.setitem(CARTS._items, "brokencart", "cpsmc_no_such_module:Cart")
+    monkeypatch.setattr(CARTS, "broken", dict(CARTS.broken))  # what this test breaks, undone after it
+    with pytest.warns(UserWarning, match="brokencart"):
+        cfg = compose(["duration=0.1"])
+    assert cfg["hal"]["name"] == "sim"
+    with pytest.raises(ValueError, match="brokencart.*failed to load"):
+        CARTS.get("brokencart")
+
+    class NotACart:
+        name = "notacart"
+        Config = object
+
+        @classmethod
+        def from_config(cls, hal_cfg, exp):
+            return cls()
+
+    with pytest.raises(TypeError, match="subclasses cpsmc.hal.interface.CartInterface"):
+        cpsmc.register_cart(NotACart)
+    assert "notacart" not in CARTS

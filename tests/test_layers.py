@@ -6,7 +6,12 @@ another layer of the same rank. Imports inside functions count as much as
 those at the top, and so do the ``"module:attr"`` targets of a registry's
 lazy entries and of ``importlib.import_module``. No module takes part in an
 import cycle; the science layers never import Hydra or OmegaConf; the report
-reads files and imports no engine, config or study.
+reads files and imports no engine, config or study, not even through the
+modules it imports.
+
+Entry points (``pyproject.toml``) are not imports: they are how a registry
+finds what registers with it, cpsmc's own studies and carts as a plug-in's,
+the one way a lower layer reaches code above it.
 """
 
 from __future__ import annotations
@@ -29,6 +34,8 @@ RANKS = {
 SCIENCE = ("common", "numerics", "core", "controllers", "plants")
 #: what the report (analysis) must not import: it reads files.
 NOT_FROM_ANALYSIS = ("engine", "config", "studies", "app", "hal", "hal.can", "plants")
+#: ... and must not reach through the modules it imports: the engines and what builds them.
+ENGINES = ("engine", "config", "studies", "app")
 
 
 def module_name(path: Path) -> str:
@@ -74,7 +81,9 @@ def imports(module: str) -> list[tuple[str, int, bool, str]]:
         if isinstance(node, ast.Import):
             for alias in node.names:
                 found.append((alias.name, node.lineno, inner, ""))
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+        elif isinstance(node, ast.ImportFrom) and node.level:
+            found.append((f"relative import (level {node.level})", node.lineno, inner, ""))
+        elif isinstance(node, ast.ImportFrom) and node.module:
             for alias in node.names:
                 full = f"{node.module}.{alias.name}"
                 found.append((full if full in MODULES else node.module, node.lineno, inner, alias.name))
@@ -82,11 +91,12 @@ def imports(module: str) -> list[tuple[str, int, bool, str]]:
             target = node.value.split(":")[0]  # "cpsmc.hal.sim:SimCart" (a lazy registry entry)
             if ":" in node.value and target in MODULES:
                 found.append((target, node.lineno, True, ""))
-        elif (isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", "")) == "import_module"
+        elif (isinstance(node, ast.Call)
+              and getattr(node.func, "attr", getattr(node.func, "id", "")) in ("import_module", "__import__")
               and node.args and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
             found.append((node.args[0].value, node.lineno, True, ""))
     return [(m, line, inner, names) for name, line, inner, names in found
-            if name.split(".")[0] in ("cpsmc", "hydra", "omegaconf")
+            if name.split(".")[0] in ("cpsmc", "hydra", "omegaconf") or name.startswith("relative")
             for m in [name if not name.startswith("cpsmc") else _internal(name)] if m and m != module]
 
 
@@ -118,6 +128,27 @@ def test_every_import_points_down():
             if RANKS[there] >= RANKS[here]:
                 upward.append(f"{MODULES[module].relative_to(ROOT)}:{line}: {here} imports {target} ({there})")
     assert not upward, "\n".join(upward)
+
+
+def test_imports_are_absolute():
+    relative = [f"{MODULES[m].relative_to(ROOT)}:{line}" for m, imps in GRAPH.items()
+                for t, line, *_ in imps if t.startswith("relative")]
+    assert not relative, f"relative imports (the scan reads absolute ones): {relative}"
+
+
+def test_the_facade_imports_nothing_when_imported():
+    """cpsmc/__init__.py runs on every import of cpsmc: its names load on first use."""
+    tree = ast.parse((PACKAGE / "__init__.py").read_text())
+    eager = [ast.unparse(n) for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
+    assert not eager, eager
+
+
+def test_the_docs_list_the_layers_in_their_order():
+    from cpsmc.tools.docsite import LAYER_ORDER
+
+    layers = [name.replace("/", ".") for name in LAYER_ORDER]
+    assert set(layers) == set(RANKS) - {"commands"}
+    assert [RANKS[name] for name in layers] == sorted(RANKS[name] for name in layers)
 
 
 def test_no_module_is_in_an_import_cycle():
@@ -162,6 +193,16 @@ def test_the_report_reads_files_and_imports_no_engine():
     found = [f"{MODULES[m].relative_to(ROOT)}:{line}: {t}" for m, imps in GRAPH.items() if layer(m) == "analysis"
              for t, line, *_ in imps if t.startswith("cpsmc") and layer(t) in NOT_FROM_ANALYSIS]
     assert not found, found
+    # nor through what it imports (the module and the chain that reaches an engine)
+    seen, todo = {}, [(m, (m,)) for m in MODULES if layer(m) == "analysis"]
+    while todo:
+        module, chain = todo.pop()
+        for target, *_ in GRAPH[module]:
+            if target.startswith("cpsmc") and target in MODULES and target not in seen:
+                seen[target] = chain + (target,)
+                todo.append((target, seen[target]))
+    reached = [" -> ".join(chain) for target, chain in seen.items() if layer(target) in ENGINES]
+    assert not reached, reached
 
 
 def test_the_checker_sees_a_planted_upward_import(tmp_path, monkeypatch):

@@ -21,4 +21,4 @@ connect_timeout_s: 10       # controller: bring-up waits this long for the cart'
 busy_wait: false            # controller: spin through each period (1 kHz on a VM; cart in its own process)
 dbc: null                   # null: hil/cart.dbc
 session_reset: true         # a new session asks a virtual cart to return to x0 (a real cart ignores it)
-# hal.realtime.priority / .cpu / .lock_memory: SCHED_FIFO, CPU pinning, mlockall (README)
+# hal.realtime.priority / .cpu / .lock_memory: SCHED_FIFO, CPU pinning, mlockall (docs/tutorials/cart.md)

@@ -6,14 +6,16 @@ interfaces do: it names its classes in its own ``pyproject.toml``::
     [project.entry-points."cpsmc.controllers"]
     mylaw = "mypkg.laws:MyLaw"
 
-=====================  ==============================  =========================
-entry-point group      registry                        what a class provides
-=====================  ==============================  =========================
-``cpsmc.controllers``  :data:`cpsmc.controllers.CONTROLLERS`  a control law (docs/controllers.md)
-``cpsmc.plants``       :data:`cpsmc.plants.PLANTS`     a plant backend
-``cpsmc.events``       :data:`cpsmc.core.scenarios.EVENTS`  a scenario's plant event
-``can.interface``      python-can's own                a CAN interface
-=====================  ==============================  =========================
+=====================  ========================================  ===================================
+entry-point group      registry                                  what an entry provides
+=====================  ========================================  ===================================
+``cpsmc.controllers``  :data:`cpsmc.controllers.CONTROLLERS`     a control law (docs/controllers.md)
+``cpsmc.plants``       :data:`cpsmc.plants.PLANTS`               a plant backend
+``cpsmc.events``       :data:`cpsmc.core.scenarios.EVENTS`       a scenario's plant event
+``cpsmc.carts``        :data:`cpsmc.hal.CARTS`                   a cart backend (docs/backend.md)
+``cpsmc.studies``      :data:`cpsmc.analysis.report.STUDIES`     a study's sweep writer
+``can.interface``      python-can's own                          a CAN interface
+=====================  ========================================  ===================================
 
 Entry points are loaded on first look-up; a broken one is skipped with a
 warning that names it, so one bad plug-in never takes cpsmc down, and a
@@ -53,6 +55,7 @@ class Registry:
         self._builtin: list[str] = []
         self._loaded = False
         self.broken: dict[str, str] = {}  # entry-point name → why it was not loaded
+        self._own: set[str] = set()  # names of the entry points of cpsmc's own distribution
         if config_group:
             BY_CONFIG_GROUP[config_group] = self
 
@@ -99,12 +102,18 @@ class Registry:
         if self._loaded:
             return
         self._loaded = True
-        for ep in entry_points(group=self.group):
+        found = list(entry_points(group=self.group))
+        # cpsmc's own first: a plug-in that takes one of their names is the one refused.
+        found.sort(key=lambda ep: not _is_own(ep))
+        for ep in found:
+            if _is_own(ep):
+                self._own.add(ep.name)
             if ep.name in self._items:
                 taken = self._items[ep.name]
                 where = taken.replace(":", ".") if isinstance(taken, str) else _qualname(taken)
                 if where != ep.value.replace(":", "."):  # another class under that name
-                    owner = "cpsmc's own" if ep.name in self._builtin else "already registered as a"
+                    owner = ("cpsmc's own" if ep.name in self._builtin or ep.name in self._own
+                             else "already registered as a")
                     warnings.warn(f"{self.group}: entry point {ep.name!r} ({ep.value}) not loaded: "
                                   f"{ep.name!r} is {owner} {self.what} ({where}); give the plug-in's "
                                   "another name", stacklevel=2)
@@ -127,7 +136,12 @@ class Registry:
         try:
             return self._resolve(name)
         except (KeyError, TypeError):
-            raise ValueError(f"name: no {self.what} {name!r} (registered: {', '.join(self.names())})") from None
+            hint = ""
+            if self.lazy and not self._own:  # cpsmc's own entry points are not there at all
+                hint = ("; cpsmc's own come from its entry points: install this checkout again "
+                        "(pip install -e .)")
+            raise ValueError(f"name: no {self.what} {name!r} (registered: {', '.join(self.names()) or 'none'})"
+                             f"{hint}") from None
         except Exception as exc:  # a lazy entry whose module does not import
             self.broken[name] = f"{self._items[name]} failed to load: {first_line(exc)}"
             raise ValueError(f"name: {self.what} {name!r}: {self.broken[name]}") from exc
@@ -157,6 +171,12 @@ def why_missing(config_group: str, name: str) -> Optional[str]:
         return None
     registry._load_entry_points()
     return registry.broken.get(name)
+
+
+def _is_own(ep) -> bool:
+    """An entry point of cpsmc's own distribution (its built-in carts and studies)."""
+    dist = getattr(ep, "dist", None)
+    return dist is not None and (dist.metadata["Name"] or "").lower() == "cpsmc"
 
 
 def _qualname(cls) -> str:

@@ -17,11 +17,13 @@ import importlib
 import math
 import pkgutil
 import sys
+import warnings
 from typing import Any, List, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
+from cpsmc.common.errors import first_line
 from cpsmc.common.resources import PACKAGE, conf_dir
 from cpsmc.core.scenarios import ForcePulse, MassChange
 from cpsmc.hal.sensors import SensorSpec
@@ -384,7 +386,11 @@ def cart_schemas() -> dict:
     out = dict(HAL_SCHEMAS)
     for name in CARTS.names():
         if name not in out:
-            out[name] = CARTS.get(name).Config
+            try:
+                out[name] = CARTS.get(name).Config
+            except (ValueError, AttributeError) as exc:  # one broken plug-in never takes cpsmc down
+                CARTS.broken.setdefault(name, first_line(exc))
+                warnings.warn(f"cpsmc.carts: {name!r} skipped: {first_line(exc)}", stacklevel=2)
     return out
 
 

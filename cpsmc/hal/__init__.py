@@ -21,7 +21,17 @@ from cpsmc.common.registry import Registry
 
 #: backend name → cart class. cpsmc's own (sim, can) come from its entry points exactly as a plug-in's do, and
 #: each is imported when a run asks for it: python-can is not every user's import.
-CARTS = Registry("cart backend", "cpsmc.carts", key=lambda cls: cls.name, config_group="hal", lazy=True)
+def _check_cart(cls) -> None:
+    """A cart backend is a CartInterface: the loop and the session runner rely on its hooks."""
+    from cpsmc.hal.interface import CartInterface
+
+    if not (isinstance(cls, type) and issubclass(cls, CartInterface)):
+        raise TypeError(f"{getattr(cls, '__qualname__', cls)}: a cart backend subclasses "
+                        "cpsmc.hal.interface.CartInterface (docs/backend.md)")
+
+
+CARTS = Registry("cart backend", "cpsmc.carts", key=lambda cls: cls.name, validate=_check_cart,
+                 config_group="hal", lazy=True)
 
 
 def register_cart(cls, name: str | None = None):

@@ -2,16 +2,18 @@
 cart of ``hal=sim`` (:class:`cpsmc.hal.sim.SimCart`) and the virtual cart on
 the CAN bus (:class:`cpsmc.hal.can.virtual_cart.VirtualCart`).
 
-=================  ==============================================================
-from → to          when
-=================  ==============================================================
-Off → Running      a valid command arrives (:meth:`MotorDriver.command`)
-Watchdog → Running a valid command arrives
-Running → Watchdog no valid command for ``watchdog_s`` (:meth:`MotorDriver.trip_watchdog`)
-any → Off          the session ends (:meth:`MotorDriver.switch_off`, from Running only)
-any → EStop        an emergency stop (:meth:`MotorDriver.latch`): latched, commands
-                   ignored, until :meth:`MotorDriver.release` (a new session)
-=================  ==============================================================
+=========================  ==========================================================
+from → to                  when
+=========================  ==========================================================
+Off → Running              a valid command arrives (:meth:`MotorDriver.command`)
+Watchdog → Running         a valid command arrives
+Running → Watchdog         no valid command for ``watchdog_s``
+                           (:meth:`MotorDriver.trip_watchdog`)
+Running → Off              the session ends (:meth:`MotorDriver.switch_off`)
+any → EmergencyStop        an emergency stop (:meth:`MotorDriver.latch`): latched,
+                           commands ignored, until :meth:`MotorDriver.release`
+                           (a new session), which also clears a Watchdog
+=========================  ==========================================================
 
 The driver holds the state, the reason of a latched stop and the events (clock
 time s, what happened); each cart decides *when* (the simulated cart at the

@@ -53,7 +53,7 @@ class CartState(enum.IntEnum):
 
     Off = 0            # no session, motors off
     Running = 1        # in a session, taking motor commands
-    Watchdog = 2       # no valid motor command within the watchdog time: motors off, latched
+    Watchdog = 2       # no valid motor command within the watchdog time: motors off until the next one
     EmergencyStop = 3  # an emergency stop: motors off, latched until the next session
 
 

@@ -1,11 +1,11 @@
 """Plants: the true systems a run controls, by backend name.
 
-==========  ==============================================  ===================
-backend     plant                                           module
-==========  ==============================================  ===================
+==========  ===================================================  ===================
+backend     plant                                                module
+==========  ===================================================  ===================
 ``ode``     the analytic model of :mod:`cpsmc.core.model`, RK4   :mod:`.ode`
-``pymunk``  the rigid-body cart: chassis, axles, DC motors  :mod:`.rigid`
-==========  ==============================================  ===================
+``pymunk``  the rigid-body cart: chassis, axles, DC motors       :mod:`.rigid`
+==========  ===================================================  ===================
 
 A plant class has ``name``, ``Config`` (its Hydra schema, ``plant=<name>``),
 ``from_config(plant_cfg, design_model, scenario, x0)`` and optionally

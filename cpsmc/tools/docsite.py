@@ -13,8 +13,9 @@ marker                              replaced by
                                     ``__init__.py`` docstring says it owns
 ==================================  ==========================================
 
-``mkdocs build --strict`` (run by ``.ci/run``) fails when a marker's page is
-missing or a schema cannot be read.
+A schema that cannot be read, or a layer without its docstring, fails the
+build (``mkdocs build --strict`` in ``.ci/run``); tests/test_layers.py holds
+:data:`LAYER_ORDER` to the layers' ranks.
 """
 
 from __future__ import annotations
