@@ -68,8 +68,7 @@ def main(argv=None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    cart = make_virtual_cart(exp.plant, bus, exp.cfg, np.random.default_rng([args.seed, 1]),
-                             exp.design_model.params.g)
+    cart = make_virtual_cart(exp, bus, np.random.default_rng([args.seed, 1]))
     print(f"virtual cart ({args.plant}) on {args.interface}:{args.channel}, ready", flush=True)
     try:
         cart.run(stop, duration=args.duration)

@@ -279,8 +279,7 @@ def _session_cart():
 
     exp = build(compose(["hal=can", "controller=asta"]))
     channel = f"sess-{os.getpid()}-{time.monotonic_ns()}"
-    cart = make_virtual_cart(exp.plant, can.Bus(interface="virtual", channel=channel), exp.cfg,
-                             np.random.default_rng(0), 9.81)
+    cart = make_virtual_cart(exp, can.Bus(interface="virtual", channel=channel), np.random.default_rng(0))
     ctrl = CanLink(can.Bus(interface="virtual", channel=channel), CartProtocol())
     return cart, ctrl
 

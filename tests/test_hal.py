@@ -59,7 +59,7 @@ def _pair(channel):
     exp = build(compose(["hal=can", "plant=ode"]))
     cart_bus = can.Bus(interface="virtual", channel=channel)
     ctrl_bus = can.Bus(interface="virtual", channel=channel)
-    cart = make_virtual_cart(exp.plant, cart_bus, exp.cfg, np.random.default_rng(0), 9.8)
+    cart = make_virtual_cart(exp, cart_bus, np.random.default_rng(0))
     ctrl = CanLink(ctrl_bus, CartProtocol())
     return cart, ctrl, (cart_bus, ctrl_bus)
 

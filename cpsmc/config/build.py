@@ -80,6 +80,8 @@ class Experiment:
     rng: np.random.Generator
     cart: Optional[Any] = None       # hal=sim: the cpsmc.hal.sim.SimCart (maybe wrapped in a fault)
     estimator: Optional[Any] = None  # realistic sensors: the cpsmc.hal.estimator.StateEstimator
+    sensor_spec: Optional[SensorSpec] = None  # hal.sensor: the encoder and IMU the estimator assumes
+    fault: Optional[FaultSpec] = None  # hal.fault: the run's injected fault
 
     def cart_class(self) -> type:
         """The registered class of this run's cart (``hal=<name>``)."""
@@ -117,12 +119,10 @@ class Experiment:
                                      on_skip=on_skip)
         result.metrics = {**self.labels(), **result.metrics,
                           **log_chattering(result.log, result.metrics["status"])}
-        fault = self.cfg["hal"]["fault"]
-        if fault["kind"] != "none" and result.loop is not None:
+        if self.fault.kind != "none" and result.loop is not None:
             from cpsmc.engine.outcomes import sim_fault_outcome
-            from cpsmc.hal.faults import FaultSpec
 
-            result.metrics["fault"] = sim_fault_outcome(FaultSpec(**fault), result.loop, self.cart)
+            result.metrics["fault"] = sim_fault_outcome(self.fault, result.loop, self.cart)
         if result.loop is not None and wall:
             result.metrics["loop"] = {**result.loop.loop, "realtime": applied}
         return result
@@ -351,10 +351,6 @@ def check_can(cfg: dict, settings: RunSettings) -> None:
              "cart's thread; run the cart in its own process)", hcfg["busy_wait"])
     if hcfg["dbc"] is not None:
         check_dbc(hcfg["dbc"])
-    with section("hal.sensor"):
-        SensorSpec(**hcfg["sensor"])
-    with section("hal.fault"):
-        FaultSpec(**hcfg["fault"])
     from cpsmc.hal import realtime
     realtime.check(hcfg["realtime"])
 
@@ -384,21 +380,27 @@ def check_dbc(path) -> None:
 
 
 def build_sensor_spec(hcfg: dict) -> SensorSpec:
+    """``hal.sensor``: the encoder and IMU (checked even when a run does not use them)."""
     with section("hal.sensor"):
         return SensorSpec(**hcfg["sensor"])
 
 
+def build_fault_spec(hcfg: dict) -> FaultSpec:
+    """``hal.fault``: the run's injected fault."""
+    with section("hal.fault"):
+        return FaultSpec(**hcfg["fault"])
+
+
 def build_sim_cart(cfg: dict, plant: Plant, design: CartPoleModel, settings: RunSettings,
-                   rng: np.random.Generator):
+                   rng: np.random.Generator, spec: SensorSpec, fault: FaultSpec):
     """hal=sim: (the simulated cart, wrapped in its fault if any; the estimator
     for realistic sensors or None)."""
-    from cpsmc.hal.faults import FaultSpec, FaultyCart
+    from cpsmc.hal.faults import FaultyCart
     from cpsmc.hal.estimator import StateEstimator
     from cpsmc.hal.sensors import SimSensors
     from cpsmc.hal.sim import SimCart
 
     hcfg = cfg["hal"]
-    spec = build_sensor_spec(hcfg)  # checked even when unused: a bad value is a bad config
     from cpsmc.hal import CARTS
 
     if not CARTS.get(hcfg["name"]).lockstep:  # a cart the session runner opens itself
@@ -421,8 +423,6 @@ def build_sim_cart(cfg: dict, plant: Plant, design: CartPoleModel, settings: Run
         _require(f"hal.realtime.{asked[0]}" if asked else "hal.realtime", not asked,
                  "unset with hal.clock=sim (real-time options are for the wall clock)", rt.get(asked[0]) if asked else None)
     realtime.check(rt)
-    with section("hal.fault"):
-        fault = FaultSpec(**hcfg["fault"])
     _require("hal.fault.kind", fault.kind not in FaultSpec.CAN_ONLY,
              f"a fault of the cart, not of a CAN link ({', '.join(FaultSpec.CAN_ONLY)} need hal=can)",
              fault.kind)
@@ -486,6 +486,7 @@ def build(cfg) -> Experiment:
         _require("hal.sensors", cfg["hal"]["sensors"] in ("ideal", "realistic"), "ideal or realistic",
                  cfg["hal"]["sensors"])
     settings = build_settings(cfg)
+    sensor_spec, fault = build_sensor_spec(cfg["hal"]), build_fault_spec(cfg["hal"])
     if cfg["hal"]["name"] == "can":
         check_can(cfg, settings)
     design = build_design_model(cfg["plant"])
@@ -497,7 +498,7 @@ def build(cfg) -> Experiment:
     _require("seed", isinstance(seed, int) and not isinstance(seed, bool) and 0 <= seed < 2**63,
              "an integer from 0 to 2**63 - 1", seed)
     rng = np.random.default_rng(seed)
-    cart, estimator = build_sim_cart(cfg, plant, design, settings, rng)
+    cart, estimator = build_sim_cart(cfg, plant, design, settings, rng, sensor_spec, fault)
     from cpsmc.hal import CARTS
 
     if cfg["engine"] == "fused" and CARTS.get(cfg["hal"]["name"]).lockstep:
@@ -507,4 +508,5 @@ def build(cfg) -> Experiment:
         if refusal is not None:
             raise ConfigError(f"engine: fused is not possible here: {refusal}")
     return Experiment(cfg, design, plant, controller, scenario, settings,
-                      u_ref=reference_force(design), rng=rng, cart=cart, estimator=estimator)
+                      u_ref=reference_force(design), rng=rng, cart=cart, estimator=estimator,
+                      sensor_spec=sensor_spec, fault=fault)

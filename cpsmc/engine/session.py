@@ -32,10 +32,9 @@ from cpsmc.engine.control_loop import ControlLoop, LoopHooks, LoopResult
 from cpsmc.engine.outcomes import fault_outcome
 from cpsmc.hal import CARTS
 from cpsmc.hal.estimator import StateEstimator
-from cpsmc.hal.faults import NODE_FAULTS, FaultSpec, FaultyCart
+from cpsmc.hal.faults import NODE_FAULTS, FaultyCart
 from cpsmc.hal.interface import CartInterface
 from cpsmc.hal.realtime import realtime
-from cpsmc.hal.sensors import SensorSpec
 
 
 @dataclasses.dataclass
@@ -60,12 +59,12 @@ def run_session(exp, sink: Optional[Callable[[np.ndarray], None]] = None,
     too late to run."""
     hcfg = exp.cfg["hal"]
     cls = CARTS.get(hcfg["name"])
-    fault = FaultSpec(**hcfg["fault"])
+    fault = exp.fault
     with cls.session(exp, frame_log=frame_log, stop=stop) as backend:
         cart = FaultyCart(backend, fault, delay_commands=False) if fault.kind in NODE_FAULTS else backend
         estimator = None
         if not cls.full_state:
-            estimator = StateEstimator(SensorSpec(**hcfg["sensor"]), exp.settings.Ts, exp.design_model.params.g)
+            estimator = StateEstimator(exp.sensor_spec, exp.settings.Ts, exp.design_model.params.g)
 
         def segment(rows: np.ndarray) -> None:
             if sink is not None:

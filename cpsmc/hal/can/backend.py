@@ -27,8 +27,8 @@ from cpsmc.hal.base import Clock
 from cpsmc.hal.can.cart import CanCart, CanLink, open_bus
 from cpsmc.hal.can.protocol import DBC_PATH, CartProtocol
 from cpsmc.hal.can.virtual_cart import VirtualCart
-from cpsmc.hal.faults import FaultSpec, FaultyBus
-from cpsmc.hal.sensors import SensorSpec, SimSensors
+from cpsmc.hal.faults import FaultyBus
+from cpsmc.hal.sensors import SimSensors
 
 #: Below this control period (s) an in-process cart, sharing Python's GIL with the
 #: controller, answers late (benchmarks/bench_hil.py runs 1 kHz with the cart apart).
@@ -49,13 +49,14 @@ def dbc_path(cfg: dict) -> Path:
     return Path(cfg["hal"]["dbc"]) if cfg["hal"].get("dbc") else DBC_PATH
 
 
-def make_virtual_cart(plant, bus, cfg: dict, rng: np.random.Generator, g: float) -> VirtualCart:
-    """The virtual cart of a composed config around ``plant`` on ``bus``
-    (its sensors' noise from ``rng``; ``g`` in m/s²)."""
+def make_virtual_cart(exp, bus, rng: np.random.Generator) -> VirtualCart:
+    """The virtual cart of a built experiment, around its plant, on ``bus``
+    (its sensors' noise from ``rng``)."""
+    cfg, plant = exp.cfg, exp.plant
     hcfg = cfg["hal"]
     motor, radius = motor_model(cfg)
-    spec = SensorSpec(**hcfg["sensor"])
-    sensors = SimSensors(plant, spec, rng, g, realistic=hcfg["sensors"] == "realistic")
+    sensors = SimSensors(plant, exp.sensor_spec, rng, exp.design_model.params.g,
+                         realistic=hcfg["sensors"] == "realistic")
     link = CanLink(bus, CartProtocol(dbc_path(cfg)), record_frames=False)
     return VirtualCart(plant, link, sensors, motor, radius, track_limit_m=hcfg["track_limit_m"],
                        watchdog_s=hcfg["watchdog_s"])
@@ -89,7 +90,7 @@ class CanBackend(CanCart):
             print(f"note: at controller.Ts={exp.settings.Ts:g} s the in-process cart shares Python's GIL with "
                   "the controller and answers late; run it in its own process (docs: drive a cart over CAN, "
                   "1 kHz)", file=sys.stderr)
-        fault = FaultSpec(**hcfg["fault"])
+        fault = exp.fault
         fault_rng = np.random.default_rng([cfg["seed"], 2])
         bus = open_bus(bus_cfg["interface"], bus_cfg["channel"], bus_cfg["bitrate"])
         faulty = []
@@ -105,7 +106,7 @@ class CanBackend(CanCart):
                     faulty.append(cart_bus)
                 # The cart's noise has its own stream of the run's seed.
                 cart_rng = np.random.default_rng([cfg["seed"], 1])
-                virtual = make_virtual_cart(exp.plant, cart_bus, cfg, cart_rng, exp.design_model.params.g)
+                virtual = make_virtual_cart(exp, cart_bus, cart_rng)
                 cart_thread, cart_stop = virtual.start_thread()
             link = CanLink(bus, CartProtocol(dbc_path(cfg)), record_frames=frame_log is not None)
             motor_params, radius = motor_model(cfg)
