@@ -34,8 +34,20 @@ from cpsmc.io.mcapread import read_json_topics
 
 #: experiment name → the writer of that study's sweep outputs, ``write(sweep_dir, jobs)``
 #: (a dict of what it wrote). Studies register under the entry-point group
-#: ``cpsmc.studies`` (cpsmc's own among them): the report imports none of them.
+#: ``cpsmc.studies`` (cpsmc's own among them), named by their experiment: the report
+#: imports none of them. A writer may carry ``job_metrics(experiment) -> dict``: keys
+#: each job of its experiment adds to metrics.json when it runs (what the writer would
+#: otherwise compute from an engine; :func:`study_job_metrics`).
 STUDIES = Registry("study", "cpsmc.studies", key=lambda fn: fn.__name__, lazy=True)
+
+
+def study_job_metrics(exp) -> dict:
+    """The keys the study of ``exp``'s experiment adds to its job's metrics.json ({} if none)."""
+    name = exp.cfg.get("experiment_name")
+    if not name or name not in STUDIES:
+        return {}
+    per_job = getattr(STUDIES.get(name), "job_metrics", None)
+    return per_job(exp) if per_job is not None else {}
 
 log = logging.getLogger(__name__)
 

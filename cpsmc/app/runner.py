@@ -311,8 +311,13 @@ def _run(exp, recorder: RunRecorder, stop) -> dict:
     for name, data in cls.attachments(exp.cfg).items():
         recorder.attach(name, "text/plain", data)
     frames = recorder.can_frames() if cls.logs_frames else None
-    return exp.run(sink=recorder.write_rows, stop=stop, on_skip=recorder.skipped, frame_log=frames,
-                   writer_gate=recorder.gate).metrics
+    metrics = exp.run(sink=recorder.write_rows, stop=stop, on_skip=recorder.skipped, frame_log=frames,
+                      writer_gate=recorder.gate).metrics
+    if exp.cfg.get("experiment_name"):  # a study may add its part of the job (and only then is imported)
+        from cpsmc.analysis.report import study_job_metrics
+
+        metrics = {**metrics, **study_job_metrics(exp)}
+    return metrics
 
 
 def objective_value(metrics: dict, energy_weight: float, fall_penalty: float) -> float:

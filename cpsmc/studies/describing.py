@@ -75,14 +75,12 @@ def predict(A, B, S, Keq, inv_b: float, h: float, lag_s: float, delay_s: float,
             "u_amp_N": float(4 * h * abs(u) / math.pi)}
 
 
-def predict_for(cfg) -> Optional[dict]:
-    """:func:`predict` for a composed run config (FOSMC on the analytic plant
+def predict_for(exp) -> Optional[dict]:
+    """:func:`predict` for a built experiment (FOSMC on the analytic plant
     with ``hal.lag_s``): the design model's linearisation about the upright
     equilibrium, the built controller's surface and gain; None for another
     law (its switching term is no ideal relay)."""
-    from cpsmc.config.build import build
-
-    exp = build(cfg)
+    cfg = exp.cfg
     if exp.controller.name != "fosmc":  # the ideal relay's describing function: FOSMC's switching term
         return None
     A, B = exp.design_model.linearise()
@@ -122,7 +120,7 @@ def study_rows(jobs: list[dict]) -> list[dict]:
         row = dict.fromkeys(FIELDS)
         row.update(lag_s=float(cfg["hal"]["lag_s"]), Ts=float(cfg["controller"]["Ts"]),
                    delay=int(cfg["hal"]["latency_periods"]), status=job.get("status"))
-        df = predict_for(cfg)
+        df = job.get("describing_function")  # predicted when the job ran (job_metrics)
         if df:
             row.update(df_freq_hz=df["freq_hz"], df_sigma_amp=df["sigma_amp"], df_u_amp_N=df["u_amp_N"])
         traj = load_trajectory(job_dir) if job.get("status") == "ok" else None
@@ -160,6 +158,13 @@ def summary(rows: list[dict]) -> str:
         text += (f" With τ = {', '.join(f'{v:g}' for v in fell)} ms the loop did not stay up: harmonic balance "
                  "predicts the cycle's frequency and size, not whether the slow motion around it stays stable.")
     return text
+
+
+def job_metrics(exp) -> dict:
+    """What each job of ``experiment=limit_cycle`` adds to its metrics.json when
+    it runs: the describing function's prediction for its loop (the report
+    then reads it instead of building the experiment again)."""
+    return {"describing_function": predict_for(exp)}
 
 
 def write_study(sweep_dir: Path, jobs: list[dict]) -> list[dict]:
@@ -232,3 +237,6 @@ def _figure(sweep_dir: Path, rows: list[dict]) -> None:
     fig.subplots_adjust(left=0.09, right=0.98, bottom=0.14, top=0.88, wspace=0.3)
     fig.savefig(sweep_dir / "fig_limit_cycle.png", dpi=90)
     plt.close(fig)
+
+
+write_study.job_metrics = job_metrics  # the study's part of each job (cpsmc.analysis.report.STUDIES)
