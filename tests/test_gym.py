@@ -223,3 +223,22 @@ def test_inputs_an_environment_cannot_use_are_refused_in_one_line():
         act([0.1, 0.0, 0.0])
     with pytest.raises(ValueError, match=r"^obs: not finite"):
         act([np.nan, 0.0, 0.0, 0.0])
+
+
+@pytest.mark.filterwarnings("ignore:.*render_mode='human':UserWarning")  # Gymnasium's own, before our refusal
+def test_render_mode_none_is_accepted_and_the_model_is_the_env_s_own():
+    """gymnasium.make(..., render_mode=None) works (scripts and wrappers pass it); another
+    mode is refused in one line; ``env.unwrapped.model`` is the model the env integrates."""
+    env = gymnasium.make(ENV_ID, render_mode=None, Ts=0.02)
+    assert env.unwrapped.render_mode is None and env.metadata["render_fps"] == 50
+    with pytest.raises(ValueError, match=r"^render_mode: one of \[None\], got 'human'"):
+        gymnasium.make(ENV_ID, render_mode="human")
+    model = env.unwrapped.model
+    A, B = model.linearise()
+    assert A.shape == (4, 4) and B.shape in ((4,), (4, 1))
+    assert model.convention == "upright" and model.params.m > 0
+    env.reset(seed=0, options={"x0": [0.1, 0.0, 0.0, 0.0]})
+    x = np.array([0.1, 0.0, 0.0, 0.0])
+    assert np.allclose(model.derivatives(x, 0.0)[1], A[1] @ x, rtol=0.05)  # the linearisation of its own model
+    venv = gymnasium.make_vec(ENV_ID, num_envs=2, render_mode=None)
+    assert venv.unwrapped.model.params == model.params and venv.metadata["render_fps"] == 100

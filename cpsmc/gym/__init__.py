@@ -40,6 +40,8 @@ reward         per period: ``alive_bonus`` · Ts − (ΔISE_θ + ``q_y`` · ΔIS
 terminated     balance: |θ| > ``theta_limit`` (π/2, cpsmc's "fell"); both
                tasks: |y| > ``y_limit`` (2.4 m) or a non-finite state.
 truncated      after ``duration`` s (the config's, default 10 s).
+model          ``env.unwrapped.model``: the model the env integrates
+               (``derivatives``, ``linearise``, ``params``; upright).
 reset          balance: every state uniform in ±0.05; swing-up: θ = π + that
                (hanging down, at rest within ±0.05). ``options={"x0": [...]}``
                starts from a given state, ``options={"low": a, "high": b}``
@@ -297,16 +299,33 @@ def _lanes(n: int, kwargs: dict) -> CartPoleLanes:
     return CartPoleLanes(n, **kwargs)
 
 
+def _render_mode(render_mode, metadata: dict):
+    if render_mode is not None and render_mode not in metadata["render_modes"]:
+        raise ValueError(f"render_mode: one of {[None, *metadata['render_modes']]}, got {render_mode!r}")
+    return render_mode
+
+
 class CartPoleEnv(gymnasium.Env):
-    """One cart-pole (module docstring). Keyword arguments as :class:`CartPoleLanes`."""
+    """One cart-pole (module docstring). Keyword arguments as :class:`CartPoleLanes`;
+    ``render_mode``: None (no frames are drawn)."""
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": [], "render_fps": 100}
 
-    def __init__(self, **kwargs: Any):
+    def __init__(self, render_mode: Optional[str] = None, **kwargs: Any):
+        self.render_mode = _render_mode(render_mode, self.metadata)
         self.lanes = _lanes(1, kwargs)
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.lanes.Ts)}  # one frame per period
         self.observation_space = self.lanes.observation_space()
         self.action_space = self.lanes.action_space()
         self._done = True
+
+    @property
+    def model(self):
+        """The environment's model (:class:`cpsmc.core.model.CartPoleModel`, the
+        upright convention): ``derivatives(x, force)``, ``linearise()`` → (A, B)
+        about the upright equilibrium, ``params`` (m, M, l, g, SI), as cpsmc's
+        controllers use it."""
+        return self.lanes.design
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
         super().reset(seed=seed)
@@ -330,13 +349,15 @@ class CartPoleVectorEnv(VectorEnv):
     """``num_envs`` cart-poles on the batched compiled plant; episodes that
     end are reset on the next step (Gymnasium's next-step autoreset)."""
 
-    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {"render_modes": [], "render_fps": 100, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, **kwargs: Any):
+    def __init__(self, num_envs: int = 1, render_mode: Optional[str] = None, **kwargs: Any):
+        self.render_mode = _render_mode(render_mode, self.metadata)
         if not (isinstance(num_envs, int) and num_envs >= 1):
             raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
         self.num_envs = num_envs
         self.lanes = _lanes(num_envs, kwargs)
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.lanes.Ts)}
         self.single_observation_space = self.lanes.observation_space()
         self.single_action_space = self.lanes.action_space()
         self.observation_space = batch_space(self.single_observation_space, num_envs)
@@ -344,6 +365,11 @@ class CartPoleVectorEnv(VectorEnv):
         self._prev_done = np.zeros(num_envs, dtype=bool)
         self._options: Optional[dict] = None
         self._started = False
+
+    @property
+    def model(self):
+        """The lanes' model (as :attr:`CartPoleEnv.model`)."""
+        return self.lanes.design
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
         super().reset(seed=seed)
