@@ -62,6 +62,25 @@ def test_the_tutorial_s_summary_of_table1_is_what_the_table_gives(tmp_path_facto
         assert energy[("fosmc", scenario)] > max(energy[("sta", scenario)], energy[("asta", scenario)])
 
 
+def test_the_gymnasium_tutorial_runs_and_says_what_its_code_gives(tmp_path, monkeypatch, capsys):
+    """docs/tutorials/gym.md's Python blocks, run in order in one namespace: ASTA stays up
+    in every evaluated episode and the random force falls in every one, as the page says."""
+    import re
+
+    monkeypatch.chdir(tmp_path)
+    page = (ROOT / "docs" / "tutorials" / "gym.md").read_text()
+    code = re.findall(r"```python\n(.*?)```", page, flags=re.S)
+    assert len(code) >= 2
+    namespace: dict = {}
+    for block in code:
+        exec(compile(block, "docs/tutorials/gym.md", "exec"), namespace)
+    _, _, asta_ends = namespace["evaluate"](namespace["asta"])
+    _, _, random_ends = namespace["evaluate"](namespace["random_force"])
+    assert asta_ends == ["ok"] * 5 and set(random_ends) == {"fell"}
+    mean_asta = namespace["evaluate"](namespace["asta"])[0]
+    assert 9.0 < mean_asta <= 10.0  # "close to 10": one per second alive over 10 s, less its ISE
+
+
 def _generated_commands() -> list[str]:
     from cpsmc.tools.docs import blocks, documents
 
