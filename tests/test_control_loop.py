@@ -308,7 +308,7 @@ def test_sessions_one_holder_at_a_time_and_what_releases_a_latched_stop():
     assert _open(cart, ctrl, 0x0C, 0.7)["Result"] == SESSION_RESULT["OperatorStop"]  # never over the bus
     cart.tick(0.8)
     # a holder that falls silent for 1 s loses the cart
-    cart.stop_reason, cart.state = None, 0
+    cart.driver.release()  # the operator clears the latched stop at the cart
     assert _open(cart, ctrl, 0x0D, 1.0)["Result"] == SESSION_RESULT["Accepted"]
     cart.tick(2.1)
     assert cart.holder is None

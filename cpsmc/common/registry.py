@@ -103,11 +103,15 @@ class Registry:
             return
         self._loaded = True
         found = list(entry_points(group=self.group))
-        # cpsmc's own first: a plug-in that takes one of their names is the one refused.
-        found.sort(key=lambda ep: not _is_own(ep))
+        dists: dict[int, bool] = {}  # one read of a distribution's metadata, whatever its entry points
         for ep in found:
-            if _is_own(ep):
-                self._own.add(ep.name)
+            if id(ep.dist) not in dists:
+                dists[id(ep.dist)] = _is_own(ep)
+        own = {id(ep): dists[id(ep.dist)] for ep in found}
+        # cpsmc's own first: a plug-in that takes one of their names is the one refused.
+        found.sort(key=lambda ep: not own[id(ep)])
+        self._own.update(ep.name for ep in found if own[id(ep)])
+        for ep in found:
             if ep.name in self._items:
                 taken = self._items[ep.name]
                 where = taken.replace(":", ".") if isinstance(taken, str) else _qualname(taken)

@@ -26,6 +26,7 @@ from cpsmc.core.model import CONVENTIONS, CartPoleModel, CartPoleParams
 from cpsmc.core.scenarios import Scenario, make_scenario
 from cpsmc.core.surface import SlidingSurface, design_surface, map_surface, sliding_surface
 from cpsmc.engine.closed_loop import RunResult, RunSettings, log_channels, run_closed_loop
+from cpsmc.hal import CARTS
 from cpsmc.hal.faults import FaultSpec
 from cpsmc.hal.sensors import SensorSpec
 from cpsmc.numerics import kernels
@@ -85,8 +86,6 @@ class Experiment:
 
     def cart_class(self) -> type:
         """The registered class of this run's cart (``hal=<name>``)."""
-        from cpsmc.hal import CARTS
-
         return CARTS.get(self.cfg["hal"]["name"])
 
     def run(self, sink=None, stop: Optional[Callable[[], bool]] = None,
@@ -401,8 +400,6 @@ def build_sim_cart(cfg: dict, plant: Plant, design: CartPoleModel, settings: Run
     from cpsmc.hal.sim import SimCart
 
     hcfg = cfg["hal"]
-    from cpsmc.hal import CARTS
-
     if not CARTS.get(hcfg["name"]).lockstep:  # a cart the session runner opens itself
         return None, None
     _require("hal.clock", hcfg["clock"] in ("sim", "wall"), "sim or wall", hcfg["clock"])
@@ -499,8 +496,6 @@ def build(cfg) -> Experiment:
              "an integer from 0 to 2**63 - 1", seed)
     rng = np.random.default_rng(seed)
     cart, estimator = build_sim_cart(cfg, plant, design, settings, rng, sensor_spec, fault)
-    from cpsmc.hal import CARTS
-
     if cfg["engine"] == "fused" and CARTS.get(cfg["hal"]["name"]).lockstep:
         from cpsmc.engine.closed_loop import fused_refusal
 

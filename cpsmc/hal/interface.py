@@ -42,6 +42,7 @@ from typing import Optional
 
 import numpy as np
 
+from cpsmc.hal.base import Clock
 from cpsmc.hal.sensors import EncoderReading, ImuReading
 from cpsmc.numerics import kernels
 
@@ -203,10 +204,8 @@ class CartInterface(abc.ABC):
         """Files the run's log carries (name → bytes), e.g. a CAN database."""
         return {}
 
-    def loop_clock(self):
+    def loop_clock(self) -> Clock:
         """The clock of the session's loop."""
-        from cpsmc.hal.base import Clock
-
         return Clock()
 
     def segment_written(self) -> None:

@@ -44,7 +44,7 @@ def motor_model(cfg: dict) -> tuple[DCMotor, float]:
     return DCMotor(), float(cfg["hal"]["sensor"]["wheel_radius"])
 
 
-def dbc_path(cfg: dict) -> Path:
+def run_dbc(cfg: dict) -> Path:
     """The CAN database both nodes speak: ``hal.dbc``, else cart.dbc."""
     return Path(cfg["hal"]["dbc"]) if cfg["hal"].get("dbc") else DBC_PATH
 
@@ -57,7 +57,7 @@ def make_virtual_cart(exp, bus, rng: np.random.Generator) -> VirtualCart:
     motor, radius = motor_model(cfg)
     sensors = SimSensors(plant, exp.sensor_spec, rng, exp.design_model.params.g,
                          realistic=hcfg["sensors"] == "realistic")
-    link = CanLink(bus, CartProtocol(dbc_path(cfg)), record_frames=False)
+    link = CanLink(bus, CartProtocol(run_dbc(cfg)), record_frames=False)
     return VirtualCart(plant, link, sensors, motor, radius, track_limit_m=hcfg["track_limit_m"],
                        watchdog_s=hcfg["watchdog_s"])
 
@@ -78,7 +78,7 @@ class CanBackend(CanCart):
     @classmethod
     def attachments(cls, cfg: dict) -> dict[str, bytes]:
         """Files the run's log carries: the CAN database."""
-        return {"cart.dbc": dbc_path(cfg).read_bytes()}
+        return {"cart.dbc": run_dbc(cfg).read_bytes()}
 
     @classmethod
     @contextlib.contextmanager
@@ -108,7 +108,7 @@ class CanBackend(CanCart):
                 cart_rng = np.random.default_rng([cfg["seed"], 1])
                 virtual = make_virtual_cart(exp, cart_bus, cart_rng)
                 cart_thread, cart_stop = virtual.start_thread()
-            link = CanLink(bus, CartProtocol(dbc_path(cfg)), record_frames=frame_log is not None)
+            link = CanLink(bus, CartProtocol(run_dbc(cfg)), record_frames=frame_log is not None)
             motor_params, radius = motor_model(cfg)
             backend = cls(link, motor_params.V_max, Drivetrain(motor_params, radius), exp.settings.Ts,
                           sync_wait=hcfg["sync_wait"], connect_timeout_s=hcfg["connect_timeout_s"],

@@ -93,18 +93,10 @@ class VirtualCart:
     def state(self) -> int:
         return self.driver.state
 
-    @state.setter
-    def state(self, value: int) -> None:
-        self.driver.state = value
-
     @property
     def stop_reason(self) -> Optional[int]:
         """Why a latched EmergencyStop is on (a StopReason code)."""
         return self.driver.stop_reason
-
-    @stop_reason.setter
-    def stop_reason(self, value: Optional[int]) -> None:
-        self.driver.stop_reason = value
 
     @property
     def events(self) -> list[tuple[float, str]]:
