@@ -21,6 +21,7 @@ from cpsmc.hal.base import SimClock
 from cpsmc.hal.faults import FaultSpec, FaultyCart
 from cpsmc.hal.sim import SimCart
 from cpsmc.numerics import kernels
+from tests.conftest import cli_in_process
 from tests.test_reliability import missing_periods, skipped_periods
 from tests.wallclock import once_more_after_a_stall
 
@@ -255,11 +256,9 @@ def test_a_sweep_of_several_jobs_against_one_cart_process_all_run(tmp_path):
     channel = f"sessions-{os.getpid()}"
     cart = _start_cart(channel)
     try:
-        proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "run.py"), "-m", "hal=can",
-                               "hal.virtual_cart=false", "hal.can.interface=unix_datagram",
-                               f"hal.can.channel={channel}", "controller=asta", "duration=1",
-                               "seed=0,1,2", f"hydra.sweep.dir={tmp_path / 'sweep'}"],
-                              cwd=tmp_path, capture_output=True, text=True, timeout=180)
+        proc = cli_in_process("-m", "hal=can", "hal.virtual_cart=false", "hal.can.interface=unix_datagram",
+                              f"hal.can.channel={channel}", "controller=asta", "duration=1",
+                              "seed=0,1,2", f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path)
     finally:
         counts = _stop_cart(cart)
     assert proc.returncode == 0, proc.stderr
@@ -352,7 +351,8 @@ def _reference_realistic_run(overrides):
 
 
 @pytest.mark.parametrize("overrides", [
-    ["hal.sensors=realistic", "controller=sta", "scenario=disturbance"],
+    # The pulse at 3 s, and a second after it.
+    ["hal.sensors=realistic", "controller=sta", "scenario=disturbance", "duration=4"],
     [*AT_100HZ, "hal.sensors=realistic", "plant=pymunk", "duration=2"],
     # Table 2's as-printed surface: the pendulum falls, and the estimate passes
     # π/2 at 0.270 s, 1 ms before the true angle does (the path before the one

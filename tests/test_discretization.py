@@ -8,6 +8,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from cpsmc.studies.discretization import fit_slope
+from tests.conftest import shared_run
 from tests.test_cli import run_cli
 
 
@@ -19,19 +20,19 @@ def test_the_fit_recovers_a_known_power_law():
     assert_allclose(np.exp(fit["intercept"]), 3.0, rtol=0.3)
 
 
-def test_a_small_study_end_to_end(tmp_path):
-    sweep = tmp_path / "sweep"
-    proc = run_cli("-m", "experiment=discretization", "controller=fosmc,twisting",
-                   "controller.Ts=1e-4,1e-3,3e-3,1e-2", "duration=3", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
+def test_the_study_end_to_end(tmp_path_factory):
+    """The whole study, as docs/studies.md quotes it (the run tests/test_docs.py checks)."""
+    sweep = shared_run(tmp_path_factory, "-m", "experiment=discretization")
     rows = list(csv.DictReader(open(sweep / "discretization.csv")))
-    assert len(rows) == 8 and all(r["status"] == "ok" and float(r["sigma_ss"]) > 0 for r in rows)
+    assert len(rows) == 45 and all(r["status"] == "ok" and float(r["sigma_ss"]) > 0 for r in rows)
     assert {r["delay"] for r in rows} == {"0"}
     slopes = {r["controller"]: r for r in csv.DictReader(open(sweep / "slopes.csv"))}
-    # First-order sliding: slope about 1; second-order (twisting): about 2.
+    assert set(slopes) == {"fosmc", "sta", "asta", "fosmc_bl", "twisting"}
+    # First-order sliding: slope about 1; second-order (twisting, STA): about 2.
     assert float(slopes["fosmc"]["low"]) <= 1.0 <= float(slopes["fosmc"]["high"])
-    assert float(slopes["twisting"]["low"]) <= 2.0 <= float(slopes["twisting"]["high"])
-    assert slopes["fosmc"]["agrees"] == slopes["twisting"]["agrees"] == "True"
+    for law in ("twisting", "sta"):
+        assert float(slopes[law]["low"]) <= 2.0 <= float(slopes[law]["high"])
+    assert slopes["fosmc"]["agrees"] == slopes["twisting"]["agrees"] == slopes["sta"]["agrees"] == "True"
     assert "agrees with r = 2" in (sweep / "slopes.md").read_text()
     assert (sweep / "fig_discretization.png").stat().st_size > 10_000
 

@@ -88,15 +88,45 @@ def _generated_commands() -> list[str]:
 
 
 @pytest.mark.parametrize("cmd", _generated_commands())
-def test_generated_blocks_are_what_their_command_gives(tmp_path, cmd):
+def test_generated_blocks_are_what_their_command_gives(tmp_path_factory, cmd):
     """Every ``cpsmc:generated`` block of README.md and docs/ (cpsmc.tools.docs) holds
-    the table its command writes today, digit for digit."""
-    from cpsmc.tools.docs import blocks, documents, drifted, generate
+    the table its command writes today, digit for digit. The command runs once per
+    test run (tests/conftest.py shared_run), and the tests of its study read the same
+    sweep; the docs tool's own way of running it is tested below."""
+    import shlex
+
+    from cpsmc.tools.docs import blocks, documents, drifted, table_lines
 
     mine = [b for doc in documents() for b in blocks(doc) if b.cmd == cmd]
-    stale = drifted(mine, generate(mine, tmp_path, progress=False))
+    sweep = shared_run(tmp_path_factory, *shlex.split(cmd))
+    stale = drifted(mine, {b: table_lines(sweep / b.file) for b in mine})
     assert not stale, (f"{', '.join(sorted({b.doc.name for b in stale}))}: the block of `cpsmc {cmd}` drifted; "
                        "regenerate with python -m cpsmc.docs")
+
+
+def test_the_docs_command_runs_each_block_s_command_and_names_a_drifted_block(tmp_path):
+    """``python -m cpsmc.docs --check DOC`` runs the block's command (the ``cpsmc``
+    command, in its own process) and exits 1 naming the block that drifted."""
+    import subprocess
+    import sys
+
+    doc = tmp_path / "page.md"
+    doc.write_text('<!-- cpsmc:generated cmd="-m controller=fosmc,sta duration=0.2" file=table.md -->\n'
+                   "| stale |\n<!-- cpsmc:end -->\n")
+    check = subprocess.run([sys.executable, "-m", "cpsmc.docs", "--check", str(doc)], cwd=tmp_path,
+                           capture_output=True, text=True, timeout=300)
+    assert check.returncode == 1, check.stderr
+    assert check.stderr.strip().splitlines()[-1] == "page.md: the block of `cpsmc -m controller=fosmc,sta duration=0.2` (table.md) drifted"
+
+
+def test_a_rewrite_replaces_only_the_block(tmp_path):
+    from cpsmc.tools.docs import blocks, rewrite
+
+    doc = tmp_path / "page.md"
+    doc.write_text('Text.\n<!-- cpsmc:generated cmd="-m x=1" file=t.md -->\n| old |\n<!-- cpsmc:end -->\nMore.\n')
+    rewrite({blocks(doc)[0]: "| new |\n| rows |\n"})
+    assert doc.read_text() == 'Text.\n<!-- cpsmc:generated cmd="-m x=1" file=t.md -->\n| new |\n| rows |\n' \
+        "<!-- cpsmc:end -->\nMore.\n"
 
 
 def test_the_docs_tool_finds_a_drifted_block(tmp_path):

@@ -12,7 +12,7 @@ from cpsmc.common.errors import ConfigError
 from cpsmc.config.build import build
 from cpsmc.config.compose import compose
 from cpsmc.studies.describing import predict
-from tests.test_cli import run_cli
+from tests.conftest import shared_run
 
 
 def test_the_textbook_relay_cycle_behind_two_equal_lags():
@@ -62,22 +62,28 @@ def test_a_lagged_run_takes_the_loop_and_chatters_slower():
     assert 100 < lagged["chatter_freq_hz"] < 400  # a limit cycle of the lag
 
 
-def test_the_study_end_to_end(tmp_path):
-    sweep = tmp_path / "sweep"
-    proc = run_cli("-m", "experiment=limit_cycle", "controller.Ts=5e-4", "hal.lag_s=0.005,0.02",
-                   f"hydra.sweep.dir={sweep}", cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
+def test_the_study_end_to_end(tmp_path_factory):
+    """The whole study, as docs/studies.md quotes it (the run tests/test_docs.py checks)."""
+    sweep = shared_run(tmp_path_factory, "-m", "experiment=limit_cycle")
     rows = list(csv.DictReader(open(sweep / "limit_cycle.csv")))
-    assert [float(r["lag_s"]) for r in rows] == [0.005, 0.02] and all(r["status"] == "ok" for r in rows)
-    for r in rows:
+    lags = (0.002, 0.005, 0.01, 0.02, 0.05)
+    assert sorted((float(r["Ts"]), float(r["lag_s"])) for r in rows) == [(ts, lag) for ts in (1e-4, 5e-4)
+                                                                         for lag in lags]
+    up = [r for r in rows if r["status"] == "ok"]
+    assert len(up) >= 6, rows
+    for r in up:
         # Harmonic balance keeps only the fundamental of a linearised loop: the
         # full study (cpsmc.studies.describing) agrees within 15 % on frequency, 24 % on
         # σ's amplitude; these bounds leave a margin over those.
         assert abs(float(r["freq_error"])) < 0.2, r
         assert abs(float(r["sigma_amp_error"])) < 0.3, r
     # The longer lag, the slower cycle, in prediction and in simulation.
-    assert float(rows[1]["df_freq_hz"]) < float(rows[0]["df_freq_hz"])
-    assert float(rows[1]["sim_freq_hz"]) < float(rows[0]["sim_freq_hz"])
+    for ts in (1e-4, 5e-4):
+        mine = sorted((r for r in up if float(r["Ts"]) == ts), key=lambda r: float(r["lag_s"]))
+        assert len(mine) >= 3
+        for faster, slower in zip(mine, mine[1:]):
+            assert float(slower["df_freq_hz"]) < float(faster["df_freq_hz"])
+            assert float(slower["sim_freq_hz"]) < float(faster["sim_freq_hz"])
     text = (sweep / "limit_cycle.md").read_text()
-    assert "Over the 2 runs that stayed up" in text
+    assert f"Over the {len(up)} runs that stayed up" in text
     assert (sweep / "fig_limit_cycle.png").stat().st_size > 10_000

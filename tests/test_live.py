@@ -175,13 +175,19 @@ def test_a_burst_of_a_logged_second_reaches_the_viewer_whole():
     view = LiveView("127.0.0.1", 0, None)
     view.add_channel(1, "/burst", {"title": "burst", "type": "object", "properties": {"i": {"type": "number"}}})
     view.start()
-    got = {}
+    got = {"count": 0}
+    everything = threading.Event()
+
+    def arrived(topic):
+        got["count"] += 1
+        if got["count"] == 10000:
+            everything.set()
 
     def viewer():
         with FoxgloveClient(view.url) as client:
             client.wait_for(["/burst"])
             client.subscribe(["/burst"])
-            got["messages"] = client.messages()
+            got["messages"] = client.messages(on_message=arrived)
 
     thread = threading.Thread(target=viewer)
     thread.start()
@@ -189,7 +195,9 @@ def test_a_burst_of_a_logged_second_reaches_the_viewer_whole():
     time.sleep(0.3)  # the viewer's subscription settles (as LiveView.wait_for_client does)
     for i in range(10000):
         view.publish(1, json.dumps({"i": i, "frame": "x" * 100}).encode(), i * 1000)  # a CAN frame's size
-    time.sleep(2.0)  # time to deliver them (0.5 s here unloaded); what a full backlog dropped never arrives
+    # Until the last one arrives; what a full backlog dropped never does, and the
+    # assertion below then says which are missing.
+    everything.wait(30)
     view.close()
     thread.join(timeout=30)
     assert [m["i"] for _, _, m in got["messages"]] == list(range(10000))

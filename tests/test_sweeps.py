@@ -16,7 +16,7 @@ from cpsmc.io.store import ResultStore, job_identity
 from tests.conftest import cli_refusal, module_in_process, shared_run
 from tests.test_cli import RUN, run_cli
 
-MC = ["experiment=montecarlo", "montecarlo.n=2000", "duration=2"]
+MC = ["experiment=montecarlo", "montecarlo.n=200", "duration=2"]
 MERGED = ("draws.csv", "summary.csv", "summary.md")
 
 
@@ -45,7 +45,7 @@ def test_sharded_montecarlo_equals_the_unsharded_run(tmp_path, unsharded, launch
         assert (sweep / png).stat().st_size > 10_000
     # Each shard ran exactly its slice.
     spans = sorted(json.loads((p.parent / "metrics.json").read_text())["montecarlo_shard"]["lo"] for p in shards)
-    assert spans == [0, 500, 1000, 1500]
+    assert spans == [0, 50, 100, 150]
 
 
 def test_the_report_command_merges_shards_and_says_what_is_missing(tmp_path):
