@@ -40,17 +40,26 @@ def test_a_lane_with_union_segments_is_the_single_run(asta_loops):
             assert_allclose(batch[m][i], single.metrics[m], rtol=1e-12)
 
 
-def test_the_energy_fit_finds_a_proportional_candidate():
+def test_the_energy_fit_prefers_the_table_s_own_scale_and_judges_on_sta_and_asta():
     rng = np.random.default_rng(1)
     keys = [(c, s) for c in identify.CONTROLLERS for s in identify.SCENARIOS]
     printed = {k: float(v) for k, v in zip(keys, rng.uniform(1, 8, len(keys)))}
-    ours = {k: {"proportional": 0.3 * printed[k], "noisy": printed[k] * rng.uniform(0.5, 2.0)} for k in keys}
+    ours = {k: {"proportional": 0.3 * printed[k],  # fits with a free scale only
+                "in_units_of_100": printed[k] * 100 * (1 + 0.01 * rng.uniform(-1, 1)),  # the table's ×100
+                "noisy": printed[k] * rng.uniform(0.5, 2.0)} for k in keys}
+    for k in keys:
+        if k[0] == "fosmc":  # FOSMC's rows say nothing of the unit: wildly off for every candidate
+            ours[k] = {name: 50 * v for name, v in ours[k].items()}
     fits = identify.fit_energy(ours, printed, 100.0)
-    assert fits[0]["candidate"] == "proportional"
-    assert fits[0]["rms9"] < 1e-12 and fits[0]["sta_asta_max_error"] < 1e-12
-    assert_allclose(fits[0]["scale"], 1 / 0.3, rtol=1e-12)
-    assert_allclose(fits[0]["as_printed"], 0.003, rtol=1e-12)
-    assert fits[1]["rms9"] > 0.1
+    assert [f["candidate"] for f in fits] == ["in_units_of_100", "proportional", "noisy"]
+    first, second, third = fits
+    assert first["fit"] == "fixed" and first["reading"] == "printed × 100" and first["scale"] == 0.01
+    assert first["sta_asta_max_error"] <= 0.01 and first["fixed"]["printed ÷ 100"] > 0.99
+    assert second["fit"] == "free" and second["sta_asta_max_error"] < 1e-12
+    assert_allclose(second["scale"], 1 / 0.3, rtol=1e-12)
+    assert_allclose(second["as_printed"], 0.003, rtol=1e-12)
+    assert third["fit"] is None and third["free"]["sta_asta_max_error"] > 0.05
+    assert_allclose(second["fosmc_max_error"], 49, rtol=1e-12)  # FOSMC predicted 50 times what it printed
 
 
 def test_the_scenario_fit_recovers_sizes_it_is_given(asta_loops):

@@ -351,8 +351,10 @@ def write_tables(sweep_dir: Path, rows: list[dict], table_name: Optional[str],
         chosen = identified()["energy"]["chosen"]
         lines.append(f"'ratio, identified' (python -m cpsmc.identify, docs/paper.md §6): the energy normalisation "
                      f"identified against the printed energies, {chosen['candidate']} × {chosen['scale']:.4g}, over "
-                     "the printed value; a scale fitted to the STA and ASTA rows (within 5 %), shown only for the "
-                     "runs the identification ran. ")
+                     "the printed value; "
+                     + (f"the scale the table states ({chosen['reading']})" if chosen.get("fit") == "fixed" else
+                        "a scale fitted to the STA and ASTA rows")
+                     + ", which puts those rows within 5 %; shown only for the runs the identification ran. ")
     if normalization:
         lines.append(f"'energy norm.' is ∫(u/u_ref)² dt (s) with {normalization.split('with ', 1)[-1]}.")
     surfaces = {}

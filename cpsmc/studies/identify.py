@@ -10,9 +10,10 @@ gains, Ts = dt = 0.1 ms, 10 s) to the numbers it prints:
 energy normalisation   a stated list of candidates (raw ∫u² dt, over (M g)², per
                        unit time, over each run's own peak force, ∫|u| dt, the
                        mechanical work ∫|u ẏ| dt, the switching part ∫u_sw² dt),
-                       each with one fitted scale (the unit the paper does not
-                       state) against the nine printed energies: the residual
-                       of each, and whether the best fits STA and ASTA within 5 %
+                       each against the six STA and ASTA rows with the scale
+                       the table states (its "×10²", read either way) and with
+                       a fitted one: the first that fits within 5 %, a stated
+                       scale before a fitted one
 scenario sizes         which masses change, by what factor and from when; the
                        pulse's amplitude, duration and time: least squares on
                        the paper's per-scenario changes (Table 1's rows against
@@ -153,36 +154,66 @@ def energy_candidates(log: np.ndarray, Ts: float, M: float, g: float, duration: 
     }
 
 
+def readings(multiplier: float) -> dict:
+    """The scales the table itself fixes (ours × scale = printed). Its energy
+    column is printed "×10²" (a multiplier m), which reads two ways: the value
+    in units of m (true = printed × m: scale 1/m), or the value multiplied by m
+    for print (true = printed / m: scale m). The paper says neither."""
+    return {f"printed × {multiplier:g}": 1.0 / multiplier, f"printed ÷ {multiplier:g}": multiplier}
+
+
 def fit_energy(ours: dict, printed: dict, multiplier: float) -> list[dict]:
-    """Per candidate, with one free scale s (least squares on log(s·ours/printed)):
+    """Each candidate against the six STA and ASTA rows (where our runs
+    reproduce the paper's ISE and IAE; FOSMC's run differs from the paper's in
+    more than its unit, see FOSMC's row):
 
-    * ``rms9``: the residual over all nine rows (RMS of the log ratio, as a
-      factor - 1), with the scale fitted to all nine;
-    * ``scale``, ``sta_asta_max_error``, ``fosmc_max_error``: the scale fitted
-      to the six STA and ASTA rows (where our runs match the paper's ISE; FOSMC's
-      run differs from the paper's in more than its unit, see FOSMC's row), the
-      largest error of those rows, and of FOSMC's under it;
-    * ``as_printed``: the median ratio with the unit as printed (scale 1/multiplier).
+    * ``free``: one free scale (least squares on log(scale·ours/printed)) and
+      the largest error of the six rows under it;
+    * ``fixed``: per reading of the table's multiplier (:func:`readings`), the
+      largest error of the six rows under that fixed scale;
+    * ``fit``: how the candidate fits the six rows within ENERGY_FIT_TOLERANCE:
+      ``"fixed"`` (its best reading fits), ``"free"`` (only a fitted scale
+      does) or None; ``scale`` and ``reading`` are the scale that fit uses (the
+      free one when nothing fits) and its reading;
+    * ``sta_asta_max_error``, ``fosmc_max_error``, ``errors``: the six rows'
+      largest error, FOSMC's largest (the prediction for its three rows) and
+      every row's, under ``scale``;
+    * ``as_printed``: the median of ours / (printed × multiplier).
 
-    Ordered best first: the candidates that fit STA and ASTA within
-    ENERGY_FIT_TOLERANCE, by ``rms9``, then the rest by ``rms9``."""
+    Ordered best first: a fixed-scale fit before a free one (a scale the table
+    states over one fitted to it), each by its six rows' largest error, then
+    the candidates that fit neither way; candidates the six rows cannot tell
+    apart (the same error to 1e-12, as a candidate and its rescaling) keep the
+    order of :func:`energy_candidates`, the paper's own ∫u² dt (35) first."""
     keys = sorted(printed)
     second = np.array([k[0] != "fosmc" for k in keys])
+    fixed_scales = readings(multiplier)
     out = []
     for name in next(iter(ours.values())):
         c = np.array([ours[k][name] for k in keys])
         p = np.array([printed[k] for k in keys])
-        logr = np.log(p / c)
-        rms9 = float(np.exp(np.sqrt(np.mean((logr - logr.mean()) ** 2))) - 1.0)
-        scale = float(np.exp(np.mean(logr[second])))
+
+        def worst(scale, rows):
+            return float(np.max(np.abs(scale * c[rows] / p[rows] - 1.0)))
+
+        free = float(np.exp(np.mean(np.log(p[second] / c[second]))))
+        fixed = {reading: worst(scale, second) for reading, scale in fixed_scales.items()}
+        reading = min(fixed, key=fixed.get)
+        if fixed[reading] <= ENERGY_FIT_TOLERANCE:
+            fit, scale = "fixed", fixed_scales[reading]
+        else:
+            fit, scale, reading = ("free" if worst(free, second) <= ENERGY_FIT_TOLERANCE else None), free, None
         err = scale * c / p - 1.0
-        out.append({"candidate": name, "scale": scale, "rms9": rms9,
+        out.append({"candidate": name, "fit": fit, "scale": scale, "reading": reading,
+                    "free": {"scale": free, "sta_asta_max_error": worst(free, second)},
+                    "fixed": fixed,
                     "sta_asta_max_error": float(np.max(np.abs(err[second]))),
                     "fosmc_max_error": float(np.max(np.abs(err[~second]))),
                     "as_printed": float(np.median(c / (p * multiplier))),
                     "errors": {f"{k[0]}/{k[1]}": float(e) for k, e in zip(keys, err)},
                     "values": {f"{k[0]}/{k[1]}": float(v) for k, v in zip(keys, c)}})
-    return sorted(out, key=lambda r: (r["sta_asta_max_error"] > ENERGY_FIT_TOLERANCE, r["rms9"]))
+    rank = {"fixed": 0, "free": 1, None: 2}
+    return sorted(out, key=lambda r: (rank[r["fit"]], round(r["sta_asta_max_error"], 12)))  # stable: ties keep order
 
 
 # --- 2. scenario sizes ----------------------------------------------------------------------
@@ -300,10 +331,10 @@ def identify(quick: bool = False, progress: bool = True) -> dict:
     printed_energy = {k: v["energy"] for k, v in paper.items()}
     energy = fit_energy(ours_energy, printed_energy, multiplier)
     best = energy[0]
-    energy_choice = best if best["sta_asta_max_error"] <= ENERGY_FIT_TOLERANCE else None
-    chosen = energy_choice and {"candidate": best["candidate"], "scale": best["scale"],
-                                "ratio": {k: best["scale"] * v / printed_energy[tuple(k.split("/"))]
-                                          for k, v in best["values"].items()}}
+    chosen = best["fit"] and {"candidate": best["candidate"], "scale": best["scale"], "fit": best["fit"],
+                              "reading": best["reading"],
+                              "ratio": {k: best["scale"] * v / printed_energy[tuple(k.split("/"))]
+                                        for k, v in best["values"].items()}}
 
     nominal = {name: defaults[(name, "nominal")] for name in CONTROLLERS}
     fits = {}
@@ -353,33 +384,54 @@ def _multiplier() -> float:
 # --- the report --------------------------------------------------------------------------------
 def markdown(result: dict) -> str:
     e = result["energy"]
+    m = e["multiplier"]
+    tol = 100 * e["tolerance"]
     lines = [f"Generated by `{result['command']}` (the closed loops of `experiment=table1`; "
              "every candidate a lane of the batched engine).", "",
              "### Energy normalisation", "",
-             "Each candidate with one free scale (the unit the paper does not state; least squares on the log "
-             "ratio). *Nine-row residual*: RMS of that ratio over all nine printed energies, the scale fitted "
-             "to all nine. *Scale*, *STA/ASTA* and *FOSMC*: the scale fitted to the six STA and ASTA rows (our "
-             "runs match the paper's ISE there), the largest error of those rows, and of FOSMC's under it. "
-             "*As printed*: the median of ours / (printed × 100), the unit read literally.", "",
-             "| candidate | nine-row residual | scale | STA/ASTA max error | FOSMC max error | as printed |",
-             "|---|---|---|---|---|---|"]
+             "Each candidate is judged on the six STA and ASTA rows, where our runs reproduce the paper's ISE "
+             "and IAE (FOSMC's run differs from the paper's in more than its unit: its row, below). *Free "
+             "scale*: one scale fitted to those rows (least squares on the log ratio) and their largest error "
+             f"under it. *Fixed*: the largest error under the scale the table itself states, its energy "
+             f"column's ×{m:g} read either way (the value in units of {m:g}, or the value multiplied by {m:g} "
+             f"for print). A candidate fits when its six rows are within {tol:.0f} %; a fixed scale that fits "
+             "is preferred to a fitted one. *FOSMC*: the largest error of FOSMC's three rows under the "
+             "candidate's scale (fixed if it fits, else free), its prediction for them.", "",
+             f"| candidate | free scale | STA/ASTA, free | STA/ASTA, printed × {m:g} | STA/ASTA, printed ÷ {m:g} "
+             "| fits | FOSMC max error |",
+             "|---|---|---|---|---|---|---|"]
     for c in e["candidates"]:
-        lines.append(f"| {c['candidate']} | {100 * c['rms9']:.0f} % | {c['scale']:.4g} | "
-                     f"{100 * c['sta_asta_max_error']:.1f} % | {100 * c['fosmc_max_error']:.0f} % | "
-                     f"{c['as_printed']:.3g} |")
+        fixed = [c["fixed"][k] for k in readings(m)]
+        fits = {"fixed": f"fixed ({c['reading']})", "free": "free scale", None: "no"}[c["fit"]]
+        lines.append(f"| {c['candidate']} | {c['free']['scale']:.4g} | {100 * c['free']['sta_asta_max_error']:.1f} % | "
+                     f"{100 * fixed[0]:.1f} % | {100 * fixed[1]:.1f} % | {fits} | "
+                     f"{100 * c['fosmc_max_error']:.0f} % |")
     best = e["candidates"][0]
-    if e["chosen"]:
-        fits = [c for c in e["candidates"] if c["sta_asta_max_error"] <= e["tolerance"]]
-        lines += ["", f"{len(fits)} of {len(e['candidates'])} candidates fit STA and ASTA within "
-                      f"{100 * e['tolerance']:.0f} % with their own scale; of those, **{best['candidate']}** has the "
-                      f"smallest nine-row residual, and the Table 1 report's *identified* energy ratio uses it "
-                      f"(scale {best['scale']:.4g}). Under it FOSMC is off by {100 * best['fosmc_max_error']:.0f} %: "
-                      "the paper's FOSMC energy is below its STA's, ours far above, and no candidate turns one into "
-                      "the other, so that difference is in the run (FOSMC's row, below), not in the unit."]
+    chosen = e["chosen"]
+    if chosen:
+        fixed_fits = [c for c in e["candidates"] if c["fit"] == "fixed"]
+        free_fits = [c for c in e["candidates"] if c["fit"] == "free"]
+        nearest = min(e["candidates"], key=lambda c: min(c["fixed"].values()))
+        reading = min(nearest["fixed"], key=nearest["fixed"].get)
+        tied = [c["candidate"] for c in e["candidates"][1:]
+                if c["fit"] == best["fit"] and abs(c["sta_asta_max_error"] - best["sta_asta_max_error"]) < 1e-12]
+        why = (f"its scale is the table's own ({chosen['reading']})" if chosen["fit"] == "fixed" else
+               f"no candidate fits with the table's own scale (the closest: {nearest['candidate']}, "
+               f"{reading}, {100 * nearest['fixed'][reading]:.1f} %), and it fits best with a scale of its own")
+        if tied:
+            why += (f"; the six rows do not tell it from {', '.join(tied)} (the same errors: one candidate up to a "
+                    "constant), and the paper's own definition, ∫u² dt (35), is taken")
+        lines += ["", f"{len(fixed_fits)} of {len(e['candidates'])} candidates fit STA and ASTA within {tol:.0f} % "
+                      f"with the table's scale, {len(free_fits)} more only with a scale of their own. Chosen: "
+                      f"**{best['candidate']}** × {best['scale']:.4g} (largest STA/ASTA error "
+                      f"{100 * best['sta_asta_max_error']:.1f} %): {why}. The Table 1 report's *identified* "
+                      f"energy ratio uses it. Under it FOSMC is off by {100 * best['fosmc_max_error']:.0f} %, "
+                      "and under every candidate that fits by at least "
+                      f"{100 * min(c['fosmc_max_error'] for c in fixed_fits + free_fits):.0f} %: that difference "
+                      "is in the run (FOSMC's row, below), not in the unit."]
     else:
-        lines += ["", f"No candidate fits STA and ASTA within {100 * e['tolerance']:.0f} % (best: "
-                      f"{best['candidate']}, {100 * best['sta_asta_max_error']:.1f} %): the energy column stays "
-                      "compared by ranking only."]
+        lines += ["", f"No candidate fits STA and ASTA within {tol:.0f} % (best: {best['candidate']}, "
+                      f"{100 * best['sta_asta_max_error']:.1f} %): the energy column stays compared by ranking only."]
     for kind in ("uncertainty", "disturbance"):
         s = result["scenarios"][kind]
         joint = s["joint"]
