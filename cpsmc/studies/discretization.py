@@ -95,6 +95,12 @@ def slopes(rows: list[dict]) -> list[dict]:
             fit = fit_slope(ts, sig)
             entry.update(fit)
             entry["agrees"] = None if theory is None else bool(fit["low"] <= theory <= fit["high"])
+            if theory is not None and len(ts) > WINDOW:
+                entry["windows"] = [{"Ts_low": float(ts[i]), "Ts_high": float(ts[i + WINDOW - 1]),
+                                     **{k: w[k] for k in ("slope", "low", "high")},
+                                     "agrees": bool(w["low"] <= theory <= w["high"])}
+                                    for i in range(len(ts) - WINDOW + 1)
+                                    for w in [fit_slope(ts[i:i + WINDOW], sig[i:i + WINDOW])]]
             local = np.diff(np.log(sig)) / np.diff(np.log(ts))  # between neighbouring periods
             entry["local_low"], entry["local_high"] = float(local.min()), float(local.max())
             alphas = [r["alpha_end"] for r in group if r.get("alpha_end") is not None]
@@ -102,6 +108,25 @@ def slopes(rows: list[dict]) -> list[dict]:
                 entry["alpha_end_low"], entry["alpha_end_high"] = min(alphas), max(alphas)
         out.append(entry)
     return out
+
+
+#: Consecutive control periods of one partial fit: whether a law's verdict
+#: depends on which periods are fitted (:func:`depends_on_periods`).
+WINDOW = 5
+
+
+def depends_on_periods(s: dict) -> str:
+    """The fits over WINDOW consecutive periods whose verdict differs from the
+    fit over all of them, said in one sentence ('' when none does)."""
+    other = [w for w in s.get("windows", []) if w["agrees"] != s["agrees"]]
+    if not other:
+        return ""
+    verb = ("holds" if other[0]["agrees"] else "misses") if len(other) == 1 else \
+        ("hold" if other[0]["agrees"] else "miss")
+    spans = "; ".join(f"Ts {w['Ts_low']:g} to {w['Ts_high']:g} s: {w['slope']:.2f} [{w['low']:.2f}, "
+                      f"{w['high']:.2f}]" for w in other)
+    return (f"{s['controller']}: the verdict depends on which periods are fitted. Of the {len(s['windows'])} fits "
+            f"over {WINDOW} consecutive periods, {len(other)} {verb} r = {s['theory']} ({spans}).")
 
 
 NOT_SLIDING_SLOPE = 0.3  # |slope| below this: σ_ss does not depend on Ts
@@ -154,7 +179,9 @@ def write_study(sweep_dir: Path, jobs: list[dict]) -> dict:
     lines = ["# Sliding accuracy against the control period\n",
              "Least-squares slope of log σ_ss (max |σ| over the last 20 % of the run) on log Ts, over the runs "
              "that stayed up; 95 % interval from the slope's standard error (Student t). Theory: a sampled "
-             "r-th order sliding mode keeps |σ| = O(Ts^r) (Levant 1993, 2003).\n",
+             "r-th order sliding mode keeps |σ| = O(Ts^r) (Levant 1993, 2003). Verdict, the same rule for every "
+             f"law: the 95 % interval against the theory's order; where a fit over {WINDOW} consecutive periods "
+             "gives the other verdict, a sentence below the table says so.\n",
              "| controller | delay (periods) | lag (ms) | theory r | stayed up | slope | 95 % interval | R² | verdict |",
              "|---|---|---|---|---|---|---|---|---|"]
     for s in fits:
@@ -170,6 +197,9 @@ def write_study(sweep_dir: Path, jobs: list[dict]) -> dict:
     for s in fits:
         if s.get("agrees") is False:
             lines.append("\n" + why_not(s))
+    for s in fits:
+        if depends_on_periods(s):
+            lines.append("\n" + depends_on_periods(s))
     if any(s["controller"] == "fosmc_bl" for s in fits):
         lines.append("\nfosmc_bl: inside its boundary layer |σ| < φ the law is linear, not sliding, so the "
                      "theory predicts no power law; its measured slope is shown for reference.")
