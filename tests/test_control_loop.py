@@ -314,6 +314,31 @@ def test_sessions_one_holder_at_a_time_and_what_releases_a_latched_stop():
     assert _open(cart, ctrl, 0x0E, 2.2)["Result"] == SESSION_RESULT["Accepted"]
 
 
+def test_a_cart_reports_the_sensor_samples_it_saturated_in_its_heartbeat():
+    """A whipping pendulum (beyond the gyro's ±16.4 rad/s): the cart sends the
+    reading at the signal's limit, counts it, and its HeartbeatCart says how
+    many (cart.dbc SaturatedSamples), which a controller reads off the bus."""
+    import dataclasses
+
+    cart, ctrl = _session_cart()
+    cart.start(0.0)
+    read = cart.sensors.read
+    cart.sensors.read = lambda: (lambda enc, imu: (enc, dataclasses.replace(imu, gyro=40.0)))(*read())
+    for k in range(3):
+        cart.send_sensors()
+    cart.send_periodic(0.0)  # the first heartbeat is due when the cart starts
+    ctrl.poll(0.1)
+    heard, _ = ctrl.latest["HeartbeatCart"]
+    assert heard["SaturatedSamples"] == 3 == cart.link.protocol.saturated["ImuFeedback.GyroRate"]
+    gyro = ctrl.latest["ImuFeedback"][0]["GyroRate"]
+    assert gyro == pytest.approx(16.3835)  # sent at the limit, not wrapped
+    for k in range(300):  # the count stays at the field's top once there
+        cart.send_sensors()
+    cart.send_periodic(cart.heartbeat_period_s)
+    ctrl.poll(0.1)
+    assert ctrl.latest["HeartbeatCart"][0]["SaturatedSamples"] == 255
+
+
 def _reference_realistic_run(overrides):
     """The step-by-step path hal=sim hal.sensors=realistic had before the one
     loop, written out plainly: sensors → estimator → controller → plant, the

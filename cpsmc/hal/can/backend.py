@@ -164,6 +164,11 @@ class CanBackend(CanCart):
 
     def session_metrics(self) -> dict:
         out = {"metrics_source": "estimate (the controller's view over CAN)"}
+        heard = self.link.latest.get("HeartbeatCart")
+        if heard is not None:  # what the cart said of itself last, any cart (its SaturatedSamples: cart.dbc)
+            out["cart_reported"] = {"state": int(heard[0]["State"]),
+                                    "saturated_samples": int(heard[0]["SaturatedSamples"]),
+                                    "uptime_ms": int(heard[0]["UptimeMs"])}
         cart = self.virtual_cart
         if cart is not None:
             out["cart"] = {"rejected_frames": dict(cart.link.protocol.rejected),

@@ -212,8 +212,8 @@ class VirtualCart:
                                State=self.state, Rejected=rejected)
         if now >= self._next_heartbeat:
             self._next_heartbeat += self.heartbeat_period_s
-            self.link.send("HeartbeatCart", State=self.state,
-                           UptimeMs=int((now - self.t0) * 1000) % 2**32)
+            self.link.send("HeartbeatCart", State=self.state, UptimeMs=int((now - self.t0) * 1000) % 2**32,
+                           SaturatedSamples=min(255, sum(self.link.protocol.saturated.values())))
 
     def _latch(self, now: float, why: str, reason: int) -> None:
         """A latched EmergencyStop: motors off until a new session."""
