@@ -64,6 +64,19 @@ def _pair(channel):
     return cart, ctrl, (cart_bus, ctrl_bus)
 
 
+#: The session the hand-driven tests hold the cart in (its commands carry it).
+SID = 0x5A
+
+
+def _hold(cart, ctrl, now=0.0):
+    """Start the cart and open session SID on it, as a controller's bring-up does."""
+    cart.start(now)
+    ctrl.send("Session", Command=1, SessionId=SID, ResetPhysics=0)
+    _deliver(cart, now)
+    ctrl.poll(0.05)
+    assert ctrl.take("SessionAck")[0]["Result"] == 0
+
+
 def _deliver(cart, now):
     for name in cart.link.poll(0.05):
         cart.handle(name, cart.link.latest[name][0], now)
@@ -72,18 +85,18 @@ def _deliver(cart, now):
 def test_cart_watchdog_clamp_and_rejection(request):
     cart, ctrl, buses = _pair(request.node.name)
     try:
-        cart.start(0.0)
-        ctrl.send("MotorCommandFront", Voltage=30.0, Enable=1)    # above V_max = 12
-        ctrl.send("MotorCommandRear", Voltage=-3.0, Enable=1)
+        _hold(cart, ctrl)
+        ctrl.send("MotorCommandFront", Voltage=30.0, Enable=1, SessionId=SID)    # above V_max = 12
+        ctrl.send("MotorCommandRear", Voltage=-3.0, Enable=1, SessionId=SID)
         _deliver(cart, 0.0)
         assert cart.state == vc.RUNNING and cart.volts[0] == 12.0 and cart.volts[1] == -3.0
         # A corrupted command is rejected and counted; the held voltage stays.
-        msg = ctrl.protocol.encode("MotorCommandRear", Voltage=5.0, Enable=1)
+        msg = ctrl.protocol.encode("MotorCommandRear", Voltage=5.0, Enable=1, SessionId=SID)
         bad = bytearray(msg.data)
         bad[7] ^= 0xFF
         ctrl.bus.send(can.Message(arbitration_id=msg.arbitration_id, data=bytes(bad), is_extended_id=False))
-        ctrl.bus.send(ctrl.protocol.encode("MotorCommandFront", Voltage=1.0, Enable=1))
-        replay = ctrl.protocol.encode("MotorCommandFront", Voltage=2.0, Enable=1)
+        ctrl.bus.send(ctrl.protocol.encode("MotorCommandFront", Voltage=1.0, Enable=1, SessionId=SID))
+        replay = ctrl.protocol.encode("MotorCommandFront", Voltage=2.0, Enable=1, SessionId=SID)
         ctrl.bus.send(replay)
         ctrl.bus.send(replay)  # the same counter twice
         _deliver(cart, 0.01)
@@ -102,18 +115,43 @@ def test_cart_watchdog_clamp_and_rejection(request):
             b.shutdown()
 
 
-def test_cart_track_limit_is_a_latched_emergency_stop(request):
+def test_the_cart_applies_only_the_commands_of_the_session_it_serves(request):
+    """Motor commands carry their SessionId: before any session, or from a node
+    that is not the holder (one that learned nothing, or a stale controller),
+    they are rejected as foreign_session and keep no watchdog alive."""
     cart, ctrl, buses = _pair(request.node.name)
     try:
         cart.start(0.0)
+        ctrl.send("MotorCommandFront", Voltage=3.0, Enable=1, SessionId=SID)  # no session yet
+        _deliver(cart, 0.0)
+        assert cart.volts[0] == 0.0 and cart.link.protocol.rejected == {"foreign_session": 1}
+        _hold(cart, ctrl, 0.01)
+        ctrl.send("MotorCommandFront", Voltage=3.0, Enable=1, SessionId=SID)
+        _deliver(cart, 0.02)
+        assert cart.volts[0] == 3.0 and cart.state == vc.RUNNING
+        for t in (0.03, 0.05, 0.0701):  # another node's commands, every 20 ms
+            ctrl.send("MotorCommandFront", Voltage=-9.0, Enable=1, SessionId=SID + 1)
+            _deliver(cart, t)
+            cart.tick(t)
+        assert cart.link.protocol.rejected == {"foreign_session": 4}
+        assert cart.state == vc.WATCHDOG and cart.volts[0] == 0.0  # 50 ms since the holder's last command
+    finally:
+        for b in buses:
+            b.shutdown()
+
+
+def test_cart_track_limit_is_a_latched_emergency_stop(request):
+    cart, ctrl, buses = _pair(request.node.name)
+    try:
+        _hold(cart, ctrl)
         cart.plant.x[2] = 2.5  # beyond the 2 m track limit
-        ctrl.send("MotorCommandFront", Voltage=3.0, Enable=1)
+        ctrl.send("MotorCommandFront", Voltage=3.0, Enable=1, SessionId=SID)
         _deliver(cart, 0.0)
         cart.tick(0.001)
         assert cart.state == vc.ESTOP and np.all(cart.volts == 0.0)
         ctrl.poll(0.05)
         assert ctrl.latest["EmergencyStop"][0]["Reason"] == vc.REASON_TRACK_LIMIT
-        ctrl.send("MotorCommandFront", Voltage=3.0, Enable=1)  # ignored until reset
+        ctrl.send("MotorCommandFront", Voltage=3.0, Enable=1, SessionId=SID)  # ignored until reset
         _deliver(cart, 0.002)
         assert cart.state == vc.ESTOP and cart.volts[0] == 0.0
     finally:

@@ -134,16 +134,18 @@ class CanLink:
 
 
 class CanMotor(Motor):
-    """Both axles' voltage commands, one frame each."""
+    """Both axles' voltage commands, one frame each, in session ``session_id``
+    (the cart applies only its holder's commands; 0: no session)."""
 
     def __init__(self, link: CanLink, V_max: float):
         super().__init__("can_motor", len(AXLE_COMMANDS), V_max)
         self.link = link
         self.enabled = True
+        self.session_id = 0
 
     def _write(self, volts: np.ndarray) -> None:
         for name, v in zip(AXLE_COMMANDS, volts):
-            self.link.send(name, Voltage=float(v), Enable=int(self.enabled))
+            self.link.send(name, Voltage=float(v), Enable=int(self.enabled), SessionId=self.session_id)
 
 
 class CanEncoder(Encoder):
@@ -252,6 +254,7 @@ class CanCart(CartInterface):
             self.session_id = None
             text = SESSION_REFUSED.get(int(ack["Result"]), "the cart refused the session (result {result})")
             return text.format(holder=int(ack["Holder"]), result=int(ack["Result"]))
+        self.motor.session_id = self.session_id  # its commands are this session's
         link.protocol.resync()
         for name in list(link.fresh):  # nothing from before the session counts
             link.fresh.discard(name)
@@ -328,6 +331,7 @@ class CanCart(CartInterface):
             self.link.send("Session", Command=SESSION_COMMAND["Close"], SessionId=self.session_id,
                            ResetPhysics=0)
             self.session_id = None
+            self.motor.session_id = 0
 
     @property
     def report(self) -> dict:

@@ -10,8 +10,10 @@ Sync (0x010)        the controller's period start: catch the physics up to
                     pendulum is held at x0); PeriodUs 0 is a probe of
                     bring-up: answered, the physics not started
 MotorCommand*       CRC and alive counter checked (bad → rejected, counted
-                    and reported in MotorStatus.Rejected); the voltage is
-                    clamped to V_max and held
+                    and reported in MotorStatus.Rejected); applied only when
+                    its SessionId is the session the cart serves (else
+                    rejected as foreign_session); the voltage is clamped to
+                    V_max and held
 watchdog            no valid command for ``watchdog_s`` (50 ms) → motors off,
                     state Watchdog, until a valid command arrives
 track limit         |y| > ``track_limit_m`` → motors off, EmergencyStop
@@ -128,6 +130,11 @@ class VirtualCart:
             self.holder_heard = now
         if name in ("MotorCommandFront", "MotorCommandRear"):
             axle = 0 if name.endswith("Front") else 1
+            if self.holder is None or int(signals["SessionId"]) != self.holder:
+                # Not the session it serves (none, or another node's): never applied,
+                # and no proof of life for the watchdog either.
+                self.link.protocol.rejected["foreign_session"] += 1
+                return
             if not self.driver.command(now):
                 return  # a latched stop
             v = float(signals["Voltage"]) if signals["Enable"] else 0.0
