@@ -15,6 +15,7 @@ from cpsmc.analysis.report import identified
 from cpsmc.studies import identify
 from tests.conftest import module_in_process, shared_run
 from cpsmc.core.scenarios import scenario_of
+from cpsmc.numerics import kernels
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -85,6 +86,23 @@ def test_the_command_writes_its_files(tmp_path):
     for heading in ("### Energy normalisation", "### The uncertainty scenario", "### The disturbance scenario",
                     "### FOSMC's row"):
         assert heading in text
+    widened = result["fosmc"]["widened"]
+    assert widened["settings"] == 8 and widened["evaluated"] == 4 * widened["stayed_up"]
+    assert widened["closest"] == sorted(widened["closest"], key=lambda r: r["distance"])
+    assert "Widened, at the paper's h, Ts and dt" in text and "The paper against itself." in text
+
+
+def test_the_error_signals_of_a_log_are_the_run_s_metrics():
+    """θ's ISE and IAE from the per-period log (the rectangle rule at Ts) are the
+    run's own metrics to 0.1 %, and its settling time is when |θ| last left the band."""
+    loop = identify.Table1Loops("fosmc")
+    r = loop.run([identify.Scenario("nominal")], log=True)
+    m = identify.log_metrics(r["logs"][0], loop.exp.controller.Ts, 0.005)
+    assert_allclose(m["θ"]["ise"], r["ise"][0], rtol=1e-3)
+    assert_allclose(m["θ"]["iae"], r["iae"][0], rtol=1e-3)
+    log = r["logs"][0]
+    after = log[:, kernels.L_T] >= m["settle_s"]
+    assert np.all(np.abs(log[after, kernels.L_THETA]) <= 0.005) and abs(log[~after, kernels.L_THETA][-1]) > 0.005
 
 
 def run_cli_module(*args):

@@ -21,8 +21,13 @@ scenario sizes         which masses change, by what factor and from when; the
                        quotes), one set for all three controllers, and the best
                        set for each controller alone
 FOSMC's row            its gain h, a boundary layer φ, the control period and
-                       the integration step: the reachable ISE/IAE/energy
-                       closest to the printed row
+                       the integration step; then the surface, the initial
+                       condition and the switching function (sign, saturation,
+                       tanh), each scored on θ, y, σ and the state norm: the
+                       reachable ISE/IAE closest to the printed row, and
+                       whether any setting has both what the text says of
+                       FOSMC (its angle converges more slowly) and what the
+                       table says (the smallest ISE)
 =====================  ==============================================================
 
 Every candidate scenario runs as a lane of the batched engine
@@ -35,6 +40,7 @@ report reads when it is installed as ``cpsmc/data/identified.json``, which
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 import math
@@ -44,9 +50,11 @@ from pathlib import Path
 from typing import Optional
 
 import numpy as np
+from numba import njit
 
 from cpsmc.analysis.report import paper_tables, scenario_text
 from cpsmc.common.errors import refuse_output
+from cpsmc.controllers.base import SlidingModeController
 from cpsmc.core.scenarios import Scenario, scenario_of, schedule
 from cpsmc.numerics import kernels
 
@@ -69,9 +77,10 @@ class Table1Loops:
         self.x0 = np.array(self.exp.cfg["x0"], dtype=float)
 
     def run(self, scenarios: list[Scenario], log: bool = False, controller=None,
-            dt: Optional[float] = None) -> dict:
+            dt: Optional[float] = None, x0: Optional[np.ndarray] = None) -> dict:
         """Metrics (arrays over lanes) of every scenario; ``log``: also the
-        per-period log rows; ``controller``/``dt``: another law or step."""
+        per-period log rows; ``controller``/``dt``: another law or step;
+        ``x0``: each lane's initial state (lanes × 4), else the config's."""
         from cpsmc.engine.batch import run_batch
 
         s = self.exp.settings
@@ -81,7 +90,7 @@ class Table1Loops:
         k, P, f = lane_schedules(scenarios, params, convention, dt)
         n_steps = int(round(s.duration_s / dt))
         n_sub = int(round(ctrl.Ts / dt))
-        X0 = np.repeat(self.x0[None, :], len(scenarios), axis=0)
+        X0 = np.repeat(self.x0[None, :], len(scenarios), axis=0) if x0 is None else np.asarray(x0, dtype=float)
         out = run_batch(ctrl, X0, k, P, f, dt, n_steps, settle_band=s.settle_band, theta_limit=s.theta_limit,
                         y_limit=s.y_limit, log_every=n_sub if log else 0,
                         log_rows=n_steps // n_sub + 1 if log else 0)
@@ -312,6 +321,135 @@ def fosmc_search(quick: bool, progress: bool) -> list[dict]:
     return out
 
 
+@dataclasses.dataclass
+class TanhGains:
+    h: float = 1.36
+    phi: float = 0.01
+
+
+class TanhFOSMC(SlidingModeController):
+    """FOSMC with a smooth switching function, u_sw = -h tanh(σ/φ): one of the
+    switching functions the paper may have used (a lane of the FOSMC search
+    only, not a registered controller)."""
+
+    name = "fosmc_tanh"
+    Gains = TanhGains
+
+    @staticmethod
+    @njit(nogil=True)
+    def law(gains, state, sigma, Ts):
+        return -gains.h * np.tanh(sigma / gains.phi)
+
+
+#: The error signals an ISE/IAE may be computed on: log columns → e(t) per row.
+ERROR_SIGNALS = {
+    "θ": lambda L: L[:, kernels.L_THETA],
+    "y": lambda L: L[:, kernels.L_Y],
+    "σ": lambda L: L[:, kernels.L_SIGMA],
+    "|x|": lambda L: np.sqrt(L[:, kernels.L_THETA] ** 2 + L[:, kernels.L_DTHETA] ** 2 + L[:, kernels.L_Y] ** 2
+                             + L[:, kernels.L_DY] ** 2),
+}
+
+
+def log_metrics(log: np.ndarray, Ts: float, band: float) -> dict:
+    """ISE and IAE of every error signal from a run's per-period log (the
+    rectangle rule at Ts over the rows before the last), and θ's settling
+    time (s): when |θ| last left ``band``."""
+    out = {}
+    for name, signal in ERROR_SIGNALS.items():
+        e = signal(log)[:-1]
+        out[name] = {"ise": float(np.sum(e * e) * Ts), "iae": float(np.sum(np.abs(e)) * Ts)}
+    outside = np.nonzero(np.abs(log[:, kernels.L_THETA]) > band)[0]
+    out["settle_s"] = float(log[outside[-1] + 1, kernels.L_T]) if len(outside) and outside[-1] + 1 < len(log) \
+        else (0.0 if not len(outside) else math.inf)
+    return out
+
+
+def widened_search(quick: bool, progress: bool) -> dict:
+    """FOSMC at the paper's h, Ts and dt over what else the paper leaves open:
+    the sliding surface, the initial condition and the switching function,
+    each lane scored on every error signal (:data:`ERROR_SIGNALS`); and STA
+    and ASTA (the paper's settings) from the same initial conditions, to test
+    the paper's text against its table."""
+    from cpsmc.config.build import build_controller, build_surface
+    from cpsmc.core.model import CartPoleModel
+    from cpsmc.core.surface import map_surface
+
+    loop = Table1Loops("fosmc")
+    design = loop.exp.design_model
+    ccfg = dict(loop.exp.cfg["controller"])
+    Ts, band = loop.exp.controller.Ts, loop.exp.settings.settle_band
+    printed_c = np.asarray(ccfg["paper_c"], dtype=float)
+    surfaces = {"printed c (3.1)": printed_c, "section 3.2's c": np.array([0.2526, 16.37, 6.45]),
+                "3.1's poles on the upright model": map_surface(printed_c, design,
+                                                                CartPoleModel(design.params, "upright"))}
+    x0s = {"θ0 = 0.1": [0.1, 0, 0, 0], "θ0 = -0.1": [-0.1, 0, 0, 0], "θ̇0 = 0.1": [0.1, 0.1, 0, 0],
+           "y0 = 0.1": [0.1, 0, 0.1, 0]}
+    switches = {"sign": ("fosmc", {}), "sat φ = 0.001": ("fosmc_bl", {"phi": 1e-3}),
+                "sat φ = 0.01": ("fosmc_bl", {"phi": 1e-2}), "tanh φ = 0.001": (TanhFOSMC, {"phi": 1e-3}),
+                "tanh φ = 0.01": (TanhFOSMC, {"phi": 1e-2})}
+    if quick:
+        surfaces = dict(list(surfaces.items())[:2])
+        x0s = dict(list(x0s.items())[:2])
+        switches = {k: switches[k] for k in ("sign", "tanh φ = 0.01")}
+    X0 = np.array(list(x0s.values()), dtype=float)
+    scenarios = [Scenario("nominal")] * len(X0)
+    t0 = time.perf_counter()
+    rows = []
+    for (sname, c), (wname, (law, extra)) in itertools.product(surfaces.items(), switches.items()):
+        cfg = dict(ccfg, c=[float(v) for v in c], allow_unstable_surface=True, **extra)
+        if isinstance(law, str):
+            ctrl = build_controller(dict(cfg, name=law), design, Ts)
+        else:
+            ctrl = law(build_surface(cfg, design), Ts, u_limit=cfg["u_limit"], model=design, h=cfg["h"], **extra)
+        r = loop.run(scenarios, log=True, controller=ctrl, x0=X0)
+        for j, xname in enumerate(x0s):
+            rows.append({"surface": sname, "x0": xname, "switch": wname, "ok": bool(r["ok"][j]),
+                         **log_metrics(r["logs"][j], Ts, band)})
+    others = {}
+    for name in ("sta", "asta"):
+        r = Table1Loops(name).run(scenarios, log=True, x0=X0)
+        others[name] = {xname: {"ok": bool(r["ok"][j]), **log_metrics(r["logs"][j], Ts, band)}
+                        for j, xname in enumerate(x0s)}
+    if progress:
+        print(f"  FOSMC widened: {len(rows)} settings x {len(ERROR_SIGNALS)} error signals in "
+              f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return {"rows": rows, "others": others, "axes": {"surface": list(surfaces), "x0": list(x0s),
+                                                     "switch": list(switches), "signal": list(ERROR_SIGNALS)}}
+
+
+def widened_verdict(search: dict, target: dict) -> dict:
+    """The searched settings closest to the printed FOSMC row (log distance on
+    ISE and IAE, each setting on each error signal), whether any is within
+    10 % on both, and the paper against itself: the settings where FOSMC's
+    angle settles later than both STA's and ASTA's (its Fig. 3 and text) and
+    its ISE on that signal is below both (its Table 1)."""
+    scored, both, smallest = [], [], 0
+    for r in search["rows"]:
+        if not r["ok"]:
+            continue
+        sta, asta = (search["others"][n][r["x0"]] for n in ("sta", "asta"))
+        for sig in search["axes"]["signal"]:
+            m = r[sig]
+            d = math.hypot(math.log(m["ise"] / target["ise"]), math.log(m["iae"] / target["iae"]))
+            scored.append({"surface": r["surface"], "x0": r["x0"], "switch": r["switch"], "signal": sig,
+                           "ise": m["ise"], "iae": m["iae"], "distance": d})
+            slower = r["settle_s"] > max(sta["settle_s"], asta["settle_s"])
+            smaller = m["ise"] < min(sta[sig]["ise"], asta[sig]["ise"])
+            smallest += smaller
+            if slower and smaller:
+                both.append({"surface": r["surface"], "x0": r["x0"], "switch": r["switch"], "signal": sig})
+    scored.sort(key=lambda e: e["distance"])
+    best = scored[0] if scored else None
+    close = best is not None and abs(best["ise"] / target["ise"] - 1) <= 0.1 \
+        and abs(best["iae"] / target["iae"] - 1) <= 0.1
+    slower = sum(1 for r in search["rows"] if r["ok"] and r["settle_s"] > max(
+        search["others"][n][r["x0"]]["settle_s"] for n in ("sta", "asta")))
+    return {"closest": scored[:5], "reproduces": close, "evaluated": len(scored),
+            "stayed_up": sum(r["ok"] for r in search["rows"]), "settings": len(search["rows"]),
+            "fosmc_slower": slower, "smallest_ise": smallest, "slower_and_smaller_ise": both}
+
+
 # --- the whole identification ----------------------------------------------------------------
 def identify(quick: bool = False, progress: bool = True) -> dict:
     paper = paper_rows()
@@ -347,6 +485,7 @@ def identify(quick: bool = False, progress: bool = True) -> dict:
 
     fosmc = fosmc_search(quick, progress)
     target_row = paper[("fosmc", "nominal")]
+    widened = widened_search(quick, progress)
 
     def distance(r):  # log distance on ISE and IAE (the energy's unit is what part 1 identifies)
         return math.hypot(math.log(r["ise"] / target_row["ise"]), math.log(r["iae"] / target_row["iae"])) \
@@ -371,7 +510,14 @@ def identify(quick: bool = False, progress: bool = True) -> dict:
         "fosmc": {"target": {m: target_row[m] for m in METRICS}, "closest": closest, "searched": len(fosmc),
                   "stayed_up": sum(r["ok"] for r in fosmc),
                   "ise_range": [min(r["ise"] for r in fosmc if r["ok"]), max(r["ise"] for r in fosmc if r["ok"])],
-                  "default": defaults[("fosmc", "nominal")]},
+                  "default": defaults[("fosmc", "nominal")],
+                  "widened": {**widened_verdict(widened, target_row), "axes": widened["axes"],
+                              "settle_s": {"fosmc": next(r["settle_s"] for r in widened["rows"]
+                                                         if r["surface"] == widened["axes"]["surface"][0]
+                                                         and r["switch"] == "sign"
+                                                         and r["x0"] == widened["axes"]["x0"][0]),
+                                           **{n: widened["others"][n][widened["axes"]["x0"][0]]["settle_s"]
+                                              for n in ("sta", "asta")}}}},
         "identified_rows": identified_rows,
         "default_rows": {f"{k[0]}/{k[1]}": v for k, v in defaults.items()},
     }
@@ -479,6 +625,32 @@ def markdown(result: dict) -> str:
                   "set by the reaching phase and the sliding poles of the surface, which none of these settings "
                   "moves much; the ideal sign's chattering (which the boundary layer removes) changes the energy, "
                   "not the ISE."]
+    w = f["widened"]
+    axes = w["axes"]
+    lines += ["", f"Widened, at the paper's h, Ts and dt: {len(axes['surface'])} surfaces ({', '.join(axes['surface'])}) × "
+                  f"{len(axes['x0'])} initial conditions ({', '.join(axes['x0'])}) × {len(axes['switch'])} switching "
+                  f"functions ({', '.join(axes['switch'])}), {w['settings']} settings, {w['stayed_up']} of them stayed "
+                  f"up; each scored with ISE and IAE on {len(axes['signal'])} error signals ({', '.join(axes['signal'])}; "
+                  "from the log at Ts), so the printed row could be of another signal than θ. The equivalent control stays on "
+                  "in every lane: cpsmc's sliding-mode base adds it to every law, and a lane without it needs that "
+                  "option in the base, which is not built. Closest:", "",
+              "| surface | initial condition | switching | signal | ISE | IAE |", "|---|---|---|---|---|---|"]
+    for r in w["closest"]:
+        lines.append(f"| {r['surface']} | {r['x0']} | {r['switch']} | {r['signal']} | {r['ise']:.4g} | {r['iae']:.4g} |")
+    c = w["closest"][0]
+    lines += ["", (f"This setting reproduces the printed FOSMC row within 10 % on ISE and IAE." if w["reproduces"] else
+                   f"None reproduces it within 10 %: the closest is off by {100 * (c['ise'] / t['ise'] - 1):+.0f} % in "
+                   f"ISE and {100 * (c['iae'] / t['iae'] - 1):+.0f} % in IAE."),
+              "", "The paper against itself. Its text says FOSMC's angle converges more slowly than STA's and "
+                  "ASTA's (its Fig. 3), while its Table 1 gives FOSMC the smallest ISE. With the paper's settings our "
+                  f"θ settles (|θ| < 0.005 rad for good) at {w['settle_s']['fosmc']:.3g} s for FOSMC, "
+                  f"{w['settle_s']['sta']:.3g} s for STA and {w['settle_s']['asta']:.3g} s for ASTA. Over the "
+                  f"{w['stayed_up']} settings that stayed up, FOSMC settles later than both STA and ASTA (from the same "
+                  f"initial condition) in {w['fosmc_slower']}; its ISE is below both theirs (on the same error signal) "
+                  f"in {w['smallest_ise']} of the {w['evaluated']} pairs of setting and signal; both at once in "
+                  f"{len(w['slower_and_smaller_ise'])}: "
+                  + ("no searched setting has both, so no run of these reproduces the text and the table at once."
+                     if not w["slower_and_smaller_ise"] else "some settings have both.")]
     return "\n".join(lines) + "\n"
 
 
