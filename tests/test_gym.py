@@ -242,3 +242,88 @@ def test_render_mode_none_is_accepted_and_the_model_is_the_env_s_own():
     assert np.allclose(model.derivatives(x, 0.0)[1], A[1] @ x, rtol=0.05)  # the linearisation of its own model
     venv = gymnasium.make_vec(ENV_ID, num_envs=2, render_mode=None)
     assert venv.unwrapped.model.params == model.params and venv.metadata["render_fps"] == 100
+
+
+def _same_infos(ours: dict, theirs: dict) -> None:
+    """Gymnasium's vector infos: the same keys and ``_key`` masks, and the same
+    values where a mask says a lane has the key."""
+    assert set(ours) == set(theirs), (sorted(ours), sorted(theirs))
+    for key, value in theirs.items():
+        if key.startswith("_"):
+            assert_array_equal(ours[key], value, err_msg=key)
+        elif isinstance(value, dict):
+            _same_infos(ours[key], value)
+        else:
+            mask = theirs[f"_{key}"]
+            for i in np.flatnonzero(mask):
+                assert_array_equal(np.asarray(ours[key][i]), np.asarray(value[i]), err_msg=f"{key}[{i}]")
+
+
+@pytest.mark.parametrize("mode", ["NextStep", "SameStep", "Disabled"])
+@pytest.mark.parametrize("sensors", [False, True])
+def test_the_vector_env_is_sync_vector_env_over_the_single_env_step_for_step(mode, sensors):
+    """gymnasium.make_vec's vector entry point against SyncVectorEnv over
+    gymnasium.make: observations, rewards, ends and infos equal at every step,
+    episodes ending by falls and by the time limit, in each autoreset mode;
+    seeds per lane, a reset's options that automatic resets do not repeat, and
+    a partial reset (reset_mask) on the way."""
+    from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+    n, kw = 4, {"duration": 0.3, "sensors": sensors}
+    autoreset = AutoresetMode(mode)
+    # A vector entry point takes its arguments as keywords (Gymnasium refuses
+    # vector_kwargs for one; those are SyncVectorEnv's, as below).
+    ours = gymnasium.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point",
+                              autoreset_mode=autoreset, **kw)
+    theirs = SyncVectorEnv([lambda: make(**kw) for _ in range(n)], autoreset_mode=autoreset)
+    assert ours.metadata["autoreset_mode"] == autoreset
+    rng = np.random.default_rng(3)
+    options = {"low": -0.3, "high": 0.3}  # the first reset only: automatic resets use the defaults
+
+    def both(call):
+        a, b = call(ours), call(theirs)
+        assert_array_equal(a[0], b[0])
+        for x, y in zip(a[1:-1], b[1:-1]):
+            assert_array_equal(x, y)
+        _same_infos(a[-1], b[-1])
+        return b
+
+    both(lambda e: e.reset(seed=[11, 5, 7, 2], options=dict(options)))
+    ends = 0
+    for k in range(120):
+        actions = rng.uniform(-30, 30, (n, 1))
+        _, _, terminated, truncated, _ = both(lambda e: e.step(actions))
+        done = terminated | truncated
+        ends += int(done.sum())
+        if mode == "Disabled" and done.any():
+            both(lambda e: e.reset(options={"reset_mask": done.copy()}))
+        if k == 50:  # a partial reset of lanes 1 and 2, seeded
+            both(lambda e: e.reset(seed=[None, 40, 41, None],
+                                   options={"reset_mask": np.array([False, True, True, False])}))
+    assert ends > 2 * n  # many episodes ended, each mode's reset path taken
+
+
+def test_vector_env_arguments_gymnasium_accepts():
+    envs = gymnasium.make_vec(ENV_ID, num_envs=np.int64(3), vectorization_mode="vector_entry_point")
+    assert envs.num_envs == 3
+    obs, _ = envs.reset(seed=np.int64(4))
+    single, _ = make().reset(seed=6)
+    assert_array_equal(obs[2], single)  # lane i: the single env with seed + i
+    with pytest.raises(ValueError, match=r"^seed: one per lane \(3\), got 2$"):
+        envs.reset(seed=[1, 2])
+    with pytest.raises(ValueError, match=r"^options.reset_mask: a numpy bool array of shape \(3,\)"):
+        envs.reset(options={"reset_mask": [True, False, True]})
+    with pytest.raises(ValueError, match=r"^options.reset_mask: at least one lane to reset, got none$"):
+        envs.reset(options={"reset_mask": np.zeros(3, dtype=bool)})
+    with pytest.raises(ValueError, match=r"^actions: expected real forces \(N\) of shape \(3, 1\)"):
+        envs.step(np.zeros((4, 2)))
+    with pytest.raises(ValueError, match=r"^autoreset_mode: one of \['NextStep', 'SameStep', 'Disabled'\]"):
+        gymnasium.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", autoreset_mode="sometimes")
+    disabled = gymnasium.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", duration=0.02,
+                                  autoreset_mode="Disabled")
+    disabled.reset(seed=0)
+    disabled.step(np.zeros((2, 1)))
+    _, _, _, truncated, _ = disabled.step(np.zeros((2, 1)))
+    assert truncated.all()
+    with pytest.raises(RuntimeError, match=r"lanes \[0, 1\] ended; with autoreset_mode DISABLED reset them first"):
+        disabled.step(np.zeros((2, 1)))

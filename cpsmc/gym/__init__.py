@@ -13,8 +13,14 @@
 
 ``gymnasium.make_vec("cpsmc/CartPole-v0", num_envs=N)`` gives N lanes of the
 same compiled plant (:func:`cpsmc.engine.batch.advance_lanes`, on every core from
-256 lanes); lane i of a vector environment is a single environment bit for
-bit (tested). The plant is the upright analytic model (``plant.model=upright``,
+256 lanes) with the reset semantics of Gymnasium's ``SyncVectorEnv`` over the
+single environment, tested step for step: ``autoreset_mode=`` NEXT_STEP (the
+default), SAME_STEP or DISABLED (a keyword of ``make_vec``: Gymnasium passes a
+vector entry point no ``vector_kwargs``), ``reset(seed=s)`` seeds lane i with
+s + i (or give one seed per lane), ``options={"reset_mask": mask}`` resets only
+those lanes, a reset's options are not repeated at automatic resets, and every
+info key has its ``_key`` mask. Lane i is the single environment reset with
+lane i's seed, bit for bit. The plant is the upright analytic model (``plant.model=upright``,
 θ = 0 up) with the parameters, integration step and scenario of the cpsmc
 config composed from ``overrides`` (the CLI's, e.g. ``["scenario=disturbance",
 "plant.m=0.3"]``); a scenario's events run on each episode's own clock.
@@ -58,12 +64,14 @@ observation to action) with the environment's model, Ts and force limit.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Mapping
 from typing import Any, Optional, Sequence
 
 import gymnasium
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
@@ -192,8 +200,9 @@ class CartPoleLanes:
         return spaces.Box(-self.force_limit, self.force_limit, shape=(1,), dtype=np.float64)
 
     # --- episodes ------------------------------------------------------------------------
-    def reset(self, mask: np.ndarray, rng: np.random.Generator, options: Optional[dict]) -> None:
-        """Start new episodes on the lanes in ``mask`` (a boolean (N,) array)."""
+    def reset(self, mask: np.ndarray, rngs: Sequence[np.random.Generator], options: Optional[dict]) -> None:
+        """Start new episodes on the lanes in ``mask`` (a boolean (N,) array),
+        lane i drawing its start from its own generator ``rngs[i]``."""
         count = int(mask.sum())
         if count == 0:
             return
@@ -208,7 +217,7 @@ class CartPoleLanes:
             low, high = float(options.get("low", -0.05)), float(options.get("high", 0.05))
             if not low <= high:
                 raise ValueError(f"options.low: must be <= options.high, got {low!r} > {high!r}")
-            start = rng.uniform(low, high, size=(count, 4))
+            start = np.array([rngs[i].uniform(low, high, size=4) for i in np.flatnonzero(mask)])
             if self.task == "swingup":
                 start[:, 0] += math.pi
         self.X[mask] = start
@@ -262,19 +271,22 @@ class CartPoleLanes:
     def _cost(self, acc: np.ndarray) -> np.ndarray:
         return acc[:, kernels.A_ISE_THETA] + self.q_y * acc[:, kernels.A_ISE_Y] + self.r_u * acc[:, kernels.A_ENERGY]
 
-    def observe(self, rng: np.random.Generator) -> np.ndarray:
-        """The lanes' observations (N, 4)."""
+    def observe(self, rngs: Sequence[np.random.Generator], mask: Optional[np.ndarray] = None) -> np.ndarray:
+        """The observations (N, 4) of the lanes in ``mask`` (all by default),
+        lane i's sensor noise from its own generator ``rngs[i]``."""
         if not self.sensors:
-            return self.X.copy()
+            return self.X.copy() if mask is None else self.X[mask]
+        rows = np.arange(self.n) if mask is None else np.flatnonzero(mask)
         s = self.spec
         step = 2 * math.pi * s.wheel_radius / s.cpr  # m per encoder count
-        y_enc = np.floor(self.X[:, 2] / step) * step
-        theta, dtheta = self.X[:, 0], self.X[:, 1]
-        ddtheta, ddy = self.accel[:, 0], self.accel[:, 1]
+        X, accel = self.X[rows], self.accel[rows]
+        y_enc = np.floor(X[:, 2] / step) * step
+        theta, dtheta = X[:, 0], X[:, 1]
+        ddtheta, ddy = accel[:, 0], accel[:, 1]
         sin, cos = np.sin(theta), np.cos(theta)
         f_t = ddy * cos + s.imu_mount * ddtheta - self.g * sin
         f_u = ddy * sin - s.imu_mount * dtheta * dtheta + self.g * cos
-        noise = rng.standard_normal((self.n, 3))
+        noise = np.array([rngs[i].standard_normal(3) for i in rows]).reshape(len(rows), 3)
         return np.stack([y_enc,
                          dtheta + s.gyro_bias + s.gyro_noise * noise[:, 0],
                          f_t + s.accel_bias + s.accel_noise * noise[:, 1],
@@ -329,16 +341,16 @@ class CartPoleEnv(gymnasium.Env):
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
         super().reset(seed=seed)
-        self.lanes.reset(np.ones(1, dtype=bool), self.np_random, options)
+        self.lanes.reset(np.ones(1, dtype=bool), [self.np_random], options)
         self._done = False
-        return self.lanes.observe(self.np_random)[0], self._info()
+        return self.lanes.observe([self.np_random])[0], self._info()
 
     def step(self, action):
         if self._done:
             raise RuntimeError(f"{ENV_ID}: call reset() before step() (and after an episode ends)")
         reward, terminated, truncated = self.lanes.step(self.lanes.forces(action, single=True))
         self._done = bool(terminated[0] or truncated[0])
-        return (self.lanes.observe(self.np_random)[0], float(reward[0]), bool(terminated[0]),
+        return (self.lanes.observe([self.np_random])[0], float(reward[0]), bool(terminated[0]),
                 bool(truncated[0]), self._info())
 
     def _info(self) -> dict:
@@ -346,51 +358,124 @@ class CartPoleEnv(gymnasium.Env):
 
 
 class CartPoleVectorEnv(VectorEnv):
-    """``num_envs`` cart-poles on the batched compiled plant; episodes that
-    end are reset on the next step (Gymnasium's next-step autoreset)."""
+    """``num_envs`` cart-poles on the batched compiled plant, with the reset
+    semantics of Gymnasium's ``SyncVectorEnv`` over the single environment
+    (tested step for step): ``autoreset_mode`` NEXT_STEP (the default),
+    SAME_STEP (``final_obs``/``final_info`` in the step's info) or DISABLED
+    (reset ended lanes with ``options={"reset_mask": mask}``); ``seed`` an int
+    (lane i seeded with seed + i) or one seed per lane, so lane i is the single
+    environment reset with that seed; reset ``options`` apply to that reset
+    only, not to automatic ones; every info key has its ``_key`` mask."""
 
     metadata = {"render_modes": [], "render_fps": 100, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, render_mode: Optional[str] = None, **kwargs: Any):
+    def __init__(self, num_envs: int = 1, render_mode: Optional[str] = None,
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, **kwargs: Any):
         self.render_mode = _render_mode(render_mode, self.metadata)
-        if not (isinstance(num_envs, int) and num_envs >= 1):
+        if isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, numbers.Integral) or num_envs < 1:
             raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
-        self.num_envs = num_envs
-        self.lanes = _lanes(num_envs, kwargs)
-        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.lanes.Ts)}
+        try:
+            self.autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(f"autoreset_mode: one of {[m.value for m in AutoresetMode]}, "
+                             f"got {autoreset_mode!r}") from None
+        self.num_envs = n = int(num_envs)
+        self.lanes = _lanes(n, kwargs)
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.lanes.Ts),
+                         "autoreset_mode": self.autoreset_mode}
         self.single_observation_space = self.lanes.observation_space()
         self.single_action_space = self.lanes.action_space()
-        self.observation_space = batch_space(self.single_observation_space, num_envs)
-        self.action_space = batch_space(self.single_action_space, num_envs)
-        self._prev_done = np.zeros(num_envs, dtype=bool)
-        self._options: Optional[dict] = None
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self.action_space = batch_space(self.single_action_space, n)
+        self._rngs: list[Optional[np.random.Generator]] = [None] * n  # one per lane, as SyncVectorEnv's sub-envs
+        self._obs = np.zeros((n, 4))
+        self._ended = np.zeros(n, dtype=bool)  # lanes whose episode ended at the last step
+        self._every = np.ones(n, dtype=bool)  # the ``_key`` mask of a key every lane has (read-only, shared)
+        self._every.flags.writeable = False
         self._started = False
+        self._next_step = self.autoreset_mode is AutoresetMode.NEXT_STEP
+        self._same_step = self.autoreset_mode is AutoresetMode.SAME_STEP
 
     @property
     def model(self):
         """The lanes' model (as :attr:`CartPoleEnv.model`)."""
         return self.lanes.design
 
-    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
-        super().reset(seed=seed)
-        self._options = options
-        self.lanes.reset(np.ones(self.num_envs, dtype=bool), self.np_random, options)
-        self._prev_done[:] = False
+    def _seeds(self, seed) -> list:
+        if seed is None:
+            return [None] * self.num_envs
+        if isinstance(seed, numbers.Integral) and not isinstance(seed, (bool, np.bool_)):
+            return [int(seed) + i for i in range(self.num_envs)]
+        seeds = list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"seed: one per lane ({self.num_envs}), got {len(seeds)}")
+        return seeds
+
+    def _reset_mask(self, options: dict) -> Optional[np.ndarray]:
+        mask = options.pop("reset_mask", None)
+        if mask is None:
+            return None
+        if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (self.num_envs,)):
+            raise ValueError(f"options.reset_mask: a numpy bool array of shape ({self.num_envs},), got {mask!r}")
+        if not mask.any():
+            raise ValueError("options.reset_mask: at least one lane to reset, got none")
+        return mask
+
+    def _masked(self, info: dict, mask: np.ndarray) -> dict:
+        """``info`` with Gymnasium's ``_key`` mask beside every key."""
+        if mask is not self._every:
+            mask = mask.copy()
+            mask.flags.writeable = False
+        info.update([("_" + k, mask) for k in tuple(info)])
+        return info
+
+    def reset(self, *, seed=None, options: Optional[dict] = None):
+        seeds = self._seeds(seed)
+        options = dict(options or {})
+        mask = self._reset_mask(options)
+        if mask is None:
+            mask = self._every
+        for i in np.flatnonzero(mask):
+            if seeds[i] is not None or self._rngs[i] is None:
+                self._rngs[i], _ = seeding.np_random(seeds[i])
+        self.lanes.reset(mask, self._rngs, options or None)
+        self._obs = self._obs.copy()
+        self._obs[mask] = self.lanes.observe(self._rngs, mask)
+        self._ended[mask] = False
         self._started = True
-        return self.lanes.observe(self.np_random), self.lanes.info()
+        return self._obs.copy(), self._masked(self.lanes.info(), mask)
 
     def step(self, actions):
         if not self._started:
             raise RuntimeError(f"{ENV_ID}: call reset() before step()")
-        restart = self._prev_done.copy()
-        reward, terminated, truncated = self.lanes.step(self.lanes.forces(actions, single=False))
-        if restart.any():  # these lanes' step was their reset (next-step autoreset)
-            self.lanes.reset(restart, self.np_random, self._options)
+        u = self.lanes.forces(actions, single=False)
+        every = self._every
+        if not (self._next_step or self._same_step) and self._ended.any():  # DISABLED
+            raise RuntimeError(f"{ENV_ID}: lanes {np.flatnonzero(self._ended).tolist()} ended; with "
+                               "autoreset_mode DISABLED reset them first (options={'reset_mask': ...})")
+        restart = self._ended if self._next_step else None
+        reward, terminated, truncated = self.lanes.step(u)
+        if restart is not None and restart.any():  # these lanes' step is their reset (next-step autoreset)
+            self.lanes.reset(restart, self._rngs, None)
             reward[restart] = 0.0
             terminated[restart] = False
             truncated[restart] = False
-        self._prev_done = terminated | truncated
-        return self.lanes.observe(self.np_random), reward, terminated, truncated, self.lanes.info()
+        ended = terminated | truncated
+        self._obs = self.lanes.observe(self._rngs)
+        info = self._masked(self.lanes.info(), every)
+        if self._same_step and ended.any():  # reset in this step, the episode's end in the info
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            for i in np.flatnonzero(ended):
+                final_obs[i] = self._obs[i].copy()
+            final_info = self._masked({k: v.copy() for k, v in self.lanes.info().items()}, ended)
+            self.lanes.reset(ended, self._rngs, None)
+            self._obs[ended] = self.lanes.observe(self._rngs, ended)
+            info = self._masked(self.lanes.info(), every)
+            info.update({"final_obs": final_obs, "_final_obs": ended.copy(), "final_info": final_info,
+                         "_final_info": ended.copy()})
+            ended = np.zeros(self.num_envs, dtype=bool)
+        self._ended = ended
+        return self._obs.copy(), reward, terminated, truncated, info
 
 
 class Policy:
