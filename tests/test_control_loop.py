@@ -268,6 +268,52 @@ def test_a_sweep_of_several_jobs_against_one_cart_process_all_run(tmp_path):
     assert sum(e.endswith("closed") for e in counts["events"]) == 3
 
 
+def test_a_held_cart_refuses_a_second_controller_by_name_and_serves_the_next_after_a_killed_one(tmp_path):
+    """One cart process over unix_datagram: while a controller holds it, a second
+    is refused with the holder's session named and the first runs on; killed
+    with SIGKILL (it never closes), the first's session times out and a new
+    controller gets the cart, starting from the reset physics (x0)."""
+    import signal
+
+    from cpsmc.io.mcapread import read_json_topics
+    from tests.test_cli import RUN
+
+    channel = f"held-{os.getpid()}"
+    cart = _start_cart(channel)
+    base = ["hal=can", "hal.virtual_cart=false", "hal.can.interface=unix_datagram", f"hal.can.channel={channel}",
+            "controller=asta"]
+    first = subprocess.Popen([*RUN, *base, "duration=60", f"hydra.run.dir={tmp_path / 'first'}"], cwd=tmp_path,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while not (tmp_path / "first" / "run.mcap").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)  # into its loop
+        second = cli_in_process(*base, "duration=1", "hal.connect_timeout_s=0.5",
+                                f"hydra.run.dir={tmp_path / 'second'}", cwd=tmp_path)
+        refused = json.loads((tmp_path / "second" / "metrics.json").read_text())
+        assert refused["status"] == "aborted", refused
+        assert refused["abort_reason"].startswith("the cart is held by another controller (session 0x"), refused
+        assert first.poll() is None  # the first runs on, undisturbed
+        first.send_signal(signal.SIGKILL)
+        first.wait(timeout=10)
+        third = cli_in_process(*base, "duration=1", f"hydra.run.dir={tmp_path / 'third'}", cwd=tmp_path)
+    finally:
+        if first.poll() is None:
+            first.kill()
+        counts = _stop_cart(cart)
+    assert third.returncode == 0, third.stderr
+    m = json.loads((tmp_path / "third" / "metrics.json").read_text())
+    assert m["status"] == "ok", m
+    estimate = read_json_topics(tmp_path / "third" / "run.mcap", ["/estimate/state"])["/estimate/state"]
+    # From x0 (θ = 0.1 rad; its first logged estimate is a period later, the pendulum
+    # a little further over), not from where the first controller had brought it (near 0).
+    assert abs(estimate[0]["theta"] - 0.1) < 0.05, estimate[0]
+    events = counts["events"]
+    assert sum(e.endswith("opened") for e in events) == 2 and any("timed out" in e for e in events), events
+    assert events.count("physics started") == 2, events  # reset to x0 and held until the new session's Sync
+
+
 def _session_cart():
     """A virtual cart on an in-process virtual bus, driven by hand (time given)."""
     import can

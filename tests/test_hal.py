@@ -25,16 +25,16 @@ from tests.wallclock import once_more_after_a_stall, run_hil
 # --- protocol -------------------------------------------------------------------------
 def test_protocol_rejects_corrupt_repeated_foreign_and_short_frames():
     tx, rx = CartProtocol(), CartProtocol()
-    good = tx.encode("MotorCommandFront", Voltage=1.5, Enable=1)
+    good = tx.encode("MotorCommandFront", Voltage=1.5, Enable=1, SessionId=1)
     assert rx.decode(good)[1]["Voltage"] == pytest.approx(1.5)
     with pytest.raises(FrameRejected, match="stale_counter"):
         rx.decode(good)  # the same frame again: a repeat or a replay
-    corrupt = tx.encode("MotorCommandFront", Voltage=2.0, Enable=1)
+    corrupt = tx.encode("MotorCommandFront", Voltage=2.0, Enable=1, SessionId=1)
     data = bytearray(corrupt.data)
     data[0] ^= 0x01
     with pytest.raises(FrameRejected, match="bad_crc"):
         rx.decode(can.Message(arbitration_id=corrupt.arbitration_id, data=bytes(data), is_extended_id=False))
-    moved = tx.encode("MotorCommandFront", Voltage=2.0, Enable=1)  # valid payload, other id
+    moved = tx.encode("MotorCommandFront", Voltage=2.0, Enable=1, SessionId=1)  # valid payload, other id
     with pytest.raises(FrameRejected, match="bad_crc"):
         rx.decode(can.Message(arbitration_id=0x101, data=moved.data, is_extended_id=False))
     with pytest.raises(FrameRejected, match="unknown_id"):
@@ -44,8 +44,8 @@ def test_protocol_rejects_corrupt_repeated_foreign_and_short_frames():
     assert dict(rx.rejected) == {"stale_counter": 1, "bad_crc": 2, "unknown_id": 1, "bad_length": 1}
     # A few lost frames in between are fine: counters may jump.
     for _ in range(3):
-        tx.encode("MotorCommandFront", Voltage=0.0, Enable=1)
-    assert rx.decode(tx.encode("MotorCommandFront", Voltage=0.5, Enable=1))[0] == "MotorCommandFront"
+        tx.encode("MotorCommandFront", Voltage=0.0, Enable=1, SessionId=1)
+    assert rx.decode(tx.encode("MotorCommandFront", Voltage=0.5, Enable=1, SessionId=1))[0] == "MotorCommandFront"
 
 
 def test_dbc_states_every_frames_cycle_time():

@@ -486,6 +486,18 @@ def test_long_overrides_get_a_directory_name_within_the_file_system_limit(tmp_pa
     assert len(runs) == 1 and len(runs[0].parent.name.encode()) <= NAME_MAX
 
 
+def test_an_output_directory_through_a_symlink_loop_is_one_line_and_nothing_written(tmp_path):
+    (tmp_path / "a").symlink_to("b")
+    (tmp_path / "b").symlink_to("a")
+    # A single run's directory is claimed before Hydra starts; a sweep's by cpsmc's sweeper, in Hydra.
+    for key, args, cli in (("hydra.run.dir", ["duration=0.1"], cli_refusal),
+                           ("hydra.sweep.dir", ["-m", "controller=sta,asta", "duration=0.1"], cli_in_process)):
+        proc = cli(*args, f"{key}=a/x", cwd=tmp_path)
+        assert proc.returncode == 2 and proc.stderr.strip() == \
+            f"error: {key}: cannot create or write a/x (Too many levels of symbolic links)", proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b"]
+
+
 def test_two_runs_into_one_directory_the_second_is_refused_and_a_finished_run_is_kept(tmp_path):
     out, proc = _start(tmp_path, "hal=can", "controller=lqr", "duration=1.5")
     deadline = time.time() + 60

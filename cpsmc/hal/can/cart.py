@@ -240,19 +240,30 @@ class CanCart(CartInterface):
             return why
         self.session_id = int.from_bytes(os.urandom(2), "little") or 1
         deadline = link.clock() + timeout
+        busy = None  # the last Busy answer
         while True:
             link.send("Session", Command=SESSION_COMMAND["Open"], SessionId=self.session_id,
                       ResetPhysics=int(self.reset_physics))
             ack = self._answer(min(deadline, link.clock() + 0.1))
-            if ack is not None:
+            # Busy: another session holds the cart. Ask again until the deadline: a
+            # holder that died (a killed controller) frees it after 1 s of silence.
+            if ack is not None and ack["Result"] != SESSION_RESULT["Busy"]:
                 break
+            busy = ack or busy
             if self.stop():
                 return "stopped"
             if link.clock() >= deadline:
+                if busy is not None:
+                    ack = busy
+                    break
                 return f"the cart did not answer a session request within {timeout:g} s"
+            if ack is not None:
+                link.poll(min(0.1, max(0.0, deadline - link.clock())))  # not a flood of Opens while it is held
         if ack["Result"] != SESSION_RESULT["Accepted"]:
             self.session_id = None
             text = SESSION_REFUSED.get(int(ack["Result"]), "the cart refused the session (result {result})")
+            if ack["Result"] == SESSION_RESULT["Busy"]:
+                text += f" (asked for {timeout:g} s)"
             return text.format(holder=int(ack["Holder"]), result=int(ack["Result"]))
         self.motor.session_id = self.session_id  # its commands are this session's
         link.protocol.resync()
