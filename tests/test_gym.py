@@ -231,8 +231,9 @@ def test_render_mode_none_is_accepted_and_the_model_is_the_env_s_own():
     mode is refused in one line; ``env.unwrapped.model`` is the model the env integrates."""
     env = gymnasium.make(ENV_ID, render_mode=None, Ts=0.02)
     assert env.unwrapped.render_mode is None and env.metadata["render_fps"] == 50
-    with pytest.raises(ValueError, match=r"^render_mode: one of \[None\], got 'human'"):
-        gymnasium.make(ENV_ID, render_mode="human")
+    # ("human" Gymnasium's make serves from rgb_array frames, with its HumanRendering wrapper.)
+    with pytest.raises(ValueError, match=r"^render_mode: one of \[None, 'rgb_array'\], got 'ansi'"):
+        gymnasium.make(ENV_ID, render_mode="ansi")
     model = env.unwrapped.model
     A, B = model.linearise()
     assert A.shape == (4, 4) and B.shape in ((4,), (4, 1))
@@ -327,3 +328,41 @@ def test_vector_env_arguments_gymnasium_accepts():
     assert truncated.all()
     with pytest.raises(RuntimeError, match=r"lanes \[0, 1\] ended; with autoreset_mode DISABLED reset them first"):
         disabled.step(np.zeros((2, 1)))
+
+
+def test_rgb_array_frames_show_the_cart_move():
+    """render_mode="rgb_array": uint8 frames of the cart (drawn by the artist of
+    cpsmc's animations), one per call; a moving cart's frames differ, a frame of
+    the same state is the same; RenderCollection gathers one per step."""
+    from gymnasium.wrappers import RenderCollection
+
+    env = RenderCollection(gymnasium.make(ENV_ID, render_mode="rgb_array"))
+    env.reset(seed=0, options={"x0": [0.3, 0.0, 0.0, 0.0]})
+    for _ in range(20):  # the pendulum falls, pushed the other way
+        env.step(np.array([-30.0]))
+    frames = env.render()
+    assert len(frames) == 21 and all(f.shape == (250, 600, 3) and f.dtype == np.uint8 for f in frames)
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).sum() > 1000  # it moved
+    assert np.array_equal(env.unwrapped.render(), env.unwrapped.render())
+    venv = gymnasium.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", render_mode="rgb_array")
+    venv.reset(seed=0, options={"x0": np.array([[0.2, 0, -1.0, 0], [-0.2, 0, 1.0, 0]])})
+    left, right = venv.render()
+    assert left.shape == right.shape == (250, 600, 3) and not np.array_equal(left, right)
+    plain = gymnasium.make(ENV_ID)
+    plain.reset(seed=0)
+    assert plain.render() is None
+
+
+def test_record_video_writes_a_video_of_an_episode(tmp_path):
+    pytest.importorskip("moviepy", reason="gymnasium's RecordVideo writes with moviepy (not a test extra)")
+    from gymnasium.wrappers import RecordVideo
+
+    env = RecordVideo(gymnasium.make(ENV_ID, render_mode="rgb_array", duration=0.5), str(tmp_path),
+                      episode_trigger=lambda k: True)
+    env.reset(seed=0)
+    done = False
+    while not done:
+        _, _, terminated, truncated, _ = env.step(np.array([5.0]))
+        done = terminated or truncated
+    env.close()
+    assert [p.suffix for p in tmp_path.iterdir()] == [".mp4"]

@@ -46,6 +46,11 @@ reward         per period: ``alive_bonus`` · Ts − (ΔISE_θ + ``q_y`` · ΔIS
 terminated     balance: |θ| > ``theta_limit`` (π/2, cpsmc's "fell"); both
                tasks: |y| > ``y_limit`` (2.4 m) or a non-finite state.
 truncated      after ``duration`` s (the config's, default 10 s).
+render         ``render_mode="rgb_array"``: ``render()`` draws the cart on its
+               track (a (250, 600, 3) uint8 frame; the vector env: one per
+               lane), as cpsmc's animations draw it; ``render_fps`` is one
+               frame per period (1/Ts). ``"human"``: Gymnasium's make serves
+               it from those frames (its HumanRendering, with pygame).
 model          ``env.unwrapped.model``: the model the env integrates
                (``derivatives``, ``linearise``, ``params``; upright).
 reset          balance: every state uniform in ±0.05; swing-up: θ = π + that
@@ -317,15 +322,63 @@ def _render_mode(render_mode, metadata: dict):
     return render_mode
 
 
+class Frames:
+    """``render_mode="rgb_array"``: the cart drawn as cpsmc's animations draw
+    it (:class:`cpsmc.analysis.cartart.CartArtist`), on its track of ±y_limit,
+    as (height, width, 3) uint8 frames. A figure of its own (Agg, no pyplot),
+    made on the first frame."""
+
+    SIZE_IN, DPI = (6.0, 2.5), 100  # 600 × 250 pixels
+
+    def __init__(self, lanes: CartPoleLanes):
+        self.lanes = lanes
+        self._fig = None
+
+    def _make(self) -> None:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        from cpsmc.analysis.cartart import CartArtist
+
+        lanes = self.lanes
+        l = lanes.design.params.l
+        self._fig = fig = Figure(figsize=self.SIZE_IN, dpi=self.DPI)
+        FigureCanvasAgg(fig)
+        box = (0.01, 0.12, 0.98, 0.86)
+        ax = fig.add_axes(box)
+        span = lanes.y_limit + 0.3
+        # Metres alike both ways, the frame filled: the height the box's shape gives,
+        # about the pivot (room for the pendulum up or down).
+        height = 2 * span * (box[3] * self.SIZE_IN[1]) / (box[2] * self.SIZE_IN[0])
+        ax.set_xlim(-span, span)
+        ax.set_ylim(0.1 - height / 2, 0.1 + height / 2)
+        ax.axhline(0.0, color="0.3", lw=1)
+        for edge in (-lanes.y_limit, lanes.y_limit):
+            ax.axvline(edge, color="0.6", lw=1, ls="--")
+        ax.set_yticks([])
+        self._cart = CartArtist(ax, l)
+        self._clock = ax.text(0.01, 0.97, "", transform=ax.transAxes, va="top", fontsize=8)
+
+    def frame(self, lane: int) -> np.ndarray:
+        if self._fig is None:
+            self._make()
+        lanes = self.lanes
+        self._cart.draw(float(lanes.X[lane, 2]), float(lanes.X[lane, 0]))
+        self._clock.set_text(f"t = {lanes.K[lane] * lanes.dt:.2f} s")
+        self._fig.canvas.draw()
+        return np.asarray(self._fig.canvas.buffer_rgba())[:, :, :3].copy()
+
+
 class CartPoleEnv(gymnasium.Env):
     """One cart-pole (module docstring). Keyword arguments as :class:`CartPoleLanes`;
-    ``render_mode``: None (no frames are drawn)."""
+    ``render_mode``: None (no frames) or "rgb_array" (:meth:`render` draws the cart)."""
 
-    metadata = {"render_modes": [], "render_fps": 100}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
 
     def __init__(self, render_mode: Optional[str] = None, **kwargs: Any):
         self.render_mode = _render_mode(render_mode, self.metadata)
         self.lanes = _lanes(1, kwargs)
+        self._frames = Frames(self.lanes) if render_mode == "rgb_array" else None
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.lanes.Ts)}  # one frame per period
         self.observation_space = self.lanes.observation_space()
         self.action_space = self.lanes.action_space()
@@ -356,6 +409,10 @@ class CartPoleEnv(gymnasium.Env):
     def _info(self) -> dict:
         return {k: (v[0].item() if v.dtype.kind != "U" else str(v[0])) for k, v in self.lanes.info().items()}
 
+    def render(self):
+        """``render_mode="rgb_array"``: the cart now, a (250, 600, 3) uint8 frame; else None."""
+        return None if self._frames is None else self._frames.frame(0)
+
 
 class CartPoleVectorEnv(VectorEnv):
     """``num_envs`` cart-poles on the batched compiled plant, with the reset
@@ -367,7 +424,7 @@ class CartPoleVectorEnv(VectorEnv):
     environment reset with that seed; reset ``options`` apply to that reset
     only, not to automatic ones; every info key has its ``_key`` mask."""
 
-    metadata = {"render_modes": [], "render_fps": 100, "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, render_mode: Optional[str] = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, **kwargs: Any):
@@ -381,6 +438,7 @@ class CartPoleVectorEnv(VectorEnv):
                              f"got {autoreset_mode!r}") from None
         self.num_envs = n = int(num_envs)
         self.lanes = _lanes(n, kwargs)
+        self._frames = Frames(self.lanes) if render_mode == "rgb_array" else None
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.lanes.Ts),
                          "autoreset_mode": self.autoreset_mode}
         self.single_observation_space = self.lanes.observation_space()
@@ -476,6 +534,12 @@ class CartPoleVectorEnv(VectorEnv):
             ended = np.zeros(self.num_envs, dtype=bool)
         self._ended = ended
         return self._obs.copy(), reward, terminated, truncated, info
+
+
+    def render(self):
+        """``render_mode="rgb_array"``: one frame per lane (a tuple, as
+        SyncVectorEnv gives); else None."""
+        return None if self._frames is None else tuple(self._frames.frame(i) for i in range(self.num_envs))
 
 
 class Policy:

@@ -28,6 +28,7 @@ import yaml
 matplotlib.use("Agg")
 from matplotlib import animation  # noqa: E402  (after choosing the non-interactive backend)
 
+from cpsmc.analysis.cartart import CartArtist
 from cpsmc.analysis.report import load_trajectory
 
 
@@ -140,7 +141,6 @@ def animate(path: str | Path, out: Optional[str | Path] = None, fps: float = 25.
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib import animation
-    from matplotlib.patches import Circle, Rectangle
 
     if not (0 < fps <= MAX_FPS):
         raise AnimationError(f"--fps: must be > 0 and at most {MAX_FPS:g} (a GIF counts frame delays in "
@@ -195,13 +195,7 @@ def animate(path: str | Path, out: Optional[str | Path] = None, fps: float = 25.
     title = f"{cfg.get('controller', {}).get('name', '?')} / {cfg.get('scenario', {}).get('name', '?')}" \
             f" [{plant.get('backend', '?')} {plant.get('model', '?')}]"
     ax_cart.set_title(title, fontsize=10)
-    body = Rectangle((0, r), width, body_h, fc="tab:blue", ec="k")
-    wheels = [Circle((0, r), r, fc="0.2") for _ in range(2)]
-    ax_cart.add_patch(body)
-    for w in wheels:
-        ax_cart.add_patch(w)
-    (rod,) = ax_cart.plot([], [], lw=3, color="tab:red", solid_capstyle="round")
-    (bob,) = ax_cart.plot([], [], "o", color="tab:red", ms=8)
+    cart = CartArtist(ax_cart, l, r, wheelbase, body_h, up)
     clock = ax_cart.text(0.02, 0.95, "", transform=ax_cart.transAxes, va="top")
 
     ax_theta.plot(t, theta, lw=0.8)
@@ -216,17 +210,11 @@ def animate(path: str | Path, out: Optional[str | Path] = None, fps: float = 25.
 
     def draw(i: int):
         k = idx[i]
-        yc, th = float(y[k]), float(theta[k])
-        body.set_x(yc - width / 2)
-        for w, side in zip(wheels, (+1, -1)):
-            w.center = (yc + side * wheelbase / 2, r)
-        tip = (yc + l * math.sin(th), pivot_h + up * l * math.cos(th))
-        rod.set_data([yc, tip[0]], [pivot_h, tip[1]])
-        bob.set_data([tip[0]], [tip[1]])
+        drawn = cart.draw(float(y[k]), float(theta[k]))
         clock.set_text(f"t = {t[k]:.2f} s")
         for c in cursors:
             c.set_xdata([t[k], t[k]])
-        return [body, *wheels, rod, bob, clock, *cursors]
+        return [*drawn, clock, *cursors]
 
     anim = animation.FuncAnimation(fig, draw, frames=len(frame_times), blit=False)
     # Both stream: frames go to the file (GIF) or to ffmpeg's pipe (MP4) as they are drawn.
