@@ -2,7 +2,7 @@
 the one rerun it allows.
 
 A wall-clock run (HIL, live view, a cart on the wall clock) shares the cores
-with the other test worker. When the machine does not run the loop for a
+with the other test workers. When the machine does not run the loop for a
 period or more, the loop says so itself: it wakes a period late
 (``jitter_max_s`` > Ts) or skips periods (``skipped_periods``). Such a run
 may end for that reason alone (the data went stale through no fault of the
