@@ -289,8 +289,8 @@ def test_a_held_cart_refuses_a_second_controller_by_name_and_serves_the_next_aft
         while not (tmp_path / "first" / "run.mcap").exists() and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(0.5)  # into its loop
-        second = cli_in_process(*base, "duration=1", "hal.connect_timeout_s=0.5",
-                                f"hydra.run.dir={tmp_path / 'second'}", cwd=tmp_path)
+        cli_in_process(*base, "duration=1", "hal.connect_timeout_s=0.5", f"hydra.run.dir={tmp_path / 'second'}",
+                       cwd=tmp_path)
         refused = json.loads((tmp_path / "second" / "metrics.json").read_text())
         assert refused["status"] == "aborted", refused
         assert refused["abort_reason"].startswith("the cart is held by another controller (session 0x"), refused
@@ -312,6 +312,8 @@ def test_a_held_cart_refuses_a_second_controller_by_name_and_serves_the_next_aft
     events = counts["events"]
     assert sum(e.endswith("opened") for e in events) == 2 and any("timed out" in e for e in events), events
     assert events.count("physics started") == 2, events  # reset to x0 and held until the new session's Sync
+    first_ended = next(i for i, e in enumerate(events) if "timed out" in e)
+    assert not any(e.endswith("closed") for e in events[:first_ended]), events  # the refused one closed nothing
 
 
 def _session_cart():

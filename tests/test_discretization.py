@@ -38,7 +38,8 @@ def test_the_study_end_to_end(tmp_path_factory):
     # One rule for every law (the interval against r), and where the periods fitted decide it, said:
     # ASTA misses r = 2 over all nine periods and holds it over most five in a row.
     assert "| asta | 0 | 0 | 2 | 9 of 9 |" in text and "steeper than r = 2" in text
-    assert "asta: the verdict depends on which periods are fitted. Of the 5 fits over 5 consecutive periods" in text
+    assert "asta: the verdict depends on which periods are fitted. Of the 5 fits over 5 neighbouring periods " \
+           "(of those that stayed up), 4 hold r = 2" in text  # as docs/studies.md says
     said = [line.split(":")[0] for line in text.splitlines() if ": the verdict depends on" in line]
     assert said == ["asta"], said
     assert (sweep / "fig_discretization.png").stat().st_size > 10_000

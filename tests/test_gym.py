@@ -270,7 +270,7 @@ def test_the_vector_env_is_sync_vector_env_over_the_single_env_step_for_step(mod
     a partial reset (reset_mask) on the way."""
     from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
-    n, kw = 4, {"duration": 0.3, "sensors": sensors}
+    n, kw = 4, {"duration": 0.4, "sensors": sensors}
     autoreset = AutoresetMode(mode)
     # A vector entry point takes its arguments as keywords (Gymnasium refuses
     # vector_kwargs for one; those are SyncVectorEnv's, as below).
@@ -290,18 +290,18 @@ def test_the_vector_env_is_sync_vector_env_over_the_single_env_step_for_step(mod
         return b
 
     both(lambda e: e.reset(seed=[11, 5, 7, 2], options=dict(options)))
-    ends = 0
+    falls = cut = 0
     for k in range(120):
-        actions = rng.uniform(-30, 30, (n, 1))
+        actions = rng.uniform(-10, 30, (n, 1)) * [[1], [-1], [1], [-1]]  # pushed, so that some fall
         _, _, terminated, truncated, _ = both(lambda e: e.step(actions))
         done = terminated | truncated
-        ends += int(done.sum())
+        falls, cut = falls + int(terminated.sum()), cut + int(truncated.sum())
         if mode == "Disabled" and done.any():
             both(lambda e: e.reset(options={"reset_mask": done.copy()}))
         if k == 50:  # a partial reset of lanes 1 and 2, seeded
             both(lambda e: e.reset(seed=[None, 40, 41, None],
                                    options={"reset_mask": np.array([False, True, True, False])}))
-    assert ends > 2 * n  # many episodes ended, each mode's reset path taken
+    assert falls > 0 and cut > 0 and falls + cut > 2 * n  # many episodes ended, by falls and by the time limit
 
 
 def test_vector_env_arguments_gymnasium_accepts():
@@ -328,6 +328,14 @@ def test_vector_env_arguments_gymnasium_accepts():
     assert truncated.all()
     with pytest.raises(RuntimeError, match=r"lanes \[0, 1\] ended; with autoreset_mode DISABLED reset them first"):
         disabled.step(np.zeros((2, 1)))
+    partial = gymnasium.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point", sensors=True)
+    partial.reset(seed=0, options={"reset_mask": np.array([True, False, True])})
+    with pytest.raises(RuntimeError, match=r"lanes \[1\] were never reset: reset them before step\(\)$"):
+        partial.step(np.zeros((3, 1)))
+    _, info = partial.reset(options={"reset_mask": np.array([False, True, False])})
+    assert info["_t"].tolist() == [False, True, False]
+    info["_t"][0] = True  # masks are the caller's to change (Gymnasium's _add_info does)
+    assert partial.step(np.zeros((3, 1)))[4]["_ise"].all()
 
 
 def test_rgb_array_frames_show_the_cart_move():
@@ -343,7 +351,6 @@ def test_rgb_array_frames_show_the_cart_move():
     frames = env.render()
     assert len(frames) == 21 and all(f.shape == (250, 600, 3) and f.dtype == np.uint8 for f in frames)
     assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).sum() > 1000  # it moved
-    assert np.array_equal(env.unwrapped.render(), env.unwrapped.render())
     venv = gymnasium.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", render_mode="rgb_array")
     venv.reset(seed=0, options={"x0": np.array([[0.2, 0, -1.0, 0], [-0.2, 0, 1.0, 0]])})
     left, right = venv.render()

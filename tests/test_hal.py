@@ -135,6 +135,11 @@ def test_the_cart_applies_only_the_commands_of_the_session_it_serves(request):
             cart.tick(t)
         assert cart.link.protocol.rejected == {"foreign_session": 4}
         assert cart.state == vc.WATCHDOG and cart.volts[0] == 0.0  # 50 ms since the holder's last command
+        for t in (0.5, 0.9):  # nor do they keep the silent holder's session alive
+            ctrl.send("MotorCommandFront", Voltage=-9.0, Enable=1, SessionId=SID + 1)
+            _deliver(cart, t)
+        cart.tick(1.03)  # 1.01 s after the holder's last frame
+        assert cart.holder is None
     finally:
         for b in buses:
             b.shutdown()

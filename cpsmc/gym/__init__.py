@@ -448,8 +448,8 @@ class CartPoleVectorEnv(VectorEnv):
         self._rngs: list[Optional[np.random.Generator]] = [None] * n  # one per lane, as SyncVectorEnv's sub-envs
         self._obs = np.zeros((n, 4))
         self._ended = np.zeros(n, dtype=bool)  # lanes whose episode ended at the last step
-        self._every = np.ones(n, dtype=bool)  # the ``_key`` mask of a key every lane has (read-only, shared)
-        self._every.flags.writeable = False
+        self._every = np.ones(n, dtype=bool)  # every lane (never handed out: masks are copies)
+        self._was_reset = np.zeros(n, dtype=bool)  # lanes reset at least once
         self._started = False
         self._next_step = self.autoreset_mode is AutoresetMode.NEXT_STEP
         self._same_step = self.autoreset_mode is AutoresetMode.SAME_STEP
@@ -480,11 +480,8 @@ class CartPoleVectorEnv(VectorEnv):
         return mask
 
     def _masked(self, info: dict, mask: np.ndarray) -> dict:
-        """``info`` with Gymnasium's ``_key`` mask beside every key."""
-        if mask is not self._every:
-            mask = mask.copy()
-            mask.flags.writeable = False
-        info.update([("_" + k, mask) for k in tuple(info)])
+        """``info`` with Gymnasium's ``_key`` mask beside every key (a copy each, as SyncVectorEnv's)."""
+        info.update([("_" + k, mask.copy()) for k in tuple(info)])
         return info
 
     def reset(self, *, seed=None, options: Optional[dict] = None):
@@ -500,12 +497,15 @@ class CartPoleVectorEnv(VectorEnv):
         self._obs = self._obs.copy()
         self._obs[mask] = self.lanes.observe(self._rngs, mask)
         self._ended[mask] = False
-        self._started = True
+        self._was_reset |= mask
+        self._started = bool(self._was_reset.all())  # every lane has an episode to step
         return self._obs.copy(), self._masked(self.lanes.info(), mask)
 
     def step(self, actions):
         if not self._started:
-            raise RuntimeError(f"{ENV_ID}: call reset() before step()")
+            never = np.flatnonzero(~self._was_reset).tolist()
+            raise RuntimeError(f"{ENV_ID}: call reset() before step()" if len(never) == self.num_envs else
+                               f"{ENV_ID}: lanes {never} were never reset: reset them before step()")
         u = self.lanes.forces(actions, single=False)
         every = self._every
         if not (self._next_step or self._same_step) and self._ended.any():  # DISABLED
@@ -537,8 +537,8 @@ class CartPoleVectorEnv(VectorEnv):
 
 
     def render(self):
-        """``render_mode="rgb_array"``: one frame per lane (a tuple, as
-        SyncVectorEnv gives); else None."""
+        """``render_mode="rgb_array"``: one frame per lane, a tuple (as
+        SyncVectorEnv gives); without a render mode, None."""
         return None if self._frames is None else tuple(self._frames.frame(i) for i in range(self.num_envs))
 
 

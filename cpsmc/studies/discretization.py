@@ -110,8 +110,9 @@ def slopes(rows: list[dict]) -> list[dict]:
     return out
 
 
-#: Consecutive control periods of one partial fit: whether a law's verdict
-#: depends on which periods are fitted (:func:`depends_on_periods`).
+#: Neighbouring control periods (of the runs that stayed up) in one partial
+#: fit: whether a law's verdict depends on which periods are fitted
+#: (:func:`depends_on_periods`).
 WINDOW = 5
 
 
@@ -119,14 +120,15 @@ def depends_on_periods(s: dict) -> str:
     """The fits over WINDOW consecutive periods whose verdict differs from the
     fit over all of them, said in one sentence ('' when none does)."""
     other = [w for w in s.get("windows", []) if w["agrees"] != s["agrees"]]
-    if not other:
+    if not other or abs(s["slope"]) < NOT_SLIDING_SLOPE:  # (that verdict is not about the theory's order)
         return ""
     verb = ("holds" if other[0]["agrees"] else "misses") if len(other) == 1 else \
         ("hold" if other[0]["agrees"] else "miss")
     spans = "; ".join(f"Ts {w['Ts_low']:g} to {w['Ts_high']:g} s: {w['slope']:.2f} [{w['low']:.2f}, "
                       f"{w['high']:.2f}]" for w in other)
-    return (f"{s['controller']}: the verdict depends on which periods are fitted. Of the {len(s['windows'])} fits "
-            f"over {WINDOW} consecutive periods, {len(other)} {verb} r = {s['theory']} ({spans}).")
+    who = s["controller"] + (f" (delay {s['delay']}, lag {s['lag'] * 1e3:g} ms)" if s["delay"] or s["lag"] else "")
+    return (f"{who}: the verdict depends on which periods are fitted. Of the {len(s['windows'])} fits over "
+            f"{WINDOW} neighbouring periods (of those that stayed up), {len(other)} {verb} r = {s['theory']} ({spans}).")
 
 
 NOT_SLIDING_SLOPE = 0.3  # |slope| below this: σ_ss does not depend on Ts
@@ -180,7 +182,7 @@ def write_study(sweep_dir: Path, jobs: list[dict]) -> dict:
              "Least-squares slope of log σ_ss (max |σ| over the last 20 % of the run) on log Ts, over the runs "
              "that stayed up; 95 % interval from the slope's standard error (Student t). Theory: a sampled "
              "r-th order sliding mode keeps |σ| = O(Ts^r) (Levant 1993, 2003). Verdict, the same rule for every "
-             f"law: the 95 % interval against the theory's order; where a fit over {WINDOW} consecutive periods "
+             f"law: the 95 % interval against the theory's order; where a fit over {WINDOW} neighbouring periods "
              "gives the other verdict, a sentence below the table says so.\n",
              "| controller | delay (periods) | lag (ms) | theory r | stayed up | slope | 95 % interval | R² | verdict |",
              "|---|---|---|---|---|---|---|---|---|"]

@@ -68,11 +68,11 @@ ENERGY_FIT_TOLERANCE = 0.05  # a normalisation "fits" when it puts STA and ASTA 
 class Table1Loops:
     """Table 1's closed loop for one controller, on as many scenario lanes as asked."""
 
-    def __init__(self, controller: str):
+    def __init__(self, controller: str, overrides: tuple = ()):
         from cpsmc.config.build import build
         from cpsmc.config.compose import compose
 
-        self.exp = build(compose(["experiment=table1", f"controller={controller}"]))
+        self.exp = build(compose(["experiment=table1", f"controller={controller}", *overrides]))
         self.name = controller
         self.x0 = np.array(self.exp.cfg["x0"], dtype=float)
 
@@ -354,7 +354,8 @@ ERROR_SIGNALS = {
 def log_metrics(log: np.ndarray, Ts: float, band: float) -> dict:
     """ISE and IAE of every error signal from a run's per-period log (the
     rectangle rule at Ts over the rows before the last), and θ's settling
-    time (s): when |θ| last left ``band``."""
+    time (s): the first row after the last one outside ``band`` (inf if it
+    never comes back within it, 0 if it never leaves)."""
     out = {}
     for name, signal in ERROR_SIGNALS.items():
         e = signal(log)[:-1]
@@ -371,83 +372,105 @@ def widened_search(quick: bool, progress: bool) -> dict:
     each lane scored on every error signal (:data:`ERROR_SIGNALS`); and STA
     and ASTA (the paper's settings) from the same initial conditions, to test
     the paper's text against its table."""
-    from cpsmc.config.build import build_controller, build_surface
-    from cpsmc.core.model import CartPoleModel
-    from cpsmc.core.surface import map_surface
+    from cpsmc.config.build import build_controller, build_surface, resolve_surface_c
 
-    loop = Table1Loops("fosmc")
-    design = loop.exp.design_model
-    ccfg = dict(loop.exp.cfg["controller"])
+    # The plants: Table 1's (the printed, hanging model) and the upright one, where
+    # section 3.1's surface is carried with its sliding poles (the preset surface).
+    plants = {"printed": (), "upright": ("plant.model=upright",)}
+    loops = {p: Table1Loops("fosmc", o) for p, o in plants.items()}
+    loop = loops["printed"]
     Ts, band = loop.exp.controller.Ts, loop.exp.settings.settle_band
-    printed_c = np.asarray(ccfg["paper_c"], dtype=float)
-    surfaces = {"printed c (3.1)": printed_c, "section 3.2's c": np.array([0.2526, 16.37, 6.45]),
-                "3.1's poles on the upright model": map_surface(printed_c, design,
-                                                                CartPoleModel(design.params, "upright"))}
-    x0s = {"θ0 = 0.1": [0.1, 0, 0, 0], "θ0 = -0.1": [-0.1, 0, 0, 0], "θ̇0 = 0.1": [0.1, 0.1, 0, 0],
-           "y0 = 0.1": [0.1, 0, 0.1, 0]}
+    printed_c = np.asarray(loop.exp.cfg["controller"]["paper_c"], dtype=float)
+    up = loops["upright"]
+    surfaces = {"printed c (3.1)": ("printed", printed_c),
+                "section 3.2's c": ("printed", np.array([0.2526, 16.37, 6.45])),
+                "3.1's poles, upright plant": ("upright", resolve_surface_c(dict(up.exp.cfg["controller"]),
+                                                                           up.exp.design_model))}
+    x0s = {"θ0 = 0.1": [0.1, 0, 0, 0], "θ0 = -0.1": [-0.1, 0, 0, 0], "θ0 = 0.1, θ̇0 = 0.1": [0.1, 0.1, 0, 0],
+           "θ0 = 0.1, y0 = 0.1": [0.1, 0, 0.1, 0]}
     switches = {"sign": ("fosmc", {}), "sat φ = 0.001": ("fosmc_bl", {"phi": 1e-3}),
                 "sat φ = 0.01": ("fosmc_bl", {"phi": 1e-2}), "tanh φ = 0.001": (TanhFOSMC, {"phi": 1e-3}),
                 "tanh φ = 0.01": (TanhFOSMC, {"phi": 1e-2})}
     if quick:
-        surfaces = dict(list(surfaces.items())[:2])
+        surfaces = {k: surfaces[k] for k in ("printed c (3.1)", "3.1's poles, upright plant")}
         x0s = dict(list(x0s.items())[:2])
         switches = {k: switches[k] for k in ("sign", "tanh φ = 0.01")}
     X0 = np.array(list(x0s.values()), dtype=float)
     scenarios = [Scenario("nominal")] * len(X0)
     t0 = time.perf_counter()
     rows = []
-    for (sname, c), (wname, (law, extra)) in itertools.product(surfaces.items(), switches.items()):
-        cfg = dict(ccfg, c=[float(v) for v in c], allow_unstable_surface=True, **extra)
+    for (sname, (plant, c)), (wname, (law, extra)) in itertools.product(surfaces.items(), switches.items()):
+        lp = loops[plant]
+        design = lp.exp.design_model
+        cfg = dict(lp.exp.cfg["controller"], c=[float(v) for v in c], allow_unstable_surface=True, **extra)
         if isinstance(law, str):
             ctrl = build_controller(dict(cfg, name=law), design, Ts)
         else:
             ctrl = law(build_surface(cfg, design), Ts, u_limit=cfg["u_limit"], model=design, h=cfg["h"], **extra)
-        r = loop.run(scenarios, log=True, controller=ctrl, x0=X0)
+        r = lp.run(scenarios, log=True, controller=ctrl, x0=X0)
         for j, xname in enumerate(x0s):
-            rows.append({"surface": sname, "x0": xname, "switch": wname, "ok": bool(r["ok"][j]),
+            rows.append({"surface": sname, "plant": plant, "x0": xname, "switch": wname, "ok": bool(r["ok"][j]),
                          **log_metrics(r["logs"][j], Ts, band)})
-    others = {}
-    for name in ("sta", "asta"):
-        r = Table1Loops(name).run(scenarios, log=True, x0=X0)
-        others[name] = {xname: {"ok": bool(r["ok"][j]), **log_metrics(r["logs"][j], Ts, band)}
-                        for j, xname in enumerate(x0s)}
+    others = {}  # STA and ASTA with the paper's settings, on each plant, from the same initial conditions
+    for plant in dict.fromkeys(p for p, _ in surfaces.values()):
+        for name in ("sta", "asta"):
+            r = Table1Loops(name, plants[plant]).run(scenarios, log=True, x0=X0)
+            others[(plant, name)] = {xname: {"ok": bool(r["ok"][j]), **log_metrics(r["logs"][j], Ts, band)}
+                                     for j, xname in enumerate(x0s)}
     if progress:
         print(f"  FOSMC widened: {len(rows)} settings x {len(ERROR_SIGNALS)} error signals in "
               f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)
-    return {"rows": rows, "others": others, "axes": {"surface": list(surfaces), "x0": list(x0s),
-                                                     "switch": list(switches), "signal": list(ERROR_SIGNALS)}}
+    return {"rows": rows, "others": others, "band": band,
+            "axes": {"surface": list(surfaces), "x0": list(x0s), "switch": list(switches),
+                     "signal": list(ERROR_SIGNALS)}}
+
+
+#: The error signals FOSMC's ISE is compared on with STA's and ASTA's: σ is left
+#: out, each law's σ being measured on its own surface.
+COMPARABLE_SIGNALS = ("θ", "y", "|x|")
 
 
 def widened_verdict(search: dict, target: dict) -> dict:
     """The searched settings closest to the printed FOSMC row (log distance on
-    ISE and IAE, each setting on each error signal), whether any is within
-    10 % on both, and the paper against itself: the settings where FOSMC's
-    angle settles later than both STA's and ASTA's (its Fig. 3 and text) and
-    its ISE on that signal is below both (its Table 1)."""
-    scored, both, smallest = [], [], 0
+    ISE and IAE, each setting on each error signal; settings with the same
+    numbers, as mirrored initial conditions give, listed once), whether any is
+    within 10 % on both, and the paper against itself: the settings where
+    FOSMC's angle settles later than both STA's and ASTA's (its Fig. 3 and
+    text), those where its ISE is below both (its Table 1) on a signal of
+    :data:`COMPARABLE_SIGNALS`, and both at once. STA and ASTA run on the same
+    plant, from the same initial condition."""
+    scored, both, smallest, pairs, slower = [], [], 0, 0, 0
     for r in search["rows"]:
         if not r["ok"]:
             continue
-        sta, asta = (search["others"][n][r["x0"]] for n in ("sta", "asta"))
+        sta, asta = (search["others"][(r["plant"], n)][r["x0"]] for n in ("sta", "asta"))
+        later = r["settle_s"] > max(sta["settle_s"], asta["settle_s"])
+        slower += later
         for sig in search["axes"]["signal"]:
             m = r[sig]
             d = math.hypot(math.log(m["ise"] / target["ise"]), math.log(m["iae"] / target["iae"]))
             scored.append({"surface": r["surface"], "x0": r["x0"], "switch": r["switch"], "signal": sig,
                            "ise": m["ise"], "iae": m["iae"], "distance": d})
-            slower = r["settle_s"] > max(sta["settle_s"], asta["settle_s"])
+            if sig not in COMPARABLE_SIGNALS:
+                continue
+            pairs += 1
             smaller = m["ise"] < min(sta[sig]["ise"], asta[sig]["ise"])
             smallest += smaller
-            if slower and smaller:
+            if later and smaller:
                 both.append({"surface": r["surface"], "x0": r["x0"], "switch": r["switch"], "signal": sig})
     scored.sort(key=lambda e: e["distance"])
-    best = scored[0] if scored else None
+    closest, seen = [], set()
+    for e in scored:
+        if (e["ise"], e["iae"]) not in seen and len(closest) < 5:
+            seen.add((e["ise"], e["iae"]))
+            closest.append(e)
+    best = closest[0] if closest else None
     close = best is not None and abs(best["ise"] / target["ise"] - 1) <= 0.1 \
         and abs(best["iae"] / target["iae"] - 1) <= 0.1
-    slower = sum(1 for r in search["rows"] if r["ok"] and r["settle_s"] > max(
-        search["others"][n][r["x0"]]["settle_s"] for n in ("sta", "asta")))
-    return {"closest": scored[:5], "reproduces": close, "evaluated": len(scored),
+    return {"closest": closest, "reproduces": close, "evaluated": len(scored), "compared": pairs,
             "stayed_up": sum(r["ok"] for r in search["rows"]), "settings": len(search["rows"]),
-            "fosmc_slower": slower, "smallest_ise": smallest, "slower_and_smaller_ise": both}
+            "fosmc_slower": slower, "smallest_ise": smallest, "slower_and_smaller_ise": both,
+            "band": search["band"]}
 
 
 # --- the whole identification ----------------------------------------------------------------
@@ -516,8 +539,8 @@ def identify(quick: bool = False, progress: bool = True) -> dict:
                                                          if r["surface"] == widened["axes"]["surface"][0]
                                                          and r["switch"] == "sign"
                                                          and r["x0"] == widened["axes"]["x0"][0]),
-                                           **{n: widened["others"][n][widened["axes"]["x0"][0]]["settle_s"]
-                                              for n in ("sta", "asta")}}}},
+                                           **{n: widened["others"][("printed", n)][widened["axes"]["x0"][0]]
+                                              ["settle_s"] for n in ("sta", "asta")}}}},
         "identified_rows": identified_rows,
         "default_rows": {f"{k[0]}/{k[1]}": v for k, v in defaults.items()},
     }
@@ -566,7 +589,9 @@ def markdown(result: dict) -> str:
                f"{reading}, {100 * nearest['fixed'][reading]:.1f} %), and it fits best with a scale of its own")
         if tied:
             why += (f"; the six rows do not tell it from {', '.join(tied)} (the same errors: one candidate up to a "
-                    "constant), and the paper's own definition, ∫u² dt (35), is taken")
+                    "constant), and the first of the stated list is taken"
+                    + (", the paper's own definition ∫u² dt (35)" if best["candidate"].startswith("raw ∫u² dt")
+                       else ""))
         lines += ["", f"{len(fixed_fits)} of {len(e['candidates'])} candidates fit STA and ASTA within {tol:.0f} % "
                       f"with the table's scale, {len(free_fits)} more only with a scale of their own. Chosen: "
                       f"**{best['candidate']}** × {best['scale']:.4g} (largest STA/ASTA error "
@@ -627,9 +652,9 @@ def markdown(result: dict) -> str:
                   "not the ISE."]
     w = f["widened"]
     axes = w["axes"]
-    lines += ["", f"Widened, at the paper's h, Ts and dt: {len(axes['surface'])} surfaces ({', '.join(axes['surface'])}) × "
-                  f"{len(axes['x0'])} initial conditions ({', '.join(axes['x0'])}) × {len(axes['switch'])} switching "
-                  f"functions ({', '.join(axes['switch'])}), {w['settings']} settings, {w['stayed_up']} of them stayed "
+    lines += ["", f"Widened, at the paper's h, Ts and dt: {len(axes['surface'])} surfaces ({'; '.join(axes['surface'])}) × "
+                  f"{len(axes['x0'])} initial conditions ({'; '.join(axes['x0'])}) × {len(axes['switch'])} switching "
+                  f"functions ({'; '.join(axes['switch'])}), {w['settings']} settings, {w['stayed_up']} of them stayed "
                   f"up; each scored with ISE and IAE on {len(axes['signal'])} error signals ({', '.join(axes['signal'])}; "
                   "from the log at Ts), so the printed row could be of another signal than θ. The equivalent control stays on "
                   "in every lane: cpsmc's sliding-mode base adds it to every law, and a lane without it needs that "
@@ -637,17 +662,23 @@ def markdown(result: dict) -> str:
               "| surface | initial condition | switching | signal | ISE | IAE |", "|---|---|---|---|---|---|"]
     for r in w["closest"]:
         lines.append(f"| {r['surface']} | {r['x0']} | {r['switch']} | {r['signal']} | {r['ise']:.4g} | {r['iae']:.4g} |")
-    c = w["closest"][0]
-    lines += ["", (f"This setting reproduces the printed FOSMC row within 10 % on ISE and IAE." if w["reproduces"] else
-                   f"None reproduces it within 10 %: the closest is off by {100 * (c['ise'] / t['ise'] - 1):+.0f} % in "
-                   f"ISE and {100 * (c['iae'] / t['iae'] - 1):+.0f} % in IAE."),
+    if not w["closest"]:
+        verdict = "None stayed up."
+    elif w["reproduces"]:
+        verdict = "The first reproduces the printed FOSMC row within 10 % on ISE and IAE."
+    else:
+        c = w["closest"][0]
+        verdict = (f"None reproduces it within 10 %: the closest is off by {100 * (c['ise'] / t['ise'] - 1):+.0f} % "
+                   f"in ISE and {100 * (c['iae'] / t['iae'] - 1):+.0f} % in IAE.")
+    lines += ["", verdict,
               "", "The paper against itself. Its text says FOSMC's angle converges more slowly than STA's and "
                   "ASTA's (its Fig. 3), while its Table 1 gives FOSMC the smallest ISE. With the paper's settings our "
-                  f"θ settles (|θ| < 0.005 rad for good) at {w['settle_s']['fosmc']:.3g} s for FOSMC, "
+                  f"θ settles (|θ| < {w['band']:g} rad for good) at {w['settle_s']['fosmc']:.3g} s for FOSMC, "
                   f"{w['settle_s']['sta']:.3g} s for STA and {w['settle_s']['asta']:.3g} s for ASTA. Over the "
-                  f"{w['stayed_up']} settings that stayed up, FOSMC settles later than both STA and ASTA (from the same "
-                  f"initial condition) in {w['fosmc_slower']}; its ISE is below both theirs (on the same error signal) "
-                  f"in {w['smallest_ise']} of the {w['evaluated']} pairs of setting and signal; both at once in "
+                  f"{w['stayed_up']} settings that stayed up, FOSMC settles later than both STA and ASTA (on the same "
+                  f"plant, from the same initial condition) in {w['fosmc_slower']}; its ISE is below both theirs (on "
+                  f"the same error signal: {', '.join(COMPARABLE_SIGNALS)}; σ is each law's own) in "
+                  f"{w['smallest_ise']} of the {w['compared']} pairs of setting and signal; both at once in "
                   f"{len(w['slower_and_smaller_ise'])}: "
                   + ("no searched setting has both, so no run of these reproduces the text and the table at once."
                      if not w["slower_and_smaller_ise"] else "some settings have both.")]

@@ -257,8 +257,10 @@ class CanCart(CartInterface):
                     ack = busy
                     break
                 return f"the cart did not answer a session request within {timeout:g} s"
-            if ack is not None:
-                link.poll(min(0.1, max(0.0, deadline - link.clock())))  # not a flood of Opens while it is held
+            if ack is not None:  # held: the next Open in 0.1 s, not a flood of them (poll returns at a frame)
+                again = min(deadline, link.clock() + 0.1)
+                while link.clock() < again and not self.stop():
+                    link.poll(again - link.clock())
         if ack["Result"] != SESSION_RESULT["Accepted"]:
             self.session_id = None
             text = SESSION_REFUSED.get(int(ack["Result"]), "the cart refused the session (result {result})")

@@ -51,7 +51,7 @@ import numpy as np
 
 from cpsmc.core.drivetrain import DCMotor
 from cpsmc.core.metrics import MetricsAccumulator
-from cpsmc.hal.can.cart import CanLink
+from cpsmc.hal.can.cart import SENSOR_FRAMES, CanLink
 from cpsmc.hal.can.protocol import SESSION_COMMAND, SESSION_RESULT, STOP_REASON, STOP_SOURCE
 from cpsmc.hal.driver import ESTOP, OFF, RUNNING, WATCHDOG, MotorDriver  # noqa: F401 (OFF, WATCHDOG: the cart's states, for its users)
 from cpsmc.hal.sensors import SimSensors
@@ -126,15 +126,16 @@ class VirtualCart:
         if name == "Session":
             self._session(signals, now)
             return
+        if name in ("MotorCommandFront", "MotorCommandRear") and \
+                (self.holder is None or int(signals["SessionId"]) != self.holder):
+            # Not the session it serves (none, or another node's): never applied, and
+            # no proof of life for the watchdog or for the holder's session either.
+            self.link.protocol.rejected["foreign_session"] += 1
+            return
         if self.holder is not None:
             self.holder_heard = now
         if name in ("MotorCommandFront", "MotorCommandRear"):
             axle = 0 if name.endswith("Front") else 1
-            if self.holder is None or int(signals["SessionId"]) != self.holder:
-                # Not the session it serves (none, or another node's): never applied,
-                # and no proof of life for the watchdog either.
-                self.link.protocol.rejected["foreign_session"] += 1
-                return
             if not self.driver.command(now):
                 return  # a latched stop
             v = float(signals["Voltage"]) if signals["Enable"] else 0.0
@@ -220,7 +221,8 @@ class VirtualCart:
         if now >= self._next_heartbeat:
             self._next_heartbeat += self.heartbeat_period_s
             self.link.send("HeartbeatCart", State=self.state, UptimeMs=int((now - self.t0) * 1000) % 2**32,
-                           SaturatedSamples=min(255, sum(self.link.protocol.saturated.values())))
+                           SaturatedSamples=min(255, sum(n for key, n in self.link.protocol.saturated.items()
+                                                         if key.split(".")[0] in SENSOR_FRAMES)))
 
     def _latch(self, now: float, why: str, reason: int) -> None:
         """A latched EmergencyStop: motors off until a new session."""
