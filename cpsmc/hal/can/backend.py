@@ -145,9 +145,16 @@ class CanBackend(CanCart):
             return None
         return lambda deadline: self.frame_log.encode(self.link.frames, deadline, self.link.clock)
 
-    def finish(self) -> None:
+    def deactivate(self, t: float) -> None:
+        # The true pendulum as the run left it, read before the motors go off and the
+        # session closes: a virtual cart runs on in real time, and unpowered it falls.
         if self.virtual_cart is not None:
-            self.true_state_end = self.virtual_cart.plant.state  # before it falls, unpowered
+            self.true_state_end = self.virtual_cart.plant.state
+        super().deactivate(t)
+
+    def finish(self) -> None:
+        if self.virtual_cart is not None and self.true_state_end is None:  # (a loop that never activated)
+            self.true_state_end = self.virtual_cart.plant.state
         if self.frame_log is not None:  # the rest, with no deadline now
             self.frame_log.encode(self.link.frames)
             self.frame_log.flush()
