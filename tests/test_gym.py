@@ -232,7 +232,9 @@ def test_render_mode_none_is_accepted_and_the_model_is_the_env_s_own():
     env = gymnasium.make(ENV_ID, render_mode=None, Ts=0.02)
     assert env.unwrapped.render_mode is None and env.metadata["render_fps"] == 50
     # ("human" Gymnasium's make serves from rgb_array frames, with its HumanRendering wrapper.)
-    with pytest.raises(ValueError, match=r"^render_mode: one of \[None, 'rgb_array'\], got 'ansi'"):
+    with pytest.raises(ValueError, match=r"^render_mode: one of \[None, 'rgb_array'\], got 'ansi'"), \
+            warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # Gymnasium's own warning of the same, before the env refuses it
         gymnasium.make(ENV_ID, render_mode="ansi")
     model = env.unwrapped.model
     A, B = model.linearise()
