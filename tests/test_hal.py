@@ -319,6 +319,33 @@ def test_udp_multicast_is_refused_outside_a_private_network_namespace(tmp_path):
     assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "r").exists()
 
 
+def test_a_held_cart_is_asked_again_every_tenth_of_a_second_then_refused_naming_the_holder(request, monkeypatch):
+    """A cart another session holds (one that never falls silent here): bring-up
+    asks again every 0.1 s, not at every frame the busy bus brings, until
+    hal.connect_timeout_s, then ends with the holder named and motors at zero."""
+    exp = build(compose(["hal=can", "duration=1", f"hal.can.channel={request.node.name}",
+                         "hal.connect_timeout_s=0.6"]))
+    opens = []
+    start, session = vc.VirtualCart.start, vc.VirtualCart._session
+
+    def held(self, now):
+        start(self, now)
+        self.holder, self.holder_heard = 0x1111, now + 3600  # another controller, alive all along
+
+    def counted(self, signals, now):
+        opens.append(now)
+        session(self, signals, now)
+
+    monkeypatch.setattr(vc.VirtualCart, "start", held)
+    monkeypatch.setattr(vc.VirtualCart, "_session", counted)
+    metrics, loop, cart = run_hil(exp)
+    assert metrics["status"] == "aborted"
+    assert metrics["abort_reason"] == ("the cart is held by another controller (session 0x1111); it is free once "
+                                       "that one closes or falls silent for 1 s (asked for 0.6 s)")
+    assert 4 <= len(opens) <= 8, opens  # about one per 0.1 s over 0.6 s (a flood would be hundreds)
+    assert loop["cycles"] == 0 and cart.volts.tolist() == [0.0, 0.0]
+
+
 def test_bring_up_needs_the_carts_answer_to_a_first_sync(request):
     """A cart that sends heartbeats but never sensor frames: the loop does not
     start, the motors stay at zero, and the reason says what was missing."""
