@@ -292,7 +292,7 @@ def test_a_held_cart_refuses_a_second_controller_by_name_and_serves_the_next_aft
         cli_in_process(*base, "duration=1", "hal.connect_timeout_s=0.5", f"hydra.run.dir={tmp_path / 'second'}",
                        cwd=tmp_path)
         refused = json.loads((tmp_path / "second" / "metrics.json").read_text())
-        assert refused["status"] == "aborted", refused
+        assert refused["status"] == "aborted", (refused.get("error"), refused.get("abort_reason"))
         assert refused["abort_reason"].startswith("the cart is held by another controller (session 0x"), refused
         assert first.poll() is None  # the first runs on, undisturbed
         first.send_signal(signal.SIGKILL)

@@ -72,6 +72,21 @@ def test_recv_waits_at_most_its_timeout(channel):
         assert 0.04 < time.perf_counter() - t < 1.0
 
 
+def test_a_link_polled_past_its_deadline_does_not_wait_nor_fail(channel):
+    """A deadline passed between the check and the call gives a negative timeout,
+    which select() refuses (a HIL bring-up on a loaded core once ended 'error'
+    so): the link's poll waits not at all and still takes what is there."""
+    from cpsmc.hal.can.cart import CanLink
+    from cpsmc.hal.can.protocol import CartProtocol
+
+    with UnixDatagramBus(channel) as a, UnixDatagramBus(channel) as b:
+        link = CanLink(b, CartProtocol())
+        assert link.poll(-0.001) == []
+        a.send(CartProtocol().encode("HeartbeatCart", State=1, UptimeMs=5, SaturatedSamples=0))
+        time.sleep(0.05)
+        assert link.poll(-0.001) == ["HeartbeatCart"]
+
+
 def test_a_node_that_joins_later_is_found_and_one_that_leaves_is_forgotten(channel):
     a = UnixDatagramBus(channel, rescan_s=0.02)
     try:

@@ -104,9 +104,10 @@ class CanLink:
 
     def poll(self, timeout: float = 0.0) -> list[str]:
         """Handle every frame waiting (waiting up to ``timeout`` s for the
-        first); returns the names of the valid ones."""
+        first; a deadline already passed, a negative timeout, waits not at
+        all); returns the names of the valid ones."""
         names = []
-        msg = self.bus.recv(timeout)
+        msg = self.bus.recv(max(0.0, timeout))  # (select() refuses a negative timeout)
         while msg is not None:
             if not msg.is_error_frame and not msg.is_remote_frame:
                 name = self._accept(msg, self.clock())
