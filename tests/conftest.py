@@ -42,19 +42,6 @@ def install_plugin() -> Path:
 PLUGIN_SITE = "CPSMC_TEST_PLUGIN_SITE"
 
 
-@pytest.hookimpl(optionalhook=True)  # a hook of pytest-xdist: unknown without it (-p no:xdist)
-def pytest_xdist_auto_num_workers(config):
-    """``-n auto``: one test worker more than the CPUs this process may run on.
-    Part of the suite waits on the wall clock (HIL loops, live views, signals
-    sent to a run) with its CPU idle; the extra worker fills that time. A
-    wall-clock loop, asleep most of each period, is woken ahead of a busy
-    worker by the scheduler. ``PYTEST_XDIST_AUTO_NUM_WORKERS`` still decides
-    when set (None: xdist's own reading)."""
-    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
-        return None
-    return len(os.sched_getaffinity(0)) + 1
-
-
 def pytest_configure(config):
     pid, _, site = os.environ.get(PLUGIN_SITE, "").partition(":")
     if pid == str(os.getppid()) and site and Path(site).is_dir():
