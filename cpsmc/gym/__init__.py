@@ -350,13 +350,13 @@ class Frames:
         # Metres alike both ways, the frame filled: the height the box's shape gives,
         # about the pivot (room for the pendulum up or down).
         height = 2 * span * (box[3] * self.SIZE_IN[1]) / (box[2] * self.SIZE_IN[0])
-        ax.set_xlim(-span, span)
-        ax.set_ylim(0.1 - height / 2, 0.1 + height / 2)
         ax.axhline(0.0, color="0.3", lw=1)
         for edge in (-lanes.y_limit, lanes.y_limit):
             ax.axvline(edge, color="0.6", lw=1, ls="--")
         ax.set_yticks([])
         self._cart = CartArtist(ax, l)
+        ax.set_xlim(-span, span)
+        ax.set_ylim(self._cart.pivot_h - height / 2, self._cart.pivot_h + height / 2)
         self._clock = ax.text(0.01, 0.97, "", transform=ax.transAxes, va="top", fontsize=8)
 
     def frame(self, lane: int) -> np.ndarray:
@@ -494,7 +494,6 @@ class CartPoleVectorEnv(VectorEnv):
             if seeds[i] is not None or self._rngs[i] is None:
                 self._rngs[i], _ = seeding.np_random(seeds[i])
         self.lanes.reset(mask, self._rngs, options or None)
-        self._obs = self._obs.copy()
         self._obs[mask] = self.lanes.observe(self._rngs, mask)
         self._ended[mask] = False
         self._was_reset |= mask

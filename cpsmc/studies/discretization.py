@@ -80,6 +80,11 @@ def fit_slope(ts: np.ndarray, sigma: np.ndarray) -> dict:
             "r2": float(fit.rvalue ** 2)}
 
 
+def holds(fit: dict, theory: float) -> bool:
+    """The verdict's one rule, for every law and every fit: the slope's 95 % interval holds the theory's order."""
+    return bool(fit["low"] <= theory <= fit["high"])
+
+
 def slopes(rows: list[dict]) -> list[dict]:
     """Per controller, input delay (periods) and actuator lag (s): the fitted
     slope over the runs that stayed up with σ_ss > 0."""
@@ -94,11 +99,11 @@ def slopes(rows: list[dict]) -> list[dict]:
             ts, sig = (np.array(v) for v in zip(*sorted(pts)))
             fit = fit_slope(ts, sig)
             entry.update(fit)
-            entry["agrees"] = None if theory is None else bool(fit["low"] <= theory <= fit["high"])
+            entry["agrees"] = None if theory is None else holds(fit, theory)
             if theory is not None and len(ts) > WINDOW:
                 entry["windows"] = [{"Ts_low": float(ts[i]), "Ts_high": float(ts[i + WINDOW - 1]),
                                      **{k: w[k] for k in ("slope", "low", "high")},
-                                     "agrees": bool(w["low"] <= theory <= w["high"])}
+                                     "agrees": holds(w, theory)}
                                     for i in range(len(ts) - WINDOW + 1)
                                     for w in [fit_slope(ts[i:i + WINDOW], sig[i:i + WINDOW])]]
             local = np.diff(np.log(sig)) / np.diff(np.log(ts))  # between neighbouring periods
@@ -199,9 +204,7 @@ def write_study(sweep_dir: Path, jobs: list[dict]) -> dict:
     for s in fits:
         if s.get("agrees") is False:
             lines.append("\n" + why_not(s))
-    for s in fits:
-        if depends_on_periods(s):
-            lines.append("\n" + depends_on_periods(s))
+    lines += ["\n" + said for said in map(depends_on_periods, fits) if said]
     if any(s["controller"] == "fosmc_bl" for s in fits):
         lines.append("\nfosmc_bl: inside its boundary layer |σ| < φ the law is linear, not sliding, so the "
                      "theory predicts no power law; its measured slope is shown for reference.")

@@ -173,8 +173,6 @@ def animate(path: str | Path, out: Optional[str | Path] = None, fps: float = 25.
     r = float(plant.get("wheel_radius", 0.04))
     wheelbase = float(plant.get("wheelbase", 0.3))
     body_h = float(plant.get("chassis_height", 0.06))
-    width = wheelbase + 2 * r
-    pivot_h = r + body_h
     # The printed model hangs its pendulum (docs/paper.md §1): draw it hanging.
     up = -1.0 if plant.get("model") == "paper" else 1.0
 
@@ -186,16 +184,16 @@ def animate(path: str | Path, out: Optional[str | Path] = None, fps: float = 25.
     ax_cart = fig.add_subplot(grid[:, 0])
     ax_theta = fig.add_subplot(grid[0, 1])
     ax_u = fig.add_subplot(grid[1, 1], sharex=ax_theta)
-    span = max(1.0, 1.2 * float(np.nanmax(np.abs(y[idx]))) + l + width)
-    ax_cart.set_xlim(-span, span)
-    ax_cart.set_ylim(min(-0.05, pivot_h - l - 0.1) if up < 0 else -0.05, pivot_h + l + 0.1)
-    ax_cart.set_aspect("equal")
     ax_cart.axhline(0.0, color="0.3", lw=1)
     ax_cart.set_xlabel("y (m)")
     title = f"{cfg.get('controller', {}).get('name', '?')} / {cfg.get('scenario', {}).get('name', '?')}" \
             f" [{plant.get('backend', '?')} {plant.get('model', '?')}]"
     ax_cart.set_title(title, fontsize=10)
     cart = CartArtist(ax_cart, l, r, wheelbase, body_h, up)
+    span = max(1.0, 1.2 * float(np.nanmax(np.abs(y[idx]))) + l + cart.width)
+    ax_cart.set_xlim(-span, span)
+    ax_cart.set_ylim(min(-0.05, cart.pivot_h - l - 0.1) if up < 0 else -0.05, cart.pivot_h + l + 0.1)
+    ax_cart.set_aspect("equal")
     clock = ax_cart.text(0.02, 0.95, "", transform=ax_cart.transAxes, va="top")
 
     ax_theta.plot(t, theta, lw=0.8)
