@@ -529,6 +529,42 @@ def test_a_full_disk_ends_the_run_with_status_error_one_line_and_metrics(tmp_pat
     assert metrics["status"] == "error" and "File too large" in metrics["error"]
 
 
+def test_a_sweep_whose_every_job_failed_exits_1_with_its_table(tmp_path):
+    """A sweep goes on past a failed job (its row says why); one whose every
+    job failed computed nothing, and the command says so and exits 1."""
+    import resource
+
+    def small_files():  # ulimit -f 200: every job's log outgrows it
+        resource.setrlimit(resource.RLIMIT_FSIZE, (200 * 1024, 200 * 1024))
+
+    sweep = tmp_path / "sweep"
+    proc = subprocess.run([*RUN, "-m", "seed=1,2", "duration=60", "log.max_rate_hz=10000",
+                           f"hydra.sweep.dir={sweep}"], cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                          preexec_fn=small_files)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert "sweep: all 2 jobs ended in error" in proc.stderr, proc.stderr
+    statuses = [json.loads(p.read_text())["status"] for p in sweep.glob("*/metrics.json")]
+    assert statuses == ["error", "error"]
+    assert "| error" in (sweep / "table.md").read_text()  # the report of what happened is there
+
+
+def test_a_sweep_whose_report_cannot_be_written_exits_1_and_says_how_to_rerun_it(tmp_path, monkeypatch):
+    from cpsmc.analysis import report as report_module
+
+    def full_disk(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(report_module, "write_tables", full_disk)
+    sweep = tmp_path / "sweep"
+    proc = cli_in_process("-m", "controller=sta,asta", "duration=0.2", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    assert proc.returncode == 1, proc.stderr
+    line = next(line for line in proc.stderr.splitlines() if line.startswith("report:"))
+    assert "No space left on device" in line and f"python -m cpsmc.report {sweep}" in line
+    assert len(list(sweep.glob("*/metrics.json"))) == 2  # the jobs' results stay
+    ok = cli_in_process("controller=sta", "duration=0.2", f"hydra.run.dir={tmp_path / 'next'}", cwd=tmp_path)
+    assert ok.returncode == 0, ok.stderr  # the failure was that command's, not the process's
+
+
 def test_at_most_one_segment_waits_for_the_disk_at_any_log_rate(tmp_path, monkeypatch):
     """A crash loses the segment being computed and the one being written: the
     recorder must never accept a segment while another is still unwritten."""

@@ -781,13 +781,14 @@ def report(sweep_dir: str | Path) -> dict:
     jobs = collect(sweep_dir)
     if not jobs:
         raise FileNotFoundError(f"no job directories with results in {sweep_dir}")
+    errors = sum(1 for job in jobs if job["status"] == "error")
     for job in jobs:
         if job["status"] == "unreadable":
             print(f"report: {job['error']}: that job is marked unreadable", file=sys.stderr)
     for left in sweep_dir.glob(".fig_*.png.early"):  # an older cpsmc's figure process, killed mid-draw
         left.unlink(missing_ok=True)
     if any(j.get("montecarlo_shard") for j in jobs):  # its shards merged: the sweep's one result
-        return STUDIES.get("montecarlo")(sweep_dir, jobs)
+        return {**STUDIES.get("montecarlo")(sweep_dir, jobs), "jobs": len(jobs), "errors": errors}
     table_name = which_table(jobs)
     rows = table_rows(jobs, table_name)
     normalization = next((j.get("energy_normalization") for j in jobs if j.get("energy_normalization")),
@@ -804,8 +805,8 @@ def report(sweep_dir: str | Path) -> dict:
         if name != "montecarlo" and any(j.get("experiment_name") == name for j in jobs):
             STUDIES.get(name)(sweep_dir, jobs)
     figures = write_figures(sweep_dir, jobs, *figure_panels(table_name))
-    return {"jobs": len(jobs), "table": table_name, "claims": claims, "figures": [str(p) for p in figures],
-            "incomplete": bool(banner)}
+    return {"jobs": len(jobs), "errors": errors, "table": table_name, "claims": claims,
+            "figures": [str(p) for p in figures], "incomplete": bool(banner)}
 
 
 def incompleteness(jobs: list[dict], sweep_dir: Path) -> str:
@@ -943,9 +944,15 @@ def write_faults_table(sweep_dir: Path, jobs: list[dict]) -> list[dict]:
 
 
 class SweepReportCallback(Callback):
-    """Writes the sweep report when a multirun ends; never breaks the sweep."""
+    """Writes the sweep report when a multirun ends. It never breaks the sweep
+    (its results stay on disk); a report that could not be written, or a
+    sweep whose every job ended in error, makes the command exit 1
+    (:mod:`cpsmc.common.outcome`)."""
 
     def on_multirun_end(self, config, **kwargs) -> None:
+        from cpsmc.common import outcome
+        from cpsmc.config.explain import one_line
+
         sweep_dir = Path(config.hydra.sweep.dir)
         try:
             out = report(sweep_dir)
@@ -957,9 +964,17 @@ class SweepReportCallback(Callback):
             if not out.get("montecarlo"):
                 print(f"report: {out['jobs']} jobs{' (incomplete)' if out['incomplete'] else ''} -> "
                       f"{sweep_dir / 'table.md'}", flush=True)
+            if out["errors"] == out["jobs"]:  # a table of errors only: nothing was computed
+                print(f"sweep: all {out['jobs']} jobs ended in error (each job's metrics.json says why)",
+                      file=sys.stderr)
+                outcome.fail("every job of the sweep ended in error")
+            elif out["errors"]:
+                print(f"sweep: {out['errors']} of {out['jobs']} jobs ended in error (their rows say why)",
+                      file=sys.stderr)
         except Exception as exc:  # the sweep's results stay on disk either way
-            print(f"report: could not be written ({exc}); rerun: python -m cpsmc.report {sweep_dir}",
+            print(f"report: could not be written ({one_line(exc)}); rerun: python -m cpsmc.report {sweep_dir}",
                   file=sys.stderr)
+            outcome.fail("the sweep's report could not be written")
         if config.get("experiment_name") == "tune":
             try:
                 path, load = write_tuned_controller(sweep_dir)

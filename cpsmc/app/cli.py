@@ -342,13 +342,16 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> No
         except Exception as exc:  # one line, no traceback: every config error lands here
             refuse(exc)
     sys.argv = [sys.argv[0], *argv]  # what the @hydra.main entry parses
-    from cpsmc.common import stopping
+    from cpsmc.common import outcome, stopping
+    outcome.reset()
     with stopping.handling():  # a signal stops the run or the sweep, never mid-write
         hydra_entry()
     status = stopping.exit_status()
     if status is not None:
         print(f"stopped by {stopping.received()}", file=sys.stderr)
         sys.exit(status)
+    if outcome.exit_status() is not None:  # a sweep that ran but failed (said where it failed)
+        sys.exit(outcome.exit_status())
 
 
 def shard_sweep(overrides: list[str]) -> list[str]:
