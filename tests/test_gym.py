@@ -101,8 +101,8 @@ def test_policy_episode_reproduces_a_cpsmc_run(controller, scenario):
     for key in ("ise", "iae", "energy", "ise_y"):
         assert_allclose(info[key], run.metrics[key], rtol=1e-12, err_msg=key)
     assert_allclose(info["t"], 10.0)
-    # reward: 1 per second alive minus the ISE of θ (defaults)
-    assert_allclose(total, 10.0 - info["ise"], rtol=1e-9)
+    # reward (the default, centred): 1 per second alive minus the ISE of θ and of y
+    assert_allclose(total, 10.0 - info["ise"] - info["ise_y"], rtol=1e-9)
 
 
 def test_vector_policy_keeps_one_controller_state_per_lane():
@@ -375,3 +375,96 @@ def test_record_video_writes_a_video_of_an_episode(tmp_path):
         done = terminated or truncated
     env.close()
     assert [p.suffix for p in tmp_path.iterdir()] == [".mp4"]
+
+
+def _episode_length(env, policy) -> tuple[int, bool]:
+    obs, _ = env.reset(seed=0)
+    steps = 0
+    while True:
+        obs, _, terminated, truncated, _ = env.step(policy(obs))
+        steps += 1
+        if terminated or truncated:
+            return steps, bool(truncated)
+
+
+def test_the_registered_episode_length_is_the_env_s_own():
+    """spec.max_episode_steps is the default episode's periods, and
+    TimeLimit (from make) and the env's own truncation end it at one step."""
+    spec = gymnasium.spec(ENV_ID)
+    assert spec.max_episode_steps == make().unwrapped.lanes.max_periods  # 10 s / Ts from the config
+    wrapped, bare = make(), make(max_episode_steps=-1)  # -1: make adds no TimeLimit
+    assert wrapped.spec.max_episode_steps == spec.max_episode_steps
+    assert not any(type(e).__name__ == "TimeLimit" for e in _wrappers(bare))
+    assert _episode_length(wrapped, cpsmc.policy("asta", wrapped)) == (spec.max_episode_steps, True)
+    assert _episode_length(bare, cpsmc.policy("asta", bare)) == (spec.max_episode_steps, True)
+    # Given to make_vec, the vector env ends its episodes there too (min with its duration, as TimeLimit does).
+    vec = gymnasium.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", max_episode_steps=30)
+    assert vec.unwrapped.lanes.max_periods == 30
+    assert gymnasium.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point",
+                              duration=0.2).unwrapped.lanes.max_periods == 20
+    with pytest.raises(ValueError, match="max_episode_steps: must be a whole number >= 1"):
+        cpsmc.gym.CartPoleEnv(max_episode_steps=0)
+
+
+def _wrappers(env):
+    while isinstance(env, gymnasium.Wrapper):
+        yield env
+        env = env.env
+
+
+def test_the_default_reward_charges_the_cart_s_distance_and_the_old_one_is_kept_by_name():
+    centred, angle_only = make(), make(reward="angle_only")
+    assert (centred.unwrapped.lanes.q_y, angle_only.unwrapped.lanes.q_y) == (1.0, 0.0)
+    rewards = []
+    for env in (centred, angle_only):
+        env.reset(seed=0, options={"x0": [0.0, 0.0, 1.0, 0.0]})  # upright, at rest, 1 m off centre
+        rewards.append(env.step(np.zeros(1))[1])
+    ts = centred.unwrapped.lanes.Ts
+    assert_allclose(rewards[1] - rewards[0], 1.0 * ts, rtol=1e-3)  # ∫y² dt over the period: (1 m)² · Ts
+    assert make(reward="angle_only", q_y=2.0).unwrapped.lanes.q_y == 2.0  # a weight given beats the preset
+    with pytest.raises(ValueError, match="reward: must be one of"):
+        make(reward="fast")
+    with pytest.raises(ValueError, match="q_y: must be a finite number"):
+        make(q_y=True)
+
+
+def test_a_normalised_action_is_the_force_over_its_limit():
+    scaled, plain = make(normalize_action=True), make()
+    assert scaled.action_space == gymnasium.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    with warnings.catch_warnings():  # (Gymnasium's notes on any unbounded observation space)
+        warnings.filterwarnings("ignore", message=".*infinity.*")
+        from gymnasium.utils.env_checker import check_env
+        check_env(scaled.unwrapped, skip_render_check=True)
+    for env in (scaled, plain):
+        env.reset(seed=4)
+    for a in (0.5, -0.25, 1.0):
+        assert_array_equal(scaled.step(np.array([a], np.float32))[0], plain.step(np.array([30.0 * a]))[0])
+
+
+def test_a_policy_acts_in_the_wrapped_env_s_action_space_or_refuses_in_one_line():
+    from gymnasium.wrappers import ClipAction, NormalizeObservation, RescaleAction, TransformAction
+    from gymnasium.wrappers import vector as vector_wrappers
+
+    plain = make()
+    forces = cpsmc.policy("asta", plain)
+    rescaled = ClipAction(RescaleAction(make(), -1.0, 1.0))
+    normalised = RescaleAction(make(normalize_action=True), 0.0, 10.0)
+    for env, scale in ((rescaled, lambda u: u / 30.0), (normalised, lambda u: (u / 30.0 + 1.0) * 5.0)):
+        policy = cpsmc.policy("asta", env)
+        a, b = plain.reset(seed=2)[0], env.reset(seed=2)[0]
+        forces.reset()
+        for _ in range(300):  # the same trajectory, the actions in the wrapper's units
+            u, action = forces(a), policy(b)
+            assert env.action_space.contains(action) or isinstance(env, ClipAction)  # (ClipAction's: ±inf)
+            assert_allclose(action, scale(u), rtol=1e-6, atol=1e-6)
+            a, b = plain.step(u)[0], env.step(action)[0]
+            assert_allclose(b, a, rtol=1e-5, atol=1e-6)
+    vec = vector_wrappers.RescaleAction(gymnasium.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point"),
+                                        -1.0, 1.0)
+    obs, _ = vec.reset(seed=0)
+    assert_allclose(cpsmc.policy("asta", vec)(obs) * 30.0, cpsmc.policy("asta", vec.env)(obs), rtol=1e-9)
+    for env, name in ((NormalizeObservation(make()), "NormalizeObservation"),
+                      (TransformAction(make(), lambda a: a ** 3, None), "TransformAction")):
+        with pytest.raises(ValueError, match=f"cannot act through {name}") as err:
+            cpsmc.policy("asta", env)
+        assert "\n" not in str(err.value)

@@ -37,15 +37,28 @@ action         [u]: force on the cart (N), in [−force_limit, force_limit]
                (default 30 N), held for one control period ``Ts`` (default
                0.01 s), a whole multiple of the integration step ``dt`` (the
                fixed-step RK4 of every cpsmc run; default 1 ms, the paper's
-               runs use 0.1 ms).
+               runs use 0.1 ms). ``normalize_action=True``: [u / force_limit]
+               in [−1, 1], float32 (what most learners assume).
 reward         per period: ``alive_bonus`` · Ts − (ΔISE_θ + ``q_y`` · ΔISE_y +
                ``r_u`` · Δenergy), the period's share of the metrics of
                cpsmc's tables (trapezoidal ∫θ², ∫y², ∫u² dt; θ wrapped into
                (−π, π] in swing-up), minus ``fall_penalty`` on the period
-               that terminates. Defaults: 1 per second, 0, 0, 10.
+               that terminates. ``reward="centred"`` (the default): 1 per
+               second, q_y = 1, r_u = 0, 10: a cart 1 m off centre costs
+               what 1 rad of angle does, so driving to the track's end to
+               keep the pole up does not pay (with q_y = 0 a standard PPO
+               learned exactly that). ``reward="angle_only"``: the earlier
+               default, q_y = 0. A weight given by name beats the preset's.
 terminated     balance: |θ| > ``theta_limit`` (π/2, cpsmc's "fell"); both
                tasks: |y| > ``y_limit`` (2.4 m) or a non-finite state.
-truncated      after ``duration`` s (the config's, default 10 s).
+truncated      after ``duration`` s (the config's, default 10 s) or
+               ``max_episode_steps`` periods, whichever comes first. The id
+               is registered with ``max_episode_steps`` = the default
+               episode's periods (1000: 10 s at Ts = 10 ms), so
+               ``gymnasium.make``'s ``TimeLimit`` and the env end an episode
+               at the same step; with another ``Ts`` or ``duration`` give
+               ``make`` the matching ``max_episode_steps`` (or -1: none), as
+               TimeLimit counts steps, not seconds.
 render         ``render_mode="rgb_array"``: ``render()`` draws the cart on its
                track (a (250, 600, 3) uint8 frame; the vector env: one per
                lane), as cpsmc's animations draw it; ``render_fps`` is one
@@ -85,6 +98,18 @@ from cpsmc.engine.batch import advance_lanes
 from cpsmc.numerics import kernels
 
 ENV_ID = "cpsmc/CartPole-v0"
+
+#: The reward presets (``reward=``): the weights of the per-period reward (module
+#: docstring). ``centred``, the default, charges the cart's distance from the
+#: track's centre as much as the pendulum's angle (q_y = 1, ∫y² in m²s against ∫θ²
+#: in rad²s), so that keeping the pole up by driving to the end of the track does
+#: not pay; ``angle_only`` is the earlier default (q_y = 0), kept by name.
+REWARDS = {
+    "centred": {"alive_bonus": 1.0, "q_y": 1.0, "r_u": 0.0, "fall_penalty": 10.0},
+    "angle_only": {"alive_bonus": 1.0, "q_y": 0.0, "r_u": 0.0, "fall_penalty": 10.0},
+}
+#: The control period of an environment unless ``Ts=`` says otherwise (s).
+DEFAULT_TS = 0.01
 TASKS = ("balance", "swingup")
 STATUS = np.array(["ok", "fell", "diverged", "off_track", "hit_ground", "wheel_lifted"])  # by kernels.ST_*
 INFO_KEYS = (("ise", kernels.A_ISE_THETA), ("iae", kernels.A_IAE_THETA), ("ise_y", kernels.A_ISE_Y),
@@ -141,10 +166,11 @@ class CartPoleLanes:
     integrals and status: the one implementation behind both environments."""
 
     def __init__(self, n: int, overrides: Sequence[str] = (), task: str = "balance",
-                 sensors: bool = False, dt: float = 1e-3, Ts: float = 0.01, force_limit: float = 30.0,
+                 sensors: bool = False, dt: float = 1e-3, Ts: float = DEFAULT_TS, force_limit: float = 30.0,
                  duration: Optional[float] = None, theta_limit: Optional[float] = None,
-                 y_limit: float = 2.4, alive_bonus: float = 1.0, q_y: float = 0.0, r_u: float = 0.0,
-                 fall_penalty: float = 10.0):
+                 y_limit: float = 2.4, reward: str = "centred", alive_bonus: Optional[float] = None,
+                 q_y: Optional[float] = None, r_u: Optional[float] = None, fall_penalty: Optional[float] = None,
+                 max_episode_steps: Optional[int] = None, normalize_action: bool = False):
         from cpsmc.config.build import build_design_model, build_scenario, build_sensor_spec
         from cpsmc.core.scenarios import schedule
 
@@ -153,10 +179,15 @@ class CartPoleLanes:
         for key, value in (("force_limit", force_limit), ("y_limit", y_limit)):
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
                 raise ValueError(f"{key}: must be a finite number > 0, got {value!r}")
-        for key, value in (("alive_bonus", alive_bonus), ("q_y", q_y), ("r_u", r_u),
-                           ("fall_penalty", fall_penalty)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+        if reward not in REWARDS:
+            raise ValueError(f"reward: must be one of {list(REWARDS)}, got {reward!r}")
+        given = {"alive_bonus": alive_bonus, "q_y": q_y, "r_u": r_u, "fall_penalty": fall_penalty}
+        weights = {key: REWARDS[reward][key] if value is None else value for key, value in given.items()}
+        for key, value in weights.items():
+            if isinstance(value, bool) or not (isinstance(value, numbers.Real) and math.isfinite(value)):
                 raise ValueError(f"{key}: must be a finite number, got {value!r}")
+        if not isinstance(normalize_action, (bool, np.bool_)):
+            raise ValueError(f"normalize_action: must be True or False, got {normalize_action!r}")
         if not isinstance(sensors, (bool, np.bool_)):
             raise ValueError(f"sensors: must be True or False, got {sensors!r}")
         self.overrides = env_overrides(overrides)
@@ -174,13 +205,21 @@ class CartPoleLanes:
         self.max_periods = int(round(self.duration / self.Ts))
         if self.max_periods < 1:
             raise ValueError(f"duration: must be at least one period Ts = {self.Ts:g} s, got {self.duration!r}")
+        if max_episode_steps is not None and max_episode_steps != -1:  # -1: no step limit (Gymnasium's)
+            if isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, numbers.Integral) \
+                    or max_episode_steps < 1:
+                raise ValueError(f"max_episode_steps: must be a whole number >= 1 (or -1: none), "
+                                 f"got {max_episode_steps!r}")
+            self.max_periods = min(self.max_periods, int(max_episode_steps))  # as TimeLimit over the env
         self.task, self.sensors = task, bool(sensors)
         self.force_limit = float(force_limit)
         limit = cfg["metrics"]["theta_limit"] if theta_limit is None else theta_limit
         self.theta_limit = math.inf if task == "swingup" else float(limit)
         self.y_limit = float(y_limit)
-        self.alive_bonus, self.q_y, self.r_u = float(alive_bonus), float(q_y), float(r_u)
-        self.fall_penalty = float(fall_penalty)
+        self.reward = reward
+        self.alive_bonus, self.q_y = float(weights["alive_bonus"]), float(weights["q_y"])
+        self.r_u, self.fall_penalty = float(weights["r_u"]), float(weights["fall_penalty"])
+        self.normalize_action = bool(normalize_action)
         self.settle_band = float(cfg["metrics"]["settle_band"])
         plan = schedule(build_scenario(cfg["scenario"]), self.design.params, self.dt)
         self.sched_k = np.ascontiguousarray(plan.k, dtype=np.int64)
@@ -202,6 +241,8 @@ class CartPoleLanes:
         return spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float64)
 
     def action_space(self) -> spaces.Box:
+        if self.normalize_action:  # a = u / force_limit
+            return spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         return spaces.Box(-self.force_limit, self.force_limit, shape=(1,), dtype=np.float64)
 
     # --- episodes ------------------------------------------------------------------------
@@ -255,7 +296,7 @@ class CartPoleLanes:
         u = a.astype(np.float64).reshape(self.n)
         if not np.all(np.isfinite(u)):
             raise ValueError(f"{what}: must be finite forces (N), got {action!r}")
-        return u
+        return u * self.force_limit if self.normalize_action else u
 
     def step(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One control period on every lane, forces ``u`` (N, one per lane,
@@ -305,7 +346,7 @@ class CartPoleLanes:
 
 
 _LANE_ARGS = ("overrides", "task", "sensors", "dt", "Ts", "force_limit", "duration", "theta_limit", "y_limit",
-              "alive_bonus", "q_y", "r_u", "fall_penalty")
+              "reward", "alive_bonus", "q_y", "r_u", "fall_penalty", "max_episode_steps", "normalize_action")
 
 
 def _lanes(n: int, kwargs: dict) -> CartPoleLanes:
@@ -547,9 +588,10 @@ class Policy:
     per lane). ``reset()`` (all lanes, or a boolean mask) restarts the
     controllers' own state, e.g. ASTA's adaptive gain, for new episodes."""
 
-    def __init__(self, controller, force_limit: float):
+    def __init__(self, controller, force_limit: float, to_action=None):
         self.controller = controller
         self.limit = min(float(controller.u_limit), float(force_limit))
+        self._to_action = to_action  # forces (N) -> the (wrapped) env's actions (:func:`action_map`)
         self._first = np.array(controller.first_state(controller.config_gains), dtype=np.float64)
         self._states: Optional[np.ndarray] = None
 
@@ -561,6 +603,11 @@ class Policy:
         x = x.astype(np.float64)
         if not np.all(np.isfinite(x)):
             raise ValueError("obs: not finite (NaN or inf): no action for an unknown state")
+        out = self._forces(x)
+        return out if self._to_action is None else self._to_action(out)
+
+    def _forces(self, x: np.ndarray) -> np.ndarray:
+        """The controllers' forces (N) for states ``x`` ((4,) or (n, 4))."""
         ctrl = self.controller
         if x.ndim == 1:
             return np.array([np.clip(ctrl.update(x), -self.limit, self.limit)])
@@ -604,14 +651,73 @@ def policy(name: str, env, overrides: Sequence[str] = ()) -> Policy:
         raise ConfigError(f"controller: the policy's law is its name, {name!r}; overrides set controller.* keys")
     cfg = env_config(overrides_list(None, None, [*lanes.overrides, f"controller={name}", *own], {}))
     design = build_design_model(cfg["plant"])
-    return Policy(build_controller(cfg["controller"], design, lanes.Ts), lanes.force_limit)
+    return Policy(build_controller(cfg["controller"], design, lanes.Ts), lanes.force_limit,
+                  action_map(env, lanes))
+
+
+def action_map(env, lanes: CartPoleLanes):
+    """forces (N) → the actions ``env`` takes, through its wrappers: the
+    environment's own ``normalize_action`` (u / force_limit), then each
+    ``RescaleAction`` inverted (single or vector), ``ClipAction`` as it is (a
+    policy's forces are within the limits). Any other action or observation
+    wrapper changes what a controller sees or does in a way it cannot undo:
+    refused in one line, naming it. None when nothing is to be mapped."""
+    from gymnasium.vector import VectorWrapper
+    from gymnasium.wrappers import ClipAction, RescaleAction
+    from gymnasium.wrappers import vector as vector_wrappers
+
+    rescales, chain, e = [], [], env
+    while isinstance(e, (gymnasium.Wrapper, VectorWrapper)):
+        chain.append(e)
+        e = e.env
+    for wrapper in reversed(chain):  # innermost first: the order the inverses apply in
+        if isinstance(wrapper, (RescaleAction, vector_wrappers.RescaleAction)):
+            rescales.append(wrapper)
+        elif isinstance(wrapper, (ClipAction, vector_wrappers.ClipAction)):
+            continue
+        elif isinstance(wrapper, (gymnasium.ActionWrapper, gymnasium.ObservationWrapper,
+                                  vector_wrappers.VectorizeTransformAction, vector_wrappers.TransformAction,
+                                  gymnasium.vector.VectorActionWrapper, gymnasium.vector.VectorObservationWrapper)):
+            kind = "observation" if isinstance(wrapper, (gymnasium.ObservationWrapper,
+                                                         gymnasium.vector.VectorObservationWrapper)) else "action"
+            raise ValueError(f"env: cpsmc.policy cannot act through {type(wrapper).__name__} (it changes the "
+                             f"{kind}s and has no inverse the policy knows; RescaleAction and ClipAction it undoes)")
+    if not rescales and not lanes.normalize_action:
+        return None
+
+    def to_action(u: np.ndarray) -> np.ndarray:
+        a = u / lanes.force_limit if lanes.normalize_action else u
+        for wrapper in rescales:  # RescaleAction is affine: invert it from the images of its bounds
+            batch = isinstance(wrapper, VectorWrapper)
+            space = wrapper.single_action_space if batch else wrapper.action_space
+            low, high = space.low.astype(np.float64), space.high.astype(np.float64)
+            if batch:
+                f_low, f_high = (np.asarray(wrapper.actions(np.tile(b, (wrapper.num_envs, 1))))[0]
+                                 for b in (low, high))
+            else:
+                f_low, f_high = (np.asarray(wrapper.action(b), dtype=np.float64) for b in (low, high))
+            a = low + (a - f_low) * (high - low) / (f_high - f_low)
+        dtype = (env.single_action_space if hasattr(env, "single_action_space") else env.action_space).dtype
+        return a.astype(dtype)
+
+    return to_action
+
+
+def default_episode_steps() -> int:
+    """The periods of an episode at the defaults: the config's ``duration``
+    over :data:`DEFAULT_TS` (what ``spec.max_episode_steps`` says)."""
+    from cpsmc.config.compose import Config
+
+    return int(round(Config.duration / DEFAULT_TS))
 
 
 def register() -> None:
-    """Register ``cpsmc/CartPole-v0`` (single and vector entry points) with Gymnasium."""
+    """Register ``cpsmc/CartPole-v0`` (single and vector entry points) with
+    Gymnasium, with ``max_episode_steps`` the default episode's periods."""
     if ENV_ID not in gymnasium.registry:
         gymnasium.register(id=ENV_ID, entry_point="cpsmc.gym:CartPoleEnv",
-                           vector_entry_point="cpsmc.gym:CartPoleVectorEnv", disable_env_checker=False)
+                           vector_entry_point="cpsmc.gym:CartPoleVectorEnv", disable_env_checker=False,
+                           max_episode_steps=default_episode_steps())
 
 
 register()
