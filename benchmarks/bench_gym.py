@@ -1,11 +1,20 @@
-"""Benchmark: the Gymnasium vector environment (issue 15).
+"""Benchmark: the Gymnasium vector environment against Gymnasium's own cart-pole (issue 27).
 
 Environment-steps per second of ``gymnasium.make_vec("cpsmc/CartPole-v0",
-num_envs=N)`` with 1, 64 and 1024 environments at dt = 1e-3 s with an action
-every step (Ts = dt), random actions, next-step autoreset included; beside
-Gymnasium's own ``CartPole-v1`` vector environment (NumPy, explicit Euler,
-discrete actions) measured in the same run with the same N. Best of 3 runs of
-``--steps`` vector steps each. Target: >= 1 M environment-steps/s at 1024.
+num_envs=N)`` at N = 1, 64 and 1024, beside Gymnasium's
+``make_vec("CartPole-v1", num_envs=N, vectorization_mode="vector_entry_point")``
+(NumPy, one explicit Euler step, discrete actions) measured in the same run
+with the same N. Both autoreset (next step, the default) and take
+pre-sampled random actions. cpsmc is timed at its default control period
+(Ts = 10 ms: ten RK4 steps of dt = 1 ms per env-step) and at Ts = dt = 1 ms
+(one RK4 step per env-step, the like of CartPole-v1's one Euler step). Best
+of 3 runs of ``--steps`` vector steps each; the two are alternated.
+
+Printed first: the machine's load average and the numba threads available;
+per row, the thread count the environment chose (``num_threads``: measured
+at construction from 256 lanes, see ``cpsmc.gym.CartPoleLanes``).
+Targets: at Ts = dt, at least 1.5x CartPole-v1's env-steps/s at 64 and 1024
+envs; at the default Ts, at least 1.0x.
 
     python benchmarks/bench_gym.py [--steps 2000]
 """
@@ -13,29 +22,27 @@ discrete actions) measured in the same run with the same N. Best of 3 runs of
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import gymnasium
+import numba
 import numpy as np
 
 import cpsmc.gym  # noqa: F401  (registers cpsmc/CartPole-v0)
 
 COUNTS = (1, 64, 1024)
-TARGET_1024 = 1e6
+TARGETS = {"Ts=dt=1ms": {64: 1.5, 1024: 1.5}, "Ts=10ms (default)": {64: 1.0, 1024: 1.0}}
+SETTINGS = {"Ts=dt=1ms": {"dt": 1e-3, "Ts": 1e-3}, "Ts=10ms (default)": {}}
 
 
-def steps_per_second(envs, actions: np.ndarray, steps: int) -> float:
+def timed(envs, actions: np.ndarray, steps: int) -> float:
+    """Seconds for ``steps`` vector steps (after a reset)."""
     envs.reset(seed=0)
-    for a in actions[:50]:  # warm: kernels loaded, threads started
-        envs.step(a)
-    best = 0.0
-    for _ in range(3):
-        envs.reset(seed=0)
-        t0 = time.perf_counter()
-        for k in range(steps):
-            envs.step(actions[k % len(actions)])
-        best = max(best, envs.num_envs * steps / (time.perf_counter() - t0))
-    return best
+    t0 = time.perf_counter()
+    for k in range(steps):
+        envs.step(actions[k % len(actions)])
+    return time.perf_counter() - t0
 
 
 def main() -> None:
@@ -43,22 +50,36 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2000, help="vector steps per timed run")
     args = parser.parse_args()
     rng = np.random.default_rng(0)
-    print(f"{'envs':>6} {'cpsmc env-steps/s':>18} {'CartPole-v1':>14} {'ratio':>7}")
-    ours_1024 = 0.0
-    for n in COUNTS:
-        ours = gymnasium.make_vec("cpsmc/CartPole-v0", num_envs=n, dt=1e-3, Ts=1e-3)
-        theirs = gymnasium.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")
-        a_ours = rng.uniform(-30.0, 30.0, (256, n, 1))
-        a_theirs = rng.integers(0, 2, (256, n))
-        s_ours = steps_per_second(ours, a_ours, args.steps)
-        s_theirs = steps_per_second(theirs, a_theirs, args.steps)
-        print(f"{n:>6} {s_ours:>18,.0f} {s_theirs:>14,.0f} {s_ours / s_theirs:>7.2f}")
-        if n == 1024:
-            ours_1024 = s_ours
-        ours.close()
-        theirs.close()
-    verdict = "met" if ours_1024 >= TARGET_1024 else "NOT met"
-    print(f"target >= {TARGET_1024:,.0f} env-steps/s at 1024 envs: {verdict} ({ours_1024:,.0f})")
+    load = os.getloadavg()
+    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {os.cpu_count()} CPUs; "
+          f"numba threads available: {numba.config.NUMBA_NUM_THREADS}")
+    print(f"{'setting':>18} {'envs':>5} {'threads':>7} {'cpsmc env-steps/s':>18} {'CartPole-v1':>13} "
+          f"{'ratio':>6} {'target':>7}")
+    misses = []
+    for setting, kwargs in SETTINGS.items():
+        for n in COUNTS:
+            ours = gymnasium.make_vec("cpsmc/CartPole-v0", num_envs=n, vectorization_mode="vector_entry_point",
+                                      **kwargs)
+            theirs = gymnasium.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")
+            a_ours = rng.uniform(-30.0, 30.0, (256, n, 1))
+            a_theirs = rng.integers(0, 2, (256, n))
+            timed(ours, a_ours, 50)  # warm: kernels loaded, threads started
+            timed(theirs, a_theirs, 50)
+            best_ours = best_theirs = np.inf
+            for _ in range(3):  # alternated, so that a busy moment hits both
+                best_ours = min(best_ours, timed(ours, a_ours, args.steps))
+                best_theirs = min(best_theirs, timed(theirs, a_theirs, args.steps))
+            s_ours, s_theirs = n * args.steps / best_ours, n * args.steps / best_theirs
+            ratio = s_ours / s_theirs
+            target = TARGETS[setting].get(n)
+            mark = "" if target is None else (f">={target:g}" + ("" if ratio >= target else " MISS"))
+            if target is not None and ratio < target:
+                misses.append(f"{setting} at {n} envs: {ratio:.2f}x < {target:g}x")
+            print(f"{setting:>18} {n:>5} {ours.unwrapped.lanes.num_threads:>7} {s_ours:>18,.0f} "
+                  f"{s_theirs:>13,.0f} {ratio:>6.2f} {mark:>7}")
+            ours.close()
+            theirs.close()
+    print("targets: " + ("all met" if not misses else "NOT met: " + "; ".join(misses)))
     print("(cpsmc: RK4 on the nonlinear model with metric integrals per step; "
           "CartPole-v1: one explicit Euler step, no metrics)")
 

@@ -51,6 +51,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of training (evaluation seeds follow 1000)")
     parser.add_argument("--reward", default="centred", choices=sorted(cpsmc.gym.REWARDS),
                         help="the environment's reward preset (default: centred, the env's default)")
+    parser.add_argument("--normalize-action", action="store_true",
+                        help="the env's normalised action (u / 30 N in [-1, 1], float32) instead of newtons")
     parser.add_argument("--save", default=None, help="where to save the trained model (.zip; default: not saved)")
     args = parser.parse_args(argv)
     try:
@@ -59,13 +61,13 @@ def main(argv=None) -> int:
     except ImportError:
         parser.error("needs Stable-Baselines3: pip install stable-baselines3")
 
-    kwargs = {"reward": args.reward}
+    kwargs = {"reward": args.reward, "normalize_action": args.normalize_action}
     train_env = make_vec_env(lambda: gymnasium.make(cpsmc.gym.ENV_ID, **kwargs), n_envs=args.envs, seed=args.seed)
     model = PPO("MlpPolicy", train_env, seed=args.seed, device="cpu", verbose=0)
     start = time.perf_counter()
     model.learn(total_timesteps=args.steps)
     wall = time.perf_counter() - start
-    print(f"PPO (SB3 defaults), reward={args.reward}: {args.steps} steps on {args.envs} envs in {wall:.0f} s "
+    print(f"PPO (SB3 defaults), reward={args.reward}, normalize_action={args.normalize_action}: {args.steps} steps on {args.envs} envs in {wall:.0f} s "
           f"({args.steps / wall:.0f} steps/s)")
     if args.save:
         model.save(args.save)

@@ -468,3 +468,23 @@ def test_a_policy_acts_in_the_wrapped_env_s_action_space_or_refuses_in_one_line(
         with pytest.raises(ValueError, match=f"cannot act through {name}") as err:
             cpsmc.policy("asta", env)
         assert "\n" not in str(err.value)
+
+
+def test_num_threads_is_a_keyword_and_a_non_finite_action_changes_nothing():
+    import numba
+
+    envs = gymnasium.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point", num_threads=1)
+    assert envs.unwrapped.lanes.num_threads == 1
+    assert gymnasium.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point").unwrapped \
+        .lanes.num_threads == 1  # below 256 lanes: the lanes' own thread
+    for bad in (0, numba.config.NUMBA_NUM_THREADS + 1, 1.5, True):
+        with pytest.raises(ValueError, match=r"num_threads: must be a whole number in 1\.\.") as err:
+            gymnasium.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point", num_threads=bad)
+        assert "\n" not in str(err.value)
+    obs, _ = envs.reset(seed=0)
+    lanes = envs.unwrapped.lanes
+    before = (lanes.X.copy(), lanes.acc.copy(), lanes.periods.copy())
+    with pytest.raises(ValueError, match="actions: must be finite"):
+        envs.step(np.array([[1.0], [np.nan], [0.0]]))
+    for was, now in zip(before, (lanes.X, lanes.acc, lanes.periods)):
+        assert_array_equal(was, now)  # refused before any lane moved

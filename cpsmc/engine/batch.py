@@ -33,6 +33,7 @@ import dataclasses
 
 import math
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -96,7 +97,7 @@ def run_batch(controller: Controller, X0: np.ndarray, sched_k: np.ndarray, sched
     return BatchResult(X, acc, status, steps, logs, rows)
 
 
-@kernels.jit
+@njit(cache=True, nogil=True, inline="always")  # inlined: a call per lane would pass every array
 def _advance_lane(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
                   settle_band, theta_limit, y_limit, wrap):
     """Lane i: ``n_sub`` steps of ``dt`` under command U[i] (N) from step K[i];
@@ -133,7 +134,84 @@ def _advance_parallel(X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status
                       settle_band, theta_limit, y_limit, wrap)
 
 
-PARALLEL_LANES = 256  # from this many lanes on, the lanes run on every core (numba prange)
+PARALLEL_LANES = 256  # from this many lanes on, the lanes may run on every core (numba prange)
+
+
+@njit(cache=True, nogil=True, inline="always")  # inlined: a call per lane would pass every array
+def _step_lane(i, X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+               settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
+               reward, terminated, truncated):
+    """Lane i: one period under action A[i] · scale, clipped to ±force_limit
+    (N), with the episode's bookkeeping (see :func:`step_lanes`)."""
+    u = A[i] * scale
+    U[i] = min(max(u, -force_limit), force_limit)
+    a = acc[i]
+    before = a[kernels.A_ISE_THETA] + q_y * a[kernels.A_ISE_Y] + r_u * a[kernels.A_ENERGY]
+    _advance_lane(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                  settle_band, theta_limit, y_limit, wrap)
+    periods[i] += 1
+    ended = status[i] != kernels.ST_RUNNING
+    terminated[i] = ended
+    truncated[i] = not ended and periods[i] >= max_periods
+    after = a[kernels.A_ISE_THETA] + q_y * a[kernels.A_ISE_Y] + r_u * a[kernels.A_ENERGY]
+    r = alive_Ts - (after - before)
+    if ended:
+        r -= fall_penalty
+    reward[i] = r
+
+
+@kernels.jit
+def _all_finite(A):
+    for i in range(A.shape[0]):
+        if not math.isfinite(A[i]):
+            return False
+    return True
+
+
+# The lanes of step_lanes in this thread, and on numba's threads (a prange
+# launch costs microseconds that a single environment's step would feel).
+@kernels.jit
+def _step_serial(X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel, settle_band,
+                 theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty, reward,
+                 terminated, truncated):
+    for i in range(X.shape[0]):
+        _step_lane(i, X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                   settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
+                   reward, terminated, truncated)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _step_parallel(X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel, settle_band,
+                   theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty, reward,
+                   terminated, truncated):
+    for i in prange(X.shape[0]):
+        _step_lane(i, X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                   settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
+                   reward, terminated, truncated)
+
+
+def step_lanes(threads: int, X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status,
+               accel, settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u,
+               fall_penalty, reward, terminated, truncated) -> bool:
+    """One control period of every lane with an environment's bookkeeping, in
+    one compiled pass: the command U[i] = clip(A[i] · scale, ±force_limit)
+    (N), :func:`advance_lanes`' step, the period count ``periods`` against
+    ``max_periods``, and per lane ``reward`` = alive_Ts − Δ(ISE_θ + q_y · ISE_y
+    + r_u · energy) (− fall_penalty on a terminal status), ``terminated`` (a
+    terminal status) and ``truncated`` (the last period). Returns False, and
+    changes nothing, if an action is not finite. ``threads``: 1 runs the lanes
+    in this thread; more, on that many numba threads (prange)."""
+    args = (X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+            settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
+            reward, terminated, truncated)
+    if not _all_finite(A):
+        return False
+    if threads <= 1:
+        _step_serial(*args)
+    else:
+        numba.set_num_threads(threads)
+        _step_parallel(*args)
+    return True
 
 
 def advance_lanes(X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,

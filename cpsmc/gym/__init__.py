@@ -12,8 +12,9 @@
     ('ok', 10.0, '1.3460e-03')
 
 ``gymnasium.make_vec("cpsmc/CartPole-v0", num_envs=N)`` gives N lanes of the
-same compiled plant (:func:`cpsmc.engine.batch.advance_lanes`, on every core from
-256 lanes) with the reset semantics of Gymnasium's ``SyncVectorEnv`` over the
+same compiled plant, a step of every lane in one compiled pass
+(:func:`cpsmc.engine.batch.step_lanes`; from 256 lanes on every core when that
+measured faster at construction, or on ``num_threads``) with the reset semantics of Gymnasium's ``SyncVectorEnv`` over the
 single environment, tested step for step: ``autoreset_mode=`` NEXT_STEP (the
 default), SAME_STEP or DISABLED (a keyword of ``make_vec``: Gymnasium passes a
 vector entry point no ``vector_kwargs``), ``reset(seed=s)`` seeds lane i with
@@ -94,7 +95,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from cpsmc.common.errors import ConfigError
-from cpsmc.engine.batch import advance_lanes
+from cpsmc.engine.batch import step_lanes
 from cpsmc.numerics import kernels
 
 ENV_ID = "cpsmc/CartPole-v0"
@@ -170,7 +171,8 @@ class CartPoleLanes:
                  duration: Optional[float] = None, theta_limit: Optional[float] = None,
                  y_limit: float = 2.4, reward: str = "centred", alive_bonus: Optional[float] = None,
                  q_y: Optional[float] = None, r_u: Optional[float] = None, fall_penalty: Optional[float] = None,
-                 max_episode_steps: Optional[int] = None, normalize_action: bool = False):
+                 max_episode_steps: Optional[int] = None, normalize_action: bool = False,
+                 num_threads: Optional[int] = None):
         from cpsmc.config.build import build_design_model, build_scenario, build_sensor_spec
         from cpsmc.core.scenarios import schedule
 
@@ -235,6 +237,48 @@ class CartPoleLanes:
         self.status = np.zeros(self.n, dtype=np.int64)
         self.accel = np.zeros((self.n if self.sensors else 0, 2))  # (θ̈, ÿ) for the IMU
         self.U = np.zeros(self.n)
+        self.num_threads = self._threads(num_threads)
+
+    def _threads(self, num_threads: Optional[int]) -> int:
+        """The numba threads a step runs the lanes on: ``num_threads`` if given
+        (1 .. numba's thread count); else 1 below ``PARALLEL_LANES`` lanes or
+        with one thread available, and otherwise whichever of 1 and all
+        threads stepped these lanes faster in a measurement here (a busy
+        machine can make the parallel pass the slower one)."""
+        import numba
+
+        from cpsmc.engine.batch import PARALLEL_LANES
+
+        most = numba.config.NUMBA_NUM_THREADS
+        if num_threads is not None:
+            if isinstance(num_threads, bool) or not isinstance(num_threads, numbers.Integral) \
+                    or not 1 <= num_threads <= most:
+                raise ValueError(f"num_threads: must be a whole number in 1..{most} (numba's threads), "
+                                 f"got {num_threads!r}")
+            return int(num_threads)
+        if self.n < PARALLEL_LANES or most <= 1:
+            return 1
+        return min((1, most), key=self._time_steps)
+
+    def _time_steps(self, threads: int, repeats: int = 3, steps: int = 10) -> float:
+        """The best time (s) of ``steps`` periods of these lanes, on scratch copies, with ``threads``."""
+        import time
+
+        from cpsmc.engine.batch import step_lanes
+
+        best = math.inf
+        for _ in range(repeats + 1):  # the first also loads the compiled kernel
+            X, K, acc = self.X.copy(), self.K.copy(), self.acc.copy()
+            status, periods, accel = self.status.copy(), self.periods.copy(), self.accel.copy()
+            A, U, out = np.zeros(self.n), np.zeros(self.n), np.zeros(self.n)
+            flags = np.zeros(self.n, dtype=bool), np.zeros(self.n, dtype=bool)
+            start = time.perf_counter()
+            for _ in range(steps):
+                step_lanes(threads, X, K, A, 1.0, self.force_limit, U, self.n_sub, self.dt, self.sched_k,
+                           self.sched_P, self.sched_f, acc, status, accel, self.settle_band, self.theta_limit,
+                           self.y_limit, False, periods, kernels.NEVER, 0.0, 0.0, 0.0, 0.0, out, *flags)
+            best = min(best, time.perf_counter() - start)
+        return best
 
     # --- spaces ------------------------------------------------------------------------
     def observation_space(self) -> spaces.Box:
@@ -293,29 +337,24 @@ class CartPoleLanes:
         if a.shape not in allowed or a.dtype.kind not in "biuf":
             raise ValueError(f"{what}: expected real forces (N) of shape {allowed[1] if single else allowed[0]}, "
                              f"got {a.dtype} of shape {a.shape}")
-        u = a.astype(np.float64).reshape(self.n)
-        if not np.all(np.isfinite(u)):
-            raise ValueError(f"{what}: must be finite forces (N), got {action!r}")
-        return u * self.force_limit if self.normalize_action else u
+        return np.ascontiguousarray(a, dtype=np.float64).reshape(self.n)
 
-    def step(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One control period on every lane, forces ``u`` (N, one per lane,
-        from :meth:`forces`): (reward, terminated, truncated)."""
-        np.clip(u, -self.force_limit, self.force_limit, out=self.U)
-        acc = self.acc
-        before = self._cost(acc)
-        advance_lanes(self.X, self.K, self.U, self.n_sub, self.dt, self.sched_k, self.sched_P,
-                      self.sched_f, acc, self.status, self.accel, self.settle_band, self.theta_limit,
-                      self.y_limit, self.task == "swingup")
-        self.periods += 1
-        terminated = self.status != kernels.ST_RUNNING
-        truncated = ~terminated & (self.periods >= self.max_periods)
-        reward = self.alive_bonus * self.Ts - (self._cost(acc) - before)
-        reward[terminated] -= self.fall_penalty
+    def step(self, a: np.ndarray, what: str = "actions") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One control period on every lane under actions ``a`` (one per lane,
+        from :meth:`forces`: forces in N, or u / force_limit with
+        ``normalize_action``), each clipped to ±force_limit, in one compiled
+        pass (:func:`cpsmc.engine.batch.step_lanes`): (reward, terminated,
+        truncated). A non-finite action is refused, nothing changed."""
+        reward = np.empty(self.n)
+        terminated, truncated = np.empty(self.n, dtype=bool), np.empty(self.n, dtype=bool)
+        scale = self.force_limit if self.normalize_action else 1.0
+        if not step_lanes(self.num_threads, self.X, self.K, a, scale, self.force_limit, self.U, self.n_sub,
+                          self.dt, self.sched_k, self.sched_P, self.sched_f, self.acc, self.status, self.accel,
+                          self.settle_band, self.theta_limit, self.y_limit, self.task == "swingup", self.periods,
+                          self.max_periods, self.alive_bonus * self.Ts, self.q_y, self.r_u, self.fall_penalty,
+                          reward, terminated, truncated):
+            raise ValueError(f"{what}: must be finite {'forces (N)' if scale == 1.0 else 'numbers'}, got {a!r}")
         return reward, terminated, truncated
-
-    def _cost(self, acc: np.ndarray) -> np.ndarray:
-        return acc[:, kernels.A_ISE_THETA] + self.q_y * acc[:, kernels.A_ISE_Y] + self.r_u * acc[:, kernels.A_ENERGY]
 
     def observe(self, rngs: Sequence[np.random.Generator], mask: Optional[np.ndarray] = None) -> np.ndarray:
         """The observations (N, 4) of the lanes in ``mask`` (all by default),
@@ -346,7 +385,8 @@ class CartPoleLanes:
 
 
 _LANE_ARGS = ("overrides", "task", "sensors", "dt", "Ts", "force_limit", "duration", "theta_limit", "y_limit",
-              "reward", "alive_bonus", "q_y", "r_u", "fall_penalty", "max_episode_steps", "normalize_action")
+              "reward", "alive_bonus", "q_y", "r_u", "fall_penalty", "max_episode_steps", "normalize_action",
+              "num_threads")
 
 
 def _lanes(n: int, kwargs: dict) -> CartPoleLanes:
@@ -442,7 +482,7 @@ class CartPoleEnv(gymnasium.Env):
     def step(self, action):
         if self._done:
             raise RuntimeError(f"{ENV_ID}: call reset() before step() (and after an episode ends)")
-        reward, terminated, truncated = self.lanes.step(self.lanes.forces(action, single=True))
+        reward, terminated, truncated = self.lanes.step(self.lanes.forces(action, single=True), "action")
         self._done = bool(terminated[0] or truncated[0])
         return (self.lanes.observe([self.np_random])[0], float(reward[0]), bool(terminated[0]),
                 bool(truncated[0]), self._info())
