@@ -504,3 +504,38 @@ def test_a_stall_before_the_first_period_is_not_a_silent_motor_driver():
     result = loop.run()
     assert result.reason is None and result.status_code == kernels.ST_RUNNING, result.reason
     assert result.loop["skipped_periods"] == 8 and result.cycles == 100 - 8
+
+
+def test_a_backend_refuses_its_own_settings_through_the_registry_and_says_if_its_link_has_frames(tmp_path):
+    """No code outside the cart registry branches on a backend's name: a
+    plug-in's check_config refuses before anything runs, as hal=can's does,
+    and its link_faults decides whether experiment=faults sweeps frame faults."""
+    import dataclasses
+
+    from fakecart import FakeCart, FakeCartConfig
+
+    from cpsmc.common.errors import ConfigError
+    from cpsmc.config.compose import faults_for
+    from cpsmc.hal import register_cart
+    from tests.conftest import cli_refusal
+
+    @dataclasses.dataclass
+    class StrictCartConfig(FakeCartConfig):
+        name: str = "strictcart"
+
+    class StrictCart(FakeCart):
+        name = "strictcart"
+        Config = StrictCartConfig
+        link_faults = True
+
+        @classmethod
+        def check_config(cls, cfg, Ts):
+            if Ts < 0.02:
+                raise ConfigError(f"controller.Ts: must be >= 0.02 s on this cart, got {Ts!r}")
+
+    register_cart(StrictCart)
+    proc = cli_refusal("hal=strictcart", *AT_100HZ, f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr == "error: controller.Ts: must be >= 0.02 s on this cart, got 0.01\n"
+    assert not (tmp_path / "run").exists()
+    assert faults_for("strictcart", "none,drop_1pct,sensor_silent") == "none,drop_1pct,sensor_silent"
+    assert faults_for("sim", "none,drop_1pct,sensor_silent") == "none,sensor_silent"

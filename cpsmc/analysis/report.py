@@ -951,7 +951,6 @@ class SweepReportCallback(Callback):
 
     def on_multirun_end(self, config, **kwargs) -> None:
         from cpsmc.common import outcome
-        from cpsmc.config.explain import one_line
 
         sweep_dir = Path(config.hydra.sweep.dir)
         try:
@@ -972,7 +971,7 @@ class SweepReportCallback(Callback):
                 print(f"sweep: {out['errors']} of {out['jobs']} jobs ended in error (their rows say why)",
                       file=sys.stderr)
         except Exception as exc:  # the sweep's results stay on disk either way
-            print(f"report: could not be written ({one_line(exc)}); rerun: python -m cpsmc.report {sweep_dir}",
+            print(f"report: could not be written ({first_line(exc)}); rerun: python -m cpsmc.report {sweep_dir}",
                   file=sys.stderr)
             outcome.fail("the sweep's report could not be written")
         if config.get("experiment_name") == "tune":

@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from typing import Any, Iterable
 
+from cpsmc.common.errors import ConfigError
+
 
 def _finite_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
@@ -33,3 +35,17 @@ def require_non_negative(obj: Any, names: Iterable[str], prefix: str = "") -> No
         value = getattr(obj, name)
         if not (_finite_number(value) and value >= 0):
             raise ValueError(f"{prefix}{name}: must be a finite number >= 0, got {value!r}")
+
+
+def require(key: str, ok: bool, what: str, value: Any) -> None:
+    """A config value's check: unless ``ok``, ConfigError ``key: must be WHAT, got VALUE``."""
+    if not ok:
+        raise ConfigError(f"{key}: must be {what}, got {value!r}")
+
+
+def positive_setting(key: str, value: Any) -> float:
+    """:func:`positive` for a config key: ConfigError naming ``key``."""
+    try:
+        return positive(key, value)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None

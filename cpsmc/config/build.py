@@ -18,6 +18,8 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from cpsmc.common.checks import positive
+from cpsmc.common.checks import positive_setting as _positive
+from cpsmc.common.checks import require as _require
 from cpsmc.common.errors import ConfigError
 from cpsmc.controllers import controller_class
 from cpsmc.controllers.base import Controller
@@ -36,14 +38,6 @@ from cpsmc.plants.base import Plant
 MAX_STEPS = 1e10  # integration steps in one run: hours of compute, not a typo's 1e300
 
 
-def can_interfaces() -> frozenset:
-    """python-can's interfaces, its own and those of its ``can.interface``
-    entry points (python-can is imported only for a CAN run)."""
-    import can
-
-    return frozenset(can.interfaces.VALID_INTERFACES)
-
-
 @contextlib.contextmanager
 def section(prefix: str):
     """Prefix the key of ValueErrors raised inside with ``prefix.``."""
@@ -53,18 +47,6 @@ def section(prefix: str):
         raise
     except ValueError as exc:
         raise ConfigError(f"{prefix}.{exc}") from None
-
-
-def _require(key: str, ok: bool, what: str, value: Any) -> None:
-    if not ok:
-        raise ConfigError(f"{key}: must be {what}, got {value!r}")
-
-
-def _positive(key: str, value: Any) -> float:
-    try:
-        return positive(key, value)
-    except ValueError as exc:
-        raise ConfigError(str(exc)) from None
 
 
 @dataclasses.dataclass
@@ -316,68 +298,6 @@ def _unknown_keys(prefix: str, node: dict, schema) -> None:
             _unknown_keys(f"{prefix}.{key}", value, nested)
 
 
-def check_can(cfg: dict, settings: RunSettings) -> None:
-    """hal=can runs in wall-clock time: the limits of a real loop."""
-    hcfg = cfg["hal"]
-    _require("controller.Ts", settings.Ts >= 1e-3, ">= 0.001 s for a wall-clock loop", settings.Ts)
-    _require("plant.model", cfg["plant"]["model"] == "upright", "upright (a cart's pendulum stands up)",
-             cfg["plant"]["model"])
-    for key in ("watchdog_s", "track_limit_m", "sensor_timeout_periods", "sync_wait", "connect_timeout_s"):
-        _positive(f"hal.{key}", hcfg[key])
-    _require("hal.sync_wait", hcfg["sync_wait"] < 1, "< 1 (a fraction of the period)", hcfg["sync_wait"])
-    interface = hcfg["can"]["interface"]
-    interfaces = can_interfaces()
-    _require("hal.can.interface", isinstance(interface, str) and interface in interfaces,
-             f"one of {sorted(interfaces)}", interface)
-    from cpsmc.hal.can.cart import only_loopback
-    _require("hal.can.interface", interface != "udp_multicast" or only_loopback(),
-             "an interface that stays on this machine (udp_multicast sends off the machine; "
-             "use it only inside a private network namespace, unshare -rn)", interface)
-    if interface == "unix_datagram":
-        from can import CanInitializationError
-
-        from cpsmc.hal.can.unixbus import channel_dir
-
-        try:
-            channel_dir(str(hcfg["can"]["channel"]), create=False)
-        except CanInitializationError as exc:
-            raise ConfigError(f"hal.can.channel: {str(exc).removeprefix('unix_datagram: ')}") from None
-    _require("hal.virtual_cart", not hcfg["virtual_cart"] or interface == "virtual",
-             "false unless hal.can.interface=virtual (a separate cart serves other buses)",
-             hcfg["virtual_cart"])
-    _require("hal.busy_wait", not hcfg["busy_wait"] or not hcfg["virtual_cart"],
-             "false with an in-process cart (a spinning loop holds Python's GIL and starves the "
-             "cart's thread; run the cart in its own process)", hcfg["busy_wait"])
-    if hcfg["dbc"] is not None:
-        check_dbc(hcfg["dbc"])
-    from cpsmc.hal import realtime
-    realtime.check(hcfg["realtime"])
-
-
-def check_dbc(path) -> None:
-    """hal.dbc: a CAN database that cantools reads and that has every message
-    of cart.dbc with the same signals (the protocol both nodes speak)."""
-    from pathlib import Path
-
-    from cpsmc.hal.can.protocol import DBC_PATH, CartProtocol
-
-    _require("hal.dbc", Path(path).is_file(), "an existing .dbc file", path)
-    try:
-        theirs = CartProtocol(path).db
-    except Exception as exc:  # cantools raises many kinds for a file that is no DBC
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise ConfigError(f"hal.dbc: {path} is not a CAN database cantools can read ({first[:120]})") from None
-    ours = CartProtocol(DBC_PATH).db
-    for message in ours.messages:
-        try:
-            found = theirs.get_message_by_name(message.name)
-        except KeyError:
-            raise ConfigError(f"hal.dbc: {path} has no message {message.name} (the cart protocol needs it)") from None
-        missing = {sig.name for sig in message.signals} - {sig.name for sig in found.signals}
-        if missing:
-            raise ConfigError(f"hal.dbc: {path}: message {message.name} lacks signals {sorted(missing)}")
-
-
 def build_sensor_spec(hcfg: dict) -> SensorSpec:
     """``hal.sensor``: the encoder and IMU (checked even when a run does not use them)."""
     with section("hal.sensor"):
@@ -484,8 +404,7 @@ def build(cfg) -> Experiment:
                  cfg["hal"]["sensors"])
     settings = build_settings(cfg)
     sensor_spec, fault = build_sensor_spec(cfg["hal"]), build_fault_spec(cfg["hal"])
-    if cfg["hal"]["name"] == "can":
-        check_can(cfg, settings)
+    CARTS.get(cfg["hal"]["name"]).check_config(cfg, settings.Ts)  # what the backend itself refuses
     design = build_design_model(cfg["plant"])
     scenario = build_scenario(cfg["scenario"])
     controller = build_controller(cfg["controller"], design, settings.Ts)

@@ -37,10 +37,12 @@ OmegaConf.register_new_resolver("cpsmc.fit", fit_name, replace=True)
 
 def faults_for(hal: str, faults: str) -> str:
     """``experiment=faults``: the sweep's faults on this HAL; frame-level
-    faults (drop, duplicate, reorder, corrupt) are faults of a CAN link only."""
+    faults (drop, duplicate, reorder, corrupt) only where the backend is
+    reached over a link of frames (its ``link_faults``)."""
+    from cpsmc.hal import CARTS
     from cpsmc.hal.faults import FaultSpec
 
-    if hal == "can":
+    if CARTS.get(hal).link_faults:
         return faults
     keep = [f for f in faults.split(",") if not f.startswith(FaultSpec.CAN_ONLY)]
     return ",".join(keep)

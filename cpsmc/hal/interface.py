@@ -183,10 +183,20 @@ class CartInterface(abc.ABC):
     full_state: bool = False
     #: True when the cart's frames go to the run's log (``/can/frames``).
     logs_frames: bool = False
+    #: True when the cart is reached over a link of frames, where the frame-level
+    #: faults (drop, duplicate, reorder, corrupt: ``FaultSpec.CAN_ONLY``) apply.
+    link_faults: bool = False
     #: True to spin through each period instead of sleeping.
     busy_wait: bool = False
     #: Background work for each period's idle end, ``f(deadline)`` (or None).
     idle_work = None
+
+    @classmethod
+    def check_config(cls, cfg: dict, Ts: float) -> None:
+        """Refuse what this backend cannot run, before anything runs: raise
+        :class:`cpsmc.common.errors.ConfigError` with one line naming the key
+        (``cfg``: the run's plain config; ``Ts``: its control period, s). The
+        schema has checked types already; by default nothing more."""
 
     # --- the session (cpsmc.engine.session.run_session) ---------------------------------
     @classmethod

@@ -20,12 +20,19 @@ import sys
 from pathlib import Path
 from typing import Optional
 
+import can
 import numpy as np
+from can import CanInitializationError
 
+from cpsmc.common.checks import positive_setting as _positive
+from cpsmc.common.checks import require as _require
+from cpsmc.common.errors import ConfigError
 from cpsmc.core.drivetrain import DCMotor, Drivetrain
+from cpsmc.hal import realtime
 from cpsmc.hal.base import Clock
-from cpsmc.hal.can.cart import CanCart, CanLink, open_bus
+from cpsmc.hal.can.cart import CanCart, CanLink, only_loopback, open_bus
 from cpsmc.hal.can.protocol import DBC_PATH, CartProtocol
+from cpsmc.hal.can.unixbus import channel_dir
 from cpsmc.hal.can.virtual_cart import VirtualCart
 from cpsmc.hal.faults import FaultyBus
 from cpsmc.hal.sensors import SimSensors
@@ -62,11 +69,70 @@ def make_virtual_cart(exp, bus, rng: np.random.Generator) -> VirtualCart:
                        watchdog_s=hcfg["watchdog_s"])
 
 
+def can_interfaces() -> frozenset:
+    """python-can's interfaces, its own and those of its ``can.interface`` entry points."""
+    return frozenset(can.interfaces.VALID_INTERFACES)
+
+
+def check_can(cfg: dict, Ts: float) -> None:
+    """hal=can runs in wall-clock time: the limits of a real loop, the bus, the
+    DBC and the real-time options (one-line ConfigErrors naming the key)."""
+    hcfg = cfg["hal"]
+    _require("controller.Ts", Ts >= 1e-3, ">= 0.001 s for a wall-clock loop", Ts)
+    _require("plant.model", cfg["plant"]["model"] == "upright", "upright (a cart's pendulum stands up)",
+             cfg["plant"]["model"])
+    for key in ("watchdog_s", "track_limit_m", "sensor_timeout_periods", "sync_wait", "connect_timeout_s"):
+        _positive(f"hal.{key}", hcfg[key])
+    _require("hal.sync_wait", hcfg["sync_wait"] < 1, "< 1 (a fraction of the period)", hcfg["sync_wait"])
+    interface = hcfg["can"]["interface"]
+    interfaces = can_interfaces()
+    _require("hal.can.interface", isinstance(interface, str) and interface in interfaces,
+             f"one of {sorted(interfaces)}", interface)
+    _require("hal.can.interface", interface != "udp_multicast" or only_loopback(),
+             "an interface that stays on this machine (udp_multicast sends off the machine; "
+             "use it only inside a private network namespace, unshare -rn)", interface)
+    if interface == "unix_datagram":
+        try:
+            channel_dir(str(hcfg["can"]["channel"]), create=False)
+        except CanInitializationError as exc:
+            raise ConfigError(f"hal.can.channel: {str(exc).removeprefix('unix_datagram: ')}") from None
+    _require("hal.virtual_cart", not hcfg["virtual_cart"] or interface == "virtual",
+             "false unless hal.can.interface=virtual (a separate cart serves other buses)",
+             hcfg["virtual_cart"])
+    _require("hal.busy_wait", not hcfg["busy_wait"] or not hcfg["virtual_cart"],
+             "false with an in-process cart (a spinning loop holds Python's GIL and starves the "
+             "cart's thread; run the cart in its own process)", hcfg["busy_wait"])
+    if hcfg["dbc"] is not None:
+        check_dbc(hcfg["dbc"])
+    realtime.check(hcfg["realtime"])
+
+
+def check_dbc(path) -> None:
+    """hal.dbc: a CAN database that cantools reads and that has every message
+    of cart.dbc with the same signals (the protocol both nodes speak)."""
+    _require("hal.dbc", Path(path).is_file(), "an existing .dbc file", path)
+    try:
+        theirs = CartProtocol(path).db
+    except Exception as exc:  # cantools raises many kinds for a file that is no DBC
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise ConfigError(f"hal.dbc: {path} is not a CAN database cantools can read ({first[:120]})") from None
+    ours = CartProtocol(DBC_PATH).db
+    for message in ours.messages:
+        try:
+            found = theirs.get_message_by_name(message.name)
+        except KeyError:
+            raise ConfigError(f"hal.dbc: {path} has no message {message.name} (the cart protocol needs it)") from None
+        missing = {sig.name for sig in message.signals} - {sig.name for sig in found.signals}
+        if missing:
+            raise ConfigError(f"hal.dbc: {path}: message {message.name} lacks signals {sorted(missing)}")
+
+
 class CanBackend(CanCart):
     """The CAN cart of one run (``hal=can``), made by :meth:`session`."""
 
     name = "can"
     logs_frames = True
+    link_faults = True
 
     #: Set by :meth:`session`: the in-process virtual cart (or None), the buses
     #: that inject a link fault, the recorder's frame log (or None).
@@ -74,6 +140,11 @@ class CanBackend(CanCart):
     faulty_buses: tuple = ()
     frame_log = None
     true_state_end = None
+
+    @classmethod
+    def check_config(cls, cfg: dict, Ts: float) -> None:
+        """:func:`check_can`."""
+        check_can(cfg, Ts)
 
     @classmethod
     def attachments(cls, cfg: dict) -> dict[str, bytes]:
