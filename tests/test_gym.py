@@ -398,7 +398,9 @@ def test_the_registered_episode_length_is_the_env_s_own():
     assert _episode_length(wrapped, cpsmc.policy("asta", wrapped)) == (spec.max_episode_steps, True)
     assert _episode_length(bare, cpsmc.policy("asta", bare)) == (spec.max_episode_steps, True)
     # Given to make_vec, the vector env ends its episodes there too (min with its duration, as TimeLimit does).
-    vec = gymnasium.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", max_episode_steps=30)
+    with pytest.warns(UserWarning, match=r"episodes end after max_episode_steps=30 periods \(0.3 s\), before "
+                                         r"duration=10 s; give max_episode_steps=1000"):
+        vec = gymnasium.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", max_episode_steps=30)
     assert vec.unwrapped.lanes.max_periods == 30
     assert gymnasium.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point",
                               duration=0.2).unwrapped.lanes.max_periods == 20
@@ -463,8 +465,12 @@ def test_a_policy_acts_in_the_wrapped_env_s_action_space_or_refuses_in_one_line(
                                         -1.0, 1.0)
     obs, _ = vec.reset(seed=0)
     assert_allclose(cpsmc.policy("asta", vec)(obs) * 30.0, cpsmc.policy("asta", vec.env)(obs), rtol=1e-9)
+    from gymnasium.wrappers import FrameStackObservation, RecordEpisodeStatistics
+
+    assert cpsmc.policy("asta", RecordEpisodeStatistics(make())) is not None  # changes nothing a controller sees
     for env, name in ((NormalizeObservation(make()), "NormalizeObservation"),
-                      (TransformAction(make(), lambda a: a ** 3, None), "TransformAction")):
+                      (TransformAction(make(), lambda a: a ** 3, None), "TransformAction"),
+                      (FrameStackObservation(make(), 3), "FrameStackObservation")):
         with pytest.raises(ValueError, match=f"cannot act through {name}") as err:
             cpsmc.policy("asta", env)
         assert "\n" not in str(err.value)
@@ -488,3 +494,22 @@ def test_num_threads_is_a_keyword_and_a_non_finite_action_changes_nothing():
         envs.step(np.array([[1.0], [np.nan], [0.0]]))
     for was, now in zip(before, (lanes.X, lanes.acc, lanes.periods)):
         assert_array_equal(was, now)  # refused before any lane moved
+
+
+def test_the_ppo_example_trains_with_sb3_or_says_it_needs_it(tmp_path):
+    """examples/train_ppo.py: without Stable-Baselines3 (not a test extra) one
+    line naming what to install; with it, a short run prints the table."""
+    import importlib.util
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "examples" / "train_ppo.py"
+    args = [sys.executable, str(script), "--steps", "64", "--envs", "1", "--episodes", "1"]
+    proc = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    if importlib.util.find_spec("stable_baselines3") is None:
+        assert proc.returncode == 2 and "needs Stable-Baselines3: pip install stable-baselines3" in proc.stderr
+        assert "Traceback" not in proc.stderr
+    else:
+        assert proc.returncode == 0, proc.stderr
+        assert "| asta (cpsmc.policy) |" in proc.stdout and "| ppo |" in proc.stdout

@@ -542,10 +542,24 @@ def test_a_sweep_whose_every_job_failed_exits_1_with_its_table(tmp_path):
                            f"hydra.sweep.dir={sweep}"], cwd=tmp_path, capture_output=True, text=True, timeout=300,
                           preexec_fn=small_files)
     assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
-    assert "sweep: all 2 jobs ended in error" in proc.stderr, proc.stderr
+    assert "sweep: all 2 jobs failed" in proc.stderr, proc.stderr
     statuses = [json.loads(p.read_text())["status"] for p in sweep.glob("*/metrics.json")]
     assert statuses == ["error", "error"]
     assert "| error" in (sweep / "table.md").read_text()  # the report of what happened is there
+
+
+def test_a_monte_carlo_sweep_whose_every_shard_failed_exits_1(tmp_path, monkeypatch):
+    """Shards that fail at run time leave no metrics (they are 'crashed' in the
+    report): no result at all is a failed command, as with errors."""
+    import cpsmc.studies.montecarlo as montecarlo
+
+    def fails(*args, **kwargs):
+        raise ConfigError("montecarlo.theta0: fails at run time")
+
+    monkeypatch.setattr(montecarlo, "run_montecarlo", fails)
+    proc = cli_in_process("-m", "experiment=montecarlo", "montecarlo.n=20", "montecarlo.shards=2",
+                          f"hydra.sweep.dir={tmp_path / 'mc'}", cwd=tmp_path)
+    assert proc.returncode == 1 and "sweep: all 2 jobs failed" in proc.stderr, proc.stderr
 
 
 def test_a_sweep_whose_report_cannot_be_written_exits_1_and_says_how_to_rerun_it(tmp_path, monkeypatch):

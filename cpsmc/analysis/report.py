@@ -781,7 +781,7 @@ def report(sweep_dir: str | Path) -> dict:
     jobs = collect(sweep_dir)
     if not jobs:
         raise FileNotFoundError(f"no job directories with results in {sweep_dir}")
-    errors = sum(1 for job in jobs if job["status"] == "error")
+    errors = sum(1 for job in jobs if job["status"] in ("error", "crashed", "unreadable"))  # no result from them
     for job in jobs:
         if job["status"] == "unreadable":
             print(f"report: {job['error']}: that job is marked unreadable", file=sys.stderr)
@@ -946,7 +946,7 @@ def write_faults_table(sweep_dir: Path, jobs: list[dict]) -> list[dict]:
 class SweepReportCallback(Callback):
     """Writes the sweep report when a multirun ends. It never breaks the sweep
     (its results stay on disk); a report that could not be written, or a
-    sweep whose every job ended in error, makes the command exit 1
+    sweep whose every job failed (error, crashed, unreadable), makes the command exit 1
     (:mod:`cpsmc.common.outcome`)."""
 
     def on_multirun_end(self, config, **kwargs) -> None:
@@ -963,13 +963,13 @@ class SweepReportCallback(Callback):
             if not out.get("montecarlo"):
                 print(f"report: {out['jobs']} jobs{' (incomplete)' if out['incomplete'] else ''} -> "
                       f"{sweep_dir / 'table.md'}", flush=True)
-            if out["errors"] == out["jobs"]:  # a table of errors only: nothing was computed
-                print(f"sweep: all {out['jobs']} jobs ended in error (each job's metrics.json says why)",
-                      file=sys.stderr)
-                outcome.fail("every job of the sweep ended in error")
+            if out["errors"] == out["jobs"]:  # errors only: nothing was computed
+                print(f"sweep: all {out['jobs']} jobs failed (an error, a crash or an unreadable result; "
+                      f"their metrics.json and the report say which)", file=sys.stderr)
+                outcome.fail("every job of the sweep failed")
             elif out["errors"]:
-                print(f"sweep: {out['errors']} of {out['jobs']} jobs ended in error (their rows say why)",
-                      file=sys.stderr)
+                print(f"sweep: {out['errors']} of {out['jobs']} jobs failed (their metrics.json and the report "
+                      "say which)", file=sys.stderr)
         except Exception as exc:  # the sweep's results stay on disk either way
             print(f"report: could not be written ({first_line(exc)}); rerun: python -m cpsmc.report {sweep_dir}",
                   file=sys.stderr)

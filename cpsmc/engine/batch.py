@@ -152,7 +152,7 @@ def _step_lane(i, X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, s
     periods[i] += 1
     ended = status[i] != kernels.ST_RUNNING
     terminated[i] = ended
-    truncated[i] = not ended and periods[i] >= max_periods
+    truncated[i] = periods[i] >= max_periods  # (also on a terminal last period, as TimeLimit says it)
     after = a[kernels.A_ISE_THETA] + q_y * a[kernels.A_ISE_Y] + r_u * a[kernels.A_ENERGY]
     r = alive_Ts - (after - before)
     if ended:
@@ -198,7 +198,8 @@ def step_lanes(threads: int, X, K, A, scale, force_limit, U, n_sub, dt, sched_k,
     (N), :func:`advance_lanes`' step, the period count ``periods`` against
     ``max_periods``, and per lane ``reward`` = alive_Ts − Δ(ISE_θ + q_y · ISE_y
     + r_u · energy) (− fall_penalty on a terminal status), ``terminated`` (a
-    terminal status) and ``truncated`` (the last period). Returns False, and
+    terminal status) and ``truncated`` (the last period, whether or not it
+    also terminated, as Gymnasium's TimeLimit sets it). Returns False, and
     changes nothing, if an action is not finite. ``threads``: 1 runs the lanes
     in this thread; more, on that many numba threads (prange)."""
     args = (X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
@@ -208,9 +209,13 @@ def step_lanes(threads: int, X, K, A, scale, force_limit, U, n_sub, dt, sched_k,
         return False
     if threads <= 1:
         _step_serial(*args)
-    else:
-        numba.set_num_threads(threads)
+        return True
+    previous = numba.get_num_threads()  # a setting of this thread: given back, for its other parallel work
+    numba.set_num_threads(threads)
+    try:
         _step_parallel(*args)
+    finally:
+        numba.set_num_threads(previous)
     return True
 
 

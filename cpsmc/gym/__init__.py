@@ -84,6 +84,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import warnings
 from collections.abc import Mapping
 from typing import Any, Optional, Sequence
 
@@ -212,6 +213,11 @@ class CartPoleLanes:
                     or max_episode_steps < 1:
                 raise ValueError(f"max_episode_steps: must be a whole number >= 1 (or -1: none), "
                                  f"got {max_episode_steps!r}")
+            if int(max_episode_steps) < self.max_periods:  # (make_vec passes the registered limit)
+                warnings.warn(f"{ENV_ID}: episodes end after max_episode_steps={int(max_episode_steps)} periods "
+                              f"({int(max_episode_steps) * self.Ts:g} s), before duration={self.duration:g} s; "
+                              f"give max_episode_steps={self.max_periods} (or -1) for the whole duration",
+                              stacklevel=3)
             self.max_periods = min(self.max_periods, int(max_episode_steps))  # as TimeLimit over the env
         self.task, self.sensors = task, bool(sensors)
         self.force_limit = float(force_limit)
@@ -242,8 +248,8 @@ class CartPoleLanes:
     def _threads(self, num_threads: Optional[int]) -> int:
         """The numba threads a step runs the lanes on: ``num_threads`` if given
         (1 .. numba's thread count); else 1 below ``PARALLEL_LANES`` lanes or
-        with one thread available, and otherwise whichever of 1 and all
-        threads stepped these lanes faster in a measurement here (a busy
+        with one thread available (``numba.get_num_threads()``), and otherwise
+        whichever of 1 and those threads stepped these lanes faster in a measurement here (a busy
         machine can make the parallel pass the slower one)."""
         import numba
 
@@ -256,9 +262,10 @@ class CartPoleLanes:
                 raise ValueError(f"num_threads: must be a whole number in 1..{most} (numba's threads), "
                                  f"got {num_threads!r}")
             return int(num_threads)
-        if self.n < PARALLEL_LANES or most <= 1:
+        allowed = numba.get_num_threads()  # numba's threads, or fewer if the caller set fewer
+        if self.n < PARALLEL_LANES or allowed <= 1:
             return 1
-        return min((1, most), key=self._time_steps)
+        return min((1, allowed), key=self._time_steps)
 
     def _time_steps(self, threads: int, repeats: int = 3, steps: int = 10) -> float:
         """The best time (s) of ``steps`` periods of these lanes, on scratch copies, with ``threads``."""
@@ -353,7 +360,10 @@ class CartPoleLanes:
                           self.settle_band, self.theta_limit, self.y_limit, self.task == "swingup", self.periods,
                           self.max_periods, self.alive_bonus * self.Ts, self.q_y, self.r_u, self.fall_penalty,
                           reward, terminated, truncated):
-            raise ValueError(f"{what}: must be finite {'forces (N)' if scale == 1.0 else 'numbers'}, got {a!r}")
+            bad = np.flatnonzero(~np.isfinite(a))
+            where = "" if self.n == 1 else f" (lanes {bad[:5].tolist()}{' ...' if len(bad) > 5 else ''})"
+            raise ValueError(f"{what}: must be finite {'forces (N)' if scale == 1.0 else 'numbers'}, "
+                             f"got {a[bad[0]]!r}{where}")
         return reward, terminated, truncated
 
     def observe(self, rngs: Sequence[np.random.Generator], mask: Optional[np.ndarray] = None) -> np.ndarray:
@@ -671,6 +681,23 @@ class Policy:
             self._states[rows] = self._first
 
 
+#: Wrappers (single or vector, by Gymnasium's class name) that change neither
+#: what a controller sees nor what it does nor how often: cpsmc.policy passes
+#: through them.
+TRANSPARENT_WRAPPERS = ("TimeLimit", "OrderEnforcing", "PassiveEnvChecker", "RecordEpisodeStatistics",
+                        "RecordVideo", "RenderCollection", "HumanRendering", "NormalizeReward", "TransformReward",
+                        "ClipReward", "DictInfoToList")
+
+
+def _transparent_wrappers() -> tuple:
+    """The classes of :data:`TRANSPARENT_WRAPPERS` this Gymnasium has (single and vector)."""
+    from gymnasium import wrappers
+    from gymnasium.wrappers import vector as vector_wrappers
+
+    return tuple(cls for module in (wrappers, vector_wrappers) for name in TRANSPARENT_WRAPPERS
+                 if isinstance(cls := getattr(module, name, None), type))
+
+
 def policy(name: str, env, overrides: Sequence[str] = ()) -> Policy:
     """Controller ``name`` (any registered law, its configured gains and
     surface on the upright model; ``overrides`` as the CLI's, e.g.
@@ -699,9 +726,11 @@ def action_map(env, lanes: CartPoleLanes):
     """forces (N) → the actions ``env`` takes, through its wrappers: the
     environment's own ``normalize_action`` (u / force_limit), then each
     ``RescaleAction`` inverted (single or vector), ``ClipAction`` as it is (a
-    policy's forces are within the limits). Any other action or observation
-    wrapper changes what a controller sees or does in a way it cannot undo:
-    refused in one line, naming it. None when nothing is to be mapped."""
+    policy's forces are within the limits). Past those, only wrappers that
+    change neither the observation nor the action nor the period
+    (:data:`TRANSPARENT_WRAPPERS`: time limits, checkers, statistics, video,
+    rewards) are allowed; any other is refused in one line, naming it. None
+    when nothing is to be mapped."""
     from gymnasium.vector import VectorWrapper
     from gymnasium.wrappers import ClipAction, RescaleAction
     from gymnasium.wrappers import vector as vector_wrappers
@@ -713,15 +742,10 @@ def action_map(env, lanes: CartPoleLanes):
     for wrapper in reversed(chain):  # innermost first: the order the inverses apply in
         if isinstance(wrapper, (RescaleAction, vector_wrappers.RescaleAction)):
             rescales.append(wrapper)
-        elif isinstance(wrapper, (ClipAction, vector_wrappers.ClipAction)):
-            continue
-        elif isinstance(wrapper, (gymnasium.ActionWrapper, gymnasium.ObservationWrapper,
-                                  vector_wrappers.VectorizeTransformAction, vector_wrappers.TransformAction,
-                                  gymnasium.vector.VectorActionWrapper, gymnasium.vector.VectorObservationWrapper)):
-            kind = "observation" if isinstance(wrapper, (gymnasium.ObservationWrapper,
-                                                         gymnasium.vector.VectorObservationWrapper)) else "action"
-            raise ValueError(f"env: cpsmc.policy cannot act through {type(wrapper).__name__} (it changes the "
-                             f"{kind}s and has no inverse the policy knows; RescaleAction and ClipAction it undoes)")
+        elif not isinstance(wrapper, (ClipAction, vector_wrappers.ClipAction, *_transparent_wrappers())):
+            raise ValueError(f"env: cpsmc.policy cannot act through {type(wrapper).__name__} (a controller needs "
+                             "the state, its own period and forces; it undoes RescaleAction and ClipAction and "
+                             "passes through time limits, checkers, statistics, video and reward wrappers)")
     if not rescales and not lanes.normalize_action:
         return None
 
