@@ -46,10 +46,11 @@ reward         per period: ``alive_bonus`` · Ts − (ΔISE_θ + ``q_y`` · ΔIS
                (−π, π] in swing-up), minus ``fall_penalty`` on the period
                that terminates. ``reward="centred"`` (the default): 1 per
                second, q_y = 1, r_u = 0, 10: a cart 1 m off centre costs
-               what 1 rad of angle does, so driving to the track's end to
-               keep the pole up does not pay (with q_y = 0 a standard PPO
-               learned exactly that). ``reward="angle_only"``: the earlier
-               default, q_y = 0. A weight given by name beats the preset's.
+               what 1 rad of angle does, so keeping the pole up by driving
+               to the track's end costs the drift as well as the end.
+               ``reward="angle_only"``: the earlier default, q_y = 0. A
+               weight given by name beats the preset's. (What PPO learns
+               under each: docs, the Gymnasium tutorial.)
 terminated     balance: |θ| > ``theta_limit`` (π/2, cpsmc's "fell"); both
                tasks: |y| > ``y_limit`` (2.4 m) or a non-finite state.
 truncated      after ``duration`` s (the config's, default 10 s) or
