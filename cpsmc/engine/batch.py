@@ -171,9 +171,9 @@ def _all_finite(A):
 # The lanes of step_lanes in this thread, and on numba's threads (a prange
 # launch costs microseconds that a single environment's step would feel).
 @kernels.jit
-def _step_serial(X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel, settle_band,
-                 theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty, reward,
-                 terminated, truncated):
+def _step_serial(X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                 settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
+                 reward, terminated, truncated):
     for i in range(X.shape[0]):
         _step_lane(i, X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
                    settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
@@ -181,9 +181,9 @@ def _step_serial(X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sc
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _step_parallel(X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel, settle_band,
-                   theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty, reward,
-                   terminated, truncated):
+def _step_parallel(X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                   settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
+                   reward, terminated, truncated):
     for i in prange(X.shape[0]):
         _step_lane(i, X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
                    settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,

@@ -14,8 +14,9 @@
 ``gymnasium.make_vec("cpsmc/CartPole-v0", num_envs=N)`` gives N lanes of the
 same compiled plant, a step of every lane in one compiled pass
 (:func:`cpsmc.engine.batch.step_lanes`; from 256 lanes on every core when that
-measured faster at construction, or on ``num_threads``) with the reset semantics of Gymnasium's ``SyncVectorEnv`` over the
-single environment, tested step for step: ``autoreset_mode=`` NEXT_STEP (the
+measured faster at construction, or on ``num_threads``), with the reset
+semantics of Gymnasium's ``SyncVectorEnv`` over the single environment,
+tested step for step: ``autoreset_mode=`` NEXT_STEP (the
 default), SAME_STEP or DISABLED (a keyword of ``make_vec``: Gymnasium passes a
 vector entry point no ``vector_kwargs``), ``reset(seed=s)`` seeds lane i with
 s + i (or give one seed per lane), ``options={"reset_mask": mask}`` resets only
@@ -250,8 +251,9 @@ class CartPoleLanes:
         """The numba threads a step runs the lanes on: ``num_threads`` if given
         (1 .. numba's thread count); else 1 below ``PARALLEL_LANES`` lanes or
         with one thread available (``numba.get_num_threads()``), and otherwise
-        whichever of 1 and those threads stepped these lanes faster in a measurement here (a busy
-        machine can make the parallel pass the slower one)."""
+        whichever of 1 and those threads stepped these lanes faster in a
+        measurement here (a busy machine can make the parallel pass the
+        slower one)."""
         import numba
 
         from cpsmc.engine.batch import PARALLEL_LANES
@@ -336,14 +338,16 @@ class CartPoleLanes:
             self.accel[i] = out[1], out[3]
 
     def forces(self, action, single: bool) -> np.ndarray:
-        """The lanes' forces (N) from an action of the single env (shape (1,)
-        or a number) or a vector env's batch (shape (n, 1) or (n,)); any other
-        shape, or complex numbers, refused in one line."""
+        """The lanes' actions, one float64 per lane (forces in N, or u /
+        force_limit with ``normalize_action``), from an action of the single
+        env (shape (1,) or a number) or a vector env's batch (shape (n, 1) or
+        (n,)); any other shape, or complex numbers, refused in one line."""
         a = np.asarray(action)
         allowed = ((), (1,)) if single else ((self.n, 1), (self.n,))
         what = "action" if single else "actions"
         if a.shape not in allowed or a.dtype.kind not in "biuf":
-            raise ValueError(f"{what}: expected real forces (N) of shape {allowed[1] if single else allowed[0]}, "
+            unit = "u / force_limit" if self.normalize_action else "forces (N)"
+            raise ValueError(f"{what}: expected real {unit} of shape {allowed[1] if single else allowed[0]}, "
                              f"got {a.dtype} of shape {a.shape}")
         return np.ascontiguousarray(a, dtype=np.float64).reshape(self.n)
 
@@ -363,7 +367,7 @@ class CartPoleLanes:
                           reward, terminated, truncated):
             bad = np.flatnonzero(~np.isfinite(a))
             where = "" if self.n == 1 else f" (lanes {bad[:5].tolist()}{' ...' if len(bad) > 5 else ''})"
-            raise ValueError(f"{what}: must be finite {'forces (N)' if scale == 1.0 else 'numbers'}, "
+            raise ValueError(f"{what}: must be finite {'numbers' if self.normalize_action else 'forces (N)'}, "
                              f"got {a[bad[0]]!r}{where}")
         return reward, terminated, truncated
 
