@@ -87,9 +87,25 @@ def test_the_command_writes_its_files(tmp_path):
                     "### FOSMC's row"):
         assert heading in text
     widened = result["fosmc"]["widened"]
-    assert widened["settings"] == 8 and widened["evaluated"] == 4 * widened["stayed_up"]
+    assert widened["settings"] == 16 and widened["evaluated"] == 4 * widened["stayed_up"]  # 2 surfaces x 2 x0
+    assert widened["axes"]["u_eq"] == ["on", "off"]  # x 2 switching functions x the equivalent control
     assert widened["closest"] == sorted(widened["closest"], key=lambda r: r["distance"])
     assert "Widened, at the paper's h, Ts and dt" in text and "The paper against itself." in text
+    assert "the equivalent control on or off" in text
+
+
+def test_a_lane_without_the_equivalent_control_drives_with_the_switching_term_alone():
+    """The widened search's u_eq axis: off is another run (u = u_sw / b), on is
+    the law as every engine runs it (its lane equals Table 1's FOSMC run)."""
+    search = identify.widened_search(quick=True, progress=False)
+    on = {(r["surface"], r["x0"], r["switch"]): r for r in search["rows"] if r["u_eq"] == "on"}
+    off = {(r["surface"], r["x0"], r["switch"]): r for r in search["rows"] if r["u_eq"] == "off"}
+    assert on.keys() == off.keys() and len(on) == 8
+    assert all(on[k]["θ"] != off[k]["θ"] for k in on)
+    loop = identify.Table1Loops("fosmc")
+    plain = loop.run([identify.Scenario("nominal")], log=True)
+    first = on[("printed c (3.1)", "θ0 = 0.1", "sign")]
+    assert first["θ"] == identify.log_metrics(plain["logs"][0], loop.exp.controller.Ts, 0.005)["θ"]
 
 
 def test_the_error_signals_of_a_log_are_the_run_s_metrics():

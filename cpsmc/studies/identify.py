@@ -22,8 +22,9 @@ scenario sizes         which masses change, by what factor and from when; the
                        set for each controller alone
 FOSMC's row            its gain h, a boundary layer φ, the control period and
                        the integration step; then the surface, the initial
-                       condition and the switching function (sign, saturation,
-                       tanh), each scored on θ, y, σ and the state norm: the
+                       condition, the switching function (sign, saturation,
+                       tanh) and the equivalent control (on, off), each scored
+                       on θ, y, σ and the state norm: the
                        reachable ISE/IAE closest to the printed row, and
                        whether any setting has both what the text says of
                        FOSMC (its angle converges more slowly) and what the
@@ -368,8 +369,9 @@ def log_metrics(log: np.ndarray, Ts: float, band: float) -> dict:
 
 def widened_search(quick: bool, progress: bool) -> dict:
     """FOSMC at the paper's h, Ts and dt over what else the paper leaves open:
-    the sliding surface, the initial condition and the switching function,
-    each lane scored on every error signal (:data:`ERROR_SIGNALS`); and STA
+    the sliding surface, the initial condition, the switching function and
+    the equivalent control (added, or left out: u = u_sw / b, the surface's
+    Keq zeroed), each lane scored on every error signal (:data:`ERROR_SIGNALS`); and STA
     and ASTA (the paper's settings) from the same initial conditions, to test
     the paper's text against its table."""
     from cpsmc.config.build import build_controller, build_surface, resolve_surface_c
@@ -391,6 +393,7 @@ def widened_search(quick: bool, progress: bool) -> dict:
     switches = {"sign": ("fosmc", {}), "sat φ = 0.001": ("fosmc_bl", {"phi": 1e-3}),
                 "sat φ = 0.01": ("fosmc_bl", {"phi": 1e-2}), "tanh φ = 0.001": (TanhFOSMC, {"phi": 1e-3}),
                 "tanh φ = 0.01": (TanhFOSMC, {"phi": 1e-2})}
+    equivalent = ("on", "off")
     if quick:
         surfaces = {k: surfaces[k] for k in ("printed c (3.1)", "3.1's poles, upright plant")}
         x0s = dict(list(x0s.items())[:2])
@@ -399,7 +402,8 @@ def widened_search(quick: bool, progress: bool) -> dict:
     scenarios = [Scenario("nominal")] * len(X0)
     t0 = time.perf_counter()
     rows = []
-    for (sname, (plant, c)), (wname, (law, extra)) in itertools.product(surfaces.items(), switches.items()):
+    for (sname, (plant, c)), (wname, (law, extra)), ueq in itertools.product(surfaces.items(), switches.items(),
+                                                                              equivalent):
         lp = loops[plant]
         design = lp.exp.design_model
         cfg = dict(lp.exp.cfg["controller"], c=[float(v) for v in c], allow_unstable_surface=True, **extra)
@@ -407,10 +411,12 @@ def widened_search(quick: bool, progress: bool) -> dict:
             ctrl = build_controller(dict(cfg, name=law), design, Ts)
         else:
             ctrl = law(build_surface(cfg, design), Ts, u_limit=cfg["u_limit"], model=design, h=cfg["h"], **extra)
+        if ueq == "off":  # the kernels add Keq·x: with Keq = 0 the law's u_sw alone drives the cart
+            ctrl.surface = dataclasses.replace(ctrl.surface, Keq=np.zeros_like(ctrl.surface.Keq))
         r = lp.run(scenarios, log=True, controller=ctrl, x0=X0)
         for j, xname in enumerate(x0s):
-            rows.append({"surface": sname, "plant": plant, "x0": xname, "switch": wname, "ok": bool(r["ok"][j]),
-                         **log_metrics(r["logs"][j], Ts, band)})
+            rows.append({"surface": sname, "plant": plant, "x0": xname, "switch": wname, "u_eq": ueq,
+                         "ok": bool(r["ok"][j]), **log_metrics(r["logs"][j], Ts, band)})
     others = {}  # STA and ASTA with the paper's settings, on each plant, from the same initial conditions
     for plant in dict.fromkeys(p for p, _ in surfaces.values()):
         for name in ("sta", "asta"):
@@ -422,7 +428,7 @@ def widened_search(quick: bool, progress: bool) -> dict:
               f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)
     return {"rows": rows, "others": others, "band": band,
             "axes": {"surface": list(surfaces), "x0": list(x0s), "switch": list(switches),
-                     "signal": list(ERROR_SIGNALS)}}
+                     "u_eq": list(equivalent), "signal": list(ERROR_SIGNALS)}}
 
 
 #: The error signals FOSMC's ISE is compared on with STA's and ASTA's: σ is left
@@ -449,15 +455,16 @@ def widened_verdict(search: dict, target: dict) -> dict:
         for sig in search["axes"]["signal"]:
             m = r[sig]
             d = math.hypot(math.log(m["ise"] / target["ise"]), math.log(m["iae"] / target["iae"]))
-            scored.append({"surface": r["surface"], "x0": r["x0"], "switch": r["switch"], "signal": sig,
-                           "ise": m["ise"], "iae": m["iae"], "distance": d})
+            scored.append({"surface": r["surface"], "x0": r["x0"], "switch": r["switch"], "u_eq": r["u_eq"],
+                           "signal": sig, "ise": m["ise"], "iae": m["iae"], "distance": d})
             if sig not in COMPARABLE_SIGNALS:
                 continue
             pairs += 1
             smaller = m["ise"] < min(sta[sig]["ise"], asta[sig]["ise"])
             smallest += smaller
             if later and smaller:
-                both.append({"surface": r["surface"], "x0": r["x0"], "switch": r["switch"], "signal": sig})
+                both.append({"surface": r["surface"], "x0": r["x0"], "switch": r["switch"], "u_eq": r["u_eq"],
+                             "signal": sig})
     scored.sort(key=lambda e: e["distance"])
     closest, seen = [], set()
     for e in scored:
@@ -469,6 +476,8 @@ def widened_verdict(search: dict, target: dict) -> dict:
         and abs(best["iae"] / target["iae"] - 1) <= 0.1
     return {"closest": closest, "reproduces": close, "evaluated": len(scored), "compared": pairs,
             "stayed_up": sum(r["ok"] for r in search["rows"]), "settings": len(search["rows"]),
+            "stayed_up_by_u_eq": {v: sum(r["ok"] for r in search["rows"] if r["u_eq"] == v)
+                                  for v in search["axes"]["u_eq"]},
             "fosmc_slower": slower, "smallest_ise": smallest, "slower_and_smaller_ise": both,
             "band": search["band"]}
 
@@ -537,7 +546,7 @@ def identify(quick: bool = False, progress: bool = True) -> dict:
                   "widened": {**widened_verdict(widened, target_row), "axes": widened["axes"],
                               "settle_s": {"fosmc": next(r["settle_s"] for r in widened["rows"]
                                                          if r["surface"] == widened["axes"]["surface"][0]
-                                                         and r["switch"] == "sign"
+                                                         and r["switch"] == "sign" and r["u_eq"] == "on"
                                                          and r["x0"] == widened["axes"]["x0"][0]),
                                            **{n: widened["others"][("printed", n)][widened["axes"]["x0"][0]]
                                               ["settle_s"] for n in ("sta", "asta")}}}},
@@ -654,14 +663,18 @@ def markdown(result: dict) -> str:
     axes = w["axes"]
     lines += ["", f"Widened, at the paper's h, Ts and dt: {len(axes['surface'])} surfaces ({'; '.join(axes['surface'])}) × "
                   f"{len(axes['x0'])} initial conditions ({'; '.join(axes['x0'])}) × {len(axes['switch'])} switching "
-                  f"functions ({'; '.join(axes['switch'])}), {w['settings']} settings, {w['stayed_up']} of them stayed "
-                  f"up; each scored with ISE and IAE on {len(axes['signal'])} error signals ({', '.join(axes['signal'])}; "
-                  "from the log at Ts), so the printed row could be of another signal than θ. The equivalent control stays on "
-                  "in every lane: cpsmc's sliding-mode base adds it to every law, and a lane without it needs that "
-                  "option in the base, which is not built. Closest:", "",
-              "| surface | initial condition | switching | signal | ISE | IAE |", "|---|---|---|---|---|---|"]
+                  f"functions ({'; '.join(axes['switch'])}) × the equivalent control {' or '.join(axes['u_eq'])} "
+                  f"(off: u = u_sw / b, the surface's u_eq = Keq·x left out), {w['settings']} settings, "
+                  f"{w['stayed_up']} of them stayed up ("
+                  + "; ".join(f"u_eq {v}: {w['stayed_up_by_u_eq'][v]}" for v in axes["u_eq"])
+                  + f"); each scored with ISE and IAE on {len(axes['signal'])} error "
+                  f"signals ({', '.join(axes['signal'])}; from the log at Ts), so the printed row could be of another "
+                  "signal than θ. Closest:", "",
+              "| surface | initial condition | switching | u_eq | signal | ISE | IAE |",
+              "|---|---|---|---|---|---|---|"]
     for r in w["closest"]:
-        lines.append(f"| {r['surface']} | {r['x0']} | {r['switch']} | {r['signal']} | {r['ise']:.4g} | {r['iae']:.4g} |")
+        lines.append(f"| {r['surface']} | {r['x0']} | {r['switch']} | {r['u_eq']} | {r['signal']} | {r['ise']:.4g} "
+                     f"| {r['iae']:.4g} |")
     if not w["closest"]:
         verdict = "None stayed up."
     elif w["reproduces"]:
