@@ -506,7 +506,8 @@ def test_a_stall_before_the_first_period_is_not_a_silent_motor_driver():
     assert result.loop["skipped_periods"] == 8 and result.cycles == 100 - 8
 
 
-def test_a_backend_refuses_its_own_settings_through_the_registry_and_says_if_its_link_has_frames(tmp_path):
+def test_a_backend_refuses_its_own_settings_through_the_registry_and_says_if_its_link_has_frames(tmp_path,
+                                                                                                monkeypatch):
     """No code outside the cart registry branches on a backend's name: a
     plug-in's check_config refuses before anything runs, as hal=can's does,
     and its link_faults decides whether experiment=faults sweeps frame faults."""
@@ -516,8 +517,11 @@ def test_a_backend_refuses_its_own_settings_through_the_registry_and_says_if_its
 
     from cpsmc.common.errors import ConfigError
     from cpsmc.config.compose import faults_for
-    from cpsmc.hal import register_cart
+    from cpsmc.hal import CARTS, register_cart
     from tests.conftest import cli_refusal
+
+    CARTS.names()  # the entry points loaded first, as in any run
+    monkeypatch.setattr(CARTS, "_items", dict(CARTS._items))  # this test's cart, gone after it
 
     @dataclasses.dataclass
     class StrictCartConfig(FakeCartConfig):
