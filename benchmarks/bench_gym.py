@@ -33,7 +33,8 @@ import cpsmc.gym  # noqa: F401  (registers cpsmc/CartPole-v0)
 
 COUNTS = (1, 64, 1024)
 TARGETS = {"Ts=dt=1ms": {64: 1.5, 1024: 1.5}, "Ts=10ms (default)": {64: 1.0, 1024: 1.0}}
-SETTINGS = {"Ts=dt=1ms": {"dt": 1e-3, "Ts": 1e-3}, "Ts=10ms (default)": {}}
+#: Both settings: episodes of 1000 steps, as the id's registered max_episode_steps (1 s at Ts = dt).
+SETTINGS = {"Ts=dt=1ms": {"dt": 1e-3, "Ts": 1e-3, "duration": 1.0}, "Ts=10ms (default)": {}}
 
 
 def timed(envs, actions: np.ndarray, steps: int) -> float:

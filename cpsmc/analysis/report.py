@@ -781,14 +781,14 @@ def report(sweep_dir: str | Path) -> dict:
     jobs = collect(sweep_dir)
     if not jobs:
         raise FileNotFoundError(f"no job directories with results in {sweep_dir}")
-    errors = sum(1 for job in jobs if job["status"] in ("error", "crashed", "unreadable"))  # no result from them
+    failed = sum(1 for job in jobs if job["status"] in ("error", "crashed", "unreadable"))  # no result from them
     for job in jobs:
         if job["status"] == "unreadable":
             print(f"report: {job['error']}: that job is marked unreadable", file=sys.stderr)
     for left in sweep_dir.glob(".fig_*.png.early"):  # an older cpsmc's figure process, killed mid-draw
         left.unlink(missing_ok=True)
     if any(j.get("montecarlo_shard") for j in jobs):  # its shards merged: the sweep's one result
-        return {**STUDIES.get("montecarlo")(sweep_dir, jobs), "jobs": len(jobs), "errors": errors}
+        return {**STUDIES.get("montecarlo")(sweep_dir, jobs), "jobs": len(jobs), "failed": failed}
     table_name = which_table(jobs)
     rows = table_rows(jobs, table_name)
     normalization = next((j.get("energy_normalization") for j in jobs if j.get("energy_normalization")),
@@ -805,7 +805,7 @@ def report(sweep_dir: str | Path) -> dict:
         if name != "montecarlo" and any(j.get("experiment_name") == name for j in jobs):
             STUDIES.get(name)(sweep_dir, jobs)
     figures = write_figures(sweep_dir, jobs, *figure_panels(table_name))
-    return {"jobs": len(jobs), "errors": errors, "table": table_name, "claims": claims,
+    return {"jobs": len(jobs), "failed": failed, "table": table_name, "claims": claims,
             "figures": [str(p) for p in figures], "incomplete": bool(banner)}
 
 
@@ -963,17 +963,17 @@ class SweepReportCallback(Callback):
             if not out.get("montecarlo"):
                 print(f"report: {out['jobs']} jobs{' (incomplete)' if out['incomplete'] else ''} -> "
                       f"{sweep_dir / 'table.md'}", flush=True)
-            if out["errors"] == out["jobs"]:  # errors only: nothing was computed
+            if out["failed"] == out["jobs"]:  # no job left a result: nothing was computed
                 print(f"sweep: all {out['jobs']} jobs failed (an error, a crash or an unreadable result; "
                       f"their metrics.json and the report say which)", file=sys.stderr)
-                outcome.fail("every job of the sweep failed")
-            elif out["errors"]:
-                print(f"sweep: {out['errors']} of {out['jobs']} jobs failed (their metrics.json and the report "
+                outcome.fail()
+            elif out["failed"]:
+                print(f"sweep: {out['failed']} of {out['jobs']} jobs failed (their metrics.json and the report "
                       "say which)", file=sys.stderr)
         except Exception as exc:  # the sweep's results stay on disk either way
             print(f"report: could not be written ({first_line(exc)}); rerun: python -m cpsmc.report {sweep_dir}",
                   file=sys.stderr)
-            outcome.fail("the sweep's report could not be written")
+            outcome.fail()
         if config.get("experiment_name") == "tune":
             try:
                 path, load = write_tuned_controller(sweep_dir)

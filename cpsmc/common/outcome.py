@@ -13,13 +13,14 @@ from __future__ import annotations
 
 from typing import Optional
 
-_failure: dict = {"status": None, "reason": None}
+_failure: dict = {"status": None}
 
 
-def fail(reason: str, status: int = 1) -> None:
-    """Record that the command failed (the first failure is kept)."""
+def fail(status: int = 1) -> None:
+    """Record that the command failed, with exit status ``status`` (whoever
+    records it has said why on stderr; the first failure is kept)."""
     if _failure["status"] is None:
-        _failure["status"], _failure["reason"] = int(status), reason
+        _failure["status"] = int(status)
 
 
 def exit_status() -> Optional[int]:
@@ -27,11 +28,6 @@ def exit_status() -> Optional[int]:
     return _failure["status"]
 
 
-def reason() -> Optional[str]:
-    """What failed, in one line, or None."""
-    return _failure["reason"]
-
-
 def reset() -> None:
     """Forget a recorded failure (a new command in the same process)."""
-    _failure["status"] = _failure["reason"] = None
+    _failure["status"] = None

@@ -20,7 +20,7 @@ status      ``kernels.ST_*`` at the end; ``k``: steps taken          —
 
 All lanes share the segment starts ``sched_k`` (integration steps).
 
-:func:`advance_lanes` is the open-loop twin for environments whose commands
+:func:`step_lanes` is the open-loop twin for environments whose commands
 come from outside (the Gymnasium environments, :mod:`cpsmc.gym`): every lane
 holds its own command for one control period, through the very
 ``kernels.plant_advance`` a single run uses, so lane i of a batch is the
@@ -100,9 +100,12 @@ def run_batch(controller: Controller, X0: np.ndarray, sched_k: np.ndarray, sched
 @njit(cache=True, nogil=True, inline="always")  # inlined: a call per lane would pass every array
 def _advance_lane(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
                   settle_band, theta_limit, y_limit, wrap):
-    """Lane i: ``n_sub`` steps of ``dt`` under command U[i] (N) from step K[i];
-    status, the accelerations at the end state (for an accelerometer), and θ
-    wrapped into (−π, π] when ``wrap``."""
+    """Lane i: ``n_sub`` steps of ``dt`` (s) under command U[i] (N) from its
+    step count K[i] in the shared scenario schedule (``sched_k`` (S,),
+    ``sched_P`` (S, 6), ``sched_f`` (S,) N); metric integrals into acc[i],
+    status[i] its ``kernels.ST_*`` (a terminal status stops the lane there),
+    accel[i] its (θ̈, ÿ) at the end state (``accel`` empty, (0, 2), when no
+    accelerometer needs them), and θ wrapped into (−π, π] when ``wrap``."""
     x = X[i]
     kernels.accumulate_control(acc[i], U[i])  # the command enters the metrics as in every engine
     steps, st, f = kernels.plant_advance(x, K[i], n_sub, dt, sched_k, sched_P, sched_f, U[i], acc[i],
@@ -118,23 +121,13 @@ def _advance_lane(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status,
         x[0] = math.atan2(math.sin(x[0]), math.cos(x[0]))
 
 
-@kernels.jit
-def _advance_serial(X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
-                    settle_band, theta_limit, y_limit, wrap):
-    for i in range(X.shape[0]):
-        _advance_lane(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
-                      settle_band, theta_limit, y_limit, wrap)
-
-
-@njit(cache=True, nogil=True, parallel=True)
-def _advance_parallel(X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
-                      settle_band, theta_limit, y_limit, wrap):
-    for i in prange(X.shape[0]):
-        _advance_lane(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
-                      settle_band, theta_limit, y_limit, wrap)
-
-
 PARALLEL_LANES = 256  # from this many lanes on, the lanes may run on every core (numba prange)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _cost(a, q_y, r_u):
+    """The reward's cost so far from a lane's metric accumulators: ISE_θ + q_y · ISE_y + r_u · energy."""
+    return a[kernels.A_ISE_THETA] + q_y * a[kernels.A_ISE_Y] + r_u * a[kernels.A_ENERGY]
 
 
 @njit(cache=True, nogil=True, inline="always")  # inlined: a call per lane would pass every array
@@ -145,16 +138,14 @@ def _step_lane(i, X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, s
     (N), with the episode's bookkeeping (see :func:`step_lanes`)."""
     u = A[i] * scale
     U[i] = min(max(u, -force_limit), force_limit)
-    a = acc[i]
-    before = a[kernels.A_ISE_THETA] + q_y * a[kernels.A_ISE_Y] + r_u * a[kernels.A_ENERGY]
+    before = _cost(acc[i], q_y, r_u)
     _advance_lane(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
                   settle_band, theta_limit, y_limit, wrap)
     periods[i] += 1
     ended = status[i] != kernels.ST_RUNNING
     terminated[i] = ended
     truncated[i] = periods[i] >= max_periods  # (also on a terminal last period, as TimeLimit says it)
-    after = a[kernels.A_ISE_THETA] + q_y * a[kernels.A_ISE_Y] + r_u * a[kernels.A_ENERGY]
-    r = alive_Ts - (after - before)
+    r = alive_Ts - (_cost(acc[i], q_y, r_u) - before)
     if ended:
         r -= fall_penalty
     reward[i] = r
@@ -195,7 +186,7 @@ def step_lanes(threads: int, X, K, A, scale, force_limit, U, n_sub, dt, sched_k,
                fall_penalty, reward, terminated, truncated) -> bool:
     """One control period of every lane with an environment's bookkeeping, in
     one compiled pass: the command U[i] = clip(A[i] · scale, ±force_limit)
-    (N), :func:`advance_lanes`' step, the period count ``periods`` against
+    (N), the lane's step (``_advance_lane``), the period count ``periods`` against
     ``max_periods``, and per lane ``reward`` = alive_Ts − Δ(ISE_θ + q_y · ISE_y
     + r_u · energy) (− fall_penalty on a terminal status), ``terminated`` (a
     terminal status) and ``truncated`` (the last period, whether or not it
@@ -218,17 +209,3 @@ def step_lanes(threads: int, X, K, A, scale, force_limit, U, n_sub, dt, sched_k,
         numba.set_num_threads(previous)
     return True
 
-
-def advance_lanes(X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
-                  settle_band=0.005, theta_limit=math.pi / 2, y_limit=math.inf, wrap=False) -> None:
-    """Advance every lane of ``X`` (N, 4) in place by one control period of
-    ``n_sub`` steps of ``dt`` (s) under its own command ``U`` (N,) (N), from
-    its own step count ``K`` (N,) in the shared scenario schedule
-    (``sched_k`` (S,), ``sched_P`` (S, 6), ``sched_f`` (S,) N). Metric
-    integrals accumulate into ``acc`` (N, N_ACC); ``status`` (N,) gets each
-    lane's ``kernels.ST_*``, ``accel`` (N, 2) its (θ̈, ÿ) at the end state
-    (pass an empty (0, 2) array when they are not needed).
-    A lane that reaches a terminal status stops there (the caller resets it)."""
-    kernel = _advance_parallel if X.shape[0] >= PARALLEL_LANES else _advance_serial
-    kernel(X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
-           settle_band, theta_limit, y_limit, wrap)

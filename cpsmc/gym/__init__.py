@@ -270,23 +270,24 @@ class CartPoleLanes:
             return 1
         return min((1, allowed), key=self._time_steps)
 
+    #: The arrays a step changes (a scratch copy of the lanes copies them).
+    _STATE = ("X", "K", "U", "acc", "status", "periods", "accel")
+
     def _time_steps(self, threads: int, repeats: int = 3, steps: int = 10) -> float:
-        """The best time (s) of ``steps`` periods of these lanes, on scratch copies, with ``threads``."""
+        """The best time (s) of ``steps`` periods of these lanes with ``threads``, on a scratch copy."""
+        import copy
         import time
 
-        from cpsmc.engine.batch import step_lanes
-
+        scratch = copy.copy(self)
+        scratch.num_threads = threads
+        idle = np.zeros(self.n)
         best = math.inf
         for _ in range(repeats + 1):  # the first also loads the compiled kernel
-            X, K, acc = self.X.copy(), self.K.copy(), self.acc.copy()
-            status, periods, accel = self.status.copy(), self.periods.copy(), self.accel.copy()
-            A, U, out = np.zeros(self.n), np.zeros(self.n), np.zeros(self.n)
-            flags = np.zeros(self.n, dtype=bool), np.zeros(self.n, dtype=bool)
+            for name in self._STATE:
+                setattr(scratch, name, getattr(self, name).copy())
             start = time.perf_counter()
             for _ in range(steps):
-                step_lanes(threads, X, K, A, 1.0, self.force_limit, U, self.n_sub, self.dt, self.sched_k,
-                           self.sched_P, self.sched_f, acc, status, accel, self.settle_band, self.theta_limit,
-                           self.y_limit, False, periods, kernels.NEVER, 0.0, 0.0, 0.0, 0.0, out, *flags)
+                scratch.step(idle)
             best = min(best, time.perf_counter() - start)
         return best
 
