@@ -180,3 +180,58 @@ def test_a_fallen_job_is_a_row_not_a_crashed_sweep(tmp_path):
     assert rows["preset"]["status"] == "ok"
     assert rows["as_printed"]["status"] == "fell"
     assert float(rows["as_printed"]["fell_at_s"]) < 1.0
+
+
+def test_a_single_run_is_composed_once_and_writes_what_plain_hydra_writes(tmp_path, monkeypatch):
+    """The command line starts a single run from the composition it checked
+    (cpsmc.config.hydra_private.Composer.run): Hydra composes nothing more,
+    and the run directory holds what a plain ``@hydra.main`` of the same task
+    writes for the same command line: .hydra/config.yaml, overrides.yaml and
+    hydra.yaml (but for the directory's own name), the same metrics."""
+    import hydra
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
+
+    from cpsmc.app.runner import run_job
+    from cpsmc.config.compose import CONF_DIR
+    from tests.conftest import _captured
+
+    calls = []
+    original = ConfigLoaderImpl.load_configuration
+    monkeypatch.setattr(ConfigLoaderImpl, "load_configuration",  # the test counts; the code patches nothing
+                        lambda self, *a, **k: calls.append(1) or original(self, *a, **k))
+    args = ["controller=sta", "scenario=disturbance", "duration=0.3", "+hydra.job.env_set.CPSMC_X=1"]
+    proc = cli_in_process(*args, f"hydra.run.dir={tmp_path / 'cpsmc'}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert len(calls) == 1  # the preflight's; @hydra.main would compose twice more
+
+    @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
+    def plain(cfg):
+        return run_job(cfg)
+
+    proc = _captured(tmp_path, ["run.py", *args, f"hydra.run.dir={tmp_path / 'plain'}"], plain)
+    assert proc.returncode == 0, proc.stderr
+    for name in ("config.yaml", "overrides.yaml", "hydra.yaml"):
+        ours = (tmp_path / "cpsmc" / ".hydra" / name).read_text()
+        assert ours.replace(str(tmp_path / "cpsmc"), str(tmp_path / "plain")) == \
+            (tmp_path / "plain" / ".hydra" / name).read_text(), name
+    metrics = [json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("cpsmc", "plain")]
+    assert metrics[0]["status"] == "ok" and metrics[0]["ise"] == metrics[1]["ise"]
+
+
+def test_a_failing_single_run_is_reported_as_hydra_reports_it(tmp_path, monkeypatch):
+    """An exception in the job (after the preflight let the config through)
+    ends the command as under @hydra.main: Hydra's message, exit code 1."""
+    import cpsmc.app.runner as runner
+
+    def broken(cfg):
+        raise RuntimeError("the job broke")
+
+    monkeypatch.setattr(runner, "run_job", broken)  # the test breaks the job; the code patches nothing
+    proc = cli_in_process("duration=0.2", f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path)
+    assert proc.returncode == 1 and "the job broke" in proc.stderr, proc.stderr
+
+
+def test_an_unknown_flag_is_refused_by_hydras_parser(tmp_path):
+    proc = cli_in_process("--no-such-flag", "duration=0.2", cwd=tmp_path)
+    assert proc.returncode == 2 and "unrecognized arguments: --no-such-flag" in proc.stderr, proc.stderr
+    assert not any(tmp_path.iterdir())

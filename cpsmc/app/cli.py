@@ -14,11 +14,12 @@ from typing import Callable, Iterable
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Glob, IntervalSweep
+from hydra.types import RunMode
 
 from cpsmc.app.prepare import prepare as build
 from cpsmc.common import settings
 from cpsmc.config.explain import one_line
-from cpsmc.config.hydra_private import Composer
+from cpsmc.config.hydra_private import Composer, check_flags
 
 # Hydra flags after which no run happens (help, printing the config, ...).
 _INFO_FLAGS = {"--help", "-h", "--hydra-help", "--version", "--cfg", "-c", "--info", "-i",
@@ -144,7 +145,7 @@ def check_targets(node, path: str = "") -> None:
 
 
 def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
-              claim: Callable | None = None):
+              claim: Callable | None = None, composer: Composer | None = None):
     """Compose and build every candidate config exactly as Hydra will (same
     config dir, name, search path, logging configs); raises on the first bad
     one. ``claim(base, multirun)``: the override that fixes the output
@@ -158,16 +159,20 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
     before the first one runs, and claims the sweep directory after that
     (``hydra_plugins/cpsmc_sweeper``). Any other sweeper's sweep (Optuna's)
     is checked here on candidates (each value of each sweep once) and
-    composed by its launcher."""
+    composed by its launcher.
+
+    ``composer``: the caller's (:class:`Composer` of the same ``flags``), left
+    open for the run that follows (:func:`main`); otherwise one of its own."""
     from omegaconf import OmegaConf
 
-    composer = Composer(flags or {})
+    own = composer is None
+    composer = composer or Composer(flags or {})
     try:
         # hydra.mode=MULTIRUN makes a sweep without -m (on the command line, or in
         # another primary config); asking Hydra costs a composition, so only then.
         maybe_mode = any(o.lstrip("+~").startswith("hydra.mode") for o in overrides) or \
             bool((flags or {}).get("config_name") or (flags or {}).get("config_dir"))
-        if not multirun and maybe_mode and composer.mode_is_multirun(overrides):
+        if not multirun and maybe_mode and composer.mode(overrides) == RunMode.MULTIRUN:
             multirun = True
         if not multirun:
             for text, ov in zip(overrides, OverridesParser.create().parse_overrides(overrides)):
@@ -209,7 +214,8 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
             build(task(cfg))
         return base, True, chosen + ([claimed] if claimed else [])
     finally:
-        composer.close()
+        if own:
+            composer.close()
 
 
 #: cpsmc's sweeper (hydra_plugins/cpsmc_sweeper), the default of ``-m``.
@@ -311,8 +317,14 @@ def check_composes(overrides: list[str], multirun: bool, flags: dict) -> None:
         composer.close()
 
 
-def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> None:
-    """Run ``hydra_entry`` (a ``@hydra.main`` function) after validating argv."""
+def main(hydra_entry: Callable[[], object], argv: list[str] | None = None,
+         task: Callable | None = None) -> None:
+    """Run ``hydra_entry`` (a ``@hydra.main`` function) after validating argv.
+    ``task``: the function ``hydra_entry`` wraps; given, a single run starts
+    from the preflight's own composition (:meth:`Composer.run`) and a sweep
+    with Hydra's own multirun (:meth:`Composer.multirun`), instead of
+    ``hydra_entry``, which composes once more only to read ``hydra.mode``
+    (and, for a single run, once more to run it)."""
     from cpsmc.config.compose import expand_shorthands
 
     argv = expand_shorthands(sys.argv[1:] if argv is None else list(argv))
@@ -327,6 +339,7 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> No
                 raise
             print(f"error: {one_line(exc)}", file=sys.stderr)
             sys.exit(2)
+    composer, single = None, None
     if not info:
         try:
             decided = {}
@@ -335,23 +348,56 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None) -> No
                 decided["dir"] = output_dir(base, multirun)
                 return decided["dir"][2]
 
-            base, multirun, added = preflight(overrides, multirun, flags, claim=decide)
+            if task is not None and "rerun" not in flags:
+                check_flags(argv)  # what @hydra.main's parser would refuse, it refuses here
+                composer = Composer(flags)
+            base, multirun, added = preflight(overrides, multirun, flags, claim=decide, composer=composer)
             if not (multirun and cpsmc_sweeps(base, added)):
                 claim_output_dir(decided["dir"][0], decided["dir"][1], multirun)  # (the sweeper claims its own)
-            argv = argv + added
+            argv, overrides = argv + added, overrides + added
+            if composer is not None and not multirun and base.hydra.mode != RunMode.MULTIRUN:
+                single = run_composition(base, decided["dir"][1])
         except Exception as exc:  # one line, no traceback: every config error lands here
+            if composer is not None:
+                composer.close()
             refuse(exc)
     sys.argv = [sys.argv[0], *argv]  # what the @hydra.main entry parses
     from cpsmc.common import outcome, stopping
     outcome.reset()
-    with stopping.handling():  # a signal stops the run or the sweep, never mid-write
-        hydra_entry()
+    try:
+        with stopping.handling():  # a signal stops the run or the sweep, never mid-write
+            if single is not None:
+                composer.run(single, task)
+            elif composer is not None:  # -m, or a config whose hydra.mode is MULTIRUN
+                composer.multirun(overrides, task, base.hydra.mode)
+            else:
+                hydra_entry()
+    finally:
+        if composer is not None:
+            composer.close()
     status = stopping.exit_status()
     if status is not None:
         print(f"stopped by {stopping.received()}", file=sys.stderr)
         sys.exit(status)
     if outcome.exit_status() is not None:  # a sweep that ran but failed (said where it failed)
         sys.exit(outcome.exit_status())
+
+
+def run_composition(base, run_dir: str):
+    """The composition ``Hydra.run`` would make of the command line, from the
+    preflight's: the output directory :func:`output_dir` decided (what the
+    override ``hydra.run.dir=...`` gives), and where the config leaves
+    ``hydra.mode`` unset, ``hydra.mode=RUN`` among the Hydra overrides and
+    as the mode (what ``@hydra.main`` adds to the command line)."""
+    from omegaconf import open_dict
+
+    cfg = base
+    with open_dict(cfg):
+        cfg.hydra.run.dir = run_dir
+        if cfg.hydra.mode is None:
+            cfg.hydra.overrides.hydra.append("hydra.mode=RUN")
+            cfg.hydra.mode = RunMode.RUN
+    return cfg
 
 
 def shard_sweep(overrides: list[str]) -> list[str]:
@@ -399,4 +445,4 @@ def console_main() -> None:
     def cpsmc_job(cfg):
         return run_job(cfg)
 
-    main(cpsmc_job)
+    main(cpsmc_job, task=run_job)

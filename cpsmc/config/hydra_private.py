@@ -5,15 +5,33 @@ it must compose exactly as ``@hydra.main`` will, with the same primary
 config directory, ``--config-dir``, ``--config-name``, search-path plugins
 and run mode. Hydra's public ``compose`` API does not build that search path
 nor take a run mode, so :class:`Composer` creates Hydra's main object as
-``@hydra.main`` does. Nothing here assigns to Hydra's classes or modules.
-Covered by ``tests/test_reliability.py::test_a_sweep_composes_each_job_once_and_writes_what_plain_hydra_writes``
-(the compositions Hydra then makes match) and by every command-line test.
+``@hydra.main`` does.
+
+A single run is then started from that very composition
+(:meth:`Composer.run`), with the steps of Hydra's own ``Hydra.run``
+(callbacks, logging, the public ``hydra.core.utils.run_job`` that every
+launcher calls): ``@hydra.main`` would compose the same config twice more
+(once to read ``hydra.mode``, once to run). A sweep starts with Hydra's own
+``Hydra.multirun`` (:meth:`Composer.multirun`), without the composition
+that only reads ``hydra.mode``, which the preflight has read. Nothing here assigns to Hydra's
+classes or modules. Covered by
+``tests/test_reliability.py::test_a_sweep_composes_each_job_once_and_writes_what_plain_hydra_writes``,
+``tests/test_cli.py::test_a_single_run_is_composed_once_and_writes_what_plain_hydra_writes``
+and by every command-line test.
 """
 
 from __future__ import annotations
 
 import os
 from cpsmc.common.resources import PACKAGE
+
+def check_flags(argv: list[str]) -> None:
+    """``@hydra.main``'s own parse of the command line (an unknown flag: its
+    usage message, exit code 2), for a run that does not go through it."""
+    from hydra._internal.utils import get_args_parser
+
+    get_args_parser().parse_args(argv)
+
 
 class Composer:
     """Hydra's own composition for the command line's flags: the same primary
@@ -57,10 +75,59 @@ class Composer:
                                          run_mode=RunMode.MULTIRUN if multirun else RunMode.RUN,
                                          with_log_configuration=False, validate_sweep_overrides=sweeps)
 
-    def mode_is_multirun(self, overrides: list[str]) -> bool:
+    def mode(self, overrides: list[str]):
+        """``hydra.mode`` as the config sets it (None: the command line decides), as ``@hydra.main`` reads it."""
+        return self.hydra.get_mode(config_name=self.config_name, overrides=list(overrides))
+
+    def run(self, cfg, task_function) -> None:
+        """Run ``task_function`` once on ``cfg``, a composition of :meth:`compose`
+        for a single run (``hydra.mode=RUN`` among its overrides, its output
+        directory fixed), exactly as ``Hydra.run`` does after composing: the
+        config's callbacks, Hydra's logging, ``run_job`` (the output directory,
+        ``.hydra/``, the job's log), and a job's exception reported as Hydra
+        reports it (exit code 1)."""
+        from hydra._internal.callbacks import Callbacks
+        from hydra._internal.utils import run_and_report
+        from hydra.core.utils import configure_log, run_job, setup_globals
+        from hydra.types import HydraContext, RunMode
+        from omegaconf import open_dict
+
+        def go():
+            setup_globals()
+            configure_log(cfg.hydra.hydra_logging, cfg.hydra.verbose)
+            if cfg.hydra.mode is None:
+                with open_dict(cfg):
+                    cfg.hydra.mode = RunMode.RUN
+            callbacks = Callbacks(cfg)
+            callbacks.on_run_start(config=cfg, config_name=self.config_name)
+            ret = run_job(hydra_context=HydraContext(config_loader=self.hydra.config_loader, callbacks=callbacks),
+                          task_function=task_function, config=cfg, job_dir_key="hydra.run.dir",
+                          job_subdir_key=None, configure_logging=True)
+            callbacks.on_run_end(config=cfg, config_name=self.config_name, job_return=ret)
+            _ = ret.return_value  # a job that raised raises here, as in Hydra.run
+
+        run_and_report(go)
+
+    def multirun(self, overrides: list[str], task_function, mode) -> None:
+        """Run the sweep of ``overrides`` (the whole command line's, with what
+        the preflight added) as ``@hydra.main`` does after reading the mode:
+        ``hydra.mode=MULTIRUN`` added unless the config says so (``mode``,
+        its ``hydra.mode``), then Hydra's own ``Hydra.multirun`` (one
+        composition, its sweeper, its callbacks); a job's exception reported
+        as Hydra reports it."""
+        import warnings
+
+        from hydra._internal.utils import run_and_report
         from hydra.types import RunMode
 
-        return self.hydra.get_mode(config_name=self.config_name, overrides=list(overrides)) == RunMode.MULTIRUN
+        overrides = list(overrides)
+        if mode != RunMode.MULTIRUN:
+            if mode == RunMode.RUN:
+                warnings.warn("\n\tRunning Hydra app with --multirun, overriding with `hydra.mode=MULTIRUN`.",
+                              UserWarning)
+            overrides.append("hydra.mode=MULTIRUN")
+        run_and_report(lambda: self.hydra.multirun(config_name=self.config_name, task_function=task_function,
+                                                   overrides=overrides))
 
     def group_options(self, group: str) -> list[str]:
         return self.hydra.config_loader.get_group_options(group)
