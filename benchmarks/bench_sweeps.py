@@ -11,12 +11,18 @@
    round; best of ``--repeat`` each. Targets: table1 <= 1.5x the floor, the
    fully reused re-run <= 1.0x. Also: the reuse verification cost per job
    (hashing its files) beside the time to run it.
-2. Monte Carlo, ``--draws`` (default 100,000) draws x 10 s at dt = 1 ms for
+2. A single run's start-up: ``experiments/run.py duration=1`` (the command
+   line composes the config once, checks it and runs from that composition)
+   against, in the same run and alternated, the same task behind the same
+   preflight handed to ``@hydra.main`` (which composes twice more: to read
+   ``hydra.mode``, then to run), and plain ``@hydra.main`` of the task with no
+   preflight at all. Best of ``--repeat`` (at least 5) each.
+3. Monte Carlo, ``--draws`` (default 100,000) draws x 10 s at dt = 1 ms for
    one controller (ASTA): one shard (one process) against 4 shards on
    ``hydra/launcher=local_parallel`` (joblib, every core), in the same run;
    lane-steps per second of each, wall clock of the whole command.
 
-    python benchmarks/bench_sweeps.py [--repeat 3] [--draws 100000] [--only startup|montecarlo]
+    python benchmarks/bench_sweeps.py [--repeat 3] [--draws 100000] [--only startup|single|montecarlo]
 """
 
 from __future__ import annotations
@@ -117,6 +123,94 @@ def startup(repeat: int) -> None:
           f"{1e3 * sum(run_s) / len(run_s):.0f} ms to run one; table.csv identical in all: {same}")
 
 
+#: A single run through @hydra.main: behind cpsmc's preflight (``main`` without
+#: ``task=``: the preflight composes, then @hydra.main twice more), or bare.
+HYDRA_MAIN_APP = """
+import sys
+import hydra
+from cpsmc.app.cli import main
+from cpsmc.app.runner import run_job
+from cpsmc.config.compose import CONF_DIR, register
+
+register()
+
+
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
+def job(cfg):
+    return run_job(cfg)
+
+
+if sys.argv.pop(1) == "preflight":
+    main(job)
+else:
+    job()
+"""
+
+#: Warm: both command-line paths alternated in one process (as the test suite
+#: and a notebook run the command line), round 0 not counted; prints JSON.
+IN_PROCESS_APP = """
+import contextlib, io, json, sys, time
+import hydra
+from cpsmc.app.cli import main
+from cpsmc.app.runner import run_job
+from cpsmc.config.compose import CONF_DIR, register
+from cpsmc.io.rundir import release_claims
+
+register()
+
+
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
+def job(cfg):
+    return run_job(cfg)
+
+
+work, rounds = sys.argv[1], int(sys.argv[2])
+times = {"one composition": [], "preflight, then @hydra.main": []}
+for i in range(rounds + 1):
+    for name, task in (("one composition", run_job), ("preflight, then @hydra.main", None)):
+        argv = ["duration=1", f"hydra.run.dir={work}/{i}-{len(times[name])}-{task is None}"]
+        sys.argv = ["run.py", *argv]
+        t0 = time.perf_counter()
+        with contextlib.redirect_stdout(io.StringIO()):
+            main(job, argv, task=task)
+        if i:
+            times[name].append(time.perf_counter() - t0)
+        release_claims()
+print(json.dumps(times))
+"""
+
+
+def single(repeat: int) -> None:
+    work = Path(tempfile.mkdtemp(prefix="bench-single-"))
+    app = work / "hydra_main.py"
+    app.write_text(HYDRA_MAIN_APP)
+    runs = {"cpsmc command (one composition)": [], "preflight, then @hydra.main": [],
+            "plain @hydra.main, no preflight": []}
+    commands = list(zip(runs, ([*RUN], [sys.executable, str(app), "preflight"], [sys.executable, str(app), "bare"])))
+    for i in range(max(repeat, 5) + 1):  # round 0 warms the compiled-kernel cache, not counted
+        for name, command in commands:
+            t0 = time.perf_counter()
+            subprocess.run([*command, "duration=1", f"hydra.run.dir={work / f'{i}-{len(runs[name])}-{hash(name)}'}"],
+                           cwd=work, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            if i:
+                runs[name].append(time.perf_counter() - t0)
+    warm_app = work / "in_process.py"
+    warm_app.write_text(IN_PROCESS_APP)
+    out = subprocess.run([sys.executable, str(warm_app), str(work / "warm"), str(max(repeat, 5) * 2)], cwd=work,
+                         check=True, capture_output=True, text=True).stdout
+    warm = json.loads(out.strip().splitlines()[-1])
+
+    def report(title, table, base_name):
+        base = min(table[base_name])
+        print(title)
+        for name, values in table.items():
+            print(f"  {name:34s} best {min(values):.3f} s, median {sorted(values)[len(values) // 2]:.3f} s"
+                  f"  ({min(values) / base:.2f}x {base_name}, best of {len(values)})")
+
+    report("A single run (duration=1), a new process each, start to finish:", runs, "preflight, then @hydra.main")
+    report("The same command line in one warm process:", warm, "preflight, then @hydra.main")
+
+
 def montecarlo(draws: int) -> None:
     work = Path(tempfile.mkdtemp(prefix="bench-mc-"))
     base = ["experiment=montecarlo", f"montecarlo.n={draws}", "montecarlo.controllers=[asta]", "duration=10"]
@@ -135,11 +229,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--draws", type=int, default=100_000)
-    parser.add_argument("--only", choices=("startup", "montecarlo"))
+    parser.add_argument("--only", choices=("startup", "single", "montecarlo"))
     args = parser.parse_args()
-    if args.only != "montecarlo":
+    if args.only in (None, "startup"):
         startup(args.repeat)
-    if args.only != "startup":
+    if args.only in (None, "single"):
+        single(args.repeat)
+    if args.only in (None, "montecarlo"):
         montecarlo(args.draws)
 
 

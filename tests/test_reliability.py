@@ -144,9 +144,9 @@ OVERRIDE = st.one_of(st.tuples(st.sampled_from(KEYS), VALUES).map(lambda kv: f"{
                      st.sampled_from(GROUPS))
 
 
-# 100 examples a run, from 150: the launcher-level test below shares the CI budget
-# (each example composes with Hydra twice, 0.1 s); failures found are kept in
-# hypothesis's example database and replayed first on that machine.
+# 100 examples a run (each composes with Hydra and builds): the launcher-level test
+# below shares the CI budget; failures found are kept in hypothesis's example
+# database and replayed first on that machine.
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(OVERRIDE, min_size=1, max_size=4))
 def test_random_overrides_give_a_run_or_a_one_line_error(overrides):
@@ -194,8 +194,8 @@ MC_KEYS = ["montecarlo.theta0.a", "montecarlo.theta0.b", "montecarlo.disturbance
 MC = st.tuples(st.sampled_from(MC_KEYS), VALUES).map(lambda kv: f"{kv[0]}={kv[1]}")
 
 
-# 40 examples a run (each composes twice with Hydra, 0.1 s): the CI budget; failures
-# found are kept in hypothesis's example database and replayed first on that machine.
+# 40 examples a run (each composes with Hydra): the CI budget; failures found are
+# kept in hypothesis's example database and replayed first on that machine.
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(FLAGS, st.lists(st.one_of(LAUNCHER, MC, OVERRIDE), min_size=1, max_size=4))
 def test_launcher_options_and_distributions_give_a_run_or_a_one_line_error(flags, overrides):
