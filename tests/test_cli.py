@@ -235,3 +235,36 @@ def test_an_unknown_flag_is_refused_by_hydras_parser(tmp_path):
     proc = cli_in_process("--no-such-flag", "duration=0.2", cwd=tmp_path)
     assert proc.returncode == 2 and "unrecognized arguments: --no-such-flag" in proc.stderr, proc.stderr
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("args", [["--multi", "duration=0.2"], ["--config-na=config", "duration=0.2"],
+                                  ["--run", "-m", "duration=0.2"]])
+def test_a_flag_hydra_reads_otherwise_is_refused_in_one_line(tmp_path, args):
+    """An abbreviation Hydra's parser expands (``--multi``: a sweep to Hydra)
+    would run what cpsmc did not check: refused, nothing written."""
+    proc = cli_in_process(*args, f"hydra.run.dir={tmp_path / 'run'}", f"hydra.sweep.dir={tmp_path / 'sweep'}",
+                          cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and proc.stderr.startswith("error: "), proc.stderr
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_relative_config_path_is_where_hydra_main_looks(tmp_path):
+    """``--config-path`` relative: the preflight composes from the directory
+    @hydra.main would search (relative to the module of its task function)."""
+    from hydra._internal.utils import create_automatic_config_search_path
+
+    from cpsmc.config.hydra_private import TASK_MODULE, Composer
+
+    composer = Composer({"config_path": "../conf"})
+    try:
+        ours = [(e.provider, e.path) for e in composer.hydra.config_loader.config_search_path.get_path()]
+    finally:
+        composer.close()
+    theirs = [(e.provider, e.path) for e in create_automatic_config_search_path(None, TASK_MODULE, "../conf").get_path()]
+    assert ("main", "pkg://cpsmc/conf") in theirs and ours == theirs
+
+
+def test_hydra_verbose_shows_hydra_s_debug_information(tmp_path):
+    proc = cli_in_process("hydra.verbose=hydra", "duration=0.2", f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert all(what in proc.stdout for what in ("Installed Hydra Plugins", "Config search path", "Defaults List"))

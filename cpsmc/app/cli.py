@@ -19,7 +19,7 @@ from hydra.types import RunMode
 from cpsmc.app.prepare import prepare as build
 from cpsmc.common import settings
 from cpsmc.config.explain import one_line
-from cpsmc.config.hydra_private import Composer, check_flags
+from cpsmc.config.hydra_private import Composer, hydra_reading
 
 # Hydra flags after which no run happens (help, printing the config, ...).
 _INFO_FLAGS = {"--help", "-h", "--hydra-help", "--version", "--cfg", "-c", "--info", "-i",
@@ -349,18 +349,23 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None,
                 return decided["dir"][2]
 
             if task is not None and "rerun" not in flags:
-                check_flags(argv)  # what @hydra.main's parser would refuse, it refuses here
+                check_reading(argv, overrides, multirun, flags)
                 composer = Composer(flags)
             base, multirun, added = preflight(overrides, multirun, flags, claim=decide, composer=composer)
             if not (multirun and cpsmc_sweeps(base, added)):
                 claim_output_dir(decided["dir"][0], decided["dir"][1], multirun)  # (the sweeper claims its own)
             argv, overrides = argv + added, overrides + added
+            if composer is not None and base.hydra.verbose:  # Hydra's debug output comes with its own compositions
+                composer.close()
+                composer = None
             if composer is not None and not multirun and base.hydra.mode != RunMode.MULTIRUN:
                 single = run_composition(base, decided["dir"][1])
-        except Exception as exc:  # one line, no traceback: every config error lands here
+        except BaseException as exc:
             if composer is not None:
                 composer.close()
-            refuse(exc)
+            if not isinstance(exc, Exception):
+                raise
+            refuse(exc)  # one line, no traceback: every config error lands here
     sys.argv = [sys.argv[0], *argv]  # what the @hydra.main entry parses
     from cpsmc.common import outcome, stopping
     outcome.reset()
@@ -381,6 +386,22 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None,
         sys.exit(status)
     if outcome.exit_status() is not None:  # a sweep that ran but failed (said where it failed)
         sys.exit(outcome.exit_status())
+
+
+def check_reading(argv: list[str], overrides: list[str], multirun: bool, flags: dict) -> None:
+    """The command line means to cpsmc what it means to ``@hydra.main``: its
+    parser refuses an unknown flag (usage, exit code 2); a flag it reads
+    otherwise than :func:`parse_argv` (an abbreviation: ``--multi`` for
+    ``--multirun``), or ``--run`` with ``--multirun``, is refused in one line."""
+    args = hydra_reading(argv)
+    if args.run and args.multirun:
+        raise ValueError("--run, --multirun: give one of them")
+    theirs = (bool(args.multirun), args.config_name, args.config_path, args.config_dir, list(args.overrides))
+    ours = (multirun, flags.get("config_name"), flags.get("config_path"), flags.get("config_dir"), list(overrides))
+    info = (args.help, args.hydra_help, args.cfg, args.info, args.shell_completion, args.experimental_rerun)
+    if theirs != ours or any(info):
+        raise ValueError("command line: Hydra reads a flag of it otherwise than cpsmc (an abbreviated flag, "
+                         "such as --multi?): write each flag in full, as --help lists them")
 
 
 def run_composition(base, run_dir: str):

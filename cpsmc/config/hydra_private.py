@@ -23,14 +23,19 @@ and by every command-line test.
 from __future__ import annotations
 
 import os
-from cpsmc.common.resources import PACKAGE
 
-def check_flags(argv: list[str]) -> None:
+#: The module of the command line's ``@hydra.main`` task function
+#: (:func:`cpsmc.app.cli.console_main`): a relative ``--config-path`` is
+#: relative to it, for Hydra.
+TASK_MODULE = "cpsmc.app.cli"
+
+
+def hydra_reading(argv: list[str]):
     """``@hydra.main``'s own parse of the command line (an unknown flag: its
-    usage message, exit code 2), for a run that does not go through it."""
+    usage message, exit code 2): the namespace Hydra would act on."""
     from hydra._internal.utils import get_args_parser
 
-    get_args_parser().parse_args(argv)
+    return get_args_parser().parse_args(argv)
 
 
 class Composer:
@@ -45,7 +50,7 @@ class Composer:
         # builds a different search path (no --config-dir, no search-path
         # plugins), and has no run mode for a multirun composition.
         from hydra._internal.hydra import Hydra
-        from hydra._internal.utils import create_config_search_path
+        from hydra._internal.utils import compute_search_path_dir, create_config_search_path
         from hydra.core.config_search_path import SearchPathQuery
         from hydra.core.global_hydra import GlobalHydra
 
@@ -54,11 +59,12 @@ class Composer:
         register()
         primary = flags.get("config_path")
         if primary is None:
-            primary = str(CONF_DIR)
-        elif not os.path.isabs(primary) and not primary.startswith("pkg://"):
-            primary = os.path.join(str(PACKAGE), primary)  # as hydra.main does
+            primary = f"file://{CONF_DIR}"
+        else:  # where @hydra.main looks for it: relative to the module of its task function
+            primary = compute_search_path_dir(None, TASK_MODULE, primary)
+            primary = primary if primary.startswith("pkg://") else f"file://{primary}"
         self.config_name = flags.get("config_name") or "config"
-        search_path = create_config_search_path(primary if primary.startswith("pkg://") else f"file://{primary}")
+        search_path = create_config_search_path(primary)
         if flags.get("config_dir"):
             extra = os.path.abspath(flags["config_dir"])
             if not os.path.isdir(extra):
