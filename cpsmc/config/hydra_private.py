@@ -13,8 +13,10 @@ A single run is then started from that very composition
 launcher calls): ``@hydra.main`` would compose the same config twice more
 (once to read ``hydra.mode``, once to run). A sweep starts with Hydra's own
 ``Hydra.multirun`` (:meth:`Composer.multirun`), without the composition
-that only reads ``hydra.mode``, which the preflight has read. Nothing here assigns to Hydra's
-classes or modules. Covered by
+that only reads ``hydra.mode``, which the preflight has read. (With
+``hydra.verbose`` the command line hands over to ``@hydra.main``: Hydra
+prints its debug information while composing.) Nothing here assigns to
+Hydra's classes or modules. Covered by
 ``tests/test_reliability.py::test_a_sweep_composes_each_job_once_and_writes_what_plain_hydra_writes``,
 ``tests/test_cli.py::test_a_single_run_is_composed_once_and_writes_what_plain_hydra_writes``
 and by every command-line test.
