@@ -123,32 +123,8 @@ def startup(repeat: int) -> None:
           f"{1e3 * sum(run_s) / len(run_s):.0f} ms to run one; table.csv identical in all: {same}")
 
 
-#: A single run through @hydra.main: behind cpsmc's preflight (``main`` without
-#: ``task=``: the preflight composes, then @hydra.main twice more), or bare.
-HYDRA_MAIN_APP = """
-import sys
-import hydra
-from cpsmc.app.cli import main
-from cpsmc.app.runner import run_job
-from cpsmc.config.compose import CONF_DIR, register
-
-register()
-
-
-@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
-def job(cfg):
-    return run_job(cfg)
-
-
-if sys.argv.pop(1) == "preflight":
-    main(job)
-else:
-    job()
-"""
-
-#: Warm: both command-line paths alternated in one process (as the test suite
-#: and a notebook run the command line), round 0 not counted; prints JSON.
-IN_PROCESS_APP = """
+#: cpsmc's task behind a @hydra.main of its own, as the command line defines it.
+JOB_APP = """
 import contextlib, io, json, sys, time
 import hydra
 from cpsmc.app.cli import main
@@ -162,8 +138,20 @@ register()
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
 def job(cfg):
     return run_job(cfg)
+"""
 
+#: A single run through @hydra.main: behind cpsmc's preflight (``main`` without
+#: ``task=``: the preflight composes, then @hydra.main twice more), or bare.
+HYDRA_MAIN_APP = JOB_APP + """
+if sys.argv.pop(1) == "preflight":
+    main(job)
+else:
+    job()
+"""
 
+#: Warm: both command-line paths alternated in one process (as the test suite
+#: and a notebook run the command line), round 0 not counted; prints JSON.
+IN_PROCESS_APP = JOB_APP + """
 work, rounds = sys.argv[1], int(sys.argv[2])
 times = {"one composition": [], "preflight, then @hydra.main": []}
 for i in range(rounds + 1):

@@ -339,7 +339,7 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None,
                 raise
             print(f"error: {one_line(exc)}", file=sys.stderr)
             sys.exit(2)
-    composer, single = None, None
+    composer, single = None, False
     if not info:
         try:
             decided = {}
@@ -358,8 +358,7 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None,
             if composer is not None and base.hydra.verbose:  # Hydra's debug output comes with its own compositions
                 composer.close()
                 composer = None
-            if composer is not None and not multirun and base.hydra.mode != RunMode.MULTIRUN:
-                single = run_composition(base, decided["dir"][1])
+            single = composer is not None and not multirun and base.hydra.mode != RunMode.MULTIRUN
         except BaseException as exc:
             if composer is not None:
                 composer.close()
@@ -371,8 +370,8 @@ def main(hydra_entry: Callable[[], object], argv: list[str] | None = None,
     outcome.reset()
     try:
         with stopping.handling():  # a signal stops the run or the sweep, never mid-write
-            if single is not None:
-                composer.run(single, task)
+            if single:
+                composer.run(base, decided["dir"][1], task)  # the directory output_dir decided
             elif composer is not None:  # -m, or a config whose hydra.mode is MULTIRUN
                 composer.multirun(overrides, task, base.hydra.mode)
             else:
@@ -402,23 +401,6 @@ def check_reading(argv: list[str], overrides: list[str], multirun: bool, flags: 
     if theirs != ours or any(info):
         raise ValueError("command line: Hydra reads a flag of it otherwise than cpsmc (an abbreviated flag, "
                          "such as --multi?): write each flag in full, as --help lists them")
-
-
-def run_composition(base, run_dir: str):
-    """The composition ``Hydra.run`` would make of the command line, from the
-    preflight's: the output directory :func:`output_dir` decided (what the
-    override ``hydra.run.dir=...`` gives), and where the config leaves
-    ``hydra.mode`` unset, ``hydra.mode=RUN`` among the Hydra overrides and
-    as the mode (what ``@hydra.main`` adds to the command line)."""
-    from omegaconf import open_dict
-
-    cfg = base
-    with open_dict(cfg):
-        cfg.hydra.run.dir = run_dir
-        if cfg.hydra.mode is None:
-            cfg.hydra.overrides.hydra.append("hydra.mode=RUN")
-            cfg.hydra.mode = RunMode.RUN
-    return cfg
 
 
 def shard_sweep(overrides: list[str]) -> list[str]:

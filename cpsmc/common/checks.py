@@ -7,6 +7,7 @@ prefix the config path (``plant.motor.R: must be ...``).
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any, Iterable
 
 from cpsmc.common.errors import ConfigError
@@ -14,6 +15,11 @@ from cpsmc.common.errors import ConfigError
 
 def _finite_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def whole_number(value: Any, low: int, high: float = math.inf) -> bool:
+    """Whether ``value`` is an integer (not a bool, Python's or NumPy's) in ``low .. high``."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool) and low <= value <= high
 
 
 def positive(name: str, value: Any) -> float:

@@ -17,7 +17,6 @@ from typing import Any, Callable, Optional
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from cpsmc.common.checks import positive
 from cpsmc.common.checks import positive_setting as _positive
 from cpsmc.common.checks import require as _require
 from cpsmc.common.errors import ConfigError

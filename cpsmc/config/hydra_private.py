@@ -87,25 +87,32 @@ class Composer:
         """``hydra.mode`` as the config sets it (None: the command line decides), as ``@hydra.main`` reads it."""
         return self.hydra.get_mode(config_name=self.config_name, overrides=list(overrides))
 
-    def run(self, cfg, task_function) -> None:
-        """Run ``task_function`` once on ``cfg``, a composition of :meth:`compose`
-        for a single run (``hydra.mode=RUN`` among its overrides, its output
-        directory fixed), exactly as ``Hydra.run`` does after composing: the
-        config's callbacks, Hydra's logging, ``run_job`` (the output directory,
-        ``.hydra/``, the job's log), and a job's exception reported as Hydra
-        reports it (exit code 1)."""
+    def run(self, cfg, run_dir: str, task_function) -> None:
+        """Run ``task_function`` once in ``run_dir`` on ``cfg``, a composition of
+        :meth:`compose` for a single run, exactly as ``Hydra.run`` does after
+        composing. First ``cfg`` becomes the composition ``Hydra.run`` would
+        have made of the command line: ``hydra.run.dir`` is ``run_dir`` (what
+        the override ``hydra.run.dir=...`` gives) and, where the config leaves
+        ``hydra.mode`` unset, ``hydra.mode=RUN`` is among the Hydra overrides
+        and is the mode (what ``@hydra.main`` adds to the command line). Then:
+        the config's callbacks, Hydra's logging, ``run_job`` (the output
+        directory, ``.hydra/``, the job's log), and a job's exception reported
+        as Hydra reports it (exit code 1)."""
         from hydra._internal.callbacks import Callbacks
         from hydra._internal.utils import run_and_report
         from hydra.core.utils import configure_log, run_job, setup_globals
         from hydra.types import HydraContext, RunMode
         from omegaconf import open_dict
 
+        with open_dict(cfg):
+            cfg.hydra.run.dir = run_dir
+            if cfg.hydra.mode is None:
+                cfg.hydra.overrides.hydra.append("hydra.mode=RUN")
+                cfg.hydra.mode = RunMode.RUN
+
         def go():
             setup_globals()
             configure_log(cfg.hydra.hydra_logging, cfg.hydra.verbose)
-            if cfg.hydra.mode is None:
-                with open_dict(cfg):
-                    cfg.hydra.mode = RunMode.RUN
             callbacks = Callbacks(cfg)
             callbacks.on_run_start(config=cfg, config_name=self.config_name)
             ret = run_job(hydra_context=HydraContext(config_loader=self.hydra.config_loader, callbacks=callbacks),

@@ -202,6 +202,9 @@ def step_lanes(threads: int, X, K, A, scale, force_limit, U, n_sub, dt, sched_k,
         _step_serial(*args)
         return True
     previous = numba.get_num_threads()  # a setting of this thread: given back, for its other parallel work
+    if threads == previous:
+        _step_parallel(*args)
+        return True
     numba.set_num_threads(threads)
     try:
         _step_parallel(*args)

@@ -97,6 +97,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from cpsmc.common.checks import whole_number
 from cpsmc.common.errors import ConfigError
 from cpsmc.engine.batch import step_lanes
 from cpsmc.numerics import kernels
@@ -211,8 +212,7 @@ class CartPoleLanes:
         if self.max_periods < 1:
             raise ValueError(f"duration: must be at least one period Ts = {self.Ts:g} s, got {self.duration!r}")
         if max_episode_steps is not None and max_episode_steps != -1:  # -1: no step limit (Gymnasium's)
-            if isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, numbers.Integral) \
-                    or max_episode_steps < 1:
+            if not whole_number(max_episode_steps, 1):
                 raise ValueError(f"max_episode_steps: must be a whole number >= 1 (or -1: none), "
                                  f"got {max_episode_steps!r}")
             if int(max_episode_steps) < self.max_periods:  # (make_vec passes the registered limit)
@@ -260,8 +260,7 @@ class CartPoleLanes:
 
         most = numba.config.NUMBA_NUM_THREADS
         if num_threads is not None:
-            if isinstance(num_threads, bool) or not isinstance(num_threads, numbers.Integral) \
-                    or not 1 <= num_threads <= most:
+            if not whole_number(num_threads, 1, most):
                 raise ValueError(f"num_threads: must be a whole number in 1..{most} (numba's threads), "
                                  f"got {num_threads!r}")
             return int(num_threads)
@@ -526,7 +525,7 @@ class CartPoleVectorEnv(VectorEnv):
     def __init__(self, num_envs: int = 1, render_mode: Optional[str] = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, **kwargs: Any):
         self.render_mode = _render_mode(render_mode, self.metadata)
-        if isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, numbers.Integral) or num_envs < 1:
+        if not whole_number(num_envs, 1):
             raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
         try:
             self.autoreset_mode = AutoresetMode(autoreset_mode)
@@ -745,32 +744,39 @@ def action_map(env, lanes: CartPoleLanes):
     while isinstance(e, (gymnasium.Wrapper, VectorWrapper)):
         chain.append(e)
         e = e.env
+    passing = (ClipAction, vector_wrappers.ClipAction, *_transparent_wrappers())
     for wrapper in reversed(chain):  # innermost first: the order the inverses apply in
         if isinstance(wrapper, (RescaleAction, vector_wrappers.RescaleAction)):
-            rescales.append(wrapper)
-        elif not isinstance(wrapper, (ClipAction, vector_wrappers.ClipAction, *_transparent_wrappers())):
+            rescales.append(_rescale_bounds(wrapper, VectorWrapper))
+        elif not isinstance(wrapper, passing):
             raise ValueError(f"env: cpsmc.policy cannot act through {type(wrapper).__name__} (a controller needs "
                              "the state, its own period and forces; it undoes RescaleAction and ClipAction and "
                              "passes through time limits, checkers, statistics, video and reward wrappers)")
     if not rescales and not lanes.normalize_action:
         return None
 
+    dtype = (env.single_action_space if hasattr(env, "single_action_space") else env.action_space).dtype
+
     def to_action(u: np.ndarray) -> np.ndarray:
         a = u / lanes.force_limit if lanes.normalize_action else u
-        for wrapper in rescales:  # RescaleAction is affine: invert it from the images of its bounds
-            batch = isinstance(wrapper, VectorWrapper)
-            space = wrapper.single_action_space if batch else wrapper.action_space
-            low, high = space.low.astype(np.float64), space.high.astype(np.float64)
-            if batch:
-                f_low, f_high = (np.asarray(wrapper.actions(np.tile(b, (wrapper.num_envs, 1))))[0]
-                                 for b in (low, high))
-            else:
-                f_low, f_high = (np.asarray(wrapper.action(b), dtype=np.float64) for b in (low, high))
+        for low, high, f_low, f_high in rescales:
             a = low + (a - f_low) * (high - low) / (f_high - f_low)
-        dtype = (env.single_action_space if hasattr(env, "single_action_space") else env.action_space).dtype
         return a.astype(dtype)
 
     return to_action
+
+
+def _rescale_bounds(wrapper, vector_wrapper_type) -> tuple:
+    """(low, high, f(low), f(high)) of a RescaleAction wrapper f (single or
+    vector): f is affine, so these invert it."""
+    batch = isinstance(wrapper, vector_wrapper_type)
+    space = wrapper.single_action_space if batch else wrapper.action_space
+    low, high = space.low.astype(np.float64), space.high.astype(np.float64)
+    if batch:
+        f_low, f_high = (np.asarray(wrapper.actions(np.tile(b, (wrapper.num_envs, 1))))[0] for b in (low, high))
+    else:
+        f_low, f_high = (np.asarray(wrapper.action(b), dtype=np.float64) for b in (low, high))
+    return low, high, f_low, f_high
 
 
 def default_episode_steps() -> int:

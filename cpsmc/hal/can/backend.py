@@ -74,7 +74,7 @@ def can_interfaces() -> frozenset:
     return frozenset(can.interfaces.VALID_INTERFACES)
 
 
-def check_can(cfg: dict, Ts: float) -> None:
+def _check_can(cfg: dict, Ts: float) -> None:
     """hal=can runs in wall-clock time: the limits of a real loop, the bus, the
     DBC and the real-time options (one-line ConfigErrors naming the key)."""
     hcfg = cfg["hal"]
@@ -141,10 +141,7 @@ class CanBackend(CanCart):
     frame_log = None
     true_state_end = None
 
-    @classmethod
-    def check_config(cls, cfg: dict, Ts: float) -> None:
-        """:func:`check_can`."""
-        check_can(cfg, Ts)
+    check_config = staticmethod(_check_can)
 
     @classmethod
     def attachments(cls, cfg: dict) -> dict[str, bytes]:
