@@ -307,7 +307,10 @@ def _faults_sweep(tmp_path, sweep):
 
 
 RIDDEN = ("none", "drop", "latency", "corrupt")   # ASTA rides these out
-STOPS = (("sensor_silent", "controller", 0.02, 0.05), ("motor_dead", "controller", 0.035, 0.08),
+# The lower bound of motor_dead is its 50 ms limit less two periods: MotorStatus is the
+# driver's reply to a period's command, which arrives after that period's read, so the
+# last status heard before the fault can answer the command of two periods before it.
+STOPS = (("sensor_silent", "controller", 0.02, 0.05), ("motor_dead", "controller", 0.03, 0.08),
          ("controller_dead", "cart", 0.04, 0.07))
 
 
@@ -346,9 +349,9 @@ def test_faults_sweep_rides_out_loss_and_latency_and_stops_safely_otherwise(tmp_
     # sensors; 5 periods of MotorStatus silence, at least 50 ms, plus a period; the
     # cart's 50 ms watchdog plus its 1 ms tick. None can be detected sooner than its
     # limit allows, counting the up to one period by which the last good frame may
-    # precede the fault (the lower bounds: 20 ms for stale sensors, 40 ms for the other
-    # two; a fault timed from the wrong start, as node faults once were, came out at
-    # 18 ms). The upper bounds hold on a quiet machine; a loop woken late reaches its
+    # precede the fault (the lower bounds: 20 ms for stale sensors, 40 ms for the cart's
+    # watchdog, 30 ms for the motor status, see STOPS; a fault timed from the wrong start,
+    # as node faults once were, came out at 18 ms). The upper bounds hold on a quiet machine; a loop woken late reaches its
     # decision that much later, so each run's own worst lateness is added to its bound.
     for kind, by, low, limit in STOPS:
         r = rows[kind]
