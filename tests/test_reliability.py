@@ -715,8 +715,9 @@ def test_a_sweep_composes_each_job_once_and_writes_what_plain_hydra_writes(tmp_p
     -m) against Hydra's basic sweeper and launcher over the same jobs: every
     job's .hydra/config.yaml and overrides.yaml, multirun.yaml's task part and
     table.csv are the same; hydra.yaml differs only where it names the
-    sweeper, the launcher and the sweep directory. And each job is composed
-    once (Hydra's basic sweep composes it twice: once to validate the batch)."""
+    sweeper, the launcher and the sweep directory. And the jobs that choose
+    the same groups share one composition (Hydra's basic sweep composes each
+    job twice: once to validate the batch)."""
     from hydra.core.config_loader import ConfigLoader
     from hydra._internal.config_loader_impl import ConfigLoaderImpl
 
@@ -726,7 +727,7 @@ def test_a_sweep_composes_each_job_once_and_writes_what_plain_hydra_writes(tmp_p
                         lambda self, master_config, sweep_overrides: calls.append(sweep_overrides) or
                         original(self, master_config, sweep_overrides))
     assert issubclass(ConfigLoaderImpl, ConfigLoader)
-    args = ["-m", "controller=fosmc,sta", "scenario=nominal,disturbance", "duration=0.3"]
+    args = ["-m", "controller=fosmc,sta", "scenario=disturbance", "duration=0.2,0.3"]
     written = {}
     for name, extra in (("cpsmc", []), ("basic", ["hydra/sweeper=basic", "hydra/launcher=basic"])):
         calls.clear()
@@ -743,8 +744,8 @@ def test_a_sweep_composes_each_job_once_and_writes_what_plain_hydra_writes(tmp_p
         written[name]["hydra.yaml"] = OmegaConf.to_yaml(hydra_yaml)
         written[name]["compositions"] = len(calls)
     assert len([k for k in written["cpsmc"] if k.endswith(".yaml")]) == 1 + 4 * 2 + 1
-    assert written["cpsmc"]["compositions"] == 4 and written["basic"]["compositions"] == 8
-    written["basic"]["compositions"] = 4
+    assert written["cpsmc"]["compositions"] == 2 and written["basic"]["compositions"] == 8
+    written["basic"]["compositions"] = 2
     assert written["cpsmc"] == written["basic"]
 
 

@@ -194,3 +194,72 @@ def test_unfinished_jobs_are_never_filed_or_reused(tmp_path):
     (job / "metrics.json").write_text(json.dumps({"status": "fell", "ise": 1.0}))
     entry = store.file("ab" * 32, job, cfg)
     assert store.lookup("ab" * 32) == entry  # a fall is a result
+
+
+class CountingLoader:
+    """A config loader that counts whole compositions (load_sweep_config) and
+    hands everything to Hydra's."""
+
+    def __init__(self, loader):
+        self.loader, self.composed = loader, []
+
+    def load_sweep_config(self, master, overrides):
+        self.composed.append(list(overrides))
+        return self.loader.load_sweep_config(master, overrides)
+
+    def list_groups(self, parent):
+        return self.loader.list_groups(parent)
+
+
+def test_a_job_composed_from_its_groups_composition_is_hydras_composition():
+    """cpsmc's sweeper composes the jobs that choose the same config groups
+    once (cpsmc.config.hydra_private.SweepJobs): each job's config, hydra
+    node included (its override lists and directory name), and each error,
+    is what Hydra's load_sweep_config gives for that job."""
+    from omegaconf import OmegaConf
+
+    from cpsmc.config.hydra_private import Composer, SweepJobs
+
+    composer = Composer({})
+    try:
+        master = composer.compose(["hydra.sweep.dir=/tmp/cpsmc-never-written", "hydra.mode=MULTIRUN"], multirun=True)
+        hydra_loader = composer.hydra.config_loader
+        loader = CountingLoader(hydra_loader)
+        jobs = SweepJobs(loader, master)
+        # (job, whether it shares a composition of its groups with a job before it)
+        cases = [
+            (["controller=sta", "scenario=nominal", "duration=0.5"], False),
+            (["controller=sta", "scenario=nominal", "duration=1.0"], True),
+            (["controller.Ts=0.002", "controller=sta", "scenario=nominal", "seed=3"], True),  # a value before a group
+            (["controller=sta", "x0=[0.2,0,0,0]", "scenario=nominal"], True),
+            (["scenario=nominal", "controller=sta", "seed=1"], False),  # the same groups in another order
+            (["controller=asta", "hal/fault=drop_5pct", "plant.m=2"], False),
+            (["controller=asta", "hal/fault=drop_5pct", "plant.m=3", "~seed"], True),
+            (["experiment=table1", "controller=fosmc", "duration=2"], False),
+            (["controller={Ts: 0.002}", "scenario=nominal"], False),  # a mapping for a group: a value
+            (["controller=sta", "scenario=nominal", "hydra.job.chdir=true"], False),  # a hydra.* key: composed whole
+            (["controller=sta", "scenario=nominal", "plant.nosuch=1"], False),  # errors: Hydra's own
+            (["controller=sta", "scenario=nominal", "duration=fast"], False),
+            (["controller=nosuch", "duration=1"], False),
+            (["controller=asta", "+hal/fault=drop_5pct"], False),
+        ]
+        for job, shares in cases:
+            before = len(loader.composed)
+            try:
+                expected = hydra_loader.load_sweep_config(master, list(job))
+            except Exception as exc:
+                with pytest.raises(type(exc)) as raised:
+                    jobs.compose(job)
+                assert str(raised.value) == str(exc), job
+                continue
+            got = jobs.compose(job)
+            assert (len(loader.composed) == before) == shares, (job, loader.composed[before:])
+            assert OmegaConf.to_yaml(got) == OmegaConf.to_yaml(expected), job
+            assert got.hydra.job.override_dirname == expected.hydra.job.override_dirname != ""
+            assert OmegaConf.is_struct(got) and not OmegaConf.is_readonly(got.hydra)
+            task = [key for key in expected if key != "hydra"]  # (hydra.* resolves only in a job)
+            assert OmegaConf.to_container(OmegaConf.masked_copy(got, task), resolve=True) == \
+                OmegaConf.to_container(OmegaConf.masked_copy(expected, task), resolve=True)
+        assert loader.composed[0] == ["controller=sta", "scenario=nominal"]  # the groups alone
+    finally:
+        composer.close()

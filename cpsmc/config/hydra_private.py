@@ -15,10 +15,19 @@ launcher calls): ``@hydra.main`` would compose the same config twice more
 ``Hydra.multirun`` (:meth:`Composer.multirun`), without the composition
 that only reads ``hydra.mode``, which the preflight has read. (With
 ``hydra.verbose`` the command line hands over to ``@hydra.main``: Hydra
-prints its debug information while composing.) Nothing here assigns to
-Hydra's classes or modules. Covered by
+prints its debug information while composing.)
+
+The jobs of a sweep that share their config-group choices differ only in
+values: :class:`SweepJobs` composes such a group of jobs once with Hydra's
+public ``ConfigLoader.load_sweep_config`` and gives each job a copy with its
+values applied by Hydra's own override step, then the ``hydra.overrides``
+lists and ``hydra.job.override_dirname`` Hydra would have written for it
+(Hydra's loader has no public step for either).
+
+Nothing here assigns to Hydra's classes or modules. Covered by
 ``tests/test_reliability.py::test_a_sweep_composes_each_job_once_and_writes_what_plain_hydra_writes``,
-``tests/test_cli.py::test_a_single_run_is_composed_once_and_writes_what_plain_hydra_writes``
+``tests/test_cli.py::test_a_single_run_is_composed_once_and_writes_what_plain_hydra_writes``,
+``tests/test_sweeps.py::test_a_job_composed_from_its_groups_composition_is_hydras_composition``
 and by every command-line test.
 """
 
@@ -151,3 +160,82 @@ class Composer:
         from hydra.core.global_hydra import GlobalHydra
 
         GlobalHydra.instance().clear()
+
+
+class SweepJobs:
+    """The composition of each job of a sweep, as
+    ``ConfigLoader.load_sweep_config(master, job)`` makes it, where jobs
+    that choose the same config groups share one composition.
+
+    Hydra composes a job in two steps: the defaults list and the merge of
+    its configs, which only the config-group overrides decide (and the
+    search path), then the value overrides applied to the merged config. The
+    first step is most of the time of a composition. So a job's group
+    overrides (in their order) are composed once with Hydra's own
+    ``load_sweep_config``; each job of that group gets a deep copy with its
+    value overrides applied by Hydra's override step, and the
+    ``hydra.overrides.task`` list and ``hydra.job.override_dirname`` that
+    Hydra computes from the whole job. A job Hydra would treat otherwise is
+    composed whole by ``load_sweep_config``: one that overrides a
+    ``hydra.*`` key (the ``hydra`` node depends on it in more ways), any job
+    when the config or a job sets ``hydra.searchpath`` (it changes which
+    groups exist), and a job whose values do not apply (Hydra's own
+    composition then gives its error). The groups are the config loader's
+    (``ConfigLoader.list_groups``), which is the set Hydra classifies an
+    override by when the search path is the loader's.
+
+    The compositions of a sweep's jobs are made one after another before any
+    job runs (:class:`hydra_plugins.cpsmc_sweeper.CpsmcSweeper`), so a shared
+    one reads the same files its jobs' own would have read.
+    """
+
+    def __init__(self, config_loader, master):
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+
+        self.loader, self.master = config_loader, master
+        self.parser = OverridesParser.create()  # as Hydra's loader parses a job
+        self.shared: dict[tuple, object] = {}
+        searchpath = master.hydra.get("searchpath")
+        self.groups = None if searchpath else self._groups("")
+
+    def _groups(self, parent: str) -> set[str]:
+        found = set()
+        for name in self.loader.list_groups(parent):
+            group = f"{parent}/{name}" if parent else name
+            found |= {group} | self._groups(group)
+        return found
+
+    def compose(self, job: list[str]):
+        """The composed config of the job with these overrides (its sweep's values)."""
+        import copy
+
+        from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
+        from omegaconf import OmegaConf
+
+        job = list(job)
+        if self.groups is not None:
+            try:
+                parsed = self.parser.parse_overrides(job)
+            except Exception:  # Hydra's own composition says why
+                parsed = None
+            if parsed is not None and not any(o.is_hydra_override() or o.key_or_group == "hydra.searchpath"
+                                              for o in parsed):
+                is_group = [o.key_or_group in self.groups and not isinstance(o.value(), dict) for o in parsed]
+                key = tuple(text for text, group in zip(job, is_group) if group)
+                try:
+                    if key not in self.shared:
+                        self.shared[key] = self.loader.load_sweep_config(self.master, list(key))
+                    cfg = copy.deepcopy(self.shared[key])
+                    ConfigLoaderImpl._apply_overrides_to_config(
+                        [o for o, group in zip(parsed, is_group) if not group], cfg)
+                except Exception:  # Hydra's own composition of the whole job gives its error
+                    return self.loader.load_sweep_config(self.master, job)
+                task = list(cfg.hydra.overrides.task)
+                own = task[:len(task) - len(key)]  # what the config itself lists, before the group overrides
+                cfg.hydra.overrides.task = own + [o.input_line for o in parsed]
+                names = cfg.hydra.job.config.override_dirname
+                cfg.hydra.job.override_dirname = get_overrides_dirname(
+                    overrides=parsed, kv_sep=names.kv_sep, item_sep=names.item_sep, exclude_keys=names.exclude_keys)
+                OmegaConf.copy_cache(from_config=self.master, to_config=cfg)
+                return cfg
+        return self.loader.load_sweep_config(self.master, job)

@@ -3,7 +3,9 @@
 :class:`CpsmcSweeper` does what Hydra's basic sweeper does (the cartesian
 product of the sweep overrides and ``hydra.sweeper.params``, in batches of
 ``max_batch_size``), with one difference of order: it composes *every* job
-first (``ConfigLoader.load_sweep_config``, as every launcher does), checks
+first (as ``ConfigLoader.load_sweep_config`` does, jobs that choose the same
+config groups from one composition of those groups:
+:class:`cpsmc.config.hydra_private.SweepJobs`), checks
 its targets and builds it (:func:`cpsmc.app.cli.check_job`), and only then
 claims the sweep directory and launches. A bad job ends the command with
 one line and exit code 2, and nothing is written. The compositions are
@@ -114,15 +116,17 @@ class CpsmcSweeper(Sweeper):
         from cpsmc.app.cli import check_job, claim_output_dir, refuse
         from cpsmc.common.errors import ConfigError
         from cpsmc.config.explain import one_line
+        from cpsmc.config.hydra_private import SweepJobs
 
         parser = OverridesParser.create(config_loader=self.hydra_context.config_loader)
         composed = {}
         try:
             overrides = parser.parse_overrides([f"{k}={v}" for k, v in self.params.items()] + list(arguments))
             batches = job_overrides(overrides, self.max_batch_size)
+            jobs = SweepJobs(self.hydra_context.config_loader, self.config)
             for number, job in enumerate(job for batch in batches for job in batch):
                 try:
-                    cfg = self.hydra_context.config_loader.load_sweep_config(self.config, list(job))
+                    cfg = jobs.compose(list(job))
                     check_job(cfg)
                 except Exception as exc:  # said with the job it is in
                     raise ConfigError(f"{one_line(exc)} (job #{number}: {' '.join(filter_overrides(job))})") from exc
