@@ -212,8 +212,8 @@ class CountingLoader:
 
 
 def test_a_job_composed_from_its_groups_composition_is_hydras_composition():
-    """cpsmc's sweeper composes the jobs that choose the same config groups
-    once (cpsmc.config.hydra_private.SweepJobs): each job's config, hydra
+    """cpsmc's sweeper composes the config groups that jobs share once
+    (cpsmc.config.hydra_private.SweepJobs): each job's config, hydra
     node included (its override lists and directory name), and each error,
     is what Hydra's load_sweep_config gives for that job."""
     from omegaconf import OmegaConf
@@ -225,7 +225,6 @@ def test_a_job_composed_from_its_groups_composition_is_hydras_composition():
         master = composer.compose(["hydra.sweep.dir=/tmp/cpsmc-never-written", "hydra.mode=MULTIRUN"], multirun=True)
         hydra_loader = composer.hydra.config_loader
         loader = CountingLoader(hydra_loader)
-        jobs = SweepJobs(loader, master)
         # (job, whether it shares a composition of its groups with a job before it)
         cases = [
             (["controller=sta", "scenario=nominal", "duration=0.5"], False),
@@ -243,6 +242,7 @@ def test_a_job_composed_from_its_groups_composition_is_hydras_composition():
             (["controller=nosuch", "duration=1"], False),
             (["controller=asta", "+hal/fault=drop_5pct"], False),
         ]
+        jobs = SweepJobs(loader, master, [job for job, _ in cases])
         for job, shares in cases:
             before = len(loader.composed)
             try:
@@ -260,6 +260,7 @@ def test_a_job_composed_from_its_groups_composition_is_hydras_composition():
             task = [key for key in expected if key != "hydra"]  # (hydra.* resolves only in a job)
             assert OmegaConf.to_container(OmegaConf.masked_copy(got, task), resolve=True) == \
                 OmegaConf.to_container(OmegaConf.masked_copy(expected, task), resolve=True)
-        assert loader.composed[0] == ["controller=sta", "scenario=nominal"]  # the groups alone
+        assert loader.composed[0] == ["controller=sta", "scenario=nominal"]  # shared: the groups alone
+        assert ["experiment=table1", "controller=fosmc", "duration=2"] in loader.composed  # alone: the job
     finally:
         composer.close()

@@ -170,18 +170,18 @@ class SweepJobs:
     Hydra composes a job in two steps: the defaults list and the merge of
     its configs, which only the config-group overrides decide (and the
     search path), then the value overrides applied to the merged config. The
-    first step is most of the time of a composition. So a job's group
-    overrides (in their order) are composed once with Hydra's own
-    ``load_sweep_config``; each job of that group gets a deep copy with its
-    value overrides applied by Hydra's override step, and the
+    first step is most of the time of a composition. So the group overrides
+    (in their order) that two or more jobs share are composed once with
+    Hydra's own ``load_sweep_config``; each of those jobs gets a deep copy
+    with its value overrides applied by Hydra's override step, and the
     ``hydra.overrides.task`` list and ``hydra.job.override_dirname`` that
-    Hydra computes from the whole job. A job Hydra would treat otherwise is
-    composed whole by ``load_sweep_config``: one that overrides a
-    ``hydra.*`` key (the ``hydra`` node depends on it in more ways), any job
-    when the config or a job sets ``hydra.searchpath`` (it changes which
-    groups exist), and a job whose values do not apply (Hydra's own
-    composition then gives its error). The groups are the config loader's
-    (``ConfigLoader.list_groups``), which is the set Hydra classifies an
+    Hydra computes from the whole job. Every other job is composed whole by
+    ``load_sweep_config``: one alone with its groups, one that overrides a
+    ``hydra.*`` key (the ``hydra`` node depends on it in more ways), every
+    job when the config sets ``hydra.searchpath`` (it changes which groups
+    exist), and a job whose values do not apply (Hydra's own composition
+    then gives its error). Whether a key is a group is the config loader's
+    answer (``ConfigLoader.list_groups``), the set Hydra classifies an
     override by when the search path is the loader's.
 
     The compositions of a sweep's jobs are made one after another before any
@@ -189,21 +189,37 @@ class SweepJobs:
     one reads the same files its jobs' own would have read.
     """
 
-    def __init__(self, config_loader, master):
+    def __init__(self, config_loader, master, jobs):
+        """``jobs``: every job's overrides, for the groups they share."""
+        import collections
+
         from hydra.core.override_parser.overrides_parser import OverridesParser
 
         self.loader, self.master = config_loader, master
-        self.parser = OverridesParser.create()  # as Hydra's loader parses a job
-        self.shared: dict[tuple, object] = {}
-        searchpath = master.hydra.get("searchpath")
-        self.groups = None if searchpath else self._groups("")
+        self.listed: dict[str, set] = {}  # a group path -> the groups in it
+        self.shared: dict[tuple, object] = {}  # group overrides -> their composition
+        self.plans: dict[tuple, tuple] = {}  # a job -> (its parsed overrides, which are groups, its group overrides)
+        if master.hydra.get("searchpath"):
+            return
+        parser = OverridesParser.create()  # as Hydra's loader parses a job
+        for job in map(tuple, jobs):
+            try:
+                parsed = parser.parse_overrides(list(job))
+                if any(o.is_hydra_override() for o in parsed):
+                    continue
+                is_group = [not isinstance(o.value(), dict) and self.is_group(o.key_or_group) for o in parsed]
+            except Exception:  # Hydra's own composition of the job says why
+                continue
+            self.plans[job] = parsed, is_group, tuple(t for t, group in zip(job, is_group) if group)
+        uses = collections.Counter(plan[2] for plan in self.plans.values())
+        self.plans = {job: plan for job, plan in self.plans.items() if uses[plan[2]] > 1}
 
-    def _groups(self, parent: str) -> set[str]:
-        found = set()
-        for name in self.loader.list_groups(parent):
-            group = f"{parent}/{name}" if parent else name
-            found |= {group} | self._groups(group)
-        return found
+    def is_group(self, path: str) -> bool:
+        """Whether Hydra's loader has a config group at ``path`` (``a/b``)."""
+        parent, _, name = path.rpartition("/")
+        if parent not in self.listed:  # (each listing costs Hydra a copy of its repository: once per parent)
+            self.listed[parent] = set(self.loader.list_groups(parent))
+        return name in self.listed[parent]
 
     def compose(self, job: list[str]):
         """The composed config of the job with these overrides (its sweep's values)."""
@@ -212,30 +228,22 @@ class SweepJobs:
         from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
         from omegaconf import OmegaConf
 
-        job = list(job)
-        if self.groups is not None:
-            try:
-                parsed = self.parser.parse_overrides(job)
-            except Exception:  # Hydra's own composition says why
-                parsed = None
-            if parsed is not None and not any(o.is_hydra_override() or o.key_or_group == "hydra.searchpath"
-                                              for o in parsed):
-                is_group = [o.key_or_group in self.groups and not isinstance(o.value(), dict) for o in parsed]
-                key = tuple(text for text, group in zip(job, is_group) if group)
-                try:
-                    if key not in self.shared:
-                        self.shared[key] = self.loader.load_sweep_config(self.master, list(key))
-                    cfg = copy.deepcopy(self.shared[key])
-                    ConfigLoaderImpl._apply_overrides_to_config(
-                        [o for o, group in zip(parsed, is_group) if not group], cfg)
-                except Exception:  # Hydra's own composition of the whole job gives its error
-                    return self.loader.load_sweep_config(self.master, job)
-                task = list(cfg.hydra.overrides.task)
-                own = task[:len(task) - len(key)]  # what the config itself lists, before the group overrides
-                cfg.hydra.overrides.task = own + [o.input_line for o in parsed]
-                names = cfg.hydra.job.config.override_dirname
-                cfg.hydra.job.override_dirname = get_overrides_dirname(
-                    overrides=parsed, kv_sep=names.kv_sep, item_sep=names.item_sep, exclude_keys=names.exclude_keys)
-                OmegaConf.copy_cache(from_config=self.master, to_config=cfg)
-                return cfg
-        return self.loader.load_sweep_config(self.master, job)
+        plan = self.plans.get(tuple(job))
+        if plan is None:
+            return self.loader.load_sweep_config(self.master, list(job))
+        parsed, is_group, key = plan
+        try:
+            if key not in self.shared:
+                self.shared[key] = self.loader.load_sweep_config(self.master, list(key))
+            cfg = copy.deepcopy(self.shared[key])
+            ConfigLoaderImpl._apply_overrides_to_config([o for o, group in zip(parsed, is_group) if not group], cfg)
+        except Exception:  # Hydra's own composition of the whole job gives its error
+            return self.loader.load_sweep_config(self.master, list(job))
+        task = list(cfg.hydra.overrides.task)
+        own = task[:len(task) - len(key)]  # what the config itself lists, before the group overrides
+        cfg.hydra.overrides.task = own + [o.input_line for o in parsed]
+        names = cfg.hydra.job.config.override_dirname
+        cfg.hydra.job.override_dirname = get_overrides_dirname(
+            overrides=parsed, kv_sep=names.kv_sep, item_sep=names.item_sep, exclude_keys=names.exclude_keys)
+        OmegaConf.copy_cache(from_config=self.master, to_config=cfg)
+        return cfg

@@ -123,8 +123,9 @@ class CpsmcSweeper(Sweeper):
         try:
             overrides = parser.parse_overrides([f"{k}={v}" for k, v in self.params.items()] + list(arguments))
             batches = job_overrides(overrides, self.max_batch_size)
-            jobs = SweepJobs(self.hydra_context.config_loader, self.config)
-            for number, job in enumerate(job for batch in batches for job in batch):
+            every = [job for batch in batches for job in batch]
+            jobs = SweepJobs(self.hydra_context.config_loader, self.config, every)
+            for number, job in enumerate(every):
                 try:
                     cfg = jobs.compose(list(job))
                     check_job(cfg)
