@@ -191,11 +191,12 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
         chosen = cpsmc_sweep_defaults(base, overrides) if multirun else []
         check_targets(OmegaConf.to_container(base, resolve=False))
         task = lambda cfg: OmegaConf.masked_copy(cfg, [key for key in cfg if key != "hydra"])  # noqa: E731
-        check_store(task(base))
+        job = task(base)  # (read, never changed, by the checks below)
+        check_store(job)
         claimed = claim(base, multirun) if claim else None
         if not multirun:
-            build(task(base))
-            live = task(base).live
+            build(job)
+            live = job.live
             if live.enabled:  # a port in use refuses the run before its directory exists
                 from cpsmc.io.live import check_free
 
