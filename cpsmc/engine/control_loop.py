@@ -341,8 +341,8 @@ class ControlLoop:
                     if x_prev is not None:
                         kernels.accumulate_step(acc, x_prev[0], x_prev[2], x, u, Ts, s.settle_band)
                     x_prev = x.copy()
-                if abs(x[0]) > s.theta_limit or not np.all(np.isfinite(x)):
-                    status = kernels.ST_FELL if np.all(np.isfinite(x)) else kernels.ST_DIVERGED
+                if abs(x[0]) > s.theta_limit or not np.isfinite(x).all():
+                    status = kernels.ST_FELL if np.isfinite(x).all() else kernels.ST_DIVERGED
                     cart.estop(REASON_ANGLE, clock.now())
                     break
                 if rows == rows_per_segment:

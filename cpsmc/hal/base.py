@@ -60,13 +60,13 @@ class Motor(Device):
 
     def command(self, volts, t: Optional[float] = None) -> np.ndarray:
         """Send clamped voltages (V); returns what was sent."""
-        v = np.asarray(volts, dtype=float).reshape(self.n_axles)
-        if not np.all(np.isfinite(v)):
+        v = np.array(volts, dtype=float).reshape(self.n_axles)  # (a copy: what was sent is kept)
+        if not np.isfinite(v).all():  # (the array's own methods: this runs every control period)
             self.stats["non_finite"] += 1
             if self.zero_non_finite:
                 v = np.zeros(self.n_axles)
-        clamped = np.clip(v, -self.V_max, self.V_max)
-        self.stats["clamped"] += int(np.count_nonzero(clamped != v))
+        clamped = v.clip(-self.V_max, self.V_max)
+        self.stats["clamped"] += int((clamped != v).sum())
         self.stats["commands"] += 1
         self.t_command = t
         self._write(clamped)
