@@ -78,8 +78,37 @@ def _hold(cart, ctrl, now=0.0):
 
 
 def _deliver(cart, now):
-    for name in cart.link.poll(0.05):
-        cart.handle(name, cart.link.latest[name][0], now)
+    for name, signals, _ in cart.link.receive(0.05):
+        cart.handle(name, signals, now)
+
+
+def test_the_cart_acts_on_every_session_frame_in_order_and_on_those_sent_before_it_stops(request):
+    """Frames that wait together are each handled with their own signals: a
+    Close and another node's Open read in one wait are a release, then a new
+    session (not the Open twice, the Close lost). And frames sent before the
+    cart's thread is told to stop (a run's last motor stop and Close) still
+    act on it."""
+    import threading
+
+    cart, ctrl, buses = _pair(request.node.name)
+    try:
+        ctrl.send("Session", Command=1, SessionId=SID, ResetPhysics=0)
+        ctrl.send("MotorCommandFront", Voltage=2.0, Enable=1, SessionId=SID)
+        ctrl.send("Session", Command=2, SessionId=SID, ResetPhysics=0)  # (Command: 1 Open, 2 Close)
+        ctrl.send("Session", Command=1, SessionId=SID + 1, ResetPhysics=1)
+        stop = threading.Event()
+        stop.set()  # stopped before it read a frame: it still handles the four
+        cart.run(stop)
+        assert cart.crash is None
+        said = [what for _, what in cart.events if "session" in what]
+        assert said == [f"session 0x{SID:04X} opened", f"session 0x{SID:04X} closed",
+                        f"session 0x{SID + 1:04X} opened"], cart.events
+        assert cart.holder == SID + 1 and cart.sessions == 2 and cart.volts.tolist() == [0.0, 0.0]
+        acks = [signals["Result"] for name, signals, _ in ctrl.receive(0.05) if name == "SessionAck"]
+        assert acks == [0, 0]  # both Opens accepted, each answered (Result 0)
+    finally:
+        for b in buses:
+            b.shutdown()
 
 
 def test_cart_watchdog_clamp_and_rejection(request):

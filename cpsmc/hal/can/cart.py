@@ -88,7 +88,7 @@ class CanLink:
             self.frames.append((t, "tx", msg.arbitration_id, bytes(msg.data), name, signals))
         return msg
 
-    def _accept(self, msg: can.Message, now: float) -> Optional[str]:
+    def _accept(self, msg: can.Message, now: float) -> Optional[tuple[str, dict, float]]:
         try:
             name, signals = self.protocol.decode(msg)
         except FrameRejected as exc:
@@ -100,21 +100,28 @@ class CanLink:
         self.received[name] += 1
         if self.record_frames:
             self.frames.append((now, "rx", msg.arbitration_id, bytes(msg.data), name, signals))
-        return name
+        return name, signals, now
 
-    def poll(self, timeout: float = 0.0) -> list[str]:
+    def receive(self, timeout: float = 0.0) -> list[tuple[str, dict, float]]:
         """Handle every frame waiting (waiting up to ``timeout`` s for the
         first; a deadline already passed, a negative timeout, waits not at
-        all); returns the names of the valid ones."""
-        names = []
+        all); returns the valid ones in the order they arrived, each as
+        (name, its signals, receive time on :attr:`clock`). :attr:`latest`
+        keeps only the newest of each name: a node that must act on every
+        frame (two Session frames in one wait) acts on these."""
+        frames = []
         msg = self.bus.recv(max(0.0, timeout))  # (select() refuses a negative timeout)
         while msg is not None:
             if not msg.is_error_frame and not msg.is_remote_frame:
-                name = self._accept(msg, self.clock())
-                if name:
-                    names.append(name)
+                frame = self._accept(msg, self.clock())
+                if frame is not None:
+                    frames.append(frame)
             msg = self.bus.recv(0.0)
-        return names
+        return frames
+
+    def poll(self, timeout: float = 0.0) -> list[str]:
+        """:meth:`receive`, for the names of the valid frames only."""
+        return [name for name, _, _ in self.receive(timeout)]
 
     def wait_for(self, names: set[str], deadline: float) -> bool:
         """Poll until every message in ``names`` is fresh or ``deadline`` passes."""

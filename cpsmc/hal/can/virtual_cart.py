@@ -290,19 +290,27 @@ class VirtualCart:
         while not stop.is_set() and clock() < end:
             base = self.t_physics0 if self.t_physics0 is not None else clock()
             next_step = base + (self.plant.k + 1) * self.plant.dt
-            # Nothing a frame carries, nor a failing period, takes the cart down:
-            # it stops, safely, and goes on answering (each frame on its own).
-            for name in self.link.poll(max(0.0, min(next_step - clock(), 0.002))):
-                try:
-                    self.handle(name, self.link.latest[name][0], self.link.latest[name][1])
-                except Exception as exc:
-                    self.fault(clock(), exc)
+            self._handle_each(self.link.receive(max(0.0, min(next_step - clock(), 0.002))))
             try:
                 self.tick(clock())
             except Exception as exc:
                 self.plant_status = kernels.ST_DIVERGED  # a plant that fails is not stepped again
                 self.fault(clock(), exc)
                 self.send_periodic(clock())  # the status and the heartbeat go on: the cart is alive
+        # Stopped (the in-process cart at the end of a run): what was sent to it
+        # before, such as the controller's last stop and Close, still acts, as
+        # on a cart that stays powered.
+        self._handle_each(self.link.receive(0.0))
+
+    def _handle_each(self, frames) -> None:
+        """Each frame in the order it arrived, with its own signals. Nothing a
+        frame carries takes the cart down: it stops, safely, and goes on
+        answering (each frame on its own)."""
+        for name, signals, now in frames:
+            try:
+                self.handle(name, signals, now)
+            except Exception as exc:
+                self.fault(self.link.clock(), exc)
 
     def fault(self, now: float, exc: Exception) -> None:
         """An exception in a period: motors off and a latched EmergencyStop
