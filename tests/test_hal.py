@@ -85,20 +85,18 @@ def _deliver(cart, now):
 def test_the_cart_acts_on_every_session_frame_in_order_and_on_those_sent_before_it_stops(request):
     """Frames that wait together are each handled with their own signals: a
     Close and another node's Open read in one wait are a release, then a new
-    session (not the Open twice, the Close lost). And frames sent before the
-    cart's thread is told to stop (a run's last motor stop and Close) still
-    act on it."""
+    session (not the Open twice, the Close lost). And what has arrived when
+    the cart's thread is told to stop (a run's last motor stop and Close)
+    still acts on it; an Open then is not answered (the cart is going away)."""
     import threading
 
     cart, ctrl, buses = _pair(request.node.name)
     try:
-        ctrl.send("Session", Command=1, SessionId=SID, ResetPhysics=0)
+        ctrl.send("Session", Command=1, SessionId=SID, ResetPhysics=0)  # (Command: 1 Open, 2 Close)
         ctrl.send("MotorCommandFront", Voltage=2.0, Enable=1, SessionId=SID)
-        ctrl.send("Session", Command=2, SessionId=SID, ResetPhysics=0)  # (Command: 1 Open, 2 Close)
+        ctrl.send("Session", Command=2, SessionId=SID, ResetPhysics=0)
         ctrl.send("Session", Command=1, SessionId=SID + 1, ResetPhysics=1)
-        stop = threading.Event()
-        stop.set()  # stopped before it read a frame: it still handles the four
-        cart.run(stop)
+        cart.run(threading.Event(), duration=0.05)  # all four wait for its first read
         assert cart.crash is None
         said = [what for _, what in cart.events if "session" in what]
         assert said == [f"session 0x{SID:04X} opened", f"session 0x{SID:04X} closed",
@@ -106,6 +104,13 @@ def test_the_cart_acts_on_every_session_frame_in_order_and_on_those_sent_before_
         assert cart.holder == SID + 1 and cart.sessions == 2 and cart.volts.tolist() == [0.0, 0.0]
         acks = [signals["Result"] for name, signals, _ in ctrl.receive(0.05) if name == "SessionAck"]
         assert acks == [0, 0]  # both Opens accepted, each answered (Result 0)
+        ctrl.send("Session", Command=2, SessionId=SID + 1, ResetPhysics=0)
+        ctrl.send("Session", Command=1, SessionId=SID + 2, ResetPhysics=0)
+        stop = threading.Event()
+        stop.set()  # told to stop before it read them
+        cart.run(stop)
+        assert cart.holder is None and cart.events[-1][1] == f"session 0x{SID + 1:04X} closed", cart.events
+        assert "SessionAck" not in [name for name, _, _ in ctrl.receive(0.05)]
     finally:
         for b in buses:
             b.shutdown()

@@ -241,6 +241,8 @@ def test_a_job_composed_from_its_groups_composition_is_hydras_composition():
             (["controller=sta", "scenario=nominal", "duration=fast"], False),
             (["controller=nosuch", "duration=1"], False),
             (["controller=asta", "+hal/fault=drop_5pct"], False),
+            (["controller=sta", "scenario=nominal", "seed=1,2"], False),  # a sweep in a job: Hydra refuses it
+            (["controller=sta", "scenario=nominal", "hydra={verbose: true}"], False),  # the hydra node: whole
         ]
         jobs = SweepJobs(loader, master, [job for job, _ in cases])
         for job, shares in cases:

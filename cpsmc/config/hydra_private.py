@@ -177,7 +177,8 @@ class SweepJobs:
     ``hydra.overrides.task`` list and ``hydra.job.override_dirname`` that
     Hydra computes from the whole job. Every other job is composed whole by
     ``load_sweep_config``: one alone with its groups, one that overrides a
-    ``hydra.*`` key (the ``hydra`` node depends on it in more ways), every
+    ``hydra.*`` key (the ``hydra`` node depends on it in more ways) or holds
+    a sweep (Hydra refuses it in a job, with its own message), every
     job when the config sets ``hydra.searchpath`` (it changes which groups
     exist), and a job whose values do not apply (Hydra's own composition
     then gives its error). Whether a key is a group is the config loader's
@@ -205,8 +206,8 @@ class SweepJobs:
         for job in map(tuple, jobs):
             try:
                 parsed = parser.parse_overrides(list(job))
-                if any(o.is_hydra_override() for o in parsed):
-                    continue
+                if any(o.is_hydra_override() or o.key_or_group == "hydra" or o.is_sweep_override() for o in parsed):
+                    continue  # (Hydra refuses a sweep in a job; a hydra.* value shapes the hydra node)
                 is_group = [not isinstance(o.value(), dict) and self.is_group(o.key_or_group) for o in parsed]
             except Exception:  # Hydra's own composition of the job says why
                 continue

@@ -60,7 +60,7 @@ class Motor(Device):
 
     def command(self, volts, t: Optional[float] = None) -> np.ndarray:
         """Send clamped voltages (V); returns what was sent."""
-        v = np.array(volts, dtype=float).reshape(self.n_axles)  # (a copy: what was sent is kept)
+        v = np.asarray(volts, dtype=float).reshape(self.n_axles)
         if not np.isfinite(v).all():  # (the array's own methods: this runs every control period)
             self.stats["non_finite"] += 1
             if self.zero_non_finite:

@@ -297,16 +297,19 @@ class VirtualCart:
                 self.plant_status = kernels.ST_DIVERGED  # a plant that fails is not stepped again
                 self.fault(clock(), exc)
                 self.send_periodic(clock())  # the status and the heartbeat go on: the cart is alive
-        # Stopped (the in-process cart at the end of a run): what was sent to it
-        # before, such as the controller's last stop and Close, still acts, as
-        # on a cart that stays powered.
-        self._handle_each(self.link.receive(0.0))
+        # Stopped (the in-process cart at the end of a run): what has arrived,
+        # such as the controller's last stop and Close, still acts, as on a
+        # cart that stays powered; a cart going away takes no new session.
+        self._handle_each(self.link.receive(0.0), stopping=True)
 
-    def _handle_each(self, frames) -> None:
+    def _handle_each(self, frames, stopping: bool = False) -> None:
         """Each frame in the order it arrived, with its own signals. Nothing a
         frame carries takes the cart down: it stops, safely, and goes on
-        answering (each frame on its own)."""
+        answering (each frame on its own). ``stopping``: a Session Open is
+        not answered."""
         for name, signals, now in frames:
+            if stopping and name == "Session" and int(signals["Command"]) == OPEN:
+                continue
             try:
                 self.handle(name, signals, now)
             except Exception as exc:
