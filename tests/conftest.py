@@ -42,17 +42,6 @@ def install_plugin() -> Path:
 PLUGIN_SITE = "CPSMC_TEST_PLUGIN_SITE"
 
 
-def pytest_xdist_auto_num_workers(config):
-    """``-n auto``: one worker more than the cores this process may use. The
-    wall-clock tests (HIL, live view, signals) spend much of their time
-    waiting on the clock; the extra worker runs other tests meanwhile, on a
-    one-core machine too. ``PYTEST_XDIST_AUTO_NUM_WORKERS`` still decides
-    when set."""
-    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
-        return None  # (xdist's own hook reads it)
-    return len(os.sched_getaffinity(0)) + 1 if hasattr(os, "sched_getaffinity") else None
-
-
 def pytest_configure(config):
     pid, _, site = os.environ.get(PLUGIN_SITE, "").partition(":")
     if pid == str(os.getppid()) and site and Path(site).is_dir():
