@@ -274,12 +274,18 @@ def test_hil_survives_malformed_frames_and_a_90_percent_bus_load_flood():
             stop.set()
             thread.join(timeout=5)
 
+    def flood_ran() -> bool:
+        return sent["n"] > 2500 * 3 * 0.8  # the flood really ran (>= ~2000 frames/s)
+
     try:
-        metrics, loop, cart = once_more_after_a_stall(lambda attempt: flooded_run(),
-                                                      good=lambda r: r[0]["status"] == "ok", loop=lambda r: r[1])
+        # A flood thread that fell this far behind its own schedule (it sends late
+        # bursts back to back) measured a machine that starved it: once more.
+        metrics, loop, cart = once_more_after_a_stall(
+            lambda attempt: flooded_run(), good=lambda r: r[0]["status"] == "ok" and flood_ran(),
+            loop=lambda r: r[1], starved=lambda r: not flood_ran())
     finally:
         flooder.shutdown()
-    assert sent["n"] > 2500 * 3 * 0.8  # the flood really ran (>= ~2000 frames/s)
+    assert flood_ran(), sent
     assert metrics["status"] == "ok", (metrics.get("abort_reason"), loop)
     # every period ran or was skipped after a late wake-up (reported); how late the
     # periods were is the machine's figure, benchmarks/bench_hil.py's business

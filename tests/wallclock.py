@@ -25,11 +25,13 @@ def stalled(loop: dict) -> bool:
 
 
 def once_more_after_a_stall(run: Callable[[int], R], good: Callable[[R], bool],
-                            loop: Callable[[R], dict]) -> R:
+                            loop: Callable[[R], dict], starved: Callable[[R], bool] = lambda result: False) -> R:
     """``run(0)``; if its result is not ``good`` and ``loop(result)`` shows a
-    machine stall, ``run(1)`` once and return that (asserted like the first)."""
+    machine stall (or ``starved(result)``, a stall the test measured itself,
+    e.g. a load thread behind its own schedule), ``run(1)`` once and return
+    that (asserted like the first)."""
     result = run(0)
-    if not good(result) and stalled(loop(result) or {}):
+    if not good(result) and (stalled(loop(result) or {}) or starved(result)):
         result = run(1)
     return result
 
