@@ -121,7 +121,8 @@ def fused_refusal(plant: Plant, controller: Controller, cart=None, estimator=Non
     if estimator is not None or (cart is not None and getattr(cart, "sensors", None) is not None):
         return "the fused engine runs with ideal sensors (hal.sensors=ideal)"
     if cart is not None and not _plain_sim_cart(cart):
-        return "the fused engine runs a plain simulated cart (no hal.fault, no hal.latency_periods, no hal.lag_s, hal.clock=sim)"
+        return ("the fused engine runs a plain simulated cart (no hal.fault, hal.clock=sim, a hal.watchdog_s "
+                "longer than a control period)")
     if not controller.compiled():
         return (f"controller {controller.name}'s law is plain Python, not numba-compiled: it runs "
                 "in engine=loop (decorate the law with @numba.njit to run it fused)")
@@ -129,9 +130,22 @@ def fused_refusal(plant: Plant, controller: Controller, cart=None, estimator=Non
 
 
 def _plain_sim_cart(cart) -> bool:
+    """A SimCart whose motor driver never stops the motors between two commands
+    (its transport latency and actuator lag the fused kernel has too)."""
     from cpsmc.hal.sim import SimCart
 
-    return type(cart) is SimCart and cart.latency_periods == 0 and cart.lag_s == 0.0
+    if type(cart) is not SimCart:
+        return False
+    return int(round(cart.watchdog_s / cart.plant.dt)) > cart.settings.n_sub
+
+
+def _actuator(cart, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The fused kernel's ``actuator`` and ``in_transit`` arrays for ``cart``
+    (None: the default cart, no latency and no lag), as the cart starts."""
+    lag_s = 0.0 if cart is None else cart.lag_s
+    latency = 0 if cart is None else cart.latency_periods
+    decay = math.exp(-dt / lag_s) if lag_s > 0.0 else 0.0
+    return np.array([lag_s, decay, 0.0]), np.zeros(latency)
 
 
 def log_width(controller: Controller, sources=()) -> int:
@@ -197,12 +211,13 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
     logs = []
     status = kernels.ST_RUNNING
     reason = None
+    actuator = _actuator(cart, settings.dt)
     while plant.k < k_end and status == kernels.ST_RUNNING:
         if stop is not None and stop():
             reason = "stopped"
             break
         seg_end = min(k_end, plant.k + seg)
-        rows, status = _fused_segment(plant, controller, settings, metrics, seg_end, buffer)
+        rows, status = _fused_segment(plant, controller, settings, metrics, seg_end, buffer, actuator)
         if rows:
             chunk = buffer[:rows].copy()
             logs.append(chunk)
@@ -245,13 +260,13 @@ def _run_loop(plant, controller, settings, u_ref, sink, stop, cart, estimator, c
 
 
 def _fused_segment(plant: AnalyticPlant, controller: Controller, settings: RunSettings,
-                   metrics: MetricsAccumulator, seg_end: int, buffer: np.ndarray):
+                   metrics: MetricsAccumulator, seg_end: int, buffer: np.ndarray, actuator):
     s = controller.surface
     k, rows, status = controller.kernels().closed_loop_segment(
         plant.x, plant.k, seg_end, settings.n_sub, settings.dt, *plant.event_args(),
         controller.gains, controller.state, s.S, s.Keq, s.inv_b,
         controller.u_limit, controller.diag, metrics.acc, metrics.settle_band,
-        metrics.theta_limit, metrics.y_limit, settings.log_every, buffer)
+        metrics.theta_limit, metrics.y_limit, settings.log_every, buffer, *actuator)
     plant.k = k
     return rows, status
 

@@ -98,14 +98,25 @@ def control_step(gains, cstate, S, Keq, inv_b, x, Ts, diag):
 
 @jit
 def closed_loop_segment(x, k, k_end, n_sub, dt, sched_k, sched_P, sched_f, gains, cstate, S, Keq,
-                        inv_b, u_limit, diag, acc, settle_band, theta_limit, y_limit, log_every, log):
+                        inv_b, u_limit, diag, acc, settle_band, theta_limit, y_limit, log_every, log,
+                        actuator, in_transit):
     """The closed loop from step k (a multiple of n_sub) to k_end: the
     controller every n_sub integration steps with zero-order hold, RK4 in
     between; the same calls in the same order as cpsmc.engine.closed_loop's loop.
     A log row every log_every steps: the base columns, then the controller
-    state the period started from. Returns (step reached, rows, status)."""
+    state the period started from. Returns (step reached, rows, status).
+
+    The simulated cart's actuator, as cpsmc.hal.sim.SimCart has it:
+    in_transit holds the commands (N) of the last len(in_transit) periods
+    (hal.latency_periods; a period's force is the command of that many periods
+    before, 0 before the first arrives), and actuator = [lag_s, exp(-dt/lag_s),
+    lagged force (N)]: with lag_s > 0 each step's force is the step's mean of
+    a first-order lag's exact response to the held command."""
     rows = 0
     Ts = n_sub * dt
+    lag_s = actuator[0]
+    decay = actuator[1]
+    delayed = in_transit.shape[0]
     while k < k_end:
         logged = k % log_every == 0 and rows < log.shape[0]
         if logged:
@@ -116,12 +127,29 @@ def closed_loop_segment(x, k, k_end, n_sub, dt, sched_k, sched_P, sched_f, gains
         if logged:
             write_log_row(log[rows], k * dt, x, diag, sched_f[schedule_segment(sched_k, k)], acc)
             rows += 1
+        if delayed > 0:
+            slot = (k // n_sub) % delayed
+            held = in_transit[slot]
+            in_transit[slot] = u
+        else:
+            held = u
         n = min(n_sub, k_end - k)
-        taken, status, f = plant_advance(x, k, n, dt, sched_k, sched_P, sched_f, u, acc,
-                                         settle_band, theta_limit, y_limit)
-        k += taken
-        if status != ST_RUNNING:
-            return k, rows, status
+        if lag_s == 0.0:
+            taken, status, f = plant_advance(x, k, n, dt, sched_k, sched_P, sched_f, held, acc,
+                                             settle_band, theta_limit, y_limit)
+            k += taken
+            if status != ST_RUNNING:
+                return k, rows, status
+        else:
+            for _ in range(n):
+                lagged = actuator[2]
+                mean = held + (lagged - held) * lag_s / dt * (1.0 - decay)
+                actuator[2] = held + (lagged - held) * decay
+                taken, status, f = plant_advance(x, k, 1, dt, sched_k, sched_P, sched_f, mean, acc,
+                                                 settle_band, theta_limit, y_limit)
+                k += taken
+                if status != ST_RUNNING:
+                    return k, rows, status
     return k, rows, ST_RUNNING
 
 
@@ -138,7 +166,8 @@ def batch_kernel(X, sched_k, sched_P, sched_f, k_end, n_sub, dt, gains, cstate0,
         acc = np.zeros(N_ACC)
         k, rows, status = closed_loop_segment(
             x, 0, k_end, n_sub, dt, sched_k, sched_P[i], sched_f[i], gains, cstate, S, Keq, inv_b,
-            u_limit, diag, acc, settle_band, theta_limit, y_limit, log_every, logs[i])
+            u_limit, diag, acc, settle_band, theta_limit, y_limit, log_every, logs[i],
+            np.zeros(3), np.zeros(0))
         X[i] = x
         acc_out[i] = acc
         status_out[i] = status
