@@ -244,16 +244,17 @@ def disturbance_grid(quick: bool) -> list[dict]:
     return [{"amplitude_N": a, "duration_s": d, "start_s": s} for a, d, s in itertools.product(amps, durations, starts)]
 
 
-def refine(best: dict, kind: str) -> list[dict]:
-    """A finer grid around a grid point."""
+def refine(best: dict, kind: str, quick: bool = False) -> list[dict]:
+    """A finer grid around a grid point (``quick``: three points an axis, as coarse as its grid)."""
+    n = 3 if quick else 7
     if kind == "uncertainty":
         f, s = best["factor"], best["start_s"]
+        shifts = (-0.5, 0.0, 0.5) if quick else (-0.5, -0.2, 0.0, 0.2, 0.5)
         return [{"masses": best["masses"], "factor": float(a), "start_s": float(b)}
-                for a in np.linspace(0.85 * f, 1.15 * f, 7) for b in sorted({max(0.0, s + d) for d in
-                                                                          (-0.5, -0.2, 0.0, 0.2, 0.5)})]
+                for a in np.linspace(0.85 * f, 1.15 * f, n) for b in sorted({max(0.0, s + d) for d in shifts})]
     a, d, s = best["amplitude_N"], best["duration_s"], best["start_s"]
     return [{"amplitude_N": float(x), "duration_s": float(y), "start_s": float(z)}
-            for x in np.linspace(0.7 * a, 1.3 * a, 7) for y in np.geomspace(0.6 * d, 1.6 * d, 5)
+            for x in np.linspace(0.7 * a, 1.3 * a, n) for y in np.geomspace(0.6 * d, 1.6 * d, 3 if quick else 5)
             for z in sorted({max(0.05, s + e) for e in (-0.5, 0.0, 0.5)})]
 
 
@@ -292,7 +293,7 @@ def fit_scenario(loops, kind, nominal, target, quick, progress) -> dict:
     grid = scenario_fit(loops, kind, uncertainty_grid(quick) if kind == "uncertainty" else disturbance_grid(quick),
                         nominal, target, progress)
     joint = best_of(grid)
-    fine = scenario_fit(loops, kind, refine(joint["values"], kind), nominal, target, progress)
+    fine = scenario_fit(loops, kind, refine(joint["values"], kind, quick), nominal, target, progress)
     joint = best_of(grid + fine)
     alone = {name: best_of(grid + fine, key=lambda e, n=name: e["sse"][n]) for name in loops}
     return {"joint": joint, "alone": alone, "evaluated": len(grid) + len(fine)}
@@ -701,7 +702,7 @@ def markdown(result: dict) -> str:
 def main(argv: Optional[list[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cpsmc.identify", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="identify", help="output directory (default: identify/)")
-    ap.add_argument("--quick", action="store_true", help="coarse grids (for tests): a few seconds")
+    ap.add_argument("--quick", action="store_true", help="coarse grids and coarse refinements (for tests and a first look)")
     ap.add_argument("--install", action="store_true",
                     help="also write cpsmc/data/identified.json and docs/paper.md §6 (a source checkout)")
     args = ap.parse_args(argv)
