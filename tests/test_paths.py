@@ -42,3 +42,16 @@ def test_every_repository_path_named_exists():
 def test_the_scan_sees_a_path_that_does_not_exist(tmp_path):
     text = "see docs/nowhere.md and cpsmc/core/model.py, not outputs/x or a.cpsmc/y"
     assert [m.group(1) for m in PATH.finditer(text)] == ["docs/nowhere.md", "cpsmc/core/model.py"]
+
+
+def test_the_wheel_lists_every_folder_of_configs_and_data():
+    """pyproject.toml names each folder of conf/ (and cpsmc/data) as a package with
+    its files: a new config group left out would be missing from the wheel."""
+    import tomllib
+
+    setup = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    folders = {"cpsmc.conf" + ("." + ".".join(p.relative_to(ROOT / "conf").parts) if p != ROOT / "conf" else "")
+               for p in [*(ROOT / "conf").rglob("*"), ROOT / "conf"] if p.is_dir() and any(p.glob("*.yaml"))}
+    folders.add("cpsmc.data")
+    assert folders <= set(setup["packages"]), sorted(folders - set(setup["packages"]))
+    assert all(setup["package-data"].get(name) for name in folders), folders - set(setup["package-data"])
