@@ -87,7 +87,7 @@ def test_fused_engine_equals_step_by_step_loop(controller):
     ("controller=fosmc", "controller.Ts=1e-4", "hal.lag_s=0.01", "log.max_rate_hz=10000"),  # a step per period
     ("controller=asta", "controller.Ts=1e-3", "hal.latency_periods=3", "scenario=disturbance"),
     ("controller=sta", "controller.Ts=5e-4", "hal.latency_periods=2", "hal.lag_s=0.005", "scenario=uncertainty"),
-    ("controller=fosmc", "controller.Ts=2e-3", "hal.lag_s=0.1"),  # falls, in the middle of a period
+    ("controller=fosmc", "controller.Ts=2e-3", "hal.latency_periods=2", "hal.lag_s=0.1"),  # falls mid-period
 ], ids=["lag", "latency", "both", "fall"])
 def test_fused_engine_equals_the_loop_behind_transport_latency_and_actuator_lag(cart):
     """The simulated cart's latency and lag run in the fused kernel exactly as
@@ -102,12 +102,18 @@ def test_fused_engine_equals_the_loop_behind_transport_latency_and_actuator_lag(
 
 
 def test_a_watchdog_that_trips_between_commands_is_not_fused():
-    """hal.watchdog_s shorter than a period stops the motors mid-period: only the loop runs that."""
-    common = ("controller=asta", "controller.Ts=1e-2", "hal.watchdog_s=0.005", "duration=0.5")
+    """hal.watchdog_s shorter than a period stops the motors mid-period: only the
+    loop runs that. One of a whole period never trips (each command re-arms it
+    at the step it would): that cart is fused, as the loop would run it."""
+    common = ("controller=asta", "controller.Ts=1e-2", "plant.dt=1e-4", "duration=0.5")
     with pytest.raises(ConfigError, match="engine: fused is not possible here: .*hal.watchdog_s"):
-        run_config(*common, "engine=fused")
-    exp, _ = run_config(*common)  # engine=auto: the loop, whose cart's watchdog trips every period
+        run_config(*common, "hal.watchdog_s=0.0099", "engine=fused")
+    exp, _ = run_config(*common, "hal.watchdog_s=0.0099")  # engine=auto: the loop, whose cart's watchdog trips
     assert sum("watchdog" in what for _, what in exp.cart.events) >= 40
+    _, fused = run_config(*common, "hal.watchdog_s=0.01", "engine=fused")
+    exp, loop = run_config(*common, "hal.watchdog_s=0.01", "engine=loop")
+    assert not any("watchdog" in what for _, what in exp.cart.events)
+    assert np.array_equal(fused.log, loop.log) and fused.metrics == loop.metrics
 
 
 TRAJECTORY_SCRIPT = """

@@ -5,6 +5,8 @@ import re
 import subprocess
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 
 #: The folders of the repository a path can start with.
@@ -47,7 +49,7 @@ def test_the_scan_sees_a_path_that_does_not_exist(tmp_path):
 def test_the_wheel_lists_every_folder_of_configs_and_data():
     """pyproject.toml names each folder of conf/ (and cpsmc/data) as a package with
     its files: a new config group left out would be missing from the wheel."""
-    import tomllib
+    tomllib = pytest.importorskip("tomllib", reason="tomllib is in the standard library from Python 3.11")
 
     setup = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
     folders = {"cpsmc.conf" + ("." + ".".join(p.relative_to(ROOT / "conf").parts) if p != ROOT / "conf" else "")

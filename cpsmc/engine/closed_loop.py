@@ -122,7 +122,7 @@ def fused_refusal(plant: Plant, controller: Controller, cart=None, estimator=Non
         return "the fused engine runs with ideal sensors (hal.sensors=ideal)"
     if cart is not None and not _plain_sim_cart(cart):
         return ("the fused engine runs a plain simulated cart (no hal.fault, hal.clock=sim, a hal.watchdog_s "
-                "longer than a control period)")
+                "of at least a control period)")
     if not controller.compiled():
         return (f"controller {controller.name}'s law is plain Python, not numba-compiled: it runs "
                 "in engine=loop (decorate the law with @numba.njit to run it fused)")
@@ -131,12 +131,15 @@ def fused_refusal(plant: Plant, controller: Controller, cart=None, estimator=Non
 
 def _plain_sim_cart(cart) -> bool:
     """A SimCart whose motor driver never stops the motors between two commands
-    (its transport latency and actuator lag the fused kernel has too)."""
+    (the watchdog is armed anew by each command, one period apart; a command
+    due at the step the watchdog would trip comes first), with a transport
+    latency and actuator lag the fused kernel has too."""
     from cpsmc.hal.sim import SimCart
 
     if type(cart) is not SimCart:
         return False
-    return int(round(cart.watchdog_s / cart.plant.dt)) > cart.settings.n_sub
+    actuator_ok = cart.latency_periods >= 0 and math.isfinite(cart.lag_s) and cart.lag_s >= 0.0
+    return actuator_ok and int(round(cart.watchdog_s / cart.plant.dt)) >= cart.settings.n_sub
 
 
 def _actuator(cart, dt: float) -> tuple[np.ndarray, np.ndarray]:

@@ -7,7 +7,7 @@ steady-state |σ| against the control period. A boundary layer (fosmc_bl)
 gives up finite-time sliding for continuity: its |σ| stays inside the layer,
 so no power law is expected. This module turns a sweep of ``controller`` ×
 ``controller.Ts`` (× ``hal.latency_periods``, an input delay in periods, and
-× ``hal.lag_s``, a first-order actuator lag, both applied by the one loop)
+× ``hal.lag_s``, a first-order actuator lag, both applied by the simulated cart)
 into:
 
 ======================  ==========================================================

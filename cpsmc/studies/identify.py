@@ -245,7 +245,7 @@ def disturbance_grid(quick: bool) -> list[dict]:
 
 
 def refine(best: dict, kind: str, quick: bool = False) -> list[dict]:
-    """A finer grid around a grid point (``quick``: three points an axis, as coarse as its grid)."""
+    """A finer grid around a grid point (``quick``: three points an axis)."""
     n = 3 if quick else 7
     if kind == "uncertainty":
         f, s = best["factor"], best["start_s"]
