@@ -50,7 +50,13 @@ def test_montecarlo_bad_input_is_one_line(tmp_path):
     for overrides, key in ((["montecarlo.n=0"], "montecarlo.n"),
                            (["montecarlo.theta0.dist=cauchy"], "montecarlo.theta0.dist"),
                            (["montecarlo.M_factor={dist:uniform,a:-1,b:0.5}"], "montecarlo.M_factor"),
-                           (["montecarlo.controllers=[asta,pid]"], "montecarlo.controllers")):
+                           (["montecarlo.controllers=[asta,pid]"], "montecarlo.controllers"),
+                           # The draws run no cart: a cart setting would be ignored, so it is refused.
+                           (["hal.lag_s=0.01"], "hal.lag_s: the Monte Carlo's draws run"),
+                           (["hal.latency_periods=2"], "hal.latency_periods: "),
+                           (["hal.sensors=realistic"], "hal.sensors: "),
+                           (["hal/fault=sensor_stuck"], "hal.fault: "),
+                           (["hal=can"], "hal: ")):
         out = tmp_path / "bad"
         proc = cli_refusal("experiment=montecarlo", "montecarlo.n=50", "duration=4", *overrides,
                            f"hydra.run.dir={out}", cwd=tmp_path)
