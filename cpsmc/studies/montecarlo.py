@@ -254,7 +254,8 @@ PLAIN_CART = (("hal", "sim"), ("hal.clock", "sim"), ("hal.sensors", "ideal"), ("
 
 
 def check(cfg: dict, design, Ts: float) -> None:
-    """Validate the montecarlo section before anything runs (called by build)."""
+    """Validate the montecarlo section and the cart its draws run on, before anything runs
+    (:func:`cpsmc.app.prepare.prepare`)."""
     hal = cfg["hal"]
     given = {"hal": hal["name"], "hal.clock": hal.get("clock", "sim"), "hal.sensors": hal.get("sensors", "ideal"),
              "hal.fault": (hal.get("fault") or {}).get("kind", "none"),
