@@ -179,3 +179,13 @@ def test_controller_sees_design_model_not_changed_plant():
     after = exp.plant.events.params_at(exp.plant.k)
     assert after.m == pytest.approx(0.4)
     assert after.M == pytest.approx(1.6)
+
+
+@pytest.mark.parametrize("bad", [{"lag_s": -1.0}, {"lag_s": float("nan")}, {"latency_periods": -1},
+                                 {"latency_periods": 1.5}], ids=["negative-lag", "nan-lag", "negative", "fraction"])
+def test_a_simulated_cart_built_in_python_refuses_an_actuator_it_cannot_be(bad):
+    from cpsmc.hal.sim import SimCart
+
+    exp, _ = run_config("duration=0.05")
+    with pytest.raises(ValueError, match=f"{next(iter(bad))}: must be"):
+        SimCart(exp.plant, exp.settings, **bad)

@@ -136,19 +136,15 @@ def _plain_sim_cart(cart) -> bool:
     latency and actuator lag the fused kernel has too."""
     from cpsmc.hal.sim import SimCart
 
-    if type(cart) is not SimCart:
-        return False
-    actuator_ok = cart.latency_periods >= 0 and math.isfinite(cart.lag_s) and cart.lag_s >= 0.0
-    return actuator_ok and int(round(cart.watchdog_s / cart.plant.dt)) >= cart.settings.n_sub
+    return type(cart) is SimCart and int(round(cart.watchdog_s / cart.plant.dt)) >= cart.settings.n_sub
 
 
-def _actuator(cart, dt: float) -> tuple[np.ndarray, np.ndarray]:
+def _actuator(cart) -> tuple[np.ndarray, np.ndarray]:
     """The fused kernel's ``actuator`` and ``in_transit`` arrays for ``cart``
     (None: the default cart, no latency and no lag), as the cart starts."""
-    lag_s = 0.0 if cart is None else cart.lag_s
-    latency = 0 if cart is None else cart.latency_periods
-    decay = math.exp(-dt / lag_s) if lag_s > 0.0 else 0.0
-    return np.array([lag_s, decay, 0.0]), np.zeros(latency)
+    if cart is None:
+        return np.zeros(3), np.zeros(0)
+    return np.array([cart.lag_s, cart.lag_decay, 0.0]), np.zeros(cart.latency_periods)
 
 
 def log_width(controller: Controller, sources=()) -> int:
@@ -214,7 +210,7 @@ def run_closed_loop(plant: Plant, controller: Controller, settings: RunSettings,
     logs = []
     status = kernels.ST_RUNNING
     reason = None
-    actuator = _actuator(cart, settings.dt)
+    actuator = _actuator(cart)
     while plant.k < k_end and status == kernels.ST_RUNNING:
         if stop is not None and stop():
             reason = "stopped"

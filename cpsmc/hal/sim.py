@@ -86,7 +86,12 @@ class SimCart(CartInterface):
     def __init__(self, plant, settings, sensors: Optional[SimSensors] = None,
                  watchdog_s: Optional[float] = None, latency_periods: int = 0, lag_s: float = 0.0):
         self.plant, self.settings, self.sensors = plant, settings, sensors
+        if not (int(latency_periods) == latency_periods and latency_periods >= 0):
+            raise ValueError(f"latency_periods: must be an integer >= 0, got {latency_periods!r}")
+        if not (math.isfinite(lag_s) and lag_s >= 0):
+            raise ValueError(f"lag_s: must be a finite number >= 0 (s), got {lag_s!r}")
         self.lag_s = float(lag_s)
+        self.lag_decay = math.exp(-plant.dt / self.lag_s) if self.lag_s > 0 else 0.0  # per physics step
         self.watchdog_s = max(0.05, 5 * settings.Ts) if watchdog_s is None else watchdog_s
         self.latency_periods = int(latency_periods)
         self.motor = SimMotor(self)
@@ -225,8 +230,5 @@ class SimCart(CartInterface):
         state moves to the step's end)."""
         if self.lag_s == 0.0:
             return self.force
-        dt, u = self.plant.dt, self.force
-        decay = math.exp(-dt / self.lag_s)
-        mean = u + (self.lagged - u) * self.lag_s / dt * (1.0 - decay)
-        self.lagged = u + (self.lagged - u) * decay
+        mean, self.lagged = kernels.lag_step(self.force, self.lagged, self.lag_s, self.plant.dt, self.lag_decay)
         return mean

@@ -194,6 +194,15 @@ def schedule_segment(sched_k, k):
 
 
 @jit
+def lag_step(held, lagged, lag_s, dt, decay):
+    """One physics step of a first-order actuator lag (time constant lag_s > 0,
+    decay = exp(-dt/lag_s)) behind the held command (N): (the step's mean
+    force, the lag's force at the step's end), its exact response."""
+    mean = held + (lagged - held) * lag_s / dt * (1.0 - decay)
+    return mean, held + (lagged - held) * decay
+
+
+@jit
 def plant_advance(x, k, n, dt, sched_k, sched_P, sched_f, u, acc, settle_band, theta_limit, y_limit):
     """Advance the analytic plant ``n`` steps from step ``k`` under command ``u``
     (N), integrating the metrics. The scenario's schedule (see

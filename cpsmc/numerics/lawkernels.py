@@ -55,7 +55,7 @@ import numpy as np
 from numba import njit, prange
 
 from cpsmc.numerics import kernels
-from cpsmc.numerics.kernels import (N_ACC, ST_RUNNING, plant_advance, saturate_and_record,
+from cpsmc.numerics.kernels import (N_ACC, ST_RUNNING, lag_step, plant_advance, saturate_and_record,
                            schedule_segment, write_log_row)
 {law_import}
 
@@ -142,9 +142,7 @@ def closed_loop_segment(x, k, k_end, n_sub, dt, sched_k, sched_P, sched_f, gains
                 return k, rows, status
         else:
             for _ in range(n):
-                lagged = actuator[2]
-                mean = held + (lagged - held) * lag_s / dt * (1.0 - decay)
-                actuator[2] = held + (lagged - held) * decay
+                mean, actuator[2] = lag_step(held, actuator[2], lag_s, dt, decay)
                 taken, status, f = plant_advance(x, k, 1, dt, sched_k, sched_P, sched_f, mean, acc,
                                                  settle_band, theta_limit, y_limit)
                 k += taken

@@ -247,23 +247,18 @@ def pulse_schedule(mc: dict, params, dt: float):
     return schedule(Scenario("montecarlo", (pulse,)), params, dt)
 
 
-#: The cart every draw runs on: (key, its value there). The draws run the plant in
-#: lockstep with no cart around it, so any other setting would be ignored.
-PLAIN_CART = (("hal", "sim"), ("hal.clock", "sim"), ("hal.sensors", "ideal"), ("hal.fault", "none"),
-              ("hal.latency_periods", 0), ("hal.lag_s", 0.0))
-
-
 def check(cfg: dict, design, Ts: float) -> None:
     """Validate the montecarlo section and the cart its draws run on, before anything runs
     (:func:`cpsmc.app.prepare.prepare`)."""
+    # The draws run the plant with no cart around it: a cart setting would be ignored.
     hal = cfg["hal"]
-    given = {"hal": hal["name"], "hal.clock": hal.get("clock", "sim"), "hal.sensors": hal.get("sensors", "ideal"),
-             "hal.fault": (hal.get("fault") or {}).get("kind", "none"),
-             "hal.latency_periods": hal.get("latency_periods", 0), "hal.lag_s": hal.get("lag_s", 0.0)}
-    for key, plain in PLAIN_CART:
-        if given[key] != plain:
+    for key, value, plain in (("hal", hal["name"], "sim"), ("hal.clock", hal.get("clock"), "sim"),
+                              ("hal.sensors", hal.get("sensors"), "ideal"),
+                              ("hal.fault", (hal.get("fault") or {}).get("kind"), "none"),
+                              ("hal.latency_periods", hal.get("latency_periods"), 0), ("hal.lag_s", hal.get("lag_s"), 0)):
+        if value != plain:
             raise ConfigError(f"{key}: the Monte Carlo's draws run the simulated plant with no cart around it "
-                              f"(hal=sim, clock sim, ideal sensors, no fault, latency or lag), got {given[key]!r}")
+                              f"(hal=sim, clock sim, ideal sensors, no fault, latency or lag), got {value!r}")
     if cfg["plant"]["backend"] not in ("ode", "pymunk"):
         raise ConfigError(f"plant.backend: the Monte Carlo runs ode (batched) or pymunk (one loop per draw), "
                           f"got {cfg['plant']['backend']!r}")
