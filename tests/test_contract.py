@@ -6,6 +6,7 @@ twisting) and a plug-in installed through a real entry point (powerrate,
 examples/cpsmc-powerrate, see conftest.py) all pass.
 """
 
+import copy
 import dataclasses
 import json
 
@@ -69,13 +70,18 @@ def test_a_batched_lane_is_bit_identical_to_its_single_run(name, rng):
     pulses = rng.uniform(-5, 5, n)
     common = [f"controller={name}", *UPRIGHT[:2], "duration=2", "scenario=disturbance",
               "scenario.start_s=1.0", "log.rate_hz=100", "engine=fused"]
+    composed = compose(common)  # the lanes differ in values only: each single run sets its own on a copy
     singles = []
     for th, M, f in zip(thetas, cart_masses, pulses):
-        exp = build(compose([*common, f"scenario.amplitude_N={f}"]))
+        cfg = copy.deepcopy(composed)
+        cfg.scenario.amplitude_N = float(f)
+        exp = build(cfg)
         true_model = CartPoleModel(CartPoleParams(M=M), "upright")  # the design stays nominal
         exp.plant = AnalyticPlant(true_model, 1e-3, x0=(th, 0, 0, 0), scenario=exp.scenario)
         singles.append(exp.run())
-    exp = build(compose([*common, "scenario.amplitude_N=1"]))
+    cfg = copy.deepcopy(composed)
+    cfg.scenario.amplitude_N = 1.0
+    exp = build(cfg)
     sched = exp.plant.events
     X0 = np.column_stack([thetas, np.zeros((n, 3))])
     P = np.array([CartPoleModel(CartPoleParams(M=M), "upright").packed() for M in cart_masses])

@@ -4,7 +4,8 @@ import pytest
 
 from tests.test_cli import run_cli, sweep_table
 
-SWEEP = ["-m", "controller=sta,asta", "scenario=nominal,disturbance", "duration=4"]
+# Two jobs: every job of a launcher other than the basic one is a process of its own.
+SWEEP = ["-m", "controller=sta,asta", "scenario=disturbance", "duration=4"]
 
 
 @pytest.fixture(scope="module")
@@ -21,5 +22,5 @@ def test_sweep_table_is_the_same_whatever_the_launcher(tmp_path, basic_table, la
                    cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     table = (tmp_path / "sweep" / "table.csv").read_text()
-    assert table.count("\n") == 5  # header + 4 jobs
+    assert table.count("\n") == 3  # header + 2 jobs
     assert table == basic_table

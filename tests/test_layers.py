@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import ast
 import collections
+import functools
 from pathlib import Path
 
 import pytest
@@ -100,7 +101,10 @@ def imports(module: str) -> list[tuple[str, int, bool, str]]:
             for m in [name if not name.startswith("cpsmc") else _internal(name)] if m and m != module]
 
 
-GRAPH = {m: imports(m) for m in MODULES}
+@functools.cache
+def graph() -> dict[str, list[tuple[str, int, bool, str]]]:
+    """Every module's imports (:func:`imports`), parsed once, when a test first asks."""
+    return {m: imports(m) for m in MODULES}
 
 
 def test_the_map_of_layers_covers_every_folder():
@@ -113,7 +117,7 @@ def test_the_map_of_layers_covers_every_folder():
 
 def test_every_import_points_down():
     upward = []
-    for module, found in GRAPH.items():
+    for module, found in graph().items():
         here = layer(module)
         for target, line, _inner, names in found:
             if target.split(".")[0] != "cpsmc":
@@ -131,7 +135,7 @@ def test_every_import_points_down():
 
 
 def test_imports_are_absolute():
-    relative = [f"{MODULES[m].relative_to(ROOT)}:{line}" for m, imps in GRAPH.items()
+    relative = [f"{MODULES[m].relative_to(ROOT)}:{line}" for m, imps in graph().items()
                 for t, line, *_ in imps if t.startswith("relative")]
     assert not relative, f"relative imports (the scan reads absolute ones): {relative}"
 
@@ -152,7 +156,7 @@ def test_the_docs_list_the_layers_in_their_order():
 
 
 def test_no_module_is_in_an_import_cycle():
-    edges = {m: {t for t, *_ in found if t in MODULES and layer(t) != "root"} for m, found in GRAPH.items()}
+    edges = {m: {t for t, *_ in found if t in MODULES and layer(t) != "root"} for m, found in graph().items()}
     index, low, stack, on_stack, cycles = {}, {}, [], set(), []
 
     def visit(v):  # Tarjan's strongly connected components
@@ -184,20 +188,20 @@ def test_no_module_is_in_an_import_cycle():
 
 @pytest.mark.parametrize("science", SCIENCE)
 def test_the_science_never_imports_hydra_or_omegaconf(science):
-    found = [f"{MODULES[m].relative_to(ROOT)}:{line}: {t}" for m, imps in GRAPH.items() if layer(m) == science
+    found = [f"{MODULES[m].relative_to(ROOT)}:{line}: {t}" for m, imps in graph().items() if layer(m) == science
              for t, line, *_ in imps if t.split(".")[0] in ("hydra", "omegaconf")]
     assert not found, found
 
 
 def test_the_report_reads_files_and_imports_no_engine():
-    found = [f"{MODULES[m].relative_to(ROOT)}:{line}: {t}" for m, imps in GRAPH.items() if layer(m) == "analysis"
+    found = [f"{MODULES[m].relative_to(ROOT)}:{line}: {t}" for m, imps in graph().items() if layer(m) == "analysis"
              for t, line, *_ in imps if t.startswith("cpsmc") and layer(t) in NOT_FROM_ANALYSIS]
     assert not found, found
     # nor through what it imports (the module and the chain that reaches an engine)
     seen, todo = {}, [(m, (m,)) for m in MODULES if layer(m) == "analysis"]
     while todo:
         module, chain = todo.pop()
-        for target, *_ in GRAPH[module]:
+        for target, *_ in graph()[module]:
             if target.startswith("cpsmc") and target in MODULES and target not in seen:
                 seen[target] = chain + (target,)
                 todo.append((target, seen[target]))
@@ -218,7 +222,7 @@ def test_the_checker_sees_a_planted_upward_import(tmp_path, monkeypatch):
 
 def counts() -> dict:
     """The graph's numbers, for the note: modules, internal imports, function-level ones."""
-    internal = [(m, t, inner) for m, imps in GRAPH.items() for t, _l, inner, _n in imps if t.startswith("cpsmc")]
+    internal = [(m, t, inner) for m, imps in graph().items() for t, _l, inner, _n in imps if t.startswith("cpsmc")]
     by_layer = collections.Counter(layer(m) for m in MODULES)
     return {"modules": len(MODULES), "imports": len(internal), "in_functions": sum(1 for *_, i in internal if i),
             "layers": dict(by_layer)}

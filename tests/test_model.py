@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-import sympy as sp
 from numpy.testing import assert_allclose
 from scipy.linalg import expm
 
@@ -13,6 +12,8 @@ from cpsmc.numerics import kernels
 def lagrange_accelerations(convention):
     """θ̈, ÿ from the Lagrangian of a point mass on a rod, derived by sympy,
     with Rayleigh dissipation for the viscous frictions."""
+    import sympy as sp  # (imported by the tests that derive, not by every worker's collection)
+
     t = sp.symbols("t")
     m, M, l, g, bc, bp, tau = sp.symbols("m M l g b_c b_p tau", positive=True)
     th = sp.Function("theta")(t)

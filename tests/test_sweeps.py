@@ -28,15 +28,19 @@ def unsharded(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("launcher", [[], ["hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5"]],
+# Through submitit every shard is a process of its own: two of them there.
+@pytest.mark.parametrize("launcher,spans", [([], [0, 50, 100, 150]),
+                                            (["hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5"],
+                                             [0, 100])],
                          ids=["basic", "submitit_local"])
-def test_sharded_montecarlo_equals_the_unsharded_run(tmp_path, unsharded, launcher):
+def test_sharded_montecarlo_equals_the_unsharded_run(tmp_path, unsharded, launcher, spans):
     sweep = tmp_path / "sweep"
-    proc = run_cli("-m", *MC, "montecarlo.shards=4", *launcher, f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    k = len(spans)
+    proc = run_cli("-m", *MC, f"montecarlo.shards={k}", *launcher, f"hydra.sweep.dir={sweep}", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    assert "montecarlo: 4 shards merged" in proc.stdout
+    assert f"montecarlo: {k} shards merged" in proc.stdout
     shards = sorted(sweep.glob("*/shard.npz"))
-    assert len(shards) == 4
+    assert len(shards) == k
     for name in MERGED:
         assert (sweep / name).read_text() == (unsharded / name).read_text(), name
     merged = json.loads((sweep / "metrics.json").read_text())
@@ -44,8 +48,8 @@ def test_sharded_montecarlo_equals_the_unsharded_run(tmp_path, unsharded, launch
     for png in ("hist.png", "stability_map.png"):
         assert (sweep / png).stat().st_size > 10_000
     # Each shard ran exactly its slice.
-    spans = sorted(json.loads((p.parent / "metrics.json").read_text())["montecarlo_shard"]["lo"] for p in shards)
-    assert spans == [0, 50, 100, 150]
+    assert sorted(json.loads((p.parent / "metrics.json").read_text())["montecarlo_shard"]["lo"]
+                  for p in shards) == spans
 
 
 def test_the_report_command_merges_shards_and_says_what_is_missing(tmp_path):
