@@ -4,7 +4,7 @@ import pytest
 
 from tests.test_cli import run_cli, sweep_table
 
-# Two jobs: every job of a launcher other than the basic one is a process of its own.
+# Two jobs: the launchers compared here (joblib, submitit) run each job in another process.
 SWEEP = ["-m", "controller=sta,asta", "scenario=disturbance", "duration=4"]
 
 
