@@ -52,13 +52,6 @@ def pytest_configure(config):
         os.environ[PLUGIN_SITE] = f"{os.getpid()}:{install_plugin()}"
 
 
-def pytest_collection_modifyitems(config, items):
-    """The wheel's tests first (the same order in every xdist worker): they
-    are the suite's longest, and in file order they came last, so a worker
-    still running them at the end left the other idle."""
-    items.sort(key=lambda item: item.get_closest_marker("wheel") is None)
-
-
 def _shared_root(tmp_path_factory) -> Path:
     """A directory every process of this test run shares (xdist's workers
     have one base directory each, under a common one), and no other run."""
