@@ -56,4 +56,5 @@ def test_the_wheel_lists_every_folder_of_configs_and_data():
                for p in [*(ROOT / "conf").rglob("*"), ROOT / "conf"] if p.is_dir() and any(p.glob("*.yaml"))}
     folders.add("cpsmc.data")
     assert folders <= set(setup["packages"]), sorted(folders - set(setup["packages"]))
-    assert all(setup["package-data"].get(name) for name in folders), folders - set(setup["package-data"])
+    data = setup["package-data"]
+    assert "*.yaml" in data["*"] and "*.json" in data["cpsmc.data"]  # and their files with them
