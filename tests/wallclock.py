@@ -19,9 +19,11 @@ R = TypeVar("R")
 
 def stalled(loop: dict) -> bool:
     """The run's ``loop`` object says the machine stalled it: it woke more
-    than one period late at least once, or slept through whole periods."""
+    than one period late at least once, slept through whole periods, or sent
+    a period's command after that period had ended (a missed deadline)."""
     period = loop.get("period_s") or 0.01
-    return bool((loop.get("jitter_max_s") or 0.0) > period or loop.get("skipped_periods"))
+    return bool((loop.get("jitter_max_s") or 0.0) > period or loop.get("skipped_periods")
+                or loop.get("missed_deadlines"))
 
 
 def once_more_after_a_stall(run: Callable[[int], R], good: Callable[[R], bool],
