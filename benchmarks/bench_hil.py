@@ -1,9 +1,14 @@
 """Benchmark: the HIL loop's timing (issue 5), as ``experiments/run.py`` runs
 it (MCAP log with every CAN frame included).
 
-1. ASTA at 100 Hz for 60 s against the in-process virtual cart (python-can
-   ``virtual`` bus): missed deadlines (target 0), p99 period jitter
-   (target <= 0.5 ms), p99 sensor-to-command latency (target <= 1 ms).
+1. ASTA at 100 Hz for 60 s, ``--runs`` times (10), against the run's own
+   virtual cart in its own process (the ``hal=can`` default; issue 26):
+   missed deadlines (target 0 in 10 of 10 runs), p99 period jitter (target
+   at most 3x the floor, and <= 0.5 ms), p99 sensor-to-command latency
+   (target <= 1 ms). Before each run, the floor: a bare Python loop sleeping
+   to the same 10 ms deadlines for 10 s, its p99 lateness. Then the same run
+   three times with the cart as a thread of the controller's process
+   (``hal.virtual_cart_process=false``), for comparison.
 2. LQR at 1 kHz for 10 s (target: at most 0.1 % missed deadlines), with the
    cart in its own process on the ``unix_datagram`` bus and the controller
    busy-waiting (``hal.busy_wait=true``), as one would run a cart at 1 kHz.
@@ -18,8 +23,9 @@ it (MCAP log with every CAN frame included).
      sockets, with no CAN stack, no physics and no controller. A period this
      loop misses is time the machine did not give (a virtual machine's vCPU
      can stall for milliseconds); no loop on it can miss fewer;
-   * the in-process cart (the ``hal=can`` default), which shares Python's GIL
-     with the controller.
+   * the run's own cart process (the ``hal=can`` default, the loop sleeping),
+     and the cart as a thread of the controller's, which shares Python's GIL
+     with it.
 
 3. The 1 kHz run ``--runs`` times (10), as issue 13 asks: the distribution of
    missed deadlines, plain and with the real-time options (``hal.realtime``:
@@ -29,7 +35,7 @@ it (MCAP log with every CAN frame included).
 4. Sessions: ``--sessions`` (20) consecutive 10 s runs at 100 Hz against one
    cart process (unix_datagram): every run must end ``ok``.
 
-    python benchmarks/bench_hil.py [--short] [--runs N] [--sessions N] [--only 1khz|sessions]
+    python benchmarks/bench_hil.py [--short] [--runs N] [--sessions N] [--only 100hz|1khz|sessions]
 """
 
 from __future__ import annotations
@@ -58,6 +64,44 @@ def run(overrides: list[str]) -> dict:
     if "loop" not in metrics:
         raise RuntimeError(f"the run failed: {metrics.get('error')}")
     return {**metrics["loop"], "status": metrics["status"], "reason": metrics.get("abort_reason")}
+
+
+def sleeping_floor(seconds: float, Ts: float = 0.01) -> dict:
+    """A bare Python loop sleeping to fixed deadlines every ``Ts``: its p99
+    and max lateness (s) and the periods it woke for after their end. No
+    loop on this machine wakes more punctually."""
+    import numpy as np
+
+    n = int(round(seconds / Ts))
+    late = np.empty(n)
+    t0 = time.perf_counter() + 0.05
+    for k in range(n):
+        due = t0 + k * Ts
+        wait = due - time.perf_counter()
+        if wait > 0:
+            time.sleep(wait)
+        late[k] = time.perf_counter() - due
+    return {"p99_s": float(np.percentile(late, 99)), "max_s": float(late.max()), "missed": int((late > Ts).sum())}
+
+
+def distribution_100hz(runs: int, seconds: float, floor_s: float = 10.0) -> None:
+    """Issue 26: ASTA at 100 Hz, the cart in its own process, then in a thread."""
+    for label, extra, n in (("cart in its own process", [], runs),
+                            ("cart in the controller's thread", ["hal.virtual_cart_process=false"], min(runs, 3))):
+        clean, ratios = 0, []
+        for i in range(n):
+            floor = sleeping_floor(floor_s)
+            r = run(["controller=asta", f"duration={seconds}", *extra])
+            clean += r["status"] == "ok" and r["missed_deadlines"] == 0
+            ratios.append(r["jitter_p99_s"] / floor["p99_s"])
+            print(f"  100 Hz, {label}: run {i + 1:2d}: {r['status']}, {r['missed_deadlines']} missed of "
+                  f"{r['cycles']}, jitter p99 {r['jitter_p99_s'] * 1e3:.3f} ms (max {r['jitter_max_s'] * 1e3:.2f}), "
+                  f"latency p99 {r['latency_p99_s'] * 1e3:.3f} ms (max {r['latency_max_s'] * 1e3:.2f}); "
+                  f"floor: p99 lateness {floor['p99_s'] * 1e3:.3f} ms (max {floor['max_s'] * 1e3:.2f}, "
+                  f"{floor['missed']} missed); jitter {ratios[-1]:.2f}x the floor", flush=True)
+        print(f"100 Hz x {seconds:g} s x {n} (ASTA, {label}): {clean} of {n} runs ok with 0 missed deadlines "
+              f"(target {n} of {n}); jitter p99 at most {max(ratios):.2f}x the floor measured before it "
+              f"(target <= 3x)", flush=True)
 
 
 def _echo(path: str, seconds: float) -> None:
@@ -229,26 +273,24 @@ def main() -> None:
         return
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--short", action="store_true", help="10 s and 3 s runs, 3 of each")
-    parser.add_argument("--runs", type=int, default=None, help="1 kHz runs per configuration (10)")
+    parser.add_argument("--runs", type=int, default=None, help="100 Hz and 1 kHz runs per configuration (10)")
     parser.add_argument("--sessions", type=int, default=None, help="consecutive 100 Hz sessions (20)")
-    parser.add_argument("--only", choices=("1khz", "sessions"), default=None)
+    parser.add_argument("--only", choices=("100hz", "1khz", "sessions"), default=None)
     args = parser.parse_args()
     short = args.short
     d100, d1k = (10, 3) if short else (60, 10)
     runs = args.runs or (3 if short else 10)
     n_sessions = args.sessions or (3 if short else 20)
+    if args.only == "100hz":
+        distribution_100hz(runs, d100)
+        return
     if args.only == "1khz":
         distribution_1khz(runs, d1k)
         return
     if args.only == "sessions":
         sessions(n_sessions, 3 if short else 10)
         return
-    a = run(["controller=asta", f"duration={d100}", f"hal.can.channel=bench100-{os.getpid()}"])
-    print(f"100 Hz x {d100} s (ASTA, in-process cart, {a['status']}): {a['missed_deadlines']} missed "
-          f"deadlines of {a['cycles']} (target 0), jitter p99 {a['jitter_p99_s'] * 1e3:.3f} ms "
-          f"(target <= 0.5), max {a['jitter_max_s'] * 1e3:.2f} ms; latency p99 "
-          f"{a['latency_p99_s'] * 1e3:.3f} ms (target <= 1), max {a['latency_max_s'] * 1e3:.2f} ms",
-          flush=True)
+    distribution_100hz(runs, d100)
     floor = machine_floor(d1k)
     print(f"1 kHz x {d1k} s, machine floor (bare exchange between two processes): "
           f"{floor['missed_deadlines']} missed of {floor['cycles']} = {100 * share(floor):.3f} %, "
@@ -257,8 +299,10 @@ def main() -> None:
     print(f"1 kHz x {d1k} s (LQR, cart process, unix_datagram, busy-wait): {describe(b)}; "
           f"target <= 0.1 %; {share(b) / max(share(floor), 1 / floor['cycles']):.1f}x the floor",
           flush=True)
-    c = run(["controller=lqr", f"duration={d1k}", "controller.Ts=0.001", f"hal.can.channel=bench1k-{os.getpid()}"])
-    print(f"1 kHz x {d1k} s (LQR, in-process cart, virtual bus): {describe(c)}", flush=True)
+    for label, extra in (("the run's own cart process (the default), sleeping", []),
+                         ("cart in the controller's thread, virtual bus", ["hal.virtual_cart_process=false"])):
+        c = run(["controller=lqr", f"duration={d1k}", "controller.Ts=0.001", *extra])
+        print(f"1 kHz x {d1k} s (LQR, {label}): {describe(c)}", flush=True)
     distribution_1khz(runs, d1k)
     sessions(n_sessions, 3 if short else 10)
 

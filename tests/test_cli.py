@@ -103,7 +103,8 @@ BAD_INPUTS = [
     (["duration=0"], "duration: must be"),
     (["plant.model=upright", "controller.surface=as_printed"], "controller.c: surface"),
     (["controller.c=[1,2]"], "controller.c: need three"),
-    (["hal=can", "hal.busy_wait=true"], "hal.busy_wait: must be false with an in-process cart"),
+    (["hal=can", "hal.busy_wait=true", "hal.virtual_cart_process=false"],
+     "hal.busy_wait: must be false with the cart in the controller's thread"),
     (["hal=can", "hal.busy_wait=maybe"], "hal.busy_wait:"),
     (["plant.m=0,0"], "plant.m: 0,0 is a sweep: add -m"),  # found by the hypothesis test below
     (["live=true", "live.port=-1"], "live.port: must be a port number"),

@@ -224,7 +224,7 @@ def test_controller_aborts_on_stale_sensors_with_motors_zero(request):
                                                   good=lambda r: 0.25 < r[0]["duration_s"] < 0.5, loop=lambda r: r[1])
     assert metrics["status"] == "aborted" and metrics["abort_reason"] == "stale sensor data"
     assert 0.25 < metrics["duration_s"] < 0.5, loop
-    assert cart.volts.tolist() == [0.0, 0.0]  # the last commands received were zero
+    assert cart.volts == [0.0, 0.0]  # the last commands received were zero
 
 
 # --- one suite over each transport ---------------------------------------------------------
@@ -338,7 +338,7 @@ def test_ten_second_hil_run_with_asta_at_100hz_stays_up(tmp_path):
     assert metrics["status"] == "ok" and loop["cycles"] + loop["skipped_periods"] == 1000, (metrics.get("abort_reason"), loop,
                                                                   metrics.get("cart"))
     assert abs(metrics["cart"]["true_state_end"][0]) < 0.05  # the true pendulum, in the cart
-    assert cart.link.protocol.rejected == {}
+    assert cart.rejected == {} and cart.pid != os.getpid()  # the default: the cart in a process of its own
 
 
 def test_udp_multicast_is_refused_outside_a_private_network_namespace(tmp_path):
@@ -357,8 +357,9 @@ def test_a_held_cart_is_asked_again_every_tenth_of_a_second_then_refused_naming_
     """A cart another session holds (one that never falls silent here): bring-up
     asks again every 0.1 s, not at every frame the busy bus brings, until
     hal.connect_timeout_s, then ends with the holder named and motors at zero."""
+    # The cart as a thread of this process: the test counts its calls here.
     exp = build(compose(["hal=can", "duration=1", f"hal.can.channel={request.node.name}",
-                         "hal.connect_timeout_s=0.6"]))
+                         "hal.connect_timeout_s=0.6", "hal.virtual_cart_process=false"]))
     opens = []
     start, session = vc.VirtualCart.start, vc.VirtualCart._session
 
@@ -377,7 +378,7 @@ def test_a_held_cart_is_asked_again_every_tenth_of_a_second_then_refused_naming_
     assert metrics["abort_reason"] == ("the cart is held by another controller (session 0x1111); it is free once "
                                        "that one closes or falls silent for 1 s (asked for 0.6 s)")
     assert 4 <= len(opens) <= 8, opens  # about one per 0.1 s over 0.6 s (a flood would be hundreds)
-    assert loop["cycles"] == 0 and cart.volts.tolist() == [0.0, 0.0]
+    assert loop["cycles"] == 0 and cart.volts == [0.0, 0.0]
 
 
 def test_bring_up_needs_the_carts_answer_to_a_first_sync(request):
@@ -395,7 +396,7 @@ def test_bring_up_needs_the_carts_answer_to_a_first_sync(request):
     assert time.perf_counter() - t < 5
     assert metrics["status"] == "aborted"
     assert metrics["abort_reason"] == "the cart sent no sensor frames within 0.3 s of a Sync"
-    assert loop["cycles"] == 0 and cart.volts.tolist() == [0.0, 0.0]
+    assert loop["cycles"] == 0 and cart.volts == [0.0, 0.0]
 
 
 def test_a_cart_that_dies_mid_run_is_named_silent_not_late(request, monkeypatch):
@@ -444,7 +445,7 @@ def test_an_exception_in_the_cart_s_period_is_an_emergency_stop_and_the_cart_ser
     assert metrics["status"] == "aborted" and metrics["abort_reason"] == "emergency stop from the cart", metrics
     assert cart.faults == ["OverflowError: injected: a reading beyond what the cart can encode"]
     assert "cart fault: OverflowError: injected: a reading beyond what the cart can encode" in metrics["cart"]["events"]
-    assert cart.crash is None and cart.volts.tolist() == [0.0, 0.0]  # it served to the end, motors off
+    assert cart.crash is None and cart.volts == [0.0, 0.0]  # it served to the end, motors off
 
 
 def test_a_foreign_session_on_the_bus_aborts_the_run_with_a_safe_stop(request):
@@ -482,13 +483,15 @@ def test_a_foreign_session_on_the_bus_aborts_the_run_with_a_safe_stop(request):
     thread = threading.Thread(target=intruder, daemon=True)
     thread.start()
     try:
-        metrics, loop, cart = run_hil(build(compose(["hal=can", "duration=3", f"hal.can.channel={channel}"])))
+        # The cart as a thread of this process, on python-can's virtual bus: the intruder joins that bus.
+        metrics, loop, cart = run_hil(build(compose(["hal=can", "duration=3", f"hal.can.channel={channel}",
+                                                     "hal.virtual_cart_process=false"])))
     finally:
         done.set()
         thread.join(timeout=10)
     assert metrics["status"] == "aborted", metrics
     assert metrics["abort_reason"].startswith("session taken over: "), metrics["abort_reason"]
-    assert metrics["duration_s"] < 2.5 and cart.volts.tolist() == [0.0, 0.0]
+    assert metrics["duration_s"] < 2.5 and cart.volts == [0.0, 0.0]
 
 
 def test_the_state_codes_are_the_dbc_s_value_tables():

@@ -65,10 +65,32 @@ def _last_log_time(path):
     return counts["last_log_time_s"] or 0.0
 
 
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (Linux's /proc)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text()
+        except (OSError, ValueError):
+            continue
+        if entry.isdigit() and int(stat.rpartition(")")[2].split()[1]) == pid:
+            found.append(int(entry))
+    return found
+
+
+def _running(pid: int) -> bool:
+    """Whether ``pid`` is a live process (not gone, not a zombie nobody reaped)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0] != "Z"
+    except OSError:
+        return False
+
+
 def test_sigkill_leaves_a_log_readable_up_to_the_last_second_and_recoverable(tmp_path):
     """What a killed run promises, on any machine: every record on disk before
     the kill is recovered, the file is readable, and every period without a
-    state row is one the loop reported skipping (a stall, not lost data)."""
+    state row is one the loop reported skipping (a stall, not lost data). The
+    run's own cart process goes with it."""
     out, proc = _start(tmp_path, "hal=can", "controller=asta", "duration=30")
     try:
         deadline = time.time() + 60
@@ -77,11 +99,17 @@ def test_sigkill_leaves_a_log_readable_up_to_the_last_second_and_recoverable(tmp
             time.sleep(0.2)
         time.sleep(random.Random(os.getpid()).uniform(0.5, 2.5))  # a random moment
         on_disk = _last_log_time(log)  # what a reader found just before the kill
+        carts = _children(proc.pid)
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
+        deadline = time.time() + 10
+        while any(map(_running, carts)) and time.time() < deadline:
+            time.sleep(0.05)
     finally:
         if proc.poll() is None:
             proc.kill()
+    assert len(carts) == 1, carts  # the run's cart, in its own process
+    assert not any(map(_running, carts)), "the cart process outlived the killed controller"
     assert on_disk >= 1.0, "the run never logged its first second"
     assert not (out / "metrics.json").exists()
     with pytest.raises(Exception):
@@ -104,6 +132,28 @@ def test_sigkill_leaves_a_log_readable_up_to_the_last_second_and_recoverable(tmp
     assert missing_periods(periods) == skipped_periods(events, periods[-1])
     traj = load_trajectory(log)  # the report reads the torn file too
     assert len(traj["state.t"]) >= len(times) - 100
+
+
+def test_a_killed_cart_process_is_named_silent_and_the_run_ends_with_its_metrics(tmp_path):
+    """The run's own cart process killed mid-run (no report from it): the
+    controller stops safely, says the cart fell silent, and metrics.json says
+    the cart's process ended early."""
+    out, proc = _start(tmp_path, "hal=can", "controller=asta", "duration=30")
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and (not (out / "run.mcap").exists() or _last_log_time(out / "run.mcap") < 0.5):
+            time.sleep(0.1)
+        carts = _children(proc.pid)
+        assert len(carts) == 1, carts
+        os.kill(carts[0], signal.SIGKILL)
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "aborted" and metrics["abort_reason"].startswith("cart silent: "), metrics
+    assert metrics["cart"]["crash"] == "the cart's process ended early (exit code -9)", metrics["cart"]
+    assert "Traceback" not in stderr
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
@@ -268,8 +318,9 @@ def test_hil_survives_malformed_frames_and_a_90_percent_bus_load_flood():
         thread = threading.Thread(target=flood, daemon=True)
         thread.start()
         try:
+            # The cart as a thread of this process, on python-can's virtual bus: the flood shares that bus.
             return run_hil(build(compose(["hal=can", "controller=asta", "duration=3",
-                                          f"hal.can.channel={channel}"])))
+                                          f"hal.can.channel={channel}", "hal.virtual_cart_process=false"])))
         finally:
             stop.set()
             thread.join(timeout=5)
@@ -291,7 +342,7 @@ def test_hil_survives_malformed_frames_and_a_90_percent_bus_load_flood():
     # periods were is the machine's figure, benchmarks/bench_hil.py's business
     assert loop["cycles"] + loop["skipped_periods"] == 300
     rejected_ctrl = loop["frames_rejected"]
-    rejected_cart = cart.link.protocol.rejected
+    rejected_cart = cart.rejected
     for counts in (rejected_ctrl, rejected_cart):
         assert counts["unknown_id"] > 1000 and counts["bad_length"] > 50 and counts["bad_crc"] > 50
 

@@ -1,6 +1,6 @@
 # @package _global_
 # Fault x severity matrix (ASTA at 100 Hz, the fault from 1 s on; cpsmc/hal/faults.py):
-# on the CAN link of a HIL run with an in-process virtual cart, or with
+# on the CAN link of a HIL run with the run's own virtual cart, or with
 # hal=sim on the simulated cart in simulated time (seconds; the frame-level
 # faults, which need a CAN link, are left out there). The sweep directory
 # gets faults.md / faults.csv: stayed up, detected (by whom), time from the

@@ -188,9 +188,11 @@ class CanBusConfig:
 
 @dataclasses.dataclass
 class CanHalConfig(CartConfig):
-    """The HAL over CAN (hil/cart.dbc). virtual_cart: start a virtual cart in
-    this process on the same bus (the default on the virtual interface);
-    sensors: the virtual cart's sensors (ideal | realistic); watchdog_s: the
+    """The HAL over CAN (hil/cart.dbc). virtual_cart: start the run's own
+    virtual cart (the default on the virtual interface); virtual_cart_process:
+    run it in a process of its own on a private unix_datagram channel (true),
+    or as a thread of the controller's on python-can's virtual bus (false:
+    one interpreter lock for both; cpsmc.hal.can.cart_host); sensors: the virtual cart's sensors (ideal | realistic); watchdog_s: the
     cart's motor watchdog (s); track_limit_m: the cart's emergency-stop
     position (m); sensor_timeout_periods: the controller's stale-sensor limit
     (control periods); sync_wait: how long the controller waits for sensor
@@ -204,6 +206,7 @@ class CanHalConfig(CartConfig):
     name: str = "can"
     can: CanBusConfig = dataclasses.field(default_factory=CanBusConfig)
     virtual_cart: bool = True
+    virtual_cart_process: bool = True
     sensors: str = "realistic"
     watchdog_s: float = 0.05
     track_limit_m: float = 2.0

@@ -2,14 +2,15 @@
 run and what its session opens and closes.
 
 :meth:`CanBackend.session` opens the bus (wrapped in a link fault if one is
-asked for), starts the in-process :class:`cpsmc.hal.can.virtual_cart.VirtualCart`
-on its own bus end when ``hal.virtual_cart`` is true, and yields the backend;
-at the end it stops the cart's thread and shuts the buses down. During the run
-the backend arms the link faults with the loop's clock, hands every frame to
-the recorder's frame log in each period's idle end, and afterwards says what
-the fault outcome and ``metrics.json`` need (the link's counts, the virtual
-cart's own). The session runner (:func:`cpsmc.engine.session.run_session`)
-drives it as it drives any backend.
+asked for) and, when ``hal.virtual_cart`` is true, the run's own
+:class:`cpsmc.hal.can.virtual_cart.VirtualCart`: in a process of its own on a
+private channel, or as a thread of this one (:mod:`cpsmc.hal.can.cart_host`),
+and yields the backend; at the end it stops the cart and shuts the buses
+down. During the run the backend arms the link faults with the loop's clock,
+hands every frame to the recorder's frame log in each period's idle end, and
+afterwards says what the fault outcome and ``metrics.json`` need (the link's
+counts, the virtual cart's own). The session runner
+(:func:`cpsmc.engine.session.run_session`) drives it as it drives any backend.
 """
 
 from __future__ import annotations
@@ -31,14 +32,15 @@ from cpsmc.core.drivetrain import DCMotor, Drivetrain
 from cpsmc.hal import realtime
 from cpsmc.hal.base import Clock
 from cpsmc.hal.can.cart import CanCart, CanLink, only_loopback, open_bus
+from cpsmc.hal.can.cart_host import CartProcess, CartReport, ThreadCart, fork_available
 from cpsmc.hal.can.protocol import DBC_PATH, CartProtocol
 from cpsmc.hal.can.unixbus import channel_dir
 from cpsmc.hal.can.virtual_cart import VirtualCart
 from cpsmc.hal.faults import FaultyBus
 from cpsmc.hal.sensors import SimSensors
 
-#: Below this control period (s) an in-process cart, sharing Python's GIL with the
-#: controller, answers late (benchmarks/bench_hil.py runs 1 kHz with the cart apart).
+#: Below this control period (s) a cart in the controller's thread, sharing Python's GIL
+#: with it, answers late (benchmarks/bench_hil.py compares it with the cart's own process).
 IN_PROCESS_CART_MIN_TS = 0.005
 
 
@@ -99,9 +101,13 @@ def _check_can(cfg: dict, Ts: float) -> None:
     _require("hal.virtual_cart", not hcfg["virtual_cart"] or interface == "virtual",
              "false unless hal.can.interface=virtual (a separate cart serves other buses)",
              hcfg["virtual_cart"])
-    _require("hal.busy_wait", not hcfg["busy_wait"] or not hcfg["virtual_cart"],
-             "false with an in-process cart (a spinning loop holds Python's GIL and starves the "
-             "cart's thread; run the cart in its own process)", hcfg["busy_wait"])
+    in_thread = hcfg["virtual_cart"] and not hcfg["virtual_cart_process"]
+    _require("hal.busy_wait", not hcfg["busy_wait"] or not in_thread,
+             "false with the cart in the controller's thread (a spinning loop holds Python's GIL "
+             "and starves the cart's thread; hal.virtual_cart_process=true runs it apart)", hcfg["busy_wait"])
+    _require("hal.virtual_cart_process", not (hcfg["virtual_cart"] and hcfg["virtual_cart_process"])
+             or fork_available(), "false on this platform (a cart process is forked, and it cannot fork)",
+             hcfg["virtual_cart_process"])
     if hcfg["dbc"] is not None:
         check_dbc(hcfg["dbc"])
     realtime.check(hcfg["realtime"])
@@ -134,11 +140,13 @@ class CanBackend(CanCart):
     logs_frames = True
     link_faults = True
 
-    #: Set by :meth:`session`: the in-process virtual cart (or None), the buses
-    #: that inject a link fault, the recorder's frame log (or None).
-    virtual_cart: Optional[VirtualCart] = None
+    #: Set by :meth:`session`: the host of the run's own virtual cart (or None), the
+    #: buses of this end that inject a link fault, the recorder's frame log (or None).
+    cart_host = None
     faulty_buses: tuple = ()
     frame_log = None
+    #: After the session: what the run's own virtual cart counted (or None).
+    virtual_cart: Optional[CartReport] = None
     true_state_end = None
 
     check_config = staticmethod(_check_can)
@@ -154,43 +162,57 @@ class CanBackend(CanCart):
         cfg = exp.cfg
         hcfg = cfg["hal"]
         bus_cfg = hcfg["can"]
-        if hcfg["virtual_cart"] and exp.settings.Ts < IN_PROCESS_CART_MIN_TS:
-            print(f"note: at controller.Ts={exp.settings.Ts:g} s the in-process cart shares Python's GIL with "
-                  "the controller and answers late; run it in its own process (docs: drive a cart over CAN, "
-                  "1 kHz)", file=sys.stderr)
+        in_process = hcfg["virtual_cart"] and not hcfg["virtual_cart_process"]
+        if in_process and exp.settings.Ts < IN_PROCESS_CART_MIN_TS:
+            print(f"note: at controller.Ts={exp.settings.Ts:g} s the cart in the controller's thread shares "
+                  "Python's GIL with it and answers late; hal.virtual_cart_process=true runs it apart",
+                  file=sys.stderr)
         fault = exp.fault
         fault_rng = np.random.default_rng([cfg["seed"], 2])
-        bus = open_bus(bus_cfg["interface"], bus_cfg["channel"], bus_cfg["bitrate"])
-        faulty = []
-        if fault.active_on_link:
-            bus = FaultyBus(bus, fault, fault_rng)
-            faulty.append(bus)
-        virtual = cart_thread = cart_stop = cart_bus = None
+
+        def make_cart(cart_bus, rng):
+            """The run's virtual cart on ``cart_bus`` (its end of a link fault from ``rng``)."""
+            faulty = []
+            if fault.active_on_link:
+                cart_bus = FaultyBus(cart_bus, fault, rng)
+                faulty.append(cart_bus)
+            # The cart's noise has its own stream of the run's seed.
+            return make_virtual_cart(exp, cart_bus, np.random.default_rng([cfg["seed"], 1])), faulty
+
+        host = bus = None
         try:
-            if hcfg["virtual_cart"]:
-                cart_bus = open_bus(bus_cfg["interface"], bus_cfg["channel"])
-                if fault.active_on_link:
-                    cart_bus = FaultyBus(cart_bus, fault, fault_rng)
-                    faulty.append(cart_bus)
-                # The cart's noise has its own stream of the run's seed.
-                cart_rng = np.random.default_rng([cfg["seed"], 1])
-                virtual = make_virtual_cart(exp, cart_bus, cart_rng)
-                cart_thread, cart_stop = virtual.start_thread()
+            if hcfg["virtual_cart"] and hcfg["virtual_cart_process"]:
+                # Forked before this end's bus exists, so the child holds no socket of it. Its end
+                # of a link fault draws its own stream: a copy of this end's would drop the same frames.
+                host = CartProcess(lambda channel: open_bus("unix_datagram", channel),
+                                   lambda cart_bus: make_cart(cart_bus, np.random.default_rng([cfg["seed"], 3])),
+                                   ready_timeout_s=hcfg["connect_timeout_s"])
+                bus = open_bus("unix_datagram", host.channel)
+            else:
+                bus = open_bus(bus_cfg["interface"], bus_cfg["channel"], bus_cfg["bitrate"])
+                if in_process:
+                    host = ThreadCart(open_bus(bus_cfg["interface"], bus_cfg["channel"]),
+                                      lambda cart_bus: make_cart(cart_bus, fault_rng))
+            faulty = []
+            if fault.active_on_link:
+                bus = FaultyBus(bus, fault, fault_rng)
+                faulty.append(bus)
             link = CanLink(bus, CartProtocol(run_dbc(cfg)), record_frames=frame_log is not None)
             motor_params, radius = motor_model(cfg)
             backend = cls(link, motor_params.V_max, Drivetrain(motor_params, radius), exp.settings.Ts,
                           sync_wait=hcfg["sync_wait"], connect_timeout_s=hcfg["connect_timeout_s"],
                           reset_physics=hcfg["session_reset"], stop=stop, busy_wait=hcfg["busy_wait"],
                           watchdog_s=hcfg["watchdog_s"])
-            backend.virtual_cart, backend.faulty_buses, backend.frame_log = virtual, tuple(faulty), frame_log
+            backend.cart_host, backend.faulty_buses, backend.frame_log = host, tuple(faulty), frame_log
             yield backend
+            if host is not None:
+                backend.virtual_cart = host.stop()
+                host = None
         finally:
-            if cart_stop is not None:
-                cart_stop.set()
-                cart_thread.join(timeout=2.0)
-            bus.shutdown()
-            if cart_bus is not None:
-                cart_bus.shutdown()
+            if host is not None:  # (an exception above: the cart goes all the same)
+                host.stop()
+            if bus is not None:
+                bus.shutdown()
 
     # --- the session runner's hooks (cpsmc.hal.interface.CartInterface) -------------------
     def loop_clock(self) -> Clock:
@@ -200,6 +222,8 @@ class CanBackend(CanCart):
         super().arm(t0)
         for bus in self.faulty_buses:
             bus.arm(t0)
+        if self.cart_host is not None:
+            self.cart_host.arm(t0)
         if self.frame_log is not None:
             self.frame_log.t0 = t0
 
@@ -216,26 +240,26 @@ class CanBackend(CanCart):
     def deactivate(self, t: float) -> None:
         # The true pendulum as the run left it, read before the motors go off and the
         # session closes: a virtual cart runs on in real time, and unpowered it falls.
-        if self.virtual_cart is not None:
-            self.true_state_end = self.virtual_cart.plant.state
+        if self.cart_host is not None:
+            self.true_state_end = self.cart_host.plant_state()
         super().deactivate(t)
 
     def finish(self) -> None:
-        if self.virtual_cart is not None and self.true_state_end is None:  # (a loop that never activated)
-            self.true_state_end = self.virtual_cart.plant.state
+        if self.cart_host is not None and self.true_state_end is None:  # (a loop that never activated)
+            self.true_state_end = self.cart_host.plant_state()
         if self.frame_log is not None:  # the rest, with no deadline now
             self.frame_log.encode(self.link.frames)
             self.frame_log.flush()
 
     def fault_evidence(self) -> tuple:
         link_stats: dict = {}
-        for bus in self.faulty_buses:
-            for key, value in bus.stats.items():
-                link_stats[key] = link_stats.get(key, 0) + value
         cart = self.virtual_cart
+        for stats in [bus.stats for bus in self.faulty_buses] + [cart.link_stats if cart is not None else {}]:
+            for key, value in stats.items():
+                link_stats[key] = link_stats.get(key, 0) + value
         return (cart.events if cart is not None else (), link_stats,
                 {"rejected_by_controller": dict(self.link.protocol.rejected),
-                 "rejected_by_cart": dict(cart.link.protocol.rejected) if cart is not None else None})
+                 "rejected_by_cart": cart.rejected if cart is not None else None})
 
     def session_metrics(self) -> dict:
         out = {"metrics_source": "estimate (the controller's view over CAN)"}
@@ -246,9 +270,11 @@ class CanBackend(CanCart):
                                     "uptime_ms": int(heard[0]["UptimeMs"])}
         cart = self.virtual_cart
         if cart is not None:
-            out["cart"] = {"rejected_frames": dict(cart.link.protocol.rejected),
-                           "saturated_samples": dict(cart.link.protocol.saturated),
-                           "state": int(cart.state), "events": [e[1] for e in cart.events],
+            out["cart"] = {"rejected_frames": cart.rejected, "saturated_samples": cart.saturated,
+                           "state": cart.state, "events": [e[1] for e in cart.events],
                            "physics_overruns": cart.overruns,
-                           "true_state_end": [float(v) for v in self.true_state_end]}
+                           "true_state_end": None if self.true_state_end is None
+                           else [float(v) for v in self.true_state_end]}
+            if cart.crash is not None:
+                out["cart"]["crash"] = cart.crash
         return out
