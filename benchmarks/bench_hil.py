@@ -5,10 +5,11 @@ it (MCAP log with every CAN frame included).
    virtual cart in its own process (the ``hal=can`` default; issue 26):
    missed deadlines (target 0 in 10 of 10 runs), p99 period jitter (target
    at most 3x the floor, and <= 0.5 ms), p99 sensor-to-command latency
-   (target <= 1 ms). Before each run, the floor: a bare Python loop sleeping
-   to the same 10 ms deadlines for 10 s, its p99 lateness. Then the same run
-   three times with the cart as a thread of the controller's process
-   (``hal.virtual_cart_process=false``), for comparison.
+   (target <= 1 ms). Beside each run, in a process of its own over the same
+   time, the floor: a bare Python loop sleeping to the same 10 ms deadlines,
+   its p99 lateness and the periods it woke for after their end. Then the
+   same run three times with the cart as a thread of the controller's
+   process (``hal.virtual_cart_process=false``), for comparison.
 2. LQR at 1 kHz for 10 s (target: at most 0.1 % missed deadlines), with the
    cart in its own process on the ``unix_datagram`` bus and the controller
    busy-waiting (``hal.busy_wait=true``), as one would run a cart at 1 kHz.
@@ -84,23 +85,30 @@ def sleeping_floor(seconds: float, Ts: float = 0.01) -> dict:
     return {"p99_s": float(np.percentile(late, 99)), "max_s": float(late.max()), "missed": int((late > Ts).sum())}
 
 
-def distribution_100hz(runs: int, seconds: float, floor_s: float = 10.0) -> None:
-    """Issue 26: ASTA at 100 Hz, the cart in its own process, then in a thread."""
+def distribution_100hz(runs: int, seconds: float) -> None:
+    """Issue 26: ASTA at 100 Hz, the cart in its own process, then in a thread.
+    The floor runs in a process of its own *during* each run, over the same
+    time (a stall of the machine hits both): a missed deadline of the run's
+    where the floor also woke a period late is the machine's."""
     for label, extra, n in (("cart in its own process", [], runs),
                             ("cart in the controller's thread", ["hal.virtual_cart_process=false"], min(runs, 3))):
         clean, ratios = 0, []
         for i in range(n):
-            floor = sleeping_floor(floor_s)
-            r = run(["controller=asta", f"duration={seconds}", *extra])
+            floor_proc = subprocess.Popen([sys.executable, __file__, "--floor", str(seconds + 6)],
+                                          stdout=subprocess.PIPE, text=True)
+            try:
+                r = run(["controller=asta", f"duration={seconds}", *extra])
+            finally:
+                floor = json.loads(floor_proc.communicate(timeout=seconds + 60)[0])
             clean += r["status"] == "ok" and r["missed_deadlines"] == 0
             ratios.append(r["jitter_p99_s"] / floor["p99_s"])
             print(f"  100 Hz, {label}: run {i + 1:2d}: {r['status']}, {r['missed_deadlines']} missed of "
                   f"{r['cycles']}, jitter p99 {r['jitter_p99_s'] * 1e3:.3f} ms (max {r['jitter_max_s'] * 1e3:.2f}), "
                   f"latency p99 {r['latency_p99_s'] * 1e3:.3f} ms (max {r['latency_max_s'] * 1e3:.2f}); "
-                  f"floor: p99 lateness {floor['p99_s'] * 1e3:.3f} ms (max {floor['max_s'] * 1e3:.2f}, "
-                  f"{floor['missed']} missed); jitter {ratios[-1]:.2f}x the floor", flush=True)
+                  f"floor beside it: p99 lateness {floor['p99_s'] * 1e3:.3f} ms (max {floor['max_s'] * 1e3:.2f}, "
+                  f"{floor['missed']} periods woken after their end); jitter {ratios[-1]:.2f}x the floor", flush=True)
         print(f"100 Hz x {seconds:g} s x {n} (ASTA, {label}): {clean} of {n} runs ok with 0 missed deadlines "
-              f"(target {n} of {n}); jitter p99 at most {max(ratios):.2f}x the floor measured before it "
+              f"(target {n} of {n}); jitter p99 at most {max(ratios):.2f}x the floor measured beside it "
               f"(target <= 3x)", flush=True)
 
 
@@ -270,6 +278,9 @@ def main() -> None:
 
     if sys.argv[1:2] == ["--echo"]:
         _echo(sys.argv[2], float(sys.argv[3]))
+        return
+    if sys.argv[1:2] == ["--floor"]:
+        print(json.dumps(sleeping_floor(float(sys.argv[2]))))
         return
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--short", action="store_true", help="10 s and 3 s runs, 3 of each")
