@@ -5,9 +5,10 @@ it (MCAP log with every CAN frame included).
    virtual cart in its own process (the ``hal=can`` default; issue 26):
    missed deadlines (target 0 in 10 of 10 runs), p99 period jitter (target
    at most 3x the floor, and <= 0.5 ms), p99 sensor-to-command latency
-   (target <= 1 ms). Beside each run, in a process of its own over the same
-   time, the floor: a bare Python loop sleeping to the same 10 ms deadlines,
-   its p99 lateness and the periods it woke for after their end. Then the
+   (target <= 1 ms). Beside each run, in a process of its own over about the
+   same time (from the run's start-up to a few seconds after it), the floor:
+   a bare Python loop waking to the same 10 ms deadlines with the loop's
+   clock, its p99 lateness and the periods it woke for after their end. Then the
    same run three times with the cart as a thread of the controller's
    process (``hal.virtual_cart_process=false``), for comparison.
 2. LQR at 1 kHz for 10 s (target: at most 0.1 % missed deadlines), with the
@@ -68,20 +69,21 @@ def run(overrides: list[str]) -> dict:
 
 
 def sleeping_floor(seconds: float, Ts: float = 0.01) -> dict:
-    """A bare Python loop sleeping to fixed deadlines every ``Ts``: its p99
-    and max lateness (s) and the periods it woke for after their end. No
-    loop on this machine wakes more punctually."""
+    """A bare Python loop waking every ``Ts`` as the wall-clock loop does
+    (:class:`cpsmc.hal.base.Clock`: sleep, then spin the last part), doing
+    nothing else: its p99 and max lateness (s) and the periods it woke for
+    after their end. A loop that also works can only wake later."""
     import numpy as np
 
+    from cpsmc.hal.base import Clock
+
+    clock = Clock()
     n = int(round(seconds / Ts))
     late = np.empty(n)
-    t0 = time.perf_counter() + 0.05
+    t0 = clock.now() + 0.05
     for k in range(n):
         due = t0 + k * Ts
-        wait = due - time.perf_counter()
-        if wait > 0:
-            time.sleep(wait)
-        late[k] = time.perf_counter() - due
+        late[k] = clock.sleep_until(due) - due
     return {"p99_s": float(np.percentile(late, 99)), "max_s": float(late.max()), "missed": int((late > Ts).sum())}
 
 
@@ -98,8 +100,10 @@ def distribution_100hz(runs: int, seconds: float) -> None:
                                           stdout=subprocess.PIPE, text=True)
             try:
                 r = run(["controller=asta", f"duration={seconds}", *extra])
-            finally:
                 floor = json.loads(floor_proc.communicate(timeout=seconds + 60)[0])
+            finally:
+                floor_proc.kill()  # (done by now, unless the run failed)
+                floor_proc.wait()
             clean += r["status"] == "ok" and r["missed_deadlines"] == 0
             ratios.append(r["jitter_p99_s"] / floor["p99_s"])
             print(f"  100 Hz, {label}: run {i + 1:2d}: {r['status']}, {r['missed_deadlines']} missed of "

@@ -1,7 +1,7 @@
 """Benchmark: does a live viewer cost the wall-clock loop its deadlines? (issue 15)
 
 A hal=can run at 100 Hz for ``--seconds`` (default 60) against the
-in-process virtual cart, twice in the same session: without a live view,
+run's own virtual cart (in its own process), twice in the same session: without a live view,
 and with ``live=true`` and a viewer (cpsmc.io.live.FoxgloveClient) subscribed
 to every channel. Prints each run's missed deadlines, skipped periods,
 p99 jitter and latency, and the messages the viewer received.
@@ -61,7 +61,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--rounds", type=int, default=1, help="rounds of the three variants, alternated")
     args = parser.parse_args()
-    print(f"100 Hz x {args.seconds:g} s, hal=can, in-process virtual cart")
+    print(f"100 Hz x {args.seconds:g} s, hal=can, the run's own virtual cart")
     print(f"{'':>22} {'missed':>7} {'skipped':>8} {'jitter p99 ms':>14} {'latency p99 ms':>15} {'viewer got':>11}")
     labels = {"off": "no live view", "server": "live=true, no viewer", "viewer": "live=true + viewer"}
     totals = {k: 0 for k in labels}

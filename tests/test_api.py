@@ -258,7 +258,7 @@ def test_a_can_config_run_from_python_drives_the_cart_as_the_command_line_does(r
         assert metrics["status"] == "ok", metrics
         assert metrics["metrics_source"] == "estimate (the controller's view over CAN)"
         assert loop["cycles"] + loop["skipped_periods"] == 50
-        assert "rejected_frames" in metrics["cart"]  # the in-process virtual cart served the session
+        assert "rejected_frames" in metrics["cart"]  # the run's own virtual cart served the session
     assert built.loop is not None and len(api.trajectory["t"]) == api.metrics["loop"]["cycles"]
 
 

@@ -247,13 +247,15 @@ def _socketcan_vcan0():
     return None
 
 
-@pytest.fixture(params=["virtual", "remote", "unix_datagram", "socketcan"])
+@pytest.fixture(params=["virtual", "virtual-thread", "remote", "unix_datagram", "socketcan"])
 def transport(request, tmp_path):
-    """(overrides for experiments/run.py, cart process or None)."""
+    """(overrides for experiments/run.py, cart process or None). ``virtual``: the
+    run's own cart in its own process; ``virtual-thread``: in a thread of the run's."""
     kind = request.param
     extra = []
-    if kind == "virtual":
-        yield ["hal.can.interface=virtual", f"hal.can.channel=suite{os.getpid()}"], None
+    if kind.startswith("virtual"):
+        yield ["hal.can.interface=virtual", f"hal.can.channel=suite{os.getpid()}",
+               f"hal.virtual_cart_process={kind == 'virtual'}"], None
         return
     if kind == "socketcan":
         reason = _socketcan_vcan0()
@@ -339,6 +341,31 @@ def test_ten_second_hil_run_with_asta_at_100hz_stays_up(tmp_path):
                                                                   metrics.get("cart"))
     assert abs(metrics["cart"]["true_state_end"][0]) < 0.05  # the true pendulum, in the cart
     assert cart.rejected == {} and cart.pid != os.getpid()  # the default: the cart in a process of its own
+
+
+def test_a_cart_process_that_cannot_start_says_why_and_leaves_no_channel(tmp_path, monkeypatch):
+    import tempfile
+
+    from cpsmc.hal.can.cart_host import CartProcess
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # where the run's channel is made
+
+    def no_bus(channel):
+        raise OSError("no bus here")
+
+    with pytest.raises(RuntimeError, match=r"^the virtual cart's process did not start: OSError: no bus here$"):
+        CartProcess(no_bus, lambda bus: None)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_spinning_loop_beside_its_cart_process_needs_a_second_cpu(monkeypatch):
+    from cpsmc.common.errors import ConfigError
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    build(compose(["hal=can", "hal.busy_wait=true"]))  # two CPUs: the cart process has one of its own
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})  # as under taskset -c 0
+    with pytest.raises(ConfigError, match="^hal.busy_wait: must be false on one CPU"):
+        build(compose(["hal=can", "hal.busy_wait=true"]))
 
 
 def test_udp_multicast_is_refused_outside_a_private_network_namespace(tmp_path):

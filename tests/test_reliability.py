@@ -50,9 +50,10 @@ def skipped_periods(events, last: int, Ts: float = 0.01) -> set:
 
 
 def _start(tmp_path, *overrides):
+    """A run in a process group of its own (a signal to the group reaches its cart process too)."""
     out = tmp_path / "run"
     proc = subprocess.Popen([*RUN, *overrides, f"hydra.run.dir={out}"], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     return out, proc
 
 
@@ -78,6 +79,24 @@ def _children(pid: int) -> list[int]:
     return found
 
 
+def _socket_dirs(pid: int) -> set[Path]:
+    """The directories of the Unix sockets ``pid`` has bound (its bus channels)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    dirs = set()
+    for line in Path("/proc/net/unix").read_text().splitlines()[1:]:
+        fields = line.split()
+        if len(fields) >= 8 and fields[6] in inodes and fields[7].startswith("/"):
+            dirs.add(Path(fields[7]).parent)
+    return dirs
+
+
 def _running(pid: int) -> bool:
     """Whether ``pid`` is a live process (not gone, not a zombie nobody reaped)."""
     try:
@@ -100,6 +119,7 @@ def test_sigkill_leaves_a_log_readable_up_to_the_last_second_and_recoverable(tmp
         time.sleep(random.Random(os.getpid()).uniform(0.5, 2.5))  # a random moment
         on_disk = _last_log_time(log)  # what a reader found just before the kill
         carts = _children(proc.pid)
+        channels = set().union(*map(_socket_dirs, carts))
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
         deadline = time.time() + 10
@@ -108,8 +128,11 @@ def test_sigkill_leaves_a_log_readable_up_to_the_last_second_and_recoverable(tmp
     finally:
         if proc.poll() is None:
             proc.kill()
+        for pid in filter(_running, carts):
+            os.kill(pid, signal.SIGKILL)
     assert len(carts) == 1, carts  # the run's cart, in its own process
     assert not any(map(_running, carts)), "the cart process outlived the killed controller"
+    assert len(channels) == 1 and not any(map(Path.exists, channels)), channels  # its private channel, gone
     assert on_disk >= 1.0, "the run never logged its first second"
     assert not (out / "metrics.json").exists()
     with pytest.raises(Exception):
@@ -152,22 +175,26 @@ def test_a_killed_cart_process_is_named_silent_and_the_run_ends_with_its_metrics
             proc.kill()
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["status"] == "aborted" and metrics["abort_reason"].startswith("cart silent: "), metrics
-    assert metrics["cart"]["crash"] == "the cart's process ended early (exit code -9)", metrics["cart"]
+    assert metrics["cart"]["crash"].startswith("the cart's process gave no report"), metrics["cart"]
+    assert metrics["cart"]["crash"].endswith("exit code -9)") and metrics["cart"]["rejected_frames"] is None
     assert "Traceback" not in stderr
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_sigint_and_sigterm_finalise_the_log_and_write_aborted_metrics(tmp_path, sig):
+    """The signal goes to the run's process group, as a terminal's Ctrl-C, ``timeout`` or a CI's
+    cancellation sends it: the controller stops the run safely, and then its cart, which reports."""
     out, proc = _start(tmp_path, "hal=can", "controller=lqr", "duration=30")
     deadline = time.time() + 60
     while time.time() < deadline and not (out / "run.mcap").exists():
         time.sleep(0.1)
     while time.time() < deadline and _last_log_time(out / "run.mcap") < 0.6:  # 60 periods on disk
         time.sleep(0.1)
-    proc.send_signal(sig)
+    os.killpg(proc.pid, sig)
     proc.wait(timeout=20)
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["status"] == "aborted" and metrics["abort_reason"].startswith("signal")
+    assert "crash" not in metrics["cart"] and metrics["cart"]["events"][-1].endswith("closed"), metrics["cart"]
     with open(out / "run.mcap", "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics.message_count > 50

@@ -40,8 +40,8 @@ def once_more_after_a_stall(run: Callable[[int], R], good: Callable[[R], bool],
 
 def run_hil(exp, **kwargs):
     """A hal=can session (:func:`cpsmc.engine.session.run_session`): (its
-    metrics, their ``loop`` object, the in-process virtual cart or None)."""
+    metrics, their ``loop`` object, the report of the run's own virtual cart or None)."""
     from cpsmc.engine.session import run_session
 
     session = run_session(exp, **kwargs)
-    return session.metrics, session.metrics["loop"], session.backend.virtual_cart
+    return session.metrics, session.metrics["loop"], session.backend.cart_report

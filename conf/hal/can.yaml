@@ -8,7 +8,7 @@ defaults:
   - /hal/sensor@sensor: default
   - /hal/fault@fault: none     # hal/fault=drop_5pct ... (conf/hal/fault/)
   - _self_
-can:
+can:                        # virtual: the run's own private bus (to its cart's process, or python-can's virtual bus)
   interface: virtual
   channel: cpsmc
   bitrate: 500000

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Optional
@@ -32,7 +33,7 @@ from cpsmc.core.drivetrain import DCMotor, Drivetrain
 from cpsmc.hal import realtime
 from cpsmc.hal.base import Clock
 from cpsmc.hal.can.cart import CanCart, CanLink, only_loopback, open_bus
-from cpsmc.hal.can.cart_host import CartProcess, CartReport, ThreadCart, fork_available
+from cpsmc.hal.can.cart_host import CartProcess, CartReport, ThreadCart, cart_process_supported, summed
 from cpsmc.hal.can.protocol import DBC_PATH, CartProtocol
 from cpsmc.hal.can.unixbus import channel_dir
 from cpsmc.hal.can.virtual_cart import VirtualCart
@@ -41,7 +42,7 @@ from cpsmc.hal.sensors import SimSensors
 
 #: Below this control period (s) a cart in the controller's thread, sharing Python's GIL
 #: with it, answers late (benchmarks/bench_hil.py compares it with the cart's own process).
-IN_PROCESS_CART_MIN_TS = 0.005
+THREAD_CART_MIN_TS = 0.005
 
 
 def motor_model(cfg: dict) -> tuple[DCMotor, float]:
@@ -69,6 +70,11 @@ def make_virtual_cart(exp, bus, rng: np.random.Generator) -> VirtualCart:
     link = CanLink(bus, CartProtocol(run_dbc(cfg)), record_frames=False)
     return VirtualCart(plant, link, sensors, motor, radius, track_limit_m=hcfg["track_limit_m"],
                        watchdog_s=hcfg["watchdog_s"])
+
+
+def cart_process(hcfg: dict) -> bool:
+    """Whether the run's own cart runs in a process of its own (asked, and possible here)."""
+    return bool(hcfg["virtual_cart"] and hcfg["virtual_cart_process"] and cart_process_supported())
 
 
 def can_interfaces() -> frozenset:
@@ -101,13 +107,12 @@ def _check_can(cfg: dict, Ts: float) -> None:
     _require("hal.virtual_cart", not hcfg["virtual_cart"] or interface == "virtual",
              "false unless hal.can.interface=virtual (a separate cart serves other buses)",
              hcfg["virtual_cart"])
-    in_thread = hcfg["virtual_cart"] and not hcfg["virtual_cart_process"]
-    _require("hal.busy_wait", not hcfg["busy_wait"] or not in_thread,
-             "false with the cart in the controller's thread (a spinning loop holds Python's GIL "
-             "and starves the cart's thread; hal.virtual_cart_process=true runs it apart)", hcfg["busy_wait"])
-    _require("hal.virtual_cart_process", not (hcfg["virtual_cart"] and hcfg["virtual_cart_process"])
-             or fork_available(), "false on this platform (a cart process is forked, and it cannot fork)",
-             hcfg["virtual_cart_process"])
+    if hcfg["virtual_cart"] and hcfg["busy_wait"]:
+        _require("hal.busy_wait", cart_process(hcfg),
+                 "false with the cart in the controller's thread (a spinning loop holds Python's GIL "
+                 "and starves the cart's thread; hal.virtual_cart_process=true runs it apart)", True)
+        _require("hal.busy_wait", len(os.sched_getaffinity(0)) > 1,
+                 "false on one CPU (a spinning loop starves the run's cart process)", True)
     if hcfg["dbc"] is not None:
         check_dbc(hcfg["dbc"])
     realtime.check(hcfg["realtime"])
@@ -145,8 +150,9 @@ class CanBackend(CanCart):
     cart_host = None
     faulty_buses: tuple = ()
     frame_log = None
+    raw_bus = None  # this end's bus, under a link fault's wrapper
     #: After the session: what the run's own virtual cart counted (or None).
-    virtual_cart: Optional[CartReport] = None
+    cart_report: Optional[CartReport] = None
     true_state_end = None
 
     check_config = staticmethod(_check_can)
@@ -162,8 +168,12 @@ class CanBackend(CanCart):
         cfg = exp.cfg
         hcfg = cfg["hal"]
         bus_cfg = hcfg["can"]
-        in_process = hcfg["virtual_cart"] and not hcfg["virtual_cart_process"]
-        if in_process and exp.settings.Ts < IN_PROCESS_CART_MIN_TS:
+        apart = cart_process(hcfg)
+        in_thread = hcfg["virtual_cart"] and not apart
+        if in_thread and hcfg["virtual_cart_process"]:
+            print("note: the run's cart runs as a thread of this process here (a cart process is forked, "
+                  "on Linux only)", file=sys.stderr)
+        if in_thread and exp.settings.Ts < THREAD_CART_MIN_TS:
             print(f"note: at controller.Ts={exp.settings.Ts:g} s the cart in the controller's thread shares "
                   "Python's GIL with it and answers late; hal.virtual_cart_process=true runs it apart",
                   file=sys.stderr)
@@ -181,7 +191,7 @@ class CanBackend(CanCart):
 
         host = bus = None
         try:
-            if hcfg["virtual_cart"] and hcfg["virtual_cart_process"]:
+            if apart:
                 # Forked before this end's bus exists, so the child holds no socket of it. Its end
                 # of a link fault draws its own stream: a copy of this end's would drop the same frames.
                 host = CartProcess(lambda channel: open_bus("unix_datagram", channel),
@@ -190,10 +200,10 @@ class CanBackend(CanCart):
                 bus = open_bus("unix_datagram", host.channel)
             else:
                 bus = open_bus(bus_cfg["interface"], bus_cfg["channel"], bus_cfg["bitrate"])
-                if in_process:
+                if in_thread:
                     host = ThreadCart(open_bus(bus_cfg["interface"], bus_cfg["channel"]),
                                       lambda cart_bus: make_cart(cart_bus, fault_rng))
-            faulty = []
+            raw_bus, faulty = bus, []
             if fault.active_on_link:
                 bus = FaultyBus(bus, fault, fault_rng)
                 faulty.append(bus)
@@ -204,9 +214,10 @@ class CanBackend(CanCart):
                           reset_physics=hcfg["session_reset"], stop=stop, busy_wait=hcfg["busy_wait"],
                           watchdog_s=hcfg["watchdog_s"])
             backend.cart_host, backend.faulty_buses, backend.frame_log = host, tuple(faulty), frame_log
+            backend.raw_bus = raw_bus
             yield backend
             if host is not None:
-                backend.virtual_cart = host.stop()
+                backend.cart_report = host.stop()
                 host = None
         finally:
             if host is not None:  # (an exception above: the cart goes all the same)
@@ -252,11 +263,9 @@ class CanBackend(CanCart):
             self.frame_log.flush()
 
     def fault_evidence(self) -> tuple:
-        link_stats: dict = {}
-        cart = self.virtual_cart
-        for stats in [bus.stats for bus in self.faulty_buses] + [cart.link_stats if cart is not None else {}]:
-            for key, value in stats.items():
-                link_stats[key] = link_stats.get(key, 0) + value
+        cart = self.cart_report
+        link_stats = summed([bus.stats for bus in self.faulty_buses]
+                            + [cart.link_stats or {} if cart is not None else {}])
         return (cart.events if cart is not None else (), link_stats,
                 {"rejected_by_controller": dict(self.link.protocol.rejected),
                  "rejected_by_cart": cart.rejected if cart is not None else None})
@@ -268,7 +277,10 @@ class CanBackend(CanCart):
             out["cart_reported"] = {"state": int(heard[0]["State"]),
                                     "saturated_samples": int(heard[0]["SaturatedSamples"]),
                                     "uptime_ms": int(heard[0]["UptimeMs"])}
-        cart = self.virtual_cart
+        dropped = getattr(self.raw_bus, "dropped", None)
+        if dropped is not None:  # a unix_datagram bus: frames a node's full queue did not take
+            out["bus_dropped"] = {"controller": dropped}
+        cart = self.cart_report
         if cart is not None:
             out["cart"] = {"rejected_frames": cart.rejected, "saturated_samples": cart.saturated,
                            "state": cart.state, "events": [e[1] for e in cart.events],
@@ -277,4 +289,6 @@ class CanBackend(CanCart):
                            else [float(v) for v in self.true_state_end]}
             if cart.crash is not None:
                 out["cart"]["crash"] = cart.crash
+            if cart.bus_dropped is not None:
+                out.setdefault("bus_dropped", {})["cart"] = cart.bus_dropped
         return out

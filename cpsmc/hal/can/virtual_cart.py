@@ -297,7 +297,7 @@ class VirtualCart:
                 self.plant_status = kernels.ST_DIVERGED  # a plant that fails is not stepped again
                 self.fault(clock(), exc)
                 self.send_periodic(clock())  # the status and the heartbeat go on: the cart is alive
-        # Stopped (the in-process cart at the end of a run): what has arrived,
+        # Stopped (the run's own cart at the end of a run): what has arrived,
         # such as the controller's last stop and Close, still acts, as on a
         # cart that stays powered; a cart going away takes no new session.
         self._handle_each(self.link.receive(0.0), stopping=True)
@@ -330,7 +330,7 @@ class VirtualCart:
             pass
 
     def start_thread(self) -> tuple[threading.Thread, threading.Event]:
-        """Run in a daemon thread (the in-process HIL default); returns (thread, stop)."""
+        """Run in a daemon thread (``hal.virtual_cart_process=false``); returns (thread, stop)."""
         stop = threading.Event()
         thread = threading.Thread(target=self.run, args=(stop,), name="virtual-cart", daemon=True)
         thread.start()
