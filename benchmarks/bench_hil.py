@@ -105,7 +105,8 @@ def distribution_100hz(runs: int, seconds: float) -> None:
                 floor_proc.kill()  # (done by now, unless the run failed)
                 floor_proc.wait()
             clean += r["status"] == "ok" and r["missed_deadlines"] == 0
-            ratios.append(r["jitter_p99_s"] / floor["p99_s"])
+            # (Below a microsecond both are the clock's resolution, not a lateness.)
+            ratios.append(max(r["jitter_p99_s"], 1e-6) / max(floor["p99_s"], 1e-6))
             print(f"  100 Hz, {label}: run {i + 1:2d}: {r['status']}, {r['missed_deadlines']} missed of "
                   f"{r['cycles']}, jitter p99 {r['jitter_p99_s'] * 1e3:.3f} ms (max {r['jitter_max_s'] * 1e3:.2f}), "
                   f"latency p99 {r['latency_p99_s'] * 1e3:.3f} ms (max {r['latency_max_s'] * 1e3:.2f}); "
