@@ -66,16 +66,27 @@ def _last_log_time(path):
     return counts["last_log_time_s"] or 0.0
 
 
+def _wait_for_log(out: Path, seconds: float, timeout: float = 60) -> None:
+    """Until the run in ``out`` has ``seconds`` of log on disk (or ``timeout`` s pass)."""
+    log, deadline = out / "run.mcap", time.time() + timeout
+    while time.time() < deadline and (not log.exists() or _last_log_time(log) < seconds):
+        time.sleep(0.1)
+
+
+def _stat(pid) -> list[str]:
+    """The fields of /proc/PID/stat after the command's name (state, parent, ...)."""
+    return Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
+
+
 def _children(pid: int) -> list[int]:
     """The processes whose parent is ``pid`` (Linux's /proc)."""
     found = []
-    for entry in os.listdir("/proc"):
+    for entry in filter(str.isdigit, os.listdir("/proc")):
         try:
-            stat = Path(f"/proc/{entry}/stat").read_text()
-        except (OSError, ValueError):
+            if int(_stat(entry)[1]) == pid:
+                found.append(int(entry))
+        except OSError:  # (gone meanwhile)
             continue
-        if entry.isdigit() and int(stat.rpartition(")")[2].split()[1]) == pid:
-            found.append(int(entry))
     return found
 
 
@@ -100,7 +111,7 @@ def _socket_dirs(pid: int) -> set[Path]:
 def _running(pid: int) -> bool:
     """Whether ``pid`` is a live process (not gone, not a zombie nobody reaped)."""
     try:
-        return Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0] != "Z"
+        return _stat(pid)[0] != "Z"
     except OSError:
         return False
 
@@ -112,10 +123,8 @@ def test_sigkill_leaves_a_log_readable_up_to_the_last_second_and_recoverable(tmp
     run's own cart process goes with it."""
     out, proc = _start(tmp_path, "hal=can", "controller=asta", "duration=30")
     try:
-        deadline = time.time() + 60
         log = out / "run.mcap"
-        while time.time() < deadline and (not log.exists() or _last_log_time(log) < 1.0):
-            time.sleep(0.2)
+        _wait_for_log(out, 1.0)
         time.sleep(random.Random(os.getpid()).uniform(0.5, 2.5))  # a random moment
         on_disk = _last_log_time(log)  # what a reader found just before the kill
         carts = _children(proc.pid)
@@ -163,9 +172,7 @@ def test_a_killed_cart_process_is_named_silent_and_the_run_ends_with_its_metrics
     the cart's process ended early."""
     out, proc = _start(tmp_path, "hal=can", "controller=asta", "duration=30")
     try:
-        deadline = time.time() + 60
-        while time.time() < deadline and (not (out / "run.mcap").exists() or _last_log_time(out / "run.mcap") < 0.5):
-            time.sleep(0.1)
+        _wait_for_log(out, 0.5)
         carts = _children(proc.pid)
         assert len(carts) == 1, carts
         os.kill(carts[0], signal.SIGKILL)
@@ -185,11 +192,7 @@ def test_sigint_and_sigterm_finalise_the_log_and_write_aborted_metrics(tmp_path,
     """The signal goes to the run's process group, as a terminal's Ctrl-C, ``timeout`` or a CI's
     cancellation sends it: the controller stops the run safely, and then its cart, which reports."""
     out, proc = _start(tmp_path, "hal=can", "controller=lqr", "duration=30")
-    deadline = time.time() + 60
-    while time.time() < deadline and not (out / "run.mcap").exists():
-        time.sleep(0.1)
-    while time.time() < deadline and _last_log_time(out / "run.mcap") < 0.6:  # 60 periods on disk
-        time.sleep(0.1)
+    _wait_for_log(out, 0.6)  # 60 periods on disk
     os.killpg(proc.pid, sig)
     proc.wait(timeout=20)
     metrics = json.loads((out / "metrics.json").read_text())

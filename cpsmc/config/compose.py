@@ -192,8 +192,9 @@ class CanHalConfig(CartConfig):
     virtual cart (the default on the virtual interface); virtual_cart_process:
     run it in a process of its own on a private unix_datagram channel (true),
     or as a thread of the controller's on python-can's virtual bus (false:
-    one interpreter lock for both; cpsmc.hal.can.cart_host); sensors: the virtual cart's sensors (ideal | realistic); watchdog_s: the
-    cart's motor watchdog (s); track_limit_m: the cart's emergency-stop
+    one interpreter lock for both; cpsmc.hal.can.cart_host); sensors: the
+    virtual cart's sensors (ideal | realistic); watchdog_s: the cart's motor
+    watchdog (s); track_limit_m: the cart's emergency-stop
     position (m); sensor_timeout_periods: the controller's stale-sensor limit
     (control periods); sync_wait: how long the controller waits for sensor
     frames after Sync (fraction of a period); busy_wait: the controller spins

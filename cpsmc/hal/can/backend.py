@@ -213,8 +213,8 @@ class CanBackend(CanCart):
                           sync_wait=hcfg["sync_wait"], connect_timeout_s=hcfg["connect_timeout_s"],
                           reset_physics=hcfg["session_reset"], stop=stop, busy_wait=hcfg["busy_wait"],
                           watchdog_s=hcfg["watchdog_s"])
-            backend.cart_host, backend.faulty_buses, backend.frame_log = host, tuple(faulty), frame_log
-            backend.raw_bus = raw_bus
+            backend.cart_host, backend.raw_bus, backend.faulty_buses = host, raw_bus, tuple(faulty)
+            backend.frame_log = frame_log
             yield backend
             if host is not None:
                 backend.cart_report = host.stop()

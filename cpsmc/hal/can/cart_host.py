@@ -135,10 +135,9 @@ class ThreadCart:
     def stop(self) -> CartReport:
         self._stop.set()
         self.thread.join(timeout=STOP_TIMEOUT_S)
-        if self.thread.is_alive():  # (a cart stuck in a period: its daemon thread is left, its bus closed)
-            self.bus.shutdown()
+        self.bus.shutdown()  # (a cart stuck in a period: its daemon thread is left, its bus closed)
+        if self.thread.is_alive():
             return CartReport.lost(os.getpid(), f"the cart's thread did not stop within {STOP_TIMEOUT_S:g} s")
-        self.bus.shutdown()
         return CartReport.of(self.cart, self.faulty, self.bus)
 
 
@@ -186,7 +185,7 @@ class CartProcess:
             self._conn.send(("stop", None))
             return self._reply("report", STOP_TIMEOUT_S)
         except (EOFError, OSError, TimeoutError) as exc:
-            self._end()
+            self._end()  # (joined first, so that its exit code is known)
             return CartReport.lost(self.process.pid, f"the cart's process gave no report ({exc}; "
                                                      f"exit code {self.process.exitcode})")
         finally:
