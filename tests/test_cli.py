@@ -159,6 +159,29 @@ def test_nine_job_multirun_writes_table_and_figures(nine_job_sweep):
     assert "FOSMC delivers the least energy" in claims
 
 
+def test_a_report_s_figures_drawn_on_one_figure_are_those_of_a_new_figure_each(nine_job_sweep, tmp_path):
+    from cpsmc.analysis import report
+
+    jobs = report.collect(nine_job_sweep)
+    tasks = [task for task, _ in report.figure_tasks(nine_job_sweep, jobs, report.PANELS, "Figs. 3-9")]
+    # The sweep drew its second and third figure on the axes of its first.
+    for task in tasks[1:]:
+        fresh = tmp_path / f"fresh_{task['scenario']}.png"
+        assert report.draw_figure(**{**task, "path": str(fresh)})
+        assert fresh.read_bytes() == Path(task["path"]).read_bytes(), task["scenario"]
+    # After whole groups: one with a log missing, then one with none (no line sets the limits).
+    partial = {**tasks[0], "members": [dict(m) for m in tasks[0]["members"]]}
+    partial["members"][1]["job_dir"] = str(tmp_path / "gone")
+    empty = {**tasks[1], "members": [dict(m, job_dir=str(tmp_path / "gone")) for m in tasks[1]["members"]]}
+    figure = report.PanelFigure(report.PANELS)
+    assert report.draw_figure(**{**tasks[2], "path": str(tmp_path / "first.png")}, figure=figure)
+    for name, task in (("partial", partial), ("empty", empty)):
+        reused, fresh = tmp_path / f"{name}_reused.png", tmp_path / f"{name}_fresh.png"
+        assert not report.draw_figure(**{**task, "path": str(reused)}, figure=figure)
+        assert not report.draw_figure(**{**task, "path": str(fresh)})
+        assert reused.read_bytes() == fresh.read_bytes(), name
+
+
 def test_report_rebuilds_from_files(nine_job_sweep, tmp_path):
     before = (nine_job_sweep / "table.csv").read_text()
     (nine_job_sweep / "table.csv").unlink()

@@ -673,8 +673,12 @@ def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
             continue
         path.unlink(missing_ok=True)  # a new file, whatever the old one was linked to
         to_draw.append((address, task))
+    figures: dict = {}  # one PanelFigure per stack of panels, drawn again for each task
     for address, task in to_draw:
-        complete = draw_figure(**task)
+        key = tuple(map(tuple, task["panels"]))
+        if key not in figures:
+            figures[key] = PanelFigure(task["panels"])
+        complete = draw_figure(**task, figure=figures[key])
         if address is not None and complete:  # a figure missing a job's log is never kept
             try:
                 store.file_figure(address, Path(task["path"]))
@@ -712,45 +716,78 @@ def figure_tasks(sweep_dir: Path, jobs: list[dict], panels, counterpart: str) ->
 FIGURE_JOB_KEYS = ("job_dir", "u_ref_N", "controller", "status")  # what a figure reads of a job
 
 
-def draw_figure(path: str, panels: list, counterpart: str, scenario, surface: str, members: list[dict]) -> bool:
+def draw_figure(path: str, panels: list, counterpart: str, scenario, surface: str, members: list[dict],
+                figure: Optional["PanelFigure"] = None) -> bool:
     """Draw one scenario's figure (every member job's logged series) to
-    ``path``; True if every member's log was read (the figure is complete)."""
-    # A Figure of its own, drawn by Agg on savefig: no pyplot (no import of its
-    # backend machinery), no global state.
-    from matplotlib.figure import Figure
+    ``path``; True if every member's log was read (the figure is complete).
+    ``figure``: a :class:`PanelFigure` of these panels to draw it on (one of
+    its own otherwise)."""
+    figure = figure if figure is not None else PanelFigure(panels)
+    if figure.panels != [tuple(p) for p in panels]:
+        raise ValueError(f"figure: a figure of the panels {figure.panels}, not of {panels}")
+    return figure.draw(path, counterpart, scenario, surface, members)
 
-    suffix = "" if surface == "preset" else f"_{surface}"
-    fig = Figure(figsize=(8, 1.0 + 1.7 * len(panels)))
-    axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)
-    axes = axes[:, 0]
-    complete = True
-    for number, job in enumerate(members):
-        traj = load_trajectory(Path(job["job_dir"]), FIGURE_POINTS)
-        if traj is None:
-            complete = False
-            continue
-        u_ref = job.get("u_ref_N") or 1.0
-        label = f"{job.get('controller')} ({job['status']})"
-        color = f"C{number % 10}"  # one colour per controller in every panel (α: ASTA's only)
-        for ax, (key, _) in zip(axes, panels):
-            time_key = key.split(".")[0] + ".t"
-            if key in traj and time_key in traj:
-                y = traj[key] / u_ref if key == "control.u_avg" else traj[key]
-                ax.plot(traj[time_key], y, lw=0.8, label=label, color=color)
-    for ax, (_, ylabel) in zip(axes, panels):
-        ax.set_ylabel(ylabel)
-        ax.grid(True, alpha=0.3)
-    if axes[0].get_legend_handles_labels()[0]:  # a group whose logs are all unreadable has none
-        axes[0].legend(loc="upper right", fontsize=8)
-    axes[-1].set_xlabel("t (s)")
-    fig.suptitle(f"Scenario {scenario}{' (' + surface + ' surface)' if suffix else ''}: "
-                 f"counterpart of the paper's {counterpart}")
-    # Fixed margins for the fixed stack of panels (tight_layout measures every label, which is slow).
-    height = 1.0 + 1.7 * len(panels)
-    fig.subplots_adjust(left=0.11, right=0.98, bottom=0.5 / height, top=1 - 0.55 / height, hspace=0.12)
-    Path(path).unlink(missing_ok=True)
-    fig.savefig(path, dpi=90, format="png")
-    return complete
+
+class PanelFigure:
+    """A figure of stacked panels (``panels``: (series key, y label) pairs),
+    drawn again for each scenario of a report.
+
+    Its axes and their ticks are made once (a good part of what a new
+    figure costs), and each drawing is what a new figure of the same panels
+    would show: only the lines, the legend and the title change. A
+    Figure of its own, drawn by Agg on savefig: no pyplot (no import of its
+    backend machinery), no global state."""
+
+    def __init__(self, panels: list):
+        from matplotlib.figure import Figure
+
+        self.panels = [tuple(p) for p in panels]
+        height = 1.0 + 1.7 * len(panels)
+        self.fig = Figure(figsize=(8, height))
+        self.axes = self.fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
+        for ax, (_, ylabel) in zip(self.axes, self.panels):
+            ax.set_ylabel(ylabel)
+            ax.grid(True, alpha=0.3)
+        self.axes[-1].set_xlabel("t (s)")
+        # Fixed margins for the fixed stack of panels (tight_layout measures every label, which is slow).
+        self.fig.subplots_adjust(left=0.11, right=0.98, bottom=0.5 / height, top=1 - 0.55 / height, hspace=0.12)
+        self.used = False  # a drawing has set its axes' limits
+
+    def draw(self, path: str, counterpart: str, scenario, surface: str, members: list[dict]) -> bool:
+        """One scenario's figure to ``path``; True if every member's log was read."""
+        series = []
+        complete = True
+        for number, job in enumerate(members):
+            traj = load_trajectory(Path(job["job_dir"]), FIGURE_POINTS)
+            if traj is None:
+                complete = False
+                continue
+            series.append((number, job, traj))
+        if self.used and not series:  # no line to set the limits: a new figure's (0-1) axes
+            return PanelFigure(self.panels).draw(path, counterpart, scenario, surface, members)
+        for ax in self.axes:  # back to the axes of a new figure: no lines, no legend, limits from the data
+            for line in list(ax.get_lines()):
+                line.remove()
+            if ax.get_legend() is not None:
+                ax.get_legend().remove()
+            ax.relim()
+        for number, job, traj in series:
+            u_ref = job.get("u_ref_N") or 1.0
+            label = f"{job.get('controller')} ({job['status']})"
+            color = f"C{number % 10}"  # one colour per controller in every panel (α: ASTA's only)
+            for ax, (key, _) in zip(self.axes, self.panels):
+                time_key = key.split(".")[0] + ".t"
+                if key in traj and time_key in traj:
+                    y = traj[key] / u_ref if key == "control.u_avg" else traj[key]
+                    ax.plot(traj[time_key], y, lw=0.8, label=label, color=color)
+        if self.axes[0].get_legend_handles_labels()[0]:  # a group whose logs are all unreadable has none
+            self.axes[0].legend(loc="upper right", fontsize=8)
+        self.fig.suptitle(f"Scenario {scenario}{' (' + surface + ' surface)' if surface != 'preset' else ''}: "
+                          f"counterpart of the paper's {counterpart}")
+        Path(path).unlink(missing_ok=True)
+        self.fig.savefig(path, dpi=90, format="png")
+        self.used = True
+        return complete
 
 
 def _figure_store(jobs: list[dict]):
