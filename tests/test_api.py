@@ -18,7 +18,7 @@ import cpsmc
 ROOT = Path(__file__).resolve().parent.parent
 
 
-@pytest.mark.parametrize("module", ["cpsmc", "cpsmc.app.api", "cpsmc.controllers", "cpsmc.gym"])
+@pytest.mark.parametrize("module", ["cpsmc", "cpsmc.app.api", "cpsmc.controllers", "cpsmc.gym.cartpole"])
 def test_docstring_examples_run(module):
     result = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0 and result.failed == 0
