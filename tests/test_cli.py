@@ -169,13 +169,17 @@ def test_a_report_s_figures_drawn_on_one_figure_are_those_of_a_new_figure_each(n
         fresh = tmp_path / f"fresh_{task['scenario']}.png"
         assert report.draw_figure(**{**task, "path": str(fresh)})
         assert fresh.read_bytes() == Path(task["path"]).read_bytes(), task["scenario"]
-    # After whole groups: one with a log missing, then one with none (no line sets the limits).
+    # After whole groups: one with a log missing, one without ASTA's (its α panel has no
+    # line), then one with none (no line sets the limits).
     partial = {**tasks[0], "members": [dict(m) for m in tasks[0]["members"]]}
     partial["members"][1]["job_dir"] = str(tmp_path / "gone")
+    no_asta = {**tasks[1], "members": [dict(m) for m in tasks[1]["members"]]}
+    no_asta["members"][-1]["job_dir"] = str(tmp_path / "gone")
+    assert no_asta["members"][-1]["controller"] == "asta"
     empty = {**tasks[1], "members": [dict(m, job_dir=str(tmp_path / "gone")) for m in tasks[1]["members"]]}
     figure = report.PanelFigure(report.PANELS)
     assert report.draw_figure(**{**tasks[2], "path": str(tmp_path / "first.png")}, figure=figure)
-    for name, task in (("partial", partial), ("empty", empty)):
+    for name, task in (("partial", partial), ("no_asta", no_asta), ("empty", empty)):
         reused, fresh = tmp_path / f"{name}_reused.png", tmp_path / f"{name}_fresh.png"
         assert not report.draw_figure(**{**task, "path": str(reused)}, figure=figure)
         assert not report.draw_figure(**{**task, "path": str(fresh)})

@@ -780,6 +780,10 @@ class PanelFigure:
                 if key in traj and time_key in traj:
                     y = traj[key] / u_ref if key == "control.u_avg" else traj[key]
                     ax.plot(traj[time_key], y, lw=0.8, label=label, color=color)
+        for ax in self.axes:
+            if not ax.get_lines():  # a panel no member logs (α without ASTA): a new figure's 0-1
+                ax.set_ylim(0.0, 1.0)
+                ax.set_autoscaley_on(True)
         if self.axes[0].get_legend_handles_labels()[0]:  # a group whose logs are all unreadable has none
             self.axes[0].legend(loc="upper right", fontsize=8)
         self.fig.suptitle(f"Scenario {scenario}{' (' + surface + ' surface)' if surface != 'preset' else ''}: "
