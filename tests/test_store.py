@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from cpsmc.io.store import DamagedEntry, ResultStore, Unfileable, figure_key, job_code, plugin_code
+from cpsmc.io.store import DamagedEntry, NotRepeatable, ResultStore, Unfileable, figure_key, job_code, plugin_code
 from tests.conftest import PLUGIN
-from tests.test_cli import RUN
+from tests.test_cli import RUN, run_cli
 
 CFG = {"controller": {"name": "asta"}, "seed": 0}
 
@@ -174,6 +174,59 @@ def test_plugin_code_covers_its_files_and_a_class_without_a_source_file_is_unfil
     assert "plugins" not in job_code({"controller": {"name": "asta"}})  # cpsmc's own: in its sources
     assert set(code["libraries"]) >= {"numpy", "numba", "scipy", "pymunk", "python-can", "cantools",
                                       "hydra-core", "omegaconf"}
+
+
+def test_a_plugin_law_s_kernel_cache_key_sees_an_edit_of_a_helper_in_another_module(tmp_path, monkeypatch):
+    """numba's own cache would serve a law's old helper; the key holds the plug-in's whole code."""
+    from cpsmc.common.codehash import class_code
+    from cpsmc.numerics.lawkernels import _law_source
+
+    pkg = tmp_path / "planted_law"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "helpers.py").write_text("def gain(x):\n    return 2.0 * x\n")
+    (pkg / "law.py").write_text("from planted_law.helpers import gain\n\n\nclass Law:\n"
+                                "    @staticmethod\n    def law(x):\n        return gain(x)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    from planted_law.law import Law
+
+    before = _law_source(Law)
+    (pkg / "helpers.py").write_text("def gain(x):\n    return 3.0 * x\n")  # the helper, edited
+    class_code.cache_clear()
+    assert _law_source(Law) != before
+
+
+def test_a_job_s_code_is_every_law_and_study_it_runs(tmp_path, monkeypatch):
+    """A Monte Carlo's other controllers and a plug-in study's code are in the identity."""
+    code = job_code({"controller": {"name": "asta"}, "montecarlo": {"controllers": ["fosmc", "powerrate"]}})
+    assert [p["distribution"] for p in code["plugins"]] == ["cpsmc-powerrate"]
+    pkg = tmp_path / "planted_study"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("def sizes(sweep_dir, jobs):\n    return {}\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    from importlib.metadata import EntryPoint
+
+    import cpsmc.io.store as store
+
+    study = EntryPoint(name="sizes", value="planted_study:sizes", group="cpsmc.studies")
+    monkeypatch.setattr(store, "entry_points", lambda group: [study] if group == "cpsmc.studies" else [])
+    code = job_code({"controller": {"name": "asta"}, "experiment_name": "sizes"})
+    assert code["plugins"][0]["class"] == "planted_study.sizes"
+    assert "plugins" not in job_code({"controller": {"name": "asta"}, "experiment_name": "another"})
+
+
+def test_a_wall_clock_run_is_never_filed_nor_reused(tmp_path):
+    """Its result is not set by its config and code: on the wall clock, or against a cart."""
+    assert job_code({"controller": {"name": "asta"}, "hal": {"name": "sim", "clock": "sim"}})
+    for hal in ({"name": "sim", "clock": "wall"}, {"name": "can", "clock": "sim"}):
+        with pytest.raises(NotRepeatable, match="not set by config and code"):
+            job_code({"controller": {"name": "asta"}, "hal": hal})
+    runs = [run_cli("duration=0.2", "hal.clock=wall", "sweep.reuse=true", f"hydra.run.dir={tmp_path / name}",
+                    cwd=tmp_path) for name in ("first", "again")]
+    assert all(proc.returncode == 0 for proc in runs), runs[-1].stderr
+    assert "(reused)" not in runs[1].stdout and "hal.clock=wall runs in real time" in runs[1].stderr
+    assert not json.loads((tmp_path / "again" / "metrics.json").read_text()).get("reused_from")
+    assert not (tmp_path / ".cpsmc" / "store").exists() or not list((tmp_path / ".cpsmc" / "store").rglob("identity.json"))
 
 
 def test_a_plugin_edited_after_filing_is_not_reused(tmp_path):

@@ -145,11 +145,15 @@ def run_job(cfg: DictConfig) -> float:
     store, identity, plain = None, None, None
     try:
         from cpsmc.config.build import to_dict
-        from cpsmc.io.store import Unfileable, job_identity
+        from cpsmc.io.store import NotRepeatable, Unfileable, job_identity
 
         plain = to_dict(cfg)
         store = _store(plain, hc)
         identity = job_identity(plain)
+    except NotRepeatable as exc:  # a wall-clock run: never filed; said when a reuse was asked for
+        if plain["sweep"]["reuse"]:
+            print(f"note: sweep.reuse: this job is not filed nor reused: {exc}", file=sys.stderr)
+        store = None
     except Unfileable as exc:  # it runs, is never filed nor reused
         print(f"note: sweep.store: this job is not filed nor reused: {exc}", file=sys.stderr)
         store = None

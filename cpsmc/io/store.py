@@ -4,11 +4,14 @@ A job's identity is the SHA-256 of its resolved config (every key that can
 change a result: all but ``hydra``, ``sweep`` and ``live``) and of all the
 code that computes it (:func:`job_code`): the bytes of cpsmc's own sources
 and configs, the source files of every plug-in the job uses (its
-controller, plant, scenario events and cart: the files of the distribution
-that provides the class, or the class's own module file), and the versions
-of the libraries that compute. A job whose code cannot be read (a class
+controller and a Monte Carlo's other controllers, plant, scenario events,
+cart and study: the files of the distribution that provides the class, or
+its package: :func:`cpsmc.common.codehash.class_code`), and the versions of
+the libraries that compute. A job whose code cannot be read (a class
 defined in ``__main__`` or a notebook) has no identity: it runs, is not
-filed and is never reused (:class:`Unfileable`).
+filed and is never reused (:class:`Unfileable`); nor has a job whose result
+its config and code do not set, on the wall clock or against a cart
+(:class:`NotRepeatable`).
 
 The store (``sweep.store``, default ``.cpsmc/store/`` in the working
 directory; a shared cluster path works too) holds one directory per
@@ -43,9 +46,11 @@ import shutil
 import sys
 import tempfile
 from functools import lru_cache
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Optional
 
+from cpsmc.common.codehash import Unfileable, class_code, hash_tree, is_cpsmc_code
 from cpsmc.common.resources import PACKAGE
 from cpsmc.common.trust import private_dir_problem, require_private_dir
 
@@ -62,8 +67,9 @@ COMPUTING_LIBRARIES = ("numpy", "numba", "llvmlite", "scipy", "pymunk", "python-
 _CHUNK = 1 << 20
 
 
-class Unfileable(Exception):
-    """The job's code cannot be read, so no identity says what computed it."""
+class NotRepeatable(Unfileable):
+    """A job whose result its config and code do not set (a run on the wall
+    clock, or against a cart): it is never filed nor reused."""
 
 
 class DamagedEntry(Exception):
@@ -77,13 +83,6 @@ def sha256_file(path: Path) -> str:
         while chunk := f.read(_CHUNK):
             digest.update(chunk)
     return digest.hexdigest()
-
-
-def _hash_tree(digest, root: Path, suffixes=(".py", ".yaml", ".dbc", ".json")) -> None:
-    for path in sorted(root.rglob("*")):
-        if path.suffix in suffixes and "__pycache__" not in path.parts and path.is_file():
-            digest.update(str(path.relative_to(root)).encode())
-            digest.update(path.read_bytes())
 
 
 @lru_cache(maxsize=1)
@@ -100,7 +99,7 @@ def code_version() -> dict:
 
     digest = hashlib.sha256()
     for root in (PACKAGE, conf_dir(), hil_dir()):
-        _hash_tree(digest, root)
+        hash_tree(digest, root)
     libraries = {}
     for name in COMPUTING_LIBRARIES:
         try:
@@ -111,8 +110,10 @@ def code_version() -> dict:
             "python": sys.version, "machine": platform.machine(), "git_commit": git_commit()}
 
 
-def _classes_used(cfg: dict) -> list[type]:
-    """The registered classes a job's config uses: controller, plant, scenario events, cart."""
+def _classes_used(cfg: dict) -> list:
+    """The registered code a job's config uses: controller (and a Monte
+    Carlo's controllers), plant, scenario events, cart, and a study's
+    ``cpsmc.studies`` function."""
     from cpsmc.controllers import CONTROLLERS
     from cpsmc.hal import CARTS
     from cpsmc.plants import PLANTS
@@ -128,51 +129,33 @@ def _classes_used(cfg: dict) -> list[type]:
         kind = event.get("kind") if isinstance(event, dict) else None
         if kind is not None and kind in EVENTS:
             found.append(EVENTS.get(kind))
+    for name in (cfg.get("montecarlo") or {}).get("controllers") or ():  # every law a Monte Carlo runs
+        if name in CONTROLLERS:
+            found.append(CONTROLLERS.get(name))
+    study = cfg.get("experiment_name")
+    if study:  # a study's part of each job's metrics (its cpsmc.studies entry point)
+        found.extend(ep.load() for ep in entry_points(group="cpsmc.studies") if ep.name == study)
     return found
 
 
-def _own(cls: type) -> bool:
-    """A class of cpsmc itself (its sources are in :func:`code_version`)."""
-    module = sys.modules.get(cls.__module__)
-    where = getattr(module, "__file__", None)
-    return bool(where) and Path(where).resolve().is_relative_to(PACKAGE)
+#: The same code as cpsmc.common.codehash.class_code (the plug-in's files), under the name the
+#: store's identity records it by.
+plugin_code = class_code
 
 
-@lru_cache(maxsize=None)
-def plugin_code(cls: type) -> dict:
-    """The code of a plug-in class: the name and version of the distribution
-    that provides it and the SHA-256 of its files (for an editable or
-    unpackaged module: of the module's package directory, or its file).
-    Raises :class:`Unfileable` for a class with no source file."""
-    from importlib.metadata import packages_distributions, distribution
+def not_repeatable(cfg: dict) -> Optional[str]:
+    """Why a job's result is not set by its config and code (it runs on the
+    wall clock: ``hal.clock=wall``, or against a cart that is not advanced in
+    lockstep with the simulation, such as ``hal=can``), or None."""
+    from cpsmc.hal import CARTS
 
-    module = sys.modules.get(cls.__module__)
-    where = getattr(module, "__file__", None)
-    if cls.__module__ == "__main__" or not where or not Path(where).is_file():
-        raise Unfileable(f"{cls.__module__}.{cls.__qualname__} has no source file to hash "
-                         f"(defined in __main__ or a notebook)")
-    where = Path(where).resolve()
-    top = cls.__module__.split(".")[0]
-    digest = hashlib.sha256()
-    record = {"class": f"{cls.__module__}.{cls.__qualname__}"}
-    for dist_name in packages_distributions().get(top, []):
-        dist = distribution(dist_name)
-        files = [Path(dist.locate_file(f)).resolve() for f in (dist.files or [])]
-        if where in files:  # an installed distribution: every file it installed
-            for path in sorted(p for p in files if p.is_file() and p.suffix != ".pyc" and p.name != "RECORD"):
-                digest.update(path.name.encode())
-                digest.update(path.read_bytes())
-            record.update(distribution=dist.metadata["Name"], version=dist.version, sha256=digest.hexdigest())
-            return record
-    package = where.parent if where.name == "__init__.py" or "." in cls.__module__ else None
-    if package is not None:
-        while (package.parent / "__init__.py").is_file():
-            package = package.parent
-        _hash_tree(digest, package)
-    else:
-        digest.update(where.read_bytes())
-    record["sha256"] = digest.hexdigest()
-    return record
+    hal = cfg.get("hal") or {}
+    name = hal.get("name")
+    if name in CARTS and not CARTS.get(name).lockstep:
+        return f"hal={name} runs on the wall clock against its cart, so its result is not set by config and code"
+    if hal.get("clock") == "wall":
+        return "hal.clock=wall runs in real time, so its result is not set by config and code"
+    return None
 
 
 def job_code(cfg: dict) -> dict:
@@ -180,7 +163,10 @@ def job_code(cfg: dict) -> dict:
     the git commit, and every plug-in's :func:`plugin_code`). Raises
     :class:`Unfileable` when a class's code cannot be read."""
     code = {k: v for k, v in code_version().items() if k != "git_commit"}  # the sources say it exactly
-    plugins = [plugin_code(cls) for cls in _classes_used(cfg) if not _own(cls)]
+    problem = not_repeatable(cfg)
+    if problem is not None:
+        raise NotRepeatable(problem)
+    plugins = [plugin_code(cls) for cls in _classes_used(cfg) if not is_cpsmc_code(cls)]
     if plugins:
         code["plugins"] = plugins
     return code

@@ -44,6 +44,7 @@ from types import ModuleType, SimpleNamespace
 import numba
 
 from cpsmc import __version__
+from cpsmc.common.codehash import Unfileable, class_code, is_cpsmc_code
 from cpsmc.numerics import kernels
 
 TEMPLATE = '''\
@@ -208,18 +209,27 @@ def _importable(cls) -> bool:
 
 
 def _law_source(cls) -> str:
-    """The source the kernels depend on: the law's whole module (its helpers
-    included; a helper in yet another module is not seen, as numba's own
-    cache does not see it either)."""
+    """The source the kernels depend on: the law's whole module and, for a
+    plug-in's class, the hash of all its code (:func:`cpsmc.common.codehash.class_code`:
+    its distribution's or package's files), so that an edit of a helper in
+    another of its modules is seen (numba's own cache does not see one).
+    cpsmc's own laws call helpers of ``kernels.py`` only, which the cache key
+    holds too."""
     law = _raw_law(cls)
     fn = getattr(law, "py_func", law)
     try:
-        return inspect.getsource(sys.modules[fn.__module__])
+        source = inspect.getsource(sys.modules[fn.__module__])
     except (OSError, TypeError, KeyError):
         try:
-            return inspect.getsource(fn)
+            source = inspect.getsource(fn)
         except (OSError, TypeError):
-            return repr(fn)
+            source = repr(fn)
+    if not is_cpsmc_code(cls):
+        try:
+            source += "\n# the plug-in's code: " + class_code(cls)["sha256"]
+        except Unfileable as exc:  # nothing to key a cache by: kernels_for compiles in memory
+            raise OSError(str(exc)) from None
+    return source
 
 
 def source_for(cls, fields: tuple, n_state: int, cache: bool) -> str:

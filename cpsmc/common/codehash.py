@@ -1,0 +1,71 @@
+"""The code a class or function depends on, as bytes hashed: the files of the
+distribution that provides it, or its package directory, or its module file
+(:func:`class_code`). The results store keys a job by it
+(:mod:`cpsmc.io.store`), and a controller's compiled kernels are cached under
+it (:mod:`cpsmc.numerics.lawkernels`), so that an edit anywhere in a plug-in
+is seen by both."""
+
+from __future__ import annotations
+
+import hashlib
+import sys
+from functools import lru_cache
+from pathlib import Path
+
+from cpsmc.common.resources import PACKAGE
+
+
+class Unfileable(Exception):
+    """The code cannot be read (no source file), so no identity says what computed it."""
+
+
+def hash_tree(digest, root: Path, suffixes=(".py", ".yaml", ".dbc", ".json")) -> None:
+    """Feed ``digest`` the relative path and bytes of every source and data file under ``root``, in order."""
+    for path in sorted(root.rglob("*")):
+        if path.suffix in suffixes and "__pycache__" not in path.parts and path.is_file():
+            digest.update(str(path.relative_to(root)).encode())
+            digest.update(path.read_bytes())
+
+
+def is_cpsmc_code(cls) -> bool:
+    """A class (or function) of cpsmc itself, whose sources cpsmc hashes as a whole."""
+    module = sys.modules.get(cls.__module__)
+    where = getattr(module, "__file__", None)
+    return bool(where) and Path(where).resolve().is_relative_to(PACKAGE)
+
+
+@lru_cache(maxsize=None)
+def class_code(cls) -> dict:
+    """The code of a plug-in class: the name and version of the distribution
+    that provides it and the SHA-256 of its files (for an editable or
+    unpackaged module: of the module's package directory, or its file).
+    Raises :class:`Unfileable` for a class with no source file."""
+    from importlib.metadata import packages_distributions, distribution
+
+    module = sys.modules.get(cls.__module__)
+    where = getattr(module, "__file__", None)
+    if cls.__module__ == "__main__" or not where or not Path(where).is_file():
+        raise Unfileable(f"{cls.__module__}.{cls.__qualname__} has no source file to hash "
+                         f"(defined in __main__ or a notebook)")
+    where = Path(where).resolve()
+    top = cls.__module__.split(".")[0]
+    digest = hashlib.sha256()
+    record = {"class": f"{cls.__module__}.{cls.__qualname__}"}
+    for dist_name in packages_distributions().get(top, []):
+        dist = distribution(dist_name)
+        files = [Path(dist.locate_file(f)).resolve() for f in (dist.files or [])]
+        if where in files:  # an installed distribution: every file it installed
+            for path in sorted(p for p in files if p.is_file() and p.suffix != ".pyc" and p.name != "RECORD"):
+                digest.update(path.name.encode())
+                digest.update(path.read_bytes())
+            record.update(distribution=dist.metadata["Name"], version=dist.version, sha256=digest.hexdigest())
+            return record
+    package = where.parent if where.name == "__init__.py" or "." in cls.__module__ else None
+    if package is not None:
+        while (package.parent / "__init__.py").is_file():
+            package = package.parent
+        hash_tree(digest, package)
+    else:
+        digest.update(where.read_bytes())
+    record["sha256"] = digest.hexdigest()
+    return record
