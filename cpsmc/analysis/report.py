@@ -63,8 +63,8 @@ def paper_tables() -> dict:
 # --- collecting jobs ---------------------------------------------------------------
 def _read_yaml(path: Path) -> Any:
     """A saved config, resolved. Parsed by libyaml where PyYAML has it (a
-    report reads every job's config: OmegaConf's pure-Python parse was most
-    of a reused sweep's report), with OmegaConf's loader as the fallback and
+    report reads every job's config, and OmegaConf's pure-Python parse is
+    slow), with OmegaConf's loader as the fallback and
     for the interpolations."""
     import yaml
     from omegaconf import OmegaConf

@@ -170,7 +170,7 @@ class SweepJobs:
     Hydra composes a job in two steps: the defaults list and the merge of
     its configs, which only the config-group overrides decide (and the
     search path), then the value overrides applied to the merged config. The
-    first step is most of the time of a composition. So the group overrides
+    first step is the costly one. So the group overrides
     (in their order) that two or more jobs share are composed once with
     Hydra's own ``load_sweep_config``; each of those jobs gets a deep copy
     with its value overrides applied by Hydra's override step, and the

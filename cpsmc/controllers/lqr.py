@@ -31,7 +31,7 @@ def lqr_gain(model: CartPoleModel, Ts: float, Q=(100.0, 1.0, 10.0, 1.0), R: floa
     aug = np.zeros((5, 5))
     aug[:4, :4] = A
     aug[:4, 4] = B
-    import scipy.linalg  # only when an LQR is built (0.15 s of every start otherwise)
+    import scipy.linalg  # only when an LQR is built (importing it would slow every start)
 
     phi = scipy.linalg.expm(aug * Ts)
     Ad, Bd = phi[:4, :4], phi[:4, 4:5]

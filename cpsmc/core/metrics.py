@@ -79,8 +79,8 @@ def welch_psd(x: np.ndarray, fs: float, nperseg: int) -> tuple[np.ndarray, np.nd
     periodic Hann window of ``nperseg`` samples, half overlap, no detrending
     (x is centred by the caller), the mean of the segments' periodograms.
     Equal to ``scipy.signal.welch(x, fs, "hann", nperseg, detrend=False)``
-    (tested); written here because importing scipy.signal costs ~1 s per
-    run process, more than a Table 1 simulation."""
+    (tested); written here because importing scipy.signal in every run
+    process would cost more than a Table 1 simulation."""
     x = np.asarray(x, dtype=float)
     step = nperseg - nperseg // 2
     starts = np.arange(0, len(x) - nperseg + 1, step)

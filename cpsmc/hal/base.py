@@ -137,7 +137,8 @@ class SimClock:
 
 class Clock:
     """Monotonic wall clock with a precise ``sleep_until`` (sleep, then spin
-    the last ``spin_s`` seconds: time.sleep alone overshoots by ~0.1 ms)."""
+    the last ``spin_s`` seconds: time.sleep alone wakes late by the
+    scheduler's latency)."""
 
     kind = "wall"
 

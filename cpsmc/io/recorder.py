@@ -181,8 +181,8 @@ def _has_writer_internals() -> bool:
 
 class BatchWriter(Writer):
     """mcap's Writer plus :meth:`add_records`, which appends a whole block of
-    pre-encoded messages of one channel to the open chunk at once (an order of
-    magnitude faster than one ``add_message`` call each). It fills the same
+    pre-encoded messages of one channel to the open chunk at once (much
+    faster than one ``add_message`` call each: benchmarks/bench_table1.py). It fills the same
     chunk builder, message index and statistics that ``add_message`` fills:
     mcap 1.x private attributes (no public way exists), checked at import
     (:func:`_has_writer_internals`); where they are missing each record
@@ -386,8 +386,8 @@ class RunRecorder:
         self._closed = False
         self.writer.flush()  # the header is on disk from here on
         for table in self.tables:
-            # numba loads the compiled encoder on first use (about 0.3 s; seconds
-            # to compile on a fresh checkout): now, not at the first segment of a
+            # numba loads the compiled encoder on first use (and compiles it on a
+            # fresh checkout): now, not at the first segment of a
             # wall-clock run, where it would hold the GIL and stall the loop
             table.encode(np.zeros((1, max(table.columns) + 1)), 0)
         self._error: Optional[BaseException] = None

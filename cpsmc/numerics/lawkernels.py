@@ -2,8 +2,8 @@
 
 A controller's ``law`` is a plain function; the engines need it *inside*
 their compiled loops (a call through a function argument would stop numba
-from caching anything: measured with numba 0.68, a ``cache=True`` kernel that
-takes a jitted law as an argument compiles afresh in every process). So for
+from caching anything: a ``cache=True`` kernel that takes a jitted law as an
+argument compiles afresh in every process). So for
 each law this module writes a small module from :data:`TEMPLATE` that names
 the law as a module-level global, and imports it; numba then caches its
 kernels on disk like any other module's.
