@@ -4,11 +4,11 @@ Data flows one way: config -> build -> loop -> record -> report. The API in
 five lines:
 
     >>> import cpsmc
-    >>> result = cpsmc.run(controller="sta", scenario="disturbance", duration=1.0)
+    >>> result = cpsmc.run(controller="sta", scenario="disturbance", duration=4.0)
     >>> result.metrics["status"], f"{result.metrics['ise']:.3e}"
-    ('ok', '9.898e-04')
+    ('ok', '9.999e-04')
     >>> result.trajectory["t"][:3].tolist(), len(result.trajectory["theta"])
-    ([0.0, 0.001, 0.002], 1001)
+    ([0.0, 0.001, 0.002], 4001)
 
 ======================================  ==========================================
 name                                    what it is

@@ -30,7 +30,8 @@ def test_all_lists_the_api_and_every_name_resolves():
 
 
 def test_run_composes_like_the_cli_and_saves_the_same_files(tmp_path):
-    r = cpsmc.run("asta", "uncertainty", duration=1.0, overrides={"plant.model": "upright"})
+    with pytest.warns(UserWarning, match="never happens"):  # (the mass change is at 3 s)
+        r = cpsmc.run("asta", "uncertainty", duration=1.0, overrides={"plant.model": "upright"})
     assert r.config["plant"]["model"] == "upright" and r.config["scenario"]["name"] == "uncertainty"
     t = r.trajectory["t"]
     assert t[0] == 0.0 and t[-1] == pytest.approx(1.0) and np.all(np.diff(t) > 0)
@@ -369,3 +370,18 @@ def test_a_cart_backend_that_does_not_import_is_skipped_and_one_that_is_no_cart_
     with pytest.raises(TypeError, match="subclasses cpsmc.hal.interface.CartInterface"):
         cpsmc.register_cart(NotACart)
     assert "notacart" not in CARTS
+
+
+def test_an_event_or_a_fault_after_the_run_s_end_is_said_never_to_happen(tmp_path):
+    import warnings
+
+    from tests.test_cli import run_cli
+
+    with pytest.warns(UserWarning, match=r"scenario\.events\[0\]: .*never happens"):
+        cpsmc.run("asta", "uncertainty", overrides=["duration=1"])  # the mass change is at 3 s
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        cpsmc.run("asta", "uncertainty", overrides=["duration=3.5"])
+    proc = run_cli("duration=0.1", "hal.fault.kind=sensor_silent", f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "warning: hal.fault.start_s: the sensor_silent fault starts at t = 1 s" in proc.stderr

@@ -1,7 +1,7 @@
 """The Python API: run an experiment as the command line does, from a notebook.
 
     >>> import cpsmc
-    >>> r = cpsmc.run(controller="asta", scenario="uncertainty", duration=2.0)
+    >>> r = cpsmc.run(controller="asta", scenario="uncertainty", duration=4.0)
     >>> r.metrics["controller"], r.metrics["scenario"], r.metrics["status"]
     ('asta', 'uncertainty', 'ok')
     >>> sorted(r.trajectory)[:4]
@@ -16,6 +16,7 @@ through a dict or a list (``cpsmc.run("sta", overrides=["plant.model=upright"])`
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Iterable, Optional
@@ -194,6 +195,8 @@ def run(controller: Optional[str] = None, scenario: Optional[str] = None,
         raise ConfigError("experiment: cpsmc.run runs single runs; use the cpsmc command for "
                           "experiment=montecarlo")
     exp = prepare(cfg)
+    for line in exp.never_happens():
+        warnings.warn(line, stacklevel=2)
     result = exp.run()
     return Result(result.metrics, Trajectory(result.log, column_names(exp)),
                   OmegaConf.to_container(cfg, resolve=True), exp, ov)

@@ -183,6 +183,8 @@ def run_job(cfg: DictConfig) -> float:
         print(f"error: {message}", file=sys.stderr)
         return math.inf
 
+    for line in exp.never_happens():
+        print(f"warning: {line}", file=sys.stderr)
     if cfg.get("montecarlo") is not None:
         with stopping.handling():
             value = _run_montecarlo_job(cfg, out_dir, multirun)

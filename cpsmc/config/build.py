@@ -69,6 +69,19 @@ class Experiment:
         """The registered class of this run's cart (``hal=<name>``)."""
         return CARTS.get(self.cfg["hal"]["name"])
 
+    def never_happens(self) -> list[str]:
+        """What the config schedules at or after the run's end (a scenario
+        event, the injected fault), one line each naming its key: a run of
+        ``duration=1 scenario=uncertainty`` is a nominal run."""
+        end = self.settings.duration_s
+        late = [f"scenario.events[{i}]: {event.describe()} starts at or after the run's end "
+                f"(duration = {end:g} s), so it never happens"
+                for i, event in enumerate(self.scenario.events) if event.start_s >= end]
+        if self.fault is not None and self.fault.kind != "none" and self.fault.start_s >= end:
+            late.append(f"hal.fault.start_s: the {self.fault.kind} fault starts at t = {self.fault.start_s:g} s, "
+                        f"at or after the run's end (duration = {end:g} s), so it never happens")
+        return late
+
     def run(self, sink=None, stop: Optional[Callable[[], bool]] = None,
             on_skip: Optional[Callable[[float, int], None]] = None, frame_log=None,
             writer_gate=None) -> RunResult:
