@@ -385,3 +385,25 @@ def test_an_event_or_a_fault_after_the_run_s_end_is_said_never_to_happen(tmp_pat
     proc = run_cli("duration=0.1", "hal.fault.kind=sensor_silent", f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "warning: hal.fault.start_s: the sensor_silent fault starts at t = 1 s" in proc.stderr
+
+
+def test_a_save_over_a_run_that_fails_in_its_log_leaves_no_old_metrics(tmp_path, monkeypatch):
+    import cpsmc.app.runner as runner
+
+    r = cpsmc.run("asta", duration=0.2)
+    out = r.save(tmp_path / "run")
+    real = runner.open_recorder
+
+    def failing(*args, **kwargs):
+        recorder = real(*args, **kwargs)
+
+        def full(rows):
+            raise OSError(28, "No space left on device")
+
+        recorder.write_rows = full
+        return recorder
+
+    monkeypatch.setattr(runner, "open_recorder", failing)
+    with pytest.raises(OSError, match="No space left"):
+        r.save(out, overwrite=True)
+    assert not (out / "metrics.json").exists()  # no metrics beside a log they do not describe

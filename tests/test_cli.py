@@ -109,6 +109,8 @@ BAD_INPUTS = [
     (["plant.m=0,0"], "plant.m: 0,0 is a sweep: add -m"),  # found by the hypothesis test below
     (["live=true", "live.port=-1"], "live.port: must be a port number"),
     (["sweep.reuse=maybe"], "sweep.reuse:"),
+    (["scenario.events=[{kind: bogus}]"], "scenario.events[0].kind: no plant event 'bogus'"),
+    (["objective.fall_penalty=-1"], "objective.fall_penalty: must be a finite number >= 0"),
 ]
 
 
@@ -196,6 +198,8 @@ def test_report_rebuilds_from_files(nine_job_sweep, tmp_path):
     assert (nine_job_sweep / "fig_nominal.png").exists()
     missing = module_in_process("cpsmc.analysis.report", str(tmp_path / "nothing"), cwd=tmp_path)
     assert missing.returncode == 2 and "not found" in missing.stderr
+    readme = module_in_process("cpsmc.analysis.report", "--readme", str(nine_job_sweep), cwd=tmp_path)
+    assert readme.returncode == 0 and readme.stdout.count("\n| ") + readme.stdout.startswith("| ") >= 9
 
 
 def test_a_fallen_job_is_a_row_not_a_crashed_sweep(tmp_path):

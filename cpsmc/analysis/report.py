@@ -1092,21 +1092,20 @@ def readme_table(sweep_dir: Path) -> list[str]:
 
 
 def main(argv: Optional[list[str]] = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if len(argv) == 2 and argv[1] == "--readme":
-        try:
-            print("\n".join(readme_table(Path(argv[0]))))
-        except (FileNotFoundError, ValueError) as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
-        return 0
-    if len(argv) != 1 or argv[0] in ("-h", "--help"):
-        print("usage: python -m cpsmc.report SWEEP_DIR [--readme]", file=sys.stderr)
-        return 2
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m cpsmc.report",
+                                     description="The tables, claims and figures of a sweep, from its files.")
+    parser.add_argument("sweep_dir", metavar="SWEEP_DIR", help="the sweep's directory (hydra.sweep.dir)")
+    parser.add_argument("--readme", action="store_true", help="print the README's table of this sweep instead")
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     try:
-        out = report(argv[0])
-    except FileNotFoundError as exc:
+        if args.readme:
+            print("\n".join(readme_table(Path(args.sweep_dir))))
+            return 0
+        out = report(args.sweep_dir)
+    except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"report: {out['jobs']} jobs, table {out['table'] or 'none'} -> {Path(argv[0]) / 'table.md'}")
+    print(f"report: {out['jobs']} jobs, table {out['table'] or 'none'} -> {Path(args.sweep_dir) / 'table.md'}")
     return 0

@@ -99,6 +99,9 @@ class Result:
                 raise FileExistsError(f"save: {out} already holds a finished run ({METRICS_FILE}); "
                                       "pass overwrite=True or choose another directory")
             config_yaml = OmegaConf.to_yaml(OmegaConf.create(self.config))
+            # The old run's metrics go first: a save that fails in the log leaves no
+            # metrics.json beside a log they do not describe.
+            (out / METRICS_FILE).unlink(missing_ok=True)
             recorder = open_recorder(self._experiment, out / LOG_FILE, self._overrides, config_yaml)
             try:
                 recorder.write_rows(self.trajectory.rows)

@@ -415,6 +415,9 @@ def build(cfg) -> Experiment:
         _require("hal.sensors", cfg["hal"]["sensors"] in ("ideal", "realistic"), "ideal or realistic",
                  cfg["hal"]["sensors"])
     settings = build_settings(cfg)
+    for key, value in (cfg.get("objective") or {}).items():  # what a sweeper minimises: a fall must cost
+        _require(f"objective.{key}", isinstance(value, (int, float)) and not isinstance(value, bool)
+                 and math.isfinite(value) and value >= 0, "a finite number >= 0", value)
     sensor_spec, fault = build_sensor_spec(cfg["hal"]), build_fault_spec(cfg["hal"])
     CARTS.get(cfg["hal"]["name"]).check_config(cfg, settings.Ts)  # what the backend itself refuses
     design = build_design_model(cfg["plant"])

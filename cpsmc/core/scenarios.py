@@ -149,7 +149,10 @@ def make_event(spec: dict) -> PlantEvent:
     """An event from its config dict ``{kind: ..., field: value, ...}``."""
     spec = dict(spec)
     kind = spec.pop("kind", None)
-    cls = EVENTS.get(kind)
+    try:
+        cls = EVENTS.get(kind)
+    except ValueError as exc:  # the registry names its own key ("name: no plant event ..."); here it is kind
+        raise ValueError("kind" + str(exc).removeprefix("name")) from None
     fields = {f.name for f in dataclasses.fields(cls)}
     for key in spec:
         if key not in fields:
