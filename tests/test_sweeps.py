@@ -270,3 +270,16 @@ def test_a_job_composed_from_its_groups_composition_is_hydras_composition():
         assert ["experiment=table1", "controller=fosmc", "duration=2"] in loader.composed  # alone: the job
     finally:
         composer.close()
+
+
+def test_a_second_sweep_into_one_directory_is_said_to_mix_the_two(tmp_path):
+    sweep = tmp_path / "sweep"
+    first = run_cli("-m", "controller=fosmc,sta", "duration=0.2", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    assert "Mixed sweeps" not in (sweep / "table.md").read_text()
+    again = run_cli("-m", "controller=fosmc,sta", "duration=0.2", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    assert again.returncode == 0 and "more than one sweep" not in again.stderr  # the same sweep, re-run
+    other = run_cli("-m", "controller=asta", "duration=0.5", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    assert other.returncode == 0, other.stderr
+    assert "holds the jobs of more than one sweep command (job 0: 0_controller=asta,duration=0.5" in other.stderr
+    assert "**Mixed sweeps:**" in (sweep / "table.md").read_text()

@@ -834,7 +834,10 @@ def report(sweep_dir: str | Path) -> dict:
     rows = table_rows(jobs, table_name)
     normalization = next((j.get("energy_normalization") for j in jobs if j.get("energy_normalization")),
                          None)
-    banner = incompleteness(jobs, sweep_dir)
+    mixed = mixed_sweeps(jobs)
+    if mixed:
+        print(f"warning: {sweep_dir}: {mixed}", file=sys.stderr)
+    banner = " ".join(filter(None, [f"**Mixed sweeps:** {mixed}." if mixed else "", incompleteness(jobs, sweep_dir)]))
     write_tables(sweep_dir, rows, table_name, normalization, banner)
     claims = []
     if table_name in CLAIMS:
@@ -848,6 +851,26 @@ def report(sweep_dir: str | Path) -> dict:
     figures = write_figures(sweep_dir, jobs, *figure_panels(table_name))
     return {"jobs": len(jobs), "failed": failed, "table": table_name, "claims": claims,
             "figures": [str(p) for p in figures], "incomplete": bool(banner)}
+
+
+def mixed_sweeps(jobs: list[dict]) -> str:
+    """What says that a directory holds the jobs of more than one sweep
+    command ('' if it does not): two job directories with one job number
+    (every sweep numbers its jobs from 0), as a second ``-m`` into the same
+    ``hydra.sweep.dir`` leaves them. A re-run of the same sweep writes the
+    same directories again, so it is not one."""
+    by_number: dict = {}
+    for job in jobs:
+        name = Path(job["job_dir"]).name
+        number = name.split("_", 1)[0]
+        if number.isdigit():
+            by_number.setdefault(int(number), []).append(name)
+    twice = {number: names for number, names in by_number.items() if len(names) > 1}
+    if not twice:
+        return ""
+    number, names = min(twice.items())
+    return (f"it holds the jobs of more than one sweep command (job {number}: {', '.join(sorted(names))}), "
+            f"and the table and claims mix them; give each sweep its own hydra.sweep.dir")
 
 
 def incompleteness(jobs: list[dict], sweep_dir: Path) -> str:
