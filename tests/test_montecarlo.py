@@ -51,6 +51,8 @@ def test_montecarlo_bad_input_is_one_line(tmp_path):
                            (["montecarlo.theta0.dist=cauchy"], "montecarlo.theta0.dist"),
                            (["montecarlo.M_factor={dist:uniform,a:-1,b:0.5}"], "montecarlo.M_factor"),
                            (["montecarlo.controllers=[asta,pid]"], "montecarlo.controllers"),
+                           (["montecarlo.controllers=[asta,sta,asta]"],
+                            "montecarlo.controllers: asta is named more than once"),
                            # The draws run no cart: a cart setting would be ignored, so it is refused.
                            (["hal.lag_s=0.01"], "hal.lag_s: the Monte Carlo's draws run"),
                            (["hal.latency_periods=2"], "hal.latency_periods: "),

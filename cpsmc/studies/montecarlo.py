@@ -276,6 +276,9 @@ def build_controllers(cfg: dict, design, Ts: float) -> dict:
     names = list(cfg["montecarlo"]["controllers"])
     if not names:
         raise ConfigError("montecarlo.controllers: name at least one controller")
+    twice = sorted({name for name in names if names.count(name) > 1}, key=names.index)
+    if twice:  # one column of results a name: a second would silently be the first
+        raise ConfigError(f"montecarlo.controllers: {twice[0]} is named more than once")
     return {name: build_controller(_controller_config(cfg, name), design, Ts) for name in names}
 
 
