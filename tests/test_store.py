@@ -209,10 +209,14 @@ def test_a_job_s_code_is_every_law_and_study_it_runs(tmp_path, monkeypatch):
     import cpsmc.io.store as store
 
     study = EntryPoint(name="sizes", value="planted_study:sizes", group="cpsmc.studies")
-    monkeypatch.setattr(store, "entry_points", lambda group: [study] if group == "cpsmc.studies" else [])
+    monkeypatch.setattr(store, "_study_entry_points", lambda: {"sizes": study})
     code = job_code({"controller": {"name": "asta"}, "experiment_name": "sizes"})
     assert code["plugins"][0]["class"] == "planted_study.sizes"
     assert "plugins" not in job_code({"controller": {"name": "asta"}, "experiment_name": "another"})
+    broken = EntryPoint(name="sizes", value="planted_study:gone", group="cpsmc.studies")
+    monkeypatch.setattr(store, "_study_entry_points", lambda: {"sizes": broken})
+    with pytest.raises(Unfileable, match="study sizes: its entry point planted_study:gone does not load"):
+        job_code({"controller": {"name": "asta"}, "experiment_name": "sizes"})
 
 
 def test_a_wall_clock_run_is_never_filed_nor_reused(tmp_path):

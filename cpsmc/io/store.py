@@ -132,10 +132,20 @@ def _classes_used(cfg: dict) -> list:
     for name in (cfg.get("montecarlo") or {}).get("controllers") or ():  # every law a Monte Carlo runs
         if name in CONTROLLERS:
             found.append(CONTROLLERS.get(name))
-    study = cfg.get("experiment_name")
-    if study:  # a study's part of each job's metrics (its cpsmc.studies entry point)
-        found.extend(ep.load() for ep in entry_points(group="cpsmc.studies") if ep.name == study)
+    study = _study_entry_points().get(cfg.get("experiment_name"))
+    if study is not None:  # a study's part of each job's metrics (its cpsmc.studies entry point)
+        try:
+            found.append(study.load())
+        except Exception as exc:  # its code cannot be read, so nothing says what computed the job
+            raise Unfileable(f"study {study.name}: its entry point {study.value} does not load ({exc})") from None
     return found
+
+
+@lru_cache(maxsize=1)
+def _study_entry_points() -> dict:
+    """name → entry point of every ``cpsmc.studies`` plug-in (read once a process, as the
+    study registry reads them)."""
+    return {ep.name: ep for ep in entry_points(group="cpsmc.studies")}
 
 
 #: The same code as cpsmc.common.codehash.class_code (the plug-in's files), under the name the
