@@ -384,7 +384,7 @@ def test_an_event_or_a_fault_after_the_run_s_end_is_said_never_to_happen(tmp_pat
         cpsmc.run("asta", "uncertainty", overrides=["duration=3.5"])
     proc = run_cli("duration=0.1", "hal.fault.kind=sensor_silent", f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    assert "warning: hal.fault.start_s: the sensor_silent fault starts at t = 1 s" in proc.stderr
+    assert "warning: hal.fault.start_s: the sensor_silent fault at t = 1 s starts at or after" in proc.stderr
 
 
 def test_a_save_over_a_run_that_fails_in_its_log_leaves_no_old_metrics(tmp_path, monkeypatch):

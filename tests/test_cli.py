@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import jsonschema
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -161,7 +162,7 @@ def test_nine_job_multirun_writes_table_and_figures(nine_job_sweep):
     assert "FOSMC delivers the least energy" in claims
 
 
-def test_a_report_s_figures_drawn_on_one_figure_are_those_of_a_new_figure_each(nine_job_sweep, tmp_path):
+def test_a_report_s_figures_drawn_on_one_figure_are_those_of_a_new_figure_each(nine_job_sweep, tmp_path, monkeypatch):
     from cpsmc.analysis import report
 
     jobs = report.collect(nine_job_sweep)
@@ -186,6 +187,15 @@ def test_a_report_s_figures_drawn_on_one_figure_are_those_of_a_new_figure_each(n
         assert not report.draw_figure(**{**task, "path": str(reused)}, figure=figure)
         assert not report.draw_figure(**{**task, "path": str(fresh)})
         assert reused.read_bytes() == fresh.read_bytes(), name
+    # Logs that are read but hold none of the panels' series: no line, so no limits either.
+    real = report.load_trajectory
+    monkeypatch.setattr(report, "load_trajectory", lambda job_dir, points=None: (
+        {"other.t": np.arange(3.0), "other.x": np.ones(3)} if Path(job_dir).name == "odd" else real(job_dir, points)))
+    odd = {**tasks[0], "members": [dict(m, job_dir=str(tmp_path / "odd")) for m in tasks[0]["members"]]}
+    assert report.draw_figure(**{**tasks[2], "path": str(tmp_path / "again.png")}, figure=figure)
+    assert report.draw_figure(**{**odd, "path": str(tmp_path / "odd_reused.png")}, figure=figure)
+    assert report.draw_figure(**{**odd, "path": str(tmp_path / "odd_fresh.png")})
+    assert (tmp_path / "odd_reused.png").read_bytes() == (tmp_path / "odd_fresh.png").read_bytes()
 
 
 def test_report_rebuilds_from_files(nine_job_sweep, tmp_path):

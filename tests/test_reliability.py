@@ -777,7 +777,7 @@ def test_a_signal_stops_monte_carlo_with_its_partial_results(tmp_path, sig):
     watchdog.start()
     try:
         seen = ""  # into the draws: the first progress line (one per batch of draws) is out
-        while "draws" not in seen:
+        while "/20000 draws" not in seen:  # (a warning may name the draws before any ran)
             char = proc.stderr.read(1)
             if not char:
                 break

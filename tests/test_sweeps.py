@@ -279,6 +279,10 @@ def test_a_second_sweep_into_one_directory_is_said_to_mix_the_two(tmp_path):
     assert "Mixed sweeps" not in (sweep / "table.md").read_text()
     again = run_cli("-m", "controller=fosmc,sta", "duration=0.2", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
     assert again.returncode == 0 and "more than one sweep" not in again.stderr  # the same sweep, re-run
+    own = tmp_path / "own"  # one sweep, its directories named by the user: no job number in them
+    named = run_cli("-m", "controller=fosmc,sta", "duration=0.2", f"hydra.sweep.dir={own}",
+                    "hydra.sweep.subdir=${seed}_${controller.name}", cwd=tmp_path)
+    assert named.returncode == 0 and "more than one sweep" not in named.stderr, named.stderr
     other = run_cli("-m", "controller=asta", "duration=0.5", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
     assert other.returncode == 0, other.stderr
     assert "holds the jobs of more than one sweep command (job 0: 0_controller=asta,duration=0.5" in other.stderr

@@ -763,8 +763,6 @@ class PanelFigure:
                 complete = False
                 continue
             series.append((number, job, traj))
-        if self.used and not series:  # no line to set the limits: a new figure's (0-1) axes
-            return PanelFigure(self.panels).draw(path, counterpart, scenario, surface, members)
         for ax in self.axes:  # back to the axes of a new figure: no lines, no legend, limits from the data
             for line in list(ax.get_lines()):
                 line.remove()
@@ -780,6 +778,8 @@ class PanelFigure:
                 if key in traj and time_key in traj:
                     y = traj[key] / u_ref if key == "control.u_avg" else traj[key]
                     ax.plot(traj[time_key], y, lw=0.8, label=label, color=color)
+        if self.used and not any(ax.get_lines() for ax in self.axes):  # no line sets the limits:
+            return PanelFigure(self.panels).draw(path, counterpart, scenario, surface, members)  # a new figure's
         for ax in self.axes:
             if not ax.get_lines():  # a panel no member logs (α without ASTA): a new figure's 0-1
                 ax.set_ylim(0.0, 1.0)
@@ -837,7 +837,8 @@ def report(sweep_dir: str | Path) -> dict:
     mixed = mixed_sweeps(jobs)
     if mixed:
         print(f"warning: {sweep_dir}: {mixed}", file=sys.stderr)
-    banner = " ".join(filter(None, [f"**Mixed sweeps:** {mixed}." if mixed else "", incompleteness(jobs, sweep_dir)]))
+    incomplete = incompleteness(jobs, sweep_dir)
+    banner = " ".join(filter(None, [f"**Mixed sweeps:** {mixed}." if mixed else "", incomplete]))
     write_tables(sweep_dir, rows, table_name, normalization, banner)
     claims = []
     if table_name in CLAIMS:
@@ -850,27 +851,41 @@ def report(sweep_dir: str | Path) -> dict:
             STUDIES.get(name)(sweep_dir, jobs)
     figures = write_figures(sweep_dir, jobs, *figure_panels(table_name))
     return {"jobs": len(jobs), "failed": failed, "table": table_name, "claims": claims,
-            "figures": [str(p) for p in figures], "incomplete": bool(banner)}
+            "figures": [str(p) for p in figures], "incomplete": bool(incomplete)}
 
 
 def mixed_sweeps(jobs: list[dict]) -> str:
     """What says that a directory holds the jobs of more than one sweep
-    command ('' if it does not): two job directories with one job number
-    (every sweep numbers its jobs from 0), as a second ``-m`` into the same
-    ``hydra.sweep.dir`` leaves them. A re-run of the same sweep writes the
-    same directories again, so it is not one."""
+    command ('' if it does not): two job directories with results and one job
+    number (``hydra.job.num`` in their ``.hydra/hydra.yaml``: every sweep
+    numbers its jobs from 0), as a second ``-m`` into the same
+    ``hydra.sweep.dir`` leaves them. A re-run of the same sweep writes the same
+    directories again, so it is not one; nor are jobs that never started."""
     by_number: dict = {}
     for job in jobs:
-        name = Path(job["job_dir"]).name
-        number = name.split("_", 1)[0]
-        if number.isdigit():
-            by_number.setdefault(int(number), []).append(name)
+        if job["status"] == "aborted":
+            continue
+        number = _job_number(Path(job["job_dir"]))
+        if number is not None:
+            by_number.setdefault(number, []).append(Path(job["job_dir"]).name)
     twice = {number: names for number, names in by_number.items() if len(names) > 1}
     if not twice:
         return ""
     number, names = min(twice.items())
     return (f"it holds the jobs of more than one sweep command (job {number}: {', '.join(sorted(names))}), "
             f"and the table and claims mix them; give each sweep its own hydra.sweep.dir")
+
+
+def _job_number(job_dir: Path) -> Optional[int]:
+    """``hydra.job.num`` of a job, from its ``.hydra/hydra.yaml`` (None if unreadable)."""
+    import yaml
+
+    try:
+        with open(job_dir / ".hydra" / "hydra.yaml") as f:
+            number = yaml.load(f, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))["hydra"]["job"]["num"]
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        return None
+    return number if isinstance(number, int) else None
 
 
 def incompleteness(jobs: list[dict], sweep_dir: Path) -> str:
@@ -1122,12 +1137,16 @@ def main(argv: Optional[list[str]] = None) -> int:
     parser.add_argument("sweep_dir", metavar="SWEEP_DIR", help="the sweep's directory (hydra.sweep.dir)")
     parser.add_argument("--readme", action="store_true", help="print the README's table of this sweep instead")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    from cpsmc.common import settings
+
     try:
         if args.readme:
             print("\n".join(readme_table(Path(args.sweep_dir))))
             return 0
         out = report(args.sweep_dir)
-    except (FileNotFoundError, ValueError) as exc:
+    except (FileNotFoundError, ValueError) as exc:  # a sweep without the files or rows this needs
+        if settings.debug() or not (isinstance(exc, FileNotFoundError) or args.readme):
+            raise
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(f"report: {out['jobs']} jobs, table {out['table'] or 'none'} -> {Path(args.sweep_dir) / 'table.md'}")

@@ -148,8 +148,8 @@ def run_job(cfg: DictConfig) -> float:
         from cpsmc.io.store import NotRepeatable, Unfileable, job_identity
 
         plain = to_dict(cfg)
+        identity = job_identity(plain)  # (before the store: a job that is never filed does not look at it)
         store = _store(plain, hc)
-        identity = job_identity(plain)
     except NotRepeatable as exc:  # a wall-clock run: never filed; said when a reuse was asked for
         if plain["sweep"]["reuse"]:
             print(f"note: sweep.reuse: this job is not filed nor reused: {exc}", file=sys.stderr)

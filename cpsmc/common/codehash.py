@@ -19,10 +19,20 @@ class Unfileable(Exception):
     """The code cannot be read (no source file), so no identity says what computed it."""
 
 
+#: Folders under a package that hold what runs write, not code: a run started in the
+#: package's directory must not change the package's hash.
+NOT_CODE = ("__pycache__", "outputs", "multirun")
+
+
 def hash_tree(digest, root: Path, suffixes=(".py", ".yaml", ".dbc", ".json")) -> None:
-    """Feed ``digest`` the relative path and bytes of every source and data file under ``root``, in order."""
+    """Feed ``digest`` the relative path and bytes of every source and data
+    file under ``root``, in order; hidden folders (``.cpsmc/``, ``.git/``)
+    and :data:`NOT_CODE` are not code."""
     for path in sorted(root.rglob("*")):
-        if path.suffix in suffixes and "__pycache__" not in path.parts and path.is_file():
+        parts = path.relative_to(root).parts[:-1]
+        if any(part.startswith(".") or part in NOT_CODE for part in parts):
+            continue
+        if path.suffix in suffixes and path.is_file():
             digest.update(str(path.relative_to(root)).encode())
             digest.update(path.read_bytes())
 

@@ -71,16 +71,23 @@ class Experiment:
 
     def never_happens(self) -> list[str]:
         """What the config schedules at or after the run's end (a scenario
-        event, the injected fault), one line each naming its key: a run of
-        ``duration=1 scenario=uncertainty`` is a nominal run."""
-        end = self.settings.duration_s
-        late = [f"scenario.events[{i}]: {event.describe()} starts at or after the run's end "
-                f"(duration = {end:g} s), so it never happens"
-                for i, event in enumerate(self.scenario.events) if event.start_s >= end]
-        if self.fault is not None and self.fault.kind != "none" and self.fault.start_s >= end:
-            late.append(f"hal.fault.start_s: the {self.fault.kind} fault starts at t = {self.fault.start_s:g} s, "
-                        f"at or after the run's end (duration = {end:g} s), so it never happens")
-        return late
+        event, a Monte Carlo's force pulse, the injected fault), one line each
+        naming its key: a run of ``duration=1 scenario=uncertainty`` is a
+        nominal run. Times count in integration steps, as the schedule does."""
+        dt, end = self.settings.dt, self.settings.duration_s
+
+        def late(t: float) -> bool:
+            return round(t / dt) >= round(end / dt)
+
+        after = f"at or after the run's end (duration = {end:g} s), so it never happens"
+        out = [f"scenario.events[{i}]: {event.describe()} starts {after}"
+               for i, event in enumerate(self.scenario.events) if late(event.start_s)]
+        pulse = (self.cfg.get("montecarlo") or {}).get("disturbance_start_s")
+        if pulse is not None and late(pulse):
+            out.append(f"montecarlo.disturbance_start_s: the draws' force pulse at t = {pulse:g} s starts {after}")
+        if self.fault is not None and self.fault.kind != "none" and late(self.fault.start_s):
+            out.append(f"hal.fault.start_s: the {self.fault.kind} fault at t = {self.fault.start_s:g} s starts {after}")
+        return out
 
     def run(self, sink=None, stop: Optional[Callable[[], bool]] = None,
             on_skip: Optional[Callable[[float, int], None]] = None, frame_log=None,

@@ -45,3 +45,10 @@ def register_cart(cls, name: str | None = None):
 
 
 __all__ = ["CARTS", "register_cart"]
+
+
+def runs_on_wall_clock(hal_cfg: dict) -> bool:
+    """Whether a run with this ``hal`` config runs in real time: against a cart
+    not advanced in lockstep with the simulation (``hal=can``, most plug-in
+    carts), or with ``hal.clock=wall``."""
+    return not CARTS.get(hal_cfg["name"]).lockstep or hal_cfg.get("clock") == "wall"

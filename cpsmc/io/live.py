@@ -263,10 +263,9 @@ def open_live(cfg: dict) -> Optional[LiveView]:
 
 
 def _wall_clock(cfg: dict) -> bool:
-    from cpsmc.hal import CARTS
+    from cpsmc.hal import runs_on_wall_clock
 
-    hcfg = cfg["hal"]
-    return not CARTS.get(hcfg["name"]).lockstep or hcfg.get("clock") == "wall"
+    return runs_on_wall_clock(cfg["hal"])
 
 
 def serve(view: LiveView, cfg: dict) -> None:

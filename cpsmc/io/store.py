@@ -143,9 +143,16 @@ def _classes_used(cfg: dict) -> list:
 
 @lru_cache(maxsize=1)
 def _study_entry_points() -> dict:
-    """name → entry point of every ``cpsmc.studies`` plug-in (read once a process, as the
-    study registry reads them)."""
-    return {ep.name: ep for ep in entry_points(group="cpsmc.studies")}
+    """name → entry point of every plug-in ``cpsmc.studies`` study, read once a
+    process. cpsmc's own are in its sources (never loaded here), and a plug-in
+    that takes one of their names is not one (the study registry refuses it)."""
+    found = list(entry_points(group="cpsmc.studies"))
+    own = {ep.name for ep in found if ep.module.split(".")[0] == "cpsmc"}
+    plugins: dict = {}
+    for ep in found:
+        if ep.name not in own:
+            plugins.setdefault(ep.name, ep)
+    return plugins
 
 
 #: The same code as cpsmc.common.codehash.class_code (the plug-in's files), under the name the
@@ -155,17 +162,15 @@ plugin_code = class_code
 
 def not_repeatable(cfg: dict) -> Optional[str]:
     """Why a job's result is not set by its config and code (it runs on the
-    wall clock: ``hal.clock=wall``, or against a cart that is not advanced in
-    lockstep with the simulation, such as ``hal=can``), or None."""
-    from cpsmc.hal import CARTS
+    wall clock: :func:`cpsmc.hal.runs_on_wall_clock`), or None."""
+    from cpsmc.hal import CARTS, runs_on_wall_clock
 
     hal = cfg.get("hal") or {}
-    name = hal.get("name")
-    if name in CARTS and not CARTS.get(name).lockstep:
-        return f"hal={name} runs on the wall clock against its cart, so its result is not set by config and code"
+    if hal.get("name") not in CARTS or not runs_on_wall_clock(hal):
+        return None
     if hal.get("clock") == "wall":
         return "hal.clock=wall runs in real time, so its result is not set by config and code"
-    return None
+    return f"hal={hal['name']} runs on the wall clock against its cart, so its result is not set by config and code"
 
 
 def job_code(cfg: dict) -> dict:

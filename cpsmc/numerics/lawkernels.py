@@ -224,11 +224,8 @@ def _law_source(cls) -> str:
             source = inspect.getsource(fn)
         except (OSError, TypeError):
             source = repr(fn)
-    if not is_cpsmc_code(cls):
-        try:
-            source += "\n# the plug-in's code: " + class_code(cls)["sha256"]
-        except Unfileable as exc:  # nothing to key a cache by: kernels_for compiles in memory
-            raise OSError(str(exc)) from None
+    if not is_cpsmc_code(cls):  # (Unfileable: no source to key a cache by; kernels_for compiles in memory)
+        source += "\n# the plug-in's code: " + class_code(cls)["sha256"]
     return source
 
 
@@ -260,6 +257,8 @@ def kernels_for(cls, fields: tuple, n_state: int) -> SimpleNamespace:
             except OSError as exc:  # an unwritable or untrusted cache directory: compile in memory instead
                 warnings.warn(f"cpsmc: kernels of {cls.__qualname__} not cached on disk ({exc}); "
                               "set CPSMC_CACHE_DIR to a private, writable directory", stacklevel=2)
+            except Unfileable as exc:  # no source to key the cache by
+                warnings.warn(f"cpsmc: kernels of {cls.__qualname__} not cached on disk: {exc}", stacklevel=2)
         if module is None:
             text = source_for(cls, fields, n_state, cache=False)
             module = ModuleType(f"cpsmc_law_{cls.__name__}")
