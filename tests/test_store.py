@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from cpsmc.io.store import DamagedEntry, NotRepeatable, ResultStore, Unfileable, figure_key, job_code, plugin_code
+from cpsmc.common.codehash import class_code as plugin_code
+from cpsmc.io.store import DamagedEntry, NotRepeatable, ResultStore, Unfileable, figure_key, job_code
 from tests.conftest import PLUGIN
 from tests.test_cli import RUN, run_cli
 

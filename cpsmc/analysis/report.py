@@ -61,10 +61,10 @@ def paper_tables() -> dict:
 
 
 # --- collecting jobs ---------------------------------------------------------------
-def _read_yaml(path: Path) -> Any:
-    """A saved config, resolved. Parsed by libyaml where PyYAML has it (a
-    report reads every job's config, and OmegaConf's pure-Python parse is
-    slow), with OmegaConf's loader as the fallback and
+def _read_yaml(path: Path, resolve: bool = True) -> Any:
+    """A saved config, resolved (unless ``resolve`` is false). Parsed by libyaml
+    where PyYAML has it (a report reads every job's config, and OmegaConf's
+    pure-Python parse is slow), with OmegaConf's loader as the fallback and
     for the interpolations."""
     import yaml
     from omegaconf import OmegaConf
@@ -72,9 +72,9 @@ def _read_yaml(path: Path) -> Any:
     text = Path(path).read_text()
     loader = getattr(yaml, "CSafeLoader", None)
     if loader is None:
-        return OmegaConf.to_container(OmegaConf.create(text), resolve=True)
+        return OmegaConf.to_container(OmegaConf.create(text), resolve=resolve)
     data = yaml.load(text, Loader=loader)
-    return OmegaConf.to_container(OmegaConf.create(data), resolve=True) if "${" in text else data
+    return OmegaConf.to_container(OmegaConf.create(data), resolve=True) if resolve and "${" in text else data
 
 
 def _labels(hydra_cfg: Path) -> dict:
@@ -751,7 +751,6 @@ class PanelFigure:
         self.axes[-1].set_xlabel("t (s)")
         # Fixed margins for the fixed stack of panels (tight_layout measures every label, which is slow).
         self.fig.subplots_adjust(left=0.11, right=0.98, bottom=0.5 / height, top=1 - 0.55 / height, hspace=0.12)
-        self.used = False  # a drawing has set its axes' limits
 
     def draw(self, path: str, counterpart: str, scenario, surface: str, members: list[dict]) -> bool:
         """One scenario's figure to ``path``; True if every member's log was read."""
@@ -778,19 +777,23 @@ class PanelFigure:
                 if key in traj and time_key in traj:
                     y = traj[key] / u_ref if key == "control.u_avg" else traj[key]
                     ax.plot(traj[time_key], y, lw=0.8, label=label, color=color)
-        if self.used and not any(ax.get_lines() for ax in self.axes):  # no line sets the limits:
-            return PanelFigure(self.panels).draw(path, counterpart, scenario, surface, members)  # a new figure's
+        # A panel no member logs (α without ASTA) has a new figure's 0-1; with no line
+        # in any panel, so has the shared time axis.
+        drawn = any(ax.get_lines() for ax in self.axes)
         for ax in self.axes:
-            if not ax.get_lines():  # a panel no member logs (α without ASTA): a new figure's 0-1
+            if not ax.get_lines():
                 ax.set_ylim(0.0, 1.0)
                 ax.set_autoscaley_on(True)
+        if not drawn:
+            self.axes[0].set_xlim(0.0, 1.0)
+            for ax in self.axes:
+                ax.set_autoscalex_on(True)
         if self.axes[0].get_legend_handles_labels()[0]:  # a group whose logs are all unreadable has none
             self.axes[0].legend(loc="upper right", fontsize=8)
         self.fig.suptitle(f"Scenario {scenario}{' (' + surface + ' surface)' if surface != 'preset' else ''}: "
                           f"counterpart of the paper's {counterpart}")
         Path(path).unlink(missing_ok=True)
         self.fig.savefig(path, dpi=90, format="png")
-        self.used = True
         return complete
 
 
@@ -878,12 +881,9 @@ def mixed_sweeps(jobs: list[dict]) -> str:
 
 def _job_number(job_dir: Path) -> Optional[int]:
     """``hydra.job.num`` of a job, from its ``.hydra/hydra.yaml`` (None if unreadable)."""
-    import yaml
-
     try:
-        with open(job_dir / ".hydra" / "hydra.yaml") as f:
-            number = yaml.load(f, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))["hydra"]["job"]["num"]
-    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        number = _read_yaml(job_dir / ".hydra" / "hydra.yaml", resolve=False)["hydra"]["job"]["num"]
+    except Exception:  # no such file, not YAML, not Hydra's: no number to compare
         return None
     return number if isinstance(number, int) else None
 
@@ -1139,13 +1139,15 @@ def main(argv: Optional[list[str]] = None) -> int:
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     from cpsmc.common import settings
 
+    # A sweep without the files (or, for --readme, the rows) this needs; anything else is a bug.
+    expected = (FileNotFoundError, ValueError) if args.readme else FileNotFoundError
     try:
         if args.readme:
             print("\n".join(readme_table(Path(args.sweep_dir))))
             return 0
         out = report(args.sweep_dir)
-    except (FileNotFoundError, ValueError) as exc:  # a sweep without the files or rows this needs
-        if settings.debug() or not (isinstance(exc, FileNotFoundError) or args.readme):
+    except expected as exc:
+        if settings.debug():
             raise
         print(f"error: {exc}", file=sys.stderr)
         return 2

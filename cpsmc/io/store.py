@@ -155,11 +155,6 @@ def _study_entry_points() -> dict:
     return plugins
 
 
-#: The same code as cpsmc.common.codehash.class_code (the plug-in's files), under the name the
-#: store's identity records it by.
-plugin_code = class_code
-
-
 def not_repeatable(cfg: dict) -> Optional[str]:
     """Why a job's result is not set by its config and code (it runs on the
     wall clock: :func:`cpsmc.hal.runs_on_wall_clock`), or None."""
@@ -175,13 +170,13 @@ def not_repeatable(cfg: dict) -> Optional[str]:
 
 def job_code(cfg: dict) -> dict:
     """All the code a job's result depends on (:func:`code_version` without
-    the git commit, and every plug-in's :func:`plugin_code`). Raises
+    the git commit, and every plug-in's :func:`cpsmc.common.codehash.class_code`). Raises
     :class:`Unfileable` when a class's code cannot be read."""
     code = {k: v for k, v in code_version().items() if k != "git_commit"}  # the sources say it exactly
     problem = not_repeatable(cfg)
     if problem is not None:
         raise NotRepeatable(problem)
-    plugins = [plugin_code(cls) for cls in _classes_used(cfg) if not is_cpsmc_code(cls)]
+    plugins = [class_code(cls) for cls in _classes_used(cfg) if not is_cpsmc_code(cls)]
     if plugins:
         code["plugins"] = plugins
     return code
