@@ -408,11 +408,22 @@ def test_a_held_cart_is_asked_again_every_tenth_of_a_second_then_refused_naming_
     assert loop["cycles"] == 0 and cart.volts == [0.0, 0.0]
 
 
-def test_bring_up_needs_the_carts_answer_to_a_first_sync(request):
+def test_bring_up_needs_the_carts_answer_to_a_first_sync(request, monkeypatch):
     """A cart that sends heartbeats but never sensor frames: the loop does not
-    start, the motors stay at zero, and the reason says what was missing."""
+    start, the motors stay at zero, and the reason says what was missing.
+    The run's own cart process is slower to start than hal.connect_timeout_s
+    (as on a loaded machine): that start is the simulator's, not the cart's
+    answer, so bring-up still waits for the cart and names what it missed."""
+    from cpsmc.hal.can import backend
     exp = build(compose(["hal=can", "duration=2", f"hal.can.channel={request.node.name}",
                          "hal.connect_timeout_s=0.3"]))
+    make = backend.make_virtual_cart
+
+    def slow_to_start(*args):
+        time.sleep(0.6)  # (in the forked child: twice the connect timeout)
+        return make(*args)
+
+    monkeypatch.setattr(backend, "make_virtual_cart", slow_to_start)
     original = vc.VirtualCart.send_sensors
     vc.VirtualCart.send_sensors = lambda self: None  # heartbeats, status, but no sensor frames
     t = time.perf_counter()

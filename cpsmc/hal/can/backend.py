@@ -33,7 +33,8 @@ from cpsmc.core.drivetrain import DCMotor, Drivetrain
 from cpsmc.hal import realtime
 from cpsmc.hal.base import Clock
 from cpsmc.hal.can.cart import CanCart, CanLink, only_loopback, open_bus
-from cpsmc.hal.can.cart_host import CartProcess, CartReport, ThreadCart, cart_process_supported, summed
+from cpsmc.hal.can.cart_host import (READY_TIMEOUT_S, CartProcess, CartReport, ThreadCart, cart_process_supported,
+                                     summed)
 from cpsmc.hal.can.protocol import DBC_PATH, CartProtocol
 from cpsmc.hal.can.unixbus import channel_dir
 from cpsmc.hal.can.virtual_cart import VirtualCart
@@ -194,9 +195,11 @@ class CanBackend(CanCart):
             if apart:
                 # Forked before this end's bus exists, so the child holds no socket of it. Its end
                 # of a link fault draws its own stream: a copy of this end's would drop the same frames.
+                # Its start-up (building the simulated cart) is the simulator's, not the cart's
+                # answer on the bus, so a short hal.connect_timeout_s never cuts it short.
                 host = CartProcess(lambda channel: open_bus("unix_datagram", channel),
                                    lambda cart_bus: make_cart(cart_bus, np.random.default_rng([cfg["seed"], 3])),
-                                   ready_timeout_s=hcfg["connect_timeout_s"])
+                                   ready_timeout_s=max(READY_TIMEOUT_S, hcfg["connect_timeout_s"]))
                 bus = open_bus("unix_datagram", host.channel)
             else:
                 bus = open_bus(bus_cfg["interface"], bus_cfg["channel"], bus_cfg["bitrate"])
