@@ -6,7 +6,7 @@ import json
 from cpsmc.config.build import to_dict
 from cpsmc.config.compose import compose
 from cpsmc.studies.montecarlo import run_montecarlo
-from tests.conftest import cli_refusal
+from tests.conftest import cli_in_process, cli_refusal
 from tests.test_cli import run_cli
 
 
@@ -66,3 +66,48 @@ def test_montecarlo_bad_input_is_one_line(tmp_path):
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and key in lines[0] and "Traceback" not in proc.stderr, proc.stderr
         assert not (out / "draws.csv").exists()
+
+
+def test_a_montecarlo_key_without_a_montecarlo_is_named_in_one_line(tmp_path):
+    """``montecarlo.n=5`` without experiment=montecarlo: the key, what is
+    missing and what sets it, from the command line (a run and a sweep's job)
+    and the Python API; nothing is written."""
+    import pytest
+
+    import cpsmc
+    from cpsmc.common.errors import ConfigError
+
+    said = "montecarlo.n: montecarlo is null in this config, so it has no n (experiment=montecarlo sets it)"
+    for proc in (cli_refusal("montecarlo.n=5", "duration=1", cwd=tmp_path),
+                 cli_in_process("-m", "montecarlo.n=5,6", "duration=1", cwd=tmp_path)):
+        assert proc.returncode == 2 and proc.stderr.strip().splitlines()[0].startswith(f"error: {said}"), proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+    with pytest.raises(ConfigError, match="montecarlo.theta0.dist: montecarlo is null in this config"):
+        cpsmc.compose(["plant.dt=0.001", "montecarlo.theta0.dist=normal"])
+    assert not any(tmp_path.iterdir())
+
+
+def test_each_controller_is_composed_as_its_own_run_composes_it(tmp_path):
+    """A controller's gains in the user's --config-dir are that controller's
+    in a Monte Carlo whichever controller the run itself is (its row is the
+    same as when it is the run's own controller), and they are part of the
+    job's identity: after an edit of them the results store answers nothing."""
+    user = tmp_path / "user"
+    (user / "gains").mkdir(parents=True)
+    (user / "gains" / "sta_ode.yaml").write_text("lam: 3.0\nW: 3.0\n")
+    base = ["--config-dir", str(user), "experiment=montecarlo", "montecarlo.n=8", "duration=1",
+            "montecarlo.disturbance_start_s=0.5", "montecarlo.controllers=[asta,sta]", "sweep.reuse=true"]
+
+    def sta_row(name, *more):
+        proc = cli_in_process(*base, *more, f"hydra.run.dir={tmp_path / name}", cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        rows = {r["controller"]: r for r in csv.DictReader(open(tmp_path / name / "summary.csv"))}
+        return rows["sta"], "montecarlo: reused" in proc.stdout
+
+    other, reused = sta_row("other")
+    assert not reused
+    assert sta_row("own", "controller=sta") == (other, False)
+    assert sta_row("again") == (other, True)  # (the store answers an unchanged job)
+    (user / "gains" / "sta_ode.yaml").write_text("lam: 2.0\nW: 3.0\n")
+    edited, reused = sta_row("edited")
+    assert not reused and edited["ise_p50"] != other["ise_p50"]

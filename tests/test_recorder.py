@@ -7,6 +7,7 @@ from mcap.reader import make_reader
 
 from cpsmc.config.build import build
 from cpsmc.config.compose import compose
+from cpsmc.io import mcap_private
 from cpsmc.io.recorder import RunRecorder
 
 
@@ -33,10 +34,9 @@ def test_background_writer_writes_the_same_messages(tmp_path):
 
 
 def test_without_mcaps_internals_the_public_path_writes_the_same_messages(tmp_path, monkeypatch):
-    from cpsmc.io import recorder
-    assert recorder._has_writer_internals()  # the installed mcap has them: the fast path is the default
+    assert mcap_private._has_writer_internals()  # the installed mcap has them: the fast path is the default
     _record(tmp_path / "fast.mcap", False)
-    monkeypatch.setattr(recorder.BatchWriter, "fast", False)  # an mcap without them: add_message per record
+    monkeypatch.setattr(mcap_private.BatchWriter, "fast", False)  # an mcap without them: add_message per record
     _record(tmp_path / "public.mcap", False)
     with open(tmp_path / "public.mcap", "rb") as f:
         summary = make_reader(f).get_summary()

@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import os
 import sys
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Optional
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Glob, IntervalSweep
 from hydra.types import RunMode
 
+from cpsmc.app.prepare import montecarlo_controllers, resolved_job
 from cpsmc.app.prepare import prepare as build
 from cpsmc.common import settings
 from cpsmc.config.explain import one_line
@@ -195,7 +196,7 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
         check_store(job)
         claimed = claim(base, multirun) if claim else None
         if not multirun:
-            build(job)
+            build(job, controllers=montecarlo_controllers(job, base.hydra))
             live = job.live
             if live.enabled:  # a port in use refuses the run before its directory exists
                 from cpsmc.io.live import check_free
@@ -212,7 +213,7 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
         for cand in _candidates(user, sweep_params, composer.group_options):
             cfg = composer.compose(cand)
             check_targets(OmegaConf.to_container(cfg, resolve=False))
-            build(task(cfg))
+            build(task(cfg), controllers=montecarlo_controllers(task(cfg), cfg.hydra))
         return base, True, chosen + ([claimed] if claimed else [])
     finally:
         if own:
@@ -250,14 +251,14 @@ def cpsmc_sweeps(base, added: list[str]) -> bool:
     return "hydra/sweeper=cpsmc" in added or base.hydra.sweeper.get("_target_") == CPSMC_SWEEPER
 
 
-def _reusable(cfg) -> bool:
-    """With sweep.reuse=true, whether the results store holds this job's finished result."""
+def _reusable(cfg, controllers: Optional[dict]) -> bool:
+    """With sweep.reuse=true, whether the results store holds this job's finished
+    result (controllers: its :func:`cpsmc.app.prepare.montecarlo_controllers`)."""
     if not cfg.get("sweep") or not cfg.sweep.get("reuse"):
         return False
-    from cpsmc.config.build import to_dict
     from cpsmc.io.store import ResultStore, Unfileable, job_identity
 
-    plain = to_dict(cfg)
+    plain = resolved_job(cfg, controllers)
     store = ResultStore.configured(plain["sweep"]["store"], os.getcwd())
     try:
         return store.lookup(job_identity(plain)) is not None  # (an untrusted store verifies nothing)
@@ -274,8 +275,9 @@ def check_job(cfg) -> None:
     check_targets(OmegaConf.to_container(cfg, resolve=False))
     task = OmegaConf.masked_copy(cfg, [key for key in cfg if key != "hydra"])
     check_store(task)  # a sweep value may name the store
-    if not _reusable(task):
-        build(task)
+    controllers = montecarlo_controllers(task, cfg.hydra)
+    if not _reusable(task, controllers):
+        build(task, controllers=controllers)
 
 
 def refuse(exc: BaseException) -> None:

@@ -2,18 +2,87 @@
 
 from __future__ import annotations
 
-from cpsmc.config.build import Experiment, build
+from typing import Optional
+
+from cpsmc.config.build import ConfigError, Experiment, build
+
+#: Override keys that choose or change the run's own controller (and its gains):
+#: left out when another controller of a Monte Carlo is composed.
+_CONTROLLER_KEYS = ("controller", "gains", "study_gains")
 
 
-def prepare(cfg) -> Experiment:
+def prepare(cfg, controllers: Optional[dict] = None) -> Experiment:
     """Build (and so validate) the experiment; for experiment=montecarlo also
-    its draws and controllers (:func:`cpsmc.studies.montecarlo.check`)."""
+    its draws and controllers (:func:`cpsmc.studies.montecarlo.check`).
+
+    controllers: :func:`montecarlo_controllers` of this job (None: composed
+    from cpsmc's own ``conf/``)."""
     exp = build(cfg)
     if exp.cfg.get("montecarlo") is not None:
         from cpsmc.studies.montecarlo import check
 
+        if controllers is not None:
+            exp.cfg["montecarlo"]["controller_configs"] = controllers
         check(exp.cfg, exp.design_model, exp.settings.Ts)
     return exp
 
 
-__all__ = ["prepare"]
+def montecarlo_controllers(cfg, hydra) -> Optional[dict]:
+    """None for a config that is no Monte Carlo; else name → config of every controller in ``montecarlo.controllers`` other
+    than the run's own, as ``controller=<name>`` composes it with the job's
+    other overrides, on the job's own search path (``--config-dir``,
+    ``hydra.searchpath``: a user's ``gains/<name>_<plant>.yaml`` or
+    ``study_gains`` file is that controller's, as in a run of it).
+
+    cfg: the job's config (resolved here); hydra: its ``hydra`` node (its overrides
+    and config name). Composed with Hydra's public compose API, which uses the
+    running application's search path; outside one (nothing initialised
+    Hydra), with cpsmc's own ``conf/``."""
+    from hydra import compose as hydra_compose
+    from hydra.core.global_hydra import GlobalHydra
+
+    from cpsmc.config.build import to_dict
+    from cpsmc.config.compose import compose, override_key
+    from cpsmc.config.explain import one_line
+    from cpsmc.controllers import CONTROLLERS
+
+    def chooses_controller(override: str) -> bool:
+        key = override_key(override)
+        return key.split("@")[0].split(".")[0].split("/")[0] in _CONTROLLER_KEYS
+
+    if cfg.get("montecarlo") is None:  # (before resolving: a config that does not resolve is build's to name)
+        return None
+    cfg = to_dict(cfg)
+    overrides = [o for o in hydra["overrides"]["task"] if not chooses_controller(o)]
+    overrides += [o for o in hydra["overrides"]["hydra"] if override_key(o) == "hydra.searchpath"]
+    config_name = hydra["job"]["config_name"] or "config"
+    out = {}
+    for name in cfg["montecarlo"]["controllers"]:
+        if name == cfg["controller"]["name"] or name in out:
+            continue  # (the run's own is cfg's; a name twice is refused by the check)
+        if name not in CONTROLLERS:
+            raise ConfigError(f"montecarlo.controllers: must be one of {CONTROLLERS.names()}, got {name!r}")
+        chosen = [*overrides, f"controller={name}"]
+        try:
+            if GlobalHydra.instance().is_initialized():
+                composed = hydra_compose(config_name=config_name, overrides=chosen)
+            else:
+                composed = compose(chosen)
+        except Exception as exc:
+            raise ConfigError(f"montecarlo.controllers: {name}: {one_line(exc)}") from None
+        out[name] = to_dict(composed)["controller"]
+    return out
+
+
+def resolved_job(cfg, controllers: Optional[dict]) -> dict:
+    """The job's resolved config as its identity hashes it and the Monte Carlo
+    reads it: with ``montecarlo.controller_configs`` (:func:`montecarlo_controllers`)."""
+    from cpsmc.config.build import to_dict
+
+    plain = to_dict(cfg)
+    if controllers is not None:
+        plain["montecarlo"]["controller_configs"] = controllers
+    return plain
+
+
+__all__ = ["montecarlo_controllers", "prepare", "resolved_job"]

@@ -19,6 +19,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
+from cpsmc.app.prepare import montecarlo_controllers, resolved_job
 from cpsmc.app.prepare import prepare as build
 from cpsmc.common import settings
 from cpsmc.common import stopping
@@ -98,14 +99,13 @@ def summary_line(metrics: dict, out_dir: Path) -> str:
             f"settled {fmt('settling_time_s', '.3f')} s  -> {out_dir}")
 
 
-def _run_montecarlo_job(cfg: DictConfig, out_dir: Path, multirun: bool) -> float:
-    """experiment=montecarlo: batched lanes instead of one logged run."""
-    from cpsmc.config.build import to_dict
+def _run_montecarlo_job(cfg: dict, out_dir: Path, multirun: bool) -> float:
+    """experiment=montecarlo: batched lanes instead of one logged run (cfg: :func:`resolved_job`)."""
     from cpsmc.studies.montecarlo import run_montecarlo
 
     t_wall = time.perf_counter()
     try:
-        summary = run_montecarlo(to_dict(cfg), out_dir, progress=True,
+        summary = run_montecarlo(cfg, out_dir, progress=True,
                                  stop=lambda: stopping.received() is not None)
     except ConfigError as exc:
         print(f"error: {one_line(exc)}", file=sys.stderr)
@@ -140,14 +140,29 @@ def run_job(cfg: DictConfig) -> float:
                                                    "abort_reason": f"not started: {stopping.received()}"})
         return math.inf
 
+    def refused(exc: ConfigError) -> float:
+        message = one_line(exc)
+        if not multirun:
+            print(f"error: {message}", file=sys.stderr)
+            sys.exit(2)
+        # In a sweep one bad combination is a row of the table, not a crash.
+        labels = {k: cfg[k].get("name") for k in ("controller", "scenario")}
+        write_json_atomic(out_dir / METRICS_FILE, {"status": "error", "error": message, **labels,
+                                                   "overrides": overrides})
+        print(f"error: {message}", file=sys.stderr)
+        return math.inf
+
+    try:
+        controllers = montecarlo_controllers(cfg, hc)  # (part of a Monte Carlo's identity)
+    except ConfigError as exc:
+        return refused(exc)
     # A job already in the results store is copied before anything is built
     # (the preflight built it; nothing of it is needed to copy a result).
     store, identity, plain = None, None, None
     try:
-        from cpsmc.config.build import to_dict
         from cpsmc.io.store import NotRepeatable, Unfileable, job_identity
 
-        plain = to_dict(cfg)
+        plain = resolved_job(cfg, controllers)
         identity = job_identity(plain)  # (before the store: a job that is never filed does not look at it)
         store = _store(plain, hc)
     except NotRepeatable as exc:  # a wall-clock run: never filed; said when a reuse was asked for
@@ -170,24 +185,15 @@ def run_job(cfg: DictConfig) -> float:
                 print(f"warning: {not_reused(entry, exc)}", file=sys.stderr)
 
     try:
-        exp = build(cfg)
+        exp = build(cfg, controllers=controllers)
     except ConfigError as exc:
-        message = one_line(exc)
-        if not multirun:
-            print(f"error: {message}", file=sys.stderr)
-            sys.exit(2)
-        # In a sweep one bad combination is a row of the table, not a crash.
-        labels = {k: cfg[k].get("name") for k in ("controller", "scenario")}
-        write_json_atomic(out_dir / METRICS_FILE, {"status": "error", "error": message, **labels,
-                                                   "overrides": overrides})
-        print(f"error: {message}", file=sys.stderr)
-        return math.inf
+        return refused(exc)
 
     for line in exp.never_happens():
         print(f"warning: {line}", file=sys.stderr)
     if cfg.get("montecarlo") is not None:
         with stopping.handling():
-            value = _run_montecarlo_job(cfg, out_dir, multirun)
+            value = _run_montecarlo_job(resolved_job(cfg, controllers), out_dir, multirun)
         _file(store, identity, out_dir, plain)
         return value
 

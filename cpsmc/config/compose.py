@@ -23,7 +23,7 @@ from typing import Any, List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
-from cpsmc.common.errors import first_line
+from cpsmc.common.errors import ConfigError, first_line
 from cpsmc.common.resources import PACKAGE, conf_dir
 from cpsmc.core.scenarios import ForcePulse, MassChange
 from cpsmc.hal.sensors import SensorSpec
@@ -509,8 +509,49 @@ def compose(overrides: list[str] | tuple[str, ...] = ()):
     from hydra import initialize_config_dir
 
     register()
+    overrides = expand_shorthands(overrides)
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return hydra_compose(config_name="config", overrides=expand_shorthands(overrides))
+        try:
+            return hydra_compose(config_name="config", overrides=overrides)
+        except AssertionError as exc:
+            raise below_a_null(exc, overrides, lambda some: hydra_compose(config_name="config", overrides=some))
+
+
+def below_a_null(exc: BaseException, overrides: list[str], compose_fn) -> BaseException:
+    """What to raise for ``exc``, a composition's failure: for OmegaConf's bare
+    assertion about an override below a node that is null in the config
+    (``montecarlo.n=5`` without ``experiment=montecarlo``), a ConfigError
+    naming the key; ``exc`` itself for anything else. Composes once more,
+    with ``compose_fn``, without the dotted value overrides, to find the
+    null node."""
+    from omegaconf import OmegaConf
+
+    if not (isinstance(exc, AssertionError) and str(exc).startswith("Unexpected type")):
+        return exc
+
+    def dotted_value(override: str) -> bool:
+        key = override_key(override)
+        return "." in key and not override.startswith(("+", "~")) and not key.startswith("hydra.")
+
+    try:
+        cfg = compose_fn([o for o in overrides if not dotted_value(o)])
+    except Exception:
+        return exc
+    absent = object()
+    for override in filter(dotted_value, overrides):
+        parts = override_key(override).split(".")
+        for i in range(1, len(parts)):
+            prefix = ".".join(parts[:i])
+            node = OmegaConf.select(cfg, prefix, default=absent)
+            if node is absent:
+                break
+            if node is None:
+                setters = [f"experiment={p.stem}" for p in sorted((CONF_DIR / "experiment").glob("*.yaml"))
+                           if parts[0] in (OmegaConf.load(p) or {})]
+                hint = f" ({' or '.join(setters)} sets it)" if setters and i == 1 else ""
+                return ConfigError(f"{'.'.join(parts)}: {prefix} is null in this config, so it has no "
+                                   f"{parts[i]}{hint}")
+    return exc
 
 
 def override_key(override: str) -> str:

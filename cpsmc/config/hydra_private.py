@@ -88,9 +88,17 @@ class Composer:
     def compose(self, overrides: list[str], multirun: bool = False, sweeps: bool = False):
         from hydra.types import RunMode
 
-        return self.hydra.compose_config(config_name=self.config_name, overrides=list(overrides),
-                                         run_mode=RunMode.MULTIRUN if multirun else RunMode.RUN,
-                                         with_log_configuration=False, validate_sweep_overrides=sweeps)
+        from cpsmc.config.compose import below_a_null
+
+        def compose(some):
+            return self.hydra.compose_config(config_name=self.config_name, overrides=list(some),
+                                             run_mode=RunMode.MULTIRUN if multirun else RunMode.RUN,
+                                             with_log_configuration=False, validate_sweep_overrides=sweeps)
+
+        try:
+            return compose(overrides)
+        except AssertionError as exc:
+            raise below_a_null(exc, list(overrides), compose)
 
     def mode(self, overrides: list[str]):
         """``hydra.mode`` as the config sets it (None: the command line decides), as ``@hydra.main`` reads it."""
@@ -224,6 +232,14 @@ class SweepJobs:
 
     def compose(self, job: list[str]):
         """The composed config of the job with these overrides (its sweep's values)."""
+        from cpsmc.config.compose import below_a_null
+
+        try:
+            return self._compose(job)
+        except AssertionError as exc:
+            raise below_a_null(exc, list(job), lambda some: self.loader.load_sweep_config(self.master, list(some)))
+
+    def _compose(self, job: list[str]):
         import copy
 
         from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname

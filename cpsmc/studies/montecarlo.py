@@ -47,7 +47,7 @@ import numpy as np
 
 from cpsmc.analysis.report import job_config
 from cpsmc.config.build import ConfigError, build_controller, build_design_model, build_settings, section
-from cpsmc.config.compose import controller_config
+from cpsmc.config.compose import SHARED_CONTROLLER_KEYS, controller_config
 from cpsmc.core.metrics import STATUS_NAMES
 from cpsmc.core.model import CartPoleModel
 from cpsmc.core.scenarios import ForcePulse, Scenario, schedule
@@ -283,9 +283,18 @@ def build_controllers(cfg: dict, design, Ts: float) -> dict:
 
 
 def _controller_config(cfg: dict, name: str) -> dict:
-    """The controller config for ``name`` with this plant's gains file applied."""
+    """The controller config for ``name``, with the run's shared keys (its Ts).
+
+    ``montecarlo.controller_configs`` holds the others as the job composes
+    them (:func:`cpsmc.app.prepare.montecarlo_controllers`: the job's own
+    search path); without it (a config composed by hand), ``controller=name``
+    as cpsmc's own ``conf/`` composes it on this plant."""
     if name == cfg["controller"]["name"]:
         return cfg["controller"]
+    composed = (cfg["montecarlo"].get("controller_configs") or {}).get(name)
+    if composed is not None:
+        shared = {k: cfg["controller"][k] for k in SHARED_CONTROLLER_KEYS if k in cfg["controller"]}
+        return {**composed, **shared}
     try:
         return controller_config(name, cfg["plant"]["backend"], cfg["controller"])
     except ValueError as exc:
