@@ -385,8 +385,6 @@ def test_a_held_cart_is_asked_again_every_tenth_of_a_second_then_refused_naming_
     asks again every 0.1 s, not at every frame the busy bus brings, until
     hal.connect_timeout_s, then ends with the holder named and motors at zero."""
     # The cart as a thread of this process: the test counts its calls here.
-    exp = build(compose(["hal=can", "duration=1", f"hal.can.channel={request.node.name}",
-                         "hal.connect_timeout_s=0.6", "hal.virtual_cart_process=false"]))
     opens = []
     start, session = vc.VirtualCart.start, vc.VirtualCart._session
 
@@ -400,7 +398,18 @@ def test_a_held_cart_is_asked_again_every_tenth_of_a_second_then_refused_naming_
 
     monkeypatch.setattr(vc.VirtualCart, "start", held)
     monkeypatch.setattr(vc.VirtualCart, "_session", counted)
-    metrics, loop, cart = run_hil(exp)
+
+    def attempt(number):
+        opens.clear()
+        exp = build(compose(["hal=can", "duration=1", f"hal.can.channel={request.node.name}_{number}",
+                             "hal.connect_timeout_s=0.6", "hal.virtual_cart_process=false"]))
+        return run_hil(exp)
+
+    # Bring-up waits 0.1 s after each answer: a gap of half as much again between two
+    # asks is the machine not running this process (no loop ran to say so itself).
+    metrics, loop, cart = once_more_after_a_stall(
+        attempt, good=lambda r: 4 <= len(opens) <= 8, loop=lambda r: r[1],
+        starved=lambda r: len(opens) < 2 or max(b - a for a, b in zip(opens, opens[1:])) > 0.15)
     assert metrics["status"] == "aborted"
     assert metrics["abort_reason"] == ("the cart is held by another controller (session 0x1111); it is free once "
                                        "that one closes or falls silent for 1 s (asked for 0.6 s)")

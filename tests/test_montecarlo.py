@@ -84,14 +84,18 @@ def test_a_montecarlo_key_without_a_montecarlo_is_named_in_one_line(tmp_path):
         assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
     with pytest.raises(ConfigError, match="montecarlo.theta0.dist: montecarlo is null in this config"):
         cpsmc.compose(["plant.dt=0.001", "montecarlo.theta0.dist=normal"])
+    with pytest.raises(ConfigError, match=said.replace("(", r"\(").replace(")", r"\)")):
+        cpsmc.compose(["+montecarlo.n=5"])  # (appending below a null node is the same mistake)
     assert not any(tmp_path.iterdir())
 
 
 def test_each_controller_is_composed_as_its_own_run_composes_it(tmp_path):
     """A controller's gains in the user's --config-dir are that controller's
     in a Monte Carlo whichever controller the run itself is (its row is the
-    same as when it is the run's own controller), and they are part of the
-    job's identity: after an edit of them the results store answers nothing."""
+    same as when it is the run's own controller: the gains file sets none of
+    the keys every controller takes from the run's own, such as Ts), and they
+    are part of the job's identity: after an edit of them the results store
+    answers nothing."""
     user = tmp_path / "user"
     (user / "gains").mkdir(parents=True)
     (user / "gains" / "sta_ode.yaml").write_text("lam: 3.0\nW: 3.0\n")

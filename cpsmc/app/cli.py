@@ -210,10 +210,11 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
         user = [o for o in overrides
                 if not o.lstrip("+~").startswith("hydra") or o.startswith("hydra.searchpath=")]
         sweep_params = dict(base.hydra.sweeper.get("params") or {})
+        memo = {}
         for cand in _candidates(user, sweep_params, composer.group_options):
             cfg = composer.compose(cand)
             check_targets(OmegaConf.to_container(cfg, resolve=False))
-            build(task(cfg), controllers=montecarlo_controllers(task(cfg), cfg.hydra))
+            build(task(cfg), controllers=montecarlo_controllers(task(cfg), cfg.hydra, memo))
         return base, True, chosen + ([claimed] if claimed else [])
     finally:
         if own:
@@ -266,16 +267,17 @@ def _reusable(cfg, controllers: Optional[dict]) -> bool:
         return False
 
 
-def check_job(cfg) -> None:
+def check_job(cfg, memo: Optional[dict] = None) -> None:
     """One composed job (``hydra`` included) as the sweeper checks it before
     any job runs: only the project's targets, and it builds (a job whose
-    result the results store holds was built from this very config and code)."""
+    result the results store holds was built from this very config and code).
+    memo: the sweep's :func:`cpsmc.app.prepare.montecarlo_controllers` memo."""
     from omegaconf import OmegaConf
 
     check_targets(OmegaConf.to_container(cfg, resolve=False))
     task = OmegaConf.masked_copy(cfg, [key for key in cfg if key != "hydra"])
     check_store(task)  # a sweep value may name the store
-    controllers = montecarlo_controllers(task, cfg.hydra)
+    controllers = montecarlo_controllers(task, cfg.hydra, memo)
     if not _reusable(task, controllers):
         build(task, controllers=controllers)
 

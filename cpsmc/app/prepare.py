@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from typing import Optional
 
 from cpsmc.config.build import ConfigError, Experiment, build
@@ -27,50 +28,56 @@ def prepare(cfg, controllers: Optional[dict] = None) -> Experiment:
     return exp
 
 
-def montecarlo_controllers(cfg, hydra) -> Optional[dict]:
-    """None for a config that is no Monte Carlo; else name → config of every controller in ``montecarlo.controllers`` other
-    than the run's own, as ``controller=<name>`` composes it with the job's
-    other overrides, on the job's own search path (``--config-dir``,
-    ``hydra.searchpath``: a user's ``gains/<name>_<plant>.yaml`` or
-    ``study_gains`` file is that controller's, as in a run of it).
+def montecarlo_controllers(cfg, hydra, memo: Optional[dict] = None) -> Optional[dict]:
+    """None for a config that is no Monte Carlo; else name → config of every
+    controller in ``montecarlo.controllers`` other than the run's own, as
+    ``controller=<name>`` composes it with the job's other overrides (but its
+    shard, ``montecarlo.shard``, which no controller reads), on the job's own
+    search path (``--config-dir``, ``hydra.searchpath``: a user's
+    ``gains/<name>_<plant>.yaml`` or ``study_gains`` file is that
+    controller's, as in a run of it).
 
-    cfg: the job's config (resolved here); hydra: its ``hydra`` node (its overrides
-    and config name). Composed with Hydra's public compose API, which uses the
-    running application's search path; outside one (nothing initialised
-    Hydra), with cpsmc's own ``conf/``."""
+    cfg: the job's config (resolved here); hydra: its ``hydra`` node (its
+    overrides and config name). Composed with Hydra's public compose API,
+    which uses the running application's search path, so only inside one (the
+    command line's preflight, a sweeper, a job). memo: compositions already
+    made, keyed by everything a composition reads but the files (the config
+    name and the overrides), for the jobs of one sweep checked one after
+    another (its shards differ only in ``montecarlo.shard``)."""
     from hydra import compose as hydra_compose
     from hydra.core.global_hydra import GlobalHydra
 
     from cpsmc.config.build import to_dict
-    from cpsmc.config.compose import compose, override_key
+    from cpsmc.config.compose import override_key
     from cpsmc.config.explain import one_line
     from cpsmc.controllers import CONTROLLERS
 
     def chooses_controller(override: str) -> bool:
         key = override_key(override)
-        return key.split("@")[0].split(".")[0].split("/")[0] in _CONTROLLER_KEYS
+        return key.split("@")[0].split(".")[0].split("/")[0] in _CONTROLLER_KEYS or key == "montecarlo.shard"
 
     if cfg.get("montecarlo") is None:  # (before resolving: a config that does not resolve is build's to name)
         return None
+    if not GlobalHydra.instance().is_initialized():  # (cpsmc's own conf/ would give other gains, silently)
+        raise RuntimeError("a Monte Carlo's controllers are composed inside a Hydra application (its search path)")
     cfg = to_dict(cfg)
     overrides = [o for o in hydra["overrides"]["task"] if not chooses_controller(o)]
     overrides += [o for o in hydra["overrides"]["hydra"] if override_key(o) == "hydra.searchpath"]
     config_name = hydra["job"]["config_name"] or "config"
+    memo = {} if memo is None else memo
     out = {}
     for name in cfg["montecarlo"]["controllers"]:
         if name == cfg["controller"]["name"] or name in out:
             continue  # (the run's own is cfg's; a name twice is refused by the check)
         if name not in CONTROLLERS:
             raise ConfigError(f"montecarlo.controllers: must be one of {CONTROLLERS.names()}, got {name!r}")
-        chosen = [*overrides, f"controller={name}"]
-        try:
-            if GlobalHydra.instance().is_initialized():
-                composed = hydra_compose(config_name=config_name, overrides=chosen)
-            else:
-                composed = compose(chosen)
-        except Exception as exc:
-            raise ConfigError(f"montecarlo.controllers: {name}: {one_line(exc)}") from None
-        out[name] = to_dict(composed)["controller"]
+        chosen = (config_name, *overrides, f"controller={name}")
+        if chosen not in memo:
+            try:
+                memo[chosen] = to_dict(hydra_compose(config_name=config_name, overrides=list(chosen[1:])))["controller"]
+            except Exception as exc:
+                raise ConfigError(f"montecarlo.controllers: {name}: {one_line(exc)}") from None
+        out[name] = copy.deepcopy(memo[chosen])  # (each job's own: nothing it changes reaches another)
     return out
 
 

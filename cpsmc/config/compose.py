@@ -529,9 +529,9 @@ def below_a_null(exc: BaseException, overrides: list[str], compose_fn) -> BaseEx
     if not (isinstance(exc, AssertionError) and str(exc).startswith("Unexpected type")):
         return exc
 
-    def dotted_value(override: str) -> bool:
+    def dotted_value(override: str) -> bool:  # (``+a.b=1`` and ``++a.b=1`` too; ``~a.b`` deletes)
         key = override_key(override)
-        return "." in key and not override.startswith(("+", "~")) and not key.startswith("hydra.")
+        return "." in key and not override.startswith("~") and not key.startswith("hydra.")
 
     try:
         cfg = compose_fn([o for o in overrides if not dotted_value(o)])

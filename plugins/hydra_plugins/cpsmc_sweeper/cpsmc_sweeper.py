@@ -125,10 +125,11 @@ class CpsmcSweeper(Sweeper):
             batches = job_overrides(overrides, self.max_batch_size)
             every = [job for batch in batches for job in batch]
             jobs = SweepJobs(self.hydra_context.config_loader, self.config, every)
+            memo = {}  # (a Monte Carlo's other controllers, composed once for all its shards)
             for number, job in enumerate(every):
                 try:
                     cfg = jobs.compose(list(job))
-                    check_job(cfg)
+                    check_job(cfg, memo)
                 except Exception as exc:  # said with the job it is in
                     raise ConfigError(f"{one_line(exc)} (job #{number}: {' '.join(filter_overrides(job))})") from exc
                 composed[tuple(job)] = cfg
