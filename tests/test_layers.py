@@ -230,3 +230,30 @@ def counts() -> dict:
 
 if __name__ == "__main__":
     print(counts())
+
+
+def _cached_kernels(tree: ast.Module, module: str) -> list[str]:
+    """The functions of a module that numba compiles and caches on disk:
+    ``@njit(cache=True, ...)``, ``@kernels.jit`` and, in kernels.py, ``@jit``."""
+    def cached(dec) -> bool:
+        if isinstance(dec, ast.Call):
+            name = dec.func.attr if isinstance(dec.func, ast.Attribute) else getattr(dec.func, "id", "")
+            return name == "njit" and any(k.arg == "cache" and getattr(k.value, "value", False) for k in dec.keywords)
+        if isinstance(dec, ast.Attribute):
+            return dec.attr == "jit" and getattr(dec.value, "id", "") == "kernels"
+        return isinstance(dec, ast.Name) and dec.id == "jit" and module == "cpsmc.numerics.kernels"
+
+    return [node.name for node in ast.walk(tree)
+            if isinstance(node, ast.FunctionDef) and any(cached(d) for d in node.decorator_list)]
+
+
+def test_a_cached_kernel_calls_no_cached_kernel_of_another_file():
+    """numba's disk cache sees only a change of the file that defines a kernel:
+    a cached kernel compiled with another file's kernel would run that file's
+    old code after an edit of it. So no module with cached kernels imports
+    another module with cached kernels."""
+    cached = {module for module, path in MODULES.items() if _cached_kernels(ast.parse(path.read_text()), module)}
+    assert "cpsmc.numerics.kernels" in cached
+    offenders = {module: sorted({m for m, *_ in imports(module)} & cached) for module in cached}
+    assert {module: found for module, found in offenders.items() if found} == {}
+    assert _cached_kernels(ast.parse("@njit(cache=True)\ndef f(): pass\n@kernels.jit\ndef g(): pass\n"), "x") == ["f", "g"]

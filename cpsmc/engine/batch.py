@@ -31,11 +31,8 @@ from __future__ import annotations
 
 import dataclasses
 
-import math
-
 import numba
 import numpy as np
-from numba import njit, prange
 
 from cpsmc.controllers.base import Controller
 from cpsmc.numerics import kernels
@@ -97,88 +94,7 @@ def run_batch(controller: Controller, X0: np.ndarray, sched_k: np.ndarray, sched
     return BatchResult(X, acc, status, steps, logs, rows)
 
 
-@njit(cache=True, nogil=True, inline="always")  # inlined: a call per lane would pass every array
-def _advance_lane(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
-                  settle_band, theta_limit, y_limit, wrap):
-    """Lane i: ``n_sub`` steps of ``dt`` (s) under command U[i] (N) from its
-    step count K[i] in the shared scenario schedule (``sched_k`` (S,),
-    ``sched_P`` (S, 6), ``sched_f`` (S,) N); metric integrals into acc[i],
-    status[i] its ``kernels.ST_*`` (a terminal status stops the lane there),
-    accel[i] its (θ̈, ÿ) at the end state (``accel`` empty, (0, 2), when no
-    accelerometer needs them), and θ wrapped into (−π, π] when ``wrap``."""
-    x = X[i]
-    kernels.accumulate_control(acc[i], U[i])  # the command enters the metrics as in every engine
-    steps, st, f = kernels.plant_advance(x, K[i], n_sub, dt, sched_k, sched_P, sched_f, U[i], acc[i],
-                                         settle_band, theta_limit, y_limit)
-    K[i] += steps
-    status[i] = st
-    if accel.shape[0] > 0:
-        j = kernels.schedule_segment(sched_k, K[i])
-        ddtheta, ddy = kernels._rhs(x[0], x[1], x[3], U[i] + f, sched_P[j])
-        accel[i, 0] = ddtheta
-        accel[i, 1] = ddy
-    if wrap and math.isfinite(x[0]):
-        x[0] = math.atan2(math.sin(x[0]), math.cos(x[0]))
-
-
 PARALLEL_LANES = 256  # from this many lanes on, the lanes may run on every core (numba prange)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _cost(a, q_y, r_u):
-    """The reward's cost so far from a lane's metric accumulators: ISE_θ + q_y · ISE_y + r_u · energy."""
-    return a[kernels.A_ISE_THETA] + q_y * a[kernels.A_ISE_Y] + r_u * a[kernels.A_ENERGY]
-
-
-@njit(cache=True, nogil=True, inline="always")  # inlined: a call per lane would pass every array
-def _step_lane(i, X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
-               settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
-               reward, terminated, truncated):
-    """Lane i: one period under action A[i] · scale, clipped to ±force_limit
-    (N), with the episode's bookkeeping (see :func:`step_lanes`)."""
-    u = A[i] * scale
-    U[i] = min(max(u, -force_limit), force_limit)
-    before = _cost(acc[i], q_y, r_u)
-    _advance_lane(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
-                  settle_band, theta_limit, y_limit, wrap)
-    periods[i] += 1
-    ended = status[i] != kernels.ST_RUNNING
-    terminated[i] = ended
-    truncated[i] = periods[i] >= max_periods  # (also on a terminal last period, as TimeLimit says it)
-    r = alive_Ts - (_cost(acc[i], q_y, r_u) - before)
-    if ended:
-        r -= fall_penalty
-    reward[i] = r
-
-
-@kernels.jit
-def _all_finite(A):
-    for i in range(A.shape[0]):
-        if not math.isfinite(A[i]):
-            return False
-    return True
-
-
-# The lanes of step_lanes in this thread, and on numba's threads (a prange
-# launch costs microseconds that a single environment's step would feel).
-@kernels.jit
-def _step_serial(X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
-                 settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
-                 reward, terminated, truncated):
-    for i in range(X.shape[0]):
-        _step_lane(i, X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
-                   settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
-                   reward, terminated, truncated)
-
-
-@njit(cache=True, nogil=True, parallel=True)
-def _step_parallel(X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
-                   settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
-                   reward, terminated, truncated):
-    for i in prange(X.shape[0]):
-        _step_lane(i, X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
-                   settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
-                   reward, terminated, truncated)
 
 
 def step_lanes(threads: int, X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status,
@@ -186,7 +102,7 @@ def step_lanes(threads: int, X, K, A, scale, force_limit, U, n_sub, dt, sched_k,
                fall_penalty, reward, terminated, truncated) -> bool:
     """One control period of every lane with an environment's bookkeeping, in
     one compiled pass: the command U[i] = clip(A[i] · scale, ±force_limit)
-    (N), the lane's step (``_advance_lane``), the period count ``periods`` against
+    (N), the lane's step (``kernels.lane_advance``), the period count ``periods`` against
     ``max_periods``, and per lane ``reward`` = alive_Ts − Δ(ISE_θ + q_y · ISE_y
     + r_u · energy) (− fall_penalty on a terminal status), ``terminated`` (a
     terminal status) and ``truncated`` (the last period, whether or not it
@@ -196,18 +112,18 @@ def step_lanes(threads: int, X, K, A, scale, force_limit, U, n_sub, dt, sched_k,
     args = (X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
             settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
             reward, terminated, truncated)
-    if not _all_finite(A):
+    if not kernels.all_finite(A):
         return False
     if threads <= 1:
-        _step_serial(*args)
+        kernels.lanes_step_serial(*args)
         return True
     previous = numba.get_num_threads()  # a setting of this thread: given back, for its other parallel work
     if threads == previous:
-        _step_parallel(*args)
+        kernels.lanes_step_parallel(*args)
         return True
     numba.set_num_threads(threads)
     try:
-        _step_parallel(*args)
+        kernels.lanes_step_parallel(*args)
     finally:
         numba.set_num_threads(previous)
     return True

@@ -2,8 +2,12 @@
 laws and the metric integrals, written once in the numba subset of Python.
 
 The control laws and the fused closed loop are compiled per law in
-:mod:`cpsmc.numerics.lawkernels` on top of these. Every function here is plain Python that numba compiles (``njit``, cached on
-disk). With ``NUMBA_DISABLE_JIT=1`` in the environment the very same source
+:mod:`cpsmc.numerics.lawkernels` on top of these (keyed by this file's text).
+Every function here is plain Python that numba compiles (``njit``, cached on
+disk). numba's disk cache sees a change of the file that defines a function,
+not of the functions it calls in another file: so every cached kernel that
+calls another cached kernel of cpsmc lives in this file (the lanes of an
+environment too), and a test holds that rule. With ``NUMBA_DISABLE_JIT=1`` in the environment the very same source
 runs interpreted: that is the pure-Python path, and a test proves both give
 the same trajectory. Higher-level modules (:mod:`cpsmc.core.model`,
 :mod:`cpsmc.controllers`, :mod:`cpsmc.engine.closed_loop`) wrap these kernels; nothing
@@ -27,7 +31,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 # --- plant parameter layout -------------------------------------------------
 P_m, P_M, P_l, P_gs, P_bc, P_bp = 0, 1, 2, 3, 4, 5
@@ -254,3 +258,85 @@ def write_log_row(row, t, x, diag, f, acc):
     row[L_UAVG] = acc[A_U_SUM] / acc[A_U_COUNT] if acc[A_U_COUNT] > 0 else diag[D_U]
     acc[A_U_SUM] = 0.0
     acc[A_U_COUNT] = 0.0
+
+
+# --- the lanes of an environment (cpsmc.engine.batch.step_lanes) ---------------------------
+@njit(cache=True, nogil=True, inline="always")  # inlined: a call per lane would pass every array
+def lane_advance(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                  settle_band, theta_limit, y_limit, wrap):
+    """Lane i: ``n_sub`` steps of ``dt`` (s) under command U[i] (N) from its
+    step count K[i] in the shared scenario schedule (``sched_k`` (S,),
+    ``sched_P`` (S, 6), ``sched_f`` (S,) N); metric integrals into acc[i],
+    status[i] its ``ST_*`` (a terminal status stops the lane there),
+    accel[i] its (θ̈, ÿ) at the end state (``accel`` empty, (0, 2), when no
+    accelerometer needs them), and θ wrapped into (−π, π] when ``wrap``."""
+    x = X[i]
+    accumulate_control(acc[i], U[i])  # the command enters the metrics as in every engine
+    steps, st, f = plant_advance(x, K[i], n_sub, dt, sched_k, sched_P, sched_f, U[i], acc[i],
+                                 settle_band, theta_limit, y_limit)
+    K[i] += steps
+    status[i] = st
+    if accel.shape[0] > 0:
+        j = schedule_segment(sched_k, K[i])
+        ddtheta, ddy = _rhs(x[0], x[1], x[3], U[i] + f, sched_P[j])
+        accel[i, 0] = ddtheta
+        accel[i, 1] = ddy
+    if wrap and math.isfinite(x[0]):
+        x[0] = math.atan2(math.sin(x[0]), math.cos(x[0]))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def lane_cost(a, q_y, r_u):
+    """The reward's cost so far from a lane's metric accumulators: ISE_θ + q_y · ISE_y + r_u · energy."""
+    return a[A_ISE_THETA] + q_y * a[A_ISE_Y] + r_u * a[A_ENERGY]
+
+
+@njit(cache=True, nogil=True, inline="always")  # inlined: a call per lane would pass every array
+def lane_step(i, X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+              settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
+              reward, terminated, truncated):
+    """Lane i: one period under action A[i] · scale, clipped to ±force_limit
+    (N), with the episode's bookkeeping (see :func:`cpsmc.engine.batch.step_lanes`)."""
+    u = A[i] * scale
+    U[i] = min(max(u, -force_limit), force_limit)
+    before = lane_cost(acc[i], q_y, r_u)
+    lane_advance(i, X, K, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                 settle_band, theta_limit, y_limit, wrap)
+    periods[i] += 1
+    ended = status[i] != ST_RUNNING
+    terminated[i] = ended
+    truncated[i] = periods[i] >= max_periods  # (also on a terminal last period, as TimeLimit says it)
+    r = alive_Ts - (lane_cost(acc[i], q_y, r_u) - before)
+    if ended:
+        r -= fall_penalty
+    reward[i] = r
+
+
+@jit
+def all_finite(A):
+    for i in range(A.shape[0]):
+        if not math.isfinite(A[i]):
+            return False
+    return True
+
+
+# The lanes of cpsmc.engine.batch.step_lanes in this thread, and on numba's threads (a
+# prange launch costs microseconds that a single environment's step would feel).
+@jit
+def lanes_step_serial(X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                      settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
+                     reward, terminated, truncated):
+    for i in range(X.shape[0]):
+        lane_step(i, X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                  settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
+                  reward, terminated, truncated)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def lanes_step_parallel(X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status,
+                        accel, settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u,
+                        fall_penalty, reward, terminated, truncated):
+    for i in prange(X.shape[0]):
+        lane_step(i, X, K, A, scale, force_limit, U, n_sub, dt, sched_k, sched_P, sched_f, acc, status, accel,
+                  settle_band, theta_limit, y_limit, wrap, periods, max_periods, alive_Ts, q_y, r_u, fall_penalty,
+                  reward, terminated, truncated)
