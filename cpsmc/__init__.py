@@ -42,6 +42,11 @@ paper gets wrong and how cpsmc handles it.
 
 __version__ = "0.2.0"
 
+# Before any of cpsmc's kernels is defined: numba's disk cache in a private directory only.
+from cpsmc.common import numbacache as _numbacache  # noqa: E402
+
+_numbacache.guard()
+
 __all__ = ["CONTROLLERS", "CartInterface", "ControlLoop", "Controller", "Result", "SlidingModeController",
            "compose", "load_sweep", "policy", "register_cart", "register_controller", "run", "simulate", "__version__"]
 

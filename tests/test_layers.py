@@ -141,10 +141,12 @@ def test_imports_are_absolute():
 
 
 def test_the_facade_imports_nothing_when_imported():
-    """cpsmc/__init__.py runs on every import of cpsmc: its names load on first use."""
+    """cpsmc/__init__.py runs on every import of cpsmc: its names load on first
+    use. Its one eager import is the guard of numba's cache directory, which
+    must run before any of cpsmc's kernels is defined (cpsmc.common.numbacache)."""
     tree = ast.parse((PACKAGE / "__init__.py").read_text())
     eager = [ast.unparse(n) for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
-    assert not eager, eager
+    assert eager == ["from cpsmc.common import numbacache as _numbacache"], eager
 
 
 def test_the_docs_list_the_layers_in_their_order():

@@ -154,6 +154,31 @@ def test_a_kernel_cache_writable_by_others_is_not_used(tmp_path):
     assert not (cache / "kernels").exists()  # nothing written there, nothing imported from there
 
 
+def test_numba_s_cache_writable_by_others_is_not_used(tmp_path):
+    """numba loads compiled code from its cache: one named by NUMBA_CACHE_DIR or a
+    .numba_config.yaml here that others may write is left for a private one
+    (one warning), before any kernel is defined; with numba already running
+    from it, cpsmc refuses to load."""
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    os.chmod(shared, 0o1777)
+    run = "import cpsmc, numba; print(cpsmc.run('sta', duration=0.05).metrics['status'], numba.config.CACHE_DIR)"
+    env = {**os.environ, "CPSMC_CACHE_DIR": str(tmp_path / "mine")}
+    named = subprocess.run([sys.executable, "-c", run], env={**env, "NUMBA_CACHE_DIR": str(shared)},
+                           capture_output=True, text=True, timeout=300)
+    (tmp_path / "here").mkdir()
+    (tmp_path / "here" / ".numba_config.yaml").write_text(f"cache_dir: {shared}\n")
+    config = subprocess.run([sys.executable, "-c", run], env=env, cwd=tmp_path / "here", capture_output=True,
+                            text=True, timeout=300)
+    for proc, source in ((named, "NUMBA_CACHE_DIR"), (config, ".numba_config.yaml")):
+        assert proc.returncode == 0 and proc.stdout.split() == ["ok", str(tmp_path / "mine" / "numba")], proc.stderr
+        assert f"{source}: numba's cache {shared} is writable by group or others" in proc.stderr
+    assert list(shared.iterdir()) == []  # nothing written there, nothing loaded from there
+    late = subprocess.run([sys.executable, "-c", "import numba; import cpsmc"], capture_output=True, text=True,
+                          env={**env, "NUMBA_CACHE_DIR": str(shared)}, timeout=60)
+    assert late.returncode != 0 and "numba already runs with it" in late.stderr
+
+
 def test_plugin_code_covers_its_files_and_a_class_without_a_source_file_is_unfileable(tmp_path, monkeypatch):
     pkg = tmp_path / "planted_plugin"
     pkg.mkdir()

@@ -18,8 +18,12 @@ variable             what it changes
                      user's (else in the temporary directory, per user)
 ===================  ===========================================================
 
-numba's own variables (``NUMBA_NUM_THREADS``, ``NUMBA_CACHE_DIR``, …) are
-numba's: cpsmc passes them through untouched.
+``NUMBA_CACHE_DIR`` (or ``cache_dir`` in a ``.numba_config.yaml`` of the
+working directory) is numba's cache; it must be this user's and private, or
+cpsmc moves numba's cache to ``<kernel cache>/numba`` (by setting
+``NUMBA_CACHE_DIR`` for this process, :mod:`cpsmc.common.numbacache`). numba's
+other variables (``NUMBA_NUM_THREADS``, …) are numba's: cpsmc passes them
+through untouched.
 """
 
 from __future__ import annotations
@@ -46,3 +50,32 @@ def kernel_cache_dir() -> Path:
 def runtime_dir() -> Optional[str]:
     """``XDG_RUNTIME_DIR``, or None when it is not set."""
     return os.environ.get("XDG_RUNTIME_DIR") or None
+
+
+#: numba's config file, read by numba from the working directory.
+NUMBA_CONFIG_FILE = ".numba_config.yaml"
+
+
+def numba_cache_dir() -> tuple[Optional[str], str]:
+    """The directory numba will cache compiled code in when one is named, and
+    what named it: (``NUMBA_CACHE_DIR``'s value, "NUMBA_CACHE_DIR"), else
+    (``cache_dir`` of ``.numba_config.yaml`` here, that file), else (None, "")."""
+    where = os.environ.get("NUMBA_CACHE_DIR")
+    if where:
+        return where, "NUMBA_CACHE_DIR"
+    if os.path.isfile(NUMBA_CONFIG_FILE):
+        import yaml
+
+        try:
+            with open(NUMBA_CONFIG_FILE) as f:
+                found = (yaml.safe_load(f) or {}).get("cache_dir")
+        except (OSError, yaml.YAMLError, AttributeError):
+            found = None
+        if found:
+            return str(found), os.path.abspath(NUMBA_CONFIG_FILE)
+    return None, ""
+
+
+def use_numba_cache_dir(path) -> None:
+    """numba caches in ``path`` from now on, in this process and its children."""
+    os.environ["NUMBA_CACHE_DIR"] = str(path)
