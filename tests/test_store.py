@@ -191,6 +191,40 @@ def test_plugin_code_covers_its_files_and_a_class_without_a_source_file_is_unfil
     (pkg / "laws.py").write_text("class Law:\n    K = 2.0\n")  # edited after the class was hashed
     plugin_code.cache_clear()
     assert plugin_code(Law)["sha256"] != before["sha256"]
+    (pkg / "scale.csv").write_text("1.0\n")  # a data file the law may read
+    before = plugin_code.cache_clear() or plugin_code(Law)
+    (pkg / "scale.csv").write_text("3.0\n")
+    plugin_code.cache_clear()
+    assert plugin_code(Law)["sha256"] != before["sha256"]
+    # A module on its own, with a helper module beside it that it imports.
+    (tmp_path / "helper_beside.py").write_text("def gain():\n    return 1.0\n")
+    (tmp_path / "lone_law.py").write_text("import helper_beside\n\nclass Lone:\n    pass\n")
+    from lone_law import Lone
+
+    before = plugin_code(Lone)
+    (tmp_path / "helper_beside.py").write_text("def gain():\n    return 3.0\n")
+    plugin_code.cache_clear()
+    assert plugin_code(Lone)["sha256"] != before["sha256"]
+    # An editable install (PEP 610): every file of its project folder, beside the package too.
+    proj, site = tmp_path / "proj", tmp_path / "site"
+    (proj / "editable_law").mkdir(parents=True)
+    (proj / "editable_law" / "__init__.py").write_text("class Edited:\n    pass\n")
+    (proj / "params.toml").write_text("k = 1\n")
+    info = site / "editable_law-1.0.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: editable-law\nVersion: 1.0\n")
+    (info / "top_level.txt").write_text("editable_law\n")
+    (info / "RECORD").write_text("editable_law-1.0.dist-info/METADATA,,\n")
+    (info / "direct_url.json").write_text(json.dumps({"url": proj.as_uri(), "dir_info": {"editable": True}}))
+    monkeypatch.syspath_prepend(str(site))
+    monkeypatch.syspath_prepend(str(proj))
+    from editable_law import Edited
+
+    before = plugin_code(Edited)
+    assert before["distribution"] == "editable-law"
+    (proj / "params.toml").write_text("k = 3\n")
+    plugin_code.cache_clear()
+    assert plugin_code(Edited)["sha256"] != before["sha256"]
     main = type("Law", (), {"__module__": "__main__"})
     with pytest.raises(Unfileable, match="__main__"):
         plugin_code(main)

@@ -26,13 +26,14 @@ NOT_CODE = ("__pycache__", "outputs", "multirun")
 
 def hash_tree(digest, root: Path, suffixes=(".py", ".yaml", ".dbc", ".json")) -> None:
     """Feed ``digest`` the relative path and bytes of every source and data
-    file under ``root``, in order; hidden folders (``.cpsmc/``, ``.git/``)
-    and :data:`NOT_CODE` are not code."""
+    file under ``root`` (``suffixes`` None: every file), in order; hidden
+    folders (``.cpsmc/``, ``.git/``), :data:`NOT_CODE` and a build's
+    metadata (``*.egg-info``) are not code."""
     for path in sorted(root.rglob("*")):
         parts = path.relative_to(root).parts[:-1]
-        if any(part.startswith(".") or part in NOT_CODE for part in parts):
+        if any(part.startswith(".") or part in NOT_CODE or part.endswith(".egg-info") for part in parts):
             continue
-        if path.suffix in suffixes and path.is_file():
+        if (suffixes is None or path.suffix in suffixes) and path.suffix != ".pyc" and path.is_file():
             digest.update(str(path.relative_to(root)).encode())
             digest.update(path.read_bytes())
 
@@ -44,12 +45,30 @@ def is_cpsmc_code(cls) -> bool:
     return bool(where) and Path(where).resolve().is_relative_to(PACKAGE)
 
 
+def _editable_root(dist) -> Path | None:
+    """The project folder of an editable install (PEP 610 ``direct_url.json``), or None."""
+    import json
+    from urllib.parse import unquote, urlparse
+
+    try:
+        url = json.loads(dist.read_text("direct_url.json") or "{}")
+    except (OSError, ValueError):
+        return None
+    if not (url.get("dir_info") or {}).get("editable") or not str(url.get("url", "")).startswith("file:"):
+        return None
+    return Path(unquote(urlparse(url["url"]).path)).resolve()
+
+
 @lru_cache(maxsize=None)
 def class_code(cls) -> dict:
-    """The code of a plug-in class: the name and version of the distribution
-    that provides it and the SHA-256 of its files (for an editable or
-    unpackaged module: of the module's package directory, or its file).
-    Raises :class:`Unfileable` for a class with no source file."""
+    """The code of a plug-in class and the SHA-256 of every file it may read:
+    an installed distribution's files (its name and version too); for an
+    editable install, every file of its project folder; for a package on the
+    path, every file of its top package's folder (data files included); for a
+    top-level module, its file and the other modules of its folder that are
+    imported (a data file beside a single module is not seen: put such a
+    plug-in in a package). Raises :class:`Unfileable` for a class with no
+    source file."""
     from importlib.metadata import packages_distributions, distribution
 
     module = sys.modules.get(cls.__module__)
@@ -70,12 +89,22 @@ def class_code(cls) -> dict:
                 digest.update(path.read_bytes())
             record.update(distribution=dist.metadata["Name"], version=dist.version, sha256=digest.hexdigest())
             return record
+        root = _editable_root(dist)
+        if root is not None and where.is_relative_to(root):  # an editable install: its whole project
+            hash_tree(digest, root, suffixes=None)
+            record.update(distribution=dist.metadata["Name"], version=dist.version, sha256=digest.hexdigest())
+            return record
     package = where.parent if where.name == "__init__.py" or "." in cls.__module__ else None
     if package is not None:
         while (package.parent / "__init__.py").is_file():
             package = package.parent
-        hash_tree(digest, package)
-    else:
-        digest.update(where.read_bytes())
+        hash_tree(digest, package, suffixes=None)
+    else:  # a module on its own: it and the modules of its folder it brought in
+        folder = where.parent
+        beside = {Path(m.__file__).resolve() for m in list(sys.modules.values())
+                  if getattr(m, "__file__", None) and "." not in m.__name__}
+        for path in sorted(p for p in beside if p.parent == folder and p.suffix == ".py" and p.is_file()):
+            digest.update(path.name.encode())
+            digest.update(path.read_bytes())
     record["sha256"] = digest.hexdigest()
     return record
