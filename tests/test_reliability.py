@@ -893,6 +893,16 @@ def test_a_job_whose_config_is_corrupt_is_marked_unreadable_and_the_others_repor
     frame = cpsmc.load_sweep(sweep)
     assert sorted(frame["status"]) == ["ok", "unreadable"]
     assert str(corrupt) in frame.loc[frame["status"] == "unreadable", "error"].iloc[0]
+    # A metric that is no number (an edit by hand): that job is unreadable too, said, no traceback.
+    edited = next(sweep.glob("1_*")) / "metrics.json"
+    edited.write_text(json.dumps({**json.loads(edited.read_text()), "ise": "abc"}))
+    proc = module_in_process("cpsmc.analysis.report", str(sweep), cwd=tmp_path)
+    lines = proc.stderr.strip().splitlines()  # a line for each unreadable job
+    assert proc.returncode == 0 and len(lines) == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert f"report: {edited}: ise is 'abc', not a number: that job is marked unreadable" in lines
+    frame = cpsmc.load_sweep(sweep)
+    assert sorted(frame["status"]) == ["unreadable", "unreadable"]
+    assert f"{edited}: ise is 'abc', not a number" in set(frame["error"])
 
 
 def test_python_m_cpsmc_virtual_cart_is_the_virtual_cart_program(tmp_path):

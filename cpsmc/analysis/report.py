@@ -99,6 +99,24 @@ def collect(sweep_dir: Path) -> list[dict]:
     return sorted(jobs, key=job_order())
 
 
+#: The metrics a report computes with: a number (or null) each, where a job has them.
+NUMBER_METRICS = (*METRIC_KEYS, "settling_time_s", "chattering", "fell_at_s", "energy_normalized",
+                  "time_to_safe_stop_s", "sigma_ss", "stayed_up")
+#: ... and the ones it prints as names: a string each.
+TEXT_METRICS = ("status", "controller", "scenario", "surface")
+
+
+def _check_metrics(metrics: dict) -> None:
+    """ValueError naming the first metric whose value the report cannot use."""
+    for key in NUMBER_METRICS:
+        value = metrics.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
+            raise ValueError(f"{key} is {value!r}, not a number")
+    for key in TEXT_METRICS:
+        if key in metrics and not isinstance(metrics[key], str):
+            raise ValueError(f"{key} is {metrics[key]!r}, not a name")
+
+
 def job_record(job_dir: Path) -> Optional[dict]:
     """A job's metrics (or a 'crashed' status when the job left none) and
     where its files are; None for a directory that is no job's."""
@@ -112,8 +130,9 @@ def job_record(job_dir: Path) -> Optional[dict]:
             metrics = json.loads(metrics_path.read_text())
             if not isinstance(metrics, dict) or "status" not in metrics:
                 raise ValueError("not a metrics object")
+            _check_metrics(metrics)
         except (ValueError, UnicodeDecodeError) as exc:
-            metrics = {"status": "unreadable", "error": f"metrics.json: {str(exc)[:80]}"}
+            metrics = {"status": "unreadable", "error": f"{metrics_path}: {str(exc)[:80]}"}
             metrics.update(_labels(hydra_cfg))
     if metrics is None:
         metrics = {"status": "crashed", **_labels(hydra_cfg)}
