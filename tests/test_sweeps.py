@@ -161,6 +161,13 @@ def test_a_figure_of_the_same_results_is_copied_not_drawn(tmp_path, monkeypatch)
     metrics.write_text(json.dumps({**data, "ise": data["ise"] * 2}))
     with pytest.raises(AssertionError, match="drawn, not copied"):
         report.write_figures(sweep, report.collect(sweep))
+    # The store's place read from an edited hydra.yaml: the report files into no store it would make.
+    monkeypatch.undo()
+    made = tmp_path / "made" / "up"
+    for hydra_yaml in sweep.glob("*/.hydra/hydra.yaml"):
+        hydra_yaml.write_text(hydra_yaml.read_text().replace(f"cwd: {tmp_path}\n", f"cwd: {made}\n"))
+    report.write_figures(sweep, report.collect(sweep))
+    assert (sweep / "fig_nominal.png").exists() and not (tmp_path / "made").exists()
 
 
 def test_a_changed_value_reruns_exactly_the_jobs_it_affects(tmp_path):

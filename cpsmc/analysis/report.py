@@ -818,7 +818,9 @@ class PanelFigure:
 
 def _figure_store(jobs: list[dict]):
     """The results store of a sweep's jobs (``sweep.store`` relative to where
-    the command ran), or None if it cannot be told."""
+    the command ran), or None if it cannot be told or does not exist (a
+    report makes no store: one its jobs never filed into, or a path read from
+    an edited ``hydra.yaml``, stays untouched)."""
     from omegaconf import OmegaConf
 
     from cpsmc.io.store import ResultStore
@@ -832,7 +834,8 @@ def _figure_store(jobs: list[dict]):
         cwd = str(OmegaConf.load(Path(jobs[0]["job_dir"]) / ".hydra" / "hydra.yaml").hydra.runtime.cwd)
     except Exception:
         return None
-    return ResultStore.configured(setting, cwd)
+    store = ResultStore.configured(setting, cwd)
+    return store if store.root.is_dir() else None
 
 
 # --- entry points -----------------------------------------------------------------------
