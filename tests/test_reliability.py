@@ -875,6 +875,21 @@ def test_the_commands_refuse_a_bad_output_or_address_in_one_line(tmp_path):
     _one_line(module_in_process("cpsmc.io.live", "ws://127.0.0.1:1", cwd=tmp_path), 1, "no live view there")
 
 
+def test_a_config_file_that_is_no_yaml_is_named_with_its_line_in_one_line(tmp_path):
+    """PyYAML's first line is its context ("while parsing a flow sequence"): the
+    error says the file, the line and column, and the problem."""
+    from tests.conftest import cli_refusal
+
+    cases = (("omega1: [1\n", "line 2, column 1: expected ',' or ']', but got '<stream end>'"),
+             ("W: 1\nW: 2\n", "line 2, column 1: found duplicate key W"))
+    for number, (text, said) in enumerate(cases):
+        user = tmp_path / f"user{number}"
+        (user / "gains").mkdir(parents=True)
+        (user / "gains" / "asta_ode.yaml").write_text(text)
+        proc = cli_refusal("--config-dir", str(user), "duration=0.1", cwd=tmp_path)
+        _one_line(proc, 2, f"error: {user / 'gains' / 'asta_ode.yaml'}, {said}")
+
+
 def test_a_job_whose_config_is_corrupt_is_marked_unreadable_and_the_others_reported(tmp_path):
     import cpsmc
     from tests.conftest import module_in_process

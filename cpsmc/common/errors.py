@@ -7,7 +7,16 @@ class ConfigError(ValueError):
 
 
 def first_line(exc: BaseException) -> str:
-    """An exception's first non-empty line of text, else its type's name."""
+    """An exception's first non-empty line of text, else its type's name; for
+    a YAML error (its first line is only its context, "while parsing a flow
+    sequence"), the file, line, column and problem."""
+    mark = getattr(exc, "problem_mark", None)
+    if mark is not None and getattr(exc, "problem", None):  # (yaml.MarkedYAMLError)
+        where = f"{mark.name}, line {mark.line + 1}, column {mark.column + 1}"
+        context = getattr(exc, "context", None)
+        return f"{where}: {exc.problem}" + (f" ({context})" if context else "")
+    if isinstance(exc, UnicodeDecodeError):
+        return f"not UTF-8 text ({exc})"
     lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
     return lines[0] if lines else type(exc).__name__
 

@@ -28,6 +28,10 @@ def one_line(exc: BaseException) -> str:
         return text.splitlines()[0]
     if isinstance(exc, OverrideParseException):
         return f"override syntax: {str(exc).splitlines()[0]}"
+    if getattr(exc, "problem_mark", None) is not None:  # a YAML file that is no YAML: where, and what
+        return first_line(exc)
+    if isinstance(exc, UnicodeDecodeError):
+        return f"a config file is {first_line(exc)}"
     chain = []
     cur: BaseException | None = exc
     while cur is not None and len(chain) < 10:
