@@ -131,6 +131,16 @@ def test_a_store_writable_by_others_is_refused_when_named_and_not_used_otherwise
     assert "writable by group or others" in ResultStore(shared).problem()
     with pytest.raises(ConfigError, match=r"^sweep\.store: .*writable by group or others"):
         check_store(OmegaConf.create({"sweep": {"store": str(shared)}}))
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    with pytest.raises(ConfigError, match=r"^sweep\.store: .*afile/store cannot be made"):
+        check_store(OmegaConf.create({"sweep": {"store": str(afile / "store")}}))  # under a file
+    check_store(OmegaConf.create({"sweep": {"store": str(tmp_path / "new" / "store")}}))  # made when filed
+    assert not (tmp_path / "new").exists()
+    with pytest.MonkeyPatch.context() as mp:  # (as a user who may not write tmp_path sees it)
+        mp.setattr(os, "access", lambda path, mode: False)
+        with pytest.raises(ConfigError, match=r"cannot be made \(.* is not a directory this user may write\)"):
+            check_store(OmegaConf.create({"sweep": {"store": str(tmp_path / "new" / "store")}}))
     store = ResultStore(shared)
     with pytest.raises(OSError):
         store.file("cd" * 32, _job(tmp_path), CFG)

@@ -302,7 +302,14 @@ def check_store(cfg) -> None:
     setting = cfg.get("sweep", {}).get("store") if cfg.get("sweep") else None
     if not setting or setting == SweepConfig.store:
         return
-    problem = ResultStore.configured(setting, os.getcwd()).problem()
+    store = ResultStore.configured(setting, os.getcwd())
+    problem = store.problem()
+    if problem is None and not store.root.exists():  # made when the first job is filed: it must be makeable
+        parent = store.root.parent
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+        if not (parent.is_dir() and os.access(parent, os.W_OK | os.X_OK)):
+            problem = f"{store.root} cannot be made ({parent} is not a directory this user may write)"
     if problem is not None:
         raise ConfigError(f"sweep.store: {problem}")
 

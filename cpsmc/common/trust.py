@@ -33,6 +33,8 @@ def private_dir_problem(path: str | Path, create: bool = False) -> Optional[str]
         st = os.lstat(path)
     except FileNotFoundError:
         return None
+    except NotADirectoryError:
+        return f"{path} cannot be made: a part of its path is a file"
     if not stat.S_ISDIR(st.st_mode):
         return f"{path} is not a directory (a symlink or a file)"
     if st.st_uid != os.geteuid():
