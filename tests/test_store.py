@@ -172,7 +172,9 @@ def test_numba_s_cache_writable_by_others_is_not_used(tmp_path):
     shared = tmp_path / "shared"
     shared.mkdir()
     os.chmod(shared, 0o1777)
-    run = "import cpsmc, numba; print(cpsmc.run('sta', duration=0.05).metrics['status'], numba.config.CACHE_DIR)"
+    run = ("import cpsmc, numpy as np, numba; from cpsmc.numerics import kernels\n"  # one cached kernel, compiled
+           "kernels._rhs(0.1, 0.0, 0.0, 0.0, np.array([0.1, 1.0, 0.5, 9.81, 0.0, 0.0]))\n"
+           "print('ok', numba.config.CACHE_DIR)")
     env = {**os.environ, "CPSMC_CACHE_DIR": str(tmp_path / "mine")}
     named = subprocess.run([sys.executable, "-c", run], env={**env, "NUMBA_CACHE_DIR": str(shared)},
                            capture_output=True, text=True, timeout=300)
