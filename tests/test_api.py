@@ -48,6 +48,14 @@ def test_run_composes_like_the_cli_and_saves_the_same_files(tmp_path):
     series = load_trajectory(out)
     np.testing.assert_allclose(series["state.theta"], r.trajectory["theta"], rtol=1e-9)
     np.testing.assert_allclose(series["control.alpha"], r.trajectory["alpha"], rtol=1e-9)
+    # Saved over another run's directory (a command line's, .hydra/ and all): load_sweep
+    # reads this run's config, not the old one's.
+    (out / ".hydra" / "hydra.yaml").write_text("hydra: {job: {num: 7}}\n")
+    (out / ".hydra" / "config.yaml").write_text("controller: {name: sta}\nduration: 8.0\n")
+    r.save(out, overwrite=True)
+    frame = cpsmc.load_sweep(tmp_path, all_config=True)
+    assert list(frame["config.controller.name"]) == ["asta"] and list(frame["config.duration"]) == [1.0]
+    assert not (out / ".hydra" / "hydra.yaml").exists()
 
 
 def test_run_refuses_a_bad_value_in_one_line():
@@ -55,6 +63,20 @@ def test_run_refuses_a_bad_value_in_one_line():
         cpsmc.run(overrides=["plant.m=-1"])
     with pytest.raises(ConfigError, match=r"^controller: no option 'nosuch'"):
         cpsmc.run("nosuch")
+    for deleted in ("duration", "log", "seed"):  # a key the run needs, deleted with ~ (a schema node refuses it)
+        with pytest.raises(ConfigError, match=rf"^{deleted}: missing \(deleted with ~{deleted}\?\)"):
+            cpsmc.run(overrides=[f"~{deleted}"])
+    with pytest.raises(ConfigError, match=r"^live: the live view is served by the command line"):
+        cpsmc.run(overrides=["live=true"])  # (it would serve nothing, silently)
+
+
+def test_compose_takes_the_command_line_s_overrides_and_says_its_errors_in_one_line():
+    assert cpsmc.compose("hal=can").hal.name == "can"  # one override, not its characters
+    for overrides, said in ((["hal=nosuch"], "hal: no option 'nosuch' (available: can, sim)"),
+                            (["plant.m=abc"], "plant.m: Value 'abc' of type 'str' could not be converted")):
+        with pytest.raises(ConfigError) as caught:
+            cpsmc.compose(overrides)
+        assert str(caught.value).startswith(said) and "\n" not in str(caught.value)
 
 
 def test_simulate_runs_objects_built_by_hand():

@@ -71,8 +71,11 @@ class Trajectory(Mapping):
 @dataclasses.dataclass
 class Result:
     """One run: ``metrics`` (the metrics.json dict), ``trajectory`` (named
-    columns), ``config`` (the resolved config dict). ``save(dir)`` writes the
-    ``run.mcap`` and ``metrics.json`` the command line writes."""
+    columns), ``config`` (the resolved config dict). ``save(dir)`` writes a
+    run directory as the command line does: ``run.mcap`` (its trajectory; a
+    CAN run's bus frames are recorded by the command line only),
+    ``metrics.json`` and ``.hydra/config.yaml``, which
+    :func:`load_sweep` reads."""
 
     metrics: dict
     trajectory: Trajectory
@@ -81,9 +84,11 @@ class Result:
     _overrides: list = dataclasses.field(default_factory=list, repr=False)
 
     def save(self, directory, overwrite: bool = False) -> Path:
-        """Write ``run.mcap`` and ``metrics.json`` into ``directory`` (created);
-        returns it. A directory that holds a finished run is refused unless
-        ``overwrite`` (as the command line refuses it)."""
+        """Write ``run.mcap``, ``metrics.json`` and ``.hydra/config.yaml`` (the
+        resolved config, with ``.hydra/overrides.yaml``) into ``directory``
+        (created); returns it. A directory that holds a finished run is
+        refused unless ``overwrite`` (as the command line refuses it); then
+        what described the old run (its ``.hydra/hydra.yaml`` too) goes."""
         from omegaconf import OmegaConf
 
         from cpsmc.io.rundir import claimed
@@ -102,6 +107,11 @@ class Result:
             # The old run's metrics go first: a save that fails in the log leaves no
             # metrics.json beside a log they do not describe.
             (out / METRICS_FILE).unlink(missing_ok=True)
+            hydra_dir = out / ".hydra"
+            (hydra_dir / "hydra.yaml").unlink(missing_ok=True)  # (the old run's Hydra settings: not this one's)
+            hydra_dir.mkdir(exist_ok=True)
+            (hydra_dir / "config.yaml").write_text(config_yaml)
+            (hydra_dir / "overrides.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(list(self._overrides))))
             recorder = open_recorder(self._experiment, out / LOG_FILE, self._overrides, config_yaml)
             try:
                 recorder.write_rows(self.trajectory.rows)
@@ -197,6 +207,9 @@ def run(controller: Optional[str] = None, scenario: Optional[str] = None,
     if cfg.get("montecarlo") is not None:
         raise ConfigError("experiment: cpsmc.run runs single runs; use the cpsmc command for "
                           "experiment=montecarlo")
+    if cfg.live.enabled:  # (the command line serves it beside the run; this call would serve nothing)
+        raise ConfigError("live: the live view is served by the command line (python experiments/run.py "
+                          "live=true ...), not by cpsmc.run")
     exp = prepare(cfg)
     for line in exp.never_happens():
         warnings.warn(line, stacklevel=2)

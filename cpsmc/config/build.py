@@ -308,6 +308,9 @@ def _unknown_keys(prefix: str, node: dict, schema) -> None:
     """Refuse keys of ``node`` that the dataclass ``schema`` does not declare,
     descending into nested dataclass fields."""
     fields = {f.name: f for f in dataclasses.fields(schema)}
+    for key in fields:  # (Hydra's ``~key`` deletes a key the schema declares)
+        if key not in node:
+            raise ConfigError(f"{prefix}.{key}: missing (deleted with ~{prefix}.{key}?); the run needs it")
     for key, value in node.items():
         field = fields.get(key)
         if field is None:
@@ -388,6 +391,8 @@ def check_keys(cfg: dict) -> None:
     for key in cfg:
         if key not in top and key != "hydra":
             raise ConfigError(f"{key}: unknown key")
+    for key in sorted(top - set(cfg) - {"montecarlo", "experiment_name"}):  # (those two may be absent: null)
+        raise ConfigError(f"{key}: missing (deleted with ~{key}?); the run needs it")
     for group, options in groups.items():
         node = cfg[group]
         selector = "backend" if group == "plant" else "name"

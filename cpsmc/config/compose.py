@@ -503,18 +503,28 @@ CONF_DIR = conf_dir()
 
 
 def compose(overrides: list[str] | tuple[str, ...] = ()):
-    """The composed config for these overrides, as ``experiments/run.py`` sees
-    it (without the ``hydra`` node). For tests, notebooks and scripts."""
+    """The composed config for these overrides (a list of the command line's
+    ``key=value`` strings, or one such string), as ``experiments/run.py`` sees
+    it (without the ``hydra`` node). For tests, notebooks and scripts. A bad
+    override raises :class:`ConfigError` with the command line's one line."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
+    from cpsmc.config.explain import one_line
+
     register()
+    if isinstance(overrides, str):
+        overrides = [overrides]
     overrides = expand_shorthands(overrides)
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         try:
             return hydra_compose(config_name="config", overrides=overrides)
         except AssertionError as exc:
             raise below_a_null(exc, overrides, lambda some: hydra_compose(config_name="config", overrides=some))
+        except ConfigError:
+            raise
+        except Exception as exc:  # Hydra's several lines, as the command line says them
+            raise ConfigError(one_line(exc)) from exc
 
 
 def below_a_null(exc: BaseException, overrides: list[str], compose_fn) -> BaseException:
