@@ -870,8 +870,11 @@ def test_the_commands_refuse_a_bad_output_or_address_in_one_line(tmp_path):
               "exists and is not a directory")
     assert afile.read_text() == "mine"
     _one_line(module_in_process("cpsmc.tools.docs", str(tmp_path), cwd=tmp_path), 2, "is a directory")
-    for url in ("notaurl", "http://127.0.0.1:8765"):
+    for url in ("notaurl", "http://127.0.0.1:8765", "ws://127.0.0.1:99999"):
         _one_line(module_in_process("cpsmc.io.live", url, cwd=tmp_path), 2, url, "not a live view's address")
+    _one_line(module_in_process("cpsmc.tools.animate", str(afile), "-o", str(deep.with_suffix(".gif")), cwd=tmp_path),
+              2, "-o", "does not exist")
+    assert not (tmp_path / "no").exists()
     _one_line(module_in_process("cpsmc.io.live", "ws://127.0.0.1:1", cwd=tmp_path), 1, "no live view there")
 
 

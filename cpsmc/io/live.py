@@ -375,6 +375,9 @@ def main(argv=None) -> int:
     except (OSError, TimeoutError, WebSocketException) as exc:
         print(f"error: {args.url}: no live view there ({first_line(exc)})", file=sys.stderr)
         return 1
+    except ValueError as exc:  # (an address that is none: a port out of range, say)
+        print(f"error: {args.url}: not a live view's address ({first_line(exc)})", file=sys.stderr)
+        return 2
     for topic, _, payload in got:
         if topic == "/run/metrics":
             print(f"run ended: {payload.get('status')}")

@@ -25,6 +25,8 @@ import matplotlib
 import numpy as np
 import yaml
 
+from cpsmc.common.errors import refuse_output
+
 matplotlib.use("Agg")
 from matplotlib import animation  # noqa: E402  (after choosing the non-interactive backend)
 
@@ -217,7 +219,6 @@ def animate(path: str | Path, out: Optional[str | Path] = None, fps: float = 25.
     anim = animation.FuncAnimation(fig, draw, frames=len(frame_times), blit=False)
     # Both stream: frames go to the file (GIF) or to ffmpeg's pipe (MP4) as they are drawn.
     writer = StreamingGifWriter(fps) if suffix == ".gif" else animation.FFMpegWriter(fps=fps)
-    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.stem + ".partial" + out.suffix)
     try:
         anim.save(str(tmp), writer=writer, progress_callback=_progress(len(frame_times)))
@@ -244,6 +245,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     parser.add_argument("--start", type=float, default=0.0, help="first simulated second")
     parser.add_argument("--end", type=float, default=None, help="last simulated second")
     args = parser.parse_args(argv)
+    if args.out is not None:
+        refuse_output("-o", args.out, "file")  # (a file in a directory that exists: no chain of parents made)
     try:
         out, frames = animate(args.run, args.out, args.fps, args.speed, args.start, args.end)
     except (AnimationError, OSError) as exc:
