@@ -214,6 +214,15 @@ def test_inputs_an_environment_cannot_use_are_refused_in_one_line():
             gymnasium.make(ENV_ID, overrides=[key])
     with pytest.raises(ValueError, match=r"^sensors: must be True or False, got 'yes'"):
         gymnasium.make(ENV_ID, sensors="yes")
+    for limit in (-1.0, math.nan):  # every episode would end at once, or never
+        with pytest.raises(ValueError, match=r"^theta_limit: must be a finite number > 0 \(rad\)"):
+            gymnasium.make(ENV_ID, theta_limit=limit)
+    for options, said in (({"x0s": [0.1, 0, 0, 0]}, r"^options\.x0s: not a reset option of"),
+                          ({"low": math.nan}, r"^options\.low: must be a finite number"),
+                          ({"high": [1, 2]}, r"^options\.high: must be a finite number"),
+                          ({"x0": "abc"}, r"^options\.x0: must be four finite numbers")):
+        with pytest.raises(ValueError, match=said):
+            env.reset(seed=0, options=options)
     with pytest.raises(ConfigError, match=r"^controller: no option 'nope' \(available: "):
         cpsmc.policy("nope", env)
     with pytest.raises(ConfigError, match=r"^controller: the policy's law is its name, 'asta'"):

@@ -49,6 +49,10 @@ INFO_KEYS = (("ise", kernels.A_ISE_THETA), ("iae", kernels.A_IAE_THETA), ("ise_y
 ENV_KEYS = ("plant", "scenario", "metrics", "hal.sensors", "hal.sensor", "duration")
 
 
+#: What a reset's ``options`` may hold (the vector env takes its ``reset_mask`` first).
+RESET_OPTIONS = ("x0", "low", "high")
+
+
 def env_overrides(overrides, allowed: Sequence[str] = ENV_KEYS) -> list[str]:
     """``overrides`` (one string, a list of strings, or a mapping key →
     value, as :func:`cpsmc.run` takes them) as the CLI's strings; a key the
@@ -147,6 +151,9 @@ class CartPoleLanes:
         self.task, self.sensors = task, bool(sensors)
         self.force_limit = float(force_limit)
         limit = cfg["metrics"]["theta_limit"] if theta_limit is None else theta_limit
+        if task != "swingup" and (isinstance(limit, bool) or not isinstance(limit, numbers.Real)
+                                  or not (math.isfinite(limit) and limit > 0)):
+            raise ValueError(f"theta_limit: must be a finite number > 0 (rad), got {limit!r}")
         self.theta_limit = math.inf if task == "swingup" else float(limit)
         self.y_limit = float(y_limit)
         self.reward = reward
@@ -230,14 +237,25 @@ class CartPoleLanes:
         if count == 0:
             return
         options = options or {}
+        for key in options:
+            if key not in RESET_OPTIONS:
+                raise ValueError(f"options.{key}: not a reset option of {ENV_ID} (it reads "
+                                 f"{', '.join(RESET_OPTIONS)})")
         if options.get("x0") is not None:
-            x0 = np.asarray(options["x0"], dtype=np.float64)
+            try:
+                x0 = np.asarray(options["x0"], dtype=np.float64)
+            except (TypeError, ValueError):
+                x0 = np.full(0, np.nan)  # (refused just below, in the same words)
             if x0.shape not in ((4,), (self.n, 4)) or not np.all(np.isfinite(x0)):
                 raise ValueError(f"options.x0: must be four finite numbers [theta, dtheta, y, dy] "
                                  f"(or one row per lane), got {options['x0']!r}")
             start = np.broadcast_to(x0, (self.n, 4))[mask]
         else:
-            low, high = float(options.get("low", -0.05)), float(options.get("high", 0.05))
+            low, high = options.get("low", -0.05), options.get("high", 0.05)
+            for key, value in (("low", low), ("high", high)):
+                if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+                    raise ValueError(f"options.{key}: must be a finite number (rad, rad/s, m, m/s), got {value!r}")
+            low, high = float(low), float(high)
             if not low <= high:
                 raise ValueError(f"options.low: must be <= options.high, got {low!r} > {high!r}")
             start = np.array([rngs[i].uniform(low, high, size=4) for i in np.flatnonzero(mask)])
