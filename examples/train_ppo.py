@@ -35,6 +35,8 @@ def evaluate(env, act, episodes: int, first_seed: int) -> dict:
     returns, ends, times = [], [], []
     for seed in range(first_seed, first_seed + episodes):
         obs, info = env.reset(seed=seed)
+        if hasattr(act, "reset"):  # a controller's own state (ASTA's gain) starts afresh too
+            act.reset()
         total, done = 0.0, False
         while not done:
             obs, reward, terminated, truncated, info = env.step(act(obs))

@@ -74,11 +74,12 @@ def test_the_gymnasium_tutorial_runs_and_says_what_its_code_gives(tmp_path, monk
     namespace: dict = {}
     for block in code:
         exec(compile(block, "docs/tutorials/gym.md", "exec"), namespace)
-    _, _, asta_ends = namespace["evaluate"](namespace["asta"])
+    first = namespace["evaluate"](namespace["asta"])
     _, _, random_ends = namespace["evaluate"](namespace["random_force"])
-    assert asta_ends == ["ok"] * 5 and set(random_ends) == {"fell"}
-    mean_asta = namespace["evaluate"](namespace["asta"])[0]
-    assert 9.0 < mean_asta <= 10.0  # "close to 10": one per second alive over 10 s, less its ISE
+    assert first[2] == ["ok"] * 5 and set(random_ends) == {"fell"}
+    fresh = namespace["cpsmc"].policy("asta", namespace["env"])  # the page's own has run episodes already
+    assert namespace["evaluate"](fresh) == first  # the policy's state starts afresh each episode
+    assert 9.0 < first[0] <= 10.0  # "close to 10": one per second alive over 10 s, less its ISE
 
 
 def _generated_commands() -> list[str]:
