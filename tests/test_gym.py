@@ -258,17 +258,18 @@ def test_render_mode_none_is_accepted_and_the_model_is_the_env_s_own():
 
 def _same_infos(ours: dict, theirs: dict) -> None:
     """Gymnasium's vector infos: the same keys and ``_key`` masks, and the same
-    values where a mask says a lane has the key."""
+    values and dtypes on every lane (those outside a mask too: 0, or None)."""
     assert set(ours) == set(theirs), (sorted(ours), sorted(theirs))
     for key, value in theirs.items():
-        if key.startswith("_"):
-            assert_array_equal(ours[key], value, err_msg=key)
-        elif isinstance(value, dict):
+        if isinstance(value, dict):
             _same_infos(ours[key], value)
+        elif key == "final_obs":  # (an object array of per-lane arrays, None elsewhere)
+            assert ours[key].dtype == value.dtype and len(ours[key]) == len(value), key
+            for a, b in zip(ours[key], value):
+                assert (a is None and b is None) or np.array_equal(a, b), (key, a, b)
         else:
-            mask = theirs[f"_{key}"]
-            for i in np.flatnonzero(mask):
-                assert_array_equal(np.asarray(ours[key][i]), np.asarray(value[i]), err_msg=f"{key}[{i}]")
+            assert ours[key].dtype == value.dtype, (key, ours[key].dtype, value.dtype)
+            assert_array_equal(ours[key], value, err_msg=key)
 
 
 @pytest.mark.parametrize("mode", ["NextStep", "SameStep", "Disabled"])

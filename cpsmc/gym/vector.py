@@ -98,9 +98,18 @@ class CartPoleVectorEnv(VectorEnv):
         return mask
 
     def _masked(self, info: dict, mask: np.ndarray) -> dict:
-        """``info`` with Gymnasium's ``_key`` mask beside every key (a copy each, as SyncVectorEnv's)."""
-        info.update([("_" + k, mask.copy()) for k in tuple(info)])
-        return info
+        """``info`` as SyncVectorEnv gathers it from the lanes in ``mask``: each
+        key beside its ``_key`` mask; a number is 0 and a name (an object
+        array) None on the other lanes."""
+        out = {}
+        for key, value in info.items():
+            if value.dtype.kind in "US":
+                gathered = np.full(self.num_envs, None, dtype=object)
+            else:
+                gathered = np.zeros(self.num_envs, dtype=value.dtype)
+            gathered[mask] = value[mask]
+            out[key], out["_" + key] = gathered, mask.copy()
+        return out
 
     def reset(self, *, seed=None, options: Optional[dict] = None):
         seeds = self._seeds(seed)
@@ -142,7 +151,7 @@ class CartPoleVectorEnv(VectorEnv):
             final_obs = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(ended):
                 final_obs[i] = self._obs[i].copy()
-            final_info = self._masked({k: v.copy() for k, v in self.lanes.info().items()}, ended)
+            final_info = self._masked(self.lanes.info(), ended)
             self.lanes.reset(ended, self._rngs, None)
             self._obs[ended] = self.lanes.observe(self._rngs, ended)
             info = self._masked(self.lanes.info(), every)
