@@ -227,6 +227,8 @@ def test_inputs_an_environment_cannot_use_are_refused_in_one_line():
         cpsmc.policy("nope", env)
     with pytest.raises(ConfigError, match=r"^controller: the policy's law is its name, 'asta'"):
         cpsmc.policy("asta", env, overrides=["controller=sta"])
+    with pytest.raises(ConfigError, match=r"^controller\.Ts: the policy acts once per step of the env, every 0\.01 s"):
+        cpsmc.policy("asta", env, overrides=["controller.Ts=0.001"])
     act = cpsmc.policy("asta", env)
     with pytest.raises(ValueError, match=r"^obs: expected the state"):
         act([0.1, 0.0, 0.0])

@@ -97,6 +97,9 @@ def policy(name: str, env, overrides: Sequence[str] = ()) -> Policy:
     own = env_overrides(overrides, allowed=(*ENV_KEYS, "controller"))
     if any(override_key(o) == "controller" for o in own):
         raise ConfigError(f"controller: the policy's law is its name, {name!r}; overrides set controller.* keys")
+    if any(override_key(o) == "controller.Ts" for o in own):  # (it would be ignored)
+        raise ConfigError(f"controller.Ts: the policy acts once per step of the env, every {lanes.Ts:g} s "
+                          "(make the env with Ts=... to change it)")
     cfg = env_config(overrides_list(None, None, [*lanes.overrides, f"controller={name}", *own], {}))
     design = build_design_model(cfg["plant"])
     return Policy(build_controller(cfg["controller"], design, lanes.Ts), lanes.force_limit,
