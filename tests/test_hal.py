@@ -305,12 +305,15 @@ def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
         assert proc.returncode == 0, proc.stderr
         return json.loads((out / "metrics.json").read_text())
 
-    # The cart process serves a second session if a stall makes a rerun necessary.
+    # The cart process serves a second session if a stall makes a rerun necessary. A Sync
+    # asked again (sync_retries) is the cart's answer come late: its process was not run
+    # in time, and the late answer then arrives as a repeat (a stale counter).
     out, m = once_more_after_a_stall(lambda attempt: (tmp_path / f"run{attempt}", hil_run(tmp_path / f"run{attempt}")),
-                                     good=lambda r: r[1]["status"] == "ok", loop=lambda r: r[1]["loop"])
+                                     good=lambda r: r[1]["status"] == "ok" and r[1]["loop"]["frames_rejected"] == {},
+                                     loop=lambda r: r[1]["loop"], starved=lambda r: r[1]["loop"]["sync_retries"] > 0)
     assert m["status"] == "ok", m
     loop = m["loop"]
-    assert loop["cycles"] + loop["skipped_periods"] == 300 and loop["frames_rejected"] == {}
+    assert loop["cycles"] + loop["skipped_periods"] == 300 and loop["frames_rejected"] == {}, loop
     # Timing is reported, not asserted here (benchmarks/bench_hil.py holds the targets).
     assert loop["missed_deadlines"] >= 0 and loop["latency_p99_s"] > 0
     from mcap.reader import make_reader
