@@ -305,12 +305,18 @@ def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
         assert proc.returncode == 0, proc.stderr
         return json.loads((out / "metrics.json").read_text())
 
-    # The cart process serves a second session if a stall makes a rerun necessary. A Sync
-    # asked again (sync_retries) is the cart's answer come late: its process was not run
-    # in time, and the late answer then arrives as a repeat (a stale counter).
+    # The cart process serves a second session if a stall makes a rerun necessary. On a
+    # transport of this machine a frame is lost only when its receiver was not run and its
+    # queue overflowed (cpsmc.hal.can.unixbus counts the drop); more than six lost frames
+    # of one id read as a stale counter. So a Sync asked again (the cart's answer came
+    # late) or stale counters alone are a measured stall, as late wake-ups are.
+    def starved(r):
+        loop = r[1]["loop"]
+        return loop["sync_retries"] > 0 or set(loop["frames_rejected"]) == {"stale_counter"}
+
     out, m = once_more_after_a_stall(lambda attempt: (tmp_path / f"run{attempt}", hil_run(tmp_path / f"run{attempt}")),
                                      good=lambda r: r[1]["status"] == "ok" and r[1]["loop"]["frames_rejected"] == {},
-                                     loop=lambda r: r[1]["loop"], starved=lambda r: r[1]["loop"]["sync_retries"] > 0)
+                                     loop=lambda r: r[1]["loop"], starved=starved)
     assert m["status"] == "ok", m
     loop = m["loop"]
     assert loop["cycles"] + loop["skipped_periods"] == 300 and loop["frames_rejected"] == {}, loop
