@@ -49,6 +49,11 @@ INFO_KEYS = (("ise", kernels.A_ISE_THETA), ("iae", kernels.A_IAE_THETA), ("ise_y
 ENV_KEYS = ("plant", "scenario", "metrics", "hal.sensors", "hal.sensor", "duration")
 
 
+def _finite(value) -> bool:
+    """A finite real number (NumPy's too), not a bool."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
 #: What a reset's ``options`` may hold (the vector env takes its ``reset_mask`` first).
 RESET_OPTIONS = ("x0", "low", "high")
 
@@ -117,7 +122,7 @@ class CartPoleLanes:
         given = {"alive_bonus": alive_bonus, "q_y": q_y, "r_u": r_u, "fall_penalty": fall_penalty}
         weights = {key: REWARDS[reward][key] if value is None else value for key, value in given.items()}
         for key, value in weights.items():
-            if isinstance(value, bool) or not (isinstance(value, numbers.Real) and math.isfinite(value)):
+            if not _finite(value):
                 raise ValueError(f"{key}: must be a finite number, got {value!r}")
         if not isinstance(normalize_action, (bool, np.bool_)):
             raise ValueError(f"normalize_action: must be True or False, got {normalize_action!r}")
@@ -151,8 +156,7 @@ class CartPoleLanes:
         self.task, self.sensors = task, bool(sensors)
         self.force_limit = float(force_limit)
         limit = cfg["metrics"]["theta_limit"] if theta_limit is None else theta_limit
-        if task != "swingup" and (isinstance(limit, bool) or not isinstance(limit, numbers.Real)
-                                  or not (math.isfinite(limit) and limit > 0)):
+        if task != "swingup" and not (_finite(limit) and limit > 0):
             raise ValueError(f"theta_limit: must be a finite number > 0 (rad), got {limit!r}")
         self.theta_limit = math.inf if task == "swingup" else float(limit)
         self.y_limit = float(y_limit)
@@ -253,7 +257,7 @@ class CartPoleLanes:
         else:
             low, high = options.get("low", -0.05), options.get("high", 0.05)
             for key, value in (("low", low), ("high", high)):
-                if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+                if not _finite(value):
                     raise ValueError(f"options.{key}: must be a finite number (rad, rad/s, m, m/s), got {value!r}")
             low, high = float(low), float(high)
             if not low <= high:
