@@ -19,7 +19,7 @@ from cpsmc.hal.can.backend import make_virtual_cart
 from cpsmc.hal.can.cart import CanLink
 from cpsmc.hal.can.protocol import CartProtocol, FrameRejected
 from tests.test_cli import ROOT, run_cli
-from tests.wallclock import once_more_after_a_stall, run_hil
+from tests.wallclock import cart_stalled, once_more_after_a_stall, run_hil
 
 
 # --- protocol -------------------------------------------------------------------------
@@ -342,10 +342,13 @@ def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
 
 
 def test_ten_second_hil_run_with_asta_at_100hz_stays_up(tmp_path):
+    # A stall of either process lets the cart drift on held commands: the end state is
+    # part of what a rerun (once, after a stall either end measured) must get right.
     metrics, loop, cart = once_more_after_a_stall(
         lambda attempt: run_hil(build(compose(["hal=can", "controller=asta", "duration=10",
                                                f"hal.can.channel=ten_s_{attempt}"]))),
-        good=lambda r: r[0]["status"] == "ok", loop=lambda r: r[1])
+        good=lambda r: r[0]["status"] == "ok" and abs(r[0]["cart"]["true_state_end"][0]) < 0.05,
+        loop=lambda r: r[1], starved=lambda r: cart_stalled(r[1], r[2]))
     assert metrics["status"] == "ok" and loop["cycles"] + loop["skipped_periods"] == 1000, (metrics.get("abort_reason"), loop,
                                                                   metrics.get("cart"))
     assert abs(metrics["cart"]["true_state_end"][0]) < 0.05  # the true pendulum, in the cart

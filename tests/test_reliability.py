@@ -30,7 +30,7 @@ from cpsmc.io.recover import recover
 from cpsmc.numerics import kernels
 from tests.conftest import cli_in_process, cli_refusal
 from tests.test_cli import ROOT, RUN
-from tests.wallclock import once_more_after_a_stall, run_hil, stalled
+from tests.wallclock import cart_stalled, once_more_after_a_stall, run_hil, stalled
 
 
 def missing_periods(periods) -> set:
@@ -358,23 +358,30 @@ def test_hil_survives_malformed_frames_and_a_90_percent_bus_load_flood():
     def flood_ran() -> bool:
         return sent["n"] > 2500 * 3 * 0.8  # the flood really ran (>= ~2000 frames/s)
 
+    def counted(counts) -> bool:
+        return counts["unknown_id"] > 1000 and counts["bad_length"] > 50 and counts["bad_crc"] > 50
+
+    def survived(r) -> bool:
+        metrics, loop, cart = r
+        # every period ran or was skipped after a late wake-up (reported); how late the
+        # periods were is the machine's figure, benchmarks/bench_hil.py's business
+        return (flood_ran() and metrics["status"] == "ok" and loop["cycles"] + loop["skipped_periods"] == 300
+                and counted(loop["frames_rejected"]) and counted(cart.rejected))
+
     try:
         # A flood thread that fell this far behind its own schedule (it sends late
-        # bursts back to back) measured a machine that starved it: once more.
+        # bursts back to back) measured a machine that starved it, as does a cart
+        # thread that answered late: once more, with the same assertions.
         metrics, loop, cart = once_more_after_a_stall(
-            lambda attempt: flooded_run(), good=lambda r: r[0]["status"] == "ok" and flood_ran(),
-            loop=lambda r: r[1], starved=lambda r: not flood_ran())
+            lambda attempt: flooded_run(), good=survived,
+            loop=lambda r: r[1], starved=lambda r: not flood_ran() or cart_stalled(r[1], r[2]))
     finally:
         flooder.shutdown()
     assert flood_ran(), sent
     assert metrics["status"] == "ok", (metrics.get("abort_reason"), loop)
-    # every period ran or was skipped after a late wake-up (reported); how late the
-    # periods were is the machine's figure, benchmarks/bench_hil.py's business
-    assert loop["cycles"] + loop["skipped_periods"] == 300
-    rejected_ctrl = loop["frames_rejected"]
-    rejected_cart = cart.rejected
-    for counts in (rejected_ctrl, rejected_cart):
-        assert counts["unknown_id"] > 1000 and counts["bad_length"] > 50 and counts["bad_crc"] > 50
+    assert loop["cycles"] + loop["skipped_periods"] == 300, loop
+    for counts in (loop["frames_rejected"], cart.rejected):
+        assert counted(counts), counts
 
 
 def _faults_sweep(tmp_path, sweep):

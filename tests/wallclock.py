@@ -26,6 +26,17 @@ def stalled(loop: dict) -> bool:
                 or loop.get("missed_deadlines"))
 
 
+def cart_stalled(loop: dict, cart) -> bool:
+    """The run's virtual cart was not run on time, as the two ends measured it:
+    its physics fell behind (``cart.overruns``, a :class:`CartReport`), a
+    period's readings came late or not at all (``stale_periods``,
+    ``sync_retries``), or a reading took longer than a period to arrive
+    (``latency_max_s``)."""
+    period = loop.get("period_s") or 0.01
+    return bool((cart is not None and cart.overruns) or loop.get("stale_periods") or loop.get("sync_retries")
+                or (loop.get("latency_max_s") or 0.0) > period)
+
+
 def once_more_after_a_stall(run: Callable[[int], R], good: Callable[[R], bool],
                             loop: Callable[[R], dict], starved: Callable[[R], bool] = lambda result: False) -> R:
     """``run(0)``; if its result is not ``good`` and ``loop(result)`` shows a
