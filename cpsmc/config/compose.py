@@ -50,6 +50,7 @@ def faults_for(hal: str, faults: str) -> str:
 
 OmegaConf.register_new_resolver("cpsmc.faults_for", faults_for, replace=True)
 from cpsmc.common.schema import schema_from
+from cpsmc.config.composition_memo import CompositionMemo
 
 
 # --- plant -------------------------------------------------------------------
@@ -501,6 +502,9 @@ def register() -> None:
 
 CONF_DIR = conf_dir()
 
+#: This process's compositions, keyed by what they read (:mod:`.composition_memo`).
+MEMO = CompositionMemo()
+
 
 def compose(overrides: list[str] | tuple[str, ...] = ()):
     """The composed config for these overrides (a list of the command line's
@@ -518,7 +522,8 @@ def compose(overrides: list[str] | tuple[str, ...] = ()):
     overrides = expand_shorthands(overrides)
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         try:
-            return hydra_compose(config_name="config", overrides=overrides)
+            return MEMO.compose("config", overrides, lambda: hydra_compose(
+                config_name="config", overrides=overrides, return_hydra_config=True))
         except AssertionError as exc:
             raise below_a_null(exc, overrides, lambda some: hydra_compose(config_name="config", overrides=some))
         except ConfigError:

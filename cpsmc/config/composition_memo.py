@@ -1,0 +1,173 @@
+"""Compositions remembered within one process, keyed by everything they read.
+
+A Hydra composition is slow (YAML parsing, OmegaConf merges over the
+schemas), and the Python API, the Gymnasium environments and the studies
+compose the same few configs again and again: every
+``gymnasium.make("cpsmc/CartPole-v0")`` composes its environment's config.
+:class:`CompositionMemo` remembers a composition under a key made of all
+that Hydra reads to compose it:
+
+- the config name and the overrides;
+- for every source on Hydra's search path (``ConfigLoader.get_search_path``,
+  search-path plug-ins included): a ``file://`` directory's files and a
+  ``pkg://`` package's resources, by relative name and SHA-256 of their
+  bytes (absent ones too), and for ``structured://`` every node of Hydra's
+  ConfigStore (cpsmc's schemas, plug-ins' and Hydra's own), by its name,
+  group, package and a digest of its content, with each class it names
+  counted by identity (a class defined again is another class).
+
+The key is computed again at every call, so an edited, added or removed
+config file (whatever its size and modification time), or a node stored
+anew, makes another key: a remembered composition is returned only when it
+is what composing again would give. The memo lives in memory only: nothing
+is written, nothing is read back from disk. Each call returns a copy, so a
+caller that changes its config changes nothing else.
+
+Not remembered (composed every time): overrides that call a function of
+Hydra's override grammar (``shuffle`` draws at random), a composition whose
+config sets ``hydra.searchpath`` (sources the key did not read), a search
+path with a source of another scheme, and a ConfigStore node that cannot
+be digested. ``benchmarks/bench_compose.py`` measures what a remembered
+composition saves.
+"""
+
+from __future__ import annotations
+
+import collections
+import copy
+import hashlib
+import io
+import pickle
+from importlib import resources
+from pathlib import Path
+from typing import Callable, Optional
+
+#: How many compositions one process remembers (the least recently used goes first).
+SIZE = 64
+
+
+class _Digest(pickle.Pickler):
+    """A pickle of a ConfigStore node that names each class it refers to
+    by identity as well as by name: two classes of one name (a notebook
+    cell run twice) are two inputs."""
+
+    def reducer_override(self, obj):
+        if isinstance(obj, type):  # (the pickle is only hashed, never loaded)
+            return format, (f"{obj.__module__}.{obj.__qualname__}@{id(obj)}",)
+        return NotImplemented
+
+
+def _node_digest(node) -> bytes:
+    out = io.BytesIO()
+    _Digest(out, protocol=pickle.HIGHEST_PROTOCOL).dump(node)
+    return hashlib.sha256(out.getvalue()).digest()
+
+
+def _tree_digest(root) -> bytes:
+    """SHA-256 over the relative names and bytes of every file below
+    ``root`` (a :class:`pathlib.Path` or an importlib resource), in name order."""
+    h = hashlib.sha256()
+
+    def walk(node, name: str) -> None:
+        for child in sorted(node.iterdir(), key=lambda c: c.name):
+            rel = f"{name}/{child.name}"
+            if child.is_dir():
+                if child.name != "__pycache__":
+                    walk(child, rel)
+            elif child.is_file():
+                data = child.read_bytes()
+                h.update(f"{rel}\0{len(data)}\0".encode())
+                h.update(data)
+
+    walk(root, "")
+    return h.digest()
+
+
+def _store_digest() -> bytes:
+    from hydra.core.config_store import ConfigStore
+
+    h = hashlib.sha256()
+
+    def walk(tree: dict, group: str) -> None:
+        for name in sorted(tree):
+            entry = tree[name]
+            if isinstance(entry, dict):
+                walk(entry, f"{group}/{name}")
+            else:
+                h.update(repr((group, entry.name, entry.group, entry.package, entry.provider)).encode())
+                h.update(_node_digest(entry.node))
+
+    walk(ConfigStore.instance().repo, "")
+    return h.digest()
+
+
+def _source_digest(path: str) -> Optional[bytes]:
+    """What one search-path source holds; None for a scheme not read here."""
+    scheme, sep, where = path.partition("://")
+    if not sep:  # Hydra's search path names a directory without its file:// scheme
+        scheme, where = "file", path
+    if scheme == "structured":
+        return _store_digest()
+    if scheme == "file":
+        directory = Path(where)
+        return _tree_digest(directory) if directory.is_dir() else b"absent"
+    if scheme == "pkg":
+        try:
+            return _tree_digest(resources.files(where.replace("/", ".").strip(".")))
+        except (ModuleNotFoundError, TypeError, FileNotFoundError, NotADirectoryError):
+            return b"absent"
+    return None
+
+
+class CompositionMemo:
+    """Compositions of this process under a key of everything they read
+    (see the module's docstring). Call :meth:`compose` inside an
+    initialized Hydra (``hydra.initialize_config_dir``)."""
+
+    def __init__(self, size: int = SIZE):
+        self.size = size
+        self._entries: collections.OrderedDict = collections.OrderedDict()
+        self.hits = 0  # compositions answered from memory, this process
+
+    def key(self, config_name: str, overrides: list[str]) -> Optional[bytes]:
+        """The key of composing ``config_name`` with ``overrides`` on the
+        initialized Hydra's search path now; None when it is not remembered."""
+        from hydra.core.global_hydra import GlobalHydra
+
+        if any("(" in o for o in overrides):
+            return None
+        h = hashlib.sha256(repr((config_name, list(overrides))).encode())
+        for element in GlobalHydra.instance().config_loader().get_search_path().get_path():
+            try:
+                digest = _source_digest(element.path)
+            except (OSError, pickle.PicklingError, TypeError, AttributeError):
+                return None  # unreadable, or a node that cannot be digested: compose every time
+            if digest is None:
+                return None
+            h.update(f"{element.provider}\0{element.path}\0".encode())
+            h.update(digest)
+        return h.digest()
+
+    def compose(self, config_name: str, overrides: list[str], compose_with_hydra_node: Callable):
+        """The composition of ``config_name`` with ``overrides``, without its
+        ``hydra`` node: a copy of the remembered one if the key matches, else
+        ``compose_with_hydra_node()`` (Hydra's ``compose`` with
+        ``return_hydra_config=True``), which is remembered unless it set
+        ``hydra.searchpath``."""
+        from omegaconf import open_dict
+
+        key = self.key(config_name, overrides)
+        if key is not None and key in self._entries:
+            self._entries.move_to_end(key)
+            self.hits += 1
+            return copy.deepcopy(self._entries[key])
+        cfg = compose_with_hydra_node()
+        searched = "hydra" in cfg and bool(cfg.hydra.get("searchpath"))
+        if "hydra" in cfg:  # as Hydra's compose(return_hydra_config=False) removes it
+            with open_dict(cfg):
+                del cfg["hydra"]
+        if key is not None and not searched:
+            self._entries[key] = copy.deepcopy(cfg)
+            while len(self._entries) > self.size:
+                self._entries.popitem(last=False)
+        return cfg
