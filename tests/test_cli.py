@@ -112,6 +112,8 @@ BAD_INPUTS = [
     (["sweep.reuse=maybe"], "sweep.reuse:"),
     (["scenario.events=[{kind: bogus}]"], "scenario.events[0].kind: no plant event 'bogus'"),
     (["objective.fall_penalty=-1"], "objective.fall_penalty: must be a finite number >= 0"),
+    (["~controller"], "controller: no option chosen for this config group (a ~controller override removes it"),
+    (["~scenario"], "scenario: no option chosen for this config group (a ~scenario override removes it"),
 ]
 
 

@@ -379,6 +379,7 @@ def build_sim_cart(cfg: dict, plant: Plant, design: CartPoleModel, settings: Run
 def check_keys(cfg: dict) -> None:
     """Refuse keys that no schema declares (``+plant.typo=1`` gets past Hydra)."""
     from cpsmc.config import compose as schemas
+    from cpsmc.config.explain import no_option_chosen
     from cpsmc.controllers import CONTROLLERS
 
     groups = {
@@ -395,6 +396,8 @@ def check_keys(cfg: dict) -> None:
         raise ConfigError(f"{key}: missing (deleted with ~{key}?); the run needs it")
     for group, options in groups.items():
         node = cfg[group]
+        if not isinstance(node, dict):  # the schema's ??? left by ~group
+            raise ConfigError(no_option_chosen(group))
         selector = "backend" if group == "plant" else "name"
         schema = options.get(node.get(selector))
         if group == "controller" and node.get(selector) in options:

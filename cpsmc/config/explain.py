@@ -8,6 +8,11 @@ from cpsmc.common.errors import ConfigError, first_line
 from cpsmc.common.registry import why_missing
 
 
+def no_option_chosen(group: str) -> str:
+    """The one line for a config group left without an option (``~controller``)."""
+    return f"{group}: no option chosen for this config group (a ~{group} override removes it; choose one with {group}=<name>)"
+
+
 def one_line(exc: BaseException) -> str:
     """A one-line, key-first description of a config error."""
     from hydra.errors import MissingConfigException, OverrideParseException
@@ -42,6 +47,9 @@ def one_line(exc: BaseException) -> str:
         msg = getattr(err, "msg", None)
         if isinstance(err, OmegaConfBaseException) and key and msg:
             first = msg.splitlines()[0]
+            group = re.match(r"Interpolation key '([\w/]+)' not found", first)
+            if key == "_dummy_" and group:  # (the node Hydra resolves a defaults-list interpolation on)
+                return no_option_chosen(group.group(1))
             if "not in" in first or "Missing key" in first:
                 return f"{key}: unknown key"
             return f"{key}: {first}"
