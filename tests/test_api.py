@@ -6,6 +6,7 @@ import dataclasses
 import doctest
 import importlib
 import json
+import math
 import os
 from pathlib import Path
 
@@ -306,6 +307,18 @@ def test_simulate_names_the_argument_of_the_wrong_kind():
         cpsmc.simulate("x", None)
     with pytest.raises(TypeError, match=r"^controller: a controller instance"):
         cpsmc.simulate(CartPoleModel(), "asta")
+
+
+@pytest.mark.parametrize("duration", [math.inf, math.nan, 0.0, -1.0])
+def test_simulate_refuses_a_duration_that_is_no_finite_positive_number(duration):
+    from cpsmc.controllers import STA
+    from cpsmc.core.model import CartPoleModel
+    from cpsmc.core.surface import sliding_surface
+
+    model = CartPoleModel(convention="paper")
+    sta = STA(sliding_surface(model, [1.0, 3.2, 8.2]), Ts=1e-3, lam=0.5, W=0.5)
+    with pytest.raises(ValueError, match=r"^duration: must be a finite number > 0, got"):
+        cpsmc.simulate(model, sta, duration=duration, dt=1e-3)
 
 
 def test_a_save_into_a_directory_another_writer_holds_is_refused(tmp_path):

@@ -16,6 +16,7 @@ through a dict or a list (``cpsmc.run("sta", overrides=["plant.model=upright"])`
 from __future__ import annotations
 
 import dataclasses
+import re
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
@@ -248,7 +249,10 @@ def simulate(model, controller, scenario=None, duration: float = 10.0, dt: float
                         f"{type(controller).__name__} {controller!r:.40}")
 
     plant = AnalyticPlant(model, dt, x0=x0, scenario=scenario)
-    settings = RunSettings(duration_s=duration, dt=dt, Ts=controller.Ts, log_dt=None)
+    try:
+        settings = RunSettings(duration_s=duration, dt=dt, Ts=controller.Ts, log_dt=None)
+    except ValueError as exc:  # named as this function's argument
+        raise ValueError(re.sub(r"^duration_s:", "duration:", str(exc))) from None
     u_ref = model.params.M * model.params.g
     out = run_closed_loop(plant, controller, settings, u_ref, engine=engine)
     metrics = {"controller": controller.name, "scenario": plant.scenario.name, "plant": "ode",

@@ -57,7 +57,11 @@ class RunSettings:
     segment_s: float = 1.0  # the most a crash may lose of the log, s (see segment_steps)
 
     def __post_init__(self):
-        for key in ("duration_s", "dt", "Ts", "theta_limit", "settle_band", "segment_s", "y_limit"):
+        for key in ("duration_s", "dt", "Ts", "settle_band", "segment_s"):  # a whole number of steps of each
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{key}: must be a finite number > 0, got {value!r}")
+        for key in ("theta_limit", "y_limit"):  # (inf: no limit)
             value = getattr(self, key)
             if not value > 0 or math.isnan(value):
                 raise ValueError(f"{key}: must be > 0, got {value!r}")
