@@ -44,8 +44,10 @@ def fresh(conf, overrides):
 def test_a_remembered_composition_is_hydras_and_a_copy(conf, overrides):
     memo = CompositionMemo()
     first, hit1 = composed(memo, conf, overrides)
+    first.seed = 99  # the composition it remembered is not this one
     second, hit2 = composed(memo, conf, overrides)
-    assert (hit1, hit2) == (False, True)
+    assert (hit1, hit2) == (False, True) and second.seed != 99
+    first.seed = fresh(conf, overrides).seed
     expected = fresh(conf, overrides)
     for cfg in (first, second):
         assert OmegaConf.to_yaml(cfg) == OmegaConf.to_yaml(expected)
@@ -74,17 +76,17 @@ def test_an_edit_that_keeps_size_and_mtime_is_composed_again(conf):
 
 
 def test_a_config_added_or_removed_is_seen(conf):
+    """conf/gains/<controller>_<plant>.yaml is an optional default: asta on ode has none."""
     memo = CompositionMemo()
-    new = conf / "scenario" / "calm.yaml"
-    with pytest.raises(Exception, match="calm"):
-        composed(memo, conf, ["scenario=calm"])
-    shutil.copy(conf / "scenario" / "nominal.yaml", new)
-    composed(memo, conf, ["scenario=calm"])
-    _, hit = composed(memo, conf, ["scenario=calm"])
-    assert hit
-    new.unlink()
-    with pytest.raises(Exception, match="calm"):
-        composed(memo, conf, ["scenario=calm"])
+    gains = conf / "gains" / "asta_ode.yaml"
+    assert not gains.exists()
+    before, _ = composed(memo, conf, ["controller=asta"])
+    gains.write_text(f"Ts: {before.controller.Ts * 2}\n")
+    added, hit = composed(memo, conf, ["controller=asta"])
+    assert not hit and added.controller.Ts == before.controller.Ts * 2
+    gains.unlink()
+    removed, hit = composed(memo, conf, ["controller=asta"])
+    assert hit and removed.controller.Ts == before.controller.Ts  # the first composition again
 
 
 def test_a_node_stored_anew_is_another_key_even_of_the_same_name(conf):
@@ -105,13 +107,59 @@ def test_a_node_stored_anew_is_another_key_even_of_the_same_name(conf):
         del store.repo["cpsmc_test_probe"]
 
 
-@pytest.mark.parametrize("overrides", [["+x=shuffle([1,2,3])"], ["hydra.searchpath=[file://{extra}]"]])
-def test_random_draws_and_other_search_paths_are_never_remembered(conf, overrides):
+def test_a_node_or_a_schema_s_default_changed_in_place_is_composed_again(conf, monkeypatch):
+    from cpsmc.config.compose import MonteCarloConfig
+
+    memo = CompositionMemo()
+    store = ConfigStore.instance()
+    store.store(group="cpsmc_test_probe", name="probe", node={"a": 1})
+    try:
+        composed(memo, conf, [])
+        store.repo["cpsmc_test_probe"]["probe.yaml"].node.a = 2
+        assert not composed(memo, conf, [])[1]
+    finally:
+        del store.repo["cpsmc_test_probe"]
+    overrides = ["experiment=montecarlo"]
+    shards = composed(memo, conf, overrides)[0].montecarlo.shards
+    field = MonteCarloConfig.__dataclass_fields__["shards"]
+    monkeypatch.setattr(field, "default", shards + 6)  # read when OmegaConf merges the Optional node
+    cfg, hit = composed(memo, conf, overrides)
+    assert not hit and cfg.montecarlo.shards == fresh(conf, overrides).montecarlo.shards == shards + 6
+
+
+@pytest.mark.parametrize("overrides", [
+    ["+x=shuffle([1,2,3])"],                                         # drawn at random
+    ["hydra.searchpath=[file://{extra}]"],                           # a source the key did not read
+    ["hydra.searchpath=[file://{extra}]", "hydra.searchpath=[]"],    # Hydra searches the first one
+    ["gains@controller=${{oc.env:CPSMC_TEST_GAINS}}"],               # resolved while composing
+])
+def test_what_the_key_cannot_cover_is_never_remembered(conf, overrides, monkeypatch):
+    monkeypatch.setenv("CPSMC_TEST_GAINS", "asta_pymunk")
     memo = CompositionMemo()
     overrides = [o.format(extra=conf.parent) for o in overrides]
     composed(memo, conf, overrides)
     cfg, hit = composed(memo, conf, overrides)
     assert not hit and "hydra" not in cfg
+
+
+@pytest.mark.parametrize("where", ["file", "store"])
+def test_a_resolver_in_a_config_s_defaults_list_is_never_remembered(conf, monkeypatch, where):
+    defaults = [{"override /scenario": "${oc.env:CPSMC_TEST_SCENARIO}"}]
+    store = ConfigStore.instance()
+    if where == "file":
+        (conf / "experiment" / "by_env.yaml").write_text(
+            "# @package _global_\ndefaults:\n  - override /scenario: ${oc.env:CPSMC_TEST_SCENARIO}\n")
+    else:
+        store.store(group="experiment", name="by_env", package="_global_", node={"defaults": defaults})
+    memo = CompositionMemo()
+    try:
+        for scenario in ("uncertainty", "disturbance"):
+            monkeypatch.setenv("CPSMC_TEST_SCENARIO", scenario)
+            cfg, hit = composed(memo, conf, ["experiment=by_env"])
+            assert not hit and cfg.scenario.name == scenario
+    finally:
+        if where == "store":
+            del store.repo["experiment"]["by_env.yaml"]
 
 
 def test_the_api_compose_remembers_within_a_process():

@@ -1,5 +1,6 @@
 """From Hydra's composed config to built objects: the schemas, resolvers and
-composition (:mod:`.compose`), the one place of private Hydra use
-(:mod:`.hydra_private`), validation and construction of an experiment
-(:mod:`.build`) and Hydra's exceptions as one line (:mod:`.explain`).
+composition (:mod:`.compose`), the compositions a process remembers under a
+key of all they read (:mod:`.composition_memo`), the one place of private
+Hydra use (:mod:`.hydra_private`), validation and construction of an
+experiment (:mod:`.build`) and Hydra's exceptions as one line (:mod:`.explain`).
 """

@@ -14,7 +14,9 @@ that Hydra reads to compose it:
   bytes (absent ones too), and for ``structured://`` every node of Hydra's
   ConfigStore (cpsmc's schemas, plug-ins' and Hydra's own), by its name,
   group, package and a digest of its content, with each class it names
-  counted by identity (a class defined again is another class).
+  counted by identity (a class defined again is another class) and, for a
+  dataclass, by its fields and their defaults (a default changed in place
+  is another input).
 
 The key is computed again at every call, so an edited, added or removed
 config file (whatever its size and modification time), or a node stored
@@ -24,20 +26,26 @@ is written, nothing is read back from disk. Each call returns a copy, so a
 caller that changes its config changes nothing else.
 
 Not remembered (composed every time): overrides that call a function of
-Hydra's override grammar (``shuffle`` draws at random), a composition whose
-config sets ``hydra.searchpath`` (sources the key did not read), a search
-path with a source of another scheme, and a ConfigStore node that cannot
-be digested. ``benchmarks/bench_compose.py`` measures what a remembered
-composition saves.
+Hydra's override grammar (``shuffle`` draws at random) or hold an
+interpolation (a resolver in an override is called while composing); a
+config file or ConfigStore node whose defaults list calls a resolver
+(``${oc.env:X}``: Hydra resolves the defaults list while it composes, on
+what no key covers); a composition that read other sources than the key
+(``hydra.searchpath``, in an override or a config, however set); a search
+path with a source of another scheme; and a node that cannot be digested.
+``benchmarks/bench_compose.py`` measures what a remembered composition saves.
 """
 
 from __future__ import annotations
 
 import collections
 import copy
+import dataclasses
 import hashlib
 import io
 import pickle
+import re
+import typing
 from importlib import resources
 from pathlib import Path
 from typing import Callable, Optional
@@ -46,21 +54,88 @@ from typing import Callable, Optional
 SIZE = 64
 
 
+def _class_description(cls: type, seen: set) -> str:
+    """A class by name and identity (two classes of one name, a notebook cell
+    run twice, are two inputs) and, for a dataclass, by its fields: their
+    names, types and defaults, and the dataclasses those types name, as
+    OmegaConf reads them when it merges a node of that class."""
+    text = f"{cls.__module__}.{cls.__qualname__}@{id(cls)}"
+    if not dataclasses.is_dataclass(cls) or id(cls) in seen:
+        return text
+    seen.add(id(cls))
+    parts = [text]
+    for field in dataclasses.fields(cls):
+        if field.default is not dataclasses.MISSING:
+            default = repr(field.default)
+        elif field.default_factory is not dataclasses.MISSING:
+            default = repr(field.default_factory())
+        else:
+            default = "-"
+        parts.append(f"{field.name}:{field.type!r}={default}")
+        for named in _types_in(field.type):
+            parts.append(_class_description(named, seen))
+    return "|".join(parts)
+
+
+def _types_in(annotation) -> list:
+    """The classes an annotation names (``Optional[list[X]]`` → X and list)."""
+    out, stack = [], [annotation]
+    while stack:
+        a = stack.pop()
+        if isinstance(a, type):
+            out.append(a)
+        stack.extend(typing.get_args(a))
+    return out
+
+
 class _Digest(pickle.Pickler):
-    """A pickle of a ConfigStore node that names each class it refers to
-    by identity as well as by name: two classes of one name (a notebook
-    cell run twice) are two inputs."""
+    """A pickle of a ConfigStore node in which each class it refers to is
+    :func:`_class_description`: a class defined again, or a dataclass whose
+    defaults were changed in place, is another input."""
+
+    def __init__(self, out):
+        super().__init__(out, protocol=pickle.HIGHEST_PROTOCOL)
+        self.seen: set = set()
 
     def reducer_override(self, obj):
         if isinstance(obj, type):  # (the pickle is only hashed, never loaded)
-            return format, (f"{obj.__module__}.{obj.__qualname__}@{id(obj)}",)
+            return format, (_class_description(obj, self.seen),)
         return NotImplemented
 
 
 def _node_digest(node) -> bytes:
     out = io.BytesIO()
-    _Digest(out, protocol=pickle.HIGHEST_PROTOCOL).dump(node)
+    _Digest(out).dump(node)
     return hashlib.sha256(out.getvalue()).digest()
+
+
+class _NotRemembered(Exception):
+    """A composition whose inputs the key cannot cover."""
+
+
+#: A resolver call (``${oc.env:X}``, ``${now:...}``) rather than a group's choice (``${controller}``).
+_RESOLVER = re.compile(rb"\$\{\s*[\w.]+\s*:")
+
+
+def _resolved_in_defaults(text: bytes) -> bool:
+    """Whether a config file's defaults list calls a resolver: Hydra resolves
+    it while it composes, on whatever the resolver reads (the environment,
+    the clock), which no key covers. (The file's values stay interpolations
+    in the composed config, resolved when read.)"""
+    if not _RESOLVER.search(text):
+        return False
+    inside = False
+    for line in text.splitlines():
+        if line.startswith(b"defaults:"):
+            inside = True
+            if _RESOLVER.search(line):
+                return True
+            continue
+        if inside and line[:1] not in (b" ", b"-", b"#", b"\t", b""):
+            inside = False
+        if inside and _RESOLVER.search(line):
+            return True
+    return False
 
 
 def _tree_digest(root) -> bytes:
@@ -76,6 +151,8 @@ def _tree_digest(root) -> bytes:
                     walk(child, rel)
             elif child.is_file():
                 data = child.read_bytes()
+                if child.name.endswith(".yaml") and _resolved_in_defaults(data):
+                    raise _NotRemembered(f"{rel}: a resolver in its defaults list")
                 h.update(f"{rel}\0{len(data)}\0".encode())
                 h.update(data)
 
@@ -95,6 +172,9 @@ def _store_digest() -> bytes:
                 walk(entry, f"{group}/{name}")
             else:
                 h.update(repr((group, entry.name, entry.group, entry.package, entry.provider)).encode())
+                defaults = entry.node.get("defaults") if hasattr(entry.node, "get") else None
+                if defaults is not None and _RESOLVER.search(repr(defaults).encode()):
+                    raise _NotRemembered(f"{group}/{name}: a resolver in its defaults list")
                 h.update(_node_digest(entry.node))
 
     walk(ConfigStore.instance().repo, "")
@@ -132,41 +212,52 @@ class CompositionMemo:
     def key(self, config_name: str, overrides: list[str]) -> Optional[bytes]:
         """The key of composing ``config_name`` with ``overrides`` on the
         initialized Hydra's search path now; None when it is not remembered."""
+        return self._key_and_sources(config_name, overrides)[0]
+
+    def _key_and_sources(self, config_name: str, overrides: list[str]) -> tuple[Optional[bytes], list]:
+        """(the key, the (provider, path) of each search-path source it read,
+        as Hydra names them in ``hydra.runtime.config_sources``)."""
         from hydra.core.global_hydra import GlobalHydra
 
-        if any("(" in o for o in overrides):
-            return None
+        if any("(" in o or "${" in o for o in overrides):  # a grammar function, an interpolation
+            return None, []
         h = hashlib.sha256(repr((config_name, list(overrides))).encode())
+        sources = []
         for element in GlobalHydra.instance().config_loader().get_search_path().get_path():
+            scheme, sep, where = element.path.partition("://")
+            sources.append((element.provider, where.replace("/", ".").strip(".") if scheme == "pkg"
+                            else (where if sep else element.path)))
             try:
                 digest = _source_digest(element.path)
-            except (OSError, pickle.PicklingError, TypeError, AttributeError):
-                return None  # unreadable, or a node that cannot be digested: compose every time
+            except (_NotRemembered, OSError, pickle.PicklingError, TypeError, AttributeError):
+                return None, []  # unreadable, resolved while composing, or not digestible: compose every time
             if digest is None:
-                return None
+                return None, []
             h.update(f"{element.provider}\0{element.path}\0".encode())
             h.update(digest)
-        return h.digest()
+        return h.digest(), sources
 
     def compose(self, config_name: str, overrides: list[str], compose_with_hydra_node: Callable):
         """The composition of ``config_name`` with ``overrides``, without its
         ``hydra`` node: a copy of the remembered one if the key matches, else
         ``compose_with_hydra_node()`` (Hydra's ``compose`` with
-        ``return_hydra_config=True``), which is remembered unless it set
-        ``hydra.searchpath``."""
+        ``return_hydra_config=True``), which is remembered only if it read
+        exactly the sources the key read (its ``hydra.runtime.config_sources``:
+        ``hydra.searchpath``, however set, adds others)."""
         from omegaconf import open_dict
 
-        key = self.key(config_name, overrides)
+        key, sources = self._key_and_sources(config_name, overrides)
         if key is not None and key in self._entries:
             self._entries.move_to_end(key)
             self.hits += 1
             return copy.deepcopy(self._entries[key])
         cfg = compose_with_hydra_node()
-        searched = "hydra" in cfg and bool(cfg.hydra.get("searchpath"))
+        read = [(source.provider, source.path) for source in cfg.hydra.runtime.config_sources] \
+            if "hydra" in cfg else None
         if "hydra" in cfg:  # as Hydra's compose(return_hydra_config=False) removes it
             with open_dict(cfg):
                 del cfg["hydra"]
-        if key is not None and not searched:
+        if key is not None and read == sources:  # (hydra.searchpath adds sources the key did not read)
             self._entries[key] = copy.deepcopy(cfg)
             while len(self._entries) > self.size:
                 self._entries.popitem(last=False)
