@@ -45,6 +45,30 @@ def test_without_mcaps_internals_the_public_path_writes_the_same_messages(tmp_pa
     assert summary.statistics.message_count == len(public)
 
 
+@pytest.mark.parametrize("owner,name", [
+    *(("writer", n) for n in mcap_private._WRITER_INTERNALS),
+    *(("builder", n) for n in mcap_private._BUILDER_INTERNALS),
+    *(("statistics", n) for n in mcap_private._STATISTICS_FIELDS)])
+def test_an_mcap_lacking_any_internal_the_fast_path_fills_gets_the_public_path(monkeypatch, owner, name):
+    class Older(mcap_private.Writer):  # an mcap whose Writer lacks that one attribute
+        started = False
+
+        def start(self, *args, **kwargs):
+            super().start(*args, **kwargs)
+            if owner == "writer":
+                self.started = True  # from now on it has no such attribute
+            else:
+                delattr(self._Writer__chunk_builder if owner == "builder" else self._Writer__statistics, name)
+
+        def __getattribute__(self, attr):
+            if attr == name and object.__getattribute__(self, "started"):
+                raise AttributeError(attr)
+            return super().__getattribute__(attr)
+
+    monkeypatch.setattr(mcap_private, "Writer", Older)
+    assert not mcap_private._has_writer_internals()
+
+
 def test_a_failure_on_the_writer_thread_reaches_the_caller(tmp_path):
     rec = RunRecorder(tmp_path / "x.mcap", "x: 1\n", [], 0)
     rec.state.columns = [99]  # an invalid column: encoding fails on the worker

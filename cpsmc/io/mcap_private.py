@@ -15,6 +15,7 @@ back files written on both paths.
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 
 import numpy as np
@@ -38,6 +39,8 @@ class PackedMessageIndex(MessageIndex):
 #: The private parts of mcap's Writer (1.x) that :meth:`BatchWriter.add_records` fills.
 _WRITER_INTERNALS = ("_Writer__statistics", "_Writer__chunk_builder", "_Writer__maybe_finalize_chunk")
 _BUILDER_INTERNALS = ("record_writer", "message_indices", "num_messages", "message_start_time", "message_end_time")
+_STATISTICS_FIELDS = ("channel_message_counts", "message_count", "message_start_time", "message_end_time")
+_INDEX_FIELDS = ("channel_id", "records")  # of mcap.records.MessageIndex, which PackedMessageIndex fills
 
 
 def _has_writer_internals() -> bool:
@@ -52,7 +55,9 @@ def _has_writer_internals() -> bool:
         stats = getattr(probe, "_Writer__statistics", None)
         return (all(hasattr(probe, name) for name in _WRITER_INTERNALS)
                 and builder is not None and all(hasattr(builder, name) for name in _BUILDER_INTERNALS)
-                and hasattr(builder.record_writer, "count") and hasattr(stats, "channel_message_counts"))
+                and hasattr(builder.record_writer, "count") and hasattr(builder.message_indices, "get")
+                and all(hasattr(stats, name) for name in _STATISTICS_FIELDS)
+                and set(_INDEX_FIELDS) <= {f.name for f in dataclasses.fields(MessageIndex)})
     except Exception:
         return False
 
