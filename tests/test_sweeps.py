@@ -170,6 +170,23 @@ def test_a_figure_of_the_same_results_is_copied_not_drawn(tmp_path, monkeypatch)
     assert (sweep / "fig_nominal.png").exists() and not (tmp_path / "made").exists()
 
 
+def test_a_figure_of_a_sweep_that_did_not_run_whole_is_drawn_but_never_filed(tmp_path):
+    from cpsmc.analysis import report
+    sweep = tmp_path / "sweep"
+    proc = run_cli("-m", "controller=fosmc,sta", "duration=0.5", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    kept = tmp_path / ".cpsmc" / "store" / "figures"
+    before = sorted(kept.rglob("*.png"))
+    assert len(before) == 1  # the whole sweep's one figure
+    metrics = next(sweep.glob("0_*/metrics.json"))  # one job as a stopped sweep leaves it
+    metrics.write_text(json.dumps({**json.loads(metrics.read_text()), "status": "aborted",
+                                   "abort_reason": "stopped by SIGTERM"}))
+    (sweep / "fig_nominal.png").unlink()
+    summary = report.report(sweep)
+    assert summary["incomplete"] and (sweep / "fig_nominal.png").exists()  # drawn, for this report
+    assert sorted(kept.rglob("*.png")) == before  # and not filed
+
+
 def test_a_changed_value_reruns_exactly_the_jobs_it_affects(tmp_path):
     base = ["-m", "controller=sta,asta", "duration=1", "sweep.reuse=true"]
     proc = run_cli(*base, "controller.Ts=1e-4,2e-4", f"hydra.sweep.dir={tmp_path / 'a'}", cwd=tmp_path)

@@ -673,10 +673,12 @@ FIG10_PANELS = [("state.theta", "θ (rad)"), ("control.u_avg", "mean u / u_ref")
 
 
 def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
-                  counterpart: str = "Figs. 3-9") -> list[Path]:
+                  counterpart: str = "Figs. 3-9", whole: bool = True) -> list[Path]:
     """One PNG per scenario (and surface), all controllers overlaid. A figure
     of results drawn before (the same jobs' results, code and panels) is
-    copied from the results store instead of drawn (:func:`cpsmc.io.store.figure_key`)."""
+    copied from the results store instead of drawn (:func:`cpsmc.io.store.figure_key`).
+    A figure is filed into the store only if every member's log was read
+    and the sweep ran whole (``whole``: :func:`incompleteness` found nothing)."""
     from cpsmc.io.store import figure_key
 
     store = _figure_store(jobs)
@@ -698,7 +700,7 @@ def write_figures(sweep_dir: Path, jobs: list[dict], panels=PANELS,
         if key not in figures:
             figures[key] = PanelFigure(task["panels"])
         complete = draw_figure(**task, figure=figures[key])
-        if address is not None and complete:  # a figure missing a job's log is never kept
+        if address is not None and complete and whole:  # a figure missing a job or its log is never kept
             try:
                 store.file_figure(address, Path(task["path"]))
             except OSError:  # a store that cannot be written costs the next copy, not this figure
@@ -874,7 +876,7 @@ def report(sweep_dir: str | Path) -> dict:
     for name in STUDIES.names():  # each study's own outputs, for the jobs of its experiment
         if name != "montecarlo" and any(j.get("experiment_name") == name for j in jobs):
             STUDIES.get(name)(sweep_dir, jobs)
-    figures = write_figures(sweep_dir, jobs, *figure_panels(table_name))
+    figures = write_figures(sweep_dir, jobs, *figure_panels(table_name), whole=not incomplete)
     return {"jobs": len(jobs), "failed": failed, "table": table_name, "claims": claims,
             "figures": [str(p) for p in figures], "incomplete": bool(incomplete)}
 
