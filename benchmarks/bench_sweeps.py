@@ -2,7 +2,8 @@
 
 1. ``-m experiment=table1`` end to end (the command, from its start to the
    report written), from an empty results store and no state kept between
-   commands, against **Hydra's floor** measured in the same run: a bare
+   commands but the compiled-kernel cache (warmed once first, as on any
+   machine after its first run: compiling is not start-up), against **Hydra's floor** measured in the same run: a bare
    ``@hydra.main`` app over cpsmc's own ``conf/`` (schemas registered, the
    task does nothing, no report callback) swept over the same nine jobs with
    Hydra's basic sweeper and launcher; then the same sweep re-run with
@@ -10,7 +11,7 @@
    simulated; every entry verified by SHA-256). The three alternate, round by
    round; best of ``--repeat`` each. Targets: table1 <= 1.5x the floor, the
    fully reused re-run <= 1.0x. Also: the reuse verification cost per job
-   (hashing its files) beside the time to run it.
+   (hashing an entry's files, three times for a reused job) beside the time to run it.
 2. A single run's start-up: ``experiments/run.py duration=1`` (the command
    line composes the config once, checks it and runs from that composition)
    against, in the same run and alternated, the same task behind the same
@@ -37,6 +38,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+#: How often a reused job's files are hashed: cpsmc.app.cli.check_job's lookup, the runner's
+#: lookup, and ResultStore.restore's check of the copies it made.
+VERIFICATIONS_PER_REUSE = 3
 RUN = [sys.executable, str(ROOT / "experiments" / "run.py")]
 
 
@@ -119,8 +123,10 @@ def startup(repeat: int) -> None:
           f"target <= 1.5x: {'met' if min(fresh) <= 1.5 * best_floor else 'NOT met'})")
     print(f"  re-run, every job reused:                {runs(reused)}  ({min(reused) / best_floor:.2f}x the floor; "
           f"target <= 1.0x: {'met' if min(reused) <= best_floor else 'NOT met'})")
-    print(f"  reuse verification: {1e3 * verify:.1f} ms per job (hashing its files) against "
-          f"{1e3 * sum(run_s) / len(run_s):.0f} ms to run one; table.csv identical in all: {same}")
+    print(f"  reuse verification: {1e3 * verify:.1f} ms to hash one entry's files; a reused job is verified "
+          f"{VERIFICATIONS_PER_REUSE} times (the sweeper's check, the runner's lookup, the restored copies): "
+          f"{1e3 * VERIFICATIONS_PER_REUSE * verify:.1f} ms, against {1e3 * sum(run_s) / len(run_s):.0f} ms "
+          f"to run one; table.csv identical in all: {same}")
 
 
 #: cpsmc's task behind a @hydra.main of its own, as the command line defines it.
