@@ -248,6 +248,31 @@ def test_plugin_code_covers_its_files_and_a_class_without_a_source_file_is_unfil
                                       "hydra-core", "omegaconf"}
 
 
+def test_a_controller_without_a_source_file_runs_is_never_filed_nor_reused_and_says_so(tmp_path):
+    """A law typed into a notebook or ``python -c``: nothing to hash, so nothing to trust."""
+    import dataclasses
+
+    import cpsmc
+
+    @dataclasses.dataclass
+    class Gains:
+        k: float = 40.0
+        d: float = 8.0
+
+    law = type("NotebookPD", (cpsmc.Controller,), {
+        "__module__": "__main__", "Gains": Gains,
+        "law": staticmethod(lambda gains, state, x, Ts: gains.k * x[0] + gains.d * x[1])})
+    cpsmc.register_controller(law, "notebook_pd")
+    # Two jobs of one config, in turn: had the first been filed, the second would reuse it.
+    proc = run_cli("-m", "controller=notebook_pd", "duration=0.2", "plant.dt=1e-3", "sweep.reuse=true",
+                   "seed=1,1", f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.count("this job is not filed nor reused: __main__.NotebookPD has no source file") == 2
+    jobs = [json.loads(p.read_text()) for p in (tmp_path / "sweep").glob("*/metrics.json")]
+    assert len(jobs) == 2 and all(j["status"] in ("ok", "fell") and not j.get("reused_from") for j in jobs)
+    assert not list((tmp_path / ".cpsmc").rglob("identity.json"))  # never filed
+
+
 def test_a_plugin_law_s_kernel_cache_key_sees_an_edit_of_a_helper_in_another_module(tmp_path, monkeypatch):
     """numba's own cache would serve a law's old helper; the key holds the plug-in's whole code."""
     from cpsmc.common.codehash import class_code
