@@ -201,12 +201,10 @@ def test_plugin_code_covers_its_files_and_a_class_without_a_source_file_is_unfil
 
     before = plugin_code(Law)
     (pkg / "laws.py").write_text("class Law:\n    K = 2.0\n")  # edited after the class was hashed
-    plugin_code.cache_clear()
     assert plugin_code(Law)["sha256"] != before["sha256"]
     (pkg / "scale.csv").write_text("1.0\n")  # a data file the law may read
-    before = plugin_code.cache_clear() or plugin_code(Law)
+    before = plugin_code(Law)
     (pkg / "scale.csv").write_text("3.0\n")
-    plugin_code.cache_clear()
     assert plugin_code(Law)["sha256"] != before["sha256"]
     # A module on its own, with a helper module beside it that it imports.
     (tmp_path / "helper_beside.py").write_text("def gain():\n    return 1.0\n")
@@ -215,7 +213,6 @@ def test_plugin_code_covers_its_files_and_a_class_without_a_source_file_is_unfil
 
     before = plugin_code(Lone)
     (tmp_path / "helper_beside.py").write_text("def gain():\n    return 3.0\n")
-    plugin_code.cache_clear()
     assert plugin_code(Lone)["sha256"] != before["sha256"]
     # An editable install (PEP 610): every file of its project folder, beside the package too.
     proj, site = tmp_path / "proj", tmp_path / "site"
@@ -235,7 +232,6 @@ def test_plugin_code_covers_its_files_and_a_class_without_a_source_file_is_unfil
     before = plugin_code(Edited)
     assert before["distribution"] == "editable-law"
     (proj / "params.toml").write_text("k = 3\n")
-    plugin_code.cache_clear()
     assert plugin_code(Edited)["sha256"] != before["sha256"]
     main = type("Law", (), {"__module__": "__main__"})
     with pytest.raises(Unfileable, match="__main__"):
@@ -289,7 +285,6 @@ def test_a_plugin_law_s_kernel_cache_key_sees_an_edit_of_a_helper_in_another_mod
 
     before = _law_source(Law)
     (pkg / "helpers.py").write_text("def gain(x):\n    return 3.0 * x\n")  # the helper, edited
-    class_code.cache_clear()
     assert _law_source(Law) != before
 
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import hashlib
 import sys
-from functools import lru_cache
 from pathlib import Path
 
 from cpsmc.common.resources import PACKAGE
@@ -59,7 +58,6 @@ def _editable_root(dist) -> Path | None:
     return Path(unquote(urlparse(url["url"]).path)).resolve()
 
 
-@lru_cache(maxsize=None)
 def class_code(cls) -> dict:
     """The code of a plug-in class and the SHA-256 of every file it may read:
     an installed distribution's files (its name and version too); for an
@@ -68,7 +66,8 @@ def class_code(cls) -> dict:
     top-level module, its file and the other modules of its folder that are
     imported (a data file beside a single module is not seen: put such a
     plug-in in a package). Raises :class:`Unfileable` for a class with no
-    source file."""
+    source file. Hashed afresh at every call, never remembered: a data file a
+    plug-in reads at each run may change while a process runs."""
     from importlib.metadata import packages_distributions, distribution
 
     module = sys.modules.get(cls.__module__)

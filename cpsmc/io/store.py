@@ -90,7 +90,10 @@ def code_version() -> dict:
     """What every result depends on besides the config and its plug-ins: a
     hash of cpsmc's own source and data files (as installed or checked out),
     the versions of the libraries that compute, and the git commit (+ dirty)
-    for the record."""
+    for the record. Taken once a process: cpsmc's modules and the libraries
+    are imported once a process, so this is the code that runs in it. (A
+    plug-in's code is hashed at every job, :func:`cpsmc.common.codehash.class_code`:
+    its data files may change while a process runs.)"""
     from importlib.metadata import PackageNotFoundError, version
 
     from cpsmc import __version__
