@@ -191,6 +191,34 @@ def test_numba_s_cache_writable_by_others_is_not_used(tmp_path):
     assert late.returncode != 0 and "numba already runs with it" in late.stderr
 
 
+def test_numba_s_default_cache_is_checked_beside_the_source_and_user_wide(tmp_path, monkeypatch):
+    """No cache directory named: numba caches beside each kernel module's source,
+    or in its user-wide cache where it cannot write there; both must be private."""
+    from cpsmc.common import numbacache
+
+    package = tmp_path / "pkg"
+    for name in numbacache.CACHED_KERNEL_FOLDERS:
+        (package / name / "__pycache__").mkdir(parents=True, mode=0o755)
+    assert numbacache.default_cache_problem(package) is None
+    beside = package / numbacache.CACHED_KERNEL_FOLDERS[-1] / "__pycache__"
+    os.chmod(beside, 0o777)
+    assert f"{beside} is writable by group or others" in numbacache.default_cache_problem(package)
+    os.chmod(beside, 0o755)
+    user_wide = tmp_path / "xdg" / "numba"
+    user_wide.mkdir(parents=True)
+    os.chmod(user_wide, 0o777)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert numbacache.default_cache_problem(package) is None  # (numba writes beside the source)
+    monkeypatch.setattr(numbacache.os, "access", lambda path, mode: False)  # an install this user cannot write
+    assert f"{user_wide} is writable by group or others" in numbacache.default_cache_problem(package)
+    # numba runs already (this process): its cache cannot move, so cpsmc would not load.
+    monkeypatch.setattr(numbacache, "default_cache_problem", lambda package: f"{user_wide} is shared")
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.chdir(tmp_path)  # (no .numba_config.yaml here)
+    with pytest.raises(RuntimeError, match="numba's default cache: numba's cache .* is shared, and numba already runs"):
+        numbacache.guard()
+
+
 def test_plugin_code_covers_its_files_and_a_class_without_a_source_file_is_unfileable(tmp_path, monkeypatch):
     pkg = tmp_path / "planted_plugin"
     pkg.mkdir()

@@ -76,6 +76,13 @@ def numba_cache_dir() -> tuple[Optional[str], str]:
     return None, ""
 
 
+def numba_user_cache_dir() -> Path:
+    """numba's own user-wide cache (where it caches code whose source folder it
+    cannot write): ``$XDG_CACHE_HOME/numba``, else ``~/.cache/numba``."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "numba"
+
+
 def use_numba_cache_dir(path) -> None:
     """numba caches in ``path`` from now on, in this process and its children."""
     os.environ["NUMBA_CACHE_DIR"] = str(path)
