@@ -1,8 +1,8 @@
 """Benchmark: what a remembered composition saves (cpsmc.config.composition_memo).
 
-1. ``gymnasium.make("cpsmc/CartPole-v0")`` eight times, as a SyncVectorEnv
-   of eight envs does: the first make (its config composed by Hydra) against
-   the median of the seven after it (remembered).
+1. ``gymnasium.make("cpsmc/CartPole-v0")``, after one make that imports and
+   loads what it needs: with the memo emptied (its config composed by Hydra)
+   against the same make again (remembered), eight of each, alternated.
 2. ``cpsmc.config.compose.compose`` for 12 override lists of the kinds the
    Python API, the Gymnasium environments and the studies compose: each
    composed the first time (Hydra composes; the baseline, measured in this
@@ -41,10 +41,18 @@ def main() -> None:
     from cpsmc.config import compose as module
 
     module.compose(["seed=12345"])  # imports, schemas and plug-ins registered: not part of any figure
-    makes = [seconds(lambda: gymnasium.make("cpsmc/CartPole-v0").close()) for _ in range(8)]
-    rest = statistics.median(makes[1:])
-    print(f"gymnasium.make x8 (ms): first {makes[0] * 1e3:.1f}, the others' median {rest * 1e3:.1f}"
-          f" -> {makes[0] / rest:.1f}x faster")
+    def make() -> float:
+        return seconds(lambda: gymnasium.make("cpsmc/CartPole-v0").close())
+
+    make()  # the env's modules imported, its kernels loaded: not part of either figure
+    composed, remembered = [], []
+    for _ in range(8):  # alternated: the memo emptied (Hydra composes), then the same make remembered
+        module.MEMO.clear()
+        composed.append(make())
+        remembered.append(make())
+    miss, hit = statistics.median(composed), statistics.median(remembered)
+    print(f"gymnasium.make, 8 of each alternated (median ms): composed {miss * 1e3:.1f}, "
+          f"remembered {hit * 1e3:.1f} -> {miss / hit:.1f}x faster")
     first = [seconds(lambda o=o: module.compose(o)) for o in OVERRIDES]
     again = [seconds(lambda o=o: module.compose(o)) for o in OVERRIDES]
     with initialize_config_dir(config_dir=str(module.CONF_DIR), version_base="1.3"):

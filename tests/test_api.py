@@ -8,6 +8,7 @@ import importlib
 import json
 import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -309,15 +310,18 @@ def test_simulate_names_the_argument_of_the_wrong_kind():
         cpsmc.simulate(CartPoleModel(), "asta")
 
 
-@pytest.mark.parametrize("duration", [math.inf, math.nan, 0.0, -1.0])
-def test_simulate_refuses_a_duration_that_is_no_finite_positive_number(duration):
+@pytest.mark.parametrize("duration,problem", [
+    (math.inf, "a finite number > 0"), (math.nan, "a finite number > 0"), (0.0, "a finite number > 0"),
+    (-1.0, "a finite number > 0"), ("10", "a finite number > 0"), (True, "a finite number > 0"),
+    (1e300, "at most 1e+10 steps of dt")])
+def test_simulate_refuses_a_duration_that_is_no_finite_positive_number(duration, problem):
     from cpsmc.controllers import STA
     from cpsmc.core.model import CartPoleModel
     from cpsmc.core.surface import sliding_surface
 
     model = CartPoleModel(convention="paper")
     sta = STA(sliding_surface(model, [1.0, 3.2, 8.2]), Ts=1e-3, lam=0.5, W=0.5)
-    with pytest.raises(ValueError, match=r"^duration: must be a finite number > 0, got"):
+    with pytest.raises(ValueError, match=rf"^duration: must be {re.escape(problem)}"):
         cpsmc.simulate(model, sta, duration=duration, dt=1e-3)
 
 

@@ -129,6 +129,15 @@ def test_bad_input_is_one_line_nonzero_and_writes_nothing(tmp_path, overrides, e
     assert not (out / "run.mcap").exists() and not (out / "metrics.json").exists()
 
 
+def test_a_typo_in_a_defaults_list_interpolation_is_named_as_one(tmp_path):
+    (tmp_path / "mine" / "experiment").mkdir(parents=True)
+    (tmp_path / "mine" / "experiment" / "typo.yaml").write_text(
+        "# @package _global_\ndefaults:\n  - override /scenario: ${contrler}\n")
+    proc = cli_refusal("--config-dir", str(tmp_path / "mine"), "experiment=typo", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "error: defaults list: 'contrler' is no config group to interpolate (${contrler})"
+
+
 def test_bad_sweep_value_is_refused_before_any_job(tmp_path):
     sweep = tmp_path / "sweep"
     proc = cli_in_process("-m", "controller=fosmc,nope", f"hydra.sweep.dir={sweep}", cwd=tmp_path)

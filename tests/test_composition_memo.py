@@ -75,6 +75,23 @@ def test_an_edit_that_keeps_size_and_mtime_is_composed_again(conf):
     assert not hit and after.controller[key] == pytest.approx(before.controller[key] + 10.0 ** -len(value.split(".")[1]))
 
 
+def test_a_file_changed_while_hydra_composes_is_not_remembered(conf):
+    memo = CompositionMemo()
+    overrides = ["plant=pymunk", "controller=asta"]
+    path = conf / "gains" / "asta_pymunk.yaml"
+    original = path.read_text()
+
+    def edited_meanwhile():  # the edit lands after the memo's key was taken, before Hydra reads the file
+        path.write_text(re.sub(r"^Ts: .*$", "Ts: 0.02", original, flags=re.M))
+        return hydra_compose(config_name="config", overrides=overrides, return_hydra_config=True)
+
+    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+        assert memo.compose("config", overrides, edited_meanwhile).controller.Ts == 0.02
+    path.write_text(original)  # back as the key saw it: the edited composition must not come back
+    cfg, hit = composed(memo, conf, overrides)
+    assert not hit and cfg.controller.Ts == fresh(conf, overrides).controller.Ts != 0.02
+
+
 def test_a_config_added_or_removed_is_seen(conf):
     """conf/gains/<controller>_<plant>.yaml is an optional default: asta on ode has none."""
     memo = CompositionMemo()

@@ -48,17 +48,39 @@ def test_without_mcaps_internals_the_public_path_writes_the_same_messages(tmp_pa
 @pytest.mark.parametrize("owner,name", [
     *(("writer", n) for n in mcap_private._WRITER_INTERNALS),
     *(("builder", n) for n in mcap_private._BUILDER_INTERNALS),
-    *(("statistics", n) for n in mcap_private._STATISTICS_FIELDS)])
+    *(("statistics", n) for n in mcap_private._STATISTICS_FIELDS),
+    ("record writer", "count"), ("message indices", "get"),
+    *(("MessageIndex", n) for n in mcap_private._INDEX_FIELDS)])
 def test_an_mcap_lacking_any_internal_the_fast_path_fills_gets_the_public_path(monkeypatch, owner, name):
+    import dataclasses
+
+    from mcap.records import MessageIndex
+
+    class Without:
+        """An object that has what ``inner`` has but ``name``."""
+
+        def __init__(self, inner):
+            self.inner = inner
+
+        def __getattr__(self, attr):
+            if attr == name:
+                raise AttributeError(attr)
+            return getattr(self.inner, attr)
+
     class Older(mcap_private.Writer):  # an mcap whose Writer lacks that one attribute
         started = False
 
         def start(self, *args, **kwargs):
             super().start(*args, **kwargs)
+            builder = self._Writer__chunk_builder
             if owner == "writer":
                 self.started = True  # from now on it has no such attribute
-            else:
-                delattr(self._Writer__chunk_builder if owner == "builder" else self._Writer__statistics, name)
+            elif owner in ("builder", "statistics"):
+                delattr(builder if owner == "builder" else self._Writer__statistics, name)
+            elif owner == "record writer":
+                builder.record_writer = Without(builder.record_writer)
+            elif owner == "message indices":
+                builder.message_indices = Without(builder.message_indices)
 
         def __getattribute__(self, attr):
             if attr == name and object.__getattribute__(self, "started"):
@@ -66,7 +88,10 @@ def test_an_mcap_lacking_any_internal_the_fast_path_fills_gets_the_public_path(m
             return super().__getattribute__(attr)
 
     monkeypatch.setattr(mcap_private, "Writer", Older)
-    assert not mcap_private._has_writer_internals()
+    if owner == "MessageIndex":  # a MessageIndex record of other fields
+        fields = [(f.name, f.type) for f in dataclasses.fields(MessageIndex) if f.name != name]
+        monkeypatch.setattr(mcap_private, "MessageIndex", dataclasses.make_dataclass("MessageIndex", fields))
+    assert mcap_private._has_writer_internals() is False
 
 
 def test_a_failure_on_the_writer_thread_reaches_the_caller(tmp_path):

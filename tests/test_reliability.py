@@ -30,7 +30,7 @@ from cpsmc.io.recover import recover
 from cpsmc.numerics import kernels
 from tests.conftest import cli_in_process, cli_refusal
 from tests.test_cli import ROOT, RUN
-from tests.wallclock import cart_stalled, once_more_after_a_stall, run_hil, stalled
+from tests.wallclock import once_more_after_a_stall, run_hil, stalled
 
 
 def missing_periods(periods) -> set:
@@ -370,11 +370,12 @@ def test_hil_survives_malformed_frames_and_a_90_percent_bus_load_flood():
 
     try:
         # A flood thread that fell this far behind its own schedule (it sends late
-        # bursts back to back) measured a machine that starved it, as does a cart
-        # thread that answered late: once more, with the same assertions.
+        # bursts back to back) measured a machine that starved it, as does the cart's
+        # physics falling behind: once more, with the same assertions. (Late readings
+        # are not a stall here: surviving the flood is what is tested.)
         metrics, loop, cart = once_more_after_a_stall(
             lambda attempt: flooded_run(), good=survived,
-            loop=lambda r: r[1], starved=lambda r: not flood_ran() or cart_stalled(r[1], r[2]))
+            loop=lambda r: r[1], starved=lambda r: not flood_ran() or bool(r[2].overruns))
     finally:
         flooder.shutdown()
     assert flood_ran(), sent

@@ -5,6 +5,7 @@ trusted from a directory another user may write."""
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -199,24 +200,31 @@ def test_numba_s_default_cache_is_checked_beside_the_source_and_user_wide(tmp_pa
     package = tmp_path / "pkg"
     for name in numbacache.CACHED_KERNEL_FOLDERS:
         (package / name / "__pycache__").mkdir(parents=True, mode=0o755)
+    user_wide = tmp_path / "xdg" / "numba"
+    user_wide.mkdir(parents=True, mode=0o700)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     assert numbacache.default_cache_problem(package) is None
     beside = package / numbacache.CACHED_KERNEL_FOLDERS[-1] / "__pycache__"
     os.chmod(beside, 0o777)
     assert f"{beside} is writable by group or others" in numbacache.default_cache_problem(package)
     os.chmod(beside, 0o755)
-    user_wide = tmp_path / "xdg" / "numba"
-    user_wide.mkdir(parents=True)
     os.chmod(user_wide, 0o777)
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
-    assert numbacache.default_cache_problem(package) is None  # (numba writes beside the source)
-    monkeypatch.setattr(numbacache.os, "access", lambda path, mode: False)  # an install this user cannot write
     assert f"{user_wide} is writable by group or others" in numbacache.default_cache_problem(package)
     # numba runs already (this process): its cache cannot move, so cpsmc would not load.
-    monkeypatch.setattr(numbacache, "default_cache_problem", lambda package: f"{user_wide} is shared")
     monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
     monkeypatch.chdir(tmp_path)  # (no .numba_config.yaml here)
+    monkeypatch.setattr(numbacache, "default_cache_problem", lambda package: f"{user_wide} is shared")
     with pytest.raises(RuntimeError, match="numba's default cache: numba's cache .* is shared, and numba already runs"):
         numbacache.guard()
+
+
+def test_every_folder_with_kernels_numba_caches_beside_their_source_is_checked():
+    from cpsmc.common import numbacache
+
+    package = Path(numbacache.__file__).resolve().parent.parent
+    cached = re.compile(r"jit\([^)]*cache=True")  # @njit(cache=True), numba.njit(..., cache=True)
+    folders = {str(p.parent.relative_to(package)) for p in package.rglob("*.py") if cached.search(p.read_text())}
+    assert folders and folders <= set(numbacache.CACHED_KERNEL_FOLDERS), folders
 
 
 def test_plugin_code_covers_its_files_and_a_class_without_a_source_file_is_unfileable(tmp_path, monkeypatch):
@@ -299,7 +307,6 @@ def test_a_controller_without_a_source_file_runs_is_never_filed_nor_reused_and_s
 
 def test_a_plugin_law_s_kernel_cache_key_sees_an_edit_of_a_helper_in_another_module(tmp_path, monkeypatch):
     """numba's own cache would serve a law's old helper; the key holds the plug-in's whole code."""
-    from cpsmc.common.codehash import class_code
     from cpsmc.numerics.lawkernels import _law_source
 
     pkg = tmp_path / "planted_law"

@@ -27,14 +27,14 @@ def stalled(loop: dict) -> bool:
 
 
 def cart_stalled(loop: dict, cart) -> bool:
-    """The run's virtual cart was not run on time, as the two ends measured it:
-    its physics fell behind (``cart.overruns``, a :class:`CartReport`), a
-    period's readings came late or not at all (``stale_periods``,
-    ``sync_retries``), or a reading took longer than a period to arrive
-    (``latency_max_s``)."""
-    period = loop.get("period_s") or 0.01
-    return bool((cart is not None and cart.overruns) or loop.get("stale_periods") or loop.get("sync_retries")
-                or (loop.get("latency_max_s") or 0.0) > period)
+    """The run's virtual cart, in a process of its own on a link with no
+    fault injected, was not run on time, as the two ends measured it: its
+    physics fell more than 50 ms behind (``cart.overruns``, a
+    :class:`CartReport`), or its readings of a period came late or not at
+    all (``stale_periods``, ``sync_retries``: on such a link nothing else
+    delays them). Not for a run that injects faults or floods the bus, where
+    late readings are what is tested."""
+    return bool((cart is not None and cart.overruns) or loop.get("stale_periods") or loop.get("sync_retries"))
 
 
 def once_more_after_a_stall(run: Callable[[int], R], good: Callable[[R], bool],

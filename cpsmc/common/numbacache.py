@@ -18,7 +18,6 @@ overridden; only where the kernels are cached changes).
 
 from __future__ import annotations
 
-import os
 import sys
 import tempfile
 import warnings
@@ -34,12 +33,13 @@ CACHED_KERNEL_FOLDERS = ("numerics", "io")
 
 
 def default_cache_problem(package: Path) -> Optional[str]:
-    """What is wrong with where numba caches the kernels of ``package``'s
+    """What is wrong with where numba may cache the kernels of ``package``'s
     :data:`CACHED_KERNEL_FOLDERS` when no cache directory is named (None if
-    nothing): each folder's ``__pycache__`` where numba can write the folder,
-    else numba's user-wide cache (:func:`cpsmc.common.settings.numba_user_cache_dir`)."""
-    for folder in (package / name for name in CACHED_KERNEL_FOLDERS):
-        where = folder / "__pycache__" if os.access(folder, os.W_OK) else settings.numba_user_cache_dir()
+    nothing). Both places are checked, whichever numba picks (it takes a
+    folder's ``__pycache__`` if it can create or write it, else its
+    user-wide cache, :func:`cpsmc.common.settings.numba_user_cache_dir`)."""
+    for where in [*(package / name / "__pycache__" for name in CACHED_KERNEL_FOLDERS),
+                  settings.numba_user_cache_dir()]:
         problem = private_dir_problem(where)
         if problem is not None:
             return problem

@@ -26,7 +26,7 @@ from cpsmc.core.metrics import log_chattering
 from cpsmc.core.model import CONVENTIONS, CartPoleModel, CartPoleParams
 from cpsmc.core.scenarios import Scenario, make_scenario
 from cpsmc.core.surface import SlidingSurface, design_surface, map_surface, sliding_surface
-from cpsmc.engine.closed_loop import RunResult, RunSettings, log_channels, run_closed_loop
+from cpsmc.engine.closed_loop import MAX_STEPS, RunResult, RunSettings, log_channels, run_closed_loop
 from cpsmc.hal import CARTS
 from cpsmc.hal.faults import FaultSpec
 from cpsmc.hal.sensors import SensorSpec
@@ -34,7 +34,6 @@ from cpsmc.numerics import kernels
 from cpsmc.plants.base import Plant
 
 
-MAX_STEPS = 1e10  # integration steps in one run: hours of compute, not a typo's 1e300
 
 
 @contextlib.contextmanager

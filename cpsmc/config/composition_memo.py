@@ -7,7 +7,7 @@ compose the same few configs again and again: every
 :class:`CompositionMemo` remembers a composition under a key made of all
 that Hydra reads to compose it:
 
-- the config name and the overrides;
+- the config name, the overrides and Hydra's version base;
 - for every source on Hydra's search path (``ConfigLoader.get_search_path``,
   search-path plug-ins included): a ``file://`` directory's files and a
   ``pkg://`` package's resources, by relative name and SHA-256 of their
@@ -64,6 +64,10 @@ def _class_description(cls: type, seen: set) -> str:
         return text
     seen.add(id(cls))
     parts = [text]
+    try:  # the annotations as types (a module with ``from __future__ import annotations`` has strings)
+        hints = typing.get_type_hints(cls)
+    except Exception:  # a name it cannot resolve: the annotation's text, and no class behind it
+        hints = {}
     for field in dataclasses.fields(cls):
         if field.default is not dataclasses.MISSING:
             default = repr(field.default)
@@ -72,7 +76,7 @@ def _class_description(cls: type, seen: set) -> str:
         else:
             default = "-"
         parts.append(f"{field.name}:{field.type!r}={default}")
-        for named in _types_in(field.type):
+        for named in _types_in(hints.get(field.name, field.type)):
             parts.append(_class_description(named, seen))
     return "|".join(parts)
 
@@ -209,6 +213,10 @@ class CompositionMemo:
         self._entries: collections.OrderedDict = collections.OrderedDict()
         self.hits = 0  # compositions answered from memory, this process
 
+    def clear(self) -> None:
+        """Forget every composition (the next of each is composed by Hydra)."""
+        self._entries.clear()
+
     def key(self, config_name: str, overrides: list[str]) -> Optional[bytes]:
         """The key of composing ``config_name`` with ``overrides`` on the
         initialized Hydra's search path now; None when it is not remembered."""
@@ -217,11 +225,12 @@ class CompositionMemo:
     def _key_and_sources(self, config_name: str, overrides: list[str]) -> tuple[Optional[bytes], list]:
         """(the key, the (provider, path) of each search-path source it read,
         as Hydra names them in ``hydra.runtime.config_sources``)."""
+        from hydra import version
         from hydra.core.global_hydra import GlobalHydra
 
         if any("(" in o or "${" in o for o in overrides):  # a grammar function, an interpolation
             return None, []
-        h = hashlib.sha256(repr((config_name, list(overrides))).encode())
+        h = hashlib.sha256(repr((config_name, list(overrides), str(version.getbase()))).encode())
         sources = []
         for element in GlobalHydra.instance().config_loader().get_search_path().get_path():
             scheme, sep, where = element.path.partition("://")
@@ -243,7 +252,8 @@ class CompositionMemo:
         ``compose_with_hydra_node()`` (Hydra's ``compose`` with
         ``return_hydra_config=True``), which is remembered only if it read
         exactly the sources the key read (its ``hydra.runtime.config_sources``:
-        ``hydra.searchpath``, however set, adds others)."""
+        ``hydra.searchpath``, however set, adds others) and the key is the
+        same after composing (nothing it read changed meanwhile)."""
         from omegaconf import open_dict
 
         key, sources = self._key_and_sources(config_name, overrides)
@@ -257,7 +267,9 @@ class CompositionMemo:
         if "hydra" in cfg:  # as Hydra's compose(return_hydra_config=False) removes it
             with open_dict(cfg):
                 del cfg["hydra"]
-        if key is not None and read == sources:  # (hydra.searchpath adds sources the key did not read)
+        # Remembered only if it read exactly the sources the key read (hydra.searchpath adds
+        # others) and they did not change while Hydra composed (the key, computed again, is the same).
+        if key is not None and read == sources and self.key(config_name, overrides) == key:
             self._entries[key] = copy.deepcopy(cfg)
             while len(self._entries) > self.size:
                 self._entries.popitem(last=False)

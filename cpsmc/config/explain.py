@@ -6,6 +6,7 @@ import re
 
 from cpsmc.common.errors import ConfigError, first_line
 from cpsmc.common.registry import why_missing
+from cpsmc.common.resources import conf_dir
 
 
 def no_option_chosen(group: str) -> str:
@@ -49,7 +50,12 @@ def one_line(exc: BaseException) -> str:
             first = msg.splitlines()[0]
             group = re.match(r"Interpolation key '([\w/]+)' not found", first)
             if key == "_dummy_" and group:  # (the node Hydra resolves a defaults-list interpolation on)
-                return no_option_chosen(group.group(1))
+                name = group.group(1)
+                from hydra.core.config_store import ConfigStore
+
+                if (conf_dir() / name).is_dir() or isinstance(ConfigStore.instance().repo.get(name), dict):
+                    return no_option_chosen(name)
+                return f"defaults list: {name!r} is no config group to interpolate (${{{name}}})"
             if "not in" in first or "Missing key" in first:
                 return f"{key}: unknown key"
             return f"{key}: {first}"

@@ -25,6 +25,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from cpsmc.common.checks import require_positive
 from cpsmc.controllers.base import Controller
 from cpsmc.core.metrics import MetricsAccumulator
 from cpsmc.numerics import kernels
@@ -32,6 +33,10 @@ from cpsmc.plants.base import Plant
 from cpsmc.plants.ode import AnalyticPlant
 
 LogSink = Callable[[np.ndarray], None]
+
+
+#: Integration steps in one run at most: hours of compute, not a typo's 1e300.
+MAX_STEPS = 1e10
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,10 +62,10 @@ class RunSettings:
     segment_s: float = 1.0  # the most a crash may lose of the log, s (see segment_steps)
 
     def __post_init__(self):
-        for key in ("duration_s", "dt", "Ts", "settle_band", "segment_s"):  # a whole number of steps of each
-            value = getattr(self, key)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{key}: must be a finite number > 0, got {value!r}")
+        require_positive(self, ("duration_s", "dt", "Ts", "settle_band", "segment_s"))  # whole steps of each
+        if self.duration_s / self.dt > MAX_STEPS:
+            raise ValueError(f"duration_s: must be at most {MAX_STEPS:.0e} steps of dt = {self.dt:g} s, "
+                             f"got {self.duration_s!r}")
         for key in ("theta_limit", "y_limit"):  # (inf: no limit)
             value = getattr(self, key)
             if not value > 0 or math.isnan(value):
