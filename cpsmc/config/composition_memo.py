@@ -54,16 +54,15 @@ from typing import Callable, Optional
 SIZE = 64
 
 
-def _class_description(cls: type, seen: set) -> str:
+def _class_description(cls: type) -> tuple[str, list]:
     """A class by name and identity (two classes of one name, a notebook cell
     run twice, are two inputs) and, for a dataclass, by its fields: their
-    names, types and defaults, and the dataclasses those types name, as
-    OmegaConf reads them when it merges a node of that class."""
+    names, types and defaults, as OmegaConf reads them when it merges a node
+    of that class; with the classes those types name (to be described too)."""
     text = f"{cls.__module__}.{cls.__qualname__}@{id(cls)}"
-    if not dataclasses.is_dataclass(cls) or id(cls) in seen:
-        return text
-    seen.add(id(cls))
-    parts = [text]
+    if not dataclasses.is_dataclass(cls):
+        return text, []
+    parts, named = [text], []
     try:  # the annotations as types (a module with ``from __future__ import annotations`` has strings)
         hints = typing.get_type_hints(cls)
     except Exception:  # a name it cannot resolve: the annotation's text, and no class behind it
@@ -76,9 +75,8 @@ def _class_description(cls: type, seen: set) -> str:
         else:
             default = "-"
         parts.append(f"{field.name}:{field.type!r}={default}")
-        for named in _types_in(hints.get(field.name, field.type)):
-            parts.append(_class_description(named, seen))
-    return "|".join(parts)
+        named.extend(_types_in(hints.get(field.name, field.type)))
+    return "|".join(parts), named
 
 
 def _types_in(annotation) -> list:
@@ -94,22 +92,32 @@ def _types_in(annotation) -> list:
 
 class _Digest(pickle.Pickler):
     """A pickle of a ConfigStore node in which each class it refers to is
-    :func:`_class_description`: a class defined again, or a dataclass whose
-    defaults were changed in place, is another input."""
+    named by identity, and described (:func:`_class_description`, with the
+    classes its fields name) into ``described``, once per key: a class
+    defined again, or a dataclass whose defaults were changed in place, is
+    another input."""
 
-    def __init__(self, out):
+    def __init__(self, out, described: dict):
         super().__init__(out, protocol=pickle.HIGHEST_PROTOCOL)
-        self.seen: set = set()
+        self.described = described  # id(class) -> its description, in the order first met
 
     def reducer_override(self, obj):
         if isinstance(obj, type):  # (the pickle is only hashed, never loaded)
-            return format, (_class_description(obj, self.seen),)
+            stack = [obj]
+            while stack:
+                cls = stack.pop()
+                if id(cls) not in self.described:
+                    self.described[id(cls)], named = _class_description(cls)
+                    stack.extend(named)
+            return format, (f"{obj.__module__}.{obj.__qualname__}@{id(obj)}",)
         return NotImplemented
 
 
-def _node_digest(node) -> bytes:
+def _node_digest(node, described: dict) -> bytes:
+    """SHA-256 of ``node``'s :class:`_Digest`; ``described``: the class
+    descriptions made so far for the same key (each made once per key)."""
     out = io.BytesIO()
-    _Digest(out).dump(node)
+    _Digest(out, described).dump(node)
     return hashlib.sha256(out.getvalue()).digest()
 
 
@@ -168,6 +176,7 @@ def _store_digest() -> bytes:
     from hydra.core.config_store import ConfigStore
 
     h = hashlib.sha256()
+    described: dict = {}
 
     def walk(tree: dict, group: str) -> None:
         for name in sorted(tree):
@@ -179,9 +188,11 @@ def _store_digest() -> bytes:
                 defaults = entry.node.get("defaults") if hasattr(entry.node, "get") else None
                 if defaults is not None and _RESOLVER.search(repr(defaults).encode()):
                     raise _NotRemembered(f"{group}/{name}: a resolver in its defaults list")
-                h.update(_node_digest(entry.node))
+                h.update(_node_digest(entry.node, described))
 
     walk(ConfigStore.instance().repo, "")
+    for text in described.values():  # every class the nodes name, and those their fields name
+        h.update(text.encode())
     return h.digest()
 
 
