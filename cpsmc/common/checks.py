@@ -10,11 +10,14 @@ import math
 import numbers
 from typing import Any, Iterable
 
+import numpy as np
+
 from cpsmc.common.errors import ConfigError
 
 
-def _finite_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+def finite_number(value: Any) -> bool:
+    """Whether ``value`` is a finite real number (Python's or NumPy's), not a bool."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)) and math.isfinite(value)
 
 
 def whole_number(value: Any, low: int, high: float = math.inf) -> bool:
@@ -24,7 +27,7 @@ def whole_number(value: Any, low: int, high: float = math.inf) -> bool:
 
 def positive(name: str, value: Any) -> float:
     """``value`` as a float if it is a finite number > 0, else ValueError naming ``name``."""
-    if not (_finite_number(value) and value > 0):
+    if not (finite_number(value) and value > 0):
         raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
     return float(value)
 
@@ -39,7 +42,7 @@ def require_non_negative(obj: Any, names: Iterable[str], prefix: str = "") -> No
     """Raise ValueError unless every attribute ``names`` of ``obj`` is a finite number >= 0."""
     for name in names:
         value = getattr(obj, name)
-        if not (_finite_number(value) and value >= 0):
+        if not (finite_number(value) and value >= 0):
             raise ValueError(f"{prefix}{name}: must be a finite number >= 0, got {value!r}")
 
 

@@ -303,13 +303,18 @@ def build_plant(cfg: dict, design: CartPoleModel, scenario: Scenario, x0: np.nda
         return plant_class(pcfg).from_config(pcfg, design, scenario, x0)
 
 
+def deleted(key: str) -> str:
+    """The one line for a key the schema declares that the config lacks."""
+    return f"{key}: missing (deleted with ~{key}?); the run needs it"
+
+
 def _unknown_keys(prefix: str, node: dict, schema) -> None:
     """Refuse keys of ``node`` that the dataclass ``schema`` does not declare,
     descending into nested dataclass fields."""
     fields = {f.name: f for f in dataclasses.fields(schema)}
     for key in fields:  # (Hydra's ``~key`` deletes a key the schema declares)
         if key not in node:
-            raise ConfigError(f"{prefix}.{key}: missing (deleted with ~{prefix}.{key}?); the run needs it")
+            raise ConfigError(deleted(f"{prefix}.{key}"))
     for key, value in node.items():
         field = fields.get(key)
         if field is None:
@@ -392,7 +397,7 @@ def check_keys(cfg: dict) -> None:
         if key not in top and key != "hydra":
             raise ConfigError(f"{key}: unknown key")
     for key in sorted(top - set(cfg) - {"montecarlo", "experiment_name"}):  # (those two may be absent: null)
-        raise ConfigError(f"{key}: missing (deleted with ~{key}?); the run needs it")
+        raise ConfigError(deleted(key))
     for group, options in groups.items():
         node = cfg[group]
         if not isinstance(node, dict):  # the schema's ??? left by ~group

@@ -196,11 +196,18 @@ def _store_digest() -> bytes:
     return h.digest()
 
 
-def _source_digest(path: str) -> Optional[bytes]:
-    """What one search-path source holds; None for a scheme not read here."""
+def _source(path: str) -> tuple[str, str]:
+    """A search-path element's (scheme, where), ``where`` as Hydra's
+    ``hydra.runtime.config_sources`` names it (a package dotted)."""
     scheme, sep, where = path.partition("://")
     if not sep:  # Hydra's search path names a directory without its file:// scheme
-        scheme, where = "file", path
+        return "file", path
+    return scheme, where.replace("/", ".").strip(".") if scheme == "pkg" else where
+
+
+def _source_digest(path: str) -> Optional[bytes]:
+    """What one search-path source holds; None for a scheme not read here."""
+    scheme, where = _source(path)
     if scheme == "structured":
         return _store_digest()
     if scheme == "file":
@@ -208,7 +215,7 @@ def _source_digest(path: str) -> Optional[bytes]:
         return _tree_digest(directory) if directory.is_dir() else b"absent"
     if scheme == "pkg":
         try:
-            return _tree_digest(resources.files(where.replace("/", ".").strip(".")))
+            return _tree_digest(resources.files(where))
         except (ModuleNotFoundError, TypeError, FileNotFoundError, NotADirectoryError):
             return b"absent"
     return None
@@ -244,9 +251,7 @@ class CompositionMemo:
         h = hashlib.sha256(repr((config_name, list(overrides), str(version.getbase()))).encode())
         sources = []
         for element in GlobalHydra.instance().config_loader().get_search_path().get_path():
-            scheme, sep, where = element.path.partition("://")
-            sources.append((element.provider, where.replace("/", ".").strip(".") if scheme == "pkg"
-                            else (where if sep else element.path)))
+            sources.append((element.provider, _source(element.path)[1]))
             try:
                 digest = _source_digest(element.path)
             except (_NotRemembered, OSError, pickle.PicklingError, TypeError, AttributeError):

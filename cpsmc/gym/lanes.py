@@ -12,7 +12,6 @@ from the CLI's overrides (:func:`env_config`).
 from __future__ import annotations
 
 import math
-import numbers
 import warnings
 from collections.abc import Mapping
 from typing import Optional, Sequence
@@ -20,7 +19,7 @@ from typing import Optional, Sequence
 import numpy as np
 from gymnasium import spaces
 
-from cpsmc.common.checks import whole_number
+from cpsmc.common.checks import finite_number, whole_number
 from cpsmc.common.errors import ConfigError
 from cpsmc.engine.batch import step_lanes
 from cpsmc.numerics import kernels
@@ -47,11 +46,6 @@ INFO_KEYS = (("ise", kernels.A_ISE_THETA), ("iae", kernels.A_IAE_THETA), ("ise_y
 #: The config keys an environment reads (an override of any other key would
 #: be ignored, so it is refused); a policy's controller.* keys come with it.
 ENV_KEYS = ("plant", "scenario", "metrics", "hal.sensors", "hal.sensor", "duration")
-
-
-def _finite(value) -> bool:
-    """A finite real number (NumPy's too), not a bool."""
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 
 #: What a reset's ``options`` may hold (the vector env takes its ``reset_mask`` first).
@@ -115,14 +109,14 @@ class CartPoleLanes:
         if task not in TASKS:
             raise ValueError(f"task: must be one of {list(TASKS)}, got {task!r}")
         for key, value in (("force_limit", force_limit), ("y_limit", y_limit)):
-            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+            if not (finite_number(value) and value > 0):
                 raise ValueError(f"{key}: must be a finite number > 0, got {value!r}")
         if reward not in REWARDS:
             raise ValueError(f"reward: must be one of {list(REWARDS)}, got {reward!r}")
         given = {"alive_bonus": alive_bonus, "q_y": q_y, "r_u": r_u, "fall_penalty": fall_penalty}
         weights = {key: REWARDS[reward][key] if value is None else value for key, value in given.items()}
         for key, value in weights.items():
-            if not _finite(value):
+            if not finite_number(value):
                 raise ValueError(f"{key}: must be a finite number, got {value!r}")
         if not isinstance(normalize_action, (bool, np.bool_)):
             raise ValueError(f"normalize_action: must be True or False, got {normalize_action!r}")
@@ -131,7 +125,7 @@ class CartPoleLanes:
         self.overrides = env_overrides(overrides)
         self.cfg = cfg = env_config(self.overrides)
         self.design = build_design_model(cfg["plant"])
-        if not (isinstance(dt, (int, float)) and dt > 0 and math.isfinite(dt)):
+        if not (finite_number(dt) and dt > 0):
             raise ValueError(f"dt: must be a finite number > 0 (s), got {dt!r}")
         self.dt = float(dt)
         self.Ts = float(Ts)
@@ -156,7 +150,7 @@ class CartPoleLanes:
         self.task, self.sensors = task, bool(sensors)
         self.force_limit = float(force_limit)
         limit = cfg["metrics"]["theta_limit"] if theta_limit is None else theta_limit
-        if task != "swingup" and not (_finite(limit) and limit > 0):
+        if task != "swingup" and not (finite_number(limit) and limit > 0):
             raise ValueError(f"theta_limit: must be a finite number > 0 (rad), got {limit!r}")
         self.theta_limit = math.inf if task == "swingup" else float(limit)
         self.y_limit = float(y_limit)
@@ -257,7 +251,7 @@ class CartPoleLanes:
         else:
             low, high = options.get("low", -0.05), options.get("high", 0.05)
             for key, value in (("low", low), ("high", high)):
-                if not _finite(value):
+                if not finite_number(value):
                     raise ValueError(f"options.{key}: must be a finite number (rad, rad/s, m, m/s), got {value!r}")
             low, high = float(low), float(high)
             if not low <= high:
