@@ -98,5 +98,5 @@ class FakeCart(MyCart):
     Config = FakeCartConfig
 
     @classmethod
-    def from_config(cls, hal_cfg: dict, exp) -> "FakeCart":
-        return cls(FakeDevice(exp, hal_cfg["silent_from"]))
+    def from_config(cls, hal_config: FakeCartConfig, exp) -> "FakeCart":
+        return cls(FakeDevice(exp, hal_config.silent_from))

@@ -233,12 +233,12 @@ def test_a_plugin_ships_default_gains_per_plant_and_monte_carlo_runs_it(tmp_path
     from cpsmc.config.compose import controller_config
 
     assert controller_config("ships_gains", "pymunk", {})["h"] == 2.5
-    from cpsmc.config.build import to_dict
+    from cpsmc.app.prepare import prepare
     from cpsmc.studies.montecarlo import run_montecarlo
 
-    cfg = to_dict(cpsmc.compose(["experiment=montecarlo", "montecarlo.n=8", "duration=1",
+    exp = prepare(cpsmc.compose(["experiment=montecarlo", "montecarlo.n=8", "duration=1",
                                  "montecarlo.controllers=[ships_gains,asta]"]))
-    summary = run_montecarlo(cfg, tmp_path, progress=False)
+    summary = run_montecarlo(exp, tmp_path, progress=False)
     assert [row["controller"] for row in summary["montecarlo"]] == ["ships_gains", "asta"]
 
 

@@ -171,7 +171,7 @@ def test_a_realtime_option_the_os_refuses_is_refused_in_one_line(monkeypatch):
 
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     with pytest.raises(ConfigError) as exc:
-        realtime.check({"priority": 10})
+        realtime.check(realtime.RealtimeOptions(priority=10))
     assert str(exc.value).startswith("hal.realtime.priority: SCHED_FIFO is not permitted here")
     assert "\n" not in str(exc.value)
 
@@ -180,7 +180,7 @@ def test_realtime_options_are_applied_for_the_loop_and_undone():
     from cpsmc.hal import realtime
     affinity = os.sched_getaffinity(0)
     cpu = min(affinity)
-    with realtime.realtime({"cpu": cpu, "priority": None, "lock_memory": False}) as applied:
+    with realtime.realtime(realtime.RealtimeOptions(cpu=cpu)) as applied:
         assert os.sched_getaffinity(0) == {cpu}
     assert applied["cpu"] == cpu and os.sched_getaffinity(0) == affinity
 
@@ -395,13 +395,13 @@ def _reference_realistic_run(overrides):
     controller's view) ends a falling run at the first period start where
     |θ̂| is past the limit, if that comes before the true angle passes it."""
     from cpsmc.hal.estimator import StateEstimator
-    from cpsmc.hal.sensors import SensorSpec, SimSensors
+    from cpsmc.hal.sensors import SimSensors
     from cpsmc.core.metrics import MetricsAccumulator
 
     exp = build(compose(overrides))
     s, plant, ctrl = exp.settings, exp.plant, exp.controller
-    rng = np.random.default_rng(exp.cfg["seed"])
-    spec = SensorSpec(**exp.cfg["hal"]["sensor"])
+    rng = np.random.default_rng(exp.config.seed)
+    spec = exp.sensor_spec
     sensors = SimSensors(plant, spec, rng, exp.design_model.params.g, realistic=True)
     estimator = StateEstimator(spec, s.Ts, exp.design_model.params.g)
     metrics = MetricsAccumulator(s.dt, s.settle_band, s.theta_limit, s.y_limit)
@@ -533,7 +533,7 @@ def test_a_backend_refuses_its_own_settings_through_the_registry_and_says_if_its
         link_faults = True
 
         @classmethod
-        def check_config(cls, cfg, Ts):
+        def check_config(cls, config, Ts):
             if Ts < 0.02:
                 raise ConfigError(f"controller.Ts: must be >= 0.02 s on this cart, got {Ts!r}")
 

@@ -204,6 +204,7 @@ def test_a_burst_of_a_logged_second_reaches_the_viewer_whole():
 
 
 def test_a_live_view_beyond_loopback_is_refused_unless_allowed(tmp_path):
+    from cpsmc.config.compose import LiveConfig
     from cpsmc.io.live import check, loopback
 
     for host in ("0.0.0.0", "192.168.1.20", "::", "example.org"):
@@ -212,19 +213,18 @@ def test_a_live_view_beyond_loopback_is_refused_unless_allowed(tmp_path):
         assert f"live.host: {host} is reachable from other machines" in proc.stderr, proc.stderr
         assert "live.allow_remote=true" in proc.stderr
     assert all(loopback(h) for h in ("127.0.0.1", "127.3.2.1", "::1", "localhost"))
-    check({"host": "0.0.0.0", "port": 0, "rate_hz": 50.0, "wait_for_client_s": 0.0, "enabled": False,
-           "allow_remote": True})  # allowed when asked for
-    check({"host": "0.0.0.0", "port": 0, "rate_hz": 50.0, "wait_for_client_s": 0.0, "enabled": False,
-           "allow_remote": False})  # and nothing to refuse while no view is served
+    check(LiveConfig(host="0.0.0.0", port=0, allow_remote=True))  # allowed when asked for
+    check(LiveConfig(host="0.0.0.0", port=0, allow_remote=False))  # and nothing to refuse while no view is served
     assert not list(tmp_path.iterdir())  # nothing written by a refusal
 
 
 def test_an_allowed_remote_live_view_says_it_is_open_to_every_machine(capsys):
+    from cpsmc.config.compose import compose
+    from cpsmc.config.typed import typed_config
     from cpsmc.io.live import open_live
 
-    cfg = {"live": {"enabled": True, "host": "0.0.0.0", "port": 0, "rate_hz": 50.0, "wait_for_client_s": 0.0,
-                    "allow_remote": True}, "hal": {"name": "sim", "clock": "sim"}}
-    view = open_live(cfg)  # not started: nothing listens in this test
+    config = typed_config(compose(["live=true", "live.host=0.0.0.0", "live.port=0", "live.allow_remote=true"]))
+    view = open_live(config)  # not started: nothing listens in this test
     try:
         err = capsys.readouterr().err
         assert "warning: live.host=0.0.0.0: the live view is open to every machine" in err

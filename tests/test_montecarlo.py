@@ -3,7 +3,7 @@
 import csv
 import json
 
-from cpsmc.config.build import to_dict
+from cpsmc.app.prepare import prepare
 from cpsmc.config.compose import compose
 from cpsmc.studies.montecarlo import run_montecarlo
 from tests.conftest import cli_in_process, cli_refusal
@@ -18,7 +18,8 @@ def _run(tmp_path, *overrides, name="mc"):
 
 
 def _config(*overrides):
-    return to_dict(compose(["experiment=montecarlo", "montecarlo.n=50", "duration=4", *overrides]))
+    """The built experiment of a small Monte Carlo (its controllers from cpsmc's own conf/)."""
+    return prepare(compose(["experiment=montecarlo", "montecarlo.n=50", "duration=4", *overrides]))
 
 
 def test_small_montecarlo_writes_all_outputs_reproducibly(tmp_path):

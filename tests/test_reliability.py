@@ -246,7 +246,7 @@ def test_random_overrides_give_a_run_or_a_one_line_error(overrides):
     except ConfigError as exc:  # the test's own 0.05 s may not be a whole number of the config's periods
         assert str(exc).startswith("duration: must be"), exc
         return
-    if exp.cfg["hal"]["name"] == "sim" and exp.cfg.get("montecarlo") is None and exp.settings.duration_s <= 1:
+    if exp.config.hal.name == "sim" and exp.config.montecarlo is None and exp.settings.duration_s <= 1:
         exp.run()
 
 

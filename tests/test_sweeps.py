@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from cpsmc.config.build import to_dict
+from cpsmc.config.typed import to_dict
 from cpsmc.config.compose import compose
 from cpsmc.io.store import ResultStore, job_identity
 from tests.conftest import cli_refusal, module_in_process, shared_run

@@ -43,7 +43,7 @@ STUDIES = Registry("study", "cpsmc.studies", key=lambda fn: fn.__name__, lazy=Tr
 
 def study_job_metrics(exp) -> dict:
     """The keys the study of ``exp``'s experiment adds to its job's metrics.json ({} if none)."""
-    name = exp.cfg.get("experiment_name")
+    name = exp.config.experiment_name
     if not name or name not in STUDIES:
         return {}
     per_job = getattr(STUDIES.get(name), "job_metrics", None)

@@ -194,29 +194,26 @@ def run(controller: Optional[str] = None, scenario: Optional[str] = None,
     the command line does; its metrics hold the loop's statistics
     (``metrics["loop"]``). A Monte Carlo study is for the command line.
     """
-    from omegaconf import OmegaConf
-
+    from cpsmc.config.build import build
     from cpsmc.config.compose import compose
     from cpsmc.config.explain import one_line
-    from cpsmc.app.prepare import prepare
 
     ov = overrides_list(controller, scenario, overrides, kwargs)
     try:
         cfg = compose(ov)
     except Exception as exc:
         raise ConfigError(one_line(exc)) from None
-    if cfg.get("montecarlo") is not None:
+    exp = build(cfg)
+    if exp.config.montecarlo is not None:
         raise ConfigError("experiment: cpsmc.run runs single runs; use the cpsmc command for "
                           "experiment=montecarlo")
-    if cfg.live.enabled:  # (the command line serves it beside the run; this call would serve nothing)
+    if exp.config.live.enabled:  # (the command line serves it beside the run; this call would serve nothing)
         raise ConfigError("live: the live view is served by the command line (python experiments/run.py "
                           "live=true ...), not by cpsmc.run")
-    exp = prepare(cfg)
     for line in exp.never_happens():
         warnings.warn(line, stacklevel=2)
     result = exp.run()
-    return Result(result.metrics, Trajectory(result.log, column_names(exp)),
-                  OmegaConf.to_container(cfg, resolve=True), exp, ov)
+    return Result(result.metrics, Trajectory(result.log, column_names(exp)), exp.resolved, exp, ov)
 
 
 def simulate(model, controller, scenario=None, duration: float = 10.0, dt: float = 1e-4,

@@ -196,8 +196,7 @@ def preflight(overrides: list[str], multirun: bool, flags: dict | None = None,
         check_store(job)
         claimed = claim(base, multirun) if claim else None
         if not multirun:
-            build(job, controllers=montecarlo_controllers(job, base.hydra))
-            live = job.live
+            live = build(job, controllers=montecarlo_controllers(job, base.hydra)).config.live
             if live.enabled:  # a port in use refuses the run before its directory exists
                 from cpsmc.io.live import check_free
 
@@ -255,12 +254,15 @@ def cpsmc_sweeps(base, added: list[str]) -> bool:
 def _reusable(cfg, controllers: Optional[dict]) -> bool:
     """With sweep.reuse=true, whether the results store holds this job's finished
     result (controllers: its :func:`cpsmc.app.prepare.montecarlo_controllers`)."""
-    if not cfg.get("sweep") or not cfg.sweep.get("reuse"):
+    from cpsmc.config.typed import typed_config
+
+    config = typed_config(cfg)
+    if not config.sweep.reuse:
         return False
     from cpsmc.io.store import ResultStore, Unfileable, job_identity
 
+    store = ResultStore.configured(config.sweep.store, os.getcwd())
     plain = resolved_job(cfg, controllers)
-    store = ResultStore.configured(plain["sweep"]["store"], os.getcwd())
     try:
         return store.lookup(job_identity(plain)) is not None  # (an untrusted store verifies nothing)
     except Unfileable:

@@ -18,13 +18,11 @@ def prepare(cfg, controllers: Optional[dict] = None) -> Experiment:
 
     controllers: :func:`montecarlo_controllers` of this job (None: composed
     from cpsmc's own ``conf/``)."""
-    exp = build(cfg)
-    if exp.cfg.get("montecarlo") is not None:
+    exp = build(cfg, controllers=controllers)
+    if exp.config.montecarlo is not None:
         from cpsmc.studies.montecarlo import check
 
-        if controllers is not None:
-            exp.cfg["montecarlo"]["controller_configs"] = controllers
-        check(exp.cfg, exp.design_model, exp.settings.Ts)
+        check(exp)
     return exp
 
 
@@ -47,7 +45,7 @@ def montecarlo_controllers(cfg, hydra, memo: Optional[dict] = None) -> Optional[
     from hydra import compose as hydra_compose
     from hydra.core.global_hydra import GlobalHydra
 
-    from cpsmc.config.build import to_dict
+    from cpsmc.config.typed import to_dict
     from cpsmc.config.compose import override_key
     from cpsmc.config.explain import one_line
     from cpsmc.controllers import CONTROLLERS
@@ -84,7 +82,7 @@ def montecarlo_controllers(cfg, hydra, memo: Optional[dict] = None) -> Optional[
 def resolved_job(cfg, controllers: Optional[dict]) -> dict:
     """The job's resolved config as its identity hashes it and the Monte Carlo
     reads it: with ``montecarlo.controller_configs`` (:func:`montecarlo_controllers`)."""
-    from cpsmc.config.build import to_dict
+    from cpsmc.config.typed import to_dict
 
     plain = to_dict(cfg)
     if controllers is not None:

@@ -26,6 +26,7 @@ from cpsmc.common import stopping
 from cpsmc.common.errors import ConfigError
 from cpsmc.config.explain import one_line
 from cpsmc.config.build import Experiment
+from cpsmc.config.typed import typed_config
 from cpsmc.io.recorder import RunRecorder
 from cpsmc.numerics.kernels import NEVER
 
@@ -53,8 +54,8 @@ def scenario_events(exp: Experiment) -> list[tuple[float, str, str]]:
 def open_recorder(exp: Experiment, path: Path, overrides: list, config_yaml: str, live=None) -> RunRecorder:
     """The run's MCAP log, with every channel this experiment writes (served
     live too when ``live`` is a :class:`cpsmc.io.live.LiveView`)."""
-    recorder = RunRecorder(path, config_yaml, overrides, exp.cfg["seed"], events=scenario_events(exp),
-                           extra_metadata={"experiment": exp.cfg.get("experiment_name")},
+    recorder = RunRecorder(path, config_yaml, overrides, exp.config.seed, events=scenario_events(exp),
+                           extra_metadata={"experiment": exp.config.experiment_name},
                            extra_channels=exp.log_channels(), control_state=exp.state_fields(), live=live)
     if exp.cart_class().logs_frames:
         recorder.can_frames()  # every channel exists before the run (and a live viewer sees it)
@@ -99,13 +100,13 @@ def summary_line(metrics: dict, out_dir: Path) -> str:
             f"settled {fmt('settling_time_s', '.3f')} s  -> {out_dir}")
 
 
-def _run_montecarlo_job(cfg: dict, out_dir: Path, multirun: bool) -> float:
-    """experiment=montecarlo: batched lanes instead of one logged run (cfg: :func:`resolved_job`)."""
+def _run_montecarlo_job(exp: Experiment, out_dir: Path, multirun: bool) -> float:
+    """experiment=montecarlo: batched lanes instead of one logged run."""
     from cpsmc.studies.montecarlo import run_montecarlo
 
     t_wall = time.perf_counter()
     try:
-        summary = run_montecarlo(cfg, out_dir, progress=True,
+        summary = run_montecarlo(exp, out_dir, progress=True,
                                  stop=lambda: stopping.received() is not None)
     except ConfigError as exc:
         print(f"error: {one_line(exc)}", file=sys.stderr)
@@ -157,16 +158,18 @@ def run_job(cfg: DictConfig) -> float:
     except ConfigError as exc:
         return refused(exc)
     # A job already in the results store is copied before anything is built
-    # (the preflight built it; nothing of it is needed to copy a result).
-    store, identity, plain = None, None, None
+    # (the preflight built it; nothing of it is needed to copy a result but its
+    # typed config).
+    store, identity, plain, config = None, None, None, None
     try:
         from cpsmc.io.store import NotRepeatable, Unfileable, job_identity
 
+        config = typed_config(cfg)
         plain = resolved_job(cfg, controllers)
         identity = job_identity(plain)  # (before the store: a job that is never filed does not look at it)
-        store = _store(plain, hc)
+        store = _store(config, hc)
     except NotRepeatable as exc:  # a wall-clock run: never filed; said when a reuse was asked for
-        if plain["sweep"]["reuse"]:
+        if config.sweep.reuse:
             print(f"note: sweep.reuse: this job is not filed nor reused: {exc}", file=sys.stderr)
         store = None
     except Unfileable as exc:  # it runs, is never filed nor reused
@@ -174,13 +177,13 @@ def run_job(cfg: DictConfig) -> float:
         store = None
     except Exception:  # a config that does not resolve: build says why, below
         store = None
-    if store is not None and plain["sweep"]["reuse"]:
+    if store is not None and config.sweep.reuse:
         entry = store.lookup(identity, warn=lambda message: print(f"warning: {message}", file=sys.stderr))
         if entry is not None:
             from cpsmc.io.store import DamagedEntry, not_reused
 
             try:
-                return _reuse(store, entry, out_dir, overrides, cfg)
+                return _reuse(store, entry, out_dir, overrides, config)
             except DamagedEntry as exc:  # changed since the lookup: computed afresh
                 print(f"warning: {not_reused(entry, exc)}", file=sys.stderr)
 
@@ -191,9 +194,9 @@ def run_job(cfg: DictConfig) -> float:
 
     for line in exp.never_happens():
         print(f"warning: {line}", file=sys.stderr)
-    if cfg.get("montecarlo") is not None:
+    if exp.config.montecarlo is not None:
         with stopping.handling():
-            value = _run_montecarlo_job(resolved_job(cfg, controllers), out_dir, multirun)
+            value = _run_montecarlo_job(exp, out_dir, multirun)
         _file(store, identity, out_dir, plain)
         return value
 
@@ -206,16 +209,16 @@ def run_job(cfg: DictConfig) -> float:
             from cpsmc.io.live import open_live, serve  # (the SDK itself only with live=true)
 
             try:
-                live = open_live(exp.cfg)
+                live = open_live(exp.config)
             except ConfigError as exc:
                 live = _without_live_view(exc, multirun)
             recorder = open_recorder(exp, out_dir / LOG_FILE, overrides, config_yaml, live)
             if live is not None:
                 try:
-                    serve(live, exp.cfg)  # every channel exists now
+                    serve(live, exp.config)  # every channel exists now
                 except ConfigError as exc:
                     live = recorder.live = _without_live_view(exc, multirun, recorder)
-            if live is not None and live.wait_for_client(exp.cfg["live"]["wait_for_client_s"]):
+            if live is not None and live.wait_for_client(exp.config.live.wait_for_client_s):
                 say("live: a viewer subscribed; the run starts", sys.stderr)
         except OSError as exc:  # no room for even the log's header
             recorder = None
@@ -247,7 +250,7 @@ def run_job(cfg: DictConfig) -> float:
     metrics["overrides"] = overrides
     if identity is not None:
         metrics["identity"] = identity  # its entry in the results store (cpsmc.io.store)
-    metrics["seed"] = cfg.seed
+    metrics["seed"] = exp.config.seed
     try:
         write_json_atomic(out_dir / METRICS_FILE, metrics)
     except OSError as exc:
@@ -261,15 +264,16 @@ def run_job(cfg: DictConfig) -> float:
         return math.inf
     _file(store, identity, out_dir, plain)
     say(summary_line(metrics, out_dir))
-    return objective_value(metrics, cfg.objective.energy_weight, cfg.objective.fall_penalty)
+    return objective_value(metrics, exp.config.objective.energy_weight, exp.config.objective.fall_penalty)
 
 
-def _store(cfg: dict, hc):
-    """The job's results store (``sweep.store``, relative to where the command
-    runs), or None (said once) if that directory is not to be trusted."""
+def _store(config, hc):
+    """The job's results store (``sweep.store`` of the typed ``config``,
+    relative to where the command runs), or None (said once) if that
+    directory is not to be trusted."""
     from cpsmc.io.store import ResultStore
 
-    store = ResultStore.configured(cfg["sweep"]["store"], hc.runtime.cwd)
+    store = ResultStore.configured(config.sweep.store, hc.runtime.cwd)
     problem = store.problem()
     if problem is not None:
         print(f"warning: sweep.store: not used: {problem}", file=sys.stderr)
@@ -289,17 +293,17 @@ def _file(store, identity, out_dir: Path, cfg: dict) -> None:
               file=sys.stderr)
 
 
-def _reuse(store, entry: Path, out_dir: Path, overrides: list, cfg: DictConfig) -> float:
-    """The job's result copied from the store instead of computed."""
+def _reuse(store, entry: Path, out_dir: Path, overrides: list, config) -> float:
+    """The job's result copied from the store instead of computed (``config``: its typed config)."""
     metrics = store.restore(entry, out_dir)
     metrics["overrides"] = overrides
     write_json_atomic(out_dir / METRICS_FILE, metrics)
-    if cfg.get("montecarlo") is not None:
+    if config.montecarlo is not None:
         say(f"montecarlo: reused {entry}")
         rows = metrics.get("montecarlo") or []
         return -min((r["stayed_up"] for r in rows), default=0.0)
     say(summary_line(metrics, out_dir) + " (reused)")
-    return objective_value(metrics, cfg.objective.energy_weight, cfg.objective.fall_penalty)
+    return objective_value(metrics, config.objective.energy_weight, config.objective.fall_penalty)
 
 
 def _without_live_view(exc: ConfigError, multirun: bool, recorder: Optional[RunRecorder] = None) -> None:
@@ -320,12 +324,12 @@ def _run(exp, recorder: RunRecorder, stop) -> dict:
     """The run, logged: rows to the recorder, and for a cart that logs its
     frames every frame and the files it names (a CAN run: cart.dbc)."""
     cls = exp.cart_class()
-    for name, data in cls.attachments(exp.cfg).items():
+    for name, data in cls.attachments(exp.config).items():
         recorder.attach(name, "text/plain", data)
     frames = recorder.can_frames() if cls.logs_frames else None
     metrics = exp.run(sink=recorder.write_rows, stop=stop, on_skip=recorder.skipped, frame_log=frames,
                       writer_gate=recorder.gate).metrics
-    if exp.cfg.get("experiment_name"):  # a study may add its part of the job (and only then is imported)
+    if exp.config.experiment_name:  # a study may add its part of the job (and only then is imported)
         from cpsmc.analysis.report import study_job_metrics
 
         metrics = {**metrics, **study_job_metrics(exp)}

@@ -1,10 +1,12 @@
 """Config → experiment objects. Every physical check happens here, before a run.
 
-:func:`build` turns a composed config (see :mod:`cpsmc.config.compose`) into an
+:func:`build` turns a composed config (see :mod:`cpsmc.config.compose`) into
+typed objects once (:func:`cpsmc.config.typed.typed_config`), then into an
 :class:`Experiment`: the plant (true system, with the scenario), the
 controller (on its own *copy* of the nominal parameters: the design model)
 and the run settings. Any problem raises :class:`ConfigError` with a
-one-line message that starts with the full config key.
+one-line message that starts with the full config key. The ``build_*``
+functions take the typed sections (``config.plant``, ``config.controller``...).
 """
 
 from __future__ import annotations
@@ -15,11 +17,11 @@ import math
 from typing import Any, Callable, Optional
 
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
 
 from cpsmc.common.checks import positive_setting as _positive
 from cpsmc.common.checks import require as _require
 from cpsmc.common.errors import ConfigError
+from cpsmc.config.typed import to_dict, typed_config
 from cpsmc.controllers import controller_class
 from cpsmc.controllers.base import Controller
 from cpsmc.core.metrics import log_chattering
@@ -49,9 +51,15 @@ def section(prefix: str):
 
 @dataclasses.dataclass
 class Experiment:
-    """A built experiment, ready to run once."""
+    """A built experiment, ready to run once.
 
-    cfg: dict
+    config: the run's typed config (:class:`cpsmc.config.compose.Config`);
+    resolved: the same config as the plain, resolved mapping that is written to
+    the run's files and hashed for the results store (a document: no code
+    reads a setting from it)."""
+
+    config: Any
+    resolved: dict
     design_model: CartPoleModel
     plant: Plant
     controller: Controller
@@ -63,10 +71,14 @@ class Experiment:
     estimator: Optional[Any] = None  # realistic sensors: the cpsmc.hal.estimator.StateEstimator
     sensor_spec: Optional[SensorSpec] = None  # hal.sensor: the encoder and IMU the estimator assumes
     fault: Optional[FaultSpec] = None  # hal.fault: the run's injected fault
+    #: experiment=montecarlo: name → typed controller section of each of
+    #: montecarlo.controllers other than the run's own, as the job composes it
+    #: (cpsmc.app.prepare.montecarlo_controllers); None: composed from cpsmc's conf/.
+    montecarlo_controllers: Optional[dict] = None
 
     def cart_class(self) -> type:
         """The registered class of this run's cart (``hal=<name>``)."""
-        return CARTS.get(self.cfg["hal"]["name"])
+        return CARTS.get(self.config.hal.name)
 
     def never_happens(self) -> list[str]:
         """What the config schedules at or after the run's end (a scenario
@@ -81,7 +93,7 @@ class Experiment:
         after = f"at or after the run's end (duration = {end:g} s), so it never happens"
         out = [f"scenario.events[{i}]: {event.describe()} starts {after}"
                for i, event in enumerate(self.scenario.events) if late(event.start_s)]
-        pulse = (self.cfg.get("montecarlo") or {}).get("disturbance_start_s")
+        pulse = self.config.montecarlo.disturbance_start_s if self.config.montecarlo is not None else None
         if pulse is not None and late(pulse):
             out.append(f"montecarlo.disturbance_start_s: the draws' force pulse at t = {pulse:g} s starts {after}")
         if self.fault is not None and self.fault.kind != "none" and late(self.fault.start_s):
@@ -107,14 +119,14 @@ class Experiment:
 
         from cpsmc.hal.realtime import realtime
 
-        wall = self.cfg["hal"].get("clock") == "wall"
+        hal = self.config.hal
+        wall = getattr(hal, "clock", "sim") == "wall"
         clock = Clock() if wall else SimClock()
-        with realtime(self.cfg["hal"]["realtime"] if wall else {}) as applied:
+        with realtime(hal.realtime if wall else None) as applied:
             result = run_closed_loop(self.plant, self.controller, self.settings, self.u_ref,
-                                     sink=sink, engine=self.cfg["engine"], stop=stop,
+                                     sink=sink, engine=self.config.engine, stop=stop,
                                      cart=self.cart, estimator=self.estimator, clock=clock,
-                                     loop_options={"sensor_timeout_periods":
-                                                   self.cfg["hal"]["sensor_timeout_periods"]},
+                                     loop_options={"sensor_timeout_periods": hal.sensor_timeout_periods},
                                      on_skip=on_skip)
         result.metrics = {**self.labels(), **result.metrics,
                           **log_chattering(result.log, result.metrics["status"])}
@@ -145,9 +157,9 @@ class Experiment:
     def labels(self) -> dict:
         """What identifies the run in tables: controller, scenario, plant, model."""
         return {
-            "controller": self.cfg["controller"]["name"],
-            "scenario": self.cfg["scenario"]["name"],
-            "plant": self.cfg["plant"]["backend"],
+            "controller": self.config.controller.name,
+            "scenario": self.config.scenario.name,
+            "plant": self.config.plant.backend,
             "model": self.design_model.convention,
             "c": list(self.controller.surface.c),
             "sliding_poles": [str(complex(p)) for p in self.controller.surface.poles],
@@ -160,62 +172,55 @@ def reference_force(design: CartPoleModel) -> float:
     return design.params.M * design.params.g
 
 
-def to_dict(cfg) -> dict:
-    """A composed config (DictConfig or dict) as a plain, resolved dict."""
-    if isinstance(cfg, DictConfig):
-        return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
-    return dict(cfg)
-
-
-def build_params(plant_cfg: dict) -> CartPoleParams:
-    """The plant's nominal physical parameters (m, M, l, g, frictions)."""
+def build_params(plant_cfg) -> CartPoleParams:
+    """The plant's nominal physical parameters (m, M, l, g, frictions) of
+    ``plant_cfg`` (the typed ``config.plant``)."""
     with section("plant"):
-        return CartPoleParams(m=plant_cfg["m"], M=plant_cfg["M"], l=plant_cfg["l"],
-                              g=plant_cfg["g"], b_cart=plant_cfg["b_cart"],
-                              b_pivot=plant_cfg["b_pivot"])
+        return CartPoleParams(m=plant_cfg.m, M=plant_cfg.M, l=plant_cfg.l, g=plant_cfg.g,
+                              b_cart=plant_cfg.b_cart, b_pivot=plant_cfg.b_pivot)
 
 
-def plant_class(pcfg: dict):
+def plant_class(plant_cfg):
     """The registered plant class of ``plant.backend``."""
     from cpsmc.plants import PLANTS
 
     try:
-        return PLANTS.get(pcfg["backend"])
+        return PLANTS.get(plant_cfg.backend)
     except ValueError:
-        raise ConfigError(f"plant.backend: must be one of {PLANTS.names()}, got {pcfg['backend']!r}") from None
+        raise ConfigError(f"plant.backend: must be one of {PLANTS.names()}, got {plant_cfg.backend!r}") from None
 
 
-def build_design_model(plant_cfg: dict) -> CartPoleModel:
+def build_design_model(plant_cfg) -> CartPoleModel:
     """The controller's design model: a copy of the plant's nominal parameters,
     as the plant's designer would write them down (``design_params``)."""
-    _require("plant.model", plant_cfg["model"] in CONVENTIONS, f"one of {list(CONVENTIONS)}",
-             plant_cfg["model"])
+    _require("plant.model", plant_cfg.model in CONVENTIONS, f"one of {list(CONVENTIONS)}", plant_cfg.model)
     params = build_params(plant_cfg)
     cls = plant_class(plant_cfg)
     if hasattr(cls, "design_params"):
         with section("plant"):
             params = cls.design_params(plant_cfg, params)
-    return CartPoleModel(params, plant_cfg["model"])
+    return CartPoleModel(params, plant_cfg.model)
 
 
-def resolve_surface_c(ccfg: dict, design: CartPoleModel) -> np.ndarray:
-    """The surface c this config asks for (see ControllerConfig)."""
-    if ccfg.get("c") is not None:
-        return np.asarray(ccfg["c"], dtype=float)
-    if ccfg.get("poles") is not None:
+def resolve_surface_c(ccfg, design: CartPoleModel) -> np.ndarray:
+    """The surface c that ``ccfg`` (the typed ``config.controller``) asks for
+    (see ControllerConfig)."""
+    if ccfg.c is not None:
+        return np.asarray(ccfg.c, dtype=float)
+    if ccfg.poles is not None:
         try:
-            poles = [complex(str(p).replace(" ", "")) for p in ccfg["poles"]]
+            poles = [complex(str(p).replace(" ", "")) for p in ccfg.poles]
         except ValueError:
-            raise ConfigError(f"controller.poles: not numbers: {ccfg['poles']}") from None
+            raise ConfigError(f"controller.poles: not numbers: {ccfg.poles}") from None
         with section("controller"):
             try:
                 return design_surface(design, poles)
             except np.linalg.LinAlgError:
                 raise ValueError("poles: no surface places these poles on this model") from None
-    _require("controller.surface", ccfg["surface"] in ("preset", "as_printed"),
-             "preset or as_printed", ccfg["surface"])
-    paper_c = np.asarray(ccfg["paper_c"], dtype=float)
-    if ccfg["surface"] == "as_printed" or design.convention == "paper":
+    _require("controller.surface", ccfg.surface in ("preset", "as_printed"), "preset or as_printed",
+             ccfg.surface)
+    paper_c = np.asarray(ccfg.paper_c, dtype=float)
+    if ccfg.surface == "as_printed" or design.convention == "paper":
         return paper_c
     # The paper's surfaces were tuned on the printed (hanging) model; carry
     # them to this model with the same sliding poles (docs/paper.md §3).
@@ -223,28 +228,30 @@ def resolve_surface_c(ccfg: dict, design: CartPoleModel) -> np.ndarray:
     return map_surface(paper_c, printed, design)
 
 
-def build_surface(ccfg: dict, design: CartPoleModel) -> SlidingSurface:
+def build_surface(ccfg, design: CartPoleModel) -> SlidingSurface:
     c = resolve_surface_c(ccfg, design)
     with section("controller"):
-        return sliding_surface(design, c, allow_unstable=bool(ccfg["allow_unstable_surface"]))
+        return sliding_surface(design, c, allow_unstable=bool(ccfg.allow_unstable_surface))
 
 
-def build_controller(ccfg: dict, design: CartPoleModel, Ts: float) -> Controller:
-    """The registered controller ``ccfg['name']`` with the configured gains."""
+def build_controller(ccfg, design: CartPoleModel, Ts: float) -> Controller:
+    """The registered controller ``ccfg.name`` with the configured gains
+    (``ccfg``: a typed controller section, :func:`cpsmc.config.compose.controller_schema`)."""
     surface = build_surface(ccfg, design)
     try:
-        cls = controller_class(ccfg["name"])
+        cls = controller_class(ccfg.name)
     except ValueError as exc:
         raise ConfigError(f"controller.{exc}") from None
-    gains = {name: ccfg[name] for name, _, _ in cls.fields() if name in ccfg}
+    gains = {name: getattr(ccfg, name) for name, _, _ in cls.fields() if hasattr(ccfg, name)}
     with section("controller"):
-        return cls(surface, Ts, u_limit=ccfg["u_limit"], model=design, **gains)
+        return cls(surface, Ts, u_limit=ccfg.u_limit, model=design, **gains)
 
 
-def build_scenario(scfg: dict) -> Scenario:
-    fields = {k: v for k, v in scfg.items() if k not in ("name", "events")}
+def build_scenario(scfg) -> Scenario:
+    """The scenario of ``scfg`` (the typed ``config.scenario``) with its events."""
+    fields = {k: v for k, v in dataclasses.asdict(scfg).items() if k not in ("name", "events")}
     with section("scenario"):
-        return make_scenario(scfg["name"], events=_events(list(scfg.get("events") or [])), **fields)
+        return make_scenario(scfg.name, events=_events(list(scfg.events or [])), **fields)
 
 
 def _events(specs: list) -> tuple:
@@ -261,10 +268,11 @@ def _events(specs: list) -> tuple:
     return tuple(out)
 
 
-def build_settings(cfg: dict) -> RunSettings:
-    dt = _positive("plant.dt", cfg["plant"]["dt"])
-    Ts = _positive("controller.Ts", cfg["controller"]["Ts"])
-    duration = _positive("duration", cfg["duration"])
+def build_settings(config) -> RunSettings:
+    """The run's settings (steps, periods, limits, logging) of the typed ``config``."""
+    dt = _positive("plant.dt", config.plant.dt)
+    Ts = _positive("controller.Ts", config.controller.Ts)
+    duration = _positive("duration", config.duration)
     _require("plant.dt", duration / dt <= MAX_STEPS,
              f"a step that gives at most {MAX_STEPS:.0e} steps in duration = {duration:g} s", dt)
     ratio = Ts / dt
@@ -278,65 +286,45 @@ def build_settings(cfg: dict) -> RunSettings:
     _require("duration", abs(periods - round(periods)) <= 1e-6 * periods,
              f"a whole number of control periods of controller.Ts = {Ts:g} s ({periods:.6g} periods)",
              duration)
-    mcfg, lcfg = cfg["metrics"], cfg["log"]
+    metrics, log = config.metrics, config.log
     for key in ("settle_band", "theta_limit"):
-        _positive(f"metrics.{key}", mcfg[key])
-    _require("metrics.y_limit", mcfg["y_limit"] > 0, "> 0", mcfg["y_limit"])
-    max_rate = _positive("log.max_rate_hz", lcfg["max_rate_hz"])
-    rate = 1.0 / Ts if lcfg["rate_hz"] is None else _positive("log.rate_hz", lcfg["rate_hz"])
-    segment = _positive("log.segment_s", lcfg["segment_s"])
+        _positive(f"metrics.{key}", getattr(metrics, key))
+    _require("metrics.y_limit", metrics.y_limit > 0, "> 0", metrics.y_limit)
+    max_rate = _positive("log.max_rate_hz", log.max_rate_hz)
+    rate = 1.0 / Ts if log.rate_hz is None else _positive("log.rate_hz", log.rate_hz)
+    segment = _positive("log.segment_s", log.segment_s)
     return RunSettings(duration_s=duration, dt=dt, Ts=Ts, log_dt=1.0 / min(rate, max_rate),
-                       theta_limit=mcfg["theta_limit"], y_limit=mcfg["y_limit"],
-                       settle_band=mcfg["settle_band"], segment_s=segment)
+                       theta_limit=metrics.theta_limit, y_limit=metrics.y_limit,
+                       settle_band=metrics.settle_band, segment_s=segment)
 
 
-def build_x0(cfg: dict) -> np.ndarray:
-    x0 = cfg["x0"]
+def build_x0(config) -> np.ndarray:
+    x0 = config.x0
     _require("x0", len(x0) == 4 and all(math.isfinite(v) for v in x0),
              "four finite numbers [theta, dtheta, y, dy]", x0)
     return np.asarray(x0, dtype=float)
 
 
-def build_plant(cfg: dict, design: CartPoleModel, scenario: Scenario, x0: np.ndarray) -> Plant:
-    pcfg = cfg["plant"]
+def build_plant(plant_cfg, design: CartPoleModel, scenario: Scenario, x0: np.ndarray) -> Plant:
+    """The true plant of ``plant_cfg`` (the typed ``config.plant``), from its
+    registered class's ``from_config``."""
     with section("plant"):
-        return plant_class(pcfg).from_config(pcfg, design, scenario, x0)
+        return plant_class(plant_cfg).from_config(plant_cfg, design, scenario, x0)
 
 
-def deleted(key: str) -> str:
-    """The one line for a key the schema declares that the config lacks."""
-    return f"{key}: missing (deleted with ~{key}?); the run needs it"
-
-
-def _unknown_keys(prefix: str, node: dict, schema) -> None:
-    """Refuse keys of ``node`` that the dataclass ``schema`` does not declare,
-    descending into nested dataclass fields."""
-    fields = {f.name: f for f in dataclasses.fields(schema)}
-    for key in fields:  # (Hydra's ``~key`` deletes a key the schema declares)
-        if key not in node:
-            raise ConfigError(deleted(f"{prefix}.{key}"))
-    for key, value in node.items():
-        field = fields.get(key)
-        if field is None:
-            raise ConfigError(f"{prefix}.{key}: unknown key")
-        nested = field.default_factory if field.default_factory is not dataclasses.MISSING else None
-        if isinstance(value, dict) and dataclasses.is_dataclass(nested):
-            _unknown_keys(f"{prefix}.{key}", value, nested)
-
-
-def build_sensor_spec(hcfg: dict) -> SensorSpec:
+def build_sensor_spec(hal) -> SensorSpec:
     """``hal.sensor``: the encoder and IMU (checked even when a run does not use them)."""
     with section("hal.sensor"):
-        return SensorSpec(**hcfg["sensor"])
+        return SensorSpec(**dataclasses.asdict(hal.sensor))
 
 
-def build_fault_spec(hcfg: dict) -> FaultSpec:
+def build_fault_spec(hal) -> FaultSpec:
     """``hal.fault``: the run's injected fault."""
     with section("hal.fault"):
-        return FaultSpec(**hcfg["fault"])
+        return FaultSpec(**dataclasses.asdict(hal.fault))
 
 
-def build_sim_cart(cfg: dict, plant: Plant, design: CartPoleModel, settings: RunSettings,
+def build_sim_cart(config, plant: Plant, design: CartPoleModel, settings: RunSettings,
                    rng: np.random.Generator, spec: SensorSpec, fault: FaultSpec):
     """hal=sim: (the simulated cart, wrapped in its fault if any; the estimator
     for realistic sensors or None)."""
@@ -345,116 +333,84 @@ def build_sim_cart(cfg: dict, plant: Plant, design: CartPoleModel, settings: Run
     from cpsmc.hal.sensors import SimSensors
     from cpsmc.hal.sim import SimCart
 
-    hcfg = cfg["hal"]
-    if not CARTS.get(hcfg["name"]).lockstep:  # a cart the session runner opens itself
+    hal = config.hal
+    if not CARTS.get(hal.name).lockstep:  # a cart the session runner opens itself
         return None, None
-    _require("hal.clock", hcfg["clock"] in ("sim", "wall"), "sim or wall", hcfg["clock"])
-    latency = hcfg["latency_periods"]
+    _require("hal.clock", hal.clock in ("sim", "wall"), "sim or wall", hal.clock)
+    latency = hal.latency_periods
     _require("hal.latency_periods", isinstance(latency, int) and latency >= 0, "an integer >= 0", latency)
-    lag = hcfg["lag_s"]
+    lag = hal.lag_s
     _require("hal.lag_s", isinstance(lag, (int, float)) and math.isfinite(lag) and lag >= 0,
              "a time constant >= 0 (s)", lag)
     _require("hal.lag_s", lag == 0 or getattr(plant, "drivetrain_kind", "force") == "force",
              "0 with the rigid-body cart's motors (their electrical and mechanical dynamics are the lag)", lag)
-    if hcfg["watchdog_s"] is not None:
-        _positive("hal.watchdog_s", hcfg["watchdog_s"])
-    _positive("hal.sensor_timeout_periods", hcfg["sensor_timeout_periods"])
+    if hal.watchdog_s is not None:
+        _positive("hal.watchdog_s", hal.watchdog_s)
+    _positive("hal.sensor_timeout_periods", hal.sensor_timeout_periods)
     from cpsmc.hal import realtime
-    rt = hcfg["realtime"]
-    if hcfg["clock"] == "sim":
+    rt = dataclasses.asdict(hal.realtime)
+    if hal.clock == "sim":
         asked = [k for k, v in rt.items() if v not in (None, False)]
         _require(f"hal.realtime.{asked[0]}" if asked else "hal.realtime", not asked,
                  "unset with hal.clock=sim (real-time options are for the wall clock)", rt.get(asked[0]) if asked else None)
-    realtime.check(rt)
+    realtime.check(hal.realtime)
     _require("hal.fault.kind", fault.kind not in FaultSpec.CAN_ONLY,
              f"a fault of the cart, not of a CAN link ({', '.join(FaultSpec.CAN_ONLY)} need hal=can)",
              fault.kind)
     estimator, sensors = None, None
-    if hcfg["sensors"] == "realistic":
+    if hal.sensors == "realistic":
         sensors = SimSensors(plant, spec, rng, design.params.g, realistic=True)
         estimator = StateEstimator(spec, settings.Ts, design.params.g)
-    cart = SimCart(plant, settings, sensors, watchdog_s=hcfg["watchdog_s"], latency_periods=latency,
+    cart = SimCart(plant, settings, sensors, watchdog_s=hal.watchdog_s, latency_periods=latency,
                    lag_s=float(lag))
     if fault.kind != "none":
         cart = FaultyCart(cart, fault)
     return cart, estimator
 
 
-def check_keys(cfg: dict) -> None:
-    """Refuse keys that no schema declares (``+plant.typo=1`` gets past Hydra)."""
-    from cpsmc.config import compose as schemas
-    from cpsmc.config.explain import no_option_chosen
-    from cpsmc.controllers import CONTROLLERS
+def build(cfg, controllers: Optional[dict] = None) -> Experiment:
+    """Build (and so validate) everything a run needs from a composed config
+    (a DictConfig, or the plain dict of a saved one). controllers: for
+    experiment=montecarlo, name → composed config of each other controller
+    (:attr:`Experiment.montecarlo_controllers`)."""
+    from cpsmc.config.typed import group
 
-    groups = {
-        "plant": schemas.plant_schemas(),
-        "controller": {name: None for name in CONTROLLERS.names()},
-        "scenario": schemas.SCENARIO_SCHEMAS,
-        "hal": schemas.cart_schemas(),
-    }
-    top = {f.name for f in dataclasses.fields(schemas.Config)}
-    for key in cfg:
-        if key not in top and key != "hydra":
-            raise ConfigError(f"{key}: unknown key")
-    for key in sorted(top - set(cfg) - {"montecarlo", "experiment_name"}):  # (those two may be absent: null)
-        raise ConfigError(deleted(key))
-    for group, options in groups.items():
-        node = cfg[group]
-        if not isinstance(node, dict):  # the schema's ??? left by ~group
-            raise ConfigError(no_option_chosen(group))
-        selector = "backend" if group == "plant" else "name"
-        schema = options.get(node.get(selector))
-        if group == "controller" and node.get(selector) in options:
-            schema = schemas.controller_schema(node[selector])
-        if schema is None:
-            raise ConfigError(f"{group}.{selector}: must be one of {sorted(options)}, "
-                              f"got {node.get(selector)!r}")
-        _unknown_keys(group, node, schema)
-    for sub, schema in (("metrics", schemas.MetricsConfig), ("log", schemas.LogConfig),
-                        ("objective", schemas.ObjectiveConfig), ("live", schemas.LiveConfig),
-                        ("sweep", schemas.SweepConfig),
-                        ("montecarlo", schemas.MonteCarloConfig)):
-        if cfg.get(sub) is not None:
-            _unknown_keys(sub, cfg[sub], schema)
-
-
-def build(cfg) -> Experiment:
-    """Build (and so validate) everything a run needs from a composed config."""
-    cfg = to_dict(cfg)
-    check_keys(cfg)
-    if cfg.get("live") is not None:
+    resolved = {key: value for key, value in to_dict(cfg).items() if key != "hydra"}
+    config = typed_config(resolved)
+    if config.live is not None:
         from cpsmc.io.live import check as check_live
 
-        check_live(cfg["live"])
-        _require("live", not (cfg["live"]["enabled"] and cfg.get("montecarlo") is not None),
+        check_live(config.live)
+        _require("live", not (config.live.enabled and config.montecarlo is not None),
                  "off for experiment=montecarlo (its lanes write no run log to serve)", "true")
-    _require("engine", cfg["engine"] in ("auto", "fused", "loop"), "auto, fused or loop",
-             cfg["engine"])
-    if "sensors" in cfg["hal"]:
-        _require("hal.sensors", cfg["hal"]["sensors"] in ("ideal", "realistic"), "ideal or realistic",
-                 cfg["hal"]["sensors"])
-    settings = build_settings(cfg)
-    for key, value in (cfg.get("objective") or {}).items():  # what a sweeper minimises: a fall must cost
+    _require("engine", config.engine in ("auto", "fused", "loop"), "auto, fused or loop", config.engine)
+    hal = config.hal
+    if hasattr(hal, "sensors"):
+        _require("hal.sensors", hal.sensors in ("ideal", "realistic"), "ideal or realistic", hal.sensors)
+    settings = build_settings(config)
+    for key, value in dataclasses.asdict(config.objective).items():  # what a sweeper minimises: a fall must cost
         _require(f"objective.{key}", isinstance(value, (int, float)) and not isinstance(value, bool)
                  and math.isfinite(value) and value >= 0, "a finite number >= 0", value)
-    sensor_spec, fault = build_sensor_spec(cfg["hal"]), build_fault_spec(cfg["hal"])
-    CARTS.get(cfg["hal"]["name"]).check_config(cfg, settings.Ts)  # what the backend itself refuses
-    design = build_design_model(cfg["plant"])
-    scenario = build_scenario(cfg["scenario"])
-    controller = build_controller(cfg["controller"], design, settings.Ts)
-    x0 = build_x0(cfg)
-    plant = build_plant(cfg, design, scenario, x0)
-    seed = cfg["seed"]
+    sensor_spec, fault = build_sensor_spec(hal), build_fault_spec(hal)
+    CARTS.get(hal.name).check_config(config, settings.Ts)  # what the backend itself refuses
+    design = build_design_model(config.plant)
+    scenario = build_scenario(config.scenario)
+    controller = build_controller(config.controller, design, settings.Ts)
+    x0 = build_x0(config)
+    plant = build_plant(config.plant, design, scenario, x0)
+    seed = config.seed
     _require("seed", isinstance(seed, int) and not isinstance(seed, bool) and 0 <= seed < 2**63,
              "an integer from 0 to 2**63 - 1", seed)
     rng = np.random.default_rng(seed)
-    cart, estimator = build_sim_cart(cfg, plant, design, settings, rng, sensor_spec, fault)
-    if cfg["engine"] == "fused" and CARTS.get(cfg["hal"]["name"]).lockstep:
+    cart, estimator = build_sim_cart(config, plant, design, settings, rng, sensor_spec, fault)
+    if config.engine == "fused" and CARTS.get(hal.name).lockstep:
         from cpsmc.engine.closed_loop import fused_refusal
 
-        refusal = fused_refusal(plant, controller, cart, estimator, cfg["hal"]["clock"])
+        refusal = fused_refusal(plant, controller, cart, estimator, hal.clock)
         if refusal is not None:
             raise ConfigError(f"engine: fused is not possible here: {refusal}")
-    return Experiment(cfg, design, plant, controller, scenario, settings,
+    return Experiment(config, resolved, design, plant, controller, scenario, settings,
                       u_ref=reference_force(design), rng=rng, cart=cart, estimator=estimator,
-                      sensor_spec=sensor_spec, fault=fault)
+                      sensor_spec=sensor_spec, fault=fault,
+                      montecarlo_controllers=None if controllers is None else
+                      {name: group("controller", node) for name, node in controllers.items()})

@@ -26,6 +26,7 @@ from omegaconf import MISSING, OmegaConf
 from cpsmc.common.errors import ConfigError, first_line
 from cpsmc.common.resources import PACKAGE, conf_dir
 from cpsmc.core.scenarios import ForcePulse, MassChange
+from cpsmc.hal.realtime import RealtimeOptions
 from cpsmc.hal.sensors import SensorSpec
 from cpsmc.io.rundir import fit_name
 
@@ -121,16 +122,12 @@ SensorConfig = schema_from(
     (std per sample) and bias, sample rate (Hz), latency (s).""", __name__)
 
 
-@dataclasses.dataclass
-class RealtimeConfig:
+RealtimeConfig = schema_from(
+    RealtimeOptions, "RealtimeConfig",
     """Real-time options of a wall-clock loop (cpsmc.hal.realtime), each refused
     in one line where the OS does not permit it: priority: SCHED_FIFO
     priority 1..99 (null: the normal scheduler); cpu: pin the loop's process
-    to this CPU (null: any); lock_memory: mlockall (no page faults)."""
-
-    priority: Optional[int] = None
-    cpu: Optional[int] = None
-    lock_memory: bool = False
+    to this CPU (null: any); lock_memory: mlockall (no page faults).""", __name__)
 
 
 @dataclasses.dataclass

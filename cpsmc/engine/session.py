@@ -57,8 +57,8 @@ def run_session(exp, sink: Optional[Callable[[np.ndarray], None]] = None,
     is closed while a period is sensing, computing and commanding; ``stop()``
     ends the run early; ``on_skip(t, periods)`` hears of periods the loop woke
     too late to run."""
-    hcfg = exp.cfg["hal"]
-    cls = CARTS.get(hcfg["name"])
+    hal = exp.config.hal
+    cls = CARTS.get(hal.name)
     fault = exp.fault
     with cls.session(exp, frame_log=frame_log, stop=stop) as backend:
         cart = FaultyCart(backend, fault, delay_commands=False) if fault.kind in NODE_FAULTS else backend
@@ -80,7 +80,7 @@ def run_session(exp, sink: Optional[Callable[[np.ndarray], None]] = None,
     metrics.update(log_chattering(result.log, metrics["status"]))
     if fault.kind != "none":
         events, link_stats, extra = backend.fault_evidence()
-        metrics["fault"] = fault_outcome(fault, result, events, link_stats, **extra, hal=hcfg["name"])
+        metrics["fault"] = fault_outcome(fault, result, events, link_stats, **extra, hal=hal.name)
     metrics.update(backend.session_metrics())
     return SessionResult(metrics, result, backend)
 
@@ -88,8 +88,8 @@ def run_session(exp, sink: Optional[Callable[[np.ndarray], None]] = None,
 def run_wall_clock(exp, cart, estimator, clock, hooks: LoopHooks, busy_wait: bool = False):
     """The one loop on ``cart`` in wall-clock time, with ``hal.realtime``
     applied; returns (LoopResult, the real-time options applied)."""
-    hcfg = exp.cfg["hal"]
-    settings = loop_settings(exp.settings, sensor_timeout_periods=hcfg["sensor_timeout_periods"],
+    hal = exp.config.hal
+    settings = loop_settings(exp.settings, sensor_timeout_periods=hal.sensor_timeout_periods,
                              start_delay_s=0.01)
     loop = ControlLoop(cart, exp.controller, settings, clock, estimator=estimator, hooks=hooks)
     previous = sys.getswitchinterval()
@@ -98,7 +98,7 @@ def run_wall_clock(exp, cart, estimator, clock, hooks: LoopHooks, busy_wait: boo
     # each such handover is kept to 50 us.
     sys.setswitchinterval(5e-5 if busy_wait else 5e-4)
     try:
-        with realtime(hcfg["realtime"]) as applied:
+        with realtime(hal.realtime) as applied:
             return loop.run(), applied
     finally:
         sys.setswitchinterval(previous)

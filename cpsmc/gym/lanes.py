@@ -73,23 +73,24 @@ def env_overrides(overrides, allowed: Sequence[str] = ENV_KEYS) -> list[str]:
     return out
 
 
-def env_config(overrides: Sequence[str] = ()) -> dict:
-    """The cpsmc config of an environment: the upright model, ``overrides``
-    on top (the CLI's). Refuses what cannot be batched, in one line."""
-    from cpsmc.config.build import to_dict
+def env_config(overrides: Sequence[str] = ()):
+    """The typed cpsmc config (:class:`cpsmc.config.compose.Config`) of an
+    environment: the upright model, ``overrides`` on top (the CLI's).
+    Refuses what cannot be batched, in one line."""
     from cpsmc.config.compose import compose
     from cpsmc.config.explain import one_line
+    from cpsmc.config.typed import typed_config
 
     try:
-        cfg = to_dict(compose(["plant.model=upright", *overrides]))
+        config = typed_config(compose(["plant.model=upright", *overrides]))
     except ConfigError:
         raise
     except Exception as exc:  # Hydra's multi-line message as the CLI says it
         raise ConfigError(one_line(exc)) from None
-    if cfg["plant"]["backend"] != "ode":
+    if config.plant.backend != "ode":
         raise ConfigError(f"plant.backend: the environments run the analytic plant (ode), "
-                          f"got {cfg['plant']['backend']!r}")
-    return cfg
+                          f"got {config.plant.backend!r}")
+    return config
 
 
 class CartPoleLanes:
@@ -123,8 +124,8 @@ class CartPoleLanes:
         if not isinstance(sensors, (bool, np.bool_)):
             raise ValueError(f"sensors: must be True or False, got {sensors!r}")
         self.overrides = env_overrides(overrides)
-        self.cfg = cfg = env_config(self.overrides)
-        self.design = build_design_model(cfg["plant"])
+        self.config = config = env_config(self.overrides)
+        self.design = build_design_model(config.plant)
         if not (finite_number(dt) and dt > 0):
             raise ValueError(f"dt: must be a finite number > 0 (s), got {dt!r}")
         self.dt = float(dt)
@@ -133,7 +134,7 @@ class CartPoleLanes:
         if not (n_sub >= 1 - 1e-9 and abs(n_sub - round(n_sub)) <= 1e-9 * n_sub):
             raise ValueError(f"Ts: must be a whole multiple of dt = {self.dt:g} s, got {self.Ts!r}")
         self.n_sub = int(round(n_sub))
-        self.duration = float(cfg["duration"] if duration is None else duration)
+        self.duration = float(config.duration if duration is None else duration)
         self.max_periods = int(round(self.duration / self.Ts))
         if self.max_periods < 1:
             raise ValueError(f"duration: must be at least one period Ts = {self.Ts:g} s, got {self.duration!r}")
@@ -149,7 +150,7 @@ class CartPoleLanes:
             self.max_periods = min(self.max_periods, int(max_episode_steps))  # as TimeLimit over the env
         self.task, self.sensors = task, bool(sensors)
         self.force_limit = float(force_limit)
-        limit = cfg["metrics"]["theta_limit"] if theta_limit is None else theta_limit
+        limit = config.metrics.theta_limit if theta_limit is None else theta_limit
         if task != "swingup" and not (finite_number(limit) and limit > 0):
             raise ValueError(f"theta_limit: must be a finite number > 0 (rad), got {limit!r}")
         self.theta_limit = math.inf if task == "swingup" else float(limit)
@@ -158,12 +159,12 @@ class CartPoleLanes:
         self.alive_bonus, self.q_y = float(weights["alive_bonus"]), float(weights["q_y"])
         self.r_u, self.fall_penalty = float(weights["r_u"]), float(weights["fall_penalty"])
         self.normalize_action = bool(normalize_action)
-        self.settle_band = float(cfg["metrics"]["settle_band"])
-        plan = schedule(build_scenario(cfg["scenario"]), self.design.params, self.dt)
+        self.settle_band = float(config.metrics.settle_band)
+        plan = schedule(build_scenario(config.scenario), self.design.params, self.dt)
         self.sched_k = np.ascontiguousarray(plan.k, dtype=np.int64)
         self.sched_P = np.ascontiguousarray(plan.packed(self.design.convention))
         self.sched_f = np.ascontiguousarray(plan.force, dtype=np.float64)
-        self.spec = build_sensor_spec(cfg["hal"])
+        self.spec = build_sensor_spec(config.hal)
         self.g = self.design.params.g
         self.n = int(n)
         self.X = np.zeros((self.n, 4))

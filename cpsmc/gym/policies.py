@@ -100,9 +100,9 @@ def policy(name: str, env, overrides: Sequence[str] = ()) -> Policy:
     if any(override_key(o) == "controller.Ts" for o in own):  # (it would be ignored)
         raise ConfigError(f"controller.Ts: the policy acts once per step of the env, every {lanes.Ts:g} s "
                           "(make the env with Ts=... to change it)")
-    cfg = env_config(overrides_list(None, None, [*lanes.overrides, f"controller={name}", *own], {}))
-    design = build_design_model(cfg["plant"])
-    return Policy(build_controller(cfg["controller"], design, lanes.Ts), lanes.force_limit,
+    config = env_config(overrides_list(None, None, [*lanes.overrides, f"controller={name}", *own], {}))
+    design = build_design_model(config.plant)
+    return Policy(build_controller(config.controller, design, lanes.Ts), lanes.force_limit,
                   action_map(env, lanes))
 
 

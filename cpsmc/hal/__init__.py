@@ -10,8 +10,8 @@ name        cart                                           class
 
 A backend class implements :class:`cpsmc.hal.interface.CartInterface` and has
 ``name``, ``Config`` (its Hydra schema, ``hal=<name>``: a subclass of
-:class:`cpsmc.config.compose.CartConfig`), ``from_config(hal_cfg, experiment)`` (the
-cart of one run) and ``full_state`` (True when its frames carry the whole
+:class:`cpsmc.config.compose.CartConfig`), ``from_config(hal_config, experiment)`` (the
+cart of one run, from ``hal_config``, an instance of ``Config``) and ``full_state`` (True when its frames carry the whole
 state; else the loop's estimator makes it from encoder and IMU). Third-party
 backends register under the entry-point group ``cpsmc.carts`` or with
 :func:`register_cart`; they run on the wall clock (docs/backend.md).
@@ -47,8 +47,9 @@ def register_cart(cls, name: str | None = None):
 __all__ = ["CARTS", "register_cart"]
 
 
-def runs_on_wall_clock(hal_cfg: dict) -> bool:
-    """Whether a run with this ``hal`` config runs in real time: against a cart
-    not advanced in lockstep with the simulation (``hal=can``, most plug-in
-    carts), or with ``hal.clock=wall``."""
-    return not CARTS.get(hal_cfg["name"]).lockstep or hal_cfg.get("clock") == "wall"
+def runs_on_wall_clock(name: str, clock=None) -> bool:
+    """Whether a run on cart backend ``name`` (``hal=<name>``) with ``hal.clock``
+    ``clock`` (None for a backend without one) runs in real time: against a
+    cart not advanced in lockstep with the simulation (``hal=can``, most
+    plug-in carts), or with ``hal.clock=wall``."""
+    return not CARTS.get(name).lockstep or clock == "wall"

@@ -192,26 +192,29 @@ class CartInterface(abc.ABC):
     idle_work = None
 
     @classmethod
-    def check_config(cls, cfg: dict, Ts: float) -> None:
+    def check_config(cls, config, Ts: float) -> None:
         """Refuse what this backend cannot run, before anything runs: raise
         :class:`cpsmc.common.errors.ConfigError` with one line naming the key
-        (``cfg``: the run's plain config; ``Ts``: its control period, s). The
-        schema has checked types already; by default nothing more."""
+        (``config``: the run's typed config, :class:`cpsmc.config.compose.Config`,
+        its ``hal`` an instance of this class's ``Config``; ``Ts``: its control
+        period, s). The schema has checked types already; by default nothing more."""
 
     # --- the session (cpsmc.engine.session.run_session) ---------------------------------
     @classmethod
     @contextlib.contextmanager
     def session(cls, exp, frame_log=None, stop=None):
         """The cart of one run, open for its session: by default
-        ``cls.from_config(exp.cfg["hal"], exp)``. A backend whose session opens
+        ``cls.from_config(exp.config.hal, exp)`` (``exp.config.hal``: an
+        instance of this class's ``Config``). A backend whose session opens
         something (a bus, a device) overrides this and closes it after the run.
         ``frame_log``: the recorder's frame log, for a cart that
         :attr:`logs_frames`; ``stop()``: True when the run is asked to end."""
-        yield cls.from_config(exp.cfg["hal"], exp)
+        yield cls.from_config(exp.config.hal, exp)
 
     @classmethod
-    def attachments(cls, cfg: dict) -> dict:
-        """Files the run's log carries (name → bytes), e.g. a CAN database."""
+    def attachments(cls, config) -> dict:
+        """Files the run's log carries (name → bytes), e.g. a CAN database
+        (``config``: the run's typed config)."""
         return {}
 
     def loop_clock(self) -> Clock:

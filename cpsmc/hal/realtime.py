@@ -23,8 +23,9 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import dataclasses
 import os
-from typing import Iterator
+from typing import Iterator, Optional
 
 from cpsmc.common.errors import ConfigError
 
@@ -60,9 +61,26 @@ def _why(exc: OSError) -> str:
     return exc.strerror or str(exc)
 
 
-def check(options: dict, prefix: str = "hal.realtime") -> None:
-    """Refuse, in one line, an option this OS or user may not have."""
-    priority, cpu = options.get("priority"), options.get("cpu")
+@dataclasses.dataclass(frozen=True)
+class RealtimeOptions:
+    """Real-time options of a wall-clock loop: priority: SCHED_FIFO priority
+    1..99 (None: the normal scheduler); cpu: pin the loop's process to this CPU
+    (None: any); lock_memory: mlockall (no page faults). The schema of
+    ``hal.realtime`` is made from these fields; :func:`check` and
+    :func:`realtime` take it or anything with these attributes (the typed
+    ``hal.realtime``)."""
+
+    priority: Optional[int] = None
+    cpu: Optional[int] = None
+    lock_memory: bool = False
+
+
+def check(options=None, prefix: str = "hal.realtime") -> None:
+    """Refuse, in one line, an option this OS or user may not have
+    (``options``: a :class:`RealtimeOptions` or the typed ``hal.realtime``;
+    None: none asked)."""
+    options = RealtimeOptions() if options is None else options
+    priority, cpu = options.priority, options.cpu
     if priority is not None:
         if not (isinstance(priority, int) and not isinstance(priority, bool)):
             raise ConfigError(f"{prefix}.priority: must be an integer 1..99 or null, got {priority!r}")
@@ -78,7 +96,7 @@ def check(options: dict, prefix: str = "hal.realtime") -> None:
         allowed = sorted(os.sched_getaffinity(0))
         if not (isinstance(cpu, int) and not isinstance(cpu, bool) and cpu in allowed):
             raise ConfigError(f"{prefix}.cpu: must be one of this process's CPUs {allowed} or null, got {cpu!r}")
-    if options.get("lock_memory"):
+    if options.lock_memory:
         try:
             _mlockall()
         except OSError as exc:
@@ -88,24 +106,26 @@ def check(options: dict, prefix: str = "hal.realtime") -> None:
 
 
 @contextlib.contextmanager
-def realtime(options: dict) -> Iterator[dict]:
-    """Apply the options for the block; yields what was applied."""
+def realtime(options=None) -> Iterator[dict]:
+    """Apply the options for the block (as :func:`check` takes them); yields
+    what was applied."""
+    options = RealtimeOptions() if options is None else options
     applied = {"priority": None, "cpu": None, "lock_memory": False}
     undo = []
     try:
-        if options.get("cpu") is not None:
+        if options.cpu is not None:
             before = os.sched_getaffinity(0)
-            os.sched_setaffinity(0, {options["cpu"]})
+            os.sched_setaffinity(0, {options.cpu})
             undo.append(lambda: os.sched_setaffinity(0, before))
-            applied["cpu"] = options["cpu"]
-        if options.get("lock_memory"):
+            applied["cpu"] = options.cpu
+        if options.lock_memory:
             _mlockall()
             undo.append(_munlockall)
             applied["lock_memory"] = True
-        if options.get("priority") is not None:
-            before_sched = _set_fifo(options["priority"])
+        if options.priority is not None:
+            before_sched = _set_fifo(options.priority)
             undo.append(lambda: _restore_scheduler(before_sched))
-            applied["priority"] = options["priority"]
+            applied["priority"] = options.priority
         yield applied
     finally:
         for step in reversed(undo):

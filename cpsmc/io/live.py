@@ -70,21 +70,22 @@ SUBSCRIBE_SETTLE_S = 0.3  # s: after a viewer's first subscription, for the rest
 MESSAGE_HEADER_BYTES = 31  # an MCAP Message record: opcode, length, channel, sequence, two times
 
 
-def check(lcfg: dict) -> None:
-    """One-line refusals of the ``live`` keys (and of a missing SDK when enabled)."""
-    if not isinstance(lcfg["host"], str) or not lcfg["host"]:
-        raise ConfigError(f"live.host: must be a host name or address, got {lcfg['host']!r}")
-    if lcfg["enabled"] and not loopback(lcfg["host"]) and not lcfg.get("allow_remote"):
-        raise ConfigError(f"live.host: {lcfg['host']} is reachable from other machines and the live view has "
+def check(live) -> None:
+    """One-line refusals of the ``live`` keys (``live``: the typed ``config.live``)
+    and of a missing SDK when enabled."""
+    if not isinstance(live.host, str) or not live.host:
+        raise ConfigError(f"live.host: must be a host name or address, got {live.host!r}")
+    if live.enabled and not loopback(live.host) and not live.allow_remote:
+        raise ConfigError(f"live.host: {live.host} is reachable from other machines and the live view has "
                           "no authentication; set live.allow_remote=true to serve there anyway")
-    port = lcfg["port"]
+    port = live.port
     if not (isinstance(port, int) and 0 <= port <= 65535):
         raise ConfigError(f"live.port: must be a port number 0..65535 (0: any free port), got {port!r}")
-    if not lcfg["rate_hz"] > 0:
-        raise ConfigError(f"live.rate_hz: must be > 0 (messages per simulated second), got {lcfg['rate_hz']!r}")
-    if not lcfg["wait_for_client_s"] >= 0:
-        raise ConfigError(f"live.wait_for_client_s: must be >= 0 (s), got {lcfg['wait_for_client_s']!r}")
-    if lcfg["enabled"]:
+    if not live.rate_hz > 0:
+        raise ConfigError(f"live.rate_hz: must be > 0 (messages per simulated second), got {live.rate_hz!r}")
+    if not live.wait_for_client_s >= 0:
+        raise ConfigError(f"live.wait_for_client_s: must be >= 0 (s), got {live.wait_for_client_s!r}")
+    if live.enabled:
         try:
             import foxglove  # noqa: F401
         except ImportError:
@@ -250,29 +251,29 @@ def check_free(host: str, port: int) -> None:
         raise ConfigError(f"live.port: cannot serve on {host}:{port} ({exc.strerror or exc})") from None
 
 
-def open_live(cfg: dict) -> Optional[LiveView]:
+def open_live(config) -> Optional[LiveView]:
     """The run's live view if ``live.enabled``, not serving yet: add the
-    channels, then :func:`serve`."""
-    lcfg = cfg["live"]
-    if not lcfg["enabled"]:
+    channels, then :func:`serve` (``config``: the run's typed config)."""
+    live = config.live
+    if not live.enabled:
         return None
-    if not loopback(lcfg["host"]):
-        print(f"warning: live.host={lcfg['host']}: the live view is open to every machine that reaches "
-              f"port {lcfg['port']}, without authentication (live.allow_remote=true)", file=sys.stderr)
-    return LiveView(lcfg["host"], lcfg["port"], None if _wall_clock(cfg) else 1.0 / lcfg["rate_hz"])
+    if not loopback(live.host):
+        print(f"warning: live.host={live.host}: the live view is open to every machine that reaches "
+              f"port {live.port}, without authentication (live.allow_remote=true)", file=sys.stderr)
+    return LiveView(live.host, live.port, None if _wall_clock(config) else 1.0 / live.rate_hz)
 
 
-def _wall_clock(cfg: dict) -> bool:
+def _wall_clock(config) -> bool:
     from cpsmc.hal import runs_on_wall_clock
 
-    return runs_on_wall_clock(cfg["hal"])
+    return runs_on_wall_clock(config.hal.name, getattr(config.hal, "clock", None))
 
 
-def serve(view: LiveView, cfg: dict) -> None:
+def serve(view: LiveView, config) -> None:
     """Start ``view`` (every channel added) and announce it on stderr."""
     view.start()
-    rate = cfg["live"]["rate_hz"]
-    mode = "every message" if _wall_clock(cfg) else f"at most {rate:g} messages/s of simulated time per channel"
+    rate = config.live.rate_hz
+    mode = "every message" if _wall_clock(config) else f"at most {rate:g} messages/s of simulated time per channel"
     print(f"live: {view.url} (Foxglove: Open connection → Foxglove WebSocket; {mode})", file=sys.stderr,
           flush=True)
 

@@ -164,7 +164,7 @@ def not_repeatable(cfg: dict) -> Optional[str]:
     from cpsmc.hal import CARTS, runs_on_wall_clock
 
     hal = cfg.get("hal") or {}
-    if hal.get("name") not in CARTS or not runs_on_wall_clock(hal):
+    if hal.get("name") not in CARTS or not runs_on_wall_clock(hal["name"], hal.get("clock")):
         return None
     if hal.get("clock") == "wall":
         return "hal.clock=wall runs in real time, so its result is not set by config and code"

@@ -8,9 +8,10 @@ backend     plant                                                module
 ==========  ===================================================  ===================
 
 A plant class has ``name``, ``Config`` (its Hydra schema, ``plant=<name>``),
-``from_config(plant_cfg, design_model, scenario, x0)`` and optionally
-``design_params(plant_cfg, params)`` (what the controller's design model
-sees). Third-party plants register under the entry-point group ``cpsmc.plants``.
+``from_config(plant_config, design_model, scenario, x0)`` and optionally
+``design_params(plant_config, params)`` (what the controller's design model
+sees); ``plant_config`` is the run's typed ``config.plant``, an instance of
+``Config``. Third-party plants register under the entry-point group ``cpsmc.plants``.
 """
 
 from cpsmc.common.registry import Registry

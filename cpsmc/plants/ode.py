@@ -43,9 +43,9 @@ class AnalyticPlant(Plant):
     Config = PlantConfig
 
     @classmethod
-    def from_config(cls, pcfg: dict, design: CartPoleModel, scenario: Scenario, x0) -> "AnalyticPlant":
+    def from_config(cls, pcfg, design: CartPoleModel, scenario: Scenario, x0) -> "AnalyticPlant":
         """The true plant: the design model's parameters (the scenario changes the plant's)."""
-        return cls(design, pcfg["dt"], x0=x0, scenario=scenario)
+        return cls(design, pcfg.dt, x0=x0, scenario=scenario)
 
     def __init__(self, model: CartPoleModel, dt: float, x0=(0.1, 0.0, 0.0, 0.0),
                  scenario: Scenario | None = None):

@@ -113,23 +113,25 @@ class RigidBodyCart(Plant):
     Config = PymunkPlantConfig
 
     @classmethod
-    def design_params(cls, pcfg: dict, params: CartPoleParams) -> CartPoleParams:
+    def design_params(cls, pcfg, params: CartPoleParams) -> CartPoleParams:
         """What a designer who knows the wheels writes down: with rolling wheels
-        (ground_friction > 0) the cart's apparent mass is M + 2 I_w / r²."""
-        if pcfg["ground_friction"] > 0:
-            positive("wheel_radius", pcfg["wheel_radius"])
-            positive("wheel_inertia", pcfg["wheel_inertia"])
-            return dataclasses.replace(params, M=params.M + 2 * pcfg["wheel_inertia"] / pcfg["wheel_radius"] ** 2)
+        (ground_friction > 0) the cart's apparent mass is M + 2 I_w / r²
+        (``pcfg``: the typed ``config.plant``, a :class:`PymunkPlantConfig`)."""
+        if pcfg.ground_friction > 0:
+            positive("wheel_radius", pcfg.wheel_radius)
+            positive("wheel_inertia", pcfg.wheel_inertia)
+            return dataclasses.replace(params, M=params.M + 2 * pcfg.wheel_inertia / pcfg.wheel_radius ** 2)
         return params
 
     @classmethod
-    def from_config(cls, pcfg: dict, design, scenario: Scenario, x0) -> "RigidBodyCart":
-        if pcfg["model"] != "upright":
+    def from_config(cls, pcfg, design, scenario: Scenario, x0) -> "RigidBodyCart":
+        """The cart of ``pcfg`` (the typed ``config.plant``, a :class:`PymunkPlantConfig`)."""
+        if pcfg.model != "upright":
             raise ValueError(f"model: must be upright (the rigid-body pendulum stands up; the printed "
-                             f"model hangs), got {pcfg['model']!r}")
-        params = CartPoleParams(**{k: pcfg[k] for k in ("m", "M", "l", "g", "b_cart", "b_pivot")})
-        return cls(params, RigidCartParams(**{k: pcfg[k] for k in RIGID_CART_KEYS}), pcfg["dt"],
-                   drivetrain=pcfg["drivetrain"], motor=DCMotor(**pcfg["motor"]), x0=x0, scenario=scenario)
+                             f"model hangs), got {pcfg.model!r}")
+        params = CartPoleParams(**{k: getattr(pcfg, k) for k in ("m", "M", "l", "g", "b_cart", "b_pivot")})
+        return cls(params, RigidCartParams(**{k: getattr(pcfg, k) for k in RIGID_CART_KEYS}), pcfg.dt,
+                   drivetrain=pcfg.drivetrain, motor=DCMotor(**dataclasses.asdict(pcfg.motor)), x0=x0, scenario=scenario)
 
     log_topic = "/drivetrain/motors"
     log_title = "cpsmc.Drivetrain"

@@ -80,15 +80,15 @@ def predict_for(exp) -> Optional[dict]:
     with ``hal.lag_s``): the design model's linearisation about the upright
     equilibrium, the built controller's surface and gain; None for another
     law (its switching term is no ideal relay)."""
-    cfg = exp.cfg
+    hal = exp.config.hal
     if exp.controller.name != "fosmc":  # the ideal relay's describing function: FOSMC's switching term
         return None
     A, B = exp.design_model.linearise()
     surface, ctrl = exp.controller.surface, exp.controller
     Ts = ctrl.Ts
-    delay = (0.5 + int(cfg["hal"]["latency_periods"])) * Ts
+    delay = (0.5 + int(hal.latency_periods)) * Ts
     return predict(A, B, surface.S, surface.Keq, surface.inv_b, float(ctrl.config_gains.h),
-                   float(cfg["hal"]["lag_s"]), delay, math.pi / Ts)
+                   float(hal.lag_s), delay, math.pi / Ts)
 
 
 def steady_line(t: np.ndarray, x: np.ndarray, steady_fraction: float) -> Optional[dict]:

@@ -75,7 +75,7 @@ class Table1Loops:
 
         self.exp = build(compose(["experiment=table1", f"controller={controller}", *overrides]))
         self.name = controller
-        self.x0 = np.array(self.exp.cfg["x0"], dtype=float)
+        self.x0 = np.array(self.exp.config.x0, dtype=float)
 
     def run(self, scenarios: list[Scenario], log: bool = False, controller=None,
             dt: Optional[float] = None, x0: Optional[np.ndarray] = None) -> dict:
@@ -313,7 +313,7 @@ def fosmc_search(quick: bool, progress: bool) -> list[dict]:
     t0 = time.perf_counter()
     for h, phi, (Ts, dt) in itertools.product(hs, phis, steps):
         loop = loops["fosmc_bl" if phi else "fosmc"]
-        ccfg = dict(loop.exp.cfg["controller"], h=h, **({"phi": phi} if phi else {}))
+        ccfg = dataclasses.replace(loop.exp.config.controller, h=h, **({"phi": phi} if phi else {}))
         ctrl = build_controller(ccfg, loop.exp.design_model, Ts)
         r = loop.run([Scenario("nominal")], controller=ctrl, dt=dt)
         out.append({"h": h, "phi": phi, "Ts": Ts, "dt": dt, "ok": bool(r["ok"][0]),
@@ -376,6 +376,7 @@ def widened_search(quick: bool, progress: bool) -> dict:
     and ASTA (the paper's settings) from the same initial conditions, to test
     the paper's text against its table."""
     from cpsmc.config.build import build_controller, build_surface, resolve_surface_c
+    from cpsmc.config.typed import group
 
     # The plants: Table 1's (the printed, hanging model) and the upright one, where
     # section 3.1's surface is carried with its sliding poles (the preset surface).
@@ -383,11 +384,11 @@ def widened_search(quick: bool, progress: bool) -> dict:
     loops = {p: Table1Loops("fosmc", o) for p, o in plants.items()}
     loop = loops["printed"]
     Ts, band = loop.exp.controller.Ts, loop.exp.settings.settle_band
-    printed_c = np.asarray(loop.exp.cfg["controller"]["paper_c"], dtype=float)
+    printed_c = np.asarray(loop.exp.config.controller.paper_c, dtype=float)
     up = loops["upright"]
     surfaces = {"printed c (3.1)": ("printed", printed_c),
                 "section 3.2's c": ("printed", np.array([0.2526, 16.37, 6.45])),
-                "3.1's poles, upright plant": ("upright", resolve_surface_c(dict(up.exp.cfg["controller"]),
+                "3.1's poles, upright plant": ("upright", resolve_surface_c(up.exp.config.controller,
                                                                            up.exp.design_model))}
     x0s = {"θ0 = 0.1": [0.1, 0, 0, 0], "θ0 = -0.1": [-0.1, 0, 0, 0], "θ0 = 0.1, θ̇0 = 0.1": [0.1, 0.1, 0, 0],
            "θ0 = 0.1, y0 = 0.1": [0.1, 0, 0.1, 0]}
@@ -407,11 +408,12 @@ def widened_search(quick: bool, progress: bool) -> dict:
                                                                               equivalent):
         lp = loops[plant]
         design = lp.exp.design_model
-        cfg = dict(lp.exp.cfg["controller"], c=[float(v) for v in c], allow_unstable_surface=True, **extra)
-        if isinstance(law, str):
-            ctrl = build_controller(dict(cfg, name=law), design, Ts)
+        base = dataclasses.replace(lp.exp.config.controller, c=[float(v) for v in c], allow_unstable_surface=True)
+        if isinstance(law, str):  # that registered law with the loop's gains and this switch's own
+            ctrl = build_controller(group("controller", {**dataclasses.asdict(base), "name": law, **extra}),
+                                    design, Ts)
         else:
-            ctrl = law(build_surface(cfg, design), Ts, u_limit=cfg["u_limit"], model=design, h=cfg["h"], **extra)
+            ctrl = law(build_surface(base, design), Ts, u_limit=base.u_limit, model=design, h=base.h, **extra)
         if ueq == "off":  # the kernels add Keq·x: with Keq = 0 the law's u_sw alone drives the cart
             ctrl.surface = dataclasses.replace(ctrl.surface, Keq=np.zeros_like(ctrl.surface.Keq))
         r = lp.run(scenarios, log=True, controller=ctrl, x0=X0)

@@ -37,6 +37,7 @@ same shards.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import sys
@@ -46,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from cpsmc.analysis.report import job_config
-from cpsmc.config.build import ConfigError, build_controller, build_design_model, build_settings, section
+from cpsmc.config.build import ConfigError, build_controller, section
 from cpsmc.config.compose import SHARED_CONTROLLER_KEYS, controller_config
 from cpsmc.core.metrics import STATUS_NAMES
 from cpsmc.core.model import CartPoleModel
@@ -59,9 +60,10 @@ DISTRIBUTIONS = ("uniform", "normal", "fixed")
 CHUNK = 2000  # lanes per batch call: the progress display's granularity
 
 
-def draw(rng: np.random.Generator, spec: dict, n: int, key: str) -> np.ndarray:
-    """n samples of one configured distribution {dist, a, b}."""
-    dist, a, b = spec["dist"], float(spec["a"]), float(spec["b"])
+def draw(rng: np.random.Generator, spec, n: int, key: str) -> np.ndarray:
+    """n samples of one configured distribution (``spec``: a typed
+    ``montecarlo.<key>``, :class:`cpsmc.config.compose.DistConfig`)."""
+    dist, a, b = spec.dist, float(spec.a), float(spec.b)
     for name, value in (("a", a), ("b", b)):
         if not math.isfinite(value):
             raise ConfigError(f"montecarlo.{key}.{name}: must be a finite number, got {value!r}")
@@ -78,11 +80,12 @@ def draw(rng: np.random.Generator, spec: dict, n: int, key: str) -> np.ndarray:
     raise ConfigError(f"montecarlo.{key}.dist: must be one of {list(DISTRIBUTIONS)}, got {dist!r}")
 
 
-def draw_all(mc: dict, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    n = mc["n"]
+def draw_all(mc, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Every draw of the typed ``config.montecarlo`` from ``rng``: key → n values."""
+    n = mc.n
     if not (isinstance(n, int) and n >= 1):
         raise ConfigError(f"montecarlo.n: must be an integer >= 1, got {n!r}")
-    draws = {key: draw(rng, mc[key], n, key) for key in DRAWN}
+    draws = {key: draw(rng, getattr(mc, key), n, key) for key in DRAWN}
     for key in ("m_factor", "M_factor", "l_factor"):
         if np.any(draws[key] <= 0):
             raise ConfigError(f"montecarlo.{key}: draws must be > 0 (a physical mass or length); "
@@ -103,11 +106,12 @@ def shard_bounds(n: int, shards: int, shard: int) -> tuple[int, int]:
     return shard * n // shards, (shard + 1) * n // shards
 
 
-def check_shards(mc: dict) -> tuple[int, int]:
-    """(shards, shard) validated, in one line each; shard None = the whole run."""
-    shards, shard = mc["shards"], mc["shard"]
-    if not (isinstance(shards, int) and 1 <= shards <= mc["n"]):
-        raise ConfigError(f"montecarlo.shards: must be an integer 1..montecarlo.n ({mc['n']}), got {shards!r}")
+def check_shards(mc) -> tuple[int, int]:
+    """(shards, shard) of the typed ``config.montecarlo`` validated, in one
+    line each; shard None = the whole run."""
+    shards, shard = mc.shards, mc.shard
+    if not (isinstance(shards, int) and 1 <= shards <= mc.n):
+        raise ConfigError(f"montecarlo.shards: must be an integer 1..montecarlo.n ({mc.n}), got {shards!r}")
     if shard is None:
         if shards > 1:
             raise ConfigError(f"montecarlo.shards: {shards} shards run as {shards} jobs: add -m (or pick one "
@@ -118,35 +122,36 @@ def check_shards(mc: dict) -> tuple[int, int]:
     return shards, shard
 
 
-def run_montecarlo(cfg: dict, out_dir: Path, progress: bool = True, stop=None) -> dict:
-    """Run the configured Monte Carlo (or its shard) and write its outputs;
-    returns the summary (a shard's: its slice and status).
+def run_montecarlo(exp, out_dir: Path, progress: bool = True, stop=None) -> dict:
+    """Run the Monte Carlo (or its shard) of the built experiment ``exp``
+    (:func:`cpsmc.app.prepare.prepare` of an ``experiment=montecarlo``
+    config) and write its outputs; returns the summary (a shard's: its slice
+    and status).
 
     stop: polled between chunks of CHUNK lanes (between draws on the rigid
     cart); True ends the run there: the outputs hold the draws that ran,
     marked incomplete, status aborted."""
-    mc = cfg["montecarlo"]
-    settings = build_settings(cfg)
-    design = build_design_model(cfg["plant"])
-    rng = np.random.default_rng(cfg["seed"])
+    mc = exp.config.montecarlo
+    rng = np.random.default_rng(exp.config.seed)
     draws = draw_all(mc, rng)  # the whole sequence: a shard's slice is the same draws
     shards, shard = check_shards(mc)
-    lo, hi = (0, mc["n"]) if shard is None else shard_bounds(mc["n"], shards, shard)
+    lo, hi = (0, mc.n) if shard is None else shard_bounds(mc.n, shards, shard)
     draws = {k: v[lo:hi] for k, v in draws.items()}
     label = "" if shard is None else f" {shard + 1}/{shards}"
-    if cfg["plant"]["backend"] == "ode":
-        results, stopped = _run_batched(cfg, settings, design, draws, progress, stop, label)
+    if exp.config.plant.backend == "ode":
+        results, stopped = _run_batched(exp, draws, progress, stop, label)
     else:
-        results, stopped = _run_single(cfg, settings, design, draws, progress, stop, label)
+        results, stopped = _run_single(exp, draws, progress, stop, label)
     if shard is None:
         return write_outputs(out_dir, draws, results, incomplete=stopped)
     return write_shard(out_dir, draws, results, {"index": shard, "shards": shards, "lo": lo, "hi": hi,
-                                                 "n": mc["n"]}, incomplete=stopped)
+                                                 "n": mc.n}, incomplete=stopped)
 
 
-def _run_batched(cfg, settings, design, draws, progress, stop, label) -> tuple[dict, bool]:
+def _run_batched(exp, draws, progress, stop, label) -> tuple[dict, bool]:
     """Every controller on all lanes of the analytic plant (cpsmc.engine.batch)."""
-    mc = cfg["montecarlo"]
+    settings, design = exp.settings, exp.design_model
+    mc = exp.config.montecarlo
     n = len(draws["theta0"])
     base = design.params
     P = np.array([CartPoleModel(base.__class__(m=base.m * a, M=base.M * b, l=base.l * c, g=base.g,
@@ -161,7 +166,7 @@ def _run_batched(cfg, settings, design, draws, progress, stop, label) -> tuple[d
     sched_f = draws["disturbance_N"][:, None] * pulse.force[None, :]
     results = {}
     stopped = False
-    for name, controller in build_controllers(cfg, design, settings.Ts).items():
+    for name, controller in build_controllers(exp).items():
         parts = []
         t0 = time.perf_counter()
         for lo in range(0, n, CHUNK):
@@ -186,33 +191,34 @@ def _run_batched(cfg, settings, design, draws, progress, stop, label) -> tuple[d
     return results, stopped
 
 
-def _run_single(cfg, settings, design, draws, progress, stop, label) -> tuple[dict, bool]:
+def _run_single(exp, draws, progress, stop, label) -> tuple[dict, bool]:
     """Every controller on every draw, one closed loop each (the rigid-body
     cart): the drawn cart, the drawn pulse, the nominal design."""
     from cpsmc.config.build import build_plant, reference_force
     from cpsmc.engine.closed_loop import run_closed_loop
 
-    mc = cfg["montecarlo"]
-    pcfg = cfg["plant"]
+    settings, design = exp.settings, exp.design_model
+    mc = exp.config.montecarlo
+    pcfg = exp.config.plant
     n = len(draws["theta0"])
     u_ref = reference_force(design)
     results, stopped = {}, False
-    for name in list(mc["controllers"]):
-        ccfg = _controller_config(cfg, name)
+    for name in list(mc.controllers):
+        ccfg = _controller_config(exp, name)
         rows = []
         t0 = time.perf_counter()
         for i in range(n):
             if stop is not None and stop():
                 stopped = True
                 break
-            drawn = {**pcfg, "m": pcfg["m"] * draws["m_factor"][i], "M": pcfg["M"] * draws["M_factor"][i],
-                     "l": pcfg["l"] * draws["l_factor"][i]}
-            pulse = ForcePulse(start_s=mc["disturbance_start_s"], duration_s=mc["disturbance_duration_s"],
+            drawn = dataclasses.replace(pcfg, m=pcfg.m * draws["m_factor"][i], M=pcfg.M * draws["M_factor"][i],
+                                        l=pcfg.l * draws["l_factor"][i])
+            pulse = ForcePulse(start_s=mc.disturbance_start_s, duration_s=mc.disturbance_duration_s,
                                amplitude_N=float(draws["disturbance_N"][i]))
             x0 = np.array([draws["theta0"][i], 0.0, 0.0, 0.0])
-            plant = build_plant({**cfg, "plant": drawn}, design, Scenario("montecarlo", (pulse,)), x0)
+            plant = build_plant(drawn, design, Scenario("montecarlo", (pulse,)), x0)
             controller = build_controller(ccfg, design, settings.Ts)
-            rows.append(run_closed_loop(plant, controller, settings, u_ref, engine=cfg["engine"]).metrics)
+            rows.append(run_closed_loop(plant, controller, settings, u_ref, engine=exp.config.engine).metrics)
             if progress:
                 _progress(name + label, i + 1, n, t0)
         if rows:
@@ -235,68 +241,76 @@ def _run_metrics(rows: list[dict]) -> dict[str, np.ndarray]:
             "fell_at_s": column("fell_at_s")}
 
 
-def pulse_schedule(mc: dict, params, dt: float):
-    """The schedule of a 1 N pulse at the configured time and duration (the
-    same validation as a single run's force_pulse)."""
+def pulse_schedule(mc, params, dt: float):
+    """The schedule of a 1 N pulse at the time and duration of the typed
+    ``config.montecarlo`` (the same validation as a single run's force_pulse)."""
     with section("montecarlo"):
         try:
-            pulse = ForcePulse(start_s=mc["disturbance_start_s"], duration_s=mc["disturbance_duration_s"],
+            pulse = ForcePulse(start_s=mc.disturbance_start_s, duration_s=mc.disturbance_duration_s,
                                amplitude_N=1.0)
         except ValueError as exc:
             raise ValueError(f"disturbance_{exc}") from None
     return schedule(Scenario("montecarlo", (pulse,)), params, dt)
 
 
-def check(cfg: dict, design, Ts: float) -> None:
-    """Validate the montecarlo section and the cart its draws run on, before anything runs
-    (:func:`cpsmc.app.prepare.prepare`)."""
+def check(exp) -> None:
+    """Validate the montecarlo section of the built experiment ``exp`` and the
+    cart its draws run on, before anything runs (:func:`cpsmc.app.prepare.prepare`)."""
+    config = exp.config
     # The draws run the plant with no cart around it: a cart setting would be ignored.
-    hal = cfg["hal"]
-    for key, value, plain in (("hal", hal["name"], "sim"), ("hal.clock", hal.get("clock"), "sim"),
-                              ("hal.sensors", hal.get("sensors"), "ideal"),
-                              ("hal.fault", (hal.get("fault") or {}).get("kind"), "none"),
-                              ("hal.latency_periods", hal.get("latency_periods"), 0), ("hal.lag_s", hal.get("lag_s"), 0)):
+    hal = config.hal
+    for key, value, plain in (("hal", hal.name, "sim"), ("hal.clock", getattr(hal, "clock", None), "sim"),
+                              ("hal.sensors", getattr(hal, "sensors", None), "ideal"),
+                              ("hal.fault", hal.fault.kind, "none"),
+                              ("hal.latency_periods", getattr(hal, "latency_periods", None), 0),
+                              ("hal.lag_s", getattr(hal, "lag_s", None), 0)):
         if value != plain:
             raise ConfigError(f"{key}: the Monte Carlo's draws run the simulated plant with no cart around it "
                               f"(hal=sim, clock sim, ideal sensors, no fault, latency or lag), got {value!r}")
-    if cfg["plant"]["backend"] not in ("ode", "pymunk"):
+    if config.plant.backend not in ("ode", "pymunk"):
         raise ConfigError(f"plant.backend: the Monte Carlo runs ode (batched) or pymunk (one loop per draw), "
-                          f"got {cfg['plant']['backend']!r}")
-    draw_all(cfg["montecarlo"], np.random.default_rng(0))
-    check_shards(cfg["montecarlo"])
-    pulse_schedule(cfg["montecarlo"], design.params, cfg["plant"]["dt"])
-    for name, controller in build_controllers(cfg, design, Ts).items():
-        if cfg["plant"]["backend"] == "ode" and not controller.compiled():
+                          f"got {config.plant.backend!r}")
+    draw_all(config.montecarlo, np.random.default_rng(0))
+    check_shards(config.montecarlo)
+    pulse_schedule(config.montecarlo, exp.design_model.params, config.plant.dt)
+    for name, controller in build_controllers(exp).items():
+        if config.plant.backend == "ode" and not controller.compiled():
             raise ConfigError(f"montecarlo.controllers: {name}'s law is plain Python; the batched "
                               "engine needs a numba-compiled law (@numba.njit)")
 
 
-def build_controllers(cfg: dict, design, Ts: float) -> dict:
-    """name → controller for every name in montecarlo.controllers."""
-    names = list(cfg["montecarlo"]["controllers"])
+def build_controllers(exp) -> dict:
+    """name → controller for every name in montecarlo.controllers, each on
+    the design model of the built experiment ``exp``."""
+    names = list(exp.config.montecarlo.controllers)
     if not names:
         raise ConfigError("montecarlo.controllers: name at least one controller")
     twice = sorted({name for name in names if names.count(name) > 1}, key=names.index)
     if twice:  # one column of results a name: a second would silently be the first
         raise ConfigError(f"montecarlo.controllers: {twice[0]} is named more than once")
-    return {name: build_controller(_controller_config(cfg, name), design, Ts) for name in names}
+    return {name: build_controller(_controller_config(exp, name), exp.design_model, exp.settings.Ts)
+            for name in names}
 
 
-def _controller_config(cfg: dict, name: str) -> dict:
-    """The controller config for ``name``, with the run's shared keys (its Ts).
+def _controller_config(exp, name: str):
+    """The typed controller section for ``name``, with the run's shared keys
+    (its Ts, surface and force limit).
 
-    ``montecarlo.controller_configs`` holds the others as the job composes
+    ``exp.montecarlo_controllers`` holds the others as the job composes
     them (:func:`cpsmc.app.prepare.montecarlo_controllers`: the job's own
     search path); without it (a config composed by hand), ``controller=name``
     as cpsmc's own ``conf/`` composes it on this plant."""
-    if name == cfg["controller"]["name"]:
-        return cfg["controller"]
-    composed = (cfg["montecarlo"].get("controller_configs") or {}).get(name)
+    from cpsmc.config.typed import group
+
+    own = exp.config.controller
+    if name == own.name:
+        return own
+    shared = {key: getattr(own, key) for key in SHARED_CONTROLLER_KEYS}
+    composed = (exp.montecarlo_controllers or {}).get(name)
     if composed is not None:
-        shared = {k: cfg["controller"][k] for k in SHARED_CONTROLLER_KEYS if k in cfg["controller"]}
-        return {**composed, **shared}
+        return dataclasses.replace(composed, **shared)
     try:
-        return controller_config(name, cfg["plant"]["backend"], cfg["controller"])
+        return group("controller", controller_config(name, exp.config.plant.backend, shared))
     except ValueError as exc:
         raise ConfigError(f"montecarlo.controllers: {exc}") from None
 

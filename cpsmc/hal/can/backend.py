@@ -16,6 +16,7 @@ counts, the virtual cart's own). The session runner
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import sys
@@ -46,36 +47,36 @@ from cpsmc.hal.sensors import SimSensors
 THREAD_CART_MIN_TS = 0.005
 
 
-def motor_model(cfg: dict) -> tuple[DCMotor, float]:
+def motor_model(config) -> tuple[DCMotor, float]:
     """The cart's motors and wheel radius (m): the rigid-body plant's own, or
-    the defaults on the analytic plant's virtual wheels."""
-    pcfg = cfg["plant"]
-    if pcfg["backend"] == "pymunk":
-        return DCMotor(**pcfg["motor"]), float(pcfg["wheel_radius"])
-    return DCMotor(), float(cfg["hal"]["sensor"]["wheel_radius"])
+    the defaults on the analytic plant's virtual wheels (``config``: the run's
+    typed config)."""
+    plant = config.plant
+    if plant.backend == "pymunk":
+        return DCMotor(**dataclasses.asdict(plant.motor)), float(plant.wheel_radius)
+    return DCMotor(), float(config.hal.sensor.wheel_radius)
 
 
-def run_dbc(cfg: dict) -> Path:
-    """The CAN database both nodes speak: ``hal.dbc``, else cart.dbc."""
-    return Path(cfg["hal"]["dbc"]) if cfg["hal"].get("dbc") else DBC_PATH
+def run_dbc(hal) -> Path:
+    """The CAN database both nodes speak: ``hal.dbc``, else cart.dbc (``hal``: the typed ``config.hal``)."""
+    return Path(hal.dbc) if hal.dbc else DBC_PATH
 
 
 def make_virtual_cart(exp, bus, rng: np.random.Generator) -> VirtualCart:
     """The virtual cart of a built experiment, around its plant, on ``bus``
     (its sensors' noise from ``rng``)."""
-    cfg, plant = exp.cfg, exp.plant
-    hcfg = cfg["hal"]
-    motor, radius = motor_model(cfg)
+    hal, plant = exp.config.hal, exp.plant
+    motor, radius = motor_model(exp.config)
     sensors = SimSensors(plant, exp.sensor_spec, rng, exp.design_model.params.g,
-                         realistic=hcfg["sensors"] == "realistic")
-    link = CanLink(bus, CartProtocol(run_dbc(cfg)), record_frames=False)
-    return VirtualCart(plant, link, sensors, motor, radius, track_limit_m=hcfg["track_limit_m"],
-                       watchdog_s=hcfg["watchdog_s"])
+                         realistic=hal.sensors == "realistic")
+    link = CanLink(bus, CartProtocol(run_dbc(hal)), record_frames=False)
+    return VirtualCart(plant, link, sensors, motor, radius, track_limit_m=hal.track_limit_m,
+                       watchdog_s=hal.watchdog_s)
 
 
-def cart_process(hcfg: dict) -> bool:
+def cart_process(hal) -> bool:
     """Whether the run's own cart runs in a process of its own (asked, and possible here)."""
-    return bool(hcfg["virtual_cart"] and hcfg["virtual_cart_process"] and cart_process_supported())
+    return bool(hal.virtual_cart and hal.virtual_cart_process and cart_process_supported())
 
 
 def can_interfaces() -> frozenset:
@@ -83,17 +84,18 @@ def can_interfaces() -> frozenset:
     return frozenset(can.interfaces.VALID_INTERFACES)
 
 
-def _check_can(cfg: dict, Ts: float) -> None:
+def _check_can(config, Ts: float) -> None:
     """hal=can runs in wall-clock time: the limits of a real loop, the bus, the
-    DBC and the real-time options (one-line ConfigErrors naming the key)."""
-    hcfg = cfg["hal"]
+    DBC and the real-time options (one-line ConfigErrors naming the key;
+    ``config``: the run's typed config)."""
+    hal = config.hal
     _require("controller.Ts", Ts >= 1e-3, ">= 0.001 s for a wall-clock loop", Ts)
-    _require("plant.model", cfg["plant"]["model"] == "upright", "upright (a cart's pendulum stands up)",
-             cfg["plant"]["model"])
+    _require("plant.model", config.plant.model == "upright", "upright (a cart's pendulum stands up)",
+             config.plant.model)
     for key in ("watchdog_s", "track_limit_m", "sensor_timeout_periods", "sync_wait", "connect_timeout_s"):
-        _positive(f"hal.{key}", hcfg[key])
-    _require("hal.sync_wait", hcfg["sync_wait"] < 1, "< 1 (a fraction of the period)", hcfg["sync_wait"])
-    interface = hcfg["can"]["interface"]
+        _positive(f"hal.{key}", getattr(hal, key))
+    _require("hal.sync_wait", hal.sync_wait < 1, "< 1 (a fraction of the period)", hal.sync_wait)
+    interface = hal.can.interface
     interfaces = can_interfaces()
     _require("hal.can.interface", isinstance(interface, str) and interface in interfaces,
              f"one of {sorted(interfaces)}", interface)
@@ -102,21 +104,21 @@ def _check_can(cfg: dict, Ts: float) -> None:
              "use it only inside a private network namespace, unshare -rn)", interface)
     if interface == "unix_datagram":
         try:
-            channel_dir(str(hcfg["can"]["channel"]), create=False)
+            channel_dir(str(hal.can.channel), create=False)
         except CanInitializationError as exc:
             raise ConfigError(f"hal.can.channel: {str(exc).removeprefix('unix_datagram: ')}") from None
-    _require("hal.virtual_cart", not hcfg["virtual_cart"] or interface == "virtual",
+    _require("hal.virtual_cart", not hal.virtual_cart or interface == "virtual",
              "false unless hal.can.interface=virtual (a separate cart serves other buses)",
-             hcfg["virtual_cart"])
-    if hcfg["virtual_cart"] and hcfg["busy_wait"]:
-        _require("hal.busy_wait", cart_process(hcfg),
+             hal.virtual_cart)
+    if hal.virtual_cart and hal.busy_wait:
+        _require("hal.busy_wait", cart_process(hal),
                  "false with the cart in the controller's thread (a spinning loop holds Python's GIL "
                  "and starves the cart's thread; hal.virtual_cart_process=true runs it apart)", True)
         _require("hal.busy_wait", len(os.sched_getaffinity(0)) > 1,
                  "false on one CPU (a spinning loop starves the run's cart process)", True)
-    if hcfg["dbc"] is not None:
-        check_dbc(hcfg["dbc"])
-    realtime.check(hcfg["realtime"])
+    if hal.dbc is not None:
+        check_dbc(hal.dbc)
+    realtime.check(hal.realtime)
 
 
 def check_dbc(path) -> None:
@@ -159,19 +161,18 @@ class CanBackend(CanCart):
     check_config = staticmethod(_check_can)
 
     @classmethod
-    def attachments(cls, cfg: dict) -> dict[str, bytes]:
+    def attachments(cls, config) -> dict[str, bytes]:
         """Files the run's log carries: the CAN database."""
-        return {"cart.dbc": run_dbc(cfg).read_bytes()}
+        return {"cart.dbc": run_dbc(config.hal).read_bytes()}
 
     @classmethod
     @contextlib.contextmanager
     def session(cls, exp, frame_log=None, stop=None):
-        cfg = exp.cfg
-        hcfg = cfg["hal"]
-        bus_cfg = hcfg["can"]
-        apart = cart_process(hcfg)
-        in_thread = hcfg["virtual_cart"] and not apart
-        if in_thread and hcfg["virtual_cart_process"]:
+        hal, seed = exp.config.hal, exp.config.seed
+        bus_cfg = hal.can
+        apart = cart_process(hal)
+        in_thread = hal.virtual_cart and not apart
+        if in_thread and hal.virtual_cart_process:
             print("note: the run's cart runs as a thread of this process here (a cart process is forked, "
                   "on Linux only)", file=sys.stderr)
         if in_thread and exp.settings.Ts < THREAD_CART_MIN_TS:
@@ -179,7 +180,7 @@ class CanBackend(CanCart):
                   "Python's GIL with it and answers late; hal.virtual_cart_process=true runs it apart",
                   file=sys.stderr)
         fault = exp.fault
-        fault_rng = np.random.default_rng([cfg["seed"], 2])
+        fault_rng = np.random.default_rng([seed, 2])
 
         def make_cart(cart_bus, rng):
             """The run's virtual cart on ``cart_bus`` (its end of a link fault from ``rng``)."""
@@ -188,7 +189,7 @@ class CanBackend(CanCart):
                 cart_bus = FaultyBus(cart_bus, fault, rng)
                 faulty.append(cart_bus)
             # The cart's noise has its own stream of the run's seed.
-            return make_virtual_cart(exp, cart_bus, np.random.default_rng([cfg["seed"], 1])), faulty
+            return make_virtual_cart(exp, cart_bus, np.random.default_rng([seed, 1])), faulty
 
         host = bus = None
         try:
@@ -198,24 +199,24 @@ class CanBackend(CanCart):
                 # Its start-up (building the simulated cart) is the simulator's, not the cart's
                 # answer on the bus, so a short hal.connect_timeout_s never cuts it short.
                 host = CartProcess(lambda channel: open_bus("unix_datagram", channel),
-                                   lambda cart_bus: make_cart(cart_bus, np.random.default_rng([cfg["seed"], 3])),
-                                   ready_timeout_s=max(READY_TIMEOUT_S, hcfg["connect_timeout_s"]))
+                                   lambda cart_bus: make_cart(cart_bus, np.random.default_rng([seed, 3])),
+                                   ready_timeout_s=max(READY_TIMEOUT_S, hal.connect_timeout_s))
                 bus = open_bus("unix_datagram", host.channel)
             else:
-                bus = open_bus(bus_cfg["interface"], bus_cfg["channel"], bus_cfg["bitrate"])
+                bus = open_bus(bus_cfg.interface, bus_cfg.channel, bus_cfg.bitrate)
                 if in_thread:
-                    host = ThreadCart(open_bus(bus_cfg["interface"], bus_cfg["channel"]),
+                    host = ThreadCart(open_bus(bus_cfg.interface, bus_cfg.channel),
                                       lambda cart_bus: make_cart(cart_bus, fault_rng))
             raw_bus, faulty = bus, []
             if fault.active_on_link:
                 bus = FaultyBus(bus, fault, fault_rng)
                 faulty.append(bus)
-            link = CanLink(bus, CartProtocol(run_dbc(cfg)), record_frames=frame_log is not None)
-            motor_params, radius = motor_model(cfg)
+            link = CanLink(bus, CartProtocol(run_dbc(hal)), record_frames=frame_log is not None)
+            motor_params, radius = motor_model(exp.config)
             backend = cls(link, motor_params.V_max, Drivetrain(motor_params, radius), exp.settings.Ts,
-                          sync_wait=hcfg["sync_wait"], connect_timeout_s=hcfg["connect_timeout_s"],
-                          reset_physics=hcfg["session_reset"], stop=stop, busy_wait=hcfg["busy_wait"],
-                          watchdog_s=hcfg["watchdog_s"])
+                          sync_wait=hal.sync_wait, connect_timeout_s=hal.connect_timeout_s,
+                          reset_physics=hal.session_reset, stop=stop, busy_wait=hal.busy_wait,
+                          watchdog_s=hal.watchdog_s)
             backend.cart_host, backend.raw_bus, backend.faulty_buses = host, raw_bus, tuple(faulty)
             backend.frame_log = frame_log
             yield backend

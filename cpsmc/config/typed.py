@@ -1,0 +1,148 @@
+"""The composed config as typed objects, made and checked once.
+
+:func:`typed_config` turns a composed config (Hydra's DictConfig, or the plain
+dict of one saved in a run directory) into a :class:`cpsmc.config.compose.Config`
+whose groups are instances of their own schemas: ``plant`` of its backend's
+``Config``, ``controller`` of its registered class's schema
+(:func:`cpsmc.config.compose.controller_schema`), ``scenario`` of its
+scenario's, ``hal`` of its cart's ``Config``; ``metrics``, ``log``, ``live``,
+``sweep``, ``objective`` and ``montecarlo`` of theirs. On the way it refuses,
+in one line naming the key, a key no schema declares (``+plant.typo=1`` gets
+past Hydra), a key the schema declares that the config lacks (Hydra's
+``~key``) and a group left without an option (``~controller``).
+
+Past this point code reads attributes (``config.hal.name``,
+``config.plant.dt``); :func:`cpsmc.config.build.build` checks the values. Lists
+stay lists (``x0``, ``controller.c``, ``montecarlo.controllers``); a
+scenario's ``events`` stay the mappings a user wrote, each made into a typed
+event by :func:`cpsmc.core.scenarios.make_event` when the scenario is built.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from cpsmc.common.errors import ConfigError
+
+#: The config groups whose schema depends on the option chosen, and the key
+#: that names the option.
+GROUP_SELECTORS = {"plant": "backend", "controller": "name", "scenario": "name", "hal": "name"}
+
+#: Run-wide sections with a schema of their own (``montecarlo`` may be null).
+SECTIONS = ("metrics", "log", "objective", "live", "sweep", "montecarlo")
+
+
+def to_dict(cfg) -> dict:
+    """A composed config (DictConfig or dict) as a plain, resolved dict."""
+    if isinstance(cfg, DictConfig):
+        return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
+    return dict(cfg)
+
+
+def deleted(key: str) -> str:
+    """The one line for a key the schema declares that the config lacks."""
+    return f"{key}: missing (deleted with ~{key}?); the run needs it"
+
+
+def group_schema(group: str, node) -> type:
+    """The schema of config group ``group`` for its chosen option ``node``
+    (the group's mapping), or a one-line :class:`ConfigError`."""
+    from cpsmc.config import compose as schemas
+    from cpsmc.config.explain import no_option_chosen
+    from cpsmc.controllers import CONTROLLERS
+
+    if not isinstance(node, dict):  # the schema's ??? left by ~group
+        raise ConfigError(no_option_chosen(group))
+    selector = GROUP_SELECTORS[group]
+    chosen = node.get(selector)
+    if group == "controller":
+        if chosen in CONTROLLERS:
+            return schemas.controller_schema(chosen)
+        options: dict = {name: None for name in CONTROLLERS.names()}
+    else:
+        options = {"plant": schemas.plant_schemas, "scenario": lambda: schemas.SCENARIO_SCHEMAS,
+                   "hal": schemas.cart_schemas}[group]()
+        if options.get(chosen) is not None:
+            return options[chosen]
+    raise ConfigError(f"{group}.{selector}: must be one of {sorted(options)}, got {chosen!r}")
+
+
+def _nested_schemas(schema) -> dict[str, type]:
+    """Field name → the dataclass its value is (a nested section), from the
+    field's default factory or its annotation (``Optional[MonteCarloConfig]``)."""
+    try:
+        hints = typing.get_type_hints(schema)
+    except Exception:  # an annotation that does not resolve names no dataclass
+        hints = {}
+    out = {}
+    for field in dataclasses.fields(schema):
+        if field.default_factory is not dataclasses.MISSING:
+            made = field.default_factory()
+            if dataclasses.is_dataclass(made):
+                out[field.name] = type(made)
+                continue
+        hint = hints.get(field.name)
+        candidates = typing.get_args(hint) if typing.get_origin(hint) is typing.Union else (hint,)
+        for candidate in candidates:
+            if isinstance(candidate, type) and dataclasses.is_dataclass(candidate):
+                out[field.name] = candidate
+    return out
+
+
+def section(prefix: str, node: dict, schema: type) -> Any:
+    """``node`` as an instance of the dataclass ``schema``, nested sections
+    too; refuses, naming the key under ``prefix``, a key ``schema`` does not
+    declare and one it declares that ``node`` lacks."""
+    fields = [f.name for f in dataclasses.fields(schema)]
+    for key in fields:  # (Hydra's ``~key`` deletes a key the schema declares)
+        if key not in node:
+            raise ConfigError(deleted(f"{prefix}.{key}"))
+    for key in node:
+        if key not in fields:
+            raise ConfigError(f"{prefix}.{key}: unknown key")
+    nested = _nested_schemas(schema)
+    values = {}
+    for key in fields:
+        value = node[key]
+        if key in nested and isinstance(value, dict):
+            value = section(f"{prefix}.{key}", value, nested[key])
+        values[key] = value
+    return schema(**values)
+
+
+def group(name: str, node) -> Any:
+    """Config group ``name``'s mapping ``node`` as an instance of its chosen option's schema."""
+    return section(name, node, group_schema(name, node))
+
+
+def typed_config(cfg) -> Any:
+    """The composed config ``cfg`` (DictConfig or plain dict; resolved here)
+    as a :class:`cpsmc.config.compose.Config` of typed sections; Hydra's own
+    ``hydra`` node, if there, is left out."""
+    from cpsmc.config.compose import Config
+
+    plain = {key: value for key, value in to_dict(cfg).items() if key != "hydra"}
+    fields = {f.name for f in dataclasses.fields(Config)}
+    for key in plain:
+        if key not in fields:
+            raise ConfigError(f"{key}: unknown key")
+    for key in sorted(fields - set(plain) - {"montecarlo", "experiment_name"}):  # (those two may be absent: null)
+        raise ConfigError(deleted(key))
+    values = {key: group(key, plain[key]) for key in GROUP_SELECTORS}
+    nested = _nested_schemas(Config)
+    for key in SECTIONS:
+        node = plain.get(key)
+        if node is not None and not isinstance(node, dict):
+            raise ConfigError(f"{key}: must be a mapping of its keys, got {node!r}")
+        values[key] = section(key, node, nested[key]) if node is not None else None
+    for key in fields - set(values):
+        values[key] = plain.get(key)
+    return Config(**values)
+
+
+__all__ = ["GROUP_SELECTORS", "deleted", "group", "group_schema", "section", "to_dict",
+           "typed_config"]

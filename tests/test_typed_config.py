@@ -1,0 +1,125 @@
+"""The config is typed once (cpsmc.config.typed): what Hydra's structured configs
+would make, one-line refusals on the way, and nothing past build reads a config dict."""
+
+import collections.abc
+import dataclasses
+
+import pytest
+from omegaconf import OmegaConf
+
+import cpsmc
+from cpsmc.app.prepare import prepare
+from cpsmc.common.errors import ConfigError
+from cpsmc.config import compose as schemas
+from cpsmc.config.build import build
+from cpsmc.config.compose import compose
+from cpsmc.config.typed import to_dict, typed_config
+from cpsmc.hal import CARTS
+from cpsmc.plants import PLANTS
+from tests.test_control_loop import AT_100HZ
+
+OVERRIDES = ([], ["plant=pymunk"], ["hal=can"], ["experiment=montecarlo"], ["controller=lqr"],
+             ["scenario=disturbance", "hal.sensors=realistic", "hal/fault=sensor_silent"],
+             ["scenario=uncertainty", "+scenario.events=[{kind: force_pulse, start_s: 1.0}]"])
+
+
+@pytest.mark.parametrize("overrides", OVERRIDES, ids=" ".join)
+def test_the_typed_config_is_what_hydra_s_structured_configs_make_from_the_composition_or_its_file(overrides):
+    cfg = compose(overrides)
+    config = typed_config(cfg)
+    assert config == OmegaConf.to_object(cfg)  # (cpsmc.compose leaves Hydra's own node out)
+    assert typed_config(to_dict(cfg)) == config  # a saved config.yaml reads as the same objects
+    assert type(config.plant) is PLANTS.get(config.plant.backend).Config
+    assert type(config.hal) is schemas.cart_schemas()[config.hal.name]
+    assert type(config.controller) is schemas.controller_schema(config.controller.name)
+    assert type(config.scenario) is schemas.SCENARIO_SCHEMAS[config.scenario.name]
+    assert isinstance(config.hal.sensor, schemas.SensorConfig) and isinstance(config.metrics, schemas.MetricsConfig)
+    assert config.montecarlo is None or isinstance(config.montecarlo.theta0, schemas.DistConfig)
+
+
+def _plain(*overrides, change=None) -> dict:
+    plain = to_dict(compose(list(overrides)))
+    change(plain)
+    return plain
+
+
+@pytest.mark.parametrize("change, line", [
+    (lambda c: c["hal"]["sensor"].update(typo=1), "hal.sensor.typo: unknown key"),
+    (lambda c: c.update(typo=1), "typo: unknown key"),
+    (lambda c: c["plant"].pop("dt"), "plant.dt: missing (deleted with ~plant.dt?); the run needs it"),
+    (lambda c: c["metrics"].pop("y_limit"), "metrics.y_limit: missing (deleted with ~metrics.y_limit?)"),
+    (lambda c: c.pop("seed"), "seed: missing (deleted with ~seed?); the run needs it"),
+    (lambda c: c.update(montecarlo=3), "montecarlo: must be a mapping of its keys, got 3"),
+    (lambda c: c["controller"].update(name="nosuch"), "controller.name: must be one of"),
+    (lambda c: c["hal"].update(name="nosuch"), "hal.name: must be one of"),
+    (lambda c: c.update(plant=None), "plant: no option chosen"),
+])
+def test_a_saved_config_that_no_schema_fits_is_refused_in_one_line_naming_the_key(change, line):
+    with pytest.raises(ConfigError) as exc:
+        typed_config(_plain(change=change))
+    assert str(exc.value).startswith(line) and "\n" not in str(exc.value), str(exc.value)
+
+
+class SealedDocument(collections.abc.Mapping):
+    """A resolved config that fails on any read: what the run path must not need."""
+
+    def __init__(self, plain):
+        self._plain = plain
+
+    def __getitem__(self, key):
+        raise AssertionError(f"the run read {key!r} from the config document, not the typed config")
+
+    def __iter__(self):
+        raise AssertionError("the run iterated the config document, not the typed config")
+
+    def __len__(self):
+        return len(self._plain)
+
+
+@pytest.mark.parametrize("overrides", [["duration=0.5"], ["duration=0.5", "engine=loop", "hal.sensors=realistic"],
+                                       ["plant=pymunk", "duration=0.2"],
+                                       ["hal=can", *AT_100HZ, "duration=0.3", "hal.virtual_cart_process=false"]],
+                         ids=" ".join)
+def test_past_build_a_run_reads_only_the_typed_config(overrides):
+    exp = build(compose(overrides))
+    exp.resolved = SealedDocument(exp.resolved)
+    assert exp.run().metrics["status"] == "ok"
+
+
+def test_a_monte_carlo_reads_only_the_typed_config(tmp_path):
+    from cpsmc.studies.montecarlo import run_montecarlo
+
+    exp = prepare(compose(["experiment=montecarlo", "montecarlo.n=8", "duration=0.5"]))
+    exp.resolved = SealedDocument(exp.resolved)
+    summary = run_montecarlo(exp, tmp_path, progress=False)
+    assert [row["controller"] for row in summary["montecarlo"]] == ["fosmc", "sta", "asta"]
+
+
+def test_a_cart_plug_in_gets_its_own_config_object_and_the_typed_config(monkeypatch):
+    from fakecart import FakeCart, FakeCartConfig
+
+    CARTS.names()  # the entry points loaded first, as in any run
+    monkeypatch.setattr(CARTS, "_items", dict(CARTS._items))  # this test's cart, gone after it
+    seen = {}
+
+    @dataclasses.dataclass
+    class TypedCartConfig(FakeCartConfig):
+        name: str = "typedcart"
+
+    class TypedCart(FakeCart):
+        name = "typedcart"
+        Config = TypedCartConfig
+
+        @classmethod
+        def check_config(cls, config, Ts):
+            seen["check_config"] = (type(config), type(config.hal), Ts)
+
+        @classmethod
+        def from_config(cls, hal_config, exp):
+            seen["from_config"] = type(hal_config)
+            return super().from_config(hal_config, exp)
+
+    cpsmc.register_cart(TypedCart)
+    result = cpsmc.run(overrides=["hal=typedcart", *AT_100HZ, "duration=0.3"])
+    assert result.metrics["status"] == "ok", result.metrics
+    assert seen == {"check_config": (schemas.Config, TypedCartConfig, 0.01), "from_config": TypedCartConfig}
