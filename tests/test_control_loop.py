@@ -70,9 +70,11 @@ def test_a_stall_in_the_last_periods_counts_only_the_periods_left():
     assert result.cycles + result.loop["skipped_periods"] == 300
 
 
-def test_periods_a_stalled_loop_skipped_are_a_logged_event_and_the_only_holes(tmp_path):
+@pytest.mark.parametrize("pause_at", [1.0, 0.0])
+def test_periods_a_stalled_loop_skipped_are_a_logged_event_and_the_only_holes(tmp_path, pause_at):
     """A reader of the log tells a stall from lost data: every hole in the
-    state rows is a ``skipped`` event of exactly that many periods."""
+    state rows is a ``skipped`` event of exactly that many periods, also
+    when the stall comes before the first period (no row before it)."""
     from cpsmc.engine.control_loop import LoopHooks
     from cpsmc.io.mcapread import read_json_topics
     from cpsmc.io.recorder import RunRecorder
@@ -80,13 +82,14 @@ def test_periods_a_stalled_loop_skipped_are_a_logged_event_and_the_only_holes(tm
     exp = build(compose([*AT_100HZ, "duration=2"]))
     with RunRecorder(tmp_path / "run.mcap", "{}", [], 0) as recorder:
         loop = ControlLoop(SimCart(exp.plant, exp.settings), exp.controller, loop_settings(exp.settings),
-                           HiccupClock(1.0, 0.05), hooks=LoopHooks(sink=recorder.write_rows, on_skip=recorder.skipped))
+                           HiccupClock(pause_at, 0.05), hooks=LoopHooks(sink=recorder.write_rows, on_skip=recorder.skipped))
         result = loop.run()
     topics = read_json_topics(tmp_path / "run.mcap", ["/cartpole/state", "/scenario/events"])
     times = np.array([m["t"] for m in topics["/cartpole/state"]])
     periods = np.round(times / 0.01).astype(int)
     skipped = skipped_periods(topics["/scenario/events"], periods[-1])
-    assert skipped == set(range(100, 105)) and result.loop["skipped_periods"] == 5
+    first = round(pause_at / 0.01)
+    assert skipped == set(range(first, first + 5)) and result.loop["skipped_periods"] == 5
     assert missing_periods(periods) == skipped
 
 

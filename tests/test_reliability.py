@@ -34,8 +34,9 @@ from tests.wallclock import once_more_after_a_stall, run_hil, stalled
 
 
 def missing_periods(periods) -> set:
-    """The periods (indices) between the first and last log row that have no row."""
-    return set(range(int(periods[0]), int(periods[-1]) + 1)) - {int(p) for p in periods}
+    """The periods (indices) from the loop's first, period 0, up to the last
+    log row that have no row (a stall at the start skips period 0 itself)."""
+    return set(range(0, int(periods[-1]) + 1)) - {int(p) for p in periods}
 
 
 def skipped_periods(events, last: int, Ts: float = 0.01) -> set:
