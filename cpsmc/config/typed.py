@@ -71,46 +71,42 @@ def group_schema(group: str, node) -> type:
     raise ConfigError(f"{group}.{selector}: must be one of {sorted(options)}, got {chosen!r}")
 
 
-def _nested_schemas(schema) -> dict[str, type]:
-    """Field name → the dataclass its value is (a nested section), from the
-    field's default factory or its annotation (``Optional[MonteCarloConfig]``)."""
-    try:
-        hints = typing.get_type_hints(schema)
+def _nested_schema(schema, field: dataclasses.Field):
+    """The dataclass a mapping under ``field`` of ``schema`` stands for (a
+    nested section), from the field's default factory or its annotation
+    (``Optional[MonteCarloConfig]``); None for a plain mapping."""
+    if field.default_factory is not dataclasses.MISSING:
+        made = field.default_factory()
+        if dataclasses.is_dataclass(made):
+            return type(made)
+    try:  # (only for a mapping without a dataclass default: annotations are costly to read)
+        hint = typing.get_type_hints(schema).get(field.name)
     except Exception:  # an annotation that does not resolve names no dataclass
-        hints = {}
-    out = {}
-    for field in dataclasses.fields(schema):
-        if field.default_factory is not dataclasses.MISSING:
-            made = field.default_factory()
-            if dataclasses.is_dataclass(made):
-                out[field.name] = type(made)
-                continue
-        hint = hints.get(field.name)
-        candidates = typing.get_args(hint) if typing.get_origin(hint) is typing.Union else (hint,)
-        for candidate in candidates:
-            if isinstance(candidate, type) and dataclasses.is_dataclass(candidate):
-                out[field.name] = candidate
-    return out
+        return None
+    candidates = typing.get_args(hint) if typing.get_origin(hint) is typing.Union else (hint,)
+    return next((c for c in candidates if isinstance(c, type) and dataclasses.is_dataclass(c)), None)
 
 
 def section(prefix: str, node: dict, schema: type) -> Any:
     """``node`` as an instance of the dataclass ``schema``, nested sections
     too; refuses, naming the key under ``prefix``, a key ``schema`` does not
     declare and one it declares that ``node`` lacks."""
-    fields = [f.name for f in dataclasses.fields(schema)]
-    for key in fields:  # (Hydra's ``~key`` deletes a key the schema declares)
+    fields = dataclasses.fields(schema)
+    names = [f.name for f in fields]
+    for key in names:  # (Hydra's ``~key`` deletes a key the schema declares)
         if key not in node:
             raise ConfigError(deleted(f"{prefix}.{key}"))
     for key in node:
-        if key not in fields:
+        if key not in names:
             raise ConfigError(f"{prefix}.{key}: unknown key")
-    nested = _nested_schemas(schema)
     values = {}
-    for key in fields:
-        value = node[key]
-        if key in nested and isinstance(value, dict):
-            value = section(f"{prefix}.{key}", value, nested[key])
-        values[key] = value
+    for field in fields:
+        value = node[field.name]
+        if isinstance(value, dict):
+            nested = _nested_schema(schema, field)
+            if nested is not None:
+                value = section(f"{prefix}.{field.name}", value, nested)
+        values[field.name] = value
     return schema(**values)
 
 
@@ -133,12 +129,12 @@ def typed_config(cfg) -> Any:
     for key in sorted(fields - set(plain) - {"montecarlo", "experiment_name"}):  # (those two may be absent: null)
         raise ConfigError(deleted(key))
     values = {key: group(key, plain[key]) for key in GROUP_SELECTORS}
-    nested = _nested_schemas(Config)
+    declared = {f.name: f for f in dataclasses.fields(Config)}
     for key in SECTIONS:
         node = plain.get(key)
         if node is not None and not isinstance(node, dict):
             raise ConfigError(f"{key}: must be a mapping of its keys, got {node!r}")
-        values[key] = section(key, node, nested[key]) if node is not None else None
+        values[key] = section(key, node, _nested_schema(Config, declared[key])) if node is not None else None
     for key in fields - set(values):
         values[key] = plain.get(key)
     return Config(**values)
