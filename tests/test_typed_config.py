@@ -2,22 +2,25 @@
 would make, one-line refusals on the way, and nothing past build reads a config dict."""
 
 import collections.abc
-import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
 
-import cpsmc
 from cpsmc.app.prepare import prepare
 from cpsmc.common.errors import ConfigError
 from cpsmc.config import compose as schemas
 from cpsmc.config.build import build
 from cpsmc.config.compose import compose
 from cpsmc.config.typed import to_dict, typed_config
-from cpsmc.hal import CARTS
 from cpsmc.plants import PLANTS
 from tests.test_control_loop import AT_100HZ
 
+ROOT = Path(__file__).resolve().parent.parent
 OVERRIDES = ([], ["plant=pymunk"], ["hal=can"], ["experiment=montecarlo"], ["controller=lqr"],
              ["scenario=disturbance", "hal.sensors=realistic", "hal/fault=sensor_silent"],
              ["scenario=uncertainty", "+scenario.events=[{kind: force_pulse, start_s: 1.0}]"])
@@ -95,31 +98,42 @@ def test_a_monte_carlo_reads_only_the_typed_config(tmp_path):
     assert [row["controller"] for row in summary["montecarlo"]] == ["fosmc", "sta", "asta"]
 
 
-def test_a_cart_plug_in_gets_its_own_config_object_and_the_typed_config(monkeypatch):
-    from fakecart import FakeCart, FakeCartConfig
+TYPED_CART = """
+import dataclasses, json, sys
+import cpsmc
+from cpsmc.config.compose import Config
+from fakecart import FakeCart, FakeCartConfig
 
-    CARTS.names()  # the entry points loaded first, as in any run
-    monkeypatch.setattr(CARTS, "_items", dict(CARTS._items))  # this test's cart, gone after it
-    seen = {}
+seen = {}
 
-    @dataclasses.dataclass
-    class TypedCartConfig(FakeCartConfig):
-        name: str = "typedcart"
+@dataclasses.dataclass
+class TypedCartConfig(FakeCartConfig):
+    name: str = "typedcart"
 
-    class TypedCart(FakeCart):
-        name = "typedcart"
-        Config = TypedCartConfig
+class TypedCart(FakeCart):
+    name = "typedcart"
+    Config = TypedCartConfig
 
-        @classmethod
-        def check_config(cls, config, Ts):
-            seen["check_config"] = (type(config), type(config.hal), Ts)
+    @classmethod
+    def check_config(cls, config, Ts):
+        seen["check_config"] = [type(config) is Config, type(config.hal) is TypedCartConfig, Ts]
 
-        @classmethod
-        def from_config(cls, hal_config, exp):
-            seen["from_config"] = type(hal_config)
-            return super().from_config(hal_config, exp)
+    @classmethod
+    def from_config(cls, hal_config, exp):
+        seen["from_config"] = type(hal_config) is TypedCartConfig
+        return super().from_config(hal_config, exp)
 
-    cpsmc.register_cart(TypedCart)
-    result = cpsmc.run(overrides=["hal=typedcart", *AT_100HZ, "duration=0.3"])
-    assert result.metrics["status"] == "ok", result.metrics
-    assert seen == {"check_config": (schemas.Config, TypedCartConfig, 0.01), "from_config": TypedCartConfig}
+cpsmc.register_cart(TypedCart)
+result = cpsmc.run(overrides=sys.argv[1:])
+print(json.dumps({"status": result.metrics["status"], **seen}))
+"""
+
+
+def test_a_cart_plug_in_gets_its_own_config_object_and_the_typed_config(tmp_path):
+    """In a process of its own: a registered cart stays in Hydra's ConfigStore."""
+    env = {**os.environ, "PYTHONPATH": f"{ROOT / 'tests'}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    proc = subprocess.run([sys.executable, "-c", TYPED_CART, "hal=typedcart", *AT_100HZ, "duration=0.3"],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout.splitlines()[-1]) == {"status": "ok", "check_config": [True, True, 0.01],
+                                                        "from_config": True}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 from typing import Optional
 
 from cpsmc.config.build import ConfigError, Experiment, build
@@ -27,7 +28,8 @@ def prepare(cfg, controllers: Optional[dict] = None) -> Experiment:
 
 
 def montecarlo_controllers(cfg, hydra, memo: Optional[dict] = None) -> Optional[dict]:
-    """None for a config that is no Monte Carlo; else name → config of every
+    """None for a config that is no Monte Carlo; else name → the typed
+    controller section (:func:`cpsmc.config.typed.typed_config`) of every
     controller in ``montecarlo.controllers`` other than the run's own, as
     ``controller=<name>`` composes it with the job's other overrides (but its
     shard, ``montecarlo.shard``, which no controller reads), on the job's own
@@ -45,8 +47,8 @@ def montecarlo_controllers(cfg, hydra, memo: Optional[dict] = None) -> Optional[
     from hydra import compose as hydra_compose
     from hydra.core.global_hydra import GlobalHydra
 
-    from cpsmc.config.typed import to_dict
     from cpsmc.config.compose import override_key
+    from cpsmc.config.typed import typed_config
     from cpsmc.config.explain import one_line
     from cpsmc.controllers import CONTROLLERS
 
@@ -58,21 +60,21 @@ def montecarlo_controllers(cfg, hydra, memo: Optional[dict] = None) -> Optional[
         return None
     if not GlobalHydra.instance().is_initialized():  # (cpsmc's own conf/ would give other gains, silently)
         raise RuntimeError("a Monte Carlo's controllers are composed inside a Hydra application (its search path)")
-    cfg = to_dict(cfg)
+    config = typed_config(cfg)
     overrides = [o for o in hydra["overrides"]["task"] if not chooses_controller(o)]
     overrides += [o for o in hydra["overrides"]["hydra"] if override_key(o) == "hydra.searchpath"]
     config_name = hydra["job"]["config_name"] or "config"
     memo = {} if memo is None else memo
     out = {}
-    for name in cfg["montecarlo"]["controllers"]:
-        if name == cfg["controller"]["name"] or name in out:
+    for name in config.montecarlo.controllers:
+        if name == config.controller.name or name in out:
             continue  # (the run's own is cfg's; a name twice is refused by the check)
         if name not in CONTROLLERS:
             raise ConfigError(f"montecarlo.controllers: must be one of {CONTROLLERS.names()}, got {name!r}")
         chosen = (config_name, *overrides, f"controller={name}")
         if chosen not in memo:
             try:
-                memo[chosen] = to_dict(hydra_compose(config_name=config_name, overrides=list(chosen[1:])))["controller"]
+                memo[chosen] = typed_config(hydra_compose(config_name=config_name, overrides=list(chosen[1:]))).controller
             except Exception as exc:
                 raise ConfigError(f"montecarlo.controllers: {name}: {one_line(exc)}") from None
         out[name] = copy.deepcopy(memo[chosen])  # (each job's own: nothing it changes reaches another)
@@ -80,13 +82,15 @@ def montecarlo_controllers(cfg, hydra, memo: Optional[dict] = None) -> Optional[
 
 
 def resolved_job(cfg, controllers: Optional[dict]) -> dict:
-    """The job's resolved config as its identity hashes it and the Monte Carlo
-    reads it: with ``montecarlo.controller_configs`` (:func:`montecarlo_controllers`)."""
+    """The job's resolved config as its identity hashes it and its results
+    store entry keeps it: with ``montecarlo.controller_configs``, each other
+    controller's section (:func:`montecarlo_controllers`) as a mapping."""
     from cpsmc.config.typed import to_dict
 
     plain = to_dict(cfg)
     if controllers is not None:
-        plain["montecarlo"]["controller_configs"] = controllers
+        plain["montecarlo"]["controller_configs"] = {name: dataclasses.asdict(section)
+                                                     for name, section in controllers.items()}
     return plain
 
 

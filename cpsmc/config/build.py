@@ -371,10 +371,9 @@ def build_sim_cart(config, plant: Plant, design: CartPoleModel, settings: RunSet
 def build(cfg, controllers: Optional[dict] = None) -> Experiment:
     """Build (and so validate) everything a run needs from a composed config
     (a DictConfig, or the plain dict of a saved one). controllers: for
-    experiment=montecarlo, name → composed config of each other controller
-    (:attr:`Experiment.montecarlo_controllers`)."""
-    from cpsmc.config.typed import group
-
+    experiment=montecarlo, name → typed controller section of each other
+    controller (:attr:`Experiment.montecarlo_controllers`,
+    :func:`cpsmc.app.prepare.montecarlo_controllers`)."""
     resolved = {key: value for key, value in to_dict(cfg).items() if key != "hydra"}
     config = typed_config(resolved)
     if config.live is not None:
@@ -412,5 +411,4 @@ def build(cfg, controllers: Optional[dict] = None) -> Experiment:
     return Experiment(config, resolved, design, plant, controller, scenario, settings,
                       u_ref=reference_force(design), rng=rng, cart=cart, estimator=estimator,
                       sensor_spec=sensor_spec, fault=fault,
-                      montecarlo_controllers=None if controllers is None else
-                      {name: group("controller", node) for name, node in controllers.items()})
+                      montecarlo_controllers=controllers)
