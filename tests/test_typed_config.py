@@ -2,11 +2,13 @@
 would make, one-line refusals on the way, and nothing past build reads a config dict."""
 
 import collections.abc
+import dataclasses
 import json
 import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Dict, List, Optional
 
 import pytest
 from omegaconf import OmegaConf
@@ -16,7 +18,7 @@ from cpsmc.common.errors import ConfigError
 from cpsmc.config import compose as schemas
 from cpsmc.config.build import build
 from cpsmc.config.compose import compose
-from cpsmc.config.typed import to_dict, typed_config
+from cpsmc.config.typed import section, to_dict, typed_config
 from cpsmc.plants import PLANTS
 from tests.test_control_loop import AT_100HZ
 
@@ -56,11 +58,43 @@ def _plain(*overrides, change=None) -> dict:
     (lambda c: c["controller"].update(name="nosuch"), "controller.name: must be one of"),
     (lambda c: c["hal"].update(name="nosuch"), "hal.name: must be one of"),
     (lambda c: c.update(plant=None), "plant: no option chosen"),
+    (lambda c: c.update(objective=None), "objective: must be a mapping of its keys, got None"),
+    (lambda c: c["hal"].update(realtime=None), "hal.realtime: must be a mapping of its keys, got None"),
+    (lambda c: c["hal"].update(sensor=5), "hal.sensor: must be a mapping of its keys, got 5"),
 ])
 def test_a_saved_config_that_no_schema_fits_is_refused_in_one_line_naming_the_key(change, line):
     with pytest.raises(ConfigError) as exc:
         typed_config(_plain(change=change))
     assert str(exc.value).startswith(line) and "\n" not in str(exc.value), str(exc.value)
+
+
+def test_a_monte_carlo_distribution_is_a_section_too():
+    with pytest.raises(ConfigError, match=r"^montecarlo\.m_factor\.typo: unknown key$"):
+        typed_config(_plain("experiment=montecarlo", change=lambda c: c["montecarlo"]["m_factor"].update(typo=1)))
+
+
+@dataclasses.dataclass
+class Inner:
+    a: int = 1
+
+
+@dataclasses.dataclass
+class PluginSchema:
+    """The annotations a plug-in's schema may use for nested sections."""
+
+    sub: Inner | None = None
+    items: List[Inner] = dataclasses.field(default_factory=list)
+    maybe: Optional[List[Inner]] = None
+    table: Dict[str, float] = dataclasses.field(default_factory=dict)
+
+
+def test_a_plug_in_s_nested_sections_are_typed_as_omegaconf_types_them():
+    node = {"sub": {"a": 2}, "items": [{"a": 3}], "maybe": [{"a": 4}, {"a": 5}], "table": {"k": 1.0}}
+    typed = section("hal", node, PluginSchema)
+    assert typed == OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(PluginSchema), node))
+    assert typed.sub == Inner(2) and typed.maybe[1] == Inner(5) and typed.table == {"k": 1.0}
+    with pytest.raises(ConfigError, match=r"^hal\.items\[0\]\.b: unknown key$"):
+        section("hal", {**node, "items": [{"a": 3, "b": 1}]}, PluginSchema)
 
 
 class SealedDocument(collections.abc.Mapping):

@@ -197,19 +197,21 @@ def run(controller: Optional[str] = None, scenario: Optional[str] = None,
     from cpsmc.config.build import build
     from cpsmc.config.compose import compose
     from cpsmc.config.explain import one_line
+    from cpsmc.config.typed import typed_config
 
     ov = overrides_list(controller, scenario, overrides, kwargs)
     try:
         cfg = compose(ov)
     except Exception as exc:
         raise ConfigError(one_line(exc)) from None
-    exp = build(cfg)
-    if exp.config.montecarlo is not None:
+    config = typed_config(cfg)
+    if config.montecarlo is not None:
         raise ConfigError("experiment: cpsmc.run runs single runs; use the cpsmc command for "
                           "experiment=montecarlo")
-    if exp.config.live.enabled:  # (the command line serves it beside the run; this call would serve nothing)
+    if config.live.enabled:  # (the command line serves it beside the run; this call would serve nothing)
         raise ConfigError("live: the live view is served by the command line (python experiments/run.py "
                           "live=true ...), not by cpsmc.run")
+    exp = build(config)
     for line in exp.never_happens():
         warnings.warn(line, stacklevel=2)
     result = exp.run()

@@ -21,6 +21,7 @@ from cpsmc.app.prepare import prepare as build
 from cpsmc.common import settings
 from cpsmc.config.explain import one_line
 from cpsmc.config.hydra_private import Composer, hydra_reading
+from cpsmc.config.typed import typed_config
 
 # Hydra flags after which no run happens (help, printing the config, ...).
 _INFO_FLAGS = {"--help", "-h", "--hydra-help", "--version", "--cfg", "-c", "--info", "-i",
@@ -251,12 +252,10 @@ def cpsmc_sweeps(base, added: list[str]) -> bool:
     return "hydra/sweeper=cpsmc" in added or base.hydra.sweeper.get("_target_") == CPSMC_SWEEPER
 
 
-def _reusable(cfg, controllers: Optional[dict]) -> bool:
+def _reusable(cfg, config, controllers: Optional[dict]) -> bool:
     """With sweep.reuse=true, whether the results store holds this job's finished
-    result (controllers: its :func:`cpsmc.app.prepare.montecarlo_controllers`)."""
-    from cpsmc.config.typed import typed_config
-
-    config = typed_config(cfg)
+    result (cfg: the job's composed config, config: it typed; controllers: its
+    :func:`cpsmc.app.prepare.montecarlo_controllers`)."""
     if not config.sweep.reuse:
         return False
     from cpsmc.io.store import ResultStore, Unfileable, job_identity
@@ -280,8 +279,9 @@ def check_job(cfg, memo: Optional[dict] = None) -> None:
     task = OmegaConf.masked_copy(cfg, [key for key in cfg if key != "hydra"])
     check_store(task)  # a sweep value may name the store
     controllers = montecarlo_controllers(task, cfg.hydra, memo)
-    if not _reusable(task, controllers):
-        build(task, controllers=controllers)
+    config = typed_config(task)
+    if not _reusable(task, config, controllers):
+        build(config, controllers=controllers)
 
 
 def refuse(exc: BaseException) -> None:

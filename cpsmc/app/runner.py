@@ -188,7 +188,7 @@ def run_job(cfg: DictConfig) -> float:
                 print(f"warning: {not_reused(entry, exc)}", file=sys.stderr)
 
     try:
-        exp = build(cfg, controllers=controllers)
+        exp = build(cfg if config is None else config, controllers=controllers)
     except ConfigError as exc:
         return refused(exc)
 

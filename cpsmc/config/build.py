@@ -54,9 +54,9 @@ class Experiment:
     """A built experiment, ready to run once.
 
     config: the run's typed config (:class:`cpsmc.config.compose.Config`);
-    resolved: the same config as the plain, resolved mapping that is written to
-    the run's files and hashed for the results store (a document: no code
-    reads a setting from it)."""
+    resolved: the same config as a plain, resolved mapping, a document for
+    the user (:attr:`cpsmc.app.api.Result.config`): no code reads a setting
+    from it."""
 
     config: Any
     resolved: dict
@@ -370,12 +370,18 @@ def build_sim_cart(config, plant: Plant, design: CartPoleModel, settings: RunSet
 
 def build(cfg, controllers: Optional[dict] = None) -> Experiment:
     """Build (and so validate) everything a run needs from a composed config
-    (a DictConfig, or the plain dict of a saved one). controllers: for
+    (a DictConfig, the plain dict of a saved one, or the typed config
+    :func:`cpsmc.config.typed.typed_config` made of either). controllers: for
     experiment=montecarlo, name → typed controller section of each other
     controller (:attr:`Experiment.montecarlo_controllers`,
     :func:`cpsmc.app.prepare.montecarlo_controllers`)."""
-    resolved = {key: value for key, value in to_dict(cfg).items() if key != "hydra"}
-    config = typed_config(resolved)
+    from cpsmc.config.compose import Config
+
+    if isinstance(cfg, Config):  # typed already (its mapping is the resolved config, in the same order)
+        config, resolved = cfg, dataclasses.asdict(cfg)
+    else:
+        resolved = {key: value for key, value in to_dict(cfg).items() if key != "hydra"}
+        config = typed_config(resolved)
     if config.live is not None:
         from cpsmc.io.live import check as check_live
 

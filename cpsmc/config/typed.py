@@ -21,6 +21,7 @@ event by :func:`cpsmc.core.scenarios.make_event` when the scenario is built.
 from __future__ import annotations
 
 import dataclasses
+import types
 import typing
 from typing import Any
 
@@ -31,10 +32,6 @@ from cpsmc.common.errors import ConfigError
 #: The config groups whose schema depends on the option chosen, and the key
 #: that names the option.
 GROUP_SELECTORS = {"plant": "backend", "controller": "name", "scenario": "name", "hal": "name"}
-
-#: Run-wide sections with a schema of their own (``montecarlo`` may be null).
-SECTIONS = ("metrics", "log", "objective", "live", "sweep", "montecarlo")
-
 
 def to_dict(cfg) -> dict:
     """A composed config (DictConfig or dict) as a plain, resolved dict."""
@@ -71,20 +68,56 @@ def group_schema(group: str, node) -> type:
     raise ConfigError(f"{group}.{selector}: must be one of {sorted(options)}, got {chosen!r}")
 
 
-def _nested_schema(schema, field: dataclasses.Field):
-    """The dataclass a mapping under ``field`` of ``schema`` stands for (a
-    nested section), from the field's default factory or its annotation
-    (``Optional[MonteCarloConfig]``); None for a plain mapping."""
-    if field.default_factory is not dataclasses.MISSING:
-        made = field.default_factory()
-        if dataclasses.is_dataclass(made):
-            return type(made)
-    try:  # (only for a mapping without a dataclass default: annotations are costly to read)
-        hint = typing.get_type_hints(schema).get(field.name)
-    except Exception:  # an annotation that does not resolve names no dataclass
+def _alternatives(hint) -> tuple:
+    """The types ``hint`` allows: X of ``Optional[X]`` or ``X | None``, or ``hint`` itself."""
+    return typing.get_args(hint) if typing.get_origin(hint) in (typing.Union, types.UnionType) else (hint,)
+
+
+def _dataclass_in(hint):
+    """The dataclass ``hint`` names, directly or as ``Optional[X]``/``X | None``; else None."""
+    return next((c for c in _alternatives(hint) if isinstance(c, type) and dataclasses.is_dataclass(c)), None)
+
+
+def _list_item_dataclass(hint):
+    """The dataclass X of ``List[X]`` (``Optional[List[X]]``, ``list[X]``); else None."""
+    for alternative in _alternatives(hint):
+        if typing.get_origin(alternative) is list and typing.get_args(alternative):
+            return _dataclass_in(typing.get_args(alternative)[0])
+    return None
+
+
+def _hint(schema, field: dataclasses.Field):
+    """``field``'s annotation, resolved (postponed annotations are strings);
+    None where it does not resolve (then it names no dataclass). Read only
+    where a value needs it: annotations are costly to read."""
+    if not isinstance(field.type, str):
+        return field.type
+    try:
+        return typing.get_type_hints(schema).get(field.name)
+    except Exception:
         return None
-    candidates = typing.get_args(hint) if typing.get_origin(hint) is typing.Union else (hint,)
-    return next((c for c in candidates if isinstance(c, type) and dataclasses.is_dataclass(c)), None)
+
+
+def _typed_value(prefix: str, value, schema, field: dataclasses.Field):
+    """The value of ``field`` of ``schema`` (under key ``prefix``) typed: a
+    mapping for a dataclass field (its default factory's, or its annotation's,
+    ``Optional[X]`` too) becomes that dataclass, each mapping of a list of
+    dataclasses (``List[X]``) one; a field whose default is a section takes
+    only a mapping; anything else is kept as it is."""
+    factory = field.default_factory
+    made = factory() if factory is not dataclasses.MISSING else None
+    if dataclasses.is_dataclass(made):  # a section with defaults: it must be there, as a mapping
+        if not isinstance(value, dict):
+            raise ConfigError(f"{prefix}: must be a mapping of its keys, got {value!r}")
+        return section(prefix, value, type(made))
+    if isinstance(value, dict):
+        nested = _dataclass_in(_hint(schema, field))
+        return section(prefix, value, nested) if nested is not None else value
+    if isinstance(value, list) and any(isinstance(item, dict) for item in value):
+        item = _list_item_dataclass(_hint(schema, field))
+        if item is not None:
+            return [section(f"{prefix}[{i}]", v, item) if isinstance(v, dict) else v for i, v in enumerate(value)]
+    return value
 
 
 def section(prefix: str, node: dict, schema: type) -> Any:
@@ -99,15 +132,7 @@ def section(prefix: str, node: dict, schema: type) -> Any:
     for key in node:
         if key not in names:
             raise ConfigError(f"{prefix}.{key}: unknown key")
-    values = {}
-    for field in fields:
-        value = node[field.name]
-        if isinstance(value, dict):
-            nested = _nested_schema(schema, field)
-            if nested is not None:
-                value = section(f"{prefix}.{field.name}", value, nested)
-        values[field.name] = value
-    return schema(**values)
+    return schema(**{f.name: _typed_value(f"{prefix}.{f.name}", node[f.name], schema, f) for f in fields})
 
 
 def group(name: str, node) -> Any:
@@ -129,14 +154,14 @@ def typed_config(cfg) -> Any:
     for key in sorted(fields - set(plain) - {"montecarlo", "experiment_name"}):  # (those two may be absent: null)
         raise ConfigError(deleted(key))
     values = {key: group(key, plain[key]) for key in GROUP_SELECTORS}
-    declared = {f.name: f for f in dataclasses.fields(Config)}
-    for key in SECTIONS:
-        node = plain.get(key)
-        if node is not None and not isinstance(node, dict):
-            raise ConfigError(f"{key}: must be a mapping of its keys, got {node!r}")
-        values[key] = section(key, node, _nested_schema(Config, declared[key])) if node is not None else None
-    for key in fields - set(values):
-        values[key] = plain.get(key)
+    hints = typing.get_type_hints(Config)
+    for field in dataclasses.fields(Config):
+        if field.name in values:
+            continue
+        value = plain.get(field.name)
+        if value is not None and not isinstance(value, dict) and _dataclass_in(hints[field.name]) is not None:
+            raise ConfigError(f"{field.name}: must be a mapping of its keys, got {value!r}")  # (montecarlo: 3)
+        values[field.name] = _typed_value(field.name, value, Config, field)
     return Config(**values)
 
 
