@@ -86,15 +86,33 @@ class PluginSchema:
     items: List[Inner] = dataclasses.field(default_factory=list)
     maybe: Optional[List[Inner]] = None
     table: Dict[str, float] = dataclasses.field(default_factory=dict)
+    named: Dict[str, Inner] = dataclasses.field(default_factory=dict)
+    optional_default: Optional[Inner] = dataclasses.field(default_factory=Inner)
+
+
+@dataclasses.dataclass
+class ForwardSchema:
+    """Forward references in annotations that are not strings (no postponed annotations)."""
+
+    items: List["Inner"] = dataclasses.field(default_factory=list)
+    sub: Optional["Inner"] = None
 
 
 def test_a_plug_in_s_nested_sections_are_typed_as_omegaconf_types_them():
-    node = {"sub": {"a": 2}, "items": [{"a": 3}], "maybe": [{"a": 4}, {"a": 5}], "table": {"k": 1.0}}
+    node = {"sub": {"a": 2}, "items": [{"a": 3}], "maybe": [{"a": 4}, {"a": 5}], "table": {"k": 1.0},
+            "named": {"x": {"a": 6}}, "optional_default": None}
     typed = section("hal", node, PluginSchema)
     assert typed == OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(PluginSchema), node))
     assert typed.sub == Inner(2) and typed.maybe[1] == Inner(5) and typed.table == {"k": 1.0}
-    with pytest.raises(ConfigError, match=r"^hal\.items\[0\]\.b: unknown key$"):
-        section("hal", {**node, "items": [{"a": 3, "b": 1}]}, PluginSchema)
+    assert typed.named == {"x": Inner(6)} and typed.optional_default is None
+    for change, line in (({"items": [{"a": 3, "b": 1}]}, r"^hal\.items\[0\]\.b: unknown key$"),
+                         ({"named": {"x": {"b": 1, "a": 1}}}, r"^hal\.named\.x\.b: unknown key$")):
+        with pytest.raises(ConfigError, match=line):
+            section("hal", {**node, **change}, PluginSchema)
+    forward = {"items": [{"a": 3}], "sub": {"a": 4}}
+    assert section("hal", forward, ForwardSchema) == ForwardSchema([Inner(3)], Inner(4))
+    with pytest.raises(ConfigError, match=r"^hal\.sub\.zz: unknown key$"):
+        section("hal", {**forward, "sub": {"a": 4, "zz": 1}}, ForwardSchema)
 
 
 class SealedDocument(collections.abc.Mapping):

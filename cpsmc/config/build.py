@@ -55,8 +55,8 @@ class Experiment:
 
     config: the run's typed config (:class:`cpsmc.config.compose.Config`);
     resolved: the same config as a plain, resolved mapping, a document for
-    the user (:attr:`cpsmc.app.api.Result.config`): no code reads a setting
-    from it."""
+    the user (:attr:`cpsmc.app.api.Result.config`, which ``Result.save``
+    writes): no run code reads a setting from it."""
 
     config: Any
     resolved: dict
@@ -377,7 +377,7 @@ def build(cfg, controllers: Optional[dict] = None) -> Experiment:
     :func:`cpsmc.app.prepare.montecarlo_controllers`)."""
     from cpsmc.config.compose import Config
 
-    if isinstance(cfg, Config):  # typed already (its mapping is the resolved config, in the same order)
+    if isinstance(cfg, Config):  # typed already (of a composition: its mapping is the resolved config, same order)
         config, resolved = cfg, dataclasses.asdict(cfg)
     else:
         resolved = {key: value for key, value in to_dict(cfg).items() if key != "hydra"}

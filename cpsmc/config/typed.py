@@ -78,19 +78,21 @@ def _dataclass_in(hint):
     return next((c for c in _alternatives(hint) if isinstance(c, type) and dataclasses.is_dataclass(c)), None)
 
 
-def _list_item_dataclass(hint):
-    """The dataclass X of ``List[X]`` (``Optional[List[X]]``, ``list[X]``); else None."""
+def _container_item_dataclass(hint, origin: type):
+    """The dataclass X of ``List[X]`` (``origin`` list) or of ``Dict[str, X]``
+    (``origin`` dict), ``Optional`` of either too; else None."""
     for alternative in _alternatives(hint):
-        if typing.get_origin(alternative) is list and typing.get_args(alternative):
-            return _dataclass_in(typing.get_args(alternative)[0])
+        if typing.get_origin(alternative) is origin and typing.get_args(alternative):
+            return _dataclass_in(typing.get_args(alternative)[-1])
     return None
 
 
 def _hint(schema, field: dataclasses.Field):
-    """``field``'s annotation, resolved (postponed annotations are strings);
-    None where it does not resolve (then it names no dataclass). Read only
-    where a value needs it: annotations are costly to read."""
-    if not isinstance(field.type, str):
+    """``field``'s annotation, resolved (postponed annotations are strings,
+    and ``List["X"]`` holds a forward reference); None where it does not
+    resolve (then it names no dataclass). Read only where a value needs it:
+    annotations are costly to read."""
+    if isinstance(field.type, type):
         return field.type
     try:
         return typing.get_type_hints(schema).get(field.name)
@@ -99,22 +101,31 @@ def _hint(schema, field: dataclasses.Field):
 
 
 def _typed_value(prefix: str, value, schema, field: dataclasses.Field):
-    """The value of ``field`` of ``schema`` (under key ``prefix``) typed: a
-    mapping for a dataclass field (its default factory's, or its annotation's,
-    ``Optional[X]`` too) becomes that dataclass, each mapping of a list of
-    dataclasses (``List[X]``) one; a field whose default is a section takes
-    only a mapping; anything else is kept as it is."""
+    """The value of ``field`` of ``schema`` (under key ``prefix``) typed, as
+    OmegaConf types a structured config: a mapping for a dataclass field (its
+    default factory's, or its annotation's, ``Optional[X]`` too) becomes that
+    dataclass, so does each mapping of a ``List[X]`` or ``Dict[str, X]``; a
+    field whose default is a section takes only a mapping (or null where its
+    annotation allows None); anything else is kept as it is."""
     factory = field.default_factory
     made = factory() if factory is not dataclasses.MISSING else None
-    if dataclasses.is_dataclass(made):  # a section with defaults: it must be there, as a mapping
-        if not isinstance(value, dict):
-            raise ConfigError(f"{prefix}: must be a mapping of its keys, got {value!r}")
-        return section(prefix, value, type(made))
+    if dataclasses.is_dataclass(made):  # a section with defaults: there, as a mapping
+        if isinstance(value, dict):
+            return section(prefix, value, type(made))
+        if value is None and type(None) in _alternatives(_hint(schema, field)):
+            return None
+        raise ConfigError(f"{prefix}: must be a mapping of its keys, got {value!r}")
     if isinstance(value, dict):
-        nested = _dataclass_in(_hint(schema, field))
-        return section(prefix, value, nested) if nested is not None else value
+        hint = _hint(schema, field)
+        nested = _dataclass_in(hint)
+        if nested is not None:
+            return section(prefix, value, nested)
+        item = _container_item_dataclass(hint, dict)
+        if item is not None:
+            return {k: section(f"{prefix}.{k}", v, item) if isinstance(v, dict) else v for k, v in value.items()}
+        return value
     if isinstance(value, list) and any(isinstance(item, dict) for item in value):
-        item = _list_item_dataclass(_hint(schema, field))
+        item = _container_item_dataclass(_hint(schema, field), list)
         if item is not None:
             return [section(f"{prefix}[{i}]", v, item) if isinstance(v, dict) else v for i, v in enumerate(value)]
     return value
