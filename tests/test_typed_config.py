@@ -18,7 +18,7 @@ from cpsmc.common.errors import ConfigError
 from cpsmc.config import compose as schemas
 from cpsmc.config.build import build
 from cpsmc.config.compose import compose
-from cpsmc.config.typed import section, to_dict, typed_config
+from cpsmc.config.typed import to_dict, typed_config, typed_section
 from cpsmc.plants import PLANTS
 from tests.test_control_loop import AT_100HZ
 
@@ -101,18 +101,18 @@ class ForwardSchema:
 def test_a_plug_in_s_nested_sections_are_typed_as_omegaconf_types_them():
     node = {"sub": {"a": 2}, "items": [{"a": 3}], "maybe": [{"a": 4}, {"a": 5}], "table": {"k": 1.0},
             "named": {"x": {"a": 6}}, "optional_default": None}
-    typed = section("hal", node, PluginSchema)
+    typed = typed_section("hal", node, PluginSchema)
     assert typed == OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(PluginSchema), node))
     assert typed.sub == Inner(2) and typed.maybe[1] == Inner(5) and typed.table == {"k": 1.0}
     assert typed.named == {"x": Inner(6)} and typed.optional_default is None
     for change, line in (({"items": [{"a": 3, "b": 1}]}, r"^hal\.items\[0\]\.b: unknown key$"),
                          ({"named": {"x": {"b": 1, "a": 1}}}, r"^hal\.named\.x\.b: unknown key$")):
         with pytest.raises(ConfigError, match=line):
-            section("hal", {**node, **change}, PluginSchema)
+            typed_section("hal", {**node, **change}, PluginSchema)
     forward = {"items": [{"a": 3}], "sub": {"a": 4}}
-    assert section("hal", forward, ForwardSchema) == ForwardSchema([Inner(3)], Inner(4))
+    assert typed_section("hal", forward, ForwardSchema) == ForwardSchema([Inner(3)], Inner(4))
     with pytest.raises(ConfigError, match=r"^hal\.sub\.zz: unknown key$"):
-        section("hal", {**forward, "sub": {"a": 4, "zz": 1}}, ForwardSchema)
+        typed_section("hal", {**forward, "sub": {"a": 4, "zz": 1}}, ForwardSchema)
 
 
 class SealedDocument(collections.abc.Mapping):

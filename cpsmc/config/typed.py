@@ -9,7 +9,8 @@ scenario's, ``hal`` of its cart's ``Config``; ``metrics``, ``log``, ``live``,
 ``sweep``, ``objective`` and ``montecarlo`` of theirs. On the way it refuses,
 in one line naming the key, a key no schema declares (``+plant.typo=1`` gets
 past Hydra), a key the schema declares that the config lacks (Hydra's
-``~key``) and a group left without an option (``~controller``).
+``~key``), a group left without an option (``~controller``) and a section
+that is no mapping (``objective: null`` in a saved file).
 
 Past this point code reads attributes (``config.hal.name``,
 ``config.plant.dt``); :func:`cpsmc.config.build.build` checks the values. Lists
@@ -32,6 +33,7 @@ from cpsmc.common.errors import ConfigError
 #: The config groups whose schema depends on the option chosen, and the key
 #: that names the option.
 GROUP_SELECTORS = {"plant": "backend", "controller": "name", "scenario": "name", "hal": "name"}
+
 
 def to_dict(cfg) -> dict:
     """A composed config (DictConfig or dict) as a plain, resolved dict."""
@@ -111,7 +113,7 @@ def _typed_value(prefix: str, value, schema, field: dataclasses.Field):
     made = factory() if factory is not dataclasses.MISSING else None
     if dataclasses.is_dataclass(made):  # a section with defaults: there, as a mapping
         if isinstance(value, dict):
-            return section(prefix, value, type(made))
+            return typed_section(prefix, value, type(made))
         if value is None and type(None) in _alternatives(_hint(schema, field)):
             return None
         raise ConfigError(f"{prefix}: must be a mapping of its keys, got {value!r}")
@@ -119,19 +121,19 @@ def _typed_value(prefix: str, value, schema, field: dataclasses.Field):
         hint = _hint(schema, field)
         nested = _dataclass_in(hint)
         if nested is not None:
-            return section(prefix, value, nested)
+            return typed_section(prefix, value, nested)
         item = _container_item_dataclass(hint, dict)
         if item is not None:
-            return {k: section(f"{prefix}.{k}", v, item) if isinstance(v, dict) else v for k, v in value.items()}
+            return {k: typed_section(f"{prefix}.{k}", v, item) if isinstance(v, dict) else v for k, v in value.items()}
         return value
     if isinstance(value, list) and any(isinstance(item, dict) for item in value):
         item = _container_item_dataclass(_hint(schema, field), list)
         if item is not None:
-            return [section(f"{prefix}[{i}]", v, item) if isinstance(v, dict) else v for i, v in enumerate(value)]
+            return [typed_section(f"{prefix}[{i}]", v, item) if isinstance(v, dict) else v for i, v in enumerate(value)]
     return value
 
 
-def section(prefix: str, node: dict, schema: type) -> Any:
+def typed_section(prefix: str, node: dict, schema: type) -> Any:
     """``node`` as an instance of the dataclass ``schema``, nested sections
     too; refuses, naming the key under ``prefix``, a key ``schema`` does not
     declare and one it declares that ``node`` lacks."""
@@ -146,16 +148,19 @@ def section(prefix: str, node: dict, schema: type) -> Any:
     return schema(**{f.name: _typed_value(f"{prefix}.{f.name}", node[f.name], schema, f) for f in fields})
 
 
-def group(name: str, node) -> Any:
+def typed_group(name: str, node) -> Any:
     """Config group ``name``'s mapping ``node`` as an instance of its chosen option's schema."""
-    return section(name, node, group_schema(name, node))
+    return typed_section(name, node, group_schema(name, node))
 
 
 def typed_config(cfg) -> Any:
     """The composed config ``cfg`` (DictConfig or plain dict; resolved here)
     as a :class:`cpsmc.config.compose.Config` of typed sections; Hydra's own
-    ``hydra`` node, if there, is left out."""
+    ``hydra`` node, if there, is left out. A typed config is returned as it is."""
     from cpsmc.config.compose import Config
+
+    if isinstance(cfg, Config):
+        return cfg
 
     plain = {key: value for key, value in to_dict(cfg).items() if key != "hydra"}
     fields = {f.name for f in dataclasses.fields(Config)}
@@ -164,7 +169,7 @@ def typed_config(cfg) -> Any:
             raise ConfigError(f"{key}: unknown key")
     for key in sorted(fields - set(plain) - {"montecarlo", "experiment_name"}):  # (those two may be absent: null)
         raise ConfigError(deleted(key))
-    values = {key: group(key, plain[key]) for key in GROUP_SELECTORS}
+    values = {key: typed_group(key, plain[key]) for key in GROUP_SELECTORS}
     hints = typing.get_type_hints(Config)
     for field in dataclasses.fields(Config):
         if field.name in values:
@@ -176,5 +181,5 @@ def typed_config(cfg) -> Any:
     return Config(**values)
 
 
-__all__ = ["GROUP_SELECTORS", "deleted", "group", "group_schema", "section", "to_dict",
+__all__ = ["GROUP_SELECTORS", "deleted", "group_schema", "typed_group", "typed_section", "to_dict",
            "typed_config"]

@@ -376,7 +376,7 @@ def widened_search(quick: bool, progress: bool) -> dict:
     and ASTA (the paper's settings) from the same initial conditions, to test
     the paper's text against its table."""
     from cpsmc.config.build import build_controller, build_surface, resolve_surface_c
-    from cpsmc.config.typed import group
+    from cpsmc.config.typed import typed_group
 
     # The plants: Table 1's (the printed, hanging model) and the upright one, where
     # section 3.1's surface is carried with its sliding poles (the preset surface).
@@ -410,7 +410,7 @@ def widened_search(quick: bool, progress: bool) -> dict:
         design = lp.exp.design_model
         base = dataclasses.replace(lp.exp.config.controller, c=[float(v) for v in c], allow_unstable_surface=True)
         if isinstance(law, str):  # that registered law with the loop's gains and this switch's own
-            ctrl = build_controller(group("controller", {**dataclasses.asdict(base), "name": law, **extra}),
+            ctrl = build_controller(typed_group("controller", {**dataclasses.asdict(base), "name": law, **extra}),
                                     design, Ts)
         else:
             ctrl = law(build_surface(base, design), Ts, u_limit=base.u_limit, model=design, h=base.h, **extra)

@@ -300,7 +300,7 @@ def _controller_config(exp, name: str):
     them (:func:`cpsmc.app.prepare.montecarlo_controllers`: the job's own
     search path); without it (a config composed by hand), ``controller=name``
     as cpsmc's own ``conf/`` composes it on this plant."""
-    from cpsmc.config.typed import group
+    from cpsmc.config.typed import typed_group
 
     own = exp.config.controller
     if name == own.name:
@@ -310,7 +310,7 @@ def _controller_config(exp, name: str):
     if composed is not None:
         return dataclasses.replace(composed, **shared)
     try:
-        return group("controller", controller_config(name, exp.config.plant.backend, shared))
+        return typed_group("controller", controller_config(name, exp.config.plant.backend, shared))
     except ValueError as exc:
         raise ConfigError(f"montecarlo.controllers: {exc}") from None
 
