@@ -4,6 +4,7 @@ real-time options, and sessions against one cart process."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -305,6 +306,9 @@ def test_a_held_cart_refuses_a_second_controller_by_name_and_serves_the_next_aft
         if first.poll() is None:
             first.kill()
         counts = _stop_cart(cart)
+        from cpsmc.hal.can.unixbus import bus_root
+
+        shutil.rmtree(bus_root() / channel, ignore_errors=True)  # (the killed controller never closed its end)
     assert third.returncode == 0, third.stderr
     m = json.loads((tmp_path / "third" / "metrics.json").read_text())
     assert m["status"] == "ok", m

@@ -2,9 +2,11 @@
 finalise; hostile configs only ever give one-line errors; the CAN HAL and the
 virtual cart survive malformed frames and a 90 % bus-load flood."""
 
+import atexit
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import tempfile
@@ -255,6 +257,7 @@ def test_random_overrides_give_a_run_or_a_one_line_error(overrides):
 # and Monte Carlo distributions: the preflight composes what Hydra will, so a foreign
 # target or factory anywhere, or a bad value, is one line, and nothing else passes.
 HOSTILE_DIR = Path(tempfile.mkdtemp(prefix="cpsmc-hostile-"))
+atexit.register(shutil.rmtree, HOSTILE_DIR, ignore_errors=True)  # (made at import, for the strategies below)
 (HOSTILE_DIR / "hydra" / "job_logging").mkdir(parents=True)
 (HOSTILE_DIR / "evil.yaml").write_text(
     "defaults: [config, _self_]\nhydra: {callbacks: {e: {_target_: os.makedirs, _args_: [pwned]}}}\n")
