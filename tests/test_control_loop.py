@@ -250,9 +250,16 @@ def _start_cart(channel: str, *extra):
     return proc
 
 
-def _stop_cart(proc) -> dict:
+def _stop_cart(proc, channel: str) -> dict:
+    """Stop the cart of ``_start_cart(channel)``; its counts. The named channel's
+    directory goes too (a named channel outlives its cart, as a vcan interface does)."""
+    from cpsmc.hal.can.unixbus import bus_root
+
     proc.terminate()
-    out, _ = proc.communicate(timeout=20)
+    try:
+        out, _ = proc.communicate(timeout=20)
+    finally:
+        shutil.rmtree(bus_root() / channel, ignore_errors=True)
     return json.loads(out.strip().splitlines()[-1])
 
 
@@ -264,7 +271,7 @@ def test_a_sweep_of_several_jobs_against_one_cart_process_all_run(tmp_path):
                               f"hal.can.channel={channel}", "controller=asta", "duration=1",
                               "seed=0,1,2", f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path)
     finally:
-        counts = _stop_cart(cart)
+        counts = _stop_cart(cart, channel)
     assert proc.returncode == 0, proc.stderr
     statuses = [json.loads(p.read_text())["status"] for p in sorted((tmp_path / "sweep").glob("*/metrics.json"))]
     assert statuses == ["ok", "ok", "ok"], proc.stdout
@@ -305,10 +312,7 @@ def test_a_held_cart_refuses_a_second_controller_by_name_and_serves_the_next_aft
     finally:
         if first.poll() is None:
             first.kill()
-        counts = _stop_cart(cart)
-        from cpsmc.hal.can.unixbus import bus_root
-
-        shutil.rmtree(bus_root() / channel, ignore_errors=True)  # (the killed controller never closed its end)
+        counts = _stop_cart(cart, channel)
     assert third.returncode == 0, third.stderr
     m = json.loads((tmp_path / "third" / "metrics.json").read_text())
     assert m["status"] == "ok", m
