@@ -52,6 +52,13 @@ def pytest_configure(config):
         os.environ[PLUGIN_SITE] = f"{os.getpid()}:{install_plugin()}"
 
 
+def pytest_unconfigure(config):
+    """The process that installed the plug-in removes it (its workers have ended)."""
+    pid, _, site = os.environ.get(PLUGIN_SITE, "").partition(":")
+    if pid == str(os.getpid()) and site:
+        shutil.rmtree(Path(site).parent, ignore_errors=True)
+
+
 def _shared_root(tmp_path_factory) -> Path:
     """A directory every process of this test run shares (xdist's workers
     have one base directory each, under a common one), and no other run."""

@@ -3,6 +3,7 @@ controller's stale-sensor abort, and one back-to-back suite over each transport.
 
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -292,6 +293,8 @@ def transport(request, tmp_path):
         if hub is not None:
             hub.terminate()
             hub.wait(timeout=10)
+        if interface == "unix_datagram":  # (a channel directory outlives its cart)
+            shutil.rmtree(channel, ignore_errors=True)
 
 
 
