@@ -252,16 +252,16 @@ def cpsmc_sweeps(base, added: list[str]) -> bool:
     return "hydra/sweeper=cpsmc" in added or base.hydra.sweeper.get("_target_") == CPSMC_SWEEPER
 
 
-def _reusable(cfg, config, controllers: Optional[dict]) -> bool:
+def _reusable(config, controllers: Optional[dict]) -> bool:
     """With sweep.reuse=true, whether the results store holds this job's finished
-    result (cfg: the job's composed config, config: it typed; controllers: its
+    result (config: its typed config; controllers: its
     :func:`cpsmc.app.prepare.montecarlo_controllers`)."""
     if not config.sweep.reuse:
         return False
     from cpsmc.io.store import ResultStore, Unfileable, job_identity
 
     store = ResultStore.configured(config.sweep.store, os.getcwd())
-    plain = resolved_job(cfg, controllers)
+    plain = resolved_job(config, controllers)
     try:
         return store.lookup(job_identity(plain)) is not None  # (an untrusted store verifies nothing)
     except Unfileable:
@@ -280,7 +280,7 @@ def check_job(cfg, memo: Optional[dict] = None) -> None:
     check_store(task)  # a sweep value may name the store
     controllers = montecarlo_controllers(task, cfg.hydra, memo)
     config = typed_config(task)
-    if not _reusable(task, config, controllers):
+    if not _reusable(config, controllers):
         build(config, controllers=controllers)
 
 

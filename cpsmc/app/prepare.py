@@ -82,8 +82,8 @@ def montecarlo_controllers(cfg, hydra, memo: Optional[dict] = None) -> Optional[
 
 
 def resolved_job(cfg, controllers: Optional[dict]) -> dict:
-    """The job's resolved config as its identity hashes it and its results
-    store entry keeps it: with ``montecarlo.controller_configs``, each other
+    """The job's resolved config (``cfg``: composed, or typed) as its identity
+    hashes it and its results store entry keeps it: with ``montecarlo.controller_configs``, each other
     controller's section (:func:`montecarlo_controllers`) as a mapping."""
     from cpsmc.config.typed import to_dict
 

@@ -165,7 +165,7 @@ def run_job(cfg: DictConfig) -> float:
         from cpsmc.io.store import NotRepeatable, Unfileable, job_identity
 
         config = typed_config(cfg)
-        plain = resolved_job(cfg, controllers)
+        plain = resolved_job(config, controllers)
         identity = job_identity(plain)  # (before the store: a job that is never filed does not look at it)
         store = _store(config, hc)
     except NotRepeatable as exc:  # a wall-clock run: never filed; said when a reuse was asked for

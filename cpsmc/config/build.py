@@ -375,13 +375,8 @@ def build(cfg, controllers: Optional[dict] = None) -> Experiment:
     experiment=montecarlo, name → typed controller section of each other
     controller (:attr:`Experiment.montecarlo_controllers`,
     :func:`cpsmc.app.prepare.montecarlo_controllers`)."""
-    from cpsmc.config.compose import Config
-
-    if isinstance(cfg, Config):  # typed already (of a composition: its mapping is the resolved config, same order)
-        config, resolved = cfg, dataclasses.asdict(cfg)
-    else:
-        resolved = {key: value for key, value in to_dict(cfg).items() if key != "hydra"}
-        config = typed_config(resolved)
+    resolved = {key: value for key, value in to_dict(cfg).items() if key != "hydra"}
+    config = typed_config(resolved)
     if config.live is not None:
         from cpsmc.io.live import check as check_live
 

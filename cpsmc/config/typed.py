@@ -36,9 +36,13 @@ GROUP_SELECTORS = {"plant": "backend", "controller": "name", "scenario": "name",
 
 
 def to_dict(cfg) -> dict:
-    """A composed config (DictConfig or dict) as a plain, resolved dict."""
+    """A composed config (DictConfig, dict, or typed by :func:`typed_config`)
+    as a plain, resolved dict (of a typed composition: the same mapping, in the
+    same order, as of the composition itself)."""
     if isinstance(cfg, DictConfig):
         return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
+    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
+        return dataclasses.asdict(cfg)
     return dict(cfg)
 
 
