@@ -280,6 +280,40 @@ def test_plugin_code_covers_its_files_and_a_class_without_a_source_file_is_unfil
                                       "hydra-core", "omegaconf"}
 
 
+def test_the_same_distribution_installed_twice_is_the_same_code_and_an_edit_is_not(tmp_path, monkeypatch):
+    """What an installer writes about the install (where from, which tool, RECORD)
+    is not code: the same plug-in installed from another folder keeps its hash,
+    so its results and compiled kernels are found again; its files are code."""
+    site = tmp_path / "site"
+    (site / "installed_law").mkdir(parents=True)
+    (site / "installed_law" / "__init__.py").write_text("class Installed:\n    K = 1.0\n")
+    info = site / "installed_law-1.0.dist-info"
+    info.mkdir()
+    written = {"METADATA": "Metadata-Version: 2.1\nName: installed-law\nVersion: 1.0\n",
+               "entry_points.txt": "[cpsmc.controllers]\ninstalled = installed_law:Installed\n",
+               "top_level.txt": "installed_law\n", "INSTALLER": "pip\n", "REQUESTED": "",
+               "direct_url.json": json.dumps({"url": (tmp_path / "src-a").as_uri(), "dir_info": {}})}
+    for name, text in written.items():
+        (info / name).write_text(text)
+    (info / "RECORD").write_text("".join(f"{p},,\n" for p in ["installed_law/__init__.py", *(
+        f"installed_law-1.0.dist-info/{n}" for n in [*written, "RECORD"])]))
+    monkeypatch.syspath_prepend(str(site))
+    from installed_law import Installed
+
+    first = plugin_code(Installed)
+    assert first["distribution"] == "installed-law"
+    # Installed again, from another folder, by another tool.
+    (info / "direct_url.json").write_text(json.dumps({"url": (tmp_path / "src-b").as_uri(), "dir_info": {}}))
+    (info / "INSTALLER").write_text("uv\n")
+    (info / "RECORD").write_text((info / "RECORD").read_text() + "installed_law/__pycache__/x.pyc,,\n")
+    assert plugin_code(Installed)["sha256"] == first["sha256"]
+    for path, text in ((info / "entry_points.txt", "[cpsmc.controllers]\nother = installed_law:Installed\n"),
+                       (site / "installed_law" / "__init__.py", "class Installed:\n    K = 2.0\n")):
+        before = plugin_code(Installed)["sha256"]
+        path.write_text(text)
+        assert plugin_code(Installed)["sha256"] != before, path.name
+
+
 def test_a_controller_without_a_source_file_runs_is_never_filed_nor_reused_and_says_so(tmp_path):
     """A law typed into a notebook or ``python -c``: nothing to hash, so nothing to trust."""
     import dataclasses

@@ -22,6 +22,14 @@ class Unfileable(Exception):
 #: package's directory must not change the package's hash.
 NOT_CODE = ("__pycache__", "outputs", "multirun")
 
+#: The files an installer writes into a distribution's ``.dist-info`` about the
+#: install itself, not the code: where it came from (PEP 610 ``direct_url.json``,
+#: a path that differs between two installs of the same code), which tool
+#: (``INSTALLER``), whether it was asked for (``REQUESTED``) and the list of files
+#: with their hashes (``RECORD``, which lists those too). The same code installed
+#: twice, from two folders or by pip and by uv, is the same code.
+INSTALL_RECORDS = ("RECORD", "direct_url.json", "INSTALLER", "REQUESTED")
+
 
 def hash_tree(digest, root: Path, suffixes=(".py", ".yaml", ".dbc", ".json")) -> None:
     """Feed ``digest`` the relative path and bytes of every source and data
@@ -60,7 +68,8 @@ def _editable_root(dist) -> Path | None:
 
 def class_code(cls) -> dict:
     """The code of a plug-in class and the SHA-256 of every file it may read:
-    an installed distribution's files (its name and version too); for an
+    an installed distribution's files (its name and version too; not the
+    installer's :data:`INSTALL_RECORDS`); for an
     editable install, every file of its project folder; for a package on the
     path, every file of its top package's folder (data files included); for a
     top-level module, its file and the other modules of its folder that are
@@ -83,7 +92,8 @@ def class_code(cls) -> dict:
         dist = distribution(dist_name)
         files = [Path(dist.locate_file(f)).resolve() for f in (dist.files or [])]
         if where in files:  # an installed distribution: every file it installed
-            for path in sorted(p for p in files if p.is_file() and p.suffix != ".pyc" and p.name != "RECORD"):
+            for path in sorted(p for p in files if p.is_file() and p.suffix != ".pyc"
+                               and not (p.parent.name.endswith(".dist-info") and p.name in INSTALL_RECORDS)):
                 digest.update(path.name.encode())
                 digest.update(path.read_bytes())
             record.update(distribution=dist.metadata["Name"], version=dist.version, sha256=digest.hexdigest())
