@@ -16,12 +16,20 @@ at construction from 256 lanes, see ``cpsmc.gym.CartPoleLanes``).
 Targets: at Ts = dt, at least 1.5x CartPole-v1's env-steps/s at 64 and 1024
 envs; at the default Ts, at least 1.0x.
 
+Per row also the ``ceiling``: the ratio cpsmc could reach on the row's
+threads if everything but the sines and cosines of its RK4 steps took no time (four
+stages, a sine and a cosine of θ at each, ``Ts / dt`` steps per env-step),
+from their cost per lane measured here at start-up with numba's own ``math``
+calls, the functions the compiled plant calls. A target above the ceiling
+cannot be met by this model and integrator on this machine's threads.
+
     python benchmarks/bench_gym.py [--steps 2000]
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import time
 
@@ -35,6 +43,33 @@ COUNTS = (1, 64, 1024)
 TARGETS = {"Ts=dt=1ms": {64: 1.5, 1024: 1.5}, "Ts=10ms (default)": {64: 1.0, 1024: 1.0}}
 #: Both settings: episodes of 1000 steps, as the id's registered max_episode_steps (1 s at Ts = dt).
 SETTINGS = {"Ts=dt=1ms": {"dt": 1e-3, "Ts": 1e-3, "duration": 1.0}, "Ts=10ms (default)": {}}
+
+
+@numba.njit(nogil=True)
+def _rk4_trig(theta: np.ndarray, out: np.ndarray) -> None:
+    """What the trigonometry of one RK4 step costs per lane: a sine and a
+    cosine at each of four stages (kernels.rk4_step's calls)."""
+    h = 5e-4
+    for i in range(theta.shape[0]):
+        t = theta[i]
+        acc = 0.0
+        for stage in range(4):
+            t = t + h * acc  # each stage's angle depends on the last (no reuse across stages)
+            acc = math.sin(t) + math.cos(t)
+        out[i] = acc
+
+
+def trig_floor_s(lanes: int = 1024, repeats: int = 200) -> float:
+    """Seconds per lane of the sines and cosines of one RK4 step (best of ``repeats``)."""
+    theta = np.random.default_rng(1).uniform(-0.2, 0.2, lanes)
+    out = np.empty(lanes)
+    _rk4_trig(theta, out)  # compile
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        _rk4_trig(theta, out)
+        best = min(best, time.perf_counter() - t0)
+    return best / lanes
 
 
 def timed(envs, actions: np.ndarray, steps: int) -> float:
@@ -54,8 +89,10 @@ def main() -> None:
     load = os.getloadavg()
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {os.cpu_count()} CPUs; "
           f"numba threads available: {numba.config.NUMBA_NUM_THREADS}")
+    floor = trig_floor_s()
+    print(f"sines and cosines of one RK4 step: {floor * 1e9:.1f} ns per lane (the ceiling's floor)")
     print(f"{'setting':>18} {'envs':>5} {'threads':>7} {'cpsmc env-steps/s':>18} {'CartPole-v1':>13} "
-          f"{'ratio':>6} {'target':>7}")
+          f"{'ratio':>6} {'ceiling':>7} {'target':>7}")
     misses = []
     for setting, kwargs in SETTINGS.items():
         for n in COUNTS:
@@ -76,8 +113,10 @@ def main() -> None:
             mark = "" if target is None else (f">={target:g}" + ("" if ratio >= target else " MISS"))
             if target is not None and ratio < target:
                 misses.append(f"{setting} at {n} envs: {ratio:.2f}x < {target:g}x")
-            print(f"{setting:>18} {n:>5} {ours.unwrapped.lanes.num_threads:>7} {s_ours:>18,.0f} "
-                  f"{s_theirs:>13,.0f} {ratio:>6.2f} {mark:>7}")
+            lanes = ours.unwrapped.lanes  # their s per env-step over our floor's, shared by the threads:
+            ceiling = lanes.num_threads / (s_theirs * lanes.n_sub * floor)
+            print(f"{setting:>18} {n:>5} {lanes.num_threads:>7} {s_ours:>18,.0f} "
+                  f"{s_theirs:>13,.0f} {ratio:>6.2f} {ceiling:>7.2f} {mark:>7}")
             ours.close()
             theirs.close()
     print("targets: " + ("all met" if not misses else "NOT met: " + "; ".join(misses)))

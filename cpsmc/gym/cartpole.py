@@ -121,7 +121,7 @@ class CartPoleEnv(gymnasium.Env):
                 bool(truncated[0]), self._info())
 
     def _info(self) -> dict:
-        return {k: (v[0].item() if v.dtype.kind != "U" else str(v[0])) for k, v in self.lanes.info().items()}
+        return {k: (v[0] if v.dtype == object else v[0].item()) for k, v in self.lanes.info().items()}
 
     def render(self):
         """``render_mode="rgb_array"``: the cart now, a (250, 600, 3) uint8 frame; else None."""

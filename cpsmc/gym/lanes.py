@@ -38,9 +38,13 @@ REWARDS = {
 #: The control period of an environment unless ``Ts=`` says otherwise (s).
 DEFAULT_TS = 0.01
 TASKS = ("balance", "swingup")
-STATUS = np.array(["ok", "fell", "diverged", "off_track", "hit_ground", "wheel_lifted"])  # by kernels.ST_*
+#: The status names by kernels.ST_*, as Python strings (an object array: what
+#: SyncVectorEnv gathers a name into, so a vector env's info needs no conversion).
+STATUS = np.array(["ok", "fell", "diverged", "off_track", "hit_ground", "wheel_lifted"], dtype=object)
 INFO_KEYS = (("ise", kernels.A_ISE_THETA), ("iae", kernels.A_IAE_THETA), ("ise_y", kernels.A_ISE_Y),
              ("iae_y", kernels.A_IAE_Y), ("energy", kernels.A_ENERGY))
+_INFO_NAMES = tuple(key for key, _ in INFO_KEYS)
+_INFO_COLUMNS = np.array([idx for _, idx in INFO_KEYS])
 
 
 #: The config keys an environment reads (an override of any other key would
@@ -333,7 +337,9 @@ class CartPoleLanes:
                          f_u + s.accel_bias + s.accel_noise * noise[:, 2]], axis=1)
 
     def info(self) -> dict[str, np.ndarray]:
-        out = {key: self.acc[:, idx].copy() for key, idx in INFO_KEYS}
+        """Fresh arrays, one per key (``INFO_KEYS``, then ``t`` and ``status``)."""
+        columns = self.acc.take(_INFO_COLUMNS, axis=1).T.copy()  # one (keys, N) copy, a row per key
+        out = dict(zip(_INFO_NAMES, columns))
         out["t"] = self.K * self.dt
         out["status"] = STATUS[self.status]
         return out

@@ -98,16 +98,19 @@ class CartPoleVectorEnv(VectorEnv):
         return mask
 
     def _masked(self, info: dict, mask: np.ndarray) -> dict:
-        """``info`` as SyncVectorEnv gathers it from the lanes in ``mask``: each
-        key beside its ``_key`` mask; a number is 0 and a name (an object
-        array) None on the other lanes."""
+        """``info`` (fresh arrays, :meth:`CartPoleLanes.info`) as SyncVectorEnv
+        gathers it from the lanes in ``mask``: each key beside its ``_key``
+        mask; a number is 0 and a name (an object array) None on the other
+        lanes. With every lane in ``mask`` (each step) the arrays are already that."""
         out = {}
+        every = mask is self._every
         for key, value in info.items():
-            if value.dtype.kind in "US":
-                gathered = np.full(self.num_envs, None, dtype=object)
+            if every:
+                gathered = value
             else:
-                gathered = np.zeros(self.num_envs, dtype=value.dtype)
-            gathered[mask] = value[mask]
+                gathered = np.zeros(self.num_envs, dtype=value.dtype) if value.dtype != object else \
+                    np.full(self.num_envs, None, dtype=object)
+                gathered[mask] = value[mask]
             out[key], out["_" + key] = gathered, mask.copy()
         return out
 
