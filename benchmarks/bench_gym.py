@@ -17,11 +17,13 @@ Targets: at Ts = dt, at least 1.5x CartPole-v1's env-steps/s at 64 and 1024
 envs; at the default Ts, at least 1.0x.
 
 Per row also the ``ceiling``: the ratio cpsmc could reach on the row's
-threads if everything but the sines and cosines of its RK4 steps took no time (four
+threads (one below 256 lanes) if everything but the sines and cosines of its
+RK4 steps took no time (four
 stages, a sine and a cosine of θ at each, ``Ts / dt`` steps per env-step),
 from their cost per lane measured here at start-up with numba's own ``math``
 calls, the functions the compiled plant calls. A target above the ceiling
-cannot be met by this model and integrator on this machine's threads.
+cannot be met by code around those calls on those threads; only cheaper
+trigonometry (vectorised, or approximated) or a coarser integrator would.
 
     python benchmarks/bench_gym.py [--steps 2000]
 """
@@ -46,16 +48,19 @@ SETTINGS = {"Ts=dt=1ms": {"dt": 1e-3, "Ts": 1e-3, "duration": 1.0}, "Ts=10ms (de
 
 
 @numba.njit(nogil=True)
-def _rk4_trig(theta: np.ndarray, out: np.ndarray) -> None:
+def _rk4_trig(theta: np.ndarray, shift: float, out: np.ndarray) -> None:
     """What the trigonometry of one RK4 step costs per lane: a sine and a
-    cosine at each of four stages (kernels.rk4_step's calls)."""
+    cosine at each of four stages (kernels.rk4_step's calls). The cosine's
+    argument is ``t + shift``, ``shift`` = 0 known only at run time: of
+    ``sin(t)`` and ``cos(t)`` LLVM would make one ``sincos`` call, which the
+    plant's kernels do not get (their calls are apart)."""
     h = 5e-4
     for i in range(theta.shape[0]):
         t = theta[i]
         acc = 0.0
         for stage in range(4):
             t = t + h * acc  # each stage's angle depends on the last (no reuse across stages)
-            acc = math.sin(t) + math.cos(t)
+            acc = math.sin(t) + math.cos(t + shift)
         out[i] = acc
 
 
@@ -63,11 +68,11 @@ def trig_floor_s(lanes: int = 1024, repeats: int = 200) -> float:
     """Seconds per lane of the sines and cosines of one RK4 step (best of ``repeats``)."""
     theta = np.random.default_rng(1).uniform(-0.2, 0.2, lanes)
     out = np.empty(lanes)
-    _rk4_trig(theta, out)  # compile
+    _rk4_trig(theta, 0.0, out)  # compile
     best = np.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
-        _rk4_trig(theta, out)
+        _rk4_trig(theta, 0.0, out)
         best = min(best, time.perf_counter() - t0)
     return best / lanes
 
@@ -113,7 +118,7 @@ def main() -> None:
             mark = "" if target is None else (f">={target:g}" + ("" if ratio >= target else " MISS"))
             if target is not None and ratio < target:
                 misses.append(f"{setting} at {n} envs: {ratio:.2f}x < {target:g}x")
-            lanes = ours.unwrapped.lanes  # their s per env-step over our floor's, shared by the threads:
+            lanes = ours.unwrapped.lanes  # ceiling = (threads / (n_sub · floor)) / theirs
             ceiling = lanes.num_threads / (s_theirs * lanes.n_sub * floor)
             print(f"{setting:>18} {n:>5} {lanes.num_threads:>7} {s_ours:>18,.0f} "
                   f"{s_theirs:>13,.0f} {ratio:>6.2f} {ceiling:>7.2f} {mark:>7}")

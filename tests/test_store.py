@@ -287,6 +287,7 @@ def test_the_same_distribution_installed_twice_is_the_same_code_and_an_edit_is_n
     site = tmp_path / "site"
     (site / "installed_law").mkdir(parents=True)
     (site / "installed_law" / "__init__.py").write_text("class Installed:\n    K = 1.0\n")
+    (site / "installed_law" / "RECORD").write_text("k = 1\n")  # a data file of the package, by that name
     info = site / "installed_law-1.0.dist-info"
     info.mkdir()
     written = {"METADATA": "Metadata-Version: 2.1\nName: installed-law\nVersion: 1.0\n",
@@ -295,8 +296,9 @@ def test_the_same_distribution_installed_twice_is_the_same_code_and_an_edit_is_n
                "direct_url.json": json.dumps({"url": (tmp_path / "src-a").as_uri(), "dir_info": {}})}
     for name, text in written.items():
         (info / name).write_text(text)
-    (info / "RECORD").write_text("".join(f"{p},,\n" for p in ["installed_law/__init__.py", *(
-        f"installed_law-1.0.dist-info/{n}" for n in [*written, "RECORD"])]))
+    listed = ["installed_law/__init__.py", "installed_law/RECORD",
+              *(f"installed_law-1.0.dist-info/{n}" for n in [*written, "RECORD", "uv_cache.json"])]
+    (info / "RECORD").write_text("".join(f"{p},,\n" for p in listed))
     monkeypatch.syspath_prepend(str(site))
     from installed_law import Installed
 
@@ -305,9 +307,12 @@ def test_the_same_distribution_installed_twice_is_the_same_code_and_an_edit_is_n
     # Installed again, from another folder, by another tool.
     (info / "direct_url.json").write_text(json.dumps({"url": (tmp_path / "src-b").as_uri(), "dir_info": {}}))
     (info / "INSTALLER").write_text("uv\n")
+    (info / "REQUESTED").unlink()
+    (info / "uv_cache.json").write_text('{"timestamp": 1797873568}')
     (info / "RECORD").write_text((info / "RECORD").read_text() + "installed_law/__pycache__/x.pyc,,\n")
     assert plugin_code(Installed)["sha256"] == first["sha256"]
     for path, text in ((info / "entry_points.txt", "[cpsmc.controllers]\nother = installed_law:Installed\n"),
+                       (site / "installed_law" / "RECORD", "k = 2\n"),
                        (site / "installed_law" / "__init__.py", "class Installed:\n    K = 2.0\n")):
         before = plugin_code(Installed)["sha256"]
         path.write_text(text)

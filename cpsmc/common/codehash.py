@@ -25,10 +25,11 @@ NOT_CODE = ("__pycache__", "outputs", "multirun")
 #: The files an installer writes into a distribution's ``.dist-info`` about the
 #: install itself, not the code: where it came from (PEP 610 ``direct_url.json``,
 #: a path that differs between two installs of the same code), which tool
-#: (``INSTALLER``), whether it was asked for (``REQUESTED``) and the list of files
-#: with their hashes (``RECORD``, which lists those too). The same code installed
-#: twice, from two folders or by pip and by uv, is the same code.
-INSTALL_RECORDS = ("RECORD", "direct_url.json", "INSTALLER", "REQUESTED")
+#: (``INSTALLER``), whether it was asked for (``REQUESTED``), uv's notes of its
+#: build and cache (``uv_build.json``, ``uv_cache.json``, with a timestamp) and the
+#: list of files with their hashes (``RECORD``, which lists those too). The same
+#: code installed twice, from two folders or by pip and by uv, is the same code.
+INSTALL_RECORDS = ("RECORD", "direct_url.json", "INSTALLER", "REQUESTED", "uv_build.json", "uv_cache.json")
 
 
 def hash_tree(digest, root: Path, suffixes=(".py", ".yaml", ".dbc", ".json")) -> None:
@@ -90,11 +91,11 @@ def class_code(cls) -> dict:
     record = {"class": f"{cls.__module__}.{cls.__qualname__}"}
     for dist_name in packages_distributions().get(top, []):
         dist = distribution(dist_name)
-        files = [Path(dist.locate_file(f)).resolve() for f in (dist.files or [])]
-        if where in files:  # an installed distribution: every file it installed
+        files = {Path(dist.locate_file(f)).resolve(): f for f in (dist.files or [])}  # path -> as RECORD names it
+        if where in files:  # an installed distribution: every file it installed, by where it installed it
             for path in sorted(p for p in files if p.is_file() and p.suffix != ".pyc"
                                and not (p.parent.name.endswith(".dist-info") and p.name in INSTALL_RECORDS)):
-                digest.update(path.name.encode())
+                digest.update(files[path].as_posix().encode())
                 digest.update(path.read_bytes())
             record.update(distribution=dist.metadata["Name"], version=dist.version, sha256=digest.hexdigest())
             return record

@@ -337,7 +337,9 @@ class CartPoleLanes:
                          f_u + s.accel_bias + s.accel_noise * noise[:, 2]], axis=1)
 
     def info(self) -> dict[str, np.ndarray]:
-        """Fresh arrays, one per key (``INFO_KEYS``, then ``t`` and ``status``)."""
+        """Fresh arrays, one per key (``INFO_KEYS``, then ``t`` and ``status``);
+        the metrics' are the rows of one fresh (keys, N) block, none of them the
+        lanes' own state."""
         columns = self.acc.take(_INFO_COLUMNS, axis=1).T.copy()  # one (keys, N) copy, a row per key
         out = dict(zip(_INFO_NAMES, columns))
         out["t"] = self.K * self.dt
