@@ -18,12 +18,12 @@ envs; at the default Ts, at least 1.0x.
 
 Per row also the ``ceiling``: the ratio cpsmc could reach on the row's
 threads (one below 256 lanes) if everything but the sines and cosines of its
-RK4 steps took no time (four
-stages, a sine and a cosine of θ at each, ``Ts / dt`` steps per env-step),
-from their cost per lane measured here at start-up with numba's own ``math``
-calls, the functions the compiled plant calls. A target above the ceiling
-cannot be met by code around those calls on those threads; only cheaper
-trigonometry (vectorised, or approximated) or a coarser integrator would.
+RK4 steps took no time (four stages, a sine and a cosine of θ at each,
+``Ts / dt`` steps per env-step), from their cost per lane measured here at
+start-up with numba's own ``math`` calls, the functions the compiled plant
+calls. A target above the ceiling cannot be met by code around those calls
+on those threads; only cheaper trigonometry (vectorised, or approximated) or
+a coarser integrator would.
 
     python benchmarks/bench_gym.py [--steps 2000]
 """
