@@ -375,8 +375,8 @@ def build(cfg, controllers: Optional[dict] = None) -> Experiment:
     experiment=montecarlo, name → typed controller section of each other
     controller (:attr:`Experiment.montecarlo_controllers`,
     :func:`cpsmc.app.prepare.montecarlo_controllers`)."""
-    resolved = {key: value for key, value in to_dict(cfg).items() if key != "hydra"}
-    config = typed_config(resolved)
+    config = typed_config(cfg)  # (a typed config as it is; Hydra's node left out)
+    resolved = to_dict(config)
     if config.live is not None:
         from cpsmc.io.live import check as check_live
 

@@ -149,18 +149,19 @@ class CartPoleVectorEnv(VectorEnv):
             truncated[restart] = False
         ended = terminated | truncated
         self._obs = self.lanes.observe(self._rngs)
-        info = self._masked(self.lanes.info(), every)
+        final = None
         if self._same_step and ended.any():  # reset in this step, the episode's end in the info
             final_obs = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(ended):
                 final_obs[i] = self._obs[i].copy()
-            final_info = self._masked(self.lanes.info(), ended)
+            final = {"final_obs": final_obs, "_final_obs": ended.copy(),
+                     "final_info": self._masked(self.lanes.info(), ended), "_final_info": ended.copy()}
             self.lanes.reset(ended, self._rngs, None)
             self._obs[ended] = self.lanes.observe(self._rngs, ended)
-            info = self._masked(self.lanes.info(), every)
-            info.update({"final_obs": final_obs, "_final_obs": ended.copy(), "final_info": final_info,
-                         "_final_info": ended.copy()})
             ended = np.zeros(self.num_envs, dtype=bool)
+        info = self._masked(self.lanes.info(), every)  # (after a same-step reset: the new episodes')
+        if final is not None:
+            info.update(final)
         self._ended = ended
         return self._obs.copy(), reward, terminated, truncated, info
 
