@@ -476,16 +476,13 @@ def _fmt(v) -> str:
 
 
 def _figures(out_dir: Path, draws: dict, results: dict) -> None:
-    """hist.png (each metric's distribution over the draws that stayed up) and
-    stability_map.png (which draws stayed up, by cart mass factor and initial
-    angle), one panel per controller. Figures of their own, drawn by Agg on
-    savefig (no pyplot state), with fixed margins for their fixed panels
-    (tight_layout measures every label, which is slow)."""
-    from matplotlib.figure import Figure
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
 
     names = list(results)
-    fig = Figure(figsize=(13, 3.8))
-    axes = fig.subplots(1, 3)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     for ax, key, label in zip(axes, ("ise", "energy", "settling_time_s"),
                               ("ISE (rad²s)", "energy (N²s)", "settling time (s)")):
         for name in names:
@@ -504,12 +501,11 @@ def _figures(out_dir: Path, draws: dict, results: dict) -> None:
     axes[0].set_ylabel("draws")
     axes[0].legend()
     fig.suptitle("Monte Carlo: distribution over the draws that stayed up")
-    fig.subplots_adjust(left=0.055, right=0.985, bottom=0.14, top=0.88, wspace=0.2)
+    fig.tight_layout()
     fig.savefig(out_dir / "hist.png", dpi=90)
+    plt.close(fig)
 
-    width = 4.2 * len(names)
-    fig = Figure(figsize=(width, 3.8))
-    axes = fig.subplots(1, len(names), squeeze=False)
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.8), squeeze=False)
     for ax, name in zip(axes[0], names):
         up = results[name]["stayed_up"]
         M, th = draws["M_factor"][:len(up)], draws["theta0"][:len(up)]  # the draws this controller ran
@@ -520,6 +516,6 @@ def _figures(out_dir: Path, draws: dict, results: dict) -> None:
         ax.grid(True, alpha=0.3)
     axes[0][0].set_ylabel("initial angle θ0 (rad)")
     axes[0][0].legend(loc="upper right", fontsize=8)
-    # Margins in inches, whatever the number of panels: room for the angle's label and ticks.
-    fig.subplots_adjust(left=0.75 / width, right=1 - 0.15 / width, bottom=0.14, top=0.9, wspace=0.25)
+    fig.tight_layout()
     fig.savefig(out_dir / "stability_map.png", dpi=90)
+    plt.close(fig)
