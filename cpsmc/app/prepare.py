@@ -43,15 +43,11 @@ def montecarlo_controllers(cfg, hydra, memo: Optional[dict] = None) -> Optional[
     command line's preflight, a sweeper, a job). memo: compositions already
     made, keyed by everything a composition reads but the files (the config
     name and the overrides), for the jobs of one sweep checked one after
-    another (its shards differ only in ``montecarlo.shard``). A composition
-    not in ``memo`` goes through the process's
-    :data:`cpsmc.config.compose.MEMO`, keyed by everything it reads, files
-    included: the jobs a sweep runs in this process after its check, and the
-    next sweep, compose a controller again only if a file it reads changed."""
+    another (its shards differ only in ``montecarlo.shard``)."""
     from hydra import compose as hydra_compose
     from hydra.core.global_hydra import GlobalHydra
 
-    from cpsmc.config.compose import MEMO, override_key
+    from cpsmc.config.compose import override_key
     from cpsmc.config.typed import typed_config
     from cpsmc.config.explain import one_line
     from cpsmc.controllers import CONTROLLERS
@@ -78,9 +74,7 @@ def montecarlo_controllers(cfg, hydra, memo: Optional[dict] = None) -> Optional[
         chosen = (config_name, *overrides, f"controller={name}")
         if chosen not in memo:
             try:
-                composed = MEMO.compose(config_name, list(chosen[1:]), lambda: hydra_compose(
-                    config_name=config_name, overrides=list(chosen[1:]), return_hydra_config=True))
-                memo[chosen] = typed_config(composed).controller
+                memo[chosen] = typed_config(hydra_compose(config_name=config_name, overrides=list(chosen[1:]))).controller
             except Exception as exc:
                 raise ConfigError(f"montecarlo.controllers: {name}: {one_line(exc)}") from None
         out[name] = copy.deepcopy(memo[chosen])  # (each job's own: nothing it changes reaches another)
