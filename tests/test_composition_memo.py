@@ -185,3 +185,26 @@ def test_the_api_compose_remembers_within_a_process():
     compose(["duration=1.25"])
     hits = module.MEMO.hits
     assert compose(["duration=1.25"]).duration == 1.25 and module.MEMO.hits == hits + 1
+
+
+def test_a_file_name_that_is_no_utf8_is_keyed_and_a_key_that_cannot_be_made_is_no_error(conf, monkeypatch):
+    """A search-path directory may hold any file name the file system does
+    (an editor's backup, a download): it is part of the key as its bytes, and
+    its edits are seen. Whatever else keeps the key from being made, Hydra
+    composes as without a memo: never an error of the memo's own."""
+    from cpsmc.config import composition_memo
+
+    odd = conf / os.fsdecode(b"notes-\xff.txt")
+    odd.write_bytes(b"one")
+    memo = CompositionMemo()
+    assert [composed(memo, conf, ["seed=3"])[1] for _ in range(2)] == [False, True]
+    odd.write_bytes(b"two")
+    assert composed(memo, conf, ["seed=3"])[1] is False
+
+    def undigestible(path):
+        raise RuntimeError(f"{path}: cannot be digested")
+
+    monkeypatch.setattr(composition_memo, "_source_digest", undigestible)
+    for _ in range(2):
+        cfg, hit = composed(memo, conf, ["seed=4"])
+        assert not hit and OmegaConf.to_yaml(cfg) == OmegaConf.to_yaml(fresh(conf, ["seed=4"]))

@@ -32,7 +32,8 @@ config file or ConfigStore node whose defaults list calls a resolver
 (``${oc.env:X}``: Hydra resolves the defaults list while it composes, on
 what no key covers); a composition that read other sources than the key
 (``hydra.searchpath``, in an override or a config, however set); a search
-path with a source of another scheme; and a node that cannot be digested.
+path with a source of another scheme; and a source that cannot be read or a
+node that cannot be digested (a key that cannot be made is never an error).
 ``benchmarks/bench_compose.py`` measures what a remembered composition saves.
 """
 
@@ -165,7 +166,8 @@ def _tree_digest(root) -> bytes:
                 data = child.read_bytes()
                 if child.name.endswith(".yaml") and _resolved_in_defaults(data):
                     raise _NotRemembered(f"{rel}: a resolver in its defaults list")
-                h.update(f"{rel}\0{len(data)}\0".encode())
+                # (a name as the file system holds it: one that is no UTF-8 is a name all the same)
+                h.update(rel.encode("utf-8", "surrogateescape") + f"\0{len(data)}\0".encode())
                 h.update(data)
 
     walk(root, "")
@@ -250,16 +252,16 @@ class CompositionMemo:
             return None, []
         h = hashlib.sha256(repr((config_name, list(overrides), str(version.getbase()))).encode())
         sources = []
-        for element in GlobalHydra.instance().config_loader().get_search_path().get_path():
-            sources.append((element.provider, _source(element.path)[1]))
-            try:
+        try:
+            for element in GlobalHydra.instance().config_loader().get_search_path().get_path():
+                sources.append((element.provider, _source(element.path)[1]))
                 digest = _source_digest(element.path)
-            except (_NotRemembered, OSError, pickle.PicklingError, TypeError, AttributeError):
-                return None, []  # unreadable, resolved while composing, or not digestible: compose every time
-            if digest is None:
-                return None, []
-            h.update(f"{element.provider}\0{element.path}\0".encode())
-            h.update(digest)
+                if digest is None:
+                    return None, []
+                h.update(f"{element.provider}\0{element.path}\0".encode("utf-8", "surrogateescape"))
+                h.update(digest)
+        except Exception:  # unreadable, resolved while composing, not digestible: composed every time
+            return None, []  # (a key that cannot be made is never an error: Hydra composes as without a memo)
         return h.digest(), sources
 
     def compose(self, config_name: str, overrides: list[str], compose_with_hydra_node: Callable):
