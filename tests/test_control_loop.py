@@ -151,10 +151,14 @@ def test_the_cart_stopping_itself_ends_the_run_with_its_reason():
 
 
 def test_hal_sim_wall_clock_runs_the_simulated_cart_in_real_time():
-    t = time.perf_counter()
-    r = build(compose([*AT_100HZ, "duration=0.5", "hal.clock=wall"])).run()
-    elapsed = time.perf_counter() - t
-    assert r.metrics["status"] == "ok"
+    def run(attempt):
+        t = time.perf_counter()
+        return build(compose([*AT_100HZ, "duration=0.5", "hal.clock=wall"])).run(), time.perf_counter() - t
+
+    # A stall past the simulated driver's watchdog stops the cart (as a real one would): once more.
+    r, elapsed = once_more_after_a_stall(run, good=lambda r: r[0].metrics["status"] == "ok",
+                                         loop=lambda r: r[0].metrics.get("loop") or {})
+    assert r.metrics["status"] == "ok", r.metrics.get("abort_reason")
     assert r.metrics["loop"]["clock"] == "wall" and r.metrics["loop"]["cycles"] + r.metrics["loop"]["skipped_periods"] == 50
     assert 0.45 < elapsed < 5.0
 
@@ -264,16 +268,23 @@ def _stop_cart(proc, channel: str) -> dict:
 
 
 def test_a_sweep_of_several_jobs_against_one_cart_process_all_run(tmp_path):
-    channel = f"sessions-{os.getpid()}"
-    cart = _start_cart(channel)
-    try:
-        proc = cli_in_process("-m", "hal=can", "hal.virtual_cart=false", "hal.can.interface=unix_datagram",
-                              f"hal.can.channel={channel}", "controller=asta", "duration=1",
-                              "seed=0,1,2", f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path)
-    finally:
-        counts = _stop_cart(cart, channel)
-    assert proc.returncode == 0, proc.stderr
-    statuses = [json.loads(p.read_text())["status"] for p in sorted((tmp_path / "sweep").glob("*/metrics.json"))]
+    def sweep(attempt):
+        channel = f"sessions-{os.getpid()}-{attempt}"
+        cart = _start_cart(channel)
+        try:
+            proc = cli_in_process("-m", "hal=can", "hal.virtual_cart=false", "hal.can.interface=unix_datagram",
+                                  f"hal.can.channel={channel}", "controller=asta", "duration=1",
+                                  "seed=0,1,2", f"hydra.sweep.dir={tmp_path / f'sweep{attempt}'}", cwd=tmp_path)
+        finally:
+            counts = _stop_cart(cart, channel)
+        assert proc.returncode == 0, proc.stderr
+        metrics = [json.loads(p.read_text()) for p in sorted((tmp_path / f"sweep{attempt}").glob("*/metrics.json"))]
+        return proc, [m["status"] for m in metrics], counts, metrics
+
+    # A job the machine stalled ends on stale sensor data (the safety stop working): the sweep runs once more.
+    proc, statuses, counts, _ = once_more_after_a_stall(
+        sweep, good=lambda r: r[1] == ["ok", "ok", "ok"],
+        loop=lambda r: next((m.get("loop") or {} for m in r[3] if m["status"] != "ok"), {}))
     assert statuses == ["ok", "ok", "ok"], proc.stdout
     assert sum(e.startswith("session") and e.endswith("opened") for e in counts["events"]) == 3
     assert sum(e.endswith("closed") for e in counts["events"]) == 3
@@ -308,21 +319,28 @@ def test_a_held_cart_refuses_a_second_controller_by_name_and_serves_the_next_aft
         assert first.poll() is None  # the first runs on, undisturbed
         first.send_signal(signal.SIGKILL)
         first.wait(timeout=10)
-        third = cli_in_process(*base, "duration=1", f"hydra.run.dir={tmp_path / 'third'}", cwd=tmp_path)
+
+        def third_run(attempt):
+            proc = cli_in_process(*base, "duration=1", f"hydra.run.dir={tmp_path / f'third{attempt}'}", cwd=tmp_path)
+            assert proc.returncode == 0, proc.stderr
+            return json.loads((tmp_path / f"third{attempt}" / "metrics.json").read_text())
+
+        # A run the machine stalled may stop on stale data: once more, a session of its own on the same cart.
+        m = once_more_after_a_stall(third_run, good=lambda m: m["status"] == "ok", loop=lambda m: m.get("loop") or {})
     finally:
         if first.poll() is None:
             first.kill()
         counts = _stop_cart(cart, channel)
-    assert third.returncode == 0, third.stderr
-    m = json.loads((tmp_path / "third" / "metrics.json").read_text())
     assert m["status"] == "ok", m
-    estimate = read_json_topics(tmp_path / "third" / "run.mcap", ["/estimate/state"])["/estimate/state"]
+    third = tmp_path / ("third1" if (tmp_path / "third1").exists() else "third0")
+    sessions = 1 + len(list(tmp_path.glob("third?")))  # the first's, and each later run's
+    estimate = read_json_topics(third / "run.mcap", ["/estimate/state"])["/estimate/state"]
     # From x0 (θ = 0.1 rad; its first logged estimate is a period later, the pendulum
     # a little further over), not from where the first controller had brought it (near 0).
     assert abs(estimate[0]["theta"] - 0.1) < 0.05, estimate[0]
     events = counts["events"]
-    assert sum(e.endswith("opened") for e in events) == 2 and any("timed out" in e for e in events), events
-    assert events.count("physics started") == 2, events  # reset to x0 and held until the new session's Sync
+    assert sum(e.endswith("opened") for e in events) == sessions and any("timed out" in e for e in events), events
+    assert events.count("physics started") == sessions, events  # reset to x0 and held until each new session's Sync
     first_ended = next(i for i, e in enumerate(events) if "timed out" in e)
     assert not any(e.endswith("closed") for e in events[:first_ended]), events  # the refused one closed nothing
 

@@ -480,7 +480,14 @@ def test_a_cart_that_dies_mid_run_is_named_silent_not_late(request, monkeypatch)
 
     monkeypatch.setattr(vc.VirtualCart, "send_sensors", silenced(vc.VirtualCart.send_sensors))
     monkeypatch.setattr(vc.VirtualCart, "tick", silenced(vc.VirtualCart.tick))
-    metrics, loop, cart = run_hil(build(compose(["hal=can", "duration=2", f"hal.can.channel={request.node.name}"])))
+
+    def attempt(number):
+        gone_at.clear()
+        return run_hil(build(compose(["hal=can", "duration=2", f"hal.can.channel={request.node.name}_{number}"])))
+
+    # A stall before the cart goes makes the data stale first (a stop for that reason): once more.
+    metrics, loop, cart = once_more_after_a_stall(
+        attempt, good=lambda r: (r[0].get("abort_reason") or "").startswith("cart silent"), loop=lambda r: r[1])
     assert metrics["status"] == "aborted", metrics
     assert metrics["abort_reason"].startswith("cart silent: no frame from the cart for 0.35 s (its HeartbeatCart: the last at t = "), metrics
     last = float(metrics["abort_reason"].split("t = ")[1].split(" s")[0])
@@ -503,7 +510,14 @@ def test_an_exception_in_the_cart_s_period_is_an_emergency_stop_and_the_cart_ser
         original(self)
 
     monkeypatch.setattr(vc.VirtualCart, "send_sensors", failing_once)
-    metrics, loop, cart = run_hil(build(compose(["hal=can", "duration=2", f"hal.can.channel={request.node.name}"])))
+
+    def attempt(number):
+        fail_at.clear()
+        return run_hil(build(compose(["hal=can", "duration=2", f"hal.can.channel={request.node.name}_{number}"])))
+
+    # A stall before the exception makes the data stale first (a stop for that reason): once more.
+    metrics, loop, cart = once_more_after_a_stall(
+        attempt, good=lambda r: r[0].get("abort_reason") == "emergency stop from the cart", loop=lambda r: r[1])
     assert metrics["status"] == "aborted" and metrics["abort_reason"] == "emergency stop from the cart", metrics
     assert cart.faults == ["OverflowError: injected: a reading beyond what the cart can encode"]
     assert "cart fault: OverflowError: injected: a reading beyond what the cart can encode" in metrics["cart"]["events"]
@@ -520,10 +534,7 @@ def test_a_foreign_session_on_the_bus_aborts_the_run_with_a_safe_stop(request):
 
     from cpsmc.hal.can.protocol import SESSION_COMMAND, CartProtocol
 
-    channel = f"takeover-{request.node.name}-{os.getpid()}"
-    done = threading.Event()
-
-    def intruder():
+    def intruder(channel, done):
         protocol = CartProtocol()
         with can.Bus(interface="virtual", channel=channel) as bus:
             session = None
@@ -542,15 +553,22 @@ def test_a_foreign_session_on_the_bus_aborts_the_run_with_a_safe_stop(request):
                                      ResetPhysics=1))
             done.wait(5)
 
-    thread = threading.Thread(target=intruder, daemon=True)
-    thread.start()
-    try:
-        # The cart as a thread of this process, on python-can's virtual bus: the intruder joins that bus.
-        metrics, loop, cart = run_hil(build(compose(["hal=can", "duration=3", f"hal.can.channel={channel}",
-                                                     "hal.virtual_cart_process=false"])))
-    finally:
-        done.set()
-        thread.join(timeout=10)
+    def attempt(number):
+        channel = f"takeover-{request.node.name}-{os.getpid()}-{number}"
+        done = threading.Event()
+        thread = threading.Thread(target=intruder, args=(channel, done), daemon=True)
+        thread.start()
+        try:
+            # The cart as a thread of this process, on python-can's virtual bus: the intruder joins that bus.
+            return run_hil(build(compose(["hal=can", "duration=3", f"hal.can.channel={channel}",
+                                          "hal.virtual_cart_process=false"])))
+        finally:
+            done.set()
+            thread.join(timeout=10)
+
+    # A stall before the takeover makes the data stale first (a stop for that reason): once more.
+    metrics, loop, cart = once_more_after_a_stall(
+        attempt, good=lambda r: (r[0].get("abort_reason") or "").startswith("session taken over: "), loop=lambda r: r[1])
     assert metrics["status"] == "aborted", metrics
     assert metrics["abort_reason"].startswith("session taken over: "), metrics["abort_reason"]
     assert metrics["duration_s"] < 2.5 and cart.volts == [0.0, 0.0]

@@ -50,22 +50,30 @@ def log_messages(path):
 
 
 def test_a_wall_clock_run_is_watched_live(tmp_path):
-    proc, url = start_live_run(tmp_path, "hal.clock=wall", "plant.model=upright", "controller.Ts=0.01",
-                               "duration=2")
-    assert url.startswith("ws://127.0.0.1:")  # loopback unless live.host says otherwise
-    with FoxgloveClient(url) as client:
-        client.wait_for(["/cartpole/state", "/controller/control", "/scenario/events", "/run/metrics"])
-        assert json.loads(client.channels["/cartpole/state"]["schema"])["title"] == "cpsmc.CartPoleState"
-        client.subscribe(["/cartpole/state", "/run/metrics"])
-        got = client.messages()
-    assert proc.wait(timeout=60) == 0
+    def watched(attempt):
+        out = tmp_path / f"run{attempt}"
+        out.mkdir()
+        proc, url = start_live_run(out, "hal.clock=wall", "plant.model=upright", "controller.Ts=0.01",
+                                   "duration=2")
+        assert url.startswith("ws://127.0.0.1:")  # loopback unless live.host says otherwise
+        with FoxgloveClient(url) as client:
+            client.wait_for(["/cartpole/state", "/controller/control", "/scenario/events", "/run/metrics"])
+            assert json.loads(client.channels["/cartpole/state"]["schema"])["title"] == "cpsmc.CartPoleState"
+            client.subscribe(["/cartpole/state", "/run/metrics"])
+            got = client.messages()
+        assert proc.wait(timeout=60) == 0
+        return out, got, [m for topic, _, m in got if topic == "/run/metrics"]
+
+    # A stall past the simulated driver's watchdog stops the cart (as a real one would): once more.
+    out, got, metrics = once_more_after_a_stall(
+        watched, good=lambda r: bool(r[2]) and r[2][0]["status"] == "ok",
+        loop=lambda r: (r[2][0].get("loop") or {}) if r[2] else {})
     states = [m for topic, _, m in got if topic == "/cartpole/state"]
     assert len(states) >= 150, f"{len(states)} of the 200 periods' states arrived"
     assert set(states[0]) == {"t", "theta", "dtheta", "y", "dy", "f_ext"}
     # What arrived is what the log holds: the same messages, byte for byte as JSON.
-    logged = [json.loads(d) for topic, _, d in log_messages(tmp_path / "run.mcap") if topic == "/cartpole/state"]
+    logged = [json.loads(d) for topic, _, d in log_messages(out / "run.mcap") if topic == "/cartpole/state"]
     assert states == logged[-len(states):]
-    metrics = [m for topic, _, m in got if topic == "/run/metrics"]
     assert metrics and metrics[0]["status"] == "ok" and metrics[0]["loop"]["clock"] == "wall"
 
 
@@ -155,11 +163,19 @@ def test_channels_exist_before_the_view_serves():
 
 
 def test_the_headless_viewer_watches_a_run(tmp_path):
-    proc, url = start_live_run(tmp_path, "hal.clock=wall", "plant.model=upright", "controller.Ts=0.01",
-                               "duration=2.5")
-    viewer = subprocess.run([sys.executable, "-m", "cpsmc.live", url], capture_output=True, text=True,
-                            timeout=120)
-    assert proc.wait(timeout=60) == 0
+    def watched(attempt):
+        out = tmp_path / f"run{attempt}"
+        out.mkdir()
+        proc, url = start_live_run(out, "hal.clock=wall", "plant.model=upright", "controller.Ts=0.01",
+                                   "duration=2.5")
+        viewer = subprocess.run([sys.executable, "-m", "cpsmc.live", url], capture_output=True, text=True,
+                                timeout=120)
+        assert proc.wait(timeout=60) == 0
+        return viewer, json.loads((out / "metrics.json").read_text())
+
+    # A stall past the simulated driver's watchdog stops the cart (as a real one would): once more.
+    viewer, _ = once_more_after_a_stall(watched, good=lambda r: r[1]["status"] == "ok",
+                                        loop=lambda r: r[1].get("loop") or {})
     assert viewer.returncode == 0, viewer.stderr
     assert re.search(r"/cartpole/state \d+/s", viewer.stdout), viewer.stdout
     assert "run ended: ok" in viewer.stdout

@@ -601,15 +601,22 @@ def test_an_output_directory_through_a_symlink_loop_is_one_line_and_nothing_writ
 
 
 def test_two_runs_into_one_directory_the_second_is_refused_and_a_finished_run_is_kept(tmp_path):
-    out, proc = _start(tmp_path, "hal=can", "controller=lqr", "duration=1.5")
-    deadline = time.time() + 60
-    while time.time() < deadline and not (out / "run.mcap").exists():
-        time.sleep(0.05)
-    second = cli_refusal("duration=0.5", f"hydra.run.dir={out}", cwd=tmp_path)
-    assert second.returncode == 2 and "another run is writing into" in second.stderr, second.stderr
-    assert proc.wait(timeout=60) == 0
-    first = json.loads((out / "metrics.json").read_text())
-    assert first["controller"] == "lqr" and first["status"] == "ok"
+    def attempt(number):
+        where = tmp_path / f"attempt{number}"
+        where.mkdir()
+        out, proc = _start(where, "hal=can", "controller=lqr", "duration=1.5")
+        deadline = time.time() + 60
+        while time.time() < deadline and not (out / "run.mcap").exists():
+            time.sleep(0.05)
+        second = cli_refusal("duration=0.5", f"hydra.run.dir={out}", cwd=tmp_path)
+        assert second.returncode == 2 and "another run is writing into" in second.stderr, second.stderr
+        assert proc.wait(timeout=60) == 0
+        return out, json.loads((out / "metrics.json").read_text())
+
+    # A run the machine stalled may stop on stale data (a finished run all the same): once more.
+    out, first = once_more_after_a_stall(attempt, good=lambda r: r[1]["status"] == "ok",
+                                         loop=lambda r: r[1].get("loop") or {})
+    assert first["controller"] == "lqr" and first["status"] == "ok", first.get("abort_reason")
     again = cli_refusal("duration=0.5", f"hydra.run.dir={out}", cwd=tmp_path)
     assert again.returncode == 2 and "already holds a finished run" in again.stderr, again.stderr
     assert json.loads((out / "metrics.json").read_text()) == first

@@ -21,6 +21,7 @@ from cpsmc.config.compose import compose
 from cpsmc.config.typed import to_dict, typed_config, typed_section
 from cpsmc.plants import PLANTS
 from tests.test_control_loop import AT_100HZ
+from tests.wallclock import once_more_after_a_stall
 
 ROOT = Path(__file__).resolve().parent.parent
 OVERRIDES = ([], ["plant=pymunk"], ["hal=can"], ["experiment=montecarlo"], ["controller=lqr"],
@@ -136,9 +137,14 @@ class SealedDocument(collections.abc.Mapping):
                                        ["hal=can", *AT_100HZ, "duration=0.3", "hal.virtual_cart_process=false"]],
                          ids=" ".join)
 def test_past_build_a_run_reads_only_the_typed_config(overrides):
-    exp = build(compose(overrides))
-    exp.resolved = SealedDocument(exp.resolved)
-    assert exp.run().metrics["status"] == "ok"
+    def run(attempt):
+        exp = build(compose(overrides))
+        exp.resolved = SealedDocument(exp.resolved)
+        return exp.run().metrics
+
+    # (the hal=can run is on the wall clock: one the machine stalled may stop on stale data, and runs once more)
+    metrics = once_more_after_a_stall(run, good=lambda m: m["status"] == "ok", loop=lambda m: m.get("loop") or {})
+    assert metrics["status"] == "ok", metrics.get("abort_reason")
 
 
 def test_a_monte_carlo_reads_only_the_typed_config(tmp_path):

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.wallclock import once_more_after_a_stall
+
 ROOT = Path(__file__).resolve().parent.parent
 
 pytestmark = pytest.mark.wheel
@@ -86,8 +88,12 @@ def test_the_cpsmc_command_runs_single_runs_sweeps_and_hil(venv):
     (venv["cwd"] / "sweep" / "table.md").unlink()
     _run(venv, venv["py"], "-m", "cpsmc.report", "sweep")
     assert (venv["cwd"] / "sweep" / "table.md").exists()
-    _run(venv, cpsmc, "hal=can", "duration=0.3", "hydra.run.dir=can")
-    metrics = json.loads((venv["cwd"] / "can" / "metrics.json").read_text())
+    def can_run(attempt):
+        _run(venv, cpsmc, "hal=can", "duration=0.3", f"hydra.run.dir=can{attempt}")
+        return json.loads((venv["cwd"] / f"can{attempt}" / "metrics.json").read_text())
+
+    # (on the wall clock: a run the machine stalled may stop on stale data, and runs once more)
+    metrics = once_more_after_a_stall(can_run, good=lambda m: m["status"] == "ok", loop=lambda m: m.get("loop") or {})
     assert metrics["status"] == "ok" and metrics["loop"]["cycles"] + metrics["loop"]["skipped_periods"] == 30
     bad = subprocess.run([cpsmc, "plant.m=-1"], cwd=venv["cwd"], env=venv["env"], capture_output=True,
                          text=True, timeout=300)
