@@ -60,6 +60,13 @@ def _start(tmp_path, *overrides):
     return out, proc
 
 
+def _attempt_dir(tmp_path, attempt) -> Path:
+    """A directory of its own for each attempt of a test that runs once more after a stall."""
+    where = tmp_path / f"attempt{attempt}"
+    where.mkdir()
+    return where
+
+
 def _last_log_time(path):
     """The last log time in ``path`` (s); 0 while the file has no header yet (a run
     creates it, then writes and flushes the header)."""
@@ -124,24 +131,34 @@ def test_sigkill_leaves_a_log_readable_up_to_the_last_second_and_recoverable(tmp
     the kill is recovered, the file is readable, and every period without a
     state row is one the loop reported skipping (a stall, not lost data). The
     run's own cart process goes with it."""
-    out, proc = _start(tmp_path, "hal=can", "controller=asta", "duration=30")
-    try:
-        log = out / "run.mcap"
-        _wait_for_log(out, 1.0)
-        time.sleep(random.Random(os.getpid()).uniform(0.5, 2.5))  # a random moment
-        on_disk = _last_log_time(log)  # what a reader found just before the kill
-        carts = _children(proc.pid)
-        channels = set().union(*map(_socket_dirs, carts))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
-        deadline = time.time() + 10
-        while any(map(_running, carts)) and time.time() < deadline:
-            time.sleep(0.05)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        for pid in filter(_running, carts):
-            os.kill(pid, signal.SIGKILL)
+    def killed(attempt):
+        out, proc = _start(_attempt_dir(tmp_path, attempt), "hal=can", "controller=asta", "duration=30")
+        carts = []
+        try:
+            _wait_for_log(out, 1.0)
+            time.sleep(random.Random(os.getpid()).uniform(0.5, 2.5))  # a random moment
+            on_disk = _last_log_time(out / "run.mcap")  # what a reader found just before the kill
+            carts = _children(proc.pid)
+            channels = set().union(*map(_socket_dirs, carts))
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(timeout=10)
+            deadline = time.time() + 10
+            while any(map(_running, carts)) and time.time() < deadline:
+                time.sleep(0.05)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            for pid in filter(_running, carts):
+                os.kill(pid, signal.SIGKILL)
+        return out, on_disk, carts, channels
+
+    def ended_by_itself(r) -> dict:
+        """The metrics of a run that ended before the kill (a stall stopped it on stale data), else {}."""
+        return json.loads((r[0] / "metrics.json").read_text()) if (r[0] / "metrics.json").exists() else {}
+
+    out, on_disk, carts, channels = once_more_after_a_stall(
+        killed, good=lambda r: not ended_by_itself(r), loop=lambda r: ended_by_itself(r).get("loop") or {})
+    log = out / "run.mcap"
     assert len(carts) == 1, carts  # the run's cart, in its own process
     assert not any(map(_running, carts)), "the cart process outlived the killed controller"
     assert len(channels) == 1 and not any(map(Path.exists, channels)), channels  # its private channel, gone
@@ -173,17 +190,23 @@ def test_a_killed_cart_process_is_named_silent_and_the_run_ends_with_its_metrics
     """The run's own cart process killed mid-run (no report from it): the
     controller stops safely, says the cart fell silent, and metrics.json says
     the cart's process ended early."""
-    out, proc = _start(tmp_path, "hal=can", "controller=asta", "duration=30")
-    try:
-        _wait_for_log(out, 0.5)
-        carts = _children(proc.pid)
-        assert len(carts) == 1, carts
-        os.kill(carts[0], signal.SIGKILL)
-        _, stderr = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    metrics = json.loads((out / "metrics.json").read_text())
+    def cart_killed(attempt):
+        out, proc = _start(_attempt_dir(tmp_path, attempt), "hal=can", "controller=asta", "duration=30")
+        try:
+            _wait_for_log(out, 0.5)
+            carts = _children(proc.pid)
+            assert len(carts) == 1, carts
+            os.kill(carts[0], signal.SIGKILL)
+            _, stderr = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        return json.loads((out / "metrics.json").read_text()), stderr
+
+    # A stall before the kill stops the run on stale data first (a safe stop for that reason): once more.
+    metrics, stderr = once_more_after_a_stall(
+        cart_killed, good=lambda r: (r[0].get("abort_reason") or "").startswith("cart silent: "),
+        loop=lambda r: r[0].get("loop") or {})
     assert metrics["status"] == "aborted" and metrics["abort_reason"].startswith("cart silent: "), metrics
     assert metrics["cart"]["crash"].startswith("the cart's process gave no report"), metrics["cart"]
     assert metrics["cart"]["crash"].endswith("exit code -9)") and metrics["cart"]["rejected_frames"] is None
@@ -194,11 +217,21 @@ def test_a_killed_cart_process_is_named_silent_and_the_run_ends_with_its_metrics
 def test_sigint_and_sigterm_finalise_the_log_and_write_aborted_metrics(tmp_path, sig):
     """The signal goes to the run's process group, as a terminal's Ctrl-C, ``timeout`` or a CI's
     cancellation sends it: the controller stops the run safely, and then its cart, which reports."""
-    out, proc = _start(tmp_path, "hal=can", "controller=lqr", "duration=30")
-    _wait_for_log(out, 0.6)  # 60 periods on disk
-    os.killpg(proc.pid, sig)
-    proc.wait(timeout=20)
-    metrics = json.loads((out / "metrics.json").read_text())
+    def signalled(attempt):
+        out, proc = _start(_attempt_dir(tmp_path, attempt), "hal=can", "controller=lqr", "duration=30")
+        try:
+            _wait_for_log(out, 0.6)  # 60 periods on disk
+            os.killpg(proc.pid, sig)
+            proc.wait(timeout=20)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        return out, json.loads((out / "metrics.json").read_text())
+
+    # A stall before the signal stops the run on stale data first (a safe stop for that reason): once more.
+    out, metrics = once_more_after_a_stall(
+        signalled, good=lambda r: (r[1].get("abort_reason") or "").startswith("signal"),
+        loop=lambda r: r[1].get("loop") or {})
     assert metrics["status"] == "aborted" and metrics["abort_reason"].startswith("signal")
     assert "crash" not in metrics["cart"] and metrics["cart"]["events"][-1].endswith("closed"), metrics["cart"]
     with open(out / "run.mcap", "rb") as f:
@@ -602,9 +635,7 @@ def test_an_output_directory_through_a_symlink_loop_is_one_line_and_nothing_writ
 
 def test_two_runs_into_one_directory_the_second_is_refused_and_a_finished_run_is_kept(tmp_path):
     def attempt(number):
-        where = tmp_path / f"attempt{number}"
-        where.mkdir()
-        out, proc = _start(where, "hal=can", "controller=lqr", "duration=1.5")
+        out, proc = _start(_attempt_dir(tmp_path, number), "hal=can", "controller=lqr", "duration=1.5")
         deadline = time.time() + 60
         while time.time() < deadline and not (out / "run.mcap").exists():
             time.sleep(0.05)
