@@ -157,7 +157,7 @@ def test_hal_sim_wall_clock_runs_the_simulated_cart_in_real_time():
 
     # A stall past the simulated driver's watchdog stops the cart (as a real one would): once more.
     r, elapsed = once_more_after_a_stall(run, good=lambda r: r[0].metrics["status"] == "ok",
-                                         loop=lambda r: r[0].metrics.get("loop") or {})
+                                         loop=lambda r: r[0].metrics.get("loop"))
     assert r.metrics["status"] == "ok", r.metrics.get("abort_reason")
     assert r.metrics["loop"]["clock"] == "wall" and r.metrics["loop"]["cycles"] + r.metrics["loop"]["skipped_periods"] == 50
     assert 0.45 < elapsed < 5.0
@@ -284,7 +284,7 @@ def test_a_sweep_of_several_jobs_against_one_cart_process_all_run(tmp_path):
     # A job the machine stalled ends on stale sensor data (the safety stop working): the sweep runs once more.
     proc, statuses, counts, _ = once_more_after_a_stall(
         sweep, good=lambda r: r[1] == ["ok", "ok", "ok"],
-        loop=lambda r: next((m.get("loop") or {} for m in r[3] if m["status"] != "ok"), {}))
+        loop=lambda r: next((m.get("loop") for m in r[3] if m["status"] != "ok"), None))
     assert statuses == ["ok", "ok", "ok"], proc.stdout
     assert sum(e.startswith("session") and e.endswith("opened") for e in counts["events"]) == 3
     assert sum(e.endswith("closed") for e in counts["events"]) == 3
@@ -326,7 +326,7 @@ def test_a_held_cart_refuses_a_second_controller_by_name_and_serves_the_next_aft
             return json.loads((tmp_path / f"third{attempt}" / "metrics.json").read_text())
 
         # A run the machine stalled may stop on stale data: once more, a session of its own on the same cart.
-        m = once_more_after_a_stall(third_run, good=lambda m: m["status"] == "ok", loop=lambda m: m.get("loop") or {})
+        m = once_more_after_a_stall(third_run, good=lambda m: m["status"] == "ok", loop=lambda m: m.get("loop"))
     finally:
         if first.poll() is None:
             first.kill()

@@ -67,7 +67,7 @@ def test_a_wall_clock_run_is_watched_live(tmp_path):
     # A stall past the simulated driver's watchdog stops the cart (as a real one would): once more.
     out, got, metrics = once_more_after_a_stall(
         watched, good=lambda r: bool(r[2]) and r[2][0]["status"] == "ok",
-        loop=lambda r: (r[2][0].get("loop") or {}) if r[2] else {})
+        loop=lambda r: r[2][0].get("loop") if r[2] else None)
     states = [m for topic, _, m in got if topic == "/cartpole/state"]
     assert len(states) >= 150, f"{len(states)} of the 200 periods' states arrived"
     assert set(states[0]) == {"t", "theta", "dtheta", "y", "dy", "f_ext"}
@@ -175,7 +175,7 @@ def test_the_headless_viewer_watches_a_run(tmp_path):
 
     # A stall past the simulated driver's watchdog stops the cart (as a real one would): once more.
     viewer, _ = once_more_after_a_stall(watched, good=lambda r: r[1]["status"] == "ok",
-                                        loop=lambda r: r[1].get("loop") or {})
+                                        loop=lambda r: r[1].get("loop"))
     assert viewer.returncode == 0, viewer.stderr
     assert re.search(r"/cartpole/state \d+/s", viewer.stdout), viewer.stdout
     assert "run ended: ok" in viewer.stdout

@@ -157,7 +157,7 @@ def test_sigkill_leaves_a_log_readable_up_to_the_last_second_and_recoverable(tmp
         return json.loads((r[0] / "metrics.json").read_text()) if (r[0] / "metrics.json").exists() else {}
 
     out, on_disk, carts, channels = once_more_after_a_stall(
-        killed, good=lambda r: not ended_by_itself(r), loop=lambda r: ended_by_itself(r).get("loop") or {})
+        killed, good=lambda r: not ended_by_itself(r), loop=lambda r: ended_by_itself(r).get("loop"))
     log = out / "run.mcap"
     assert len(carts) == 1, carts  # the run's cart, in its own process
     assert not any(map(_running, carts)), "the cart process outlived the killed controller"
@@ -206,7 +206,7 @@ def test_a_killed_cart_process_is_named_silent_and_the_run_ends_with_its_metrics
     # A stall before the kill stops the run on stale data first (a safe stop for that reason): once more.
     metrics, stderr = once_more_after_a_stall(
         cart_killed, good=lambda r: (r[0].get("abort_reason") or "").startswith("cart silent: "),
-        loop=lambda r: r[0].get("loop") or {})
+        loop=lambda r: r[0].get("loop"))
     assert metrics["status"] == "aborted" and metrics["abort_reason"].startswith("cart silent: "), metrics
     assert metrics["cart"]["crash"].startswith("the cart's process gave no report"), metrics["cart"]
     assert metrics["cart"]["crash"].endswith("exit code -9)") and metrics["cart"]["rejected_frames"] is None
@@ -231,7 +231,7 @@ def test_sigint_and_sigterm_finalise_the_log_and_write_aborted_metrics(tmp_path,
     # A stall before the signal stops the run on stale data first (a safe stop for that reason): once more.
     out, metrics = once_more_after_a_stall(
         signalled, good=lambda r: (r[1].get("abort_reason") or "").startswith("signal"),
-        loop=lambda r: r[1].get("loop") or {})
+        loop=lambda r: r[1].get("loop"))
     assert metrics["status"] == "aborted" and metrics["abort_reason"].startswith("signal")
     assert "crash" not in metrics["cart"] and metrics["cart"]["events"][-1].endswith("closed"), metrics["cart"]
     with open(out / "run.mcap", "rb") as f:
@@ -646,7 +646,7 @@ def test_two_runs_into_one_directory_the_second_is_refused_and_a_finished_run_is
 
     # A run the machine stalled may stop on stale data (a finished run all the same): once more.
     out, first = once_more_after_a_stall(attempt, good=lambda r: r[1]["status"] == "ok",
-                                         loop=lambda r: r[1].get("loop") or {})
+                                         loop=lambda r: r[1].get("loop"))
     assert first["controller"] == "lqr" and first["status"] == "ok", first.get("abort_reason")
     again = cli_refusal("duration=0.5", f"hydra.run.dir={out}", cwd=tmp_path)
     assert again.returncode == 2 and "already holds a finished run" in again.stderr, again.stderr

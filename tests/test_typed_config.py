@@ -143,7 +143,7 @@ def test_past_build_a_run_reads_only_the_typed_config(overrides):
         return exp.run().metrics
 
     # (the hal=can run is on the wall clock: one the machine stalled may stop on stale data, and runs once more)
-    metrics = once_more_after_a_stall(run, good=lambda m: m["status"] == "ok", loop=lambda m: m.get("loop") or {})
+    metrics = once_more_after_a_stall(run, good=lambda m: m["status"] == "ok", loop=lambda m: m.get("loop"))
     assert metrics["status"] == "ok", metrics.get("abort_reason")
 
 

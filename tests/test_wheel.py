@@ -93,7 +93,7 @@ def test_the_cpsmc_command_runs_single_runs_sweeps_and_hil(venv):
         return json.loads((venv["cwd"] / f"can{attempt}" / "metrics.json").read_text())
 
     # (on the wall clock: a run the machine stalled may stop on stale data, and runs once more)
-    metrics = once_more_after_a_stall(can_run, good=lambda m: m["status"] == "ok", loop=lambda m: m.get("loop") or {})
+    metrics = once_more_after_a_stall(can_run, good=lambda m: m["status"] == "ok", loop=lambda m: m.get("loop"))
     assert metrics["status"] == "ok" and metrics["loop"]["cycles"] + metrics["loop"]["skipped_periods"] == 30
     bad = subprocess.run([cpsmc, "plant.m=-1"], cwd=venv["cwd"], env=venv["env"], capture_output=True,
                          text=True, timeout=300)

@@ -39,8 +39,8 @@ def cart_stalled(loop: dict, cart) -> bool:
 
 def once_more_after_a_stall(run: Callable[[int], R], good: Callable[[R], bool],
                             loop: Callable[[R], dict], starved: Callable[[R], bool] = lambda result: False) -> R:
-    """``run(0)``; if its result is not ``good`` and ``loop(result)`` shows a
-    machine stall (or ``starved(result)``, a stall the test measured itself,
+    """``run(0)``; if its result is not ``good`` and ``loop(result)`` (a run's
+    ``loop`` object, None where no loop reported) shows a machine stall (or ``starved(result)``, a stall the test measured itself,
     e.g. a load thread behind its own schedule), ``run(1)`` once and return
     that (asserted like the first)."""
     result = run(0)

@@ -101,11 +101,11 @@ class CartPoleVectorEnv(VectorEnv):
         """``info`` (fresh arrays, :meth:`CartPoleLanes.info`) as SyncVectorEnv
         gathers it from the lanes in ``mask``: each key beside its ``_key``
         mask; a number is 0 and a name (an object array) None on the other
-        lanes. With every lane in ``mask`` (each step) the arrays are already that."""
+        lanes. With every lane in ``mask`` the arrays are already that."""
         out = {}
-        every = mask is self._every
+        whole = bool(mask.all())
         for key, value in info.items():
-            if every:
+            if whole:
                 gathered = value
             else:
                 gathered = np.zeros(self.num_envs, dtype=value.dtype) if value.dtype != object else \
