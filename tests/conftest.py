@@ -1,8 +1,8 @@
 import os
 
-# One numba thread per test worker: the suite runs on every core through
-# pytest-xdist, and a batched kernel spreading over all of them (numba prange)
-# beside a wall-clock HIL test in another worker starves its loop. Set before numba
+# One core per test worker: the suite runs on every core through pytest-xdist,
+# and a batched kernel spreading over all of them (numba prange) beside a
+# wall-clock HIL test in the other worker starves its loop. Set before numba
 # is imported; the tests' subprocesses inherit it.
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
@@ -50,20 +50,6 @@ def pytest_configure(config):
             os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [site, os.environ.get("PYTHONPATH")]))
     else:
         os.environ[PLUGIN_SITE] = f"{os.getpid()}:{install_plugin()}"
-
-
-def pytest_xdist_auto_num_workers(config):
-    """``-n auto``: one pytest-xdist worker per CPU this run may use and, with
-    two or more CPUs, one worker more. Part of the suite waits on the wall
-    clock (HIL loops sleeping to their next period, subprocesses starting),
-    and meanwhile the extra worker runs a test on the core the waiting one
-    leaves idle. On one CPU (``taskset -c 0``) one worker: a second would
-    take the CPU a wall-clock loop wakes up to. ``-n logical`` and
-    ``PYTEST_XDIST_AUTO_NUM_WORKERS=N`` keep xdist's own meaning."""
-    if config.option.numprocesses != "auto" or os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
-        return None  # (xdist's own count)
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return cpus + 1 if cpus > 1 else 1
 
 
 def pytest_unconfigure(config):

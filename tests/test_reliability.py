@@ -984,21 +984,3 @@ def test_python_m_cpsmc_virtual_cart_is_the_virtual_cart_program(tmp_path):
                          timeout=120)
     assert ran.returncode == 0 and "virtual cart (ode)" in ran.stdout, ran.stderr
     assert json.loads(ran.stdout.strip().splitlines()[-1])["accepted_frames"] == 0
-
-
-# --- the suite's own workers on one CPU or more (docs/reliability.md) -----------------------
-def test_n_auto_is_one_worker_on_one_cpu_and_one_more_than_the_cpus_on_more(monkeypatch):
-    import types
-
-    from tests.conftest import pytest_xdist_auto_num_workers as workers
-
-    config = types.SimpleNamespace(option=types.SimpleNamespace(numprocesses="auto"))
-    monkeypatch.delenv("PYTEST_XDIST_AUTO_NUM_WORKERS", raising=False)
-    for cpus, expected in (({0}, 1), ({0, 1}, 3), (set(range(8)), 9)):
-        monkeypatch.setattr(os, "sched_getaffinity", lambda pid, cpus=cpus: cpus)
-        assert workers(config) == expected, cpus
-    monkeypatch.setenv("PYTEST_XDIST_AUTO_NUM_WORKERS", "2")
-    assert workers(config) is None  # xdist's own count: the variable's
-    monkeypatch.delenv("PYTEST_XDIST_AUTO_NUM_WORKERS")
-    config.option.numprocesses = "logical"
-    assert workers(config) is None  # xdist's own count of logical CPUs
