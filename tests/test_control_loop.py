@@ -321,18 +321,19 @@ def test_a_held_cart_refuses_a_second_controller_by_name_and_serves_the_next_aft
         first.wait(timeout=10)
 
         def third_run(attempt):
-            proc = cli_in_process(*base, "duration=1", f"hydra.run.dir={tmp_path / f'third{attempt}'}", cwd=tmp_path)
+            out = tmp_path / f"third{attempt}"
+            proc = cli_in_process(*base, "duration=1", f"hydra.run.dir={out}", cwd=tmp_path)
             assert proc.returncode == 0, proc.stderr
-            return json.loads((tmp_path / f"third{attempt}" / "metrics.json").read_text())
+            return out, json.loads((out / "metrics.json").read_text())
 
         # A run the machine stalled may stop on stale data: once more, a session of its own on the same cart.
-        m = once_more_after_a_stall(third_run, good=lambda m: m["status"] == "ok", loop=lambda m: m.get("loop"))
+        third, m = once_more_after_a_stall(third_run, good=lambda r: r[1]["status"] == "ok",
+                                           loop=lambda r: r[1].get("loop"))
     finally:
         if first.poll() is None:
             first.kill()
         counts = _stop_cart(cart, channel)
     assert m["status"] == "ok", m
-    third = tmp_path / ("third1" if (tmp_path / "third1").exists() else "third0")
     sessions = 1 + len(list(tmp_path.glob("third?")))  # the first's, and each later run's
     estimate = read_json_topics(third / "run.mcap", ["/estimate/state"])["/estimate/state"]
     # From x0 (θ = 0.1 rad; its first logged estimate is a period later, the pendulum

@@ -20,7 +20,7 @@ from cpsmc.hal.can.backend import make_virtual_cart
 from cpsmc.hal.can.cart import CanLink
 from cpsmc.hal.can.protocol import CartProtocol, FrameRejected
 from tests.test_cli import ROOT, run_cli
-from tests.wallclock import cart_stalled, once_more_after_a_stall, run_hil
+from tests.wallclock import cart_stalled, once_more_after_a_stall, run_hil, stopped_for
 
 
 # --- protocol -------------------------------------------------------------------------
@@ -487,7 +487,7 @@ def test_a_cart_that_dies_mid_run_is_named_silent_not_late(request, monkeypatch)
 
     # A stall before the cart goes makes the data stale first (a stop for that reason): once more.
     metrics, loop, cart = once_more_after_a_stall(
-        attempt, good=lambda r: (r[0].get("abort_reason") or "").startswith("cart silent"), loop=lambda r: r[1])
+        attempt, good=lambda r: stopped_for(r[0], "cart silent"), loop=lambda r: r[1])
     assert metrics["status"] == "aborted", metrics
     assert metrics["abort_reason"].startswith("cart silent: no frame from the cart for 0.35 s (its HeartbeatCart: the last at t = "), metrics
     last = float(metrics["abort_reason"].split("t = ")[1].split(" s")[0])
@@ -568,7 +568,7 @@ def test_a_foreign_session_on_the_bus_aborts_the_run_with_a_safe_stop(request):
 
     # A stall before the takeover makes the data stale first (a stop for that reason): once more.
     metrics, loop, cart = once_more_after_a_stall(
-        attempt, good=lambda r: (r[0].get("abort_reason") or "").startswith("session taken over: "), loop=lambda r: r[1])
+        attempt, good=lambda r: stopped_for(r[0], "session taken over: "), loop=lambda r: r[1])
     assert metrics["status"] == "aborted", metrics
     assert metrics["abort_reason"].startswith("session taken over: "), metrics["abort_reason"]
     assert metrics["duration_s"] < 2.5 and cart.volts == [0.0, 0.0]

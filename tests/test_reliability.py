@@ -32,7 +32,7 @@ from cpsmc.io.recover import recover
 from cpsmc.numerics import kernels
 from tests.conftest import cli_in_process, cli_refusal
 from tests.test_cli import ROOT, RUN
-from tests.wallclock import once_more_after_a_stall, run_hil, stalled
+from tests.wallclock import once_more_after_a_stall, run_hil, stalled, stopped_for
 
 
 def missing_periods(periods) -> set:
@@ -205,7 +205,7 @@ def test_a_killed_cart_process_is_named_silent_and_the_run_ends_with_its_metrics
 
     # A stall before the kill stops the run on stale data first (a safe stop for that reason): once more.
     metrics, stderr = once_more_after_a_stall(
-        cart_killed, good=lambda r: (r[0].get("abort_reason") or "").startswith("cart silent: "),
+        cart_killed, good=lambda r: stopped_for(r[0], "cart silent: "),
         loop=lambda r: r[0].get("loop"))
     assert metrics["status"] == "aborted" and metrics["abort_reason"].startswith("cart silent: "), metrics
     assert metrics["cart"]["crash"].startswith("the cart's process gave no report"), metrics["cart"]
@@ -230,7 +230,7 @@ def test_sigint_and_sigterm_finalise_the_log_and_write_aborted_metrics(tmp_path,
 
     # A stall before the signal stops the run on stale data first (a safe stop for that reason): once more.
     out, metrics = once_more_after_a_stall(
-        signalled, good=lambda r: (r[1].get("abort_reason") or "").startswith("signal"),
+        signalled, good=lambda r: stopped_for(r[1], "signal"),
         loop=lambda r: r[1].get("loop"))
     assert metrics["status"] == "aborted" and metrics["abort_reason"].startswith("signal")
     assert "crash" not in metrics["cart"] and metrics["cart"]["events"][-1].endswith("closed"), metrics["cart"]

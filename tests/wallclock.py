@@ -12,7 +12,7 @@ fails the test.
 
 from __future__ import annotations
 
-from typing import Callable, TypeVar
+from typing import Callable, Optional, TypeVar
 
 R = TypeVar("R")
 
@@ -37,12 +37,19 @@ def cart_stalled(loop: dict, cart) -> bool:
     return bool((cart is not None and cart.overruns) or loop.get("stale_periods") or loop.get("sync_retries"))
 
 
+def stopped_for(metrics: dict, reason: str) -> bool:
+    """A run's ``metrics`` say it stopped for ``reason`` (its ``abort_reason`` starts so)."""
+    return (metrics.get("abort_reason") or "").startswith(reason)
+
+
 def once_more_after_a_stall(run: Callable[[int], R], good: Callable[[R], bool],
-                            loop: Callable[[R], dict], starved: Callable[[R], bool] = lambda result: False) -> R:
+                            loop: Callable[[R], Optional[dict]],
+                            starved: Callable[[R], bool] = lambda result: False) -> R:
     """``run(0)``; if its result is not ``good`` and ``loop(result)`` (a run's
-    ``loop`` object, None where no loop reported) shows a machine stall (or ``starved(result)``, a stall the test measured itself,
-    e.g. a load thread behind its own schedule), ``run(1)`` once and return
-    that (asserted like the first)."""
+    ``loop`` object, None where no loop reported) shows a machine stall (or
+    ``starved(result)``, a stall the test measured itself, e.g. a load thread
+    behind its own schedule), ``run(1)`` once and return that (asserted like
+    the first)."""
     result = run(0)
     if not good(result) and (stalled(loop(result) or {}) or starved(result)):
         result = run(1)
