@@ -62,7 +62,10 @@ class StreamingGifWriter(animation.AbstractMovieWriter):
     def grab_frame(self, **savefig_kwargs):
         from PIL import Image
 
-        self.fig.canvas.draw()
+        # matplotlib's Animation.save has drawn the frame already (draw_idle draws at once on the
+        # Agg canvas); a figure changed since, or never drawn, is stale and drawn here.
+        if self.fig.stale:
+            self.fig.canvas.draw()
         rgba = np.asarray(self.fig.canvas.buffer_rgba())
         frame = Image.fromarray(rgba[:, :, :3]).quantize(colors=255, method=Image.Quantize.MEDIANCUT)
         self.write_frame(frame)
