@@ -10,6 +10,10 @@
    law every step): lane-steps per second; target >= 5 M for a plug-in law.
 3. A new law's kernels: first-run compile (fresh cache directory) and the
    cached start of a new process, each in its own subprocess.
+4. The distributions that provide a plug-in's top-level name, which the
+   results store and the kernel cache ask for each plug-in class they hash
+   (cpsmc.common.codehash.distributions_of), beside the baseline of
+   importlib.metadata.packages_distributions() measured in the same run.
 
     python benchmarks/bench_plugin.py
 """
@@ -102,6 +106,24 @@ def compile_times() -> tuple[str, str]:
     return out[0], out[1]
 
 
+def provider_seconds() -> tuple[str, float, float]:
+    """(the name asked for, packages_distributions().get, distributions_of), best of 5 each."""
+    from importlib.metadata import packages_distributions
+
+    from cpsmc.common.codehash import distributions_of
+
+    top = "cpsmc_powerrate" if "powerrate" in CONTROLLERS else "cpsmc"
+    times = []
+    for ask in (lambda: packages_distributions().get(top, []), lambda: distributions_of(top)):
+        best = np.inf
+        for _ in range(5):
+            t = time.perf_counter()
+            ask()
+            best = min(best, time.perf_counter() - t)
+        times.append(best)
+    return top, times[0], times[1]
+
+
 def main() -> None:
     steps = 100_000
     floor = floor_seconds(steps)
@@ -118,6 +140,9 @@ def main() -> None:
     b2, r2 = cached.split()
     print(f"a new law's kernels (twisting), fresh cache: build {b1} s + first run {r1} s; "
           f"next process: build {b2} s + first run {r2} s")
+    top, whole, one = provider_seconds()
+    print(f"the distributions of {top}: packages_distributions {whole * 1e3:.0f} ms, "
+          f"distributions_of {one * 1e3:.1f} ms ({whole / one:.0f}x faster)")
 
 
 if __name__ == "__main__":

@@ -280,6 +280,24 @@ def test_plugin_code_covers_its_files_and_a_class_without_a_source_file_is_unfil
                                       "hydra-core", "omegaconf"}
 
 
+def test_the_distributions_of_a_name_are_those_importlib_maps_it_to():
+    """codehash.distributions_of(top) is packages_distributions().get(top, []):
+    for names declared in a top_level.txt and names only inferred from a
+    RECORD (numpy's), a namespace several distributions provide
+    (hydra_plugins, in their order), the example plug-in, a name some
+    RECORDs hold only inside their paths (linalg), and a name nothing has."""
+    import importlib.metadata as metadata
+
+    from cpsmc.common.codehash import distributions_of
+
+    mapping = metadata.packages_distributions()
+    assert not metadata.distribution("numpy").read_text("top_level.txt")  # numpy's names are inferred
+    assert len(mapping["hydra_plugins"]) >= 3 and mapping.get("cpsmc_powerrate")
+    for name in ("cpsmc", "cpsmc_powerrate", "numpy", "scipy", "hydra", "hydra_plugins", "_pytest", "linalg",
+                 "no_such_top_level_name"):
+        assert distributions_of(name) == mapping.get(name, []), name
+
+
 def test_the_same_distribution_installed_twice_is_the_same_code_and_an_edit_is_not(tmp_path, monkeypatch):
     """What an installer writes about the install (where from, which tool, RECORD)
     is not code: the same plug-in installed from another folder keeps its hash,

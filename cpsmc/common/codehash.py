@@ -67,6 +67,42 @@ def _editable_root(dist) -> Path | None:
     return Path(unquote(urlparse(url["url"]).path)).resolve()
 
 
+def distributions_of(top: str) -> list[str]:
+    """The names of the installed distributions that provide the top-level
+    module or package ``top`` (an identifier), in the order Python finds
+    them: what ``importlib.metadata.packages_distributions().get(top, [])``
+    gives, for one name.
+
+    ``packages_distributions`` infers the top-level names of every
+    distribution on the path from its list of files (a path object per file
+    of numpy, of scipy...), for a mapping of which one name is read here.
+    Instead, each distribution's declared names (``top_level.txt``) are read
+    as there, and the names are inferred only where the list of files can
+    hold ``top`` at all: an inferred name is part of a path the RECORD lists,
+    so a RECORD that does not contain the text ``top`` cannot give it. The
+    declared and inferred names come from importlib.metadata's own
+    ``_top_level_declared`` and ``_top_level_inferred``, the two functions
+    ``packages_distributions`` is made of (private: no public function
+    answers for one distribution), so the answer is the same on every Python
+    that has them; without them, ``packages_distributions`` itself.
+    ``tests/test_store.py`` compares the two for every name installed."""
+    import importlib.metadata as metadata
+
+    declared = getattr(metadata, "_top_level_declared", None)
+    inferred = getattr(metadata, "_top_level_inferred", None)
+    if declared is None or inferred is None:
+        return metadata.packages_distributions().get(top, [])
+    names = []
+    for dist in metadata.distributions():
+        tops = declared(dist)
+        if not tops:
+            record = dist.read_text("RECORD")  # (an empty or absent RECORD: egg-info's lists, inferred)
+            tops = inferred(dist) if not record or top in record else ()
+        if top in tops:
+            names.append(dist.metadata["Name"])
+    return names
+
+
 def class_code(cls) -> dict:
     """The code of a plug-in class and the SHA-256 of every file it may read:
     an installed distribution's files (its name and version too; not the
@@ -78,7 +114,7 @@ def class_code(cls) -> dict:
     plug-in in a package). Raises :class:`Unfileable` for a class with no
     source file. Hashed afresh at every call, never remembered: a data file a
     plug-in reads at each run may change while a process runs."""
-    from importlib.metadata import packages_distributions, distribution
+    from importlib.metadata import distribution
 
     module = sys.modules.get(cls.__module__)
     where = getattr(module, "__file__", None)
@@ -89,7 +125,7 @@ def class_code(cls) -> dict:
     top = cls.__module__.split(".")[0]
     digest = hashlib.sha256()
     record = {"class": f"{cls.__module__}.{cls.__qualname__}"}
-    for dist_name in packages_distributions().get(top, []):
+    for dist_name in distributions_of(top):
         dist = distribution(dist_name)
         files = {Path(dist.locate_file(f)).resolve(): f for f in (dist.files or [])}  # path -> as RECORD names it
         if where in files:  # an installed distribution: every file it installed, by where it installed it
