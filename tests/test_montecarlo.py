@@ -116,3 +116,17 @@ def test_each_controller_is_composed_as_its_own_run_composes_it(tmp_path):
     (user / "gains" / "sta_ode.yaml").write_text("lam: 2.0\nW: 3.0\n")
     edited, reused = sta_row("edited")
     assert not reused and edited["ise_p50"] != other["ise_p50"]
+
+
+def test_a_monte_carlo_run_composes_each_other_controller_once(tmp_path):
+    """The run composes the controllers other than its own as its preflight
+    did, from the same files: the process's composition memo answers them
+    (cpsmc.config.compose.MEMO, keyed by everything a composition reads)."""
+    from cpsmc.config.compose import MEMO
+
+    MEMO.clear()
+    hits = MEMO.hits
+    proc = cli_in_process("experiment=montecarlo", "montecarlo.n=4", "duration=0.5",
+                          "montecarlo.controllers=[fosmc,sta,asta]", f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert MEMO.hits - hits == 2  # fosmc and sta: composed by the preflight, remembered for the run

@@ -43,11 +43,14 @@ def montecarlo_controllers(cfg, hydra, memo: Optional[dict] = None) -> Optional[
     command line's preflight, a sweeper, a job). memo: compositions already
     made, keyed by everything a composition reads but the files (the config
     name and the overrides), for the jobs of one sweep checked one after
-    another (its shards differ only in ``montecarlo.shard``)."""
+    another (its shards differ only in ``montecarlo.shard``). Each
+    composition goes through the process's :data:`cpsmc.config.compose.MEMO`
+    (keyed by the files too): the run after its preflight, and a sweep's
+    jobs after its check, compose each controller once."""
     from hydra import compose as hydra_compose
     from hydra.core.global_hydra import GlobalHydra
 
-    from cpsmc.config.compose import override_key
+    from cpsmc.config.compose import MEMO, override_key
     from cpsmc.config.typed import typed_config
     from cpsmc.config.explain import one_line
     from cpsmc.controllers import CONTROLLERS
@@ -74,7 +77,8 @@ def montecarlo_controllers(cfg, hydra, memo: Optional[dict] = None) -> Optional[
         chosen = (config_name, *overrides, f"controller={name}")
         if chosen not in memo:
             try:
-                memo[chosen] = typed_config(hydra_compose(config_name=config_name, overrides=list(chosen[1:]))).controller
+                memo[chosen] = typed_config(MEMO.compose(config_name, list(chosen[1:]), lambda: hydra_compose(
+                    config_name=config_name, overrides=list(chosen[1:]), return_hydra_config=True))).controller
             except Exception as exc:
                 raise ConfigError(f"montecarlo.controllers: {name}: {one_line(exc)}") from None
         out[name] = copy.deepcopy(memo[chosen])  # (each job's own: nothing it changes reaches another)
