@@ -303,7 +303,9 @@ def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
     overrides, cart = transport
 
     def hil_run(out):
-        proc = run_cli("hal=can", "controller=asta", "duration=3", *overrides, f"hydra.run.dir={out}",
+        # One second, 100 periods: every frame of each is checked below; the ten-second run
+        # (test_ten_second_hil_run_with_asta_at_100hz_stays_up) is the one that runs long.
+        proc = run_cli("hal=can", "controller=asta", "duration=1", *overrides, f"hydra.run.dir={out}",
                        cwd=tmp_path, timeout=120)
         assert proc.returncode == 0, proc.stderr
         return json.loads((out / "metrics.json").read_text())
@@ -322,7 +324,7 @@ def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
                                      loop=lambda r: r[1]["loop"], starved=starved)
     assert m["status"] == "ok", m
     loop = m["loop"]
-    assert loop["cycles"] + loop["skipped_periods"] == 300 and loop["frames_rejected"] == {}, loop
+    assert loop["cycles"] + loop["skipped_periods"] == 100 and loop["frames_rejected"] == {}, loop
     # Timing is reported, not asserted here (benchmarks/bench_hil.py holds the targets).
     assert loop["missed_deadlines"] >= 0 and loop["latency_p99_s"] > 0
     from mcap.reader import make_reader
