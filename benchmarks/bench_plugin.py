@@ -12,7 +12,7 @@
    cached start of a new process, each in its own subprocess.
 4. The distributions that provide a plug-in's top-level name, which the
    results store and the kernel cache ask for each plug-in class they hash
-   (cpsmc.common.codehash.distributions_of), beside the baseline of
+   (cpsmc.common.importlib_private.distributions_of), beside the baseline of
    importlib.metadata.packages_distributions() measured in the same run.
 
     python benchmarks/bench_plugin.py
@@ -110,7 +110,7 @@ def provider_seconds() -> tuple[str, float, float]:
     """(the name asked for, packages_distributions().get, distributions_of), best of 5 each."""
     from importlib.metadata import packages_distributions
 
-    from cpsmc.common.codehash import distributions_of
+    from cpsmc.common.importlib_private import distributions_of
 
     top = "cpsmc_powerrate" if "powerrate" in CONTROLLERS else "cpsmc"
     times = []

@@ -340,6 +340,11 @@ def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
     assert [f["t"] for f in frames] == sorted(f["t"] for f in frames)
     commands = [f for f in frames if f["name"] == "MotorCommandFront"]
     assert commands and all(f["direction"] == "tx" and "Voltage" in f["signals"] for f in commands)
+    # The second shows the loop bringing the pendulum back: its last logged angle is under
+    # half its first (a loop the transport made unstable drifts away instead).
+    from cpsmc.analysis.report import load_trajectory
+    theta = load_trajectory(out / "run.mcap")["state.theta"]
+    assert abs(theta[-1]) < abs(theta[0]) / 2, (theta[0], theta[-1])
     if cart is not None:
         cart.terminate()
         report = json.loads(cart.communicate(timeout=10)[0].strip().splitlines()[-1])

@@ -280,21 +280,43 @@ def test_plugin_code_covers_its_files_and_a_class_without_a_source_file_is_unfil
                                       "hydra-core", "omegaconf"}
 
 
-def test_the_distributions_of_a_name_are_those_importlib_maps_it_to():
-    """codehash.distributions_of(top) is packages_distributions().get(top, []):
-    for names declared in a top_level.txt and names only inferred from a
-    RECORD (numpy's), a namespace several distributions provide
-    (hydra_plugins, in their order), the example plug-in, a name some
-    RECORDs hold only inside their paths (linalg), and a name nothing has."""
+def test_the_distributions_of_a_name_are_those_importlib_maps_it_to(tmp_path, monkeypatch):
+    """importlib_private.distributions_of(top) is packages_distributions().get(top, []):
+    for names declared in a top_level.txt (one declared twice: the distribution
+    twice), names only inferred from a RECORD (numpy's) or from an egg-info's
+    SOURCES.txt, a namespace several distributions provide (hydra_plugins, in
+    their order), the example plug-in, a name some RECORDs hold only inside
+    their paths (linalg), and a name nothing has; and without importlib's
+    private functions, packages_distributions answers."""
     import importlib.metadata as metadata
+    import types
 
-    from cpsmc.common.codehash import distributions_of
+    from cpsmc.common import importlib_private
+    from cpsmc.common.importlib_private import distributions_of
 
+    twice = tmp_path / "twice-1.0.dist-info"
+    twice.mkdir()
+    (twice / "METADATA").write_text("Metadata-Version: 2.1\nName: twice\nVersion: 1.0\n")
+    (twice / "top_level.txt").write_text("twicemod\ntwicemod\n")
+    (twice / "RECORD").write_text("twicemod/__init__.py,,\n")
+    egg = tmp_path / "egg_only.egg-info"
+    egg.mkdir()
+    (egg / "PKG-INFO").write_text("Metadata-Version: 1.1\nName: egg-only\nVersion: 1.0\n")
+    (egg / "SOURCES.txt").write_text("eggmod/__init__.py\neggmod/core.py\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
     mapping = metadata.packages_distributions()
+    assert mapping["twicemod"] == ["twice", "twice"] and mapping["eggmod"] == ["egg-only"]
     assert not metadata.distribution("numpy").read_text("top_level.txt")  # numpy's names are inferred
     assert len(mapping["hydra_plugins"]) >= 3 and mapping.get("cpsmc_powerrate")
-    for name in ("cpsmc", "cpsmc_powerrate", "numpy", "scipy", "hydra", "hydra_plugins", "_pytest", "linalg",
-                 "no_such_top_level_name"):
+    names = ("twicemod", "eggmod", "cpsmc", "cpsmc_powerrate", "numpy", "scipy", "hydra", "hydra_plugins",
+             "_pytest", "linalg", "no_such_top_level_name")
+    for name in names:
+        assert distributions_of(name) == mapping.get(name, []), name
+    # A Python whose importlib.metadata has only its public functions:
+    public = types.SimpleNamespace(packages_distributions=metadata.packages_distributions,
+                                   distributions=metadata.distributions)
+    monkeypatch.setattr(importlib_private, "metadata", public)
+    for name in ("twicemod", "numpy", "no_such_top_level_name"):
         assert distributions_of(name) == mapping.get(name, []), name
 
 

@@ -46,7 +46,9 @@ def montecarlo_controllers(cfg, hydra, memo: Optional[dict] = None) -> Optional[
     another (its shards differ only in ``montecarlo.shard``). Each
     composition goes through the process's :data:`cpsmc.config.compose.MEMO`
     (keyed by the files too): the run after its preflight, and a sweep's
-    jobs after its check, compose each controller once."""
+    jobs after its check, have each controller from it while the files it
+    read are unchanged (a ``hydra.searchpath`` source is not remembered:
+    composed each time)."""
     from hydra import compose as hydra_compose
     from hydra.core.global_hydra import GlobalHydra
 

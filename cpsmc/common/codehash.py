@@ -11,6 +11,7 @@ import hashlib
 import sys
 from pathlib import Path
 
+from cpsmc.common.importlib_private import distributions_of
 from cpsmc.common.resources import PACKAGE
 
 
@@ -65,42 +66,6 @@ def _editable_root(dist) -> Path | None:
     if not (url.get("dir_info") or {}).get("editable") or not str(url.get("url", "")).startswith("file:"):
         return None
     return Path(unquote(urlparse(url["url"]).path)).resolve()
-
-
-def distributions_of(top: str) -> list[str]:
-    """The names of the installed distributions that provide the top-level
-    module or package ``top`` (an identifier), in the order Python finds
-    them: what ``importlib.metadata.packages_distributions().get(top, [])``
-    gives, for one name.
-
-    ``packages_distributions`` infers the top-level names of every
-    distribution on the path from its list of files (a path object per file
-    of numpy, of scipy...), for a mapping of which one name is read here.
-    Instead, each distribution's declared names (``top_level.txt``) are read
-    as there, and the names are inferred only where the list of files can
-    hold ``top`` at all: an inferred name is part of a path the RECORD lists,
-    so a RECORD that does not contain the text ``top`` cannot give it. The
-    declared and inferred names come from importlib.metadata's own
-    ``_top_level_declared`` and ``_top_level_inferred``, the two functions
-    ``packages_distributions`` is made of (private: no public function
-    answers for one distribution), so the answer is the same on every Python
-    that has them; without them, ``packages_distributions`` itself.
-    ``tests/test_store.py`` compares the two for every name installed."""
-    import importlib.metadata as metadata
-
-    declared = getattr(metadata, "_top_level_declared", None)
-    inferred = getattr(metadata, "_top_level_inferred", None)
-    if declared is None or inferred is None:
-        return metadata.packages_distributions().get(top, [])
-    names = []
-    for dist in metadata.distributions():
-        tops = declared(dist)
-        if not tops:
-            record = dist.read_text("RECORD")  # (an empty or absent RECORD: egg-info's lists, inferred)
-            tops = inferred(dist) if not record or top in record else ()
-        if top in tops:
-            names.append(dist.metadata["Name"])
-    return names
 
 
 def class_code(cls) -> dict:
