@@ -11,21 +11,18 @@ import cpsmc
 
 @pytest.mark.parametrize("plant", ["ode", "pymunk"])
 def test_animation_of_a_run_is_a_playable_gif(tmp_path, plant, capsys, monkeypatch):
-    import matplotlib.pyplot as plt
-
     # The run's log as the CLI writes it (cpsmc.app.api.Result.save writes the same
     # run.mcap), then the animate command's main, in this process.
     run = cpsmc.run("lqr", duration=1.2, overrides=[f"plant={plant}"]).save(tmp_path / "run")
     out = tmp_path / "anim.gif"
     draws = []
-    new_figure = plt.figure
 
-    def counted_figure(*args, **kwargs):
-        fig = new_figure(*args, **kwargs)
-        fig.canvas.mpl_connect("draw_event", draws.append)
-        return fig
+    class CountingGifWriter(animate.StreamingGifWriter):  # the command's writer, counting the figure's draws
+        def setup(self, fig, outfile, dpi=None):
+            super().setup(fig, outfile, dpi)
+            fig.canvas.mpl_connect("draw_event", draws.append)
 
-    monkeypatch.setattr(plt, "figure", counted_figure)
+    monkeypatch.setattr(animate, "StreamingGifWriter", CountingGifWriter)
     assert animate.main([str(run), "-o", str(out), "--fps", "10"]) == 0
     assert "13 frames" in capsys.readouterr().out  # 0 to 1.2 s at 10 frames per simulated second
     assert len(draws) == 13  # each frame drawn once
