@@ -11,6 +11,11 @@
 3. The memo's key alone (every file of the search path hashed, every
    ConfigStore node digested): what a composition that is not remembered
    pays for the memo.
+4. A Monte Carlo's other controllers (cpsmc.app.prepare.montecarlo_controllers,
+   ``montecarlo.controllers=[fosmc,sta,asta]``, the run's own asta): as a
+   preflight composes them, with the memo emptied (the baseline, measured in
+   this run), and as the run that follows asks for them again; eight of each,
+   alternated.
 
     python benchmarks/bench_compose.py
 """
@@ -61,6 +66,28 @@ def main() -> None:
     print(f"compose, {len(OVERRIDES)} override lists (median ms): composed {miss:.1f}, remembered {hit:.1f}"
           f" -> {miss / hit:.1f}x faster")
     print(f"the memo's key alone: {keyed:.1f} ms ({keyed / miss:.1%} of a composition)")
+    montecarlo_controllers_ms(module)
+
+
+def montecarlo_controllers_ms(module) -> None:
+    """Item 4: the preflight's compositions of a Monte Carlo's other controllers against the run's."""
+    from hydra import compose as hydra_compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from cpsmc.app.prepare import montecarlo_controllers
+
+    overrides = ["experiment=montecarlo", "montecarlo.controllers=[fosmc,sta,asta]"]
+    with initialize_config_dir(config_dir=str(module.CONF_DIR), version_base="1.3"):
+        cfg = hydra_compose(config_name="config", overrides=overrides, return_hydra_config=True)
+        task = OmegaConf.masked_copy(cfg, [key for key in cfg if key != "hydra"])
+        composed, remembered = [], []
+        for _ in range(8):
+            module.MEMO.clear()
+            composed.append(seconds(lambda: montecarlo_controllers(task, cfg.hydra)))
+            remembered.append(seconds(lambda: montecarlo_controllers(task, cfg.hydra)))
+    miss, hit = (statistics.median(v) * 1e3 for v in (composed, remembered))
+    print(f"a Monte Carlo's two other controllers, 8 of each alternated (median ms): the preflight's "
+          f"{miss:.1f}, the run's after it {hit:.1f} -> {miss / hit:.1f}x faster")
 
 
 if __name__ == "__main__":
