@@ -12,7 +12,6 @@ GIFs must be byte-identical.
 
 from __future__ import annotations
 
-import hashlib
 import tempfile
 import time
 from pathlib import Path
@@ -68,8 +67,7 @@ def main() -> None:
             run = cpsmc.run("lqr", duration=4.0, overrides=[f"plant={plant}"]).save(Path(tmp) / plant)
             base, base_draws = timed(run, Path(tmp) / f"{plant}-base.gif", RedrawingGifWriter)
             ours, our_draws = timed(run, Path(tmp) / f"{plant}.gif", CountingGifWriter)
-            same = hashlib.sha256((Path(tmp) / f"{plant}.gif").read_bytes()).digest() == \
-                hashlib.sha256((Path(tmp) / f"{plant}-base.gif").read_bytes()).digest()
+            same = (Path(tmp) / f"{plant}.gif").read_bytes() == (Path(tmp) / f"{plant}-base.gif").read_bytes()
             print(f"{plant:6s} 101 frames: {ours:.2f} s, {our_draws:.0f} draw per frame; baseline {base:.2f} s, "
                   f"{base_draws:.0f} draws per frame; {base / ours:.2f}x faster; GIFs byte-identical: {same}")
 
