@@ -71,6 +71,36 @@ def test_a_stall_in_the_last_periods_counts_only_the_periods_left():
     assert result.cycles + result.loop["skipped_periods"] == 300
 
 
+def test_a_wall_clock_test_reruns_once_after_a_measured_stall_and_says_so():
+    import warnings
+
+    from tests.wallclock import StallRerun
+
+    attempts = []
+
+    def run(attempt):
+        attempts.append(attempt)
+        return {"ok": attempt == 1, "loop": {"period_s": 0.01, "cycles": 98, "skipped_periods": 2, "stale_periods": 0}}
+
+    test = "tests/test_control_loop.py::test_a_wall_clock_test_reruns_once_after_a_measured_stall_and_says_so"
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("error")  # (a -W error run: the rerun is still said, not raised)
+        assert once_more_after_a_stall(run, good=lambda r: r["ok"], loop=lambda r: r["loop"])["ok"]
+    assert attempts == [0, 1]
+    assert [(w.category, str(w.message)) for w in said] == [(StallRerun,
+        f"{test}: run once more after a stall seen by its loop: {{'period_s': 0.01, 'skipped_periods': 2}}")]
+    # A stall only the test measured (a starved load thread): said so.
+    with pytest.warns(StallRerun, match="seen by the test's own measure: {}$"):
+        once_more_after_a_stall(lambda attempt: attempt, good=lambda r: r == 1, loop=lambda r: None,
+                                starved=lambda r: True)
+    # No stall measured: the first result stands (its assertions fail the test), and nothing is said.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", StallRerun)
+        first = once_more_after_a_stall(lambda attempt: {"ok": False, "attempt": attempt},
+                                        good=lambda r: r["ok"], loop=lambda r: {"cycles": 100})
+    assert first == {"ok": False, "attempt": 0}
+
+
 @pytest.mark.parametrize("pause_at", [1.0, 0.0])
 def test_periods_a_stalled_loop_skipped_are_a_logged_event_and_the_only_holes(tmp_path, pause_at):
     """A reader of the log tells a stall from lost data: every hole in the

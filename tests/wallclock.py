@@ -12,9 +12,34 @@ fails the test.
 
 from __future__ import annotations
 
+import os
+import warnings
 from typing import Callable, Optional, TypeVar
 
 R = TypeVar("R")
+
+
+class StallRerun(UserWarning):
+    """A wall-clock test ran once more because the machine stalled its first
+    run. Each says which test, which check saw the stall and its figures, so
+    pytest's warnings summary lists every rerun of a test run."""
+
+
+#: The ``loop`` figures a stall shows in (:func:`stalled`, :func:`cart_stalled`).
+_STALL_KEYS = ("period_s", "jitter_max_s", "skipped_periods", "missed_deadlines", "stale_periods",
+               "sync_retries")
+
+
+def _report_rerun(loop: dict, by_loop: bool) -> None:
+    """A :class:`StallRerun` for the test now running: always shown, never an
+    error (a ``-W error`` run still gets its one rerun)."""
+    test = os.environ.get("PYTEST_CURRENT_TEST", "?").rsplit(" ", 1)[0]
+    figures = {key: loop[key] for key in _STALL_KEYS if loop.get(key)}
+    seen_by = "its loop" if by_loop else "the test's own measure"
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", StallRerun)
+        warnings.warn(StallRerun(f"{test}: run once more after a stall seen by {seen_by}: {figures}"),
+                      stacklevel=3)
 
 
 def stalled(loop: dict) -> bool:
@@ -51,8 +76,12 @@ def once_more_after_a_stall(run: Callable[[int], R], good: Callable[[R], bool],
     behind its own schedule), ``run(1)`` once and return that (asserted like
     the first)."""
     result = run(0)
-    if not good(result) and (stalled(loop(result) or {}) or starved(result)):
-        result = run(1)
+    if not good(result):
+        figures = loop(result) or {}
+        by_loop = stalled(figures)
+        if by_loop or starved(result):
+            _report_rerun(figures, by_loop)
+            result = run(1)
     return result
 
 
