@@ -71,25 +71,31 @@ def test_a_stall_in_the_last_periods_counts_only_the_periods_left():
     assert result.cycles + result.loop["skipped_periods"] == 300
 
 
-def test_a_wall_clock_test_reruns_once_after_a_measured_stall_and_says_so():
+def test_a_wall_clock_test_reruns_once_after_a_measured_stall_and_says_so(monkeypatch):
     import warnings
 
+    from tests import wallclock
     from tests.wallclock import StallRerun
 
+    steal = iter([100.0, 100.25])  # /proc/stat's steal before and after the first run, s
+    monkeypatch.setattr(wallclock, "steal_s", lambda: next(steal))
     attempts = []
 
     def run(attempt):
         attempts.append(attempt)
-        return {"ok": attempt == 1, "loop": {"period_s": 0.01, "cycles": 98, "skipped_periods": 2, "stale_periods": 0}}
+        loop = {"period_s": 0.01, "cycles": 98, "skipped_periods": 2, "stale_periods": 0}
+        return {"ok": attempt == 1, "loop": loop}
 
     test = "tests/test_control_loop.py::test_a_wall_clock_test_reruns_once_after_a_measured_stall_and_says_so"
     with warnings.catch_warnings(record=True) as said:
         warnings.simplefilter("error")  # (a -W error run: the rerun is still said, not raised)
         assert once_more_after_a_stall(run, good=lambda r: r["ok"], loop=lambda r: r["loop"])["ok"]
     assert attempts == [0, 1]
-    assert [(w.category, str(w.message)) for w in said] == [(StallRerun,
-        f"{test}: run once more after a stall seen by its loop: {{'period_s': 0.01, 'skipped_periods': 2}}")]
-    # A stall only the test measured (a starved load thread): said so.
+    figures = "{'period_s': 0.01, 'skipped_periods': 2, 'steal_s': 0.25}"
+    assert [(w.category, str(w.message)) for w in said] == [
+        (StallRerun, f"{test}: run once more after a stall seen by its loop: {figures}")]
+    # A stall only the test measured (a starved load thread), on a machine whose kernel tells no steal time.
+    monkeypatch.setattr(wallclock, "steal_s", lambda: None)
     with pytest.warns(StallRerun, match="seen by the test's own measure: {}$"):
         once_more_after_a_stall(lambda attempt: attempt, good=lambda r: r == 1, loop=lambda r: None,
                                 starved=lambda r: True)

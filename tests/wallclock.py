@@ -30,11 +30,25 @@ _STALL_KEYS = ("period_s", "jitter_max_s", "skipped_periods", "missed_deadlines"
                "sync_retries")
 
 
-def _report_rerun(loop: dict, by_loop: bool) -> None:
+def steal_s() -> Optional[float]:
+    """CPU time the hypervisor took from this virtual machine since boot (s,
+    all CPUs: /proc/stat's steal), None where the kernel does not say."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _report_rerun(loop: dict, by_loop: bool, stolen_s: Optional[float]) -> None:
     """A :class:`StallRerun` for the test now running: always shown, never an
-    error (a ``-W error`` run still gets its one rerun)."""
+    error (a ``-W error`` run still gets its one rerun). ``stolen_s``: the
+    steal time during the first run, a stall the machine's host caused."""
     test = os.environ.get("PYTEST_CURRENT_TEST", "?").rsplit(" ", 1)[0]
     figures = {key: loop[key] for key in _STALL_KEYS if loop.get(key)}
+    if stolen_s:
+        figures["steal_s"] = round(stolen_s, 3)
     seen_by = "its loop" if by_loop else "the test's own measure"
     with warnings.catch_warnings():
         warnings.simplefilter("always", StallRerun)
@@ -75,12 +89,14 @@ def once_more_after_a_stall(run: Callable[[int], R], good: Callable[[R], bool],
     ``starved(result)``, a stall the test measured itself, e.g. a load thread
     behind its own schedule), ``run(1)`` once and return that (asserted like
     the first)."""
+    before = steal_s()
     result = run(0)
     if not good(result):
+        after = steal_s()
         figures = loop(result) or {}
         by_loop = stalled(figures)
         if by_loop or starved(result):
-            _report_rerun(figures, by_loop)
+            _report_rerun(figures, by_loop, None if before is None or after is None else after - before)
             result = run(1)
     return result
 
