@@ -71,7 +71,7 @@ def test_a_stall_in_the_last_periods_counts_only_the_periods_left():
     assert result.cycles + result.loop["skipped_periods"] == 300
 
 
-def test_a_wall_clock_test_reruns_once_after_a_measured_stall_and_says_so(monkeypatch):
+def test_a_wall_clock_test_reruns_once_after_a_measured_stall_and_says_so(monkeypatch, request):
     import warnings
 
     from tests import wallclock
@@ -83,28 +83,28 @@ def test_a_wall_clock_test_reruns_once_after_a_measured_stall_and_says_so(monkey
 
     def run(attempt):
         attempts.append(attempt)
-        loop = {"period_s": 0.01, "cycles": 98, "skipped_periods": 2, "stale_periods": 0}
+        loop = {"period_s": 0.01, "cycles": 98, "skipped_periods": 2, "stale_periods": 0, "jitter_max_s": 0.004}
         return {"ok": attempt == 1, "loop": loop}
 
-    test = "tests/test_control_loop.py::test_a_wall_clock_test_reruns_once_after_a_measured_stall_and_says_so"
     with warnings.catch_warnings(record=True) as said:
         warnings.simplefilter("error")  # (a -W error run: the rerun is still said, not raised)
         assert once_more_after_a_stall(run, good=lambda r: r["ok"], loop=lambda r: r["loop"])["ok"]
     assert attempts == [0, 1]
-    figures = "{'period_s': 0.01, 'skipped_periods': 2, 'steal_s': 0.25}"
+    figures = "{'skipped_periods': 2, 'period_s': 0.01, 'steal_s': 0.25}"  # (a wake 4 ms late is no stall)
     assert [(w.category, str(w.message)) for w in said] == [
-        (StallRerun, f"{test}: run once more after a stall seen by its loop: {figures}")]
+        (StallRerun, f"{request.node.nodeid}: run once more after a stall seen by its loop: {figures}")]
+    assert said[0].filename == __file__  # (where the test asked for the rerun)
     # A stall only the test measured (a starved load thread), on a machine whose kernel tells no steal time.
     monkeypatch.setattr(wallclock, "steal_s", lambda: None)
     with pytest.warns(StallRerun, match="seen by the test's own measure: {}$"):
-        once_more_after_a_stall(lambda attempt: attempt, good=lambda r: r == 1, loop=lambda r: None,
-                                starved=lambda r: True)
+        assert once_more_after_a_stall(lambda attempt: attempt, good=lambda r: r == 1, loop=lambda r: None,
+                                       starved=lambda r: True) == 1
     # No stall measured: the first result stands (its assertions fail the test), and nothing is said.
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", StallRerun)
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
         first = once_more_after_a_stall(lambda attempt: {"ok": False, "attempt": attempt},
                                         good=lambda r: r["ok"], loop=lambda r: {"cycles": 100})
-    assert first == {"ok": False, "attempt": 0}
+    assert first == {"ok": False, "attempt": 0} and said == []
 
 
 @pytest.mark.parametrize("pause_at", [1.0, 0.0])

@@ -7,7 +7,7 @@ period or more, the loop says so itself: it wakes a period late
 (``jitter_max_s`` > Ts) or skips periods (``skipped_periods``). Such a run
 may end for that reason alone (the data went stale through no fault of the
 software), so it runs once more, with the same assertions; a second failure
-fails the test.
+fails the test. Each rerun is a :class:`StallRerun` warning in pytest's summary.
 """
 
 from __future__ import annotations
@@ -25,14 +25,14 @@ class StallRerun(UserWarning):
     pytest's warnings summary lists every rerun of a test run."""
 
 
-#: The ``loop`` figures a stall shows in (:func:`stalled`, :func:`cart_stalled`).
-_STALL_KEYS = ("period_s", "jitter_max_s", "skipped_periods", "missed_deadlines", "stale_periods",
-               "sync_retries")
+#: The ``loop`` counts a stall shows in (:func:`stalled`, :func:`cart_stalled`); a
+#: rerun's warning gives those that are not zero, with the period and a late wake.
+_STALL_COUNTS = ("skipped_periods", "missed_deadlines", "stale_periods", "sync_retries")
 
 
 def steal_s() -> Optional[float]:
     """CPU time the hypervisor took from this virtual machine since boot (s,
-    all CPUs: /proc/stat's steal), None where the kernel does not say."""
+    summed over its CPUs: /proc/stat's steal), None where the kernel does not say."""
     try:
         with open("/proc/stat") as f:
             fields = f.readline().split()
@@ -44,10 +44,15 @@ def steal_s() -> Optional[float]:
 def _report_rerun(loop: dict, by_loop: bool, stolen_s: Optional[float]) -> None:
     """A :class:`StallRerun` for the test now running: always shown, never an
     error (a ``-W error`` run still gets its one rerun). ``stolen_s``: the
-    steal time during the first run, a stall the machine's host caused."""
+    steal time during the first run (all CPUs), a stall the machine's host caused."""
     test = os.environ.get("PYTEST_CURRENT_TEST", "?").rsplit(" ", 1)[0]
-    figures = {key: loop[key] for key in _STALL_KEYS if loop.get(key)}
-    if stolen_s:
+    figures = {key: loop[key] for key in _STALL_COUNTS if loop.get(key)}
+    period = loop.get("period_s") or 0.01
+    if (loop.get("jitter_max_s") or 0.0) > period:
+        figures["jitter_max_s"] = loop["jitter_max_s"]
+    if figures:
+        figures["period_s"] = period
+    if stolen_s is not None and stolen_s >= 0.0005:  # (a counter that went back is no steal)
         figures["steal_s"] = round(stolen_s, 3)
     seen_by = "its loop" if by_loop else "the test's own measure"
     with warnings.catch_warnings():
@@ -88,7 +93,7 @@ def once_more_after_a_stall(run: Callable[[int], R], good: Callable[[R], bool],
     ``loop`` object, None where no loop reported) shows a machine stall (or
     ``starved(result)``, a stall the test measured itself, e.g. a load thread
     behind its own schedule), ``run(1)`` once and return that (asserted like
-    the first)."""
+    the first); the rerun is a :class:`StallRerun` warning."""
     before = steal_s()
     result = run(0)
     if not good(result):
