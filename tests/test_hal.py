@@ -319,9 +319,20 @@ def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
         loop = r[1]["loop"]
         return loop["sync_retries"] > 0 or set(loop["frames_rejected"]) == {"stale_counter"}
 
+    def envelope(out):
+        """(largest |θ| of the first half second, of the second) of the run's log, rad."""
+        from cpsmc.analysis.report import load_trajectory
+
+        theta = np.abs(load_trajectory(out / "run.mcap")["state.theta"])
+        half = len(theta) // 2
+        return theta[:half].max(), theta[half:].max()
+
+    def good(r):
+        first, second = envelope(r[0])
+        return r[1]["status"] == "ok" and r[1]["loop"]["frames_rejected"] == {} and second < first
+
     out, m = once_more_after_a_stall(lambda attempt: (tmp_path / f"run{attempt}", hil_run(tmp_path / f"run{attempt}")),
-                                     good=lambda r: r[1]["status"] == "ok" and r[1]["loop"]["frames_rejected"] == {},
-                                     loop=lambda r: r[1]["loop"], starved=starved)
+                                     good=good, loop=lambda r: r[1]["loop"], starved=starved)
     assert m["status"] == "ok", m
     loop = m["loop"]
     assert loop["cycles"] + loop["skipped_periods"] == 100 and loop["frames_rejected"] == {}, loop
@@ -340,11 +351,14 @@ def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
     assert [f["t"] for f in frames] == sorted(f["t"] for f in frames)
     commands = [f for f in frames if f["name"] == "MotorCommandFront"]
     assert commands and all(f["direction"] == "tx" and "Voltage" in f["signals"] for f in commands)
-    # The second shows the loop bringing the pendulum back: its last logged angle is under
-    # half its first (a loop the transport made unstable drifts away instead).
-    from cpsmc.analysis.report import load_trajectory
-    theta = load_trajectory(out / "run.mcap")["state.theta"]
-    assert abs(theta[-1]) < abs(theta[0]) / 2, (theta[0], theta[-1])
+    # The second shows the loop bringing the pendulum back: the swing of its second half is
+    # smaller than that of its first (a loop the transport made unstable swings wider or
+    # drifts away instead). The response is underdamped (it swings past upright and back
+    # within the second), so the last angle alone depends on the phase at which the second
+    # ends, which the transport's delay and a stall shift; the ten-second run checks where
+    # it settles.
+    first, second = envelope(out)
+    assert second < first, (first, second)
     if cart is not None:
         cart.terminate()
         report = json.loads(cart.communicate(timeout=10)[0].strip().splitlines()[-1])
