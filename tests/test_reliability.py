@@ -76,10 +76,13 @@ def _last_log_time(path):
     return counts["last_log_time_s"] or 0.0
 
 
-def _wait_for_log(out: Path, seconds: float, timeout: float = 60) -> None:
-    """Until the run in ``out`` has ``seconds`` of log on disk (or ``timeout`` s pass)."""
+def _wait_for_log(out: Path, proc: subprocess.Popen, seconds: float, timeout: float = 60) -> None:
+    """Until the run in ``out`` has ``seconds`` of log on disk, its process
+    ``proc`` has ended (a stall stopped it on stale data: the log grows no
+    more), or ``timeout`` s pass."""
     log, deadline = out / "run.mcap", time.time() + timeout
-    while time.time() < deadline and (not log.exists() or _last_log_time(log) < seconds):
+    while (time.time() < deadline and proc.poll() is None
+           and (not log.exists() or _last_log_time(log) < seconds)):
         time.sleep(0.1)
 
 
@@ -135,7 +138,7 @@ def test_sigkill_leaves_a_log_readable_up_to_the_last_second_and_recoverable(tmp
         out, proc = _start(_attempt_dir(tmp_path, attempt), "hal=can", "controller=asta", "duration=30")
         carts = []
         try:
-            _wait_for_log(out, 1.0)
+            _wait_for_log(out, proc, 1.0)
             time.sleep(random.Random(os.getpid()).uniform(0.5, 2.5))  # a random moment
             on_disk = _last_log_time(out / "run.mcap")  # what a reader found just before the kill
             carts = _children(proc.pid)
@@ -193,10 +196,11 @@ def test_a_killed_cart_process_is_named_silent_and_the_run_ends_with_its_metrics
     def cart_killed(attempt):
         out, proc = _start(_attempt_dir(tmp_path, attempt), "hal=can", "controller=asta", "duration=30")
         try:
-            _wait_for_log(out, 0.5)
-            carts = _children(proc.pid)
-            assert len(carts) == 1, carts
-            os.kill(carts[0], signal.SIGKILL)
+            _wait_for_log(out, proc, 0.5)
+            if proc.poll() is None:  # (a run a stall stopped first has ended, its cart with it)
+                carts = _children(proc.pid)
+                assert len(carts) == 1, carts
+                os.kill(carts[0], signal.SIGKILL)
             _, stderr = proc.communicate(timeout=30)
         finally:
             if proc.poll() is None:
@@ -220,8 +224,11 @@ def test_sigint_and_sigterm_finalise_the_log_and_write_aborted_metrics(tmp_path,
     def signalled(attempt):
         out, proc = _start(_attempt_dir(tmp_path, attempt), "hal=can", "controller=lqr", "duration=30")
         try:
-            _wait_for_log(out, 0.6)  # 60 periods on disk
-            os.killpg(proc.pid, sig)
+            _wait_for_log(out, proc, 0.6)  # 60 periods on disk
+            try:
+                os.killpg(proc.pid, sig)
+            except ProcessLookupError:  # a run a stall stopped first has ended, its cart with it
+                pass
             proc.wait(timeout=20)
         finally:
             if proc.poll() is None:
