@@ -319,20 +319,22 @@ def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
         loop = r[1]["loop"]
         return loop["sync_retries"] > 0 or set(loop["frames_rejected"]) == {"stale_counter"}
 
-    def envelope(out):
-        """(largest |θ| of the first half second, of the second) of the run's log, rad."""
+    def attempt(number):
+        """(run directory, metrics, largest |θ| of the first half second and of the second, rad)."""
         from cpsmc.analysis.report import load_trajectory
 
+        out = tmp_path / f"run{number}"
+        metrics = hil_run(out)
         theta = np.abs(load_trajectory(out / "run.mcap")["state.theta"])
         half = len(theta) // 2
-        return theta[:half].max(), theta[half:].max()
+        return out, metrics, (theta[:half].max(), theta[half:].max())
 
     def good(r):
-        first, second = envelope(r[0])
+        first, second = r[2]
         return r[1]["status"] == "ok" and r[1]["loop"]["frames_rejected"] == {} and second < first
 
-    out, m = once_more_after_a_stall(lambda attempt: (tmp_path / f"run{attempt}", hil_run(tmp_path / f"run{attempt}")),
-                                     good=good, loop=lambda r: r[1]["loop"], starved=starved)
+    out, m, (first, second) = once_more_after_a_stall(attempt, good=good, loop=lambda r: r[1]["loop"],
+                                                      starved=starved)
     assert m["status"] == "ok", m
     loop = m["loop"]
     assert loop["cycles"] + loop["skipped_periods"] == 100 and loop["frames_rejected"] == {}, loop
@@ -357,7 +359,6 @@ def test_hil_run_stays_up_over_the_transport(transport, tmp_path):
     # within the second), so the last angle alone depends on the phase at which the second
     # ends, which the transport's delay and a stall shift; the ten-second run checks where
     # it settles.
-    first, second = envelope(out)
     assert second < first, (first, second)
     if cart is not None:
         cart.terminate()

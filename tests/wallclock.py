@@ -47,11 +47,10 @@ def _report_rerun(loop: dict, by_loop: bool, stolen_s: Optional[float]) -> None:
     steal time during the first run (all CPUs), a stall the machine's host caused."""
     test = os.environ.get("PYTEST_CURRENT_TEST", "?").rsplit(" ", 1)[0]
     figures = {key: loop[key] for key in _STALL_COUNTS if loop.get(key)}
-    period = loop.get("period_s") or 0.01
-    if (loop.get("jitter_max_s") or 0.0) > period:
+    if woke_a_period_late(loop):
         figures["jitter_max_s"] = loop["jitter_max_s"]
     if figures:
-        figures["period_s"] = period
+        figures["period_s"] = _period_s(loop)
     if stolen_s is not None and stolen_s >= 0.0005:  # (a counter that went back is no steal)
         figures["steal_s"] = round(stolen_s, 3)
     seen_by = "its loop" if by_loop else "the test's own measure"
@@ -61,13 +60,21 @@ def _report_rerun(loop: dict, by_loop: bool, stolen_s: Optional[float]) -> None:
                       stacklevel=3)
 
 
+def _period_s(loop: dict) -> float:
+    """The loop's period (s); 0.01, the HIL runs' 100 Hz, where it gives none."""
+    return loop.get("period_s") or 0.01
+
+
+def woke_a_period_late(loop: dict) -> bool:
+    """The run's loop woke more than one period late at least once."""
+    return (loop.get("jitter_max_s") or 0.0) > _period_s(loop)
+
+
 def stalled(loop: dict) -> bool:
     """The run's ``loop`` object says the machine stalled it: it woke more
     than one period late at least once, slept through whole periods, or sent
     a period's command after that period had ended (a missed deadline)."""
-    period = loop.get("period_s") or 0.01
-    return bool((loop.get("jitter_max_s") or 0.0) > period or loop.get("skipped_periods")
-                or loop.get("missed_deadlines"))
+    return bool(woke_a_period_late(loop) or loop.get("skipped_periods") or loop.get("missed_deadlines"))
 
 
 def cart_stalled(loop: dict, cart) -> bool:
